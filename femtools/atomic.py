@@ -1,0 +1,111 @@
+"""Atomic writes: temp then rename, so a failed stage never leaves a half-written artifact.
+
+A single file is written next to its destination and moved over it with :func:`os.replace`
+(atomic on POSIX within one file system). A directory artifact (a model bundle, a dataset) is
+built in a sibling temporary directory and swapped in only when complete: an earlier version
+survives any failure before the swap.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import os
+import shutil
+import tempfile
+from pathlib import Path
+from typing import Any, Iterator
+
+import numpy as np
+
+
+def _tmp_sibling(path: Path, kind: str) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if kind == "dir":
+        return Path(tempfile.mkdtemp(prefix=f".{path.name}.femtools-tmp-", dir=path.parent))
+    fd, name = tempfile.mkstemp(prefix=f".{path.name}.femtools-tmp-", dir=path.parent)
+    os.close(fd)
+    return Path(name)
+
+
+@contextlib.contextmanager
+def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
+    """Yield a temporary file path; on success it replaces ``path``, on error it is removed.
+
+    Use for writers that want a file name (``np.save``, ``h5py.File``, ``scipy.io.savemat``).
+    """
+    path = Path(path)
+    tmp = _tmp_sibling(path, "file")
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            tmp.unlink()
+        raise
+
+
+def write_bytes(path: str | os.PathLike, data: bytes) -> Path:
+    """Write ``data`` to ``path`` atomically and return the path."""
+    with atomic_path(path) as tmp:
+        tmp.write_bytes(data)
+    return Path(path)
+
+
+def write_text(path: str | os.PathLike, text: str) -> Path:
+    """Write UTF-8 ``text`` to ``path`` atomically and return the path."""
+    return write_bytes(path, text.encode("utf-8"))
+
+
+def write_json(path: str | os.PathLike, obj: Any) -> Path:
+    """Write ``obj`` as indented JSON (numpy scalars and arrays converted) atomically."""
+    return write_text(path, json.dumps(obj, indent=2, default=_json_default) + "\n")
+
+
+def save_npy(path: str | os.PathLike, array: np.ndarray) -> Path:
+    """Save one array as ``.npy`` atomically (no pickles)."""
+    buf = io.BytesIO()
+    np.save(buf, np.asarray(array), allow_pickle=False)
+    return write_bytes(path, buf.getvalue())
+
+
+def _json_default(o: Any) -> Any:
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, Path):
+        return str(o)
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+
+@contextlib.contextmanager
+def atomic_directory(path: str | os.PathLike) -> Iterator[Path]:
+    """Build a directory artifact in a temporary sibling and swap it in on success.
+
+    Yields the temporary directory to fill. On success an existing ``path`` is replaced (the
+    old one is moved aside first and deleted only after the new one is in place); on any
+    exception the temporary directory is deleted and ``path`` is left exactly as it was.
+    """
+    path = Path(path)
+    tmp = _tmp_sibling(path, "dir")
+    try:
+        yield tmp
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    old = None
+    if path.exists():
+        old = _tmp_sibling(path, "dir")
+        old.rmdir()
+        os.replace(path, old)
+    try:
+        os.replace(tmp, path)
+    except BaseException:
+        if old is not None:
+            os.replace(old, path)
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
