@@ -1,0 +1,53 @@
+"""``femtools`` command-line entry point: a lazy click group of stage subcommands.
+
+Subcommand modules (and through them numpy and the stage libraries) are imported only when
+that subcommand runs, so ``femtools --help`` and ``femtools --version`` stay instant.
+"""
+
+from __future__ import annotations
+
+import importlib
+
+import click
+
+from femtools import __version__
+
+#: name -> (module path, one-line help shown by ``femtools --help``), in pipeline order.
+COMMANDS: dict[str, tuple[str, str]] = {
+    "synth": ("cli.commands.synth", "Write the procedural synthetic FaceWarehouse + BFM data."),
+    "build-model": ("cli.commands.build_model", "Build the bilinear (HOSVD) shape model bundle."),
+    "qa": ("cli.commands.qa", "Mesh / dataset QA: topology, holes, edge lengths, figure."),
+    "datasets": ("cli.commands.datasets", "Check a local copy of a licensed dataset."),
+}
+
+
+class LazyGroup(click.Group):
+    """A group whose subcommands are imported on first use."""
+
+    def list_commands(self, ctx: click.Context) -> list[str]:
+        return list(COMMANDS)
+
+    def get_command(self, ctx: click.Context, name: str) -> click.Command | None:
+        if name not in COMMANDS:
+            return None
+        module = importlib.import_module(COMMANDS[name][0])
+        return module.command
+
+    def format_commands(self, ctx: click.Context, formatter: click.HelpFormatter) -> None:
+        # Static help text: listing must not import every stage.
+        with formatter.section("Stages"):
+            formatter.write_dl([(name, text) for name, (_, text) in COMMANDS.items()])
+
+
+@click.group(cls=LazyGroup, context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(__version__, prog_name="femtools")
+def main() -> None:
+    """femtools: build a facial expression model with generative albedo texture.
+
+    Each stage reads inspectable artifacts and writes new ones (atomically) with an
+    options.json and a QA report beside them. Run ``femtools STAGE --help`` for its options.
+    """
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()

@@ -1,0 +1,43 @@
+#!/usr/bin/env bash
+# Create .venv with femtools and its dependencies, after making sure the system libraries the
+# wheels load at import time are present:
+#   libusb-1.0.so.0  open3d 0.20 links it even in the CPU wheel (import fails without it)
+#   libEGL.so.1 + Mesa DRI   pyvista/VTK off-screen rendering of the QA figures
+#   libgomp.so.1     OpenMP runtime of open3d / libigl wheels
+# As root the missing Debian packages are installed; otherwise we stop and say what to install.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+PY=${PYTHON:-python3}
+VENV=${VENV:-.venv}
+
+need=()
+have_lib() { ldconfig -p 2>/dev/null | grep -q "$1"; }
+have_lib 'libusb-1.0.so.0' || need+=(libusb-1.0-0)
+have_lib 'libEGL.so.1' || need+=(libegl1)
+have_lib 'libgomp.so.1' || need+=(libgomp1)
+[ -d /usr/lib/x86_64-linux-gnu/dri ] || [ -d /usr/lib/aarch64-linux-gnu/dri ] || need+=(libgl1-mesa-dri)
+if [ ${#need[@]} -gt 0 ]; then
+  if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
+    echo "setup: installing system packages: ${need[*]}"
+    DEBIAN_FRONTEND=noninteractive apt-get update -qq
+    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends "${need[@]}" >/dev/null
+  else
+    echo "setup: missing system packages: ${need[*]}" >&2
+    echo "setup: install them first, e.g.: sudo apt-get install ${need[*]}" >&2
+    exit 1
+  fi
+fi
+
+"$PY" -c 'import sys; sys.exit(0 if sys.version_info >= (3, 11) else 1)' || {
+  echo "setup: femtools needs Python >= 3.11 ($PY is $("$PY" --version 2>&1))" >&2; exit 1; }
+[ -x "$VENV/bin/python" ] || "$PY" -m venv "$VENV"
+log=$(mktemp)
+if ! { "$VENV/bin/python" -m pip install -q --upgrade pip && "$VENV/bin/python" -m pip install -q -e '.[dev]'; } >"$log" 2>&1; then
+  grep -v '^WARNING: Location' "$log" >&2; rm -f "$log"
+  echo "setup: pip could not install femtools into $VENV (messages above)" >&2; exit 1
+fi
+rm -f "$log"
+"$VENV/bin/python" -c 'import femtools, open3d, igl, pyvista' || {
+  echo "setup: the environment in $VENV does not import; see the messages above" >&2; exit 1; }
+touch "$VENV/.femtools-installed"
+echo "setup: ready ($VENV)"

@@ -1,0 +1,80 @@
+"""Atomic writes: a failure leaves the earlier artifact intact and no temp files behind."""
+
+import json
+
+import numpy as np
+import pytest
+
+from femtools import atomic
+from femtools.provenance import input_fingerprint, options_dict, provenance, write_options
+
+
+def _leftovers(d):
+    return [p.name for p in d.iterdir() if "femtools-tmp" in p.name]
+
+
+def test_write_file_and_replace(tmp_path):
+    p = tmp_path / "a.txt"
+    atomic.write_text(p, "one")
+    atomic.write_text(p, "two")
+    assert p.read_text() == "two"
+    assert _leftovers(tmp_path) == []
+
+
+def test_failed_file_write_keeps_old(tmp_path):
+    p = tmp_path / "a.npy"
+    atomic.save_npy(p, np.arange(3))
+    with pytest.raises(RuntimeError):
+        with atomic.atomic_path(p) as tmp:
+            tmp.write_bytes(b"partial")
+            raise RuntimeError("disk on fire")
+    np.testing.assert_array_equal(np.load(p), np.arange(3))
+    assert _leftovers(tmp_path) == []
+
+
+def test_directory_swap_and_failure(tmp_path):
+    out = tmp_path / "bundle"
+    with atomic.atomic_directory(out) as d:
+        (d / "x.txt").write_text("v1")
+    assert (out / "x.txt").read_text() == "v1"
+    with pytest.raises(ValueError):
+        with atomic.atomic_directory(out) as d:
+            (d / "x.txt").write_text("v2-partial")
+            raise ValueError("stage failed")
+    assert (out / "x.txt").read_text() == "v1"
+    with atomic.atomic_directory(out) as d:
+        (d / "y.txt").write_text("v2")
+    assert sorted(p.name for p in out.iterdir()) == ["y.txt"]
+    assert _leftovers(tmp_path) == []
+
+
+def test_json_handles_numpy(tmp_path):
+    p = atomic.write_json(tmp_path / "a.json", {"a": np.float32(1.5), "b": np.arange(2), "c": tmp_path})
+    d = json.loads(p.read_text())
+    assert d["a"] == 1.5 and d["b"] == [0, 1] and d["c"] == str(tmp_path)
+
+
+def test_provenance_records_options_version_and_inputs(tmp_path):
+    import dataclasses
+
+    @dataclasses.dataclass(frozen=True, kw_only=True)
+    class Opts:
+        dims: tuple[int, ...] = (50, 25)
+        seed: int = 0
+
+    f = tmp_path / "in.bin"
+    f.write_bytes(b"abc")
+    (tmp_path / "dir").mkdir()
+    (tmp_path / "dir" / "a").write_bytes(b"1")
+    rec = provenance("stage", Opts(), {"file": f, "dir": tmp_path / "dir"})
+    assert rec["options"] == {"dims": [50, 25], "seed": 0}
+    assert rec["inputs"]["file"]["sha256"] == "ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad"
+    assert rec["inputs"]["dir"]["files"] == 1
+    fp1 = input_fingerprint(tmp_path / "dir")
+    (tmp_path / "dir" / "b").write_bytes(b"2")
+    assert input_fingerprint(tmp_path / "dir")["listing_sha256"] != fp1["listing_sha256"]
+    (tmp_path / "out").mkdir()
+    p = write_options(tmp_path / "out", "stage", Opts())
+    assert json.loads(p.read_text())["femtools_version"]
+    with pytest.raises(TypeError):
+        options_dict({"not": "a dataclass"})

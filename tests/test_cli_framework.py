@@ -1,0 +1,80 @@
+"""The thin CLI: lazy stage listing, version, and the options-dataclass -> click mapping."""
+
+import dataclasses
+import subprocess
+import sys
+from typing import Literal
+
+import click
+import pytest
+from click.testing import CliRunner
+
+from cli.main import COMMANDS, main
+from cli.options import dataclass_options, make_options
+from femtools import __version__
+from femtools.errors import OptionsError
+
+
+def test_help_lists_stages_and_version():
+    r = CliRunner().invoke(main, ["--help"])
+    assert r.exit_code == 0
+    for name in COMMANDS:
+        assert name in r.output
+    r = CliRunner().invoke(main, ["--version"])
+    assert r.exit_code == 0 and __version__ in r.output
+
+
+def test_help_imports_no_heavy_library():
+    code = (
+        "import sys\n"
+        "from click.testing import CliRunner\n"
+        "from cli.main import main\n"
+        "r = CliRunner().invoke(main, ['--help'])\n"
+        "assert r.exit_code == 0, r.output\n"
+        "heavy = [m for m in ('numpy', 'open3d', 'pyvista', 'vtk', 'pymeshlab', 'igl', 'scipy', 'h5py') if m in sys.modules]\n"
+        "print(','.join(heavy))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == ""
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class _Opts:
+    id_dims: int = dataclasses.field(default=50, metadata={"help": "identity dims"})
+    threshold_mm: float = dataclasses.field(default=3.0, metadata={"help": "outlier distance"})
+    grid: tuple[int, ...] = dataclasses.field(default=(5, 10), metadata={"help": "a grid"})
+    mode: Literal["bs", "obj"] = dataclasses.field(default="bs", metadata={"help": "source"})
+    level: Literal[1, 2] = dataclasses.field(default=1, metadata={"help": "int literal"})
+    fast: bool = dataclasses.field(default=False, metadata={"help": "go fast"})
+
+    def __post_init__(self):
+        if self.id_dims < 1:
+            raise ValueError("id_dims must be >= 1")
+
+
+@click.command()
+@dataclass_options(_Opts)
+def _cmd(**kwargs):
+    click.echo(repr(make_options(_Opts, kwargs)))
+
+
+def test_every_field_is_an_option_with_help_and_default():
+    r = CliRunner().invoke(_cmd, ["--help"])
+    for flag in ("--id-dims", "--threshold-mm", "--grid", "--mode", "--level", "--fast / --no-fast"):
+        assert flag in r.output
+    assert "identity dims" in r.output and "default: 50" in r.output.replace("  ", " ")
+
+
+def test_values_round_trip_into_the_dataclass():
+    r = CliRunner().invoke(_cmd, [])
+    assert r.output.strip() == repr(_Opts())
+    r = CliRunner().invoke(_cmd, ["--id-dims", "7", "--grid", "1,2,3", "--mode", "obj", "--level", "2", "--fast"])
+    assert r.exit_code == 0, r.output
+    assert r.output.strip() == repr(_Opts(id_dims=7, grid=(1, 2, 3), mode="obj", level=2, fast=True))
+
+
+def test_bad_values_are_reported():
+    r = CliRunner().invoke(_cmd, ["--grid", "1,x"])
+    assert r.exit_code != 0 and "comma-separated" in r.output
+    with pytest.raises(OptionsError, match="id_dims"):
+        make_options(_Opts, {"id_dims": 0})
