@@ -20,12 +20,23 @@ from typing import Any, Iterator
 import numpy as np
 
 
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
 def _tmp_sibling(path: Path, kind: str) -> Path:
+    # mkstemp/mkdtemp create 0600/0700 entries; artifacts are meant to be shared, so give them
+    # the modes an ordinary open()/mkdir() would (0666/0777 less the umask).
     path.parent.mkdir(parents=True, exist_ok=True)
     if kind == "dir":
-        return Path(tempfile.mkdtemp(prefix=f".{path.name}.femtools-tmp-", dir=path.parent))
+        tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.femtools-tmp-", dir=path.parent))
+        os.chmod(tmp, 0o777 & ~_umask())
+        return tmp
     fd, name = tempfile.mkstemp(prefix=f".{path.name}.femtools-tmp-", dir=path.parent)
     os.close(fd)
+    os.chmod(name, 0o666 & ~_umask())
     return Path(name)
 
 
@@ -60,7 +71,7 @@ def write_text(path: str | os.PathLike, text: str) -> Path:
 
 def write_json(path: str | os.PathLike, obj: Any) -> Path:
     """Write ``obj`` as indented JSON (numpy scalars and arrays converted) atomically."""
-    return write_text(path, json.dumps(obj, indent=2, default=_json_default) + "\n")
+    return write_text(path, json.dumps(obj, indent=2, default=json_default) + "\n")
 
 
 def save_npy(path: str | os.PathLike, array: np.ndarray) -> Path:
@@ -70,7 +81,8 @@ def save_npy(path: str | os.PathLike, array: np.ndarray) -> Path:
     return write_bytes(path, buf.getvalue())
 
 
-def _json_default(o: Any) -> Any:
+def json_default(o: Any) -> Any:
+    """``json.dumps`` default: numpy scalars/arrays to Python, paths to str."""
     if isinstance(o, np.generic):
         return o.item()
     if isinstance(o, np.ndarray):

@@ -78,3 +78,18 @@ def test_provenance_records_options_version_and_inputs(tmp_path):
     assert json.loads(p.read_text())["femtools_version"]
     with pytest.raises(TypeError):
         options_dict({"not": "a dataclass"})
+
+
+def test_artifacts_get_ordinary_permissions(tmp_path):
+    import os
+    import stat
+
+    mask = os.umask(0o022)
+    try:
+        p = atomic.write_text(tmp_path / "f.txt", "x")
+        with atomic.atomic_directory(tmp_path / "d") as d:
+            (d / "a").write_text("y")
+    finally:
+        os.umask(mask)
+    assert stat.S_IMODE(p.stat().st_mode) == 0o644
+    assert stat.S_IMODE((tmp_path / "d").stat().st_mode) == 0o755

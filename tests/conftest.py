@@ -1,0 +1,59 @@
+"""Shared tiny fixtures (a few vertices each; seeded generators only)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ICT_NPZ = Path(__file__).resolve().parents[1].parent / "shared/data/ict_facekit/ict_face_light.npz"
+
+
+def quad_grid(nx: int = 4, ny: int = 3, size: float = 200.0):
+    """A flat ``nx x ny`` grid of CCW quads (normals +z) with per-corner uv, head-sized (mm)."""
+    xs, ys = np.meshgrid(np.linspace(0, size, nx + 1), np.linspace(0, size * 0.8, ny + 1))
+    V = np.stack([xs.ravel(), ys.ravel(), np.zeros(xs.size)], axis=1)
+    idx = np.arange(V.shape[0]).reshape(ny + 1, nx + 1)
+    Q = np.stack([idx[:-1, :-1], idx[:-1, 1:], idx[1:, 1:], idx[1:, :-1]], axis=-1).reshape(-1, 4)
+    uv = V[:, :2] / size
+    return V, Q.astype(np.int64), uv, Q.copy()
+
+
+@pytest.fixture
+def grid():
+    """``(V (20, 3) mm, quads (12, 4), uv (20, 2), quads_uv (12, 4))``."""
+    return quad_grid()
+
+
+@pytest.fixture
+def fw_tensor(grid):
+    """A ``(3, 4, 20, 3) float32`` FaceWarehouse-like tensor (mm) on :func:`grid`, seeded."""
+    V = grid[0]
+    rng = np.random.default_rng(0)
+    T = V[None, None] + rng.normal(scale=2.0, size=(3, 4) + V.shape)
+    return T.astype(np.float32)
+
+
+@pytest.fixture
+def donor():
+    """A tiny :class:`~femtools.datasets.bfm.DonorModel` (6 vertices, 4 shape / 3 tex modes)."""
+    from femtools.datasets.bfm import DonorModel
+
+    rng = np.random.default_rng(1)
+    n = 6
+    V = rng.uniform(-80, 80, size=(n, 3))
+    Qs, _ = np.linalg.qr(rng.normal(size=(3 * n, 4)))
+    Qt, _ = np.linalg.qr(rng.normal(size=(3 * n, 3)))
+    F = np.array([[0, 1, 2], [0, 2, 3], [3, 4, 5], [1, 4, 2]])
+    return DonorModel(
+        shape_mean=V,
+        shape_basis=Qs.astype(np.float32),
+        shape_std=np.array([20.0, 10.0, 5.0, 1.0]),
+        tex_mean=rng.uniform(0.2, 0.8, size=(n, 3)),
+        tex_basis=Qt.astype(np.float32),
+        tex_std=np.array([0.1, 0.05, 0.01]),
+        F=F,
+        segments=np.array([0, 0, 1, 2, 3, -1], dtype=np.int8),
+        segment_names=("nose", "eyes", "mouth", "rest"),
+    )

@@ -1,0 +1,150 @@
+import numpy as np
+import pytest
+
+from femtools.datasets.bfm import DonorModel
+from femtools.datasets.bfm2009 import read_bfm2009, write_bfm2009
+from femtools.datasets.bfm2017 import read_bfm2017, write_bfm2017
+from femtools.errors import DatasetError
+
+
+def _same(a: DonorModel, b: DonorModel, segments=True):
+    np.testing.assert_allclose(a.shape_mean, b.shape_mean, rtol=1e-6, atol=1e-4)
+    np.testing.assert_allclose(a.shape_std, b.shape_std, rtol=1e-6)
+    np.testing.assert_allclose(a.tex_mean, b.tex_mean, atol=1e-6)
+    np.testing.assert_allclose(a.tex_std, b.tex_std, rtol=1e-6)
+    np.testing.assert_array_equal(a.shape_basis, b.shape_basis)
+    np.testing.assert_array_equal(a.tex_basis, b.tex_basis)
+    np.testing.assert_array_equal(a.F, b.F)
+    if segments:
+        np.testing.assert_array_equal(a.segments, b.segments)
+
+
+def test_bfm2009_round_trip_and_real_layout(tmp_path, donor):
+    import scipy.io
+
+    p = write_bfm2009(tmp_path / "01_MorphableModel.mat", donor)
+    raw = scipy.io.loadmat(p)
+    n = donor.n_vertices
+    assert raw["shapeMU"].shape == (3 * n, 1) and raw["shapeEV"].shape == (4, 1)
+    np.testing.assert_allclose(raw["shapeMU"][:3, 0], donor.shape_mean[0] * 1000, rtol=1e-6)  # micrometres
+    np.testing.assert_allclose(raw["texMU"][:3, 0], donor.tex_mean[0] * 255, rtol=1e-6)
+    assert raw["tl"].min() == 1  # 1-based
+    np.testing.assert_array_equal(raw["tl"][0], donor.F[0, [0, 2, 1]] + 1)  # BFM winding
+    assert raw["segbin"].shape == (n, 4)
+    back = read_bfm2009(p)
+    _same(back, donor)
+    assert back.segment_names == ("nose", "eyes", "mouth", "rest")
+    assert back.source["shape_unit_factor"] == 1e-3
+
+
+def test_bfm2009_v73_hdf5_fallback(tmp_path, donor):
+    import h5py
+    import scipy.io
+
+    raw = scipy.io.loadmat(write_bfm2009(tmp_path / "v5.mat", donor))
+    p = tmp_path / "v73.mat"
+    with h5py.File(p, "w", userblock_size=512) as f:
+        for k in ("shapeMU", "shapePC", "shapeEV", "texMU", "texPC", "texEV", "tl"):
+            f[k] = raw[k].T  # MATLAB v7.3 stores column-major: shapes appear transposed
+    with open(p, "r+b") as fh:
+        fh.write(b"MATLAB 7.3 MAT-file".ljust(116) + b"\0" * 8 + b"\x00\x02IM")
+    back = read_bfm2009(p)
+    assert back.source["format"].endswith("(matlab-v7.3)")
+    _same(back, donor, segments=False)
+
+
+@pytest.mark.parametrize("drop, needle", [("texPC", "missing field(s) texPC"), ("tl", "missing field(s) tl")])
+def test_bfm2009_missing_field(tmp_path, donor, drop, needle):
+    import scipy.io
+
+    raw = scipy.io.loadmat(write_bfm2009(tmp_path / "m.mat", donor))
+    data = {k: v for k, v in raw.items() if not k.startswith("__") and k != drop}
+    scipy.io.savemat(tmp_path / "bad_model.mat", data)
+    with pytest.raises(DatasetError) as exc:
+        read_bfm2009(tmp_path / "bad_model.mat")
+    assert "bad_model.mat" in str(exc.value) and needle in str(exc.value)
+
+
+@pytest.mark.parametrize(
+    "field, value, needle",
+    [
+        ("shapePC", lambda r: r["shapePC"][:-3], "field shapePC must be"),
+        ("texEV", lambda r: r["texEV"][:-1], "field texEV must be"),
+        ("tl", lambda r: r["tl"] + 100, "field tl indices"),
+        ("tl", lambda r: r["tl"][:, :2], "field tl must be"),
+        ("shapeMU", lambda r: np.where(np.arange(len(r["shapeMU"]))[:, None] == 4, np.nan, r["shapeMU"]), "NaN"),
+        ("shapePC", lambda r: r["shapePC"] * 3, "not unit-norm"),
+    ],
+)
+def test_bfm2009_bad_fields(tmp_path, donor, field, value, needle):
+    import scipy.io
+
+    raw = scipy.io.loadmat(write_bfm2009(tmp_path / "m.mat", donor))
+    data = {k: v for k, v in raw.items() if not k.startswith("__")}
+    data[field] = value(raw)
+    scipy.io.savemat(tmp_path / "wrong.mat", data)
+    with pytest.raises(DatasetError, match=r"wrong\.mat.*" + needle.replace("(", r"\(").replace(")", r"\)")):
+        read_bfm2009(tmp_path / "wrong.mat")
+
+
+def test_bfm2009_not_a_mat(tmp_path):
+    (tmp_path / "x.mat").write_bytes(b"hello")
+    with pytest.raises(DatasetError, match="x.mat"):
+        read_bfm2009(tmp_path / "x.mat")
+    with pytest.raises(DatasetError, match="not found"):
+        read_bfm2009(tmp_path / "none.mat")
+
+
+def test_bfm2017_round_trip(tmp_path, donor):
+    import h5py
+
+    p = write_bfm2017(tmp_path / "model2017-1_bfm_nomouth.h5", donor)
+    with h5py.File(p) as f:
+        assert f["shape/representer/points"].shape == (3, donor.n_vertices)
+        assert f["shape/representer/cells"].shape == (3, len(donor.F))
+        np.testing.assert_allclose(f["shape/model/pcaVariance"][()], donor.shape_std**2, rtol=1e-6)
+    back = read_bfm2017(p)
+    _same(back, donor, segments=False)
+    assert back.segments is None and back.exp_basis is None
+
+
+def test_bfm2017_wrong_shapes(tmp_path, donor):
+    import h5py
+
+    p = write_bfm2017(tmp_path / "bad2017.h5", donor)
+    with h5py.File(p, "r+") as f:
+        del f["color/model/pcaVariance"]
+        f["color/model/pcaVariance"] = np.ones(7, dtype=np.float32)
+    with pytest.raises(DatasetError, match=r"bad2017\.h5.*/color/model/pcaVariance must be"):
+        read_bfm2017(p)
+    with h5py.File(p, "r+") as f:
+        del f["shape/model/mean"]
+    with pytest.raises(DatasetError, match=r"bad2017\.h5.*missing dataset /shape/model/mean"):
+        read_bfm2017(p)
+    with h5py.File(p, "r+") as f:
+        del f["shape/representer/points"]
+        f["shape/representer/points"] = np.zeros((donor.n_vertices, 3), dtype=np.float32)
+    with pytest.raises(DatasetError, match=r"points must be \(3, N\)"):
+        read_bfm2017(p)
+
+
+def test_donor_synthesize(donor):
+    V, alb = donor.synthesize()
+    np.testing.assert_allclose(V, donor.shape_mean)
+    V1, alb1 = donor.synthesize([1.0, 0, 0, 0], [2.0])
+    # One standard deviation along component 0 moves the face by exactly std_0 (unit basis).
+    assert np.linalg.norm(V1 - V) == pytest.approx(donor.shape_std[0], rel=1e-6)
+    assert np.linalg.norm(alb1 - alb) == pytest.approx(2 * donor.tex_std[0], rel=1e-5)
+    assert (alb1 >= 0).all() and (alb1 <= 1).all()
+    with pytest.raises(ValueError, match="components"):
+        donor.synthesize(np.ones(9))
+    assert not donor.shape_basis.flags.writeable
+
+
+def test_donor_validates_shapes(donor):
+    with pytest.raises(DatasetError, match="shape_basis"):
+        DonorModel(donor.shape_mean, donor.shape_basis[:-1], donor.shape_std, donor.tex_mean,
+                   donor.tex_basis, donor.tex_std, donor.F)
+    with pytest.raises(DatasetError, match="F must be"):
+        DonorModel(donor.shape_mean, donor.shape_basis, donor.shape_std, donor.tex_mean,
+                   donor.tex_basis, donor.tex_std, donor.F + 10)
