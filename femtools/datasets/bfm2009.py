@@ -171,4 +171,11 @@ def write_bfm2009(path: str | os.PathLike, donor: DonorModel) -> Path:
     with atomic_path(path) as tmp:
         with open(tmp, "wb") as fh:
             scipy.io.savemat(fh, data, do_compression=False, oned_as="column")
+            # savemat stamps the creation time into the 116-byte MATLAB 5 text header; a fixed
+            # header makes the file a pure function of its content (same seed, same bytes).
+            fh.seek(0)
+            fh.write(_MAT_HEADER)
     return Path(path)
+
+
+_MAT_HEADER = b"MATLAB 5.0 MAT-file, written by femtools".ljust(116, b" ")

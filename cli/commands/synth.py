@@ -1,0 +1,37 @@
+"""``femtools synth OUT_DIR``: write the procedural synthetic default in the real formats."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from cli.errors import handle_errors
+from cli.options import dataclass_options
+from cli.progress import progress_bar
+from femtools.synth import PRESETS, SynthOptions, preset_options, synthesize
+
+
+@click.command("synth")
+@click.argument("out_dir", type=click.Path(path_type=Path, file_okay=False))
+@click.option("--preset", type=click.Choice(sorted(PRESETS)), default="default", show_default=True,
+              help="Base option set (small = 20 x 10 for tests); options given explicitly override it.")
+@dataclass_options(SynthOptions)
+@handle_errors
+def command(out_dir: Path, preset: str, **kwargs) -> None:
+    """Write a synthetic FaceWarehouse dataset and BFM 2009 donor into OUT_DIR.
+
+    OUT_DIR/FaceWarehouse/Tester_<k>/Blendshape/{shape.bs,shape_0.obj},
+    OUT_DIR/BFM/01_MorphableModel.mat, OUT_DIR/semantics/landmarks26_*.json, OUT_DIR/options.json.
+    """
+    ctx = click.get_current_context()
+    # Only the options the user typed override the preset; the rest come from the preset.
+    explicit = {k: v for k, v in kwargs.items()
+                if ctx.get_parameter_source(k) is not click.core.ParameterSource.DEFAULT}
+    options = preset_options(preset, **explicit)
+    with progress_bar("synth") as update:
+        r = synthesize(out_dir, options, progress=update)
+    click.echo(f"synth: {r.n_identities} identities x {r.n_expressions} expressions, "
+               f"template {r.n_template_vertices} vertices, donor {r.n_donor_vertices} vertices "
+               f"in {sum(r.timings.values()):.1f} s")
+    click.echo(f"synth: wrote {r.out_dir}")

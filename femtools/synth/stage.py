@@ -1,0 +1,219 @@
+"""The ``synth`` stage: write the synthetic FaceWarehouse dataset and BFM 2009 donor to disk.
+
+Output layout (everything in the real formats, through :mod:`femtools.datasets` writers)::
+
+    out_dir/FaceWarehouse/Tester_<k>/Blendshape/{shape.bs, shape_0.obj, ...}
+    out_dir/BFM/01_MorphableModel.mat
+    out_dir/semantics/landmarks26_model.json     (template vertex indices)
+    out_dir/semantics/landmarks26_donor.json     (donor vertex indices and positions)
+    out_dir/options.json
+
+The directory is built aside and swapped in whole (:func:`femtools.atomic.atomic_directory`);
+the same options give the same data.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Literal
+
+import numpy as np
+
+from ..atomic import atomic_directory
+from ..errors import OptionsError
+from ..landmarks import Landmarks, write_landmarks
+from ..provenance import write_options
+
+__all__ = ["SynthOptions", "SynthResult", "preset_options", "synthesize", "PRESETS"]
+
+
+def _f(default, help_text):
+    return field(default=default, metadata={"help": help_text})
+
+
+@dataclass(frozen=True, kw_only=True)
+class SynthOptions:
+    """Options of the synthetic-data stage (``femtools synth``)."""
+
+    seed: int = _f(0, "Random seed; the same seed writes the same data.")
+    n_identities: int = _f(150, "Number of synthetic testers (FaceWarehouse has 150).")
+    n_expressions: int = _f(47, "Expressions per tester, 1..47 (0 is neutral; FaceWarehouse has 47).")
+    template_vertices: int = _f(11_510, "Approximate vertex count of the FaceWarehouse-layout template.")
+    donor_vertices: int = _f(50_000, "Approximate vertex count of the BFM-layout donor mesh.")
+    n_shape_components: int = _f(15, "Shape principal components of the donor model.")
+    n_albedo_components: int = _f(40, "Albedo principal components of the donor model (at least 20).")
+    objs: Literal["neutral", "all", "none"] = _f(
+        "neutral", "Which OBJ files to write next to shape.bs: neutral only, all expressions, or none.")
+
+    def __post_init__(self):
+        checks = [
+            (self.n_identities >= 2, f"n_identities must be at least 2, got {self.n_identities}"),
+            (1 <= self.n_expressions <= 47, f"n_expressions must be in 1..47, got {self.n_expressions}"),
+            (self.template_vertices >= 1000, f"template_vertices must be at least 1000, got {self.template_vertices}"),
+            (self.donor_vertices >= 2000, f"donor_vertices must be at least 2000, got {self.donor_vertices}"),
+            (1 <= self.n_shape_components <= 40,
+             f"n_shape_components must be in 1..40, got {self.n_shape_components}"),
+            (20 <= self.n_albedo_components <= 199,
+             f"n_albedo_components must be in 20..199, got {self.n_albedo_components}"),
+            (self.objs in ("neutral", "all", "none"), f"objs must be neutral, all or none, got {self.objs!r}"),
+        ]
+        for ok, msg in checks:
+            if not ok:
+                raise OptionsError(msg)
+
+
+#: Named option sets: ``default`` (the FaceWarehouse sizes) and ``small`` (tests, demos).
+PRESETS = {
+    "default": {},
+    "small": {"n_identities": 20, "n_expressions": 10, "template_vertices": 3000,
+              "donor_vertices": 8000, "n_albedo_components": 20, "n_shape_components": 8},
+}
+
+
+def preset_options(name: str = "default", **overrides) -> SynthOptions:
+    """The options of preset ``name`` (see :data:`PRESETS`), with ``overrides`` applied."""
+    try:
+        values = dict(PRESETS[name])
+    except KeyError:
+        raise OptionsError(f"unknown synth preset {name!r}; choose one of {sorted(PRESETS)}") from None
+    values.update(overrides)
+    return SynthOptions(**values)
+
+
+@dataclass(frozen=True)
+class SynthResult:
+    """What :func:`synthesize` wrote.
+
+    Attributes
+    ----------
+    out_dir : Path
+    paths : dict of str -> Path
+        ``facewarehouse``, ``bfm``, ``landmarks_model``, ``landmarks_donor``, ``options``.
+    n_identities, n_expressions, n_template_vertices, n_donor_vertices : int
+    timings : dict of str -> float
+        Seconds spent per step (``template``, ``identities``, ``expressions``, ``write_fw``,
+        ``donor``, ``write_bfm``).
+    options : SynthOptions
+    """
+
+    out_dir: Path
+    paths: dict
+    n_identities: int
+    n_expressions: int
+    n_template_vertices: int
+    n_donor_vertices: int
+    timings: dict
+    options: SynthOptions
+
+
+def _landmarks(vertices, positions, mesh, n) -> Landmarks:
+    from .semantics import LANDMARKS
+
+    return Landmarks(names=tuple(l[0] for l in LANDMARKS), groups=tuple(l[1] for l in LANDMARKS),
+                     vertices=vertices, positions=positions, mesh=mesh, n_vertices=n)
+
+
+def generate_tensor(options: SynthOptions):
+    """The template, identity vectors ``(I, P)`` and tensor ``(I, E, n, 3) float32`` mm."""
+    from .expressions import ExpressionRig
+    from .identity import identity_surface, sample_identities
+    from .template import build_template
+
+    template = build_template(options.template_vertices)
+    Z = sample_identities(np.random.default_rng([options.seed, 1]), options.n_identities)
+    V0 = np.stack([identity_surface(template.theta, template.phi, z) for z in Z])
+    # each person's expressiveness (mouth, jaw, eyes, brows): log-normal, about +-20 %
+    gains = np.exp(0.2 * np.random.default_rng([options.seed, 5]).standard_normal((len(Z), 4)))
+    tensor = ExpressionRig(template).apply(V0, range(options.n_expressions), gains=gains)
+    return template, Z, tensor
+
+
+def build_donor(options: SynthOptions):
+    """The donor mesh and its :class:`femtools.datasets.bfm.DonorModel` (mm, RGB in [0, 1])."""
+    from ..datasets.bfm import DonorModel
+    from .albedo import albedo_mean, albedo_pca
+    from .donor import donor_mesh, shape_pca
+    from .identity import sample_identities
+    from .semantics import SEGMENT_NAMES
+
+    mesh = donor_mesh(options.donor_vertices, options.seed)
+    z_donor = sample_identities(np.random.default_rng([options.seed, 2]), 1)[0]
+    mean, basis, std = shape_pca(mesh, z_donor, options.n_shape_components,
+                                 np.random.default_rng([options.seed, 3]))
+    tex_basis, tex_std = albedo_pca(mesh.canonical, options.n_albedo_components,
+                                    np.random.default_rng([options.seed, 4]))
+    donor = DonorModel(
+        shape_mean=mean, shape_basis=basis, shape_std=std,
+        tex_mean=albedo_mean(mesh.canonical), tex_basis=tex_basis, tex_std=tex_std,
+        F=mesh.F, segments=mesh.segments, segment_names=SEGMENT_NAMES,
+        source={"format": "femtools-synth", "seed": options.seed},
+    )
+    return mesh, z_donor, donor
+
+
+def synthesize(out_dir: str | os.PathLike, options: SynthOptions | None = None,
+               progress: Callable[..., None] | None = None) -> SynthResult:
+    """Generate the synthetic datasets and write them to ``out_dir`` (replaced atomically).
+
+    Parameters
+    ----------
+    out_dir : str or PathLike
+    options : SynthOptions, optional
+        Default: ``SynthOptions()`` (150 x 47, 11.5K-vertex template, 50K-vertex donor).
+    progress : callable, optional
+        Called as ``progress(done, total, label)`` after each of the 6 steps.
+    """
+    from ..datasets.bfm2009 import write_bfm2009
+    from ..datasets.facewarehouse import write_facewarehouse
+
+    options = SynthOptions() if options is None else options
+    if not isinstance(options, SynthOptions):
+        raise OptionsError(f"options must be SynthOptions, got {type(options).__name__}")
+    out_dir = Path(out_dir)
+    timings: dict = {}
+    steps = 6
+    clock = [time.perf_counter()]
+
+    def step(k, label):
+        now = time.perf_counter()
+        timings[label] = round(now - clock[0], 3)
+        clock[0] = now
+        if progress is not None:
+            progress(k, steps, label)
+
+    with atomic_directory(out_dir) as tmp:
+        template, _Z, tensor = generate_tensor(options)
+        step(3, "expressions")
+        write_facewarehouse(tmp / "FaceWarehouse", tensor, template.quads, template.uv, template.quads,
+                            objs=options.objs)
+        n_tv = template.n_vertices
+        del tensor
+        step(4, "write_fw")
+        mesh, _zd, donor = build_donor(options)
+        step(5, "donor")
+        (tmp / "BFM").mkdir()
+        write_bfm2009(tmp / "BFM" / "01_MorphableModel.mat", donor)
+        sem = tmp / "semantics"
+        sem.mkdir()
+        write_landmarks(sem / "landmarks26_model.json",
+                        _landmarks(template.landmarks, None, "synthetic FaceWarehouse template", n_tv))
+        write_landmarks(sem / "landmarks26_donor.json",
+                        _landmarks(mesh.landmarks, donor.shape_mean[mesh.landmarks],
+                                   "synthetic BFM 2009 donor", mesh.n_vertices))
+        write_options(tmp, "synth", options)
+        step(6, "write_bfm")
+    paths = {
+        "facewarehouse": out_dir / "FaceWarehouse",
+        "bfm": out_dir / "BFM" / "01_MorphableModel.mat",
+        "landmarks_model": out_dir / "semantics" / "landmarks26_model.json",
+        "landmarks_donor": out_dir / "semantics" / "landmarks26_donor.json",
+        "options": out_dir / "options.json",
+    }
+    return SynthResult(out_dir=out_dir, paths=paths, n_identities=options.n_identities,
+                       n_expressions=options.n_expressions, n_template_vertices=n_tv,
+                       n_donor_vertices=mesh.n_vertices, timings=timings,
+                       options=dataclasses.replace(options))
