@@ -160,6 +160,11 @@ def infer_unit(V: np.ndarray, *, name: str = "mesh") -> tuple[str, float]:
 
 
 def _check_finite(block: np.ndarray, files: Callable[[int], Path]) -> None:
+    # NaN and inf propagate through a sum, so one float64 reduction (no temporary bool array
+    # of the block's size) clears the common all-finite case; only a non-finite sum, which a
+    # bad vertex (or an absurd overflow) causes, pays for locating the offender.
+    if np.isfinite(block.sum(dtype=np.float64)):
+        return
     bad = ~np.isfinite(block).all(axis=2)
     if bad.any():
         e, v = (int(x) for x in np.argwhere(bad)[0])
