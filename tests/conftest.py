@@ -57,3 +57,13 @@ def donor():
         segments=np.array([0, 0, 1, 2, 3, -1], dtype=np.int8),
         segment_names=("nose", "eyes", "mouth", "rest"),
     )
+
+
+@pytest.fixture(scope="session")
+def small_synth(tmp_path_factory):
+    """The ``small`` synthetic preset (20 x 10) written once per session: its root path."""
+    from femtools.synth import preset_options, synthesize
+
+    out = tmp_path_factory.mktemp("small_synth") / "synthetic"
+    synthesize(out, preset_options("small"))
+    return out

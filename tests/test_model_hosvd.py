@@ -7,7 +7,7 @@ import pytest
 
 from femtools.errors import InputError
 from femtools.model.bilinear import BuildOptions, build_bilinear
-from femtools.model.hosvd import eigenbasis, hosvd, mode_grams, mode_product_core
+from femtools.model.decomposition import eigenbasis, hosvd, mode_grams, mode_product_core
 from femtools.model.recon_qa import ResidualAccumulator, grid_errors, resolve_grid, sample_vertices
 
 

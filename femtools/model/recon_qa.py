@@ -113,7 +113,7 @@ class ResidualAccumulator:
     n : int
         Number of vertices.
 
-    Use as ``on_slab`` of :func:`femtools.model.hosvd.mode_product_core` with the same
+    Use as ``on_slab`` of :func:`femtools.model.decomposition.mode_product_core` with the same
     factors, then call :meth:`result`.
     """
 

@@ -21,7 +21,7 @@ from ..atomic import atomic_directory
 from ..errors import InputError, OptionsError
 from .bilinear import BilinearModel, BuildOptions, hosvd_info, model_from_hosvd
 from .bundle import META, write_bundle_files
-from .hosvd import HosvdResult, check_tensor, eigenbasis, mode_grams, mode_product_core
+from .decomposition import HosvdResult, check_tensor, eigenbasis, mode_grams, mode_product_core
 from .recon_qa import ReconQA, ResidualAccumulator, grid_errors, resolve_grid, sample_vertices
 
 __all__ = ["BuildModelOptions", "BuildModelResult", "build_model_stage", "build_from_tensor", "write_stage_output"]

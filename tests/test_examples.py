@@ -1,0 +1,26 @@
+"""The runnable examples double as smoke tests (each in a fresh interpreter, small settings)."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+EXAMPLES = {
+    "build_small_model.py": lambda tmp: [str(tmp / "out")],
+    "mesh_qa.py": lambda tmp: [],  # writes its own mask mesh; output under cwd (tmp)
+    "synth_preview.py": lambda tmp: [str(tmp / "preview.png"), "--small"],
+}
+
+
+def test_every_example_is_listed():
+    assert sorted(p.name for p in (ROOT / "examples").glob("*.py")) == sorted(EXAMPLES)
+
+
+@pytest.mark.parametrize("name", sorted(EXAMPLES))
+def test_example_runs(name, tmp_path):
+    args = EXAMPLES[name](tmp_path)
+    r = subprocess.run([sys.executable, str(ROOT / "examples" / name), *args], cwd=tmp_path,
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stdout + r.stderr
