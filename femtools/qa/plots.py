@@ -176,5 +176,7 @@ def plot_grid(
                 if np.isfinite(A[i, j]):
                     # Dark text on the bright end of the colormap, light text on the dark end.
                     color = "black" if A[i, j] > mid else "white"
-                    ax.text(j, i, fmt.format(A[i, j]), ha="center", va="center", fontsize=8, color=color)
+                    # kept out of the constrained layout: the labels sit inside the axes
+                    ax.text(j, i, fmt.format(A[i, j]), ha="center", va="center", fontsize=8, color=color,
+                            in_layout=False)
     return _png(fig)
