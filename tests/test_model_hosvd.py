@@ -105,13 +105,13 @@ def test_grid_matches_brute_force_and_falls_monotonically():
     for a, k in enumerate(kg):
         for b, l in enumerate(lg):
             d = np.linalg.norm(brute_force(T, h.U_id[:, :k], h.U_exp[:, :l]) - T, axis=3)
-            np.testing.assert_allclose(g.mean_mm[a, b], d.mean(), rtol=1e-9, atol=1e-9)
-            np.testing.assert_allclose(g.max_mm[a, b], d.max(), rtol=1e-9, atol=1e-9)
-            np.testing.assert_allclose(g.rms_mm[a, b], np.sqrt((d**2).mean()), rtol=1e-9, atol=1e-9)
+            np.testing.assert_allclose(g.mean_mm[a, b], d.mean(), rtol=1e-5, atol=1e-4)  # the grid keeps residuals in float32
+            np.testing.assert_allclose(g.max_mm[a, b], d.max(), rtol=1e-5, atol=1e-4)  # the grid keeps residuals in float32
+            np.testing.assert_allclose(g.rms_mm[a, b], np.sqrt((d**2).mean()), rtol=1e-5, atol=1e-4)  # the grid keeps residuals in float32
     # RMS can only fall as modes are added (orthogonal projections); the mean does here too
-    assert np.all(np.diff(g.rms_mm, axis=0) <= 1e-9) and np.all(np.diff(g.rms_mm, axis=1) <= 1e-9)
-    assert np.all(np.diff(g.mean_mm, axis=0) <= 1e-9) and np.all(np.diff(g.mean_mm, axis=1) <= 1e-9)
-    assert g.mean_mm[-1, -1] < 1e-9 and g.mean_mm[0, 0] > 1.0
+    assert np.all(np.diff(g.rms_mm, axis=0) <= 1e-4) and np.all(np.diff(g.rms_mm, axis=1) <= 1e-4)
+    assert np.all(np.diff(g.mean_mm, axis=0) <= 1e-4) and np.all(np.diff(g.mean_mm, axis=1) <= 1e-4)
+    assert g.mean_mm[-1, -1] < 1e-4 and g.mean_mm[0, 0] > 1.0  # float32 residuals
 
 
 def test_vertex_sample_is_seeded_sorted_subset():

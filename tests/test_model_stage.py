@@ -57,7 +57,7 @@ def test_stage_writes_bundle_and_report(dataset, tmp_path):
     assert qa["grid"]["id_grid"] == [1, 2, 4, 6] and qa["grid"]["exp_grid"] == [1, 2, 3, 4]
     assert qa["grid"]["vertex_set"] == "all"
     cell = [c for c in qa["grid"]["cells"] if c["id_dims"] == 6 and c["exp_dims"] == 3][0]
-    assert cell["mean_mm"] == pytest.approx(r.recon_mean_mm, rel=1e-9)
+    assert cell["mean_mm"] == pytest.approx(r.recon_mean_mm, rel=1e-6)  # grid in float32
     full = [c for c in qa["grid"]["cells"] if c["id_dims"] == 6 and c["exp_dims"] == 4][0]
     assert full["max_mm"] < 1e-3
     assert (out / "qa" / "figures" / "error_grid.png").is_file()

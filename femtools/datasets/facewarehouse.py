@@ -26,7 +26,8 @@ from ..conventions import TO_MM
 from ..errors import DatasetError
 from ..mesh import PolyMesh, read_obj, read_obj_vertices, write_obj
 from ..mesh.types import polygon_sizes
-from .shape_bs import read_shape_bs, read_shape_bs_header, read_shape_bs_into, write_shape_bs
+from .shape_bs import HEADER_BYTES, read_shape_bs, read_shape_bs_header, read_shape_bs_into, write_shape_bs
+from .stacked import TesterStack
 
 __all__ = [
     "FaceWarehouseData",
@@ -179,6 +180,7 @@ def read_facewarehouse(
     source: str = "auto",
     units: str = "auto",
     progress: Callable[[int, int], None] | None = None,
+    lazy: bool = False,
 ) -> FaceWarehouseData:
     """Read a FaceWarehouse-layout dataset into one preallocated float32 tensor (mm).
 
@@ -198,6 +200,11 @@ def read_facewarehouse(
         Unit of the files; ``"auto"`` infers it from the first neutral (:func:`infer_unit`).
     progress : callable(done, total) or None
         Called after each tester.
+    lazy : bool
+        Map each ``shape.bs`` read-only (``np.memmap``) and return a
+        :class:`~femtools.datasets.stacked.TesterStack` instead of copying everything into one
+        array; OBJ-sourced testers are still read into memory. Every check runs the same way.
+        For consumers that read the tensor in slabs (the model build).
 
     Returns
     -------
@@ -253,7 +260,8 @@ def read_facewarehouse(
                 blend / f"shape_{S}.obj", f"missing: {name} has {S} expressions (shape_0..shape_{S - 1}) but {E} were requested"
             )
 
-    tensor = np.empty((len(plans), E, n, 3), dtype=np.float32)
+    tensor = None if lazy else np.empty((len(plans), E, n, 3), dtype=np.float32)
+    arrays = []  # lazy: one (S, n, 3) array per tester
     for i, (name, blend, kind, _) in enumerate(plans):
         if kind == "bs":
             bs = blend / "shape.bs"
@@ -264,9 +272,16 @@ def read_facewarehouse(
                 raise DatasetError(
                     bs, f"header nFaces={nf} disagrees with {first_obj} ({n_poly} polygons, {n_tri} triangles)"
                 )
-            read_shape_bs_into(bs, tensor[i])
-            _check_finite(tensor[i], lambda e, bs=bs: bs)
+            if lazy:
+                block = np.memmap(bs, dtype="<f4", mode="r", offset=HEADER_BYTES, shape=(E, n, 3))
+                arrays.append(block)
+            else:
+                block = tensor[i]
+                read_shape_bs_into(bs, block)
+            _check_finite(block, lambda e, bs=bs: bs)
         else:
+            if lazy:
+                arrays.append(np.empty((E, n, 3), dtype=np.float32))
             for j in range(E):
                 obj = blend / f"shape_{j}.obj"
                 if not obj.is_file():
@@ -274,18 +289,22 @@ def read_facewarehouse(
                 Vj = read_obj_vertices(obj)
                 if len(Vj) != n:
                     raise DatasetError(obj, f"has {len(Vj)} vertices but {first_obj} has {n}")
-                tensor[i, j] = Vj
+                (arrays[-1] if lazy else tensor[i])[j] = Vj
         if progress is not None:
             progress(i + 1, len(plans))
 
+    neutral0 = arrays[0][0] if lazy else tensor[0, 0]
     if units == "auto":
-        unit, factor = infer_unit(tensor[0, 0], name=str(first_obj))
+        unit, factor = infer_unit(neutral0, name=str(first_obj))
     else:
         unit, factor = units, TO_MM[units]
-    if factor != 1.0:
-        for i in range(len(plans)):  # in place, one tester at a time: no second 1 GB array
-            tensor[i] *= np.float32(factor)
-    tensor.setflags(write=False)
+    if lazy:
+        tensor = TesterStack(arrays, E, scale=factor)
+    else:
+        if factor != 1.0:
+            for i in range(len(plans)):  # in place, one tester at a time: no second 1 GB array
+                tensor[i] *= np.float32(factor)
+        tensor.setflags(write=False)
     template = PolyMesh(
         tensor[0, 0].astype(np.float64), tmpl.faces, tmpl.uv, tmpl.faces_uv, name=str(first_obj)
     )

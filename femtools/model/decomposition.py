@@ -77,14 +77,15 @@ def check_tensor(tensor: np.ndarray, name: str = "tensor") -> np.ndarray:
 
     Parameters
     ----------
-    tensor : (I, E, n, 3) float32 (or any real float), mm; ``np.memmap`` allowed
+    tensor : (I, E, n, 3) float32 (or any real float), mm; ``np.memmap`` or a lazy
+        :class:`~femtools.datasets.stacked.TesterStack` allowed
     name : str
         Name used in error messages (a file path when the tensor came from one).
 
     Returns
     -------
-    (I, E, n, 3) array
-        ``tensor`` itself (as an ndarray).
+    (I, E, n, 3) array or TesterStack
+        ``tensor`` itself (array-likes other than those converted with ``np.asarray``).
 
     Raises
     ------
@@ -92,7 +93,10 @@ def check_tensor(tensor: np.ndarray, name: str = "tensor") -> np.ndarray:
         Wrong rank, last axis not 3, fewer than 2 identities or expressions, no vertices,
         non-float dtype.
     """
-    if not isinstance(tensor, np.ndarray):
+    # A lazy tensor (femtools.datasets.stacked.TesterStack: shape, dtype, slab indexing) is
+    # used as it is: the model code only ever reads vertex slabs.
+    lazy = all(hasattr(tensor, a) for a in ("shape", "dtype", "ndim", "__getitem__"))
+    if not isinstance(tensor, np.ndarray) and not lazy:
         tensor = np.asarray(tensor)
     if tensor.ndim != 4 or tensor.shape[3] != 3:
         raise InputError(name, f"expected an (I, E, n, 3) tensor, got shape {tensor.shape}")
@@ -133,10 +137,15 @@ def iter_slabs(
     I, E = tensor.shape[:2]
     biggest = max((sl.stop - sl.start for sl in chunks), default=0)
     buf = np.empty(I * E * biggest * 3)
+    gather = getattr(tensor, "copy_slab_to", None)  # lazy tensors fill the slab directly
     for sl in chunks:
         c = sl.stop - sl.start
         X = buf[: I * E * c * 3].reshape(I, E, c, 3)
-        np.copyto(X, tensor[:, :, sl] if vertices is None else tensor[:, :, vertices[sl]])
+        key = sl if vertices is None else vertices[sl]
+        if gather is not None:
+            gather(X, key)
+        else:
+            np.copyto(X, tensor[:, :, key])
         yield sl, X.reshape(I, E, 3 * c)
 
 

@@ -244,7 +244,7 @@ def grid_errors(
     lg = sorted({int(v) for v in exp_grid})
     if not kg or not lg or kg[0] < 1 or kg[-1] > I or lg[0] < 1 or lg[-1] > E:
         raise ValueError(f"grid {kg} x {lg} outside [1, {I}] x [1, {E}]")
-    from scipy.linalg.blas import dgemm
+    from scipy.linalg.blas import sgemm
 
     U_id = np.asarray(U_id, dtype=np.float64)
     U_exp = np.asarray(U_exp, dtype=np.float64)
@@ -253,29 +253,32 @@ def grid_errors(
     mean = np.empty((len(kg), len(lg)))
     mx = np.empty_like(mean)
     rms = np.empty_like(mean)
-    B = np.zeros((I, E, c3))  # C[:, :l] x3 U_exp[:, :l]: expression-truncated, identity modes
+    # The grid is memory-bound (a few passes over I x E x 3c per cell), so the residuals are
+    # kept in float32: half the traffic, and ~1e-5 mm of rounding on errors reported in 0.01 mm.
+    X32 = X.reshape(I, E * c3).astype(np.float32)
+    B = np.zeros((I, E, c3), dtype=np.float32)  # C[:, :l] x3 U_exp[:, :l]: expression-truncated
     Bf = B.reshape(I, E * c3)
-    Res = np.empty((I, E * c3))  # X minus the reconstruction with k identity modes, mm
-    tmp = np.empty((I, E, c3))
-    d = np.empty((I, E, c3 // 3))
+    Res = np.empty((I, E * c3), dtype=np.float32)  # X minus the reconstruction, mm
+    tmp = np.empty((I, E, c3), dtype=np.float32)
+    d = np.empty((I, E, c3 // 3), dtype=np.float32)
+    ones3 = np.ones(3, dtype=np.float32)
     l_prev = 0
     for b, l in enumerate(lg):
         B += np.matmul(U_exp[:, l_prev:l], C[:, l_prev:l, :])
         l_prev = l
-        np.copyto(Res, X.reshape(I, E * c3))
+        np.copyto(Res, X32)
         k_prev = 0
         for a, k in enumerate(kg):
             # Res -= U_id[:, k_prev:k] @ B[k_prev:k] in place (BLAS beta=1: no temporary and
-            # no extra pass; the grid is memory-bound). Res^T is Fortran-ordered, which BLAS
-            # writes into without a copy.
-            Uk = np.ascontiguousarray(U_id[:, k_prev:k])
-            dgemm(-1.0, Bf[k_prev:k].T, Uk.T, beta=1.0, c=Res.T, overwrite_c=1)
+            # no extra pass). Res^T is Fortran-ordered, which BLAS writes into without a copy.
+            Uk = np.ascontiguousarray(U_id[:, k_prev:k], dtype=np.float32)
+            sgemm(-1.0, Bf[k_prev:k].T, Uk.T, beta=1.0, c=Res.T, overwrite_c=1)
             k_prev = k
             np.square(Res.reshape(I, E, c3), out=tmp)
-            np.matmul(tmp.reshape(-1, 3), _ONES3, out=d.reshape(-1))
-            rms[a, b] = np.sqrt(d.mean())
+            np.matmul(tmp.reshape(-1, 3), ones3, out=d.reshape(-1))
+            rms[a, b] = np.sqrt(d.mean(dtype=np.float64))
             np.sqrt(d, out=d)
-            mean[a, b] = d.mean()
+            mean[a, b] = d.mean(dtype=np.float64)
             mx[a, b] = d.max()
     return GridErrors(tuple(kg), tuple(lg), mean, mx, rms, vertices,
                       int(c3 // 3 if n_vertices is None else n_vertices), int(seed))

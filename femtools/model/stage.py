@@ -254,7 +254,7 @@ def build_model_stage(
     reader_progress = None if progress is None else (lambda d, n: progress(d, n, "reading testers"))
     data = read_facewarehouse(dataset_root, testers=options.n_identities or None,
                               n_expressions=options.n_expressions or None, source=options.source,
-                              units=options.units, progress=reader_progress)
+                              units=options.units, progress=reader_progress, lazy=True)
     seconds = {"read": time.perf_counter() - t0}
     tmpl = data.template
     tri = tmpl.triangulated()

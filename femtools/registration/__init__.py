@@ -1,0 +1,39 @@
+"""Registration of the bilinear model onto the albedo donor (paper II-B, Fig. 1-2).
+
+Three steps, each returning a :class:`StepResult`:
+
+1. :func:`fit_landmarks` (``landmarks.py``): rigid pose + identity on 26 (or any number of)
+   landmarks, paper eq. (4).
+2. :func:`fit_dense` (``dense.py``): the same objective on dense closest-point pairs with
+   distance and normal rejection.
+3. Non-rigid Laplacian deformation (``laplacian.py``).
+
+Shared pieces: :class:`SurfaceQuery` and :func:`reject_pairs` (``correspondence.py``),
+:func:`umeyama` / :class:`RigidTransform` (``rigid.py``), :class:`StepResult` and
+:func:`distance_stats` (``results.py``). Heavy libraries (open3d, igl) load on first use.
+"""
+
+from __future__ import annotations
+
+import importlib
+
+_EXPORTS = {
+    "ClosestPoints": "correspondence", "SurfaceQuery": "correspondence",
+    "vertex_normals": "correspondence", "reject_pairs": "correspondence",
+    "RigidTransform": "rigid", "umeyama": "rigid",
+    "StepResult": "results", "distance_stats": "results",
+    "LandmarkFitOptions": "landmarks", "fit_landmarks": "landmarks",
+    "DenseFitOptions": "dense", "fit_dense": "dense",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name):
+    # Lazy, so that importing one submodule (the step-3 or transfer code) does not pull the rest.
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module 'femtools.registration' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f".{module}", __name__), name)
+    globals()[name] = value
+    return value

@@ -1,0 +1,159 @@
+"""Figures and the QA report of the registration (paper II-B, Fig. 2).
+
+Per step: the registered mesh in red over the donor in white (Fig. 2a: a good fit shows as a
+fine red/white mottling), a heat map of each vertex's distance to the donor surface in mm on a
+colour scale shared by the three steps (Fig. 2b), and the mean / median / 95th percentile / max
+table; plus the energy history of every step. Rendering (pyvista, off-screen) is optional: where
+it is unavailable the report says why and keeps the tables and plots.
+"""
+
+from __future__ import annotations
+
+from typing import Mapping, Sequence
+
+import numpy as np
+
+from .results import StepResult, distance_stats
+
+__all__ = ["shared_clim", "stats_rows", "energy_plot", "step_figures", "registration_report"]
+
+#: Views rendered for the overlays and heat maps.
+VIEWS = ("front", "three_quarter")
+
+#: Human-readable step titles, in pipeline order.
+STEP_TITLES = {"landmarks": "Step 1: landmark fit", "dense": "Step 2: dense parametric fit",
+               "laplacian": "Step 3: non-rigid Laplacian deformation"}
+
+
+def shared_clim(distances: Sequence[np.ndarray], *, floor_mm: float = 0.5) -> tuple[float, float]:
+    """One colour range ``(0, hi)`` mm for the heat maps of all steps.
+
+    ``hi`` is the largest 95th percentile over the steps (at least ``floor_mm``), so the map of
+    the worst step is not washed out by a few far vertices (the model's neck and ears lie
+    outside the donor) and later steps are comparable on the same scale.
+    """
+    his = [np.nanpercentile(d, 95) for d in distances if np.isfinite(d).any()]
+    hi = max([floor_mm, *his])
+    return 0.0, float(hi)
+
+
+def stats_rows(distances: Mapping[str, np.ndarray], *, within_mm: float = 3.0) -> list[dict]:
+    """Rows of the per-step table: mean / median / p95 / max distance (mm) and overlap share.
+
+    Parameters
+    ----------
+    distances : dict of step name -> (n,) float, mm
+        Per-vertex distance to the donor surface after each step.
+    within_mm : float
+        Threshold of the ``within`` column (the share of vertices closer than it), the paper's
+        3 mm outlier threshold by default.
+    """
+    rows = []
+    for name, d in distances.items():
+        s = distance_stats(d)
+        finite = np.asarray(d)[np.isfinite(d)]
+        rows.append({"step": STEP_TITLES.get(name, name), "mean (mm)": s["mean"], "median (mm)": s["median"],
+                     "p95 (mm)": s["p95"], "max (mm)": s["max"], "rms (mm)": s["rms"],
+                     f"within {within_mm:g} mm": float((finite <= within_mm).mean()) if finite.size else float("nan")})
+    return rows
+
+
+def energy_plot(steps: Mapping[str, StepResult]) -> bytes:
+    """Energy (mm^2, log scale) against iteration for every step, as PNG."""
+    from ..qa import plot_lines
+
+    series = {STEP_TITLES.get(k, k): (np.arange(1, len(r.energy_history) + 1), np.asarray(r.energy_history))
+              for k, r in steps.items() if len(r.energy_history)}
+    return plot_lines(series, xlabel="iteration (step 3: correspondence update)",
+                      ylabel="energy (mm\u00b2)", title="Registration energy per step", logy=True)
+
+
+def step_figures(V, F, donor_V, donor_F, distance_mm, clim, *, title: str,
+                 size: tuple[int, int] = (420, 420)) -> tuple[bytes, bytes]:
+    """``(overlay PNG, heat map PNG)`` of one step (Fig. 2a and 2b), two views each.
+
+    Parameters
+    ----------
+    V : (n, 3) float64, mm
+        Registered model vertices.
+    F : (m, 3) int64
+        Model triangles.
+    donor_V : (p, 3) float64, mm
+    donor_F : (q, 3) int64
+    distance_mm : (n,) float64, mm
+        Distance of each model vertex to the donor surface.
+    clim : (lo, hi) mm
+        Shared colour range (see :func:`shared_clim`).
+    """
+    from ..qa import heat_map, overlay
+
+    over = overlay(V, F, donor_V, donor_F, views=VIEWS, size=size, title=title)
+    heat = heat_map(V, F, np.nan_to_num(distance_mm, nan=0.0), clim=clim, views=VIEWS, size=size,
+                    title=title, bar_title="distance to donor (mm)")
+    return over, heat
+
+
+def registration_report(
+    steps: Mapping[str, StepResult],
+    distances: Mapping[str, np.ndarray],
+    F,
+    donor_V,
+    donor_F,
+    *,
+    info: Mapping[str, object] | None = None,
+    render: bool = True,
+    within_mm: float = 3.0,
+):
+    """The ``register`` stage's QA report (a :class:`femtools.qa.Report`, not yet written).
+
+    Parameters
+    ----------
+    steps : dict of step name -> StepResult
+        In pipeline order (``landmarks``, ``dense``, ``laplacian``).
+    distances : dict of step name -> (n,) float64, mm
+        Per-vertex distance to the donor surface after each step.
+    F : (m, 3) int64
+        Model triangles.
+    donor_V, donor_F : donor mesh (mm)
+    info : dict, optional
+        Key/value facts shown at the top (inputs, counts, timings).
+    render : bool
+        Render the overlays and heat maps (needs a pyvista off-screen backend).
+    within_mm : float
+        Threshold of the table's overlap column.
+    """
+    from ..qa import Report, rendering_available
+
+    report = Report("Registration to the albedo donor (paper II-B)")
+    report.add_paragraph(
+        "The bilinear model is brought onto the donor in three steps: a landmark fit of pose and "
+        "identity, a dense parametric fit on closest-point pairs, and a non-rigid Laplacian "
+        "deformation. Distances are from each model vertex to the donor surface; vertices outside "
+        "the donor (neck, ears, back of the head) keep large distances by design.")
+    if info:
+        report.add_key_values(dict(info), caption="Inputs and run")
+    report.add_heading("Distance to the donor surface per step")
+    report.add_table(stats_rows(distances, within_mm=within_mm), caption="Per-vertex distance to the donor (mm)")
+    summary = []
+    for name, r in steps.items():
+        summary.append({"step": STEP_TITLES.get(name, name), "iterations": r.iterations, "converged": r.converged,
+                        "final energy (mm\u00b2)": r.energy_history[-1] if r.energy_history else None,
+                        "seconds": r.stats.get("seconds")})
+    report.add_table(summary, caption="Convergence")
+    report.add_image("energy", energy_plot(steps), caption="Energy per iteration of each step (log scale).")
+    ok, why = rendering_available() if render else (False, "rendering disabled by option")
+    clim = shared_clim(list(distances.values()))
+    if not ok:
+        report.add_paragraph(f"Mesh figures skipped: {why}.")
+        return report
+    for name, r in steps.items():
+        title = STEP_TITLES.get(name, name)
+        report.add_heading(title)
+        over, heat = step_figures(r.V, F, donor_V, donor_F, distances[name], clim, title=title)
+        report.add_image(f"{name}_overlay", over,
+                         caption=f"{title}: registered model (red) over the donor (white), front and "
+                                 "three-quarter views (paper Fig. 2a).")
+        report.add_image(f"{name}_heat", heat,
+                         caption=f"{title}: distance to the donor surface, mm, shared scale "
+                                 f"0-{clim[1]:.2f} mm (paper Fig. 2b).")
+    return report

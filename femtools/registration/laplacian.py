@@ -1,0 +1,293 @@
+"""Step 3 of the registration (paper II-B): non-rigid Laplacian surface editing.
+
+After the parametric fits of steps 1-2 the model is posed and shaped like the donor, but the
+bilinear model cannot express every detail. Step 3 moves each vertex freely while keeping the
+mesh's local shape, as in Laplacian surface editing (Sorkine et al. 2004):
+
+    E(V) = s * ||L V - delta||^2 + sum_i w_i ||V_i - T_i||^2,    delta = L V0,
+
+with ``L`` the cotangent Laplacian of the step-2 mesh ``V0`` (libigl), ``T_i`` the closest donor
+surface point of vertex ``i`` (rejected by distance and normal angle as in step 2) and ``s`` a
+stiffness lowered from stiff to loose. Each stiffness runs several correspondence updates
+(closest points -> one linear solve) and stops early when the energy stops falling.
+
+Why the system matrix stays fixed (option (c) of the design note): the normal equations are
+``(s L^T L + W) V = s L^T delta + W T``. ``W`` is a per-vertex diagonal that depends only on
+the topology -- 1 for interior vertices, 0 for boundary vertices -- never on which pairs are
+kept. A rejected vertex keeps its weight but targets its *own current position*, so it is held
+where it is for that update (a proximal step) and is otherwise carried by its neighbours through
+the Laplacian term. Hence the matrix changes only with ``s``: it is factorised once per
+stiffness and every correspondence update is two triangular solves. Refactorising whenever the
+kept set changed (option (b)) would cost a factorisation per update for no gain in accuracy.
+
+Holes (eyes, mouth) and the outer boundary: boundary vertices (``W = 0``) are never pulled onto
+the donor -- the donor is a disc without holes, so pulling hole rims onto it would drag them
+across the eye and mouth openings -- but they keep their Laplacian coordinates, so the rims
+follow their neighbours without tearing or collapsing.
+
+Rotation invariance: plain Laplacian coordinates are not rotation invariant. They are expressed
+in the step-2 frame, and step 2 has already aligned the mesh rigidly and parametrically to the
+donor, so the remaining deformation is small and nearly translational; plain deltas are
+adequate here (no per-vertex rotation update).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from ..errors import InputError, OptionsError
+from .results import StepResult, distance_stats
+
+__all__ = ["LaplacianOptions", "LaplacianDeformer", "deform_nonrigid", "boundary_vertices"]
+
+
+def _f(default, help_text):
+    return field(default=default, metadata={"help": help_text})
+
+
+@dataclass(frozen=True, kw_only=True)
+class LaplacianOptions:
+    """Options of step 3 (non-rigid Laplacian deformation)."""
+
+    stiffness: tuple[float, ...] = _f(
+        (10.0, 3.0, 1.0, 0.3, 0.1, 0.03),
+        "stiffness schedule, stiff to loose: weight of the Laplacian term relative to the donor "
+        "pull, for a Laplacian normalised to unit mean diagonal")
+    updates_per_stiffness: int = _f(6, "maximum correspondence updates (closest points + solve) per stiffness")
+    max_distance_mm: float = _f(3.0, "reject a vertex-donor pair farther apart than this (paper: 3 mm)")
+    max_normal_angle_deg: float = _f(45.0, "reject a pair whose normals differ by more than this angle, degrees")
+    tol: float = _f(1e-3, "next stiffness once the energy falls by less than this fraction in one update")
+    boundary_weight: float = _f(0.0, "donor-pull weight of boundary vertices (holes, outer rim) relative to interior ones; 0: they only follow the Laplacian")
+
+    def __post_init__(self):
+        if not self.stiffness or any(not np.isfinite(s) or s <= 0 for s in self.stiffness):
+            raise OptionsError(f"stiffness must be a non-empty list of positive numbers, got {self.stiffness}")
+        if self.updates_per_stiffness < 1:
+            raise OptionsError(f"updates_per_stiffness must be >= 1, got {self.updates_per_stiffness}")
+        if not self.max_distance_mm > 0:
+            raise OptionsError(f"max_distance_mm must be > 0, got {self.max_distance_mm}")
+        if not 0 < self.max_normal_angle_deg <= 180:
+            raise OptionsError(f"max_normal_angle_deg must be in (0, 180], got {self.max_normal_angle_deg}")
+        if not 0.0 <= self.boundary_weight <= 1.0:
+            raise OptionsError(f"boundary_weight must be in [0, 1], got {self.boundary_weight}")
+        if not self.tol >= 0:
+            raise OptionsError(f"tol must be >= 0, got {self.tol}")
+
+
+def boundary_vertices(F: np.ndarray, n: int) -> np.ndarray:
+    """Mask of the vertices on a boundary edge (holes and outer rim), ``(n,) bool``."""
+    import igl
+
+    mask = np.zeros(n, dtype=bool)
+    E = igl.boundary_facets(np.ascontiguousarray(F, dtype=np.int64))
+    E = E[0] if isinstance(E, tuple) else E  # libigl 2.6 may also return face indices
+    mask[np.asarray(E, dtype=np.int64).ravel()] = True
+    return mask
+
+
+class LaplacianDeformer:
+    """Laplacian surface editing solver for one mesh: set-up once, many cheap solves.
+
+    Parameters
+    ----------
+    V0 : (n, 3) float64, mm
+        The rest shape (the step-2 mesh); its Laplacian coordinates are preserved.
+    F : (m, 3) int64
+        Triangles, CCW.
+    boundary_weight : float in [0, 1]
+        Constraint weight of boundary vertices (0: not pulled onto the donor, see the module
+        docstring); interior vertices have weight 1.
+
+    Attributes
+    ----------
+    L : (n, n) scipy.sparse.csc_matrix
+        Cotangent Laplacian of ``V0`` scaled to unit mean absolute diagonal, so the stiffness is
+        comparable between meshes (cotangent weights are already scale-free).
+    delta : (n, 3) float64
+        Differential coordinates ``L V0``.
+    weights : (n,) float64
+        Constraint weight per vertex (1 interior, ``boundary_weight`` on the boundary).
+    factorizations : int
+        How many matrices were factorised so far (one per distinct stiffness).
+    """
+
+    def __init__(self, V0: np.ndarray, F: np.ndarray, *, boundary_weight: float = 0.0):
+        import igl
+
+        V0 = np.array(V0, dtype=np.float64)  # a copy: the solver never aliases the caller's mesh
+        F = np.ascontiguousarray(F, dtype=np.int64)
+        if V0.ndim != 2 or V0.shape[1] != 3 or not np.isfinite(V0).all():
+            raise InputError("V0", f"expected finite (n, 3) vertices, got shape {V0.shape}")
+        if F.ndim != 2 or F.shape[1] != 3 or F.size == 0 or F.min() < 0 or F.max() >= len(V0):
+            raise InputError("F", f"expected (m, 3) triangle indices into {len(V0)} vertices")
+        L = igl.cotmatrix(V0, F).tocsc()
+        diag = np.abs(L.diagonal())
+        scale = float(diag[diag > 0].mean()) if (diag > 0).any() else 1.0
+        self.L = (L / scale).tocsc()
+        self.V0 = V0
+        self.F = F
+        self.delta = self.L @ V0
+        self.boundary = boundary_vertices(F, len(V0))
+        self.weights = np.ones(len(V0))
+        self.weights[self.boundary] = float(boundary_weight)
+        self._LtL = (self.L.T @ self.L).tocsc()
+        self._Ltd = self.L.T @ self.delta
+        self._solvers: dict[float, Callable] = {}
+        self.factorizations = 0
+
+    @property
+    def n_vertices(self) -> int:
+        return len(self.V0)
+
+    def _solver(self, stiffness: float) -> Callable:
+        import scipy.sparse as sp
+        from scipy.sparse.linalg import splu
+
+        key = float(stiffness)
+        if key not in self._solvers:
+            A = (key * self._LtL + sp.diags(self.weights)).tocsc()
+            # A is SPD; SuperLU with a symmetric ordering keeps the fill of L^T L (2-ring) low.
+            lu = splu(A, permc_spec="MMD_AT_PLUS_A")
+            self._solvers[key] = lu.solve
+            self.factorizations += 1
+        return self._solvers[key]
+
+    def solve(self, stiffness: float, targets: np.ndarray) -> np.ndarray:
+        """Minimiser of ``s ||L V - delta||^2 + sum_i w_i ||V_i - T_i||^2``.
+
+        Parameters
+        ----------
+        stiffness : float > 0
+        targets : (n, 3) float64, mm
+            One target per vertex (rejected vertices: their current position); targets of
+            zero-weight vertices are ignored.
+
+        Returns
+        -------
+        (n, 3) float64, mm
+        """
+        T = np.asarray(targets, dtype=np.float64)
+        if T.shape != self.V0.shape:
+            raise InputError("targets", f"expected {self.V0.shape}, got {T.shape}")
+        rhs = stiffness * self._Ltd + self.weights[:, None] * T
+        return np.asarray(self._solver(stiffness)(rhs), dtype=np.float64)
+
+    def energy(self, stiffness: float, V: np.ndarray, targets: np.ndarray) -> tuple[float, float]:
+        """``(total, data)`` energy of ``V`` (mm^2): the objective and its donor-pull part."""
+        R = self.L @ V - self.delta
+        data = float(np.sum(self.weights[:, None] * (V - targets) ** 2))
+        return float(stiffness * np.sum(R * R)) + data, data
+
+
+def _targets(V: np.ndarray, F: np.ndarray, query, options: LaplacianOptions):
+    """Closest donor points for ``V``, with rejected pairs targeting their own position."""
+    from .correspondence import reject_pairs, vertex_normals
+
+    cp = query.closest_points(V)
+    keep = np.asarray(reject_pairs(cp.distance, vertex_normals(V, F), cp.normal,
+                                   max_distance_mm=options.max_distance_mm,
+                                   max_normal_angle_deg=options.max_normal_angle_deg), dtype=bool)
+    T = np.where(keep[:, None], cp.points, V)
+    return T, keep, cp.distance
+
+
+def deform_nonrigid(
+    V0: np.ndarray,
+    F: np.ndarray,
+    query,
+    options: LaplacianOptions | None = None,
+    *,
+    deformer: LaplacianDeformer | None = None,
+    progress: Callable[..., None] | None = None,
+) -> StepResult:
+    """Step 3: deform ``V0`` onto the donor surface by Laplacian editing (Sorkine et al. 2004).
+
+    Parameters
+    ----------
+    V0 : (n, 3) float64, mm
+        The step-2 mesh, already in the donor's frame.
+    F : (m, 3) int64
+        Model triangles, CCW.
+    query : femtools.registration.correspondence.SurfaceQuery
+        Closest-point queries on the donor surface (built once by the caller).
+    options : LaplacianOptions or None
+    deformer : LaplacianDeformer or None
+        A solver already built for ``(V0, F)`` (its factorisations are reused).
+    progress : callable(done, total, label) or None
+        Called after each correspondence update.
+
+    Returns
+    -------
+    StepResult
+        ``name="laplacian"``, ``V`` the deformed vertices, ``iterations`` the number of
+        correspondence updates, ``converged`` when the loosest stiffness stopped on ``tol``,
+        ``energy_history`` the objective (mm^2) after each update (its definition changes with
+        the stiffness; ``stats["level_starts"]`` marks where each stiffness begins),
+        ``per_vertex_distance_mm`` the distance of each vertex to the donor surface, and
+        ``stats`` with :func:`distance_stats` plus pair counts, factorisations and seconds.
+
+    Raises
+    ------
+    InputError
+        When no vertex pair survives the rejection (no overlap with the donor).
+    """
+    options = options or LaplacianOptions()
+    t0 = time.perf_counter()
+    V0 = np.asarray(V0, dtype=np.float64)
+    if deformer is None:
+        deformer = LaplacianDeformer(V0, F, boundary_weight=options.boundary_weight)
+    elif deformer.V0.shape != V0.shape or not np.array_equal(deformer.V0, V0):
+        raise InputError("deformer", "was built for another rest mesh than V0")
+    F = deformer.F
+    t_setup = time.perf_counter() - t0
+    V = V0.copy()
+    history: list[float] = []
+    data_history: list[float] = []
+    level_starts: list[int] = []
+    kept_counts: list[int] = []
+    iterations = 0
+    converged = False
+    total = len(options.stiffness) * options.updates_per_stiffness
+    T, keep, _ = _targets(V, F, query, options)
+    if not (keep & (deformer.weights > 0)).any():
+        raise InputError("donor", f"no model vertex pairs with the donor survive the rejection "
+                                  f"({options.max_distance_mm} mm, {options.max_normal_angle_deg} deg): "
+                                  "the meshes do not overlap")
+    for level, s in enumerate(options.stiffness):
+        level_starts.append(len(history))
+        prev = deformer.energy(s, V, T)[0]
+        converged = False
+        for _ in range(options.updates_per_stiffness):
+            V = deformer.solve(s, T)
+            iterations += 1
+            T, keep, _ = _targets(V, F, query, options)
+            e, d = deformer.energy(s, V, T)
+            history.append(e)
+            data_history.append(d)
+            kept_counts.append(int((keep & (deformer.weights > 0)).sum()))
+            if progress is not None:
+                progress(iterations, total, f"stiffness {s:g}")
+            if prev - e <= options.tol * max(prev, 1e-300):
+                converged = True
+                break
+            prev = e
+    d = query.closest_points(V).distance
+    stats = {
+        **distance_stats(d),
+        "pairs_kept_last": kept_counts[-1] if kept_counts else 0,
+        "pairs_kept_history": kept_counts,
+        "data_energy_history": data_history,
+        "level_starts": level_starts,
+        "stiffness": list(options.stiffness),
+        "constrained_vertices": int((deformer.weights > 0).sum()),
+        "boundary_vertices": int(deformer.boundary.sum()),
+        "factorizations": deformer.factorizations,
+        "seconds_setup": t_setup,
+        "seconds": time.perf_counter() - t0,
+    }
+    return StepResult(V=V, iterations=iterations, converged=converged, energy_history=tuple(history),
+                      per_vertex_distance_mm=d, stats=stats, name="laplacian")
