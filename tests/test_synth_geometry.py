@@ -124,3 +124,14 @@ def test_expressions_do_not_mutate_inputs(small_template):
     before = V0.copy()
     ExpressionRig(small_template).apply(V0, range(5))
     assert np.array_equal(before, V0)
+
+
+def test_no_expression_is_a_combination_of_others():
+    """Every expression adds a direction: the expression mode of the tensor has full rank."""
+    from femtools.synth import preset_options
+    from femtools.synth.stage import generate_tensor
+
+    T = generate_tensor(preset_options("small", n_identities=3, n_expressions=47))[2]
+    X = T.transpose(1, 0, 2, 3).reshape(47, -1).astype(np.float64)
+    s = np.linalg.svd(X, compute_uv=False)
+    assert s[-1] / s[0] > 1e-7, s[-3:] / s[0]

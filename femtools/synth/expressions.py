@@ -76,8 +76,10 @@ _EXPRESSIONS: tuple = (
                       ("move", "upper_lip_R", (10, 8, 10), (0, 2, 0), "upper_lip"))),
     ("chin_raise", (("move", "chin", (18, 14, 16), (0, 5, 2), None),
                     ("move", "mouth_center", (20, 9, 14), (0, 3, 2), "lower_lip"))),
-    ("jaw_left", (("jaw_shift", (8, 0, 0)),)),
-    ("jaw_right", (("jaw_shift", (-8, 0, 0)),)),
+    # A sideways jaw also drops and protrudes a little; without that, jaw_left would be exactly
+    # -jaw_right and the expression mode would lose a rank.
+    ("jaw_left", (("jaw_shift", (8, 0, 1.5)), ("jaw", 0.04))),
+    ("jaw_right", (("jaw_shift", (-8, 0, 1.5)), ("jaw", 0.04))),
     ("jaw_forward", (("jaw_shift", (0, 0, 6)),)),
     ("lips_part", (("move", "mouth_center", (20, 8, 14), (0, 2, 0.5), "upper_lip"),
                    ("move", "mouth_center", (20, 8, 14), (0, -3, 0.5), "lower_lip"))),
