@@ -67,3 +67,25 @@ def small_synth(tmp_path_factory):
     out = tmp_path_factory.mktemp("small_synth") / "synthetic"
     synthesize(out, preset_options("small"))
     return out
+
+
+@pytest.fixture(scope="session")
+def small_registration_case():
+    """A ``small``-preset bilinear model and its synthetic donor, built in memory once (~1 s).
+
+    Returns a namespace with ``model`` (BilinearModel, 20 x 10 dims, ~3K vertices),
+    ``model_landmarks (26,) int64``, ``donor`` (DonorModel, ~8K vertices, an identity left out
+    of training) and ``donor_landmarks (26,) int64`` (vertex indices on the donor).
+    """
+    from types import SimpleNamespace
+
+    from femtools.model import BuildOptions, build_bilinear
+    from femtools.synth import preset_options
+    from femtools.synth.stage import build_donor, generate_tensor
+
+    options = preset_options("small")
+    template, _, tensor = generate_tensor(options)
+    model = build_bilinear(tensor, BuildOptions(), faces=template.triangles())
+    mesh, _, donor = build_donor(options)
+    return SimpleNamespace(model=model, model_landmarks=np.asarray(template.landmarks, np.int64),
+                           donor=donor, donor_landmarks=np.asarray(mesh.landmarks, np.int64))

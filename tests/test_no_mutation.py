@@ -44,7 +44,19 @@ def _cases():
     m = _model()
     rng = np.random.default_rng(1)
     A = rng.normal(size=(30, 4))
+    from femtools.registration.correspondence import SurfaceQuery, reject_pairs, vertex_normals
+    from femtools.registration.rigid import umeyama
+    from femtools.transfer.correspondence import correspondence_map
+
+    P = V + np.array([0.3, -0.2, 1.5])
+    cmap = correspondence_map(P, V, F)
     return {
+        "umeyama": (umeyama, (V, P), {"scale": True}),
+        "vertex_normals": (vertex_normals, (V, F), {}),
+        "closest_points": (SurfaceQuery(V, F).closest_points, (P,), {}),
+        "reject_pairs": (reject_pairs, (np.abs(P[:, 0]), vertex_normals(V, F), vertex_normals(V, F)), {}),
+        "correspondence_map": (correspondence_map, (P, V, F), {}),
+        "cmap.apply": (cmap.apply, (rng.random((len(V), 3)),), {}),
         "validate_mesh": (validate_mesh, (V, F), {}),
         "triangulate": (triangulate, (Q,), {"V": V}),
         "mesh_stats": (mesh_stats, (V, F), {}),

@@ -11,14 +11,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import DatasetError
+from ..arrays import readonly_copy
 
 __all__ = ["DonorModel", "segments_from_mask", "mask_from_segments"]
 
 
-def _ro(a, dtype):
-    a = np.array(a, dtype=dtype, copy=True)
-    a.setflags(write=False)
-    return a
 
 
 @dataclass(frozen=True, eq=False)
@@ -82,18 +79,18 @@ class DonorModel:
         F = np.asarray(self.F)
         if F.ndim != 2 or F.shape[1] != 3 or (len(F) and (F.min() < 0 or F.max() >= n)):
             raise DatasetError(name, f"F must be (m, 3) with indices in 0..{n - 1}")
-        object.__setattr__(self, "shape_mean", _ro(sm, np.float64))
-        object.__setattr__(self, "shape_basis", _ro(self.shape_basis, np.float32))
-        object.__setattr__(self, "shape_std", _ro(self.shape_std, np.float64))
-        object.__setattr__(self, "tex_mean", _ro(self.tex_mean, np.float64))
-        object.__setattr__(self, "tex_basis", _ro(self.tex_basis, np.float32))
-        object.__setattr__(self, "tex_std", _ro(self.tex_std, np.float64))
-        object.__setattr__(self, "F", _ro(F, np.int64))
+        object.__setattr__(self, "shape_mean", readonly_copy(sm, np.float64))
+        object.__setattr__(self, "shape_basis", readonly_copy(self.shape_basis, np.float32))
+        object.__setattr__(self, "shape_std", readonly_copy(self.shape_std, np.float64))
+        object.__setattr__(self, "tex_mean", readonly_copy(self.tex_mean, np.float64))
+        object.__setattr__(self, "tex_basis", readonly_copy(self.tex_basis, np.float32))
+        object.__setattr__(self, "tex_std", readonly_copy(self.tex_std, np.float64))
+        object.__setattr__(self, "F", readonly_copy(F, np.int64))
         if self.segments is not None:
             seg = np.asarray(self.segments)
             if seg.shape != (n,):
                 raise DatasetError(name, f"segments must be ({n},), got {seg.shape}")
-            object.__setattr__(self, "segments", _ro(seg, np.int8))
+            object.__setattr__(self, "segments", readonly_copy(seg, np.int8))
         object.__setattr__(self, "segment_names", tuple(self.segment_names))
         if (self.exp_basis is None) != (self.exp_std is None):
             raise DatasetError(name, "exp_basis and exp_std must be given together")
@@ -101,8 +98,8 @@ class DonorModel:
             eb = np.asarray(self.exp_basis)
             if eb.ndim != 2 or eb.shape[0] != 3 * n or np.asarray(self.exp_std).shape != (eb.shape[1],):
                 raise DatasetError(name, f"exp_basis must be (3n, L) with exp_std (L,), got {eb.shape}")
-            object.__setattr__(self, "exp_basis", _ro(eb, np.float32))
-            object.__setattr__(self, "exp_std", _ro(self.exp_std, np.float64))
+            object.__setattr__(self, "exp_basis", readonly_copy(eb, np.float32))
+            object.__setattr__(self, "exp_std", readonly_copy(self.exp_std, np.float64))
 
     @property
     def n_vertices(self) -> int:

@@ -13,6 +13,7 @@ import numpy as np
 
 from ..errors import MeshValidationError
 from .validate import validate_faces, validate_vertices
+from ..arrays import readonly_copy
 
 __all__ = ["Mesh", "PolyMesh", "Polygons", "polygon_sizes", "iter_polygons"]
 
@@ -20,10 +21,7 @@ __all__ = ["Mesh", "PolyMesh", "Polygons", "polygon_sizes", "iter_polygons"]
 Polygons = Union[np.ndarray, tuple]
 
 
-def _frozen(a: np.ndarray) -> np.ndarray:
-    a = np.array(a, copy=True)
-    a.setflags(write=False)
-    return a
+_frozen = readonly_copy
 
 
 def _check_polygons(faces, n: int, name: str) -> Polygons:

@@ -22,6 +22,7 @@ import numpy as np
 
 from ..errors import InputError, OptionsError
 from .decomposition import DEFAULT_CHUNK_BYTES, HosvdResult, hosvd
+from ..arrays import readonly_view
 
 __all__ = ["BuildOptions", "BilinearModel", "compute_priors", "model_from_hosvd", "build_bilinear"]
 
@@ -41,13 +42,7 @@ class BuildOptions:
 
 
 def _readonly(a: Any, dtype=None) -> np.ndarray | None:
-    if a is None:
-        return None
-    arr = np.asarray(a, dtype=dtype)
-    if arr.flags.writeable:
-        arr = arr.view()  # a view, so the caller's array keeps its own flags
-        arr.setflags(write=False)
-    return arr
+    return None if a is None else readonly_view(a, dtype)
 
 
 def compute_priors(U_id: np.ndarray, U_exp: np.ndarray) -> dict[str, np.ndarray]:

@@ -23,32 +23,31 @@ from .bilinear import BilinearModel, BuildOptions, hosvd_info, model_from_hosvd
 from .bundle import META, write_bundle_files
 from .decomposition import HosvdResult, check_tensor, eigenbasis, mode_grams, mode_product_core
 from .recon_qa import ReconQA, ResidualAccumulator, grid_errors, resolve_grid, sample_vertices
+from ..options import opt
 
 __all__ = ["BuildModelOptions", "BuildModelResult", "build_model_stage", "build_from_tensor", "write_stage_output"]
 
 
-def _f(default, help_text):
-    return field(default=default, metadata={"help": help_text})
 
 
 @dataclass(frozen=True, kw_only=True)
 class BuildModelOptions:
     """Options of the ``build-model`` stage (defaults from the paper: 50 / 25 dims)."""
 
-    id_dims: int = _f(50, "identity dimensions kept (paper: 50); clipped to the number of identities")
-    exp_dims: int = _f(25, "expression dimensions kept (paper: 25); clipped to the number of expressions")
-    n_identities: int = _f(0, "use the first N testers (0: all)")
-    n_expressions: int = _f(0, "use the first N expressions, neutral first (0: all the first tester has)")
-    source: Literal["auto", "bs", "obj"] = _f("auto", "read shape.bs or the OBJs (auto: shape.bs where present)")
-    units: Literal["auto", "mm", "cm", "dm", "m", "um"] = _f("auto", "unit of the dataset files (auto: inferred from head size)")
-    qa: bool = _f(True, "write the reconstruction QA (exact error at the chosen dims, error grid, spectra)")
-    qa_id_dims: tuple[int, ...] = _f((5, 10, 20, 30, 40, 50, 100),
+    id_dims: int = opt(50, "identity dimensions kept (paper: 50); clipped to the number of identities")
+    exp_dims: int = opt(25, "expression dimensions kept (paper: 25); clipped to the number of expressions")
+    n_identities: int = opt(0, "use the first N testers (0: all)")
+    n_expressions: int = opt(0, "use the first N expressions, neutral first (0: all the first tester has)")
+    source: Literal["auto", "bs", "obj"] = opt("auto", "read shape.bs or the OBJs (auto: shape.bs where present)")
+    units: Literal["auto", "mm", "cm", "dm", "m", "um"] = opt("auto", "unit of the dataset files (auto: inferred from head size)")
+    qa: bool = opt(True, "write the reconstruction QA (exact error at the chosen dims, error grid, spectra)")
+    qa_id_dims: tuple[int, ...] = opt((5, 10, 20, 30, 40, 50, 100),
                                      "identity dims of the QA error grid (values above the identity count are dropped; full rank and the model's dims are always added)")
-    qa_exp_dims: tuple[int, ...] = _f((5, 10, 15, 20, 25, 35),
+    qa_exp_dims: tuple[int, ...] = opt((5, 10, 15, 20, 25, 35),
                                       "expression dims of the QA error grid (full rank and the model's dims are always added)")
-    qa_vertices: int = _f(200, "vertices in the seeded sample the QA grid is evaluated on (0: all; the chosen dims always use all)")
-    qa_seed: int = _f(0, "seed of the QA vertex sample")
-    chunk_mib: int = _f(64, "size of one float64 vertex slab in MiB (memory / speed trade-off)")
+    qa_vertices: int = opt(200, "vertices in the seeded sample the QA grid is evaluated on (0: all; the chosen dims always use all)")
+    qa_seed: int = opt(0, "seed of the QA vertex sample")
+    chunk_mib: int = opt(64, "size of one float64 vertex slab in MiB (memory / speed trade-off)")
 
     def __post_init__(self):
         for name in ("id_dims", "exp_dims", "chunk_mib"):

@@ -7,10 +7,17 @@ with the expression fixed at its mean ``mu_beta``::
     x(alpha) = C_r x2 alpha x3 mu_beta,   Q = diag(1 / sigma_alpha^2)
 
 by block-coordinate descent: at fixed ``alpha`` the pose is a closed-form Umeyama problem; at
-fixed pose the targets are mapped into the model frame, ``y_i = R^T (v_i - t) / s``, where
-``|s R x + t - v|^2 = s^2 |x - y|^2``, so ``alpha`` is one Tikhonov least-squares solve with
-weight ``lambda / s^2``. Each half-step minimises ``E`` exactly over its block, so ``E`` never
-increases (the paper used gradient descent).
+fixed pose the targets are mapped into the model frame, ``y_i = R^T (v_i - t) / s``, and
+``alpha`` is one Tikhonov least-squares solve. The energy is measured in the model frame (mm),
+
+    E = sum_i |x_i(alpha) - y_i|^2 + lambda (alpha - mu)^T Q (alpha - mu)
+
+which equals eq. (4) when ``s = 1`` and keeps ``lambda`` in mm^2 whatever the donor's units
+(fitting in the donor frame would weigh the prior 10^6 times more for a donor in metres). The
+pose block is then the Umeyama fit from the donor landmarks to the model's, inverted. Each
+half-step minimises ``E`` exactly over its block, so ``E`` never increases (the paper used
+gradient descent). With ``scale`` the valley along ``(s, |alpha|)`` is flat (the shape is linear
+in ``alpha``), so convergence takes hundreds of cheap rounds.
 """
 
 from __future__ import annotations
@@ -22,7 +29,7 @@ import numpy as np
 
 from ..errors import InputError, OptionsError
 from .results import StepResult, distance_stats
-from .rigid import RigidTransform, umeyama
+from .rigid import umeyama
 
 __all__ = ["LandmarkFitOptions", "fit_landmarks", "prior_energy"]
 
@@ -34,11 +41,13 @@ class LandmarkFitOptions:
     lambda_id: float = field(default=1.0, metadata={
         "help": "prior weight lambda of eq. (4), mm^2 per squared standard deviation of alpha "
                 "(the paper gives no value; 1.0 keeps 26 landmarks from over-fitting 50 identity weights)"})
-    max_iter: int = field(default=100, metadata={"help": "maximum alternating (pose, identity) rounds"})
+    max_iter: int = field(default=1000, metadata={"help": "maximum alternating (pose, identity) rounds"})
     tol: float = field(default=1e-8, metadata={
         "help": "stop when the energy falls by less than this fraction in one round"})
     scale: bool = field(default=False, metadata={
-        "help": "also estimate a uniform scale (donor in other units, e.g. metres)"})
+        "help": "also estimate a uniform scale (donor in other units, e.g. metres); the model's "
+                "shape is linear in alpha, so scale and identity size trade off and the prior "
+                "settles the split: use it to bring units in, not to measure head size"})
     max_unit_ratio: float = field(default=3.0, metadata={
         "help": "without --scale, fail when the landmark sets differ in size by more than this "
                 "factor (a donor in other units)"})
@@ -143,8 +152,9 @@ def fit_landmarks(model, model_idx, donor_points, options: LandmarkFitOptions | 
     from ..model.projection import solve_tikhonov
 
     def pose(X_):
+        # Fitted from donor to model: the energy lives in the model frame (mm), see module doc.
         try:
-            return umeyama(X_, P, scale=options.scale)
+            return umeyama(P, X_, scale=options.scale).inverse()
         except InputError as e:
             raise InputError(donor_name, f"landmark fit: {e.problem}") from None
 
@@ -154,15 +164,15 @@ def fit_landmarks(model, model_idx, donor_points, options: LandmarkFitOptions | 
     it = 0
     for it in range(1, options.max_iter + 1):
         Y = T.inverse().apply(P)  # targets in the model frame
-        alpha = solve_tikhonov(A, Y.ravel(), options.lambda_id / T.s ** 2, model.sigma_alpha, model.mu_alpha)
+        alpha = solve_tikhonov(A, Y.ravel(), options.lambda_id, model.sigma_alpha, model.mu_alpha)
         X = (A @ alpha).reshape(-1, 3)
         T = pose(X)
-        r = T.apply(X) - P
+        r = X - T.inverse().apply(P)
         energies.append(float((r * r).sum()) + prior_energy(model, alpha, options.lambda_id))
         if len(energies) > 1 and energies[-2] - energies[-1] <= options.tol * max(energies[-2], 1e-300):
             converged = True
             break
-    res = np.linalg.norm(T.apply(X) - P, axis=1)
+    res = np.linalg.norm(T.apply(X) - P, axis=1)  # in donor units, for the report
 
     V = T.apply(model.synthesize(alpha, beta))
     stats = {f"landmark_{k}": v for k, v in distance_stats(res).items()}

@@ -27,26 +27,25 @@ from ..atomic import atomic_directory
 from ..errors import OptionsError
 from ..landmarks import Landmarks, write_landmarks
 from ..provenance import write_options
+from ..options import opt
 
 __all__ = ["SynthOptions", "SynthResult", "preset_options", "synthesize", "PRESETS"]
 
 
-def _f(default, help_text):
-    return field(default=default, metadata={"help": help_text})
 
 
 @dataclass(frozen=True, kw_only=True)
 class SynthOptions:
     """Options of the synthetic-data stage (``femtools synth``)."""
 
-    seed: int = _f(0, "Random seed; the same seed writes the same data.")
-    n_identities: int = _f(150, "Number of synthetic testers (FaceWarehouse has 150).")
-    n_expressions: int = _f(47, "Expressions per tester, 1..47 (0 is neutral; FaceWarehouse has 47).")
-    template_vertices: int = _f(11_510, "Approximate vertex count of the FaceWarehouse-layout template.")
-    donor_vertices: int = _f(50_000, "Approximate vertex count of the BFM-layout donor mesh.")
-    n_shape_components: int = _f(15, "Shape principal components of the donor model.")
-    n_albedo_components: int = _f(40, "Albedo principal components of the donor model (at least 20).")
-    objs: Literal["neutral", "all", "none"] = _f(
+    seed: int = opt(0, "Random seed; the same seed writes the same data.")
+    n_identities: int = opt(150, "Number of synthetic testers (FaceWarehouse has 150).")
+    n_expressions: int = opt(47, "Expressions per tester, 1..47 (0 is neutral; FaceWarehouse has 47).")
+    template_vertices: int = opt(11_510, "Approximate vertex count of the FaceWarehouse-layout template.")
+    donor_vertices: int = opt(50_000, "Approximate vertex count of the BFM-layout donor mesh.")
+    n_shape_components: int = opt(15, "Shape principal components of the donor model.")
+    n_albedo_components: int = opt(40, "Albedo principal components of the donor model (at least 20).")
+    objs: Literal["neutral", "all", "none"] = opt(
         "neutral", "Which OBJ files to write next to shape.bs: neutral only, all expressions, or none.")
 
     def __post_init__(self):

@@ -28,6 +28,7 @@ import numpy as np
 from ..atomic import save_npy
 from ..errors import InputError
 from .correspondence import CorrespondenceMap
+from ..arrays import readonly_copy
 
 __all__ = ["AlbedoModel", "transfer_albedo", "gram_deviation", "save_albedo", "load_albedo", "ALBEDO_FILES"]
 
@@ -35,10 +36,6 @@ __all__ = ["AlbedoModel", "transfer_albedo", "gram_deviation", "save_albedo", "l
 ALBEDO_FILES = {"mean": "albedo_mean.npy", "basis": "albedo_basis.npy", "std": "albedo_std.npy"}
 
 
-def _ro(a, dtype) -> np.ndarray:
-    a = np.array(a, dtype=dtype, copy=True)
-    a.setflags(write=False)
-    return a
 
 
 @dataclass(frozen=True, eq=False)
@@ -81,9 +78,9 @@ class AlbedoModel:
                 raise InputError(name, f"{label} holds non-numeric or non-finite values")
         if (std < 0).any():
             raise InputError(name, "std must be >= 0")
-        object.__setattr__(self, "mean", _ro(mean, np.float64))
-        object.__setattr__(self, "basis", _ro(basis, np.float32))
-        object.__setattr__(self, "std", _ro(std, np.float64))
+        object.__setattr__(self, "mean", readonly_copy(mean, np.float64))
+        object.__setattr__(self, "basis", readonly_copy(basis, np.float32))
+        object.__setattr__(self, "std", readonly_copy(std, np.float64))
 
     @property
     def n_vertices(self) -> int:

@@ -25,6 +25,7 @@ import numpy as np
 
 from ..atomic import atomic_path
 from ..errors import InputError
+from ..arrays import readonly_copy
 
 __all__ = ["CorrespondenceMap", "correspondence_map", "save_map", "load_map", "MAP_FORMAT", "MAP_FORMAT_VERSION",
            "MODES"]
@@ -36,10 +37,6 @@ MODES = ("barycentric", "nearest")
 _BARY_TOL = 1e-6
 
 
-def _ro(a: np.ndarray, dtype) -> np.ndarray:
-    a = np.array(a, dtype=dtype, copy=True)
-    a.setflags(write=False)
-    return a
 
 
 @dataclass(frozen=True, eq=False)
@@ -81,7 +78,7 @@ class CorrespondenceMap:
                       self.vertex_distance, int(self.n_donor), str(self.mode), "correspondence map")
         for name, dt in (("face", np.int64), ("corners", np.int64), ("bary", np.float64), ("vertex", np.int64),
                          ("surface_distance", np.float64), ("vertex_distance", np.float64)):
-            object.__setattr__(self, name, _ro(getattr(self, name), dt))
+            object.__setattr__(self, name, readonly_copy(getattr(self, name), dt))
         object.__setattr__(self, "n_donor", int(self.n_donor))
         object.__setattr__(self, "mode", str(self.mode))
 
@@ -260,9 +257,10 @@ def load_map(path: str | os.PathLike) -> CorrespondenceMap:
     if not path.is_file():
         raise InputError(path, "correspondence map file does not exist")
     try:
-        with np.load(path, allow_pickle=False) as z:
-            if not isinstance(z, np.lib.npyio.NpzFile):
-                raise InputError(path, "not an .npz archive (a single .npy array?)")
+        z = np.load(path, allow_pickle=False)
+        if not isinstance(z, np.lib.npyio.NpzFile):
+            raise InputError(path, "not an .npz archive (a single .npy array?)")
+        with z:
             missing = [k for k in _KEYS if k not in z.files]
             if missing:
                 raise InputError(path, f"not a femtools correspondence map: missing {', '.join(missing)}")

@@ -24,6 +24,7 @@ import numpy as np
 from ..atomic import atomic_directory, atomic_path
 from ..errors import InputError, OptionsError
 from .albedo import AlbedoModel
+from ..options import opt
 
 __all__ = ["SampleOptions", "SampleResult", "sample_faces", "sample_parameters", "sample_stage",
            "SAMPLE_GRID", "SAMPLE_PARAMETERS"]
@@ -32,22 +33,20 @@ SAMPLE_GRID = "faces.png"
 SAMPLE_PARAMETERS = "parameters.npz"
 
 
-def _f(default, help_text):
-    return field(default=default, metadata={"help": help_text})
 
 
 @dataclass(frozen=True, kw_only=True)
 class SampleOptions:
     """Options of ``femtools sample``."""
 
-    n: int = _f(8, "number of random faces (the paper's Fig. 3b shows 8)")
-    seed: int = _f(0, "random seed; the same seed gives the same faces")
-    id_scale: float = _f(1.0, "multiplier of the identity prior's standard deviations (0: mean identity)")
-    exp_scale: float = _f(1.0, "multiplier of the expression prior's standard deviations (0: mean expression)")
-    tex_scale: float = _f(1.0, "multiplier of the albedo standard deviations (0: mean albedo)")
-    ncols: int = _f(4, "faces per row of the grid image")
-    image_size: tuple[int, ...] = _f((300, 300), "width,height of one grid panel in pixels")
-    figure: bool = _f(True, "render the grid image (needs off-screen OpenGL)")
+    n: int = opt(8, "number of random faces (the paper's Fig. 3b shows 8)")
+    seed: int = opt(0, "random seed; the same seed gives the same faces")
+    id_scale: float = opt(1.0, "multiplier of the identity prior's standard deviations (0: mean identity)")
+    exp_scale: float = opt(1.0, "multiplier of the expression prior's standard deviations (0: mean expression)")
+    tex_scale: float = opt(1.0, "multiplier of the albedo standard deviations (0: mean albedo)")
+    ncols: int = opt(4, "faces per row of the grid image")
+    image_size: tuple[int, ...] = opt((300, 300), "width,height of one grid panel in pixels")
+    figure: bool = opt(True, "render the grid image (needs off-screen OpenGL)")
 
     def __post_init__(self):
         if self.n < 1:
@@ -155,7 +154,9 @@ def sample_stage(bundle_dir: str | os.PathLike, transfer_dir: str | os.PathLike,
                          f"{bundle_dir} has {model.n_vertices}")
     kw = dict(seed=options.seed, id_scale=options.id_scale, exp_scale=options.exp_scale, tex_scale=options.tex_scale)
     params = sample_parameters(model, albedo, options.n, **kw)
-    faces = sample_faces(model, albedo, options.n, **kw)
+    Vs = model.synthesize(params["alpha"], params["beta"])
+    Cs = albedo.synthesize(params["albedo_coeffs"])
+    faces = list(zip(Vs, Cs))  # what sample_faces(model, albedo, n, **kw) returns, with the parameters kept
     png = None
     if options.figure:
         from ..qa import render_grid

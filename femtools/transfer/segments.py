@@ -69,7 +69,7 @@ def _donor_segments(donor) -> tuple[np.ndarray, tuple]:
     return seg, names
 
 
-def heat_smooth(V, F, values, *, steps: int = 3, time: float = 4.0) -> np.ndarray:
+def heat_smooth(V, F, values, *, steps: int = 3, time: float = 2.0) -> np.ndarray:
     """Implicit heat diffusion of per-vertex ``values`` on a triangle mesh.
 
     Parameters
@@ -115,7 +115,7 @@ def heat_smooth(V, F, values, *, steps: int = 3, time: float = 4.0) -> np.ndarra
 
 
 def transfer_segments(cmap: CorrespondenceMap, donor, V, F, *, label_rule: Literal["face", "nearest"] = "face",
-                      smoothing_steps: int = 3, smoothing_time: float = 4.0) -> SegmentTransfer:
+                      smoothing_steps: int = 3, smoothing_time: float = 2.0) -> SegmentTransfer:
     """Transfer the donor's segments to the model: binary labels and smooth weights (Fig. 5).
 
     Parameters

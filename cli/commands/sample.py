@@ -1,0 +1,28 @@
+"""``femtools sample BUNDLE TRANSFER_DIR OUT_DIR``: random textured faces (paper Fig. 3b)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from cli.errors import handle_errors
+from cli.options import dataclass_options, make_options
+from femtools.transfer.sample import SampleOptions, sample_stage
+
+
+@click.command("sample")
+@click.argument("bundle", type=click.Path(path_type=Path, file_okay=False))
+@click.argument("transfer_dir", type=click.Path(path_type=Path, file_okay=False))
+@click.argument("out_dir", type=click.Path(path_type=Path, file_okay=False))
+@dataclass_options(SampleOptions)
+@handle_errors
+def command(bundle: Path, transfer_dir: Path, out_dir: Path, **kwargs) -> None:
+    """Random identities, expressions and albedos from BUNDLE and the albedo model in TRANSFER_DIR.
+
+    Writes OUT_DIR/faces.png (grid), face_<k>.obj, face_<k>_colors.npy, parameters.npz, options.json.
+    """
+    options = make_options(SampleOptions, kwargs)
+    r = sample_stage(bundle, transfer_dir, out_dir, options)
+    click.echo(f"sample: {len(r.objs)} faces (seed {options.seed}) -> {r.out_dir}"
+               + (f", grid {r.grid_png}" if r.grid_png else ""))
