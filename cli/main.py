@@ -16,6 +16,9 @@ from femtools import __version__
 COMMANDS: dict[str, tuple[str, str]] = {
     "synth": ("cli.commands.synth", "Write the procedural synthetic FaceWarehouse + BFM data."),
     "build-model": ("cli.commands.build_model", "Build the bilinear (HOSVD) shape model bundle."),
+    "register": ("cli.commands.register", "Register the model to the albedo donor (3 steps, Fig. 2)."),
+    "transfer": ("cli.commands.transfer", "Transfer the donor's albedo model and segments to the model."),
+    "sample": ("cli.commands.sample", "Render random faces: identity, expression and albedo (Fig. 3b)."),
     "qa": ("cli.commands.qa", "Mesh / dataset QA: topology, holes, edge lengths, figure."),
     "datasets": ("cli.commands.datasets", "Check a local copy of a licensed dataset."),
 }

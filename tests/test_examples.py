@@ -11,6 +11,7 @@ EXAMPLES = {
     "build_small_model.py": lambda tmp: [str(tmp / "out")],
     "mesh_qa.py": lambda tmp: [],  # writes its own mask mesh; output under cwd (tmp)
     "synth_preview.py": lambda tmp: [str(tmp / "preview.png"), "--small"],
+    "transfer_albedo.py": lambda tmp: [str(tmp / "out")],
 }
 
 

@@ -6,7 +6,10 @@ Three steps, each returning a :class:`StepResult`:
    landmarks, paper eq. (4).
 2. :func:`fit_dense` (``dense.py``): the same objective on dense closest-point pairs with
    distance and normal rejection.
-3. Non-rigid Laplacian deformation (``laplacian.py``).
+3. :func:`deform_nonrigid` (``laplacian.py``): Laplacian surface editing onto closest donor
+   points, one factorisation per stiffness.
+
+:func:`register_stage` (``stage.py``) runs the three and writes the artifacts and QA report.
 
 Shared pieces: :class:`SurfaceQuery` and :func:`reject_pairs` (``correspondence.py``),
 :func:`umeyama` / :class:`RigidTransform` (``rigid.py``), :class:`StepResult` and
@@ -24,6 +27,8 @@ _EXPORTS = {
     "StepResult": "results", "distance_stats": "results",
     "LandmarkFitOptions": "landmarks", "fit_landmarks": "landmarks",
     "DenseFitOptions": "dense", "fit_dense": "dense",
+    "LaplacianOptions": "laplacian", "LaplacianDeformer": "laplacian", "deform_nonrigid": "laplacian",
+    "RegisterOptions": "stage", "RegisterResult": "stage", "register_stage": "stage",
 }
 
 __all__ = sorted(_EXPORTS)

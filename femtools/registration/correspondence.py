@@ -13,14 +13,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import InputError
+from ..arrays import readonly_copy
 
 __all__ = ["ClosestPoints", "SurfaceQuery", "vertex_normals", "reject_pairs"]
 
 
 def _frozen(a, dtype):
-    arr = np.ascontiguousarray(a, dtype=dtype)
-    arr.setflags(write=False)
-    return arr
+    # a copy: marking the caller's own array read-only would be a side effect
+    return readonly_copy(a, dtype)
 
 
 @dataclass(frozen=True, eq=False)

@@ -20,10 +20,14 @@ the Laplacian term. Hence the matrix changes only with ``s``: it is factorised o
 stiffness and every correspondence update is two triangular solves. Refactorising whenever the
 kept set changed (option (b)) would cost a factorisation per update for no gain in accuracy.
 
-Holes (eyes, mouth) and the outer boundary: boundary vertices (``W = 0``) are never pulled onto
-the donor -- the donor is a disc without holes, so pulling hole rims onto it would drag them
-across the eye and mouth openings -- but they keep their Laplacian coordinates, so the rims
-follow their neighbours without tearing or collapsing.
+Holes (eyes, mouth) and the outer boundary: every vertex keeps its Laplacian coordinates, so
+hole rims move with their neighbours and neither tear nor collapse. Boundary vertices get the
+constraint weight ``boundary_weight`` (an option, fixed per run so the matrix stays fixed). The
+default 1 pulls them like any vertex, subject to the same distance and normal rejection: a
+closest-point target moves a rim vertex along the surface normal, not across the opening, so
+a hole-free donor (BFM is a disc) does not close the holes (tested), while a donor that has the
+rims (a remeshed model) fixes them -- with weight 0 the rims only follow the Laplacian and
+keep step 2's rim error (about 0.7 mm in the known-truth test against 0.02 mm elsewhere).
 
 Rotation invariance: plain Laplacian coordinates are not rotation invariant. They are expressed
 in the step-2 frame, and step 2 has already aligned the mesh rigidly and parametrically to the
@@ -34,34 +38,38 @@ adequate here (no per-vertex rotation update).
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
 
 from ..errors import InputError, OptionsError
+from ..options import opt
 from .results import StepResult, distance_stats
 
 __all__ = ["LaplacianOptions", "LaplacianDeformer", "deform_nonrigid", "boundary_vertices"]
 
 
-def _f(default, help_text):
-    return field(default=default, metadata={"help": help_text})
 
 
 @dataclass(frozen=True, kw_only=True)
 class LaplacianOptions:
     """Options of step 3 (non-rigid Laplacian deformation)."""
 
-    stiffness: tuple[float, ...] = _f(
+    stiffness: tuple[float, ...] = opt(
         (10.0, 3.0, 1.0, 0.3, 0.1, 0.03),
         "stiffness schedule, stiff to loose: weight of the Laplacian term relative to the donor "
         "pull, for a Laplacian normalised to unit mean diagonal")
-    updates_per_stiffness: int = _f(6, "maximum correspondence updates (closest points + solve) per stiffness")
-    max_distance_mm: float = _f(3.0, "reject a vertex-donor pair farther apart than this (paper: 3 mm)")
-    max_normal_angle_deg: float = _f(45.0, "reject a pair whose normals differ by more than this angle, degrees")
-    tol: float = _f(1e-3, "next stiffness once the energy falls by less than this fraction in one update")
-    boundary_weight: float = _f(0.0, "donor-pull weight of boundary vertices (holes, outer rim) relative to interior ones; 0: they only follow the Laplacian")
+    updates_per_stiffness: int = opt(6, "maximum correspondence updates (closest points + solve) per stiffness")
+    max_distance_mm: float = opt(3.0, "reject a vertex-donor pair farther apart than this at the loosest "
+                                     "stiffness (paper: 3 mm)")
+    initial_max_distance_mm: float = opt(
+        0.0, "rejection distance at the stiffest level, shrinking geometrically to max_distance_mm "
+             "over the schedule; 0: the largest step-2 distance, capped at 10 x max_distance_mm")
+    max_normal_angle_deg: float = opt(45.0, "reject a pair whose normals differ by more than this angle, degrees")
+    tol: float = opt(1e-3, "next stiffness once the energy falls by less than this fraction in one update")
+    boundary_weight: float = opt(1.0, "donor-pull weight of boundary vertices (holes, outer rim) relative to interior ones, "
+                                     "pairs rejected as for the others; 0: they only follow the Laplacian")
 
     def __post_init__(self):
         if not self.stiffness or any(not np.isfinite(s) or s <= 0 for s in self.stiffness):
@@ -70,6 +78,8 @@ class LaplacianOptions:
             raise OptionsError(f"updates_per_stiffness must be >= 1, got {self.updates_per_stiffness}")
         if not self.max_distance_mm > 0:
             raise OptionsError(f"max_distance_mm must be > 0, got {self.max_distance_mm}")
+        if not self.initial_max_distance_mm >= 0:
+            raise OptionsError(f"initial_max_distance_mm must be >= 0, got {self.initial_max_distance_mm}")
         if not 0 < self.max_normal_angle_deg <= 180:
             raise OptionsError(f"max_normal_angle_deg must be in (0, 180], got {self.max_normal_angle_deg}")
         if not 0.0 <= self.boundary_weight <= 1.0:
@@ -115,7 +125,7 @@ class LaplacianDeformer:
         How many matrices were factorised so far (one per distinct stiffness).
     """
 
-    def __init__(self, V0: np.ndarray, F: np.ndarray, *, boundary_weight: float = 0.0):
+    def __init__(self, V0: np.ndarray, F: np.ndarray, *, boundary_weight: float = 1.0):
         import igl
 
         V0 = np.array(V0, dtype=np.float64)  # a copy: the solver never aliases the caller's mesh
@@ -183,13 +193,34 @@ class LaplacianDeformer:
         return float(stiffness * np.sum(R * R)) + data, data
 
 
-def _targets(V: np.ndarray, F: np.ndarray, query, options: LaplacianOptions):
+def distance_schedule(options: LaplacianOptions, start_distances: np.ndarray) -> list[float]:
+    """Rejection distance per stiffness level, mm: geometric from loose to ``max_distance_mm``.
+
+    Regions the parametric fit could not reach (step 2 can leave parts of the face well beyond
+    3 mm: on ICT geometry 17 % of the vertices) would otherwise never get a pair; while the mesh
+    is stiff a far pair only drags a whole region, and the paper's 3 mm holds at the end.
+    """
+    final = options.max_distance_mm
+    d0 = options.initial_max_distance_mm
+    if d0 == 0.0:
+        # The largest start distance, so every vertex gets a pair while the mesh is stiff (the
+        # 99th percentile left ICT's worst region unpaired: 0.17 mm mean error against 0.10).
+        finite = start_distances[np.isfinite(start_distances)]
+        d0 = min(float(finite.max()), 10.0 * final) if len(finite) else final
+    d0 = max(d0, final)
+    L = len(options.stiffness)
+    if L == 1:
+        return [final]
+    return [float(d0 * (final / d0) ** (k / (L - 1))) for k in range(L)]
+
+
+def _targets(V: np.ndarray, F: np.ndarray, query, options: LaplacianOptions, max_distance_mm: float):
     """Closest donor points for ``V``, with rejected pairs targeting their own position."""
     from .correspondence import reject_pairs, vertex_normals
 
     cp = query.closest_points(V)
     keep = np.asarray(reject_pairs(cp.distance, vertex_normals(V, F), cp.normal,
-                                   max_distance_mm=options.max_distance_mm,
+                                   max_distance_mm=max_distance_mm,
                                    max_normal_angle_deg=options.max_normal_angle_deg), dtype=bool)
     T = np.where(keep[:, None], cp.points, V)
     return T, keep, cp.distance
@@ -252,19 +283,23 @@ def deform_nonrigid(
     iterations = 0
     converged = False
     total = len(options.stiffness) * options.updates_per_stiffness
-    T, keep, _ = _targets(V, F, query, options)
+    d_start = query.closest_points(V).distance
+    thresholds = distance_schedule(options, d_start)
+    T, keep, _ = _targets(V, F, query, options, thresholds[0])
     if not (keep & (deformer.weights > 0)).any():
         raise InputError("donor", f"no model vertex pairs with the donor survive the rejection "
-                                  f"({options.max_distance_mm} mm, {options.max_normal_angle_deg} deg): "
+                                  f"({thresholds[0]:.3g} mm, {options.max_normal_angle_deg} deg): "
                                   "the meshes do not overlap")
     for level, s in enumerate(options.stiffness):
         level_starts.append(len(history))
+        if level:
+            T, keep, _ = _targets(V, F, query, options, thresholds[level])
         prev = deformer.energy(s, V, T)[0]
         converged = False
         for _ in range(options.updates_per_stiffness):
             V = deformer.solve(s, T)
             iterations += 1
-            T, keep, _ = _targets(V, F, query, options)
+            T, keep, _ = _targets(V, F, query, options, thresholds[level])
             e, d = deformer.energy(s, V, T)
             history.append(e)
             data_history.append(d)
@@ -283,6 +318,7 @@ def deform_nonrigid(
         "data_energy_history": data_history,
         "level_starts": level_starts,
         "stiffness": list(options.stiffness),
+        "max_distance_schedule_mm": thresholds,
         "constrained_vertices": int((deformer.weights > 0).sum()),
         "boundary_vertices": int(deformer.boundary.sum()),
         "factorizations": deformer.factorizations,

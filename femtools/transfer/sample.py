@@ -16,7 +16,7 @@ deviations; each scale option multiplies the spread (0 gives the mean).
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
