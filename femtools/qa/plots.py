@@ -160,8 +160,11 @@ def plot_grid(
     fig = _figure(size)
     ax = fig.add_subplot()
     im = ax.imshow(np.ma.masked_invalid(A), cmap=cmap, origin="lower", aspect="auto")
-    ax.set_xticks(range(b), [str(t) for t in xt])
-    ax.set_yticks(range(a), [str(t) for t in yt])
+    # At most ~20 labelled ticks per axis: a 150-row grid with every row labelled is
+    # unreadable and its text layout costs seconds.
+    xs, ys = max(1, -(-b // 20)), max(1, -(-a // 20))
+    ax.set_xticks(range(0, b, xs), [str(t) for t in xt[::xs]])
+    ax.set_yticks(range(0, a, ys), [str(t) for t in yt[::ys]])
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
     if title:
