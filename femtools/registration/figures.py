@@ -21,8 +21,8 @@ __all__ = ["shared_clim", "stats_rows", "energy_plot", "step_figures", "registra
 VIEWS = ("front", "three_quarter")
 
 #: Human-readable step titles, in pipeline order.
-STEP_TITLES = {"landmarks": "Step 1: landmark fit", "dense": "Step 2: dense parametric fit",
-               "laplacian": "Step 3: non-rigid Laplacian deformation"}
+STEP_TITLES = {"landmarks": "Step 1: landmark fit", "dense": "Step 2: dense fit",
+               "laplacian": "Step 3: Laplacian deformation"}
 
 
 def shared_clim(distances: Sequence[np.ndarray], *, floor_mm: float = 0.5) -> tuple[float, float]:

@@ -43,6 +43,10 @@ def albedo_mean(C: np.ndarray) -> np.ndarray:
     return np.clip(a, 0.0, 1.0)
 
 
+_BRIGHTNESS = np.array([1.0, 0.8, 0.7]) / np.linalg.norm([1.0, 0.8, 0.7])
+_REDNESS = np.array([0.75, -0.45, -0.5]) / np.linalg.norm([0.75, -0.45, -0.5])
+
+
 def albedo_pca(C: np.ndarray, n_components: int, rng: np.random.Generator):
     """Smooth orthonormal albedo components and their standard deviations.
 
@@ -59,7 +63,7 @@ def albedo_pca(C: np.ndarray, n_components: int, rng: np.random.Generator):
     basis : (3n, M) float32
         Orthonormal columns in the ``r0, g0, b0, r1, ...`` order.
     std : (M,) float64, [0, 1] colour units
-        Decreasing; the first component changes a vertex colour by about 0.06 rms.
+        Decreasing steeply (k^-1.3); the first component changes a vertex colour by about 0.08 rms.
     """
     n = len(C)
     M = int(n_components)
@@ -71,11 +75,15 @@ def albedo_pca(C: np.ndarray, n_components: int, rng: np.random.Generator):
         n_waves = 6
         omega = rng.standard_normal((n_waves, 3)) * (2 * np.pi / wavelength)
         phase = rng.uniform(0.0, 2 * np.pi, n_waves)
-        # skin varies mostly in brightness and redness: colour directions near (1, 0.8, 0.7)
-        colours = np.array([1.0, 0.8, 0.7]) + 0.5 * rng.standard_normal((n_waves, 3))
+        # Skin varies mostly in brightness and redness (melanin and blood), so every colour
+        # direction lies near the plane of those two axes; a little free chroma keeps the
+        # components from being exactly two-dimensional in colour.
+        a, b = rng.standard_normal((2, n_waves, 1))
+        colours = a * _BRIGHTNESS + 0.35 * b * _REDNESS + 0.05 * rng.standard_normal((n_waves, 3))
         waves = np.cos(C @ omega.T + phase)  # (n, n_waves)
         fields[:, k] = (waves @ colours).ravel()
     Q, R = np.linalg.qr(fields)
     Q = Q * np.sign(np.diag(R))[None, :]  # deterministic signs
-    std = 0.06 * np.sqrt(3 * n) * (1.0 + np.arange(M)) ** -0.7
+    # fast decay: overall tone first, fine blotches only faintly (real skin PCA decays steeply)
+    std = 0.08 * np.sqrt(3 * n) * (1.0 + np.arange(M)) ** -1.3
     return Q.astype(np.float32), std
