@@ -14,6 +14,7 @@ from femtools import __version__
 
 #: name -> (module path, one-line help shown by ``femtools --help``), in pipeline order.
 COMMANDS: dict[str, tuple[str, str]] = {
+    "build": ("cli.commands.build", "The main job: every stage below in order, resumable, one report."),
     "synth": ("cli.commands.synth", "Write the procedural synthetic FaceWarehouse + BFM data."),
     "build-model": ("cli.commands.build_model", "Build the bilinear (HOSVD) shape model bundle."),
     "register": ("cli.commands.register", "Register the model to the albedo donor (3 steps, Fig. 2)."),

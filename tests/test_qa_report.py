@@ -146,3 +146,17 @@ def test_toc_and_key_values(tmp_path):
     page = r.to_html()
     assert '<nav class="toc">' in page and page.count("<h2 ") == 3
     assert "<th>quantity</th><th>value</th>" in page
+
+
+def test_links_are_escaped_and_relative(tmp_path):
+    from femtools.errors import InputError
+    from femtools.qa.report import Report
+
+    r = Report("links")
+    r.add_link("model <report>", "../model/qa/index.html")
+    html_text = r.to_html()
+    assert '<a href="../model/qa/index.html">model &lt;report&gt;</a>' in html_text
+    with pytest.raises(InputError):
+        r.add_link("evil", "javascript:alert(1)")
+    with pytest.raises(InputError):
+        r.add_link("remote", "https://example.org/x")

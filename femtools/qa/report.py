@@ -223,6 +223,13 @@ class Report:
              "width": width, "height": height}
         )
 
+    def add_link(self, text: str, href: str) -> None:
+        """Add a paragraph linking to ``href`` (a relative path such as ``../model/qa/index.html``)."""
+        href = str(href)
+        if re.match(r"^[a-z][a-z0-9+.-]*:", href, re.I) or href.startswith("//"):
+            raise InputError(repr(href), "links must be relative paths (the report is self-contained)")
+        self._blocks.append({"type": "link", "text": str(text), "href": href})
+
     def add_json(self, name: str, obj: Any) -> None:
         """Attach a JSON document written as ``<name>.json`` and linked from the page.
 
@@ -282,6 +289,8 @@ class Report:
                     + (f"<figcaption>{e(cap)}</figcaption>" if cap else "")
                     + "</figure>"
                 )
+            elif kind == "link":
+                parts.append(f'<p><a href="{e(b["href"], quote=True)}">{e(b["text"])}</a></p>')
             elif kind == "json":
                 attachments.append(b)
         if attachments:

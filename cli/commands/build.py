@@ -1,0 +1,46 @@
+"""``femtools build OUT_DIR``: the main job, every model-construction stage, resumable."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import click
+
+from cli.errors import handle_errors
+from cli.options import dataclass_options, make_options
+from cli.progress import progress_bar
+from femtools.pipeline import PipelineOptions, run_pipeline
+from femtools.pipeline.runner import describe_options
+
+
+@click.command("build")
+@click.argument("out_dir", type=click.Path(path_type=Path, file_okay=False))
+@dataclass_options(PipelineOptions)
+@click.option("--set", "overrides", multiple=True, metavar="STAGE.FIELD=VALUE",
+              help="Change one stage option, e.g. --set build-model.id_dims=40 "
+                   "--set register.dense_max_distance_mm=2.5 (repeatable; see --show-options).")
+@click.option("--show-options", is_flag=True, help="Print every stage's options (JSON) and exit.")
+@handle_errors
+def command(out_dir: Path, overrides: tuple, show_options: bool, **kwargs) -> None:
+    """Build the whole model into OUT_DIR: synth (no data given) -> build-model -> register ->
+    transfer -> sample -> uv -> semantics -> decimate, with one report OUT_DIR/report/index.html.
+
+    Stages whose inputs and options are unchanged since the last build are skipped (--force
+    reruns everything).
+    """
+    options = make_options(PipelineOptions, kwargs)
+    if show_options:
+        click.echo(json.dumps(describe_options(options), indent=2, default=str))
+        return
+    events = []
+
+    def on_stage(name: str, status: str) -> None:
+        if status != "running":
+            events.append((name, status))
+
+    with progress_bar("build") as update:
+        r = run_pipeline(out_dir, options, overrides=overrides, progress=update, on_stage=on_stage)
+    for s in r.stages:
+        click.echo(f"build: {s.name:12s} {s.status:8s} {s.seconds:7.1f} s")
+    click.echo(f"build: {r.seconds:.1f} s; model in {r.out_dir}, report {r.report_html}")

@@ -1,0 +1,186 @@
+"""The model-construction stages as the pipeline runs them: where each reads and writes.
+
+Each :class:`StageSpec` names its output folder under the build directory, the stages it reads
+from, the external files it reads (fingerprinted for resumability), its default options and a
+``run`` function that calls the stage's library entry point and returns a small JSON summary.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+from .options import PipelineOptions
+
+
+@dataclass(frozen=True)
+class Context:
+    """Paths of one build: ``out`` is the build directory."""
+
+    out: Path
+    options: PipelineOptions
+
+    def dir(self, stage: str) -> Path:
+        return self.out / STAGES[stage].directory
+
+    @property
+    def facewarehouse(self) -> Path:
+        o = self.options
+        return Path(o.facewarehouse) if o.facewarehouse else self.dir("synth") / "FaceWarehouse"
+
+    @property
+    def donor(self) -> Path:
+        o = self.options
+        return Path(o.donor) if o.donor else self.dir("synth") / "BFM" / "01_MorphableModel.mat"
+
+    @property
+    def landmarks(self) -> tuple[Path, Path]:
+        o = self.options
+        if o.landmarks_model:
+            return Path(o.landmarks_model), Path(o.landmarks_donor)
+        sem = self.dir("synth") / "semantics"
+        return sem / "landmarks26_model.json", sem / "landmarks26_donor.json"
+
+
+@dataclass(frozen=True)
+class StageSpec:
+    """One stage of ``femtools build``.
+
+    Attributes
+    ----------
+    name : str
+        CLI name (``build-model``); also the key of ``--set`` overrides.
+    directory : str
+        Output folder under the build directory.
+    upstream : tuple of str
+        Stages whose outputs it reads (their keys enter this stage's key).
+    external : callable(Context) -> dict of str -> Path
+        Files outside the build it reads (fingerprinted).
+    default_options : callable(PipelineOptions) -> options dataclass
+    run : callable(Context, options, out_dir, progress) -> dict
+        Runs the stage into ``out_dir`` and returns a JSON summary.
+    report : str
+        Path of the stage's HTML report relative to its folder ('' if none).
+    """
+
+    name: str
+    directory: str
+    upstream: tuple
+    external: Callable[[Context], dict]
+    default_options: Callable[[PipelineOptions], Any]
+    run: Callable[..., dict]
+    report: str = "qa/index.html"
+    applies: Callable[[PipelineOptions], bool] = lambda o: True
+
+
+# -- run functions: thin calls into the stage libraries, imported when the stage runs ----------
+
+def _synth(ctx, opts, out, progress):
+    from ..synth import synthesize
+
+    r = synthesize(out, opts, progress=progress)
+    return {"identities": r.n_identities, "expressions": r.n_expressions,
+            "template_vertices": r.n_template_vertices, "donor_vertices": r.n_donor_vertices}
+
+
+def _synth_options(o: PipelineOptions):
+    from ..synth import preset_options
+
+    return preset_options(o.preset, seed=o.seed)
+
+
+def _build_model(ctx, opts, out, progress):
+    from ..model.stage import build_model_stage
+
+    r = build_model_stage(ctx.facewarehouse, out, opts, progress=progress)
+    return {"identities": r.n_identities, "expressions": r.n_expressions, "vertices": r.n_vertices,
+            "id_dims": r.id_dims, "exp_dims": r.exp_dims, "recon_mean_mm": r.recon_mean_mm,
+            "recon_max_mm": r.recon_max_mm}
+
+
+def _build_model_options(o):
+    from ..model.stage import BuildModelOptions
+
+    return BuildModelOptions()
+
+
+def _register(ctx, opts, out, progress):
+    from ..registration.stage import register_stage
+
+    lm_model, lm_donor = ctx.landmarks
+    r = register_stage(ctx.dir("build-model"), ctx.donor, out, opts, landmarks_model=lm_model,
+                       landmarks_donor=lm_donor, progress=progress)
+    return {step: {k: s[k] for k in ("mean", "median", "p95", "max")} for step, s in r.distance_stats.items()}
+
+
+def _register_options(o):
+    from ..registration.stage import RegisterOptions
+
+    return RegisterOptions()
+
+
+def _transfer(ctx, opts, out, progress):
+    from ..transfer.stage import transfer_stage
+
+    r = transfer_stage(ctx.dir("register"), ctx.donor, out, opts, bundle_dir=ctx.dir("build-model"),
+                       progress=progress)
+    return {"components": r.n_components, "mode": r.mode, "distance_mm": r.distance_mm,
+            "segments": list(r.segment_names), "warnings": list(r.warnings)}
+
+
+def _transfer_options(o):
+    from ..transfer.stage import TransferOptions
+
+    return TransferOptions()
+
+
+def _sample(ctx, opts, out, progress):
+    from ..transfer.sample import sample_stage
+
+    r = sample_stage(ctx.dir("build-model"), ctx.dir("transfer"), out, opts)
+    return {"faces": len(r.objs), "grid": str(r.grid_png) if r.grid_png else None}
+
+
+def _sample_options(o):
+    from ..transfer.sample import SampleOptions
+
+    return SampleOptions()
+
+
+def _real(*names: str) -> Callable[[Context], dict]:
+    """The real-data files a stage reads (none for the synthetic default, whose files are the
+    synth stage's output and enter through its key)."""
+
+    def external(ctx: Context) -> dict:
+        if ctx.options.synthetic:
+            return {}
+        lm_model, lm_donor = ctx.landmarks
+        files = {"facewarehouse": ctx.facewarehouse, "donor": ctx.donor, "landmarks_model": lm_model,
+                 "landmarks_donor": lm_donor}
+        return {k: files[k] for k in names}
+
+    return external
+
+
+def _none(ctx: Context) -> dict:
+    return {}
+
+
+STAGES: dict[str, StageSpec] = {}
+
+
+def register_spec(spec: StageSpec) -> StageSpec:
+    """Add a stage (in pipeline order) to :data:`STAGES`."""
+    STAGES[spec.name] = spec
+    return spec
+
+
+register_spec(StageSpec("synth", "synthetic", (), _none, _synth_options, _synth, report="",
+                        applies=lambda o: o.synthetic))
+register_spec(StageSpec("build-model", "model", ("synth",), _real("facewarehouse"), _build_model_options,
+                        _build_model))
+register_spec(StageSpec("register", "register", ("build-model", "synth"),
+                        _real("donor", "landmarks_model", "landmarks_donor"), _register_options, _register))
+register_spec(StageSpec("transfer", "transfer", ("register",), _real("donor"), _transfer_options, _transfer))
+register_spec(StageSpec("sample", "sample", ("transfer",), _none, _sample_options, _sample, report=""))

@@ -1,0 +1,96 @@
+"""``femtools build``: the whole pipeline on the small synthetic preset, resumability, failure."""
+
+import json
+import shutil
+
+import pytest
+from click.testing import CliRunner
+
+from cli.main import main
+from femtools.errors import InputError, OptionsError
+from femtools.pipeline import PipelineOptions, apply_overrides, run_pipeline
+from femtools.pipeline.runner import default_stage_options
+
+
+@pytest.fixture(scope="module")
+def built(tmp_path_factory):
+    out = tmp_path_factory.mktemp("build") / "fem"
+    r = run_pipeline(out, PipelineOptions(preset="small"))
+    return out, r
+
+
+def test_every_stage_runs_and_one_report(built):
+    out, r = built
+    names = [s.name for s in r.stages]
+    assert names[:5] == ["synth", "build-model", "register", "transfer", "sample"]
+    assert all(s.status == "ran" for s in r.stages)
+    assert r.report_html == out / "report" / "index.html" and r.report_html.is_file()
+    html = r.report_html.read_text()
+    assert "../register/qa/index.html" in html and "Registration" in html
+    state = json.loads((out / "pipeline.json").read_text())["stages"]
+    assert set(names) <= set(state) and all(state[n]["key"] for n in names)
+    assert (out / "model" / "bilinear.json").is_file() and (out / "transfer" / "albedo_mean.npy").is_file()
+
+
+def test_unchanged_stages_are_skipped_and_changed_ones_rerun(built):
+    out, _ = built
+    again = run_pipeline(out, PipelineOptions(preset="small"))
+    assert {s.status for s in again.stages} == {"skipped"}
+    before = (out / "model" / "core.npy").stat().st_mtime_ns
+    changed = run_pipeline(out, PipelineOptions(preset="small"), overrides=["transfer.mode=nearest"])
+    status = {s.name: s.status for s in changed.stages}
+    assert status["build-model"] == status["register"] == "skipped"
+    assert status["transfer"] == status["sample"] == "ran"  # downstream of the change reruns
+    assert (out / "model" / "core.npy").stat().st_mtime_ns == before
+    assert json.loads((out / "pipeline.json").read_text())["stages"]["transfer"]["options"]["mode"] == "nearest"
+    forced = run_pipeline(out, PipelineOptions(preset="small", force=True), overrides=["transfer.mode=nearest"])
+    assert all(s.status == "ran" for s in forced.stages)
+
+
+def test_failed_stage_keeps_earlier_artifacts_and_resumes(small_synth, tmp_path):
+    donor = tmp_path / "donor.mat"
+    donor.write_bytes((small_synth / "BFM" / "01_MorphableModel.mat").read_bytes()[:5000])  # truncated
+    opts = PipelineOptions(facewarehouse=str(small_synth / "FaceWarehouse"), donor=str(donor),
+                           landmarks_model=str(small_synth / "semantics" / "landmarks26_model.json"),
+                           landmarks_donor=str(small_synth / "semantics" / "landmarks26_donor.json"))
+    out = tmp_path / "fem"
+    with pytest.raises(InputError, match="donor.mat"):
+        run_pipeline(out, opts)
+    state = json.loads((out / "pipeline.json").read_text())["stages"]
+    assert state["build-model"]["status"] == "ran" and state["register"]["status"] == "failed"
+    assert "donor.mat" in state["register"]["error"]
+    assert (out / "model" / "core.npy").is_file() and not (out / "register").exists()
+    assert "synth" not in state  # real data: nothing synthetic is written
+    shutil.copy(small_synth / "BFM" / "01_MorphableModel.mat", donor)
+    r = run_pipeline(out, opts)
+    status = {s.name: s.status for s in r.stages}
+    assert status["build-model"] == "skipped" and status["register"] == "ran"
+
+
+def test_options_and_overrides_are_checked(tmp_path):
+    with pytest.raises(OptionsError, match="both"):
+        PipelineOptions(facewarehouse="/data/fw")
+    with pytest.raises(OptionsError, match="landmarks"):
+        PipelineOptions(facewarehouse="/data/fw", donor="/data/bfm.mat")
+    d = default_stage_options(PipelineOptions())
+    assert apply_overrides(d, ["build-model.id_dims=40"])["build-model"].id_dims == 40
+    assert apply_overrides(d, ["build_model.qa=false"])["build-model"].qa is False
+    for bad, msg in (["nope.x=1"], "unknown stage"), (["build-model.nope=1"], "no option"), \
+                    (["build-model.id_dims=abc"], "id_dims"), (["build-model"], "STAGE.FIELD"):
+        with pytest.raises(OptionsError, match=msg):
+            apply_overrides(d, bad)
+    (tmp_path / "x").mkdir()
+    (tmp_path / "x" / "precious.txt").write_text("keep")
+    with pytest.raises(InputError, match="not a femtools build"):
+        run_pipeline(tmp_path / "x", PipelineOptions(preset="small"))
+
+
+def test_build_cli(built):
+    out, _ = built
+    r = CliRunner().invoke(main, ["build", str(out), "--preset", "small", "--set", "transfer.mode=nearest"])
+    assert r.exit_code == 0, r.output
+    assert "skipped" in r.output and "report" in r.output
+    r = CliRunner().invoke(main, ["build", str(out), "--show-options"])
+    assert r.exit_code == 0 and '"build-model"' in r.output
+    r = CliRunner().invoke(main, ["build", str(out), "--set", "bogus"])
+    assert r.exit_code == 2 and "STAGE.FIELD" in r.output
