@@ -11,13 +11,10 @@ setup: $(VENV)/.femtools-installed
 $(VENV)/.femtools-installed: pyproject.toml scripts/setup.sh
 	VENV=$(VENV) ./scripts/setup.sh
 
-# The main job on the synthetic default: synthetic data -> bilinear model bundle + QA reports.
+# The main job on the synthetic default: every model-construction stage, one report.
 demo: setup
-	$(BIN)/femtools synth $(OUT)/synthetic
-	$(BIN)/femtools build-model $(OUT)/synthetic/FaceWarehouse $(OUT)/model
-	$(BIN)/femtools qa $(OUT)/synthetic/FaceWarehouse $(OUT)/qa/facewarehouse
-	$(BIN)/femtools qa $(OUT)/synthetic/BFM/01_MorphableModel.mat $(OUT)/qa/donor
-	@echo "demo: model bundle in $(OUT)/model, reports in $(OUT)/model/qa/index.html and $(OUT)/qa/"
+	$(BIN)/femtools build $(OUT)
+	@echo "demo: model in $(OUT)/, report $(OUT)/report/index.html"
 
 # The test suite (what CI runs).
 test: setup
@@ -27,7 +24,9 @@ test-all: setup
 	$(BIN)/python -m pytest -q
 
 bench: setup
-	$(BIN)/python benchmarks/bench_build_model.py
+	$(BIN)/python -m pip install -q -e '.[bench]'
+	$(BIN)/python benchmarks/bench_build_model.py --dataset $(OUT)/synthetic/FaceWarehouse
+	$(BIN)/python benchmarks/bench_register.py --bundle $(OUT)/model --donor $(OUT)/synthetic/BFM/01_MorphableModel.mat
 
 clean:
 	rm -rf $(OUT) .pytest_cache

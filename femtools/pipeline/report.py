@@ -16,7 +16,7 @@ KEY_FIGURES = {
     "build-model": ("error_grid", "spectra"),
     "register": ("landmarks_heat", "dense_heat", "laplacian_heat", "laplacian_overlay"),
     "transfer": ("albedo_mean_face", "segments"),
-    "uv": ("textures", "model_textured"),
+    "uv": ("texture_maps", "textured_model", "uv_layout"),
     "semantics": ("semantics",),
     "decimate": ("levels",),
 }

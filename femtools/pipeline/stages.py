@@ -148,6 +148,22 @@ def _sample_options(o):
     return SampleOptions()
 
 
+def _uv(ctx, opts, out, progress):
+    from ..uv.stage import uv_stage
+
+    r = uv_stage(ctx.donor, ctx.dir("transfer"), out, opts, bundle_dir=ctx.dir("build-model"), progress=progress)
+    lay = r.layout.summary()
+    return {"method": lay["method"], "bijective": lay["bijective"], "flipped": lay["n_flipped"],
+            "coverage": round(r.coverage, 3), "components": r.n_components, "roundtrip": r.roundtrip,
+            "warnings": list(r.warnings)}
+
+
+def _uv_options(o):
+    from ..uv.stage import UVOptions
+
+    return UVOptions()
+
+
 def _real(*names: str) -> Callable[[Context], dict]:
     """The real-data files a stage reads (none for the synthetic default, whose files are the
     synth stage's output and enter through its key)."""
@@ -184,3 +200,4 @@ register_spec(StageSpec("register", "register", ("build-model", "synth"),
                         _real("donor", "landmarks_model", "landmarks_donor"), _register_options, _register))
 register_spec(StageSpec("transfer", "transfer", ("register",), _real("donor"), _transfer_options, _transfer))
 register_spec(StageSpec("sample", "sample", ("transfer",), _none, _sample_options, _sample, report=""))
+register_spec(StageSpec("uv", "uv", ("transfer",), _real("donor"), _uv_options, _uv))

@@ -1,0 +1,16 @@
+"""UV atlas and texture maps (paper II-B, Fig. 4): unwrap the donor disc, bake the albedo mean and
+principal components into dense texture maps, and give the bilinear model UV coordinates through
+the registration correspondence.
+
+Modules: :mod:`.unwrap` (LSCM / xatlas layout, bijectivity and distortion), :mod:`.bake`
+(rasterise once, bake many maps, dilate, sample), :mod:`.model_uv` (model UVs, flips, seams),
+:mod:`.stage` (``femtools uv``). Heavy imports (igl, xatlas, scipy, matplotlib) stay inside
+functions so importing this package is cheap.
+"""
+
+from .bake import Raster, bake, bake_vertex_maps, dilation_fill, rasterize, sample_texture
+from .model_uv import ModelUV, model_uv
+from .unwrap import UVResult, check_disc, unwrap_disc
+
+__all__ = ["UVResult", "unwrap_disc", "check_disc", "Raster", "rasterize", "bake", "bake_vertex_maps",
+           "dilation_fill", "sample_texture", "ModelUV", "model_uv"]

@@ -1,0 +1,172 @@
+"""QA report of the ``uv`` stage: UV layout, texture maps like the paper's Fig. 4, textured model."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from ..qa.report import Report
+
+__all__ = ["uv_report", "layout_figure", "maps_figure"]
+
+
+def _edges(F: np.ndarray) -> np.ndarray:
+    E = np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1)
+    return np.unique(E, axis=0)
+
+
+def layout_figure(donor_uv, donor_F, model_uv=None, model_F=None, flipped=None) -> bytes:
+    """Wireframes in UV space: the donor layout, and the model's UVs over it (flips in red).
+
+    Parameters
+    ----------
+    donor_uv : (k, 2) float64
+    donor_F : (m, 3) int64
+    model_uv : (n, 2) float64, optional
+    model_F : (f, 3) int64, optional
+    flipped : (g,) int64, optional
+        Model faces drawn filled in red.
+    """
+    from matplotlib.collections import LineCollection, PolyCollection
+    from matplotlib.patches import Rectangle
+
+    from ..qa.plots import _figure, _png
+
+    panels = 1 if model_uv is None else 2
+    fig = _figure((5.0 * panels, 5.2))
+    axes = fig.subplots(1, panels, squeeze=False)[0]
+    items = [(donor_uv, donor_F, "donor layout")]
+    if model_uv is not None:
+        items.append((model_uv, model_F, "model UVs (through the correspondence)"))
+    for ax, (uv, F, title) in zip(axes, items):
+        E = _edges(np.asarray(F))
+        ax.add_collection(LineCollection(np.asarray(uv)[E], linewidths=0.15, colors="#1f3b73"))
+        if title.startswith("model") and flipped is not None and len(flipped):
+            ax.add_collection(PolyCollection(np.asarray(uv)[np.asarray(F)[flipped]], facecolors="red",
+                                             edgecolors="red", linewidths=0.5))
+            title += f", {len(flipped)} flipped (red)"
+        ax.add_patch(Rectangle(
+            (0, 0), 1, 1, fill=False, edgecolor="grey", linewidth=0.8))
+        ax.set_xlim(-0.02, 1.02)
+        ax.set_ylim(-0.02, 1.02)
+        ax.set_aspect("equal")
+        ax.set_xlabel("u")
+        ax.set_ylabel("v")
+        ax.set_title(title, fontsize=10)
+    return _png(fig)
+
+
+def maps_figure(mean_map, pc_maps, std, mask) -> bytes:
+    """Fig. 4: the mean texture and the first component maps (diverging colormap).
+
+    Parameters
+    ----------
+    mean_map : (h, w, 3) float in [0, 1]
+    pc_maps : list of (h, w, 3) float
+        Unscaled component maps; each is shown scaled by its ``std`` and averaged over RGB
+        (the luminance-like direction), clipped symmetrically at its 99th percentile.
+    std : (K,) float
+    mask : (h, w) bool
+        Pixels with a value; the rest is left white.
+    """
+    from ..qa.plots import _figure, _png
+
+    n = 1 + len(pc_maps)
+    ncols = 2 if n > 1 else 1
+    nrows = int(np.ceil(n / ncols))
+    fig = _figure((4.2 * ncols, 4.0 * nrows))
+    axes = fig.subplots(nrows, ncols, squeeze=False).ravel()
+    rgba = np.concatenate([np.clip(mean_map, 0, 1), mask[..., None].astype(float)], axis=2)
+    axes[0].imshow(rgba, interpolation="lanczos")
+    axes[0].set_title("mean", fontsize=10)
+    for k, (ax, pc) in enumerate(zip(axes[1:], pc_maps)):
+        m = np.asarray(pc, dtype=np.float64).mean(axis=2) * float(std[k])
+        lim = float(np.quantile(np.abs(m[mask]), 0.99)) if mask.any() else 1.0
+        lim = lim if lim > 0 else 1.0
+        im = ax.imshow(np.where(mask, m, np.nan), cmap="RdBu_r", vmin=-lim, vmax=lim, interpolation="lanczos")
+        ax.set_title(f"component {k + 1} (x std, mean of RGB)", fontsize=10)
+        fig.colorbar(im, ax=ax, shrink=0.8)
+    for ax in axes:
+        ax.set_axis_off()
+    return _png(fig)
+
+
+def uv_report(summary: dict, layout, muv, model, art_dir: str | Path, n_pc: int, *, size=(400, 400)) -> Report:
+    """Build the uv-stage :class:`~femtools.qa.Report` from the written artifacts in ``art_dir``.
+
+    Parameters
+    ----------
+    summary : dict
+        The ``uv.json`` content.
+    layout : UVResult
+    muv : ModelUV
+    model : BilinearModel
+    art_dir : path
+        Directory holding ``texture_mean.npy``, ``texture_pc_*.npy``, ``texture_std.npy``.
+    n_pc : int
+        Number of component maps written.
+    size : (width, height) pixels per rendered panel
+    """
+    from ..qa.figures import compose
+    from ..qa.render import png_bytes, render_frames, rendering_backend
+    from .bake import sample_texture
+
+    rendering_backend()  # fail early, naming what to install
+    art_dir = Path(art_dir)
+    size = tuple(int(s) for s in size)
+    F = np.asarray(model.faces, dtype=np.int64)
+    rep = Report("UV atlas and texture maps")
+    lay = summary["layout"]
+    rep.add_paragraph(f"Donor unwrapped with {lay['method']} into {lay['n_charts']} chart(s): "
+                      f"{lay['n_flipped']} flipped triangles, {lay['n_boundary_intersections']} boundary crossings "
+                      f"({'bijective' if lay['bijective'] else 'NOT bijective'}). Texture maps "
+                      f"{summary['texture']['width']} x {summary['texture']['height']} px with a "
+                      f"{summary['texture']['dilation_px']} px dilation margin; {n_pc} component maps.")
+    for w in summary.get("warnings", ()):
+        rep.add_paragraph(f"Warning: {w}")
+    d = lay["distortion"]
+    rep.add_table([{"measure": "conformal s1/s2", **d["conformal"]}, {"measure": "area ratio", **d["area"]}],
+                  caption="Distortion of the donor layout (per-face singular values of the 3D -> UV Jacobian; "
+                          "1 = none; mean weighted by 3D area)")
+    rep.add_key_values({**summary["model"], **{f"roundtrip {k}": v for k, v in summary["roundtrip"].items()}},
+                       caption="Model UVs: flipped / collapsed / seam triangles, and the mean texture sampled at the "
+                               "model's UVs vs the per-vertex transferred albedo (RGB in [0, 1])")
+
+    rep.add_heading("UV layout")
+    rep.add_image("uv_layout", layout_figure(layout.uv, layout.faces, muv.uv, F, muv.flipped),
+                  caption="Left: the donor's layout in the unit square. Right: the model's triangles at their UVs; "
+                          "holes (eyes, mouth) appear as gaps.")
+
+    rep.add_heading("Texture maps (Fig. 4)")
+    mean_map = np.load(art_dir / "texture_mean.npy")
+    std = np.load(art_dir / "texture_std.npy")
+    pcs = [np.load(art_dir / f"texture_pc_{k:03d}.npy", mmap_mode="r") for k in range(min(3, n_pc))]
+    from PIL import Image
+
+    mask = np.asarray(Image.open(art_dir / "texture_mask.png"))[..., 0] > 0
+    rep.add_image("texture_maps", maps_figure(mean_map, pcs, std, mask),
+                  caption="The mean albedo map and the first principal-component maps (each times its standard "
+                          "deviation, mean over RGB; red positive, blue negative), like the paper's Fig. 4.")
+
+    rep.add_heading("Textured model")
+    colors = np.clip(sample_texture(mean_map, muv.uv), 0, 1)
+    mean_face = model.synthesize(model.mu_alpha, model.mu_beta)
+    frames = render_frames(mean_face, F, ["front", "three_quarter"], size=size, colors=colors)
+    rep.add_image("textured_model", png_bytes(compose(frames, labels=["front", "3/4"])),
+                  caption="The model's mean face coloured by the mean texture map sampled at its UVs.")
+    if n_pc:
+        rng = np.random.default_rng(0)
+        k = min(n_pc, 10)
+        c = rng.standard_normal((3, k)) * 2.0
+        faces = []
+        for row in c:
+            tex = mean_map.astype(np.float64).copy()
+            for j in range(k):
+                tex += row[j] * std[j] * np.load(art_dir / f"texture_pc_{j:03d}.npy", mmap_mode="r")
+            faces.append(render_frames(mean_face, F, ["front"], size=size,
+                                       colors=np.clip(sample_texture(tex, muv.uv), 0, 1))[0])
+        rep.add_image("textured_samples", png_bytes(compose(faces)),
+                      caption=f"Random textures from the maps (first {k} components, coefficients ~ N(0, 2^2) "
+                              "for visibility, seed 0) sampled at the model's UVs.")
+    return rep
