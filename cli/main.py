@@ -21,6 +21,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "transfer": ("cli.commands.transfer", "Transfer the donor's albedo model and segments to the model."),
     "sample": ("cli.commands.sample", "Render random faces: identity, expression and albedo (Fig. 3b)."),
     "uv": ("cli.commands.uv", "UV-unwrap the donor, bake albedo texture maps, give the model UVs (Fig. 4)."),
+    "semantics": ("cli.commands.semantics", "Upper face, 49 landmarks, 17 contours and segments as JSON (II-C)."),
     "decimate": ("cli.commands.decimate", "QSlim pyramid (8K/4K/2K) with correspondence maps and carried data (Fig. 6)."),
     "qa": ("cli.commands.qa", "Mesh / dataset QA: topology, holes, edge lengths, figure."),
     "datasets": ("cli.commands.datasets", "Check a local copy of a licensed dataset."),

@@ -164,6 +164,25 @@ def _uv_options(o):
     return UVOptions()
 
 
+def _decimate(ctx, opts, out, progress):
+    from ..pyramid.stage import decimate_stage
+
+    sem = ctx.dir("semantics") / "semantics.json" if "semantics" in STAGES else None
+    r = decimate_stage(ctx.dir("build-model"), out, opts, transfer_dir=ctx.dir("transfer"),
+                       uv_dir=ctx.dir("uv"), semantics_path=sem if sem is not None and sem.is_file() else None,
+                       progress=progress)
+    return {"full_vertices": r.n_full_vertices,
+            "levels": {str(k): {"vertices": v["n_vertices"], "faces": v["n_faces"]} for k, v in r.levels.items()},
+            "warnings": list(r.warnings)}
+
+
+def _decimate_options(o):
+    from ..pyramid.stage import DecimateOptions
+
+    # the small synthetic template has 3K vertices: the paper's 8K/4K/2K levels do not fit it
+    return DecimateOptions(levels=(2000, 1000, 500)) if o.synthetic and o.preset == "small" else DecimateOptions()
+
+
 def _real(*names: str) -> Callable[[Context], dict]:
     """The real-data files a stage reads (none for the synthetic default, whose files are the
     synth stage's output and enter through its key)."""
@@ -201,3 +220,5 @@ register_spec(StageSpec("register", "register", ("build-model", "synth"),
 register_spec(StageSpec("transfer", "transfer", ("register",), _real("donor"), _transfer_options, _transfer))
 register_spec(StageSpec("sample", "sample", ("transfer",), _none, _sample_options, _sample, report=""))
 register_spec(StageSpec("uv", "uv", ("transfer",), _real("donor"), _uv_options, _uv))
+register_spec(StageSpec("decimate", "pyramid", ("build-model", "transfer", "uv", "semantics"), _none,
+                        _decimate_options, _decimate))

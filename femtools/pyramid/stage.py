@@ -1,0 +1,299 @@
+"""The ``decimate`` stage: the QSlim pyramid with correspondence maps (paper II-C, Fig. 6).
+
+Reads a model bundle (and optionally a transfer output, a UV output and a semantics file),
+decimates the mean face once per level and writes, as one directory swapped in atomically::
+
+    out_dir/level_<k>/              one per level (k = target vertex count)
+        bilinear.json, core.npy, ... the level's model bundle (femtools.model bundle format)
+        maps.npz                     level_to_full, face, bary, nearest, distance, ... (maps.py)
+        albedo_mean.npy, albedo_basis.npy, albedo_std.npy, segments_*.npy, segments.json
+                                     (with ``transfer_dir``)
+        model_uv.npy                 (with ``uv_dir``)
+        semantics.json               (with ``semantics_path``)
+    out_dir/maps_between.npz         every level-to-level map (maps.save_between)
+    out_dir/pyramid.json             counts, quality per level, warnings, timings
+    out_dir/options.json             provenance
+    out_dir/qa/index.html            the mean face at every level side by side, quality table
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable, Literal
+
+import numpy as np
+
+from ..atomic import atomic_directory, write_json
+from ..errors import InputError, OptionsError
+from ..options import opt
+
+__all__ = ["DecimateOptions", "DecimateResult", "decimate_stage", "build_pyramid", "Pyramid", "PYRAMID_JSON"]
+
+PYRAMID_JSON = "pyramid.json"
+
+
+@dataclass(frozen=True, kw_only=True)
+class DecimateOptions:
+    """Options of the ``decimate`` stage (levels from the paper: 8K, 4K, 2K)."""
+
+    levels: tuple[int, ...] = opt((8000, 4000, 2000), "target vertex counts, strictly decreasing (paper: 8K, 4K, 2K)")
+    method: Literal["pymeshlab", "fast-simplification"] = opt(
+        "pymeshlab", "QSlim back end: MeshLab's quadric edge collapse without optimal placement (vertex subset, "
+        "no flips) or fast-simplification (faster; vertices snapped back, may flip a few faces)")
+    chained: bool = opt(True, "decimate each level from the previous one (nested levels: coarse vertices are "
+                              "vertices of every finer level) instead of each from full resolution")
+    quality_pairs: int = opt(10, "seeded training (identity, expression) pairs measured besides the mean face")
+    seed: int = opt(0, "seed of the quality sample")
+    render: bool = opt(True, "write the QA report with renders (needs off-screen OpenGL)")
+    image_size: tuple[int, ...] = opt((360, 420), "width,height of one render panel in pixels")
+
+    def __post_init__(self):
+        levels = tuple(int(k) for k in self.levels)
+        object.__setattr__(self, "levels", levels)
+        if not levels:
+            raise OptionsError("levels: at least one level is needed")
+        if min(levels) < 4:
+            raise OptionsError(f"levels must be positive vertex counts, got {list(levels)}")
+        if any(b >= a for a, b in zip(levels, levels[1:])):
+            raise OptionsError(f"levels must be strictly decreasing, got {list(levels)}")
+        if self.method not in ("pymeshlab", "fast-simplification"):
+            raise OptionsError(f"method must be pymeshlab or fast-simplification, got {self.method!r}")
+        if self.quality_pairs < 0:
+            raise OptionsError(f"quality_pairs must be >= 0, got {self.quality_pairs}")
+        if len(self.image_size) != 2 or min(self.image_size) < 16:
+            raise OptionsError(f"image_size must be width,height >= 16 pixels, got {self.image_size}")
+
+
+@dataclass(frozen=True, eq=False)
+class Pyramid:
+    """Levels and maps of one model (in memory).
+
+    Attributes
+    ----------
+    V_mean : (n, 3) float64, mm
+        Full-resolution mean face the decimation ran on.
+    levels : list of Decimation
+    maps : dict of int -> LevelMap
+        By target vertex count.
+    seconds : dict
+        ``decimate`` and ``maps`` wall times.
+    """
+
+    V_mean: np.ndarray
+    levels: list
+    maps: dict
+    seconds: dict
+
+
+def build_pyramid(model, levels=(8000, 4000, 2000), *, method: str = "pymeshlab", chained: bool = True,
+                  name: str = "model") -> Pyramid:
+    """Decimate a model's mean face to several levels and compute the maps.
+
+    Parameters
+    ----------
+    model : BilinearModel
+    levels : sequence of int
+        Target vertex counts, strictly decreasing.
+    method : {"pymeshlab", "fast-simplification"}
+    chained : bool
+        Each level from the previous (nested) or each from full resolution.
+    name : str
+        Names the model in errors (the bundle path).
+
+    Raises
+    ------
+    OptionsError
+        A level above the full vertex count (or unable to keep the boundary).
+    MeshValidationError
+        A non-manifold model mesh.
+    """
+    from .decimate import check_decimatable, decimate_chain, decimate_mesh
+    from .maps import level_map
+
+    V = model.synthesize(model.mu_alpha, model.mu_beta)
+    F = np.asarray(model.faces)
+    levels = [int(k) for k in levels]
+    if levels and max(levels) > len(V):
+        raise OptionsError(f"{name}: requested level of {max(levels)} vertices is above the model's "
+                           f"{len(V)} vertices")
+    t0 = time.perf_counter()
+    if chained:
+        decs = decimate_chain(V, F, levels, method=method, name=name)
+    else:
+        V, F, _ = check_decimatable(V, F, name=name)
+        decs = [decimate_mesh(V, F, k, method=method, name=name, checked=True) for k in levels]
+    t1 = time.perf_counter()
+    maps = {d.target: level_map(V, d.V, d.F, d.source_index) for d in decs}
+    t2 = time.perf_counter()
+    return Pyramid(V_mean=V, levels=decs, maps=maps,
+                   seconds={"decimate": round(t1 - t0, 4), "maps": round(t2 - t1, 4)})
+
+
+@dataclass(frozen=True)
+class DecimateResult:
+    """What :func:`decimate_stage` produced.
+
+    Attributes
+    ----------
+    out_dir : Path
+    levels : dict of int -> dict
+        Per target: ``n_vertices``, ``n_faces``, ``dir`` (Path), ``files`` and ``quality``.
+    n_full_vertices : int
+    warnings : tuple of str
+    seconds : dict
+    """
+
+    out_dir: Path
+    levels: dict
+    n_full_vertices: int
+    warnings: tuple
+    seconds: dict
+
+
+def _check_destination(out_dir: Path) -> None:
+    if out_dir.exists():
+        if not out_dir.is_dir():
+            raise InputError(out_dir, "output exists and is not a directory")
+        if any(out_dir.iterdir()) and not (out_dir / PYRAMID_JSON).is_file():
+            raise InputError(out_dir, f"refusing to replace a non-empty directory that is not a decimate output "
+                             f"(no {PYRAMID_JSON})")
+
+
+def _carry_semantics(semantics_path: Path, lmap, level_F, out: Path) -> str:
+    """Call the semantics package's ``carry_semantics`` and write its result as ``semantics.json``."""
+    from .carry import read_json
+
+    try:
+        from ..semantics import carry_semantics
+    except ImportError as exc:
+        raise InputError(semantics_path, f"semantics given but femtools.semantics is unavailable ({exc})") from None
+    sem = read_json(semantics_path)
+    carried = carry_semantics(sem, lmap, lmap.level_to_full, level_F)
+    write_json(out / "semantics.json", carried)
+    return "semantics.json"
+
+
+def decimate_stage(bundle_dir: str | os.PathLike, out_dir: str | os.PathLike, options: DecimateOptions | None = None,
+                   *, transfer_dir: str | os.PathLike | None = None, uv_dir: str | os.PathLike | None = None,
+                   semantics_path: str | os.PathLike | None = None,
+                   progress: Callable[..., None] | None = None) -> DecimateResult:
+    """Run ``femtools decimate``: levels, maps, carried model and data, quality, QA report.
+
+    Parameters
+    ----------
+    bundle_dir : path-like
+        Full-resolution model bundle.
+    out_dir : path-like
+        Created or replaced as a whole (a non-empty directory that is not a decimate output is
+        refused). Nothing is written on failure.
+    options : DecimateOptions, optional
+    transfer_dir : path-like, optional
+        A ``femtools transfer`` output: its albedo and segment arrays are carried per level.
+    uv_dir : path-like, optional
+        A ``femtools uv`` output (or the ``model_uv.npy`` file): per-vertex UVs carried.
+    semantics_path : path-like, optional
+        Semantics JSON handed to ``femtools.semantics.carry_semantics(sem, full_to_level,
+        level_to_full, level_F)`` per level (``full_to_level`` is the level's :class:`LevelMap`).
+    progress : callable(done, total, label), optional
+
+    Raises
+    ------
+    OptionsError
+        A level above the model's vertex count.
+    MeshValidationError
+        A non-manifold model mesh.
+    InputError
+        Bad bundle, transfer, UV or semantics inputs, or a destination that is not ours.
+    """
+    from ..model import load_bundle
+    from ..model.bundle import write_bundle_files
+    from ..provenance import write_options
+    from .carry import carry_transfer, carry_uv, level_model
+    from .maps import save_between, save_level_map
+    from .quality import level_quality
+
+    options = options or DecimateOptions()
+    if not isinstance(options, DecimateOptions):
+        raise OptionsError(f"options must be DecimateOptions, got {type(options).__name__}")
+    bundle_dir, out_dir = Path(bundle_dir), Path(out_dir)
+    _check_destination(out_dir)
+    t0 = time.perf_counter()
+    model = load_bundle(bundle_dir, mmap=True)
+    n_steps = 3 + len(options.levels)
+    if progress is not None:
+        progress(0, n_steps, "decimate")
+    pyr = build_pyramid(model, options.levels, method=options.method, chained=options.chained,
+                        name=str(bundle_dir / "faces.npy"))
+    seconds = {"load": round(time.perf_counter() - t0, 4), **pyr.seconds}
+    if progress is not None:
+        progress(1, n_steps, "quality")
+    from ..qa import mesh_stats
+
+    t = time.perf_counter()
+    full_loops = mesh_stats(pyr.V_mean, model.faces).n_boundary_loops
+    quality = level_quality(model, [(d.target, d.source_index, d.F) for d in pyr.levels],
+                            n_pairs=options.quality_pairs, seed=options.seed, full_loops=full_loops)
+    seconds["quality"] = round(time.perf_counter() - t, 4)
+    warnings = []
+    for k, q in quality.items():
+        if abs(q.n_vertices - k) > 0.02 * k:
+            warnings.append(f"level {k}: {q.n_vertices} vertices, more than 2% off the target")
+        if not q.boundary_loops_kept:
+            warnings.append(f"level {k}: {q.topology['n_boundary_loops']} boundary loops, full resolution has "
+                            f"{full_loops}")
+        if q.topology["n_nonmanifold_edges"]:
+            warnings.append(f"level {k}: {q.topology['n_nonmanifold_edges']} non-manifold edges")
+        if q.n_flipped_faces:
+            warnings.append(f"level {k}: up to {q.n_flipped_faces} faces flipped against the full surface")
+
+    levels_out: dict = {}
+    with atomic_directory(out_dir) as tmp:
+        t = time.perf_counter()
+        for i, d in enumerate(pyr.levels):
+            ldir = tmp / f"level_{d.target}"
+            ldir.mkdir()
+            info = {"target": d.target, "method": d.method, "chained": options.chained, "source": str(bundle_dir)}
+            write_bundle_files(ldir, level_model(model, d.source_index, d.F, info=info), options=options,
+                               inputs={"bundle": bundle_dir / "bilinear.json"}, stage="decimate")
+            save_level_map(ldir / "maps.npz", pyr.maps[d.target])
+            files = ["maps.npz"]
+            if transfer_dir is not None:
+                files += carry_transfer(transfer_dir, d.source_index, ldir, n_full=model.n_vertices)
+            if uv_dir is not None:
+                files += carry_uv(uv_dir, d.source_index, ldir, n_full=model.n_vertices)
+            if semantics_path is not None:
+                files.append(_carry_semantics(Path(semantics_path), pyr.maps[d.target], d.F, ldir))
+            levels_out[d.target] = {"n_vertices": d.n_vertices, "n_faces": int(len(d.F)),
+                                    "dir": out_dir / ldir.name, "files": files,
+                                    "quality": quality[d.target].to_dict(), "seconds": round(d.seconds, 4)}
+            if progress is not None:
+                progress(2 + i, n_steps, f"level {d.target}")
+        save_between(tmp / "maps_between.npz", pyr.maps)
+        seconds["carry_save"] = round(time.perf_counter() - t, 4)
+        if options.render:
+            from .report import pyramid_report
+
+            t = time.perf_counter()
+            qa_dir = tmp / "qa"
+            qa_dir.mkdir()
+            pyramid_report(model, pyr, quality, warnings, size=options.image_size).write_contents(qa_dir)
+            seconds["qa"] = round(time.perf_counter() - t, 4)
+        seconds["total"] = round(time.perf_counter() - t0, 4)
+        write_json(tmp / PYRAMID_JSON, {
+            "n_full_vertices": model.n_vertices, "n_full_faces": int(len(model.faces)),
+            "full_boundary_loops": full_loops, "method": options.method, "chained": options.chained,
+            "levels": {str(k): {**{a: b for a, b in v.items() if a != "dir"}, "dir": v["dir"].name}
+                       for k, v in levels_out.items()},
+            "warnings": warnings, "seconds": seconds, "bundle": str(bundle_dir)})
+        inputs = {"bundle": bundle_dir}
+        for key, p in (("transfer_dir", transfer_dir), ("uv_dir", uv_dir), ("semantics", semantics_path)):
+            if p is not None:
+                inputs[key] = p
+        write_options(tmp, "decimate", options, inputs)
+    if progress is not None:
+        progress(n_steps, n_steps, "done")
+    return DecimateResult(out_dir=out_dir, levels=levels_out, n_full_vertices=model.n_vertices,
+                          warnings=tuple(warnings), seconds=seconds)
