@@ -22,7 +22,7 @@ def built(tmp_path_factory):
 def test_every_stage_runs_and_one_report(built):
     out, r = built
     names = [s.name for s in r.stages]
-    assert names[:5] == ["synth", "build-model", "register", "transfer", "sample"]
+    assert names == ["synth", "build-model", "register", "transfer", "sample", "uv", "semantics", "decimate"]
     assert all(s.status == "ran" for s in r.stages)
     assert r.report_html == out / "report" / "index.html" and r.report_html.is_file()
     html = r.report_html.read_text()
@@ -30,6 +30,9 @@ def test_every_stage_runs_and_one_report(built):
     state = json.loads((out / "pipeline.json").read_text())["stages"]
     assert set(names) <= set(state) and all(state[n]["key"] for n in names)
     assert (out / "model" / "bilinear.json").is_file() and (out / "transfer" / "albedo_mean.npy").is_file()
+    for level in (2000, 1000, 500):  # every level carries model, maps, albedo, UVs and semantics
+        for f in ("bilinear.json", "maps.npz", "albedo_mean.npy", "model_uv.npy", "semantics.json"):
+            assert (out / "pyramid" / f"level_{level}" / f).is_file(), (level, f)
 
 
 def test_unchanged_stages_are_skipped_and_changed_ones_rerun(built):
@@ -54,17 +57,19 @@ def test_failed_stage_keeps_earlier_artifacts_and_resumes(small_synth, tmp_path)
                            landmarks_model=str(small_synth / "semantics" / "landmarks26_model.json"),
                            landmarks_donor=str(small_synth / "semantics" / "landmarks26_donor.json"))
     out = tmp_path / "fem"
+    small = ["decimate.levels=2000,1000"]  # the 3K-vertex test data: the paper's 8K level does not fit
     with pytest.raises(InputError, match="donor.mat"):
-        run_pipeline(out, opts)
+        run_pipeline(out, opts, overrides=small)
     state = json.loads((out / "pipeline.json").read_text())["stages"]
     assert state["build-model"]["status"] == "ran" and state["register"]["status"] == "failed"
     assert "donor.mat" in state["register"]["error"]
     assert (out / "model" / "core.npy").is_file() and not (out / "register").exists()
     assert "synth" not in state  # real data: nothing synthetic is written
     shutil.copy(small_synth / "BFM" / "01_MorphableModel.mat", donor)
-    r = run_pipeline(out, opts)
+    r = run_pipeline(out, opts, overrides=small)
     status = {s.name: s.status for s in r.stages}
     assert status["build-model"] == "skipped" and status["register"] == "ran"
+    assert "semantics" not in status and status["decimate"] == "ran"  # no semantics file for real data
 
 
 def test_options_and_overrides_are_checked(tmp_path):

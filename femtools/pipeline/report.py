@@ -17,7 +17,7 @@ KEY_FIGURES = {
     "register": ("landmarks_heat", "dense_heat", "laplacian_heat", "laplacian_overlay"),
     "transfer": ("albedo_mean_face", "segments"),
     "uv": ("texture_maps", "textured_model", "uv_layout"),
-    "semantics": ("semantics",),
+    "semantics": ("semantics", "segments"),
     "decimate": ("levels",),
 }
 

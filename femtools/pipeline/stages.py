@@ -164,13 +164,30 @@ def _uv_options(o):
     return UVOptions()
 
 
+def _semantics(ctx, opts, out, progress):
+    from ..semantics.stage import semantics_stage
+
+    o = ctx.options
+    r = semantics_stage(ctx.dir("build-model"), out, opts, synth_dir=ctx.dir("synth") if o.synthetic else None,
+                        transfer_dir=ctx.dir("transfer"), import_path=o.semantics or None, progress=progress)
+    s = r.semantics
+    return {"source": s.source, "upper_face_vertices": int(len(s.upper_face)), "landmarks": int(len(s.landmarks)),
+            "contours": len(s.contours), "segments": list(s.segment_names)}
+
+
+def _semantics_options(o):
+    from ..semantics.stage import SemanticsOptions
+
+    return SemanticsOptions()
+
+
 def _decimate(ctx, opts, out, progress):
     from ..pyramid.stage import decimate_stage
 
-    sem = ctx.dir("semantics") / "semantics.json" if "semantics" in STAGES else None
+    sem = ctx.dir("semantics") / "semantics.json"
+    use_sem = STAGES["semantics"].applies(ctx.options) and sem.is_file()
     r = decimate_stage(ctx.dir("build-model"), out, opts, transfer_dir=ctx.dir("transfer"),
-                       uv_dir=ctx.dir("uv"), semantics_path=sem if sem is not None and sem.is_file() else None,
-                       progress=progress)
+                       uv_dir=ctx.dir("uv"), semantics_path=sem if use_sem else None, progress=progress)
     return {"full_vertices": r.n_full_vertices,
             "levels": {str(k): {"vertices": v["n_vertices"], "faces": v["n_faces"]} for k, v in r.levels.items()},
             "warnings": list(r.warnings)}
@@ -220,5 +237,9 @@ register_spec(StageSpec("register", "register", ("build-model", "synth"),
 register_spec(StageSpec("transfer", "transfer", ("register",), _real("donor"), _transfer_options, _transfer))
 register_spec(StageSpec("sample", "sample", ("transfer",), _none, _sample_options, _sample, report=""))
 register_spec(StageSpec("uv", "uv", ("transfer",), _real("donor"), _uv_options, _uv))
+register_spec(StageSpec("semantics", "semantics", ("build-model", "transfer", "synth"),
+                        lambda ctx: {"semantics": Path(ctx.options.semantics)} if ctx.options.semantics else {},
+                        _semantics_options, _semantics,
+                        applies=lambda o: o.synthetic or bool(o.semantics)))
 register_spec(StageSpec("decimate", "pyramid", ("build-model", "transfer", "uv", "semantics"), _none,
                         _decimate_options, _decimate))

@@ -162,17 +162,14 @@ def _check_destination(out_dir: Path) -> None:
                              f"(no {PYRAMID_JSON})")
 
 
-def _carry_semantics(semantics_path: Path, lmap, level_F, out: Path) -> str:
-    """Call the semantics package's ``carry_semantics`` and write its result as ``semantics.json``."""
-    from .carry import read_json
+def _carry_semantics(semantics_path: Path, lmap, level_V, level_F, out: Path) -> str:
+    """Carry the semantics onto one level (validated on read and on write) as ``semantics.json``."""
+    from ..semantics import carry_semantics, read_semantics, write_semantics
 
-    try:
-        from ..semantics import carry_semantics
-    except ImportError as exc:
-        raise InputError(semantics_path, f"semantics given but femtools.semantics is unavailable ({exc})") from None
-    sem = read_json(semantics_path)
-    carried = carry_semantics(sem, lmap, lmap.level_to_full, level_F)
-    write_json(out / "semantics.json", carried)
+    sem = read_semantics(semantics_path, n_vertices=len(lmap.nearest))
+    # the level's own positions let contours be re-snapped as smooth paths on the level mesh
+    carried = carry_semantics(sem, lmap, lmap.level_to_full, level_F, level_V=level_V)
+    write_semantics(out / "semantics.json", carried)
     return "semantics.json"
 
 
@@ -265,7 +262,7 @@ def decimate_stage(bundle_dir: str | os.PathLike, out_dir: str | os.PathLike, op
             if uv_dir is not None:
                 files += carry_uv(uv_dir, d.source_index, ldir, n_full=model.n_vertices)
             if semantics_path is not None:
-                files.append(_carry_semantics(Path(semantics_path), pyr.maps[d.target], d.F, ldir))
+                files.append(_carry_semantics(Path(semantics_path), pyr.maps[d.target], d.V, d.F, ldir))
             levels_out[d.target] = {"n_vertices": d.n_vertices, "n_faces": int(len(d.F)),
                                     "dir": out_dir / ldir.name, "files": files,
                                     "quality": quality[d.target].to_dict(), "seconds": round(d.seconds, 4)}
