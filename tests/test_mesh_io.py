@@ -207,3 +207,18 @@ def test_real_ict_quads_read_fast(tmp_path):
     m = read_obj(p)
     np.testing.assert_array_equal(m.faces, d["quads"])
     assert m.n_vertices == 11248 and t < 0.1
+
+
+def test_obj_writer_shares_topology_and_checks_counts(tmp_path, grid):
+    from femtools.errors import MeshValidationError
+    from femtools.mesh.obj import ObjWriter
+
+    V, Q, uv, Quv = grid
+    w = ObjWriter(Q, uv, Quv, n_vertices=len(V))
+    for k in range(2):
+        w.write(tmp_path / f"s{k}.obj", V + k)
+        write_obj(tmp_path / f"ref{k}.obj", V + k, Q, uv, Quv)
+        assert (tmp_path / f"s{k}.obj").read_bytes() == (tmp_path / f"ref{k}.obj").read_bytes()
+    with pytest.raises(MeshValidationError, match="bad.obj.*vertices"):
+        w.write(tmp_path / "bad.obj", V[:-1])
+    assert not (tmp_path / "bad.obj").exists()

@@ -24,7 +24,8 @@ import numpy as np
 from ..atomic import atomic_directory
 from ..conventions import TO_MM
 from ..errors import DatasetError
-from ..mesh import PolyMesh, read_obj, read_obj_vertices, write_obj
+from ..mesh import PolyMesh, read_obj, read_obj_vertices
+from ..mesh.obj import ObjWriter
 from ..mesh.types import polygon_sizes
 from .shape_bs import HEADER_BYTES, read_shape_bs, read_shape_bs_header, read_shape_bs_into, write_shape_bs
 from .stacked import TesterStack
@@ -366,11 +367,12 @@ def write_facewarehouse(
         raise DatasetError(root, f"tester_names must be {I} distinct 'Tester_<k>' names, got {names[:5]}...")
     # Validates faces against n (and uv) once, before anything is written.
     topo = PolyMesh(np.zeros((n, 3)), template_faces, uv, faces_uv, name=f"{root} (template)")
+    writer = ObjWriter(topo.faces, topo.uv, topo.faces_uv, n_vertices=n, name=f"{root} (template)")
     with atomic_directory(root) as tmp:
         for i, name in enumerate(names):
             blend = tmp / name / "Blendshape"
             blend.mkdir(parents=True)
             write_shape_bs(blend / "shape.bs", tensor[i], topo.n_faces)
             for j in range({"neutral": 1, "all": E, "none": 0}[objs]):
-                write_obj(blend / f"shape_{j}.obj", tensor[i, j], topo.faces, topo.uv, topo.faces_uv)
+                writer.write(blend / f"shape_{j}.obj", tensor[i, j])
     return root

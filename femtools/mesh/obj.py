@@ -23,8 +23,9 @@ from pathlib import Path
 import numpy as np
 
 from ..atomic import write_text
-from ..errors import MeshFormatError
+from ..errors import MeshFormatError, MeshValidationError
 from .types import PolyMesh, polygon_sizes
+from .validate import validate_vertices
 
 __all__ = ["read_obj", "read_obj_vertices", "write_obj"]
 
@@ -306,6 +307,57 @@ def _format_rows(prefix: str, arr: np.ndarray, fmt: str) -> str:
     return (row * len(arr)) % tuple(arr.ravel().tolist())
 
 
+class ObjWriter:
+    """Writes OBJ files that share one topology: faces and texture coordinates are formatted
+    once, then each :meth:`write` formats only the vertices (a FaceWarehouse dataset has one
+    such file per tester and expression; this makes each about three times cheaper).
+
+    Parameters
+    ----------
+    faces : (m, k) int or sequence of int arrays, 0-based polygons
+    uv : (t, 2) float, optional
+    faces_uv : same layout as ``faces``, optional
+        Written as ``f v/vt ...`` corners.
+    n_vertices : int
+        Vertex count every written mesh must have (faces are validated against it once).
+    precision : int
+        Significant digits (9 round-trips float32 exactly and float64 to ~1e-9 relative).
+    """
+
+    def __init__(self, faces, uv=None, faces_uv=None, *, n_vertices: int, precision: int = 9, name: str = "obj"):
+        mesh = PolyMesh(np.zeros((int(n_vertices), 3)), faces, uv, faces_uv, name=name)
+        self.n_vertices = int(n_vertices)
+        self._fmt = f"%.{int(precision)}g"
+        parts = []
+        if mesh.uv is not None:
+            parts.append(_format_rows("vt", mesh.uv, self._fmt))
+        if mesh.is_uniform:
+            Fv = mesh.faces + 1
+            if mesh.faces_uv is not None:
+                both = np.stack([Fv, mesh.faces_uv + 1], axis=2).reshape(len(Fv), -1)
+                row = "f " + " ".join(["%d/%d"] * Fv.shape[1]) + "\n"
+                parts.append((row * len(both)) % tuple(both.ravel().tolist()) if len(both) else "")
+            else:
+                parts.append(_format_rows("f", Fv, "%d"))
+        else:
+            sizes = polygon_sizes(mesh.faces)
+            for i in range(len(sizes)):
+                fv = mesh.faces[i] + 1
+                if mesh.faces_uv is not None:
+                    ft = mesh.faces_uv[i] + 1
+                    parts.append("f " + " ".join(f"{a}/{b}" for a, b in zip(fv.tolist(), ft.tolist())) + "\n")
+                else:
+                    parts.append("f " + " ".join(map(str, fv.tolist())) + "\n")
+        self._topology = "".join(parts)
+
+    def write(self, path: str | os.PathLike, V) -> Path:
+        """Write ``V (n, 3)`` (mm, in the given order) with the shared topology, atomically."""
+        V = validate_vertices(V, name=str(path))
+        if len(V) != self.n_vertices:
+            raise MeshValidationError(str(path), f"has {len(V)} vertices, the topology needs {self.n_vertices}")
+        return write_text(path, "# written by femtools\n" + _format_rows("v", V, self._fmt) + self._topology)
+
+
 def write_obj(
     path: str | os.PathLike,
     V,
@@ -328,26 +380,8 @@ def write_obj(
     precision : int
         Significant digits (9 round-trips float32 exactly and float64 to ~1e-9 relative).
     """
-    mesh = PolyMesh(V, faces, uv, faces_uv, name=str(path))
-    fmt = f"%.{int(precision)}g"
-    parts = ["# written by femtools\n", _format_rows("v", mesh.V, fmt)]
-    if mesh.uv is not None:
-        parts.append(_format_rows("vt", mesh.uv, fmt))
-    if mesh.is_uniform:
-        Fv = mesh.faces + 1
-        if mesh.faces_uv is not None:
-            both = np.stack([Fv, mesh.faces_uv + 1], axis=2).reshape(len(Fv), -1)
-            row = "f " + " ".join(["%d/%d"] * Fv.shape[1]) + "\n"
-            parts.append((row * len(both)) % tuple(both.ravel().tolist()) if len(both) else "")
-        else:
-            parts.append(_format_rows("f", Fv, "%d"))
-    else:
-        sizes = polygon_sizes(mesh.faces)
-        for i in range(len(sizes)):
-            fv = mesh.faces[i] + 1
-            if mesh.faces_uv is not None:
-                ft = mesh.faces_uv[i] + 1
-                parts.append("f " + " ".join(f"{a}/{b}" for a, b in zip(fv.tolist(), ft.tolist())) + "\n")
-            else:
-                parts.append("f " + " ".join(map(str, fv.tolist())) + "\n")
-    return write_text(path, "".join(parts))
+    V = np.asarray(V)
+    n = len(V) if V.ndim == 2 else -1
+    if n < 0:
+        V = validate_vertices(V, name=str(path))  # raises with the shape problem
+    return ObjWriter(faces, uv, faces_uv, n_vertices=n, precision=precision, name=str(path)).write(path, V)
