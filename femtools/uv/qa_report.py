@@ -28,7 +28,7 @@ def layout_figure(donor_uv, donor_F, model_uv=None, model_F=None, flipped=None) 
     flipped : (g,) int64, optional
         Model faces drawn filled in red.
     """
-    from matplotlib.collections import LineCollection, PolyCollection
+    from matplotlib.collections import PolyCollection
     from matplotlib.patches import Rectangle
 
     from ..qa.plots import _figure, _png
@@ -41,7 +41,13 @@ def layout_figure(donor_uv, donor_F, model_uv=None, model_F=None, flipped=None) 
         items.append((model_uv, model_F, "model UVs (through the correspondence)"))
     for ax, (uv, F, title) in zip(axes, items):
         E = _edges(np.asarray(F))
-        ax.add_collection(LineCollection(np.asarray(uv)[E], linewidths=0.15, colors="#1f3b73"))
+        # One NaN-separated polyline instead of a LineCollection: a collection builds a Path per
+        # segment (150K for the donor), which took seconds; the axes limits are fixed anyway.
+        seg = np.asarray(uv)[E]
+        nan = np.full(len(seg), np.nan)
+        ax.plot(np.column_stack([seg[:, 0, 0], seg[:, 1, 0], nan]).ravel(),
+                np.column_stack([seg[:, 0, 1], seg[:, 1, 1], nan]).ravel(),
+                linewidth=0.15, color="#1f3b73", in_layout=False)
         if title.startswith("model") and flipped is not None and len(flipped):
             ax.add_collection(PolyCollection(np.asarray(uv)[np.asarray(F)[flipped]], facecolors="red",
                                              edgecolors="red", linewidths=0.5))
@@ -78,13 +84,13 @@ def maps_figure(mean_map, pc_maps, std, mask) -> bytes:
     fig = _figure((4.2 * ncols, 4.0 * nrows))
     axes = fig.subplots(nrows, ncols, squeeze=False).ravel()
     rgba = np.concatenate([np.clip(mean_map, 0, 1), mask[..., None].astype(float)], axis=2)
-    axes[0].imshow(rgba, interpolation="lanczos")
+    axes[0].imshow(rgba, interpolation="antialiased")
     axes[0].set_title("mean", fontsize=10)
     for k, (ax, pc) in enumerate(zip(axes[1:], pc_maps)):
         m = np.asarray(pc, dtype=np.float64).mean(axis=2) * float(std[k])
         lim = float(np.quantile(np.abs(m[mask]), 0.99)) if mask.any() else 1.0
         lim = lim if lim > 0 else 1.0
-        im = ax.imshow(np.where(mask, m, np.nan), cmap="RdBu_r", vmin=-lim, vmax=lim, interpolation="lanczos")
+        im = ax.imshow(np.where(mask, m, np.nan), cmap="RdBu_r", vmin=-lim, vmax=lim, interpolation="antialiased")
         ax.set_title(f"component {k + 1} (x std, mean of RGB)", fontsize=10)
         fig.colorbar(im, ax=ax, shrink=0.8)
     for ax in axes:
@@ -159,13 +165,15 @@ def uv_report(summary: dict, layout, muv, model, art_dir: str | Path, n_pc: int,
         rng = np.random.default_rng(0)
         k = min(n_pc, 10)
         c = rng.standard_normal((3, k)) * 2.0
+        # Sampling is linear, so sample each map at the model's UVs once and combine per vertex:
+        # the same colours as summing whole 1024^2 maps first, at a fraction of the cost.
+        base = sample_texture(mean_map, muv.uv)
+        pcs_at_uv = [sample_texture(np.load(art_dir / f"texture_pc_{j:03d}.npy", mmap_mode="r"), muv.uv)
+                     for j in range(k)]
         faces = []
         for row in c:
-            tex = mean_map.astype(np.float64).copy()
-            for j in range(k):
-                tex += row[j] * std[j] * np.load(art_dir / f"texture_pc_{j:03d}.npy", mmap_mode="r")
-            faces.append(render_frames(mean_face, F, ["front"], size=size,
-                                       colors=np.clip(sample_texture(tex, muv.uv), 0, 1))[0])
+            colors = base + sum(row[j] * std[j] * pcs_at_uv[j] for j in range(k))
+            faces.append(render_frames(mean_face, F, ["front"], size=size, colors=np.clip(colors, 0, 1))[0])
         rep.add_image("textured_samples", png_bytes(compose(faces)),
                       caption=f"Random textures from the maps (first {k} components, coefficients ~ N(0, 2^2) "
                               "for visibility, seed 0) sampled at the model's UVs.")
