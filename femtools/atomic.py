@@ -121,3 +121,33 @@ def atomic_directory(path: str | os.PathLike) -> Iterator[Path]:
         raise
     if old is not None:
         shutil.rmtree(old, ignore_errors=True)
+
+
+def check_replaceable(directory: str | os.PathLike, marker: str, what: str) -> Path:
+    """Refuse to let a stage replace ``directory`` unless it is absent, empty or its own output.
+
+    A stage swaps its whole output directory in (:func:`atomic_directory`), so a non-empty
+    directory that is not an earlier output of the same stage (someone's data) would be deleted.
+
+    Parameters
+    ----------
+    directory : path-like
+    marker : str
+        A file every output of the stage has (``bilinear.json``, ``registration.json``, ...).
+    what : str
+        The stage's output, for the message (``"model bundle"``).
+
+    Raises
+    ------
+    InputError
+        If ``directory`` is a file, or a non-empty directory without ``marker``.
+    """
+    from .errors import InputError
+
+    directory = Path(directory)
+    if directory.exists():
+        if not directory.is_dir():
+            raise InputError(directory, "output exists and is not a directory")
+        if any(directory.iterdir()) and not (directory / marker).is_file():
+            raise InputError(directory, f"refusing to replace a non-empty directory that is not a {what} (no {marker})")
+    return directory

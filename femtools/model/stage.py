@@ -24,6 +24,7 @@ from .bundle import META, write_bundle_files
 from .decomposition import HosvdResult, check_tensor, eigenbasis, mode_grams, mode_product_core
 from .recon_qa import ReconQA, ResidualAccumulator, grid_errors, resolve_grid, sample_vertices
 from ..options import opt
+from ..atomic import check_replaceable
 
 __all__ = ["BuildModelOptions", "BuildModelResult", "build_model_stage", "build_from_tensor", "write_stage_output"]
 
@@ -169,11 +170,7 @@ def build_from_tensor(
 
 
 def _check_destination(out_dir: Path) -> None:
-    if out_dir.exists():
-        if not out_dir.is_dir():
-            raise InputError(out_dir, "output exists and is not a directory")
-        if any(out_dir.iterdir()) and not (out_dir / META).is_file():
-            raise InputError(out_dir, f"refusing to replace a non-empty directory that is not a model bundle (no {META})")
+    check_replaceable(out_dir, META, "model bundle")
 
 
 def write_stage_output(

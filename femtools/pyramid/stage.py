@@ -29,6 +29,7 @@ import numpy as np
 from ..atomic import atomic_directory, write_json
 from ..errors import InputError, OptionsError
 from ..options import opt
+from ..atomic import check_replaceable
 
 __all__ = ["DecimateOptions", "DecimateResult", "decimate_stage", "build_pyramid", "Pyramid", "PYRAMID_JSON"]
 
@@ -154,12 +155,7 @@ class DecimateResult:
 
 
 def _check_destination(out_dir: Path) -> None:
-    if out_dir.exists():
-        if not out_dir.is_dir():
-            raise InputError(out_dir, "output exists and is not a directory")
-        if any(out_dir.iterdir()) and not (out_dir / PYRAMID_JSON).is_file():
-            raise InputError(out_dir, f"refusing to replace a non-empty directory that is not a decimate output "
-                             f"(no {PYRAMID_JSON})")
+    check_replaceable(out_dir, PYRAMID_JSON, "decimate output")
 
 
 def _carry_semantics(semantics_path: Path, lmap, level_V, level_F, out: Path) -> str:

@@ -27,6 +27,7 @@ from ..errors import InputError, OptionsError
 from .landmarks import LandmarkFitOptions
 from .laplacian import LaplacianOptions
 from .results import StepResult, distance_stats
+from ..atomic import check_replaceable
 
 __all__ = ["RegisterOptions", "RegisterResult", "register_stage", "default_landmark_paths", "read_donor",
            "STEP_NAMES", "REGISTRATION_JSON"]
@@ -224,12 +225,7 @@ def _check_units(V_model: np.ndarray, V_donor: np.ndarray, donor_path: Path, opt
 
 
 def _check_destination(out_dir: Path) -> None:
-    if out_dir.exists():
-        if not out_dir.is_dir():
-            raise InputError(out_dir, "output exists and is not a directory")
-        if any(out_dir.iterdir()) and not (out_dir / REGISTRATION_JSON).is_file():
-            raise InputError(out_dir, f"refusing to replace a non-empty directory that is not a registration "
-                                      f"output (no {REGISTRATION_JSON})")
+    check_replaceable(out_dir, REGISTRATION_JSON, "registration output")
 
 
 def _in_mm_frame(step: StepResult, unit: float) -> StepResult:

@@ -30,6 +30,7 @@ from ..errors import InputError, OptionsError
 from ..options import opt
 from .carry import carry_semantics
 from .schema import Semantics
+from ..atomic import check_replaceable
 
 __all__ = ["SemanticsOptions", "SemanticsResult", "semantics_stage", "carry_semantics", "SEMANTICS_FILE",
            "load_synthetic_template"]
@@ -179,12 +180,7 @@ def read_transfer_segments(transfer_dir: Path, n: int) -> dict | None:
 
 
 def _check_destination(out_dir: Path) -> None:
-    if out_dir.exists():
-        if not out_dir.is_dir():
-            raise InputError(out_dir, "output exists and is not a directory")
-        if any(out_dir.iterdir()) and not (out_dir / SEMANTICS_FILE).is_file():
-            raise InputError(out_dir, f"refusing to replace a non-empty directory that is not a semantics output "
-                                      f"(no {SEMANTICS_FILE})")
+    check_replaceable(out_dir, SEMANTICS_FILE, "semantics output")
 
 
 def _resolve_source(options: SemanticsOptions, synth_dir, transfer_dir, import_path, reference) -> str:

@@ -31,6 +31,7 @@ import numpy as np
 from ..atomic import atomic_directory, save_npy, write_json
 from ..errors import InputError, OptionsError
 from ..options import opt
+from ..atomic import check_replaceable
 
 __all__ = ["TransferOptions", "TransferResult", "transfer_stage", "read_donor", "REGISTERED_VERTICES",
            "REGISTRATION_JSON", "TRANSFER_FILES"]
@@ -193,12 +194,7 @@ def _read_registered(register_dir: Path, n_model: int) -> np.ndarray:
 
 
 def _check_destination(out_dir: Path) -> None:
-    if out_dir.exists():
-        if not out_dir.is_dir():
-            raise InputError(out_dir, "output exists and is not a directory")
-        if any(out_dir.iterdir()) and not (out_dir / TRANSFER_FILES["transfer"]).is_file():
-            raise InputError(out_dir, "refusing to replace a non-empty directory that is not a transfer output "
-                             f"(no {TRANSFER_FILES['transfer']})")
+    check_replaceable(out_dir, TRANSFER_FILES["transfer"], "transfer output")
 
 
 def transfer_stage(register_dir: str | os.PathLike, donor_path: str | os.PathLike, out_dir: str | os.PathLike,

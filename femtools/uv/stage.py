@@ -37,6 +37,7 @@ from ..atomic import atomic_directory, save_npy, write_json
 from ..errors import InputError, OptionsError
 from ..options import opt
 from .unwrap import METHODS, UVResult
+from ..atomic import check_replaceable
 
 __all__ = ["UVOptions", "UVStageResult", "uv_stage", "UV_FILES", "pc_file"]
 
@@ -161,12 +162,7 @@ def find_bundle(transfer_dir: Path) -> Path:
 
 
 def _check_destination(out_dir: Path) -> None:
-    if out_dir.exists():
-        if not out_dir.is_dir():
-            raise InputError(out_dir, "output exists and is not a directory")
-        if any(out_dir.iterdir()) and not (out_dir / UV_FILES["uv"]).is_file():
-            raise InputError(out_dir, f"refusing to replace a non-empty directory that is not a uv output "
-                                      f"(no {UV_FILES['uv']})")
+    check_replaceable(out_dir, UV_FILES["uv"], "uv output")
 
 
 def _mask_image(raster) -> np.ndarray:
