@@ -6,7 +6,7 @@ import copy
 import numpy as np
 import pytest
 
-from tests.conftest import quad_grid
+from conftest import quad_grid
 
 
 def _mesh():
