@@ -32,6 +32,7 @@ from ..atomic import atomic_directory, save_npy, write_json
 from ..errors import InputError, OptionsError
 from ..options import opt
 from ..atomic import check_replaceable
+from ..progress import step_timer
 
 __all__ = ["TransferOptions", "TransferResult", "transfer_stage", "read_donor", "REGISTERED_VERTICES",
            "REGISTRATION_JSON", "TRANSFER_FILES"]
@@ -241,11 +242,7 @@ def transfer_stage(register_dir: str | os.PathLike, donor_path: str | os.PathLik
     seconds: dict = {}
     steps = 5
 
-    def step(k, label, t):
-        seconds[label] = round(time.perf_counter() - t, 3)
-        if progress is not None:
-            progress(k, steps, label)
-        return time.perf_counter()
+    step = step_timer(seconds, steps, progress)
 
     register_dir, donor_path, out_dir = Path(register_dir), Path(donor_path), Path(out_dir)
     _check_destination(out_dir)

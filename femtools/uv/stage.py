@@ -38,6 +38,7 @@ from ..errors import InputError, OptionsError
 from ..options import opt
 from .unwrap import METHODS, UVResult
 from ..atomic import check_replaceable
+from ..progress import step_timer
 
 __all__ = ["UVOptions", "UVStageResult", "uv_stage", "UV_FILES", "pc_file"]
 
@@ -211,11 +212,7 @@ def uv_stage(donor_path: str | os.PathLike, transfer_dir: str | os.PathLike, out
     seconds: dict = {}
     steps = 6
 
-    def step(k, label, t):
-        seconds[label] = round(time.perf_counter() - t, 3)
-        if progress is not None:
-            progress(k, steps, label)
-        return time.perf_counter()
+    step = step_timer(seconds, steps, progress)
 
     donor_path, transfer_dir, out_dir = Path(donor_path), Path(transfer_dir), Path(out_dir)
     _check_destination(out_dir)
