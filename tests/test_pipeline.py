@@ -30,9 +30,18 @@ def test_every_stage_runs_and_one_report(built):
     state = json.loads((out / "pipeline.json").read_text())["stages"]
     assert set(names) <= set(state) and all(state[n]["key"] for n in names)
     assert (out / "model" / "bilinear.json").is_file() and (out / "transfer" / "albedo_mean.npy").is_file()
+    from femtools.model import load_bundle
+    from femtools.semantics import read_semantics
+
     for level in (2000, 1000, 500):  # every level carries model, maps, albedo, UVs and semantics
+        d = out / "pyramid" / f"level_{level}"
         for f in ("bilinear.json", "maps.npz", "albedo_mean.npy", "model_uv.npy", "semantics.json"):
-            assert (out / "pyramid" / f"level_{level}" / f).is_file(), (level, f)
+            assert (d / f).is_file(), (level, f)
+        m = load_bundle(d)
+        assert abs(m.n_vertices - level) <= 0.02 * level
+        # validated against the level mesh: every landmark and contour vertex is on a face
+        sem = read_semantics(d / "semantics.json", n_vertices=m.n_vertices, faces=m.faces)
+        assert len(sem.landmarks) == 49 and len(sem.contours) == 17
 
 
 def test_unchanged_stages_are_skipped_and_changed_ones_rerun(built):
