@@ -66,7 +66,9 @@ class LaplacianOptions:
     initial_max_distance_mm: float = opt(
         0.0, "rejection distance at the stiffest level, shrinking geometrically to max_distance_mm "
              "over the schedule; 0: the largest step-2 distance, capped at 10 x max_distance_mm")
-    max_normal_angle_deg: float = opt(45.0, "reject a pair whose normals differ by more than this angle, degrees")
+    max_normal_angle_deg: float = opt(
+        70.0, "reject a pair whose normals differ by more than this angle, degrees (looser than step 2's 45: "
+              "where the parametric fit left a region tilted, 45 rejected the pairs that would fix it)")
     tol: float = opt(1e-3, "next stiffness once the energy falls by less than this fraction in one update")
     boundary_weight: float = opt(1.0, "donor-pull weight of boundary vertices (holes, outer rim) relative to interior ones, "
                                      "pairs rejected as for the others; 0: they only follow the Laplacian")
