@@ -17,22 +17,7 @@ from tests import transfer_fixtures as tf
 @pytest.fixture(scope="module")
 def inputs(tmp_path_factory):
     """A bundle on the model grid, a registration dir (model lies on the donor), the donor .mat."""
-    from femtools.datasets.bfm2009 import write_bfm2009
-    from femtools.model import build_bilinear, save_bundle
-
-    root = tmp_path_factory.mktemp("transfer")
-    donor, _ = tf.make_donor()
-    V, F = tf.model_mesh(donor.shape_mean)
-    rng = np.random.default_rng(3)
-    T = (V[None, None] + rng.normal(scale=1.5, size=(4, 3) + V.shape)).astype(np.float32)
-    save_bundle(root / "bundle", build_bilinear(T, faces=F))
-    write_bfm2009(root / "donor.mat", donor)
-    reg = root / "register"
-    reg.mkdir()
-    np.save(reg / REGISTERED_VERTICES, V)
-    (reg / "registration.json").write_text(json.dumps(
-        {"model": {"bundle": str(root / "bundle")}, "donor": {"n_vertices": donor.n_vertices}}))
-    return root, donor, V, F
+    return tf.write_stage_inputs(tmp_path_factory.mktemp("transfer"))
 
 
 @pytest.fixture(scope="module")

@@ -18,23 +18,10 @@ from tests import transfer_fixtures as tf
 
 @pytest.fixture(scope="module")
 def inputs(tmp_path_factory):
-    from femtools.datasets.bfm2009 import write_bfm2009
-    from femtools.model import build_bilinear, save_bundle
-    from femtools.transfer import REGISTERED_VERTICES, TransferOptions, transfer_stage
+    from femtools.transfer import TransferOptions, transfer_stage
 
-    root = tmp_path_factory.mktemp("uv")
-    donor, _ = tf.make_donor()
-    V, F = tf.model_mesh(donor.shape_mean)
-    rng = np.random.default_rng(3)
-    T = (V[None, None] + rng.normal(scale=1.5, size=(4, 3) + V.shape)).astype(np.float32)
-    save_bundle(root / "bundle", build_bilinear(T, faces=F))
-    write_bfm2009(root / "donor.mat", donor)
-    reg = root / "register"
-    reg.mkdir()
-    np.save(reg / REGISTERED_VERTICES, V)
-    (reg / "registration.json").write_text(json.dumps(
-        {"model": {"bundle": str(root / "bundle")}, "donor": {"n_vertices": donor.n_vertices}}))
-    transfer_stage(reg, root / "donor.mat", root / "transfer", TransferOptions(qa=False))
+    root, donor, V, F = tf.write_stage_inputs(tmp_path_factory.mktemp("uv"))
+    transfer_stage(root / "register", root / "donor.mat", root / "transfer", TransferOptions(qa=False))
     return root, donor, V, F
 
 

@@ -97,3 +97,29 @@ def make_donor(*, n_components: int = 5, segments: bool = True, seed: int = 1):
                        tex_std=np.linspace(0.08, 0.02, n_components), F=F, segments=seg,
                        segment_names=("left", "middle", "right") if segments else ())
     return donor, {"waves": waves, "R_inv": np.linalg.inv(R)}
+
+
+def write_stage_inputs(root):
+    """A bundle on the model grid, a registration folder (model vertices lie on the donor) and
+    the donor ``.mat`` under ``root``: the inputs of the transfer (and, after it, uv) stage.
+
+    Returns ``(root, donor, V, F)``.
+    """
+    import json
+
+    from femtools.datasets.bfm2009 import write_bfm2009
+    from femtools.model import build_bilinear, save_bundle
+    from femtools.transfer import REGISTERED_VERTICES
+
+    donor, _ = make_donor()
+    V, F = model_mesh(donor.shape_mean)
+    rng = np.random.default_rng(3)
+    T = (V[None, None] + rng.normal(scale=1.5, size=(4, 3) + V.shape)).astype(np.float32)
+    save_bundle(root / "bundle", build_bilinear(T, faces=F))
+    write_bfm2009(root / "donor.mat", donor)
+    reg = root / "register"
+    reg.mkdir()
+    np.save(reg / REGISTERED_VERTICES, V)
+    (reg / "registration.json").write_text(json.dumps(
+        {"model": {"bundle": str(root / "bundle")}, "donor": {"n_vertices": donor.n_vertices}}))
+    return root, donor, V, F
