@@ -148,3 +148,16 @@ def test_donor_validates_shapes(donor):
     with pytest.raises(DatasetError, match="F must be"):
         DonorModel(donor.shape_mean, donor.shape_basis, donor.shape_std, donor.tex_mean,
                    donor.tex_basis, donor.tex_std, donor.F + 10)
+
+
+def test_read_donor_dispatches_by_suffix(tmp_path, donor):
+    from femtools.datasets.bfm import read_donor
+    from femtools.datasets.bfm2009 import write_bfm2009
+    from femtools.errors import DatasetError
+
+    p = write_bfm2009(tmp_path / "d.mat", donor)
+    np.testing.assert_allclose(read_donor(p).shape_mean, donor.shape_mean, atol=1e-3)
+    with pytest.raises(DatasetError, match="nope.mat: donor file not found"):
+        read_donor(tmp_path / "nope.mat")
+    with pytest.raises(DatasetError, match="d.obj: unknown donor format"):
+        read_donor(tmp_path / "d.obj")

@@ -13,7 +13,7 @@ import numpy as np
 from ..errors import DatasetError
 from ..arrays import readonly_copy
 
-__all__ = ["DonorModel", "segments_from_mask", "mask_from_segments"]
+__all__ = ["DonorModel", "DONOR_SUFFIXES", "read_donor", "segments_from_mask", "mask_from_segments"]
 
 
 
@@ -160,3 +160,30 @@ def mask_from_segments(segments: np.ndarray, n_segments: int) -> np.ndarray:
     ok = seg >= 0
     mask[np.flatnonzero(ok), seg[ok]] = 1.0
     return mask
+
+
+#: Donor file suffixes and the reader (module of femtools.datasets) of each.
+DONOR_SUFFIXES = {".mat": "bfm2009", ".h5": "bfm2017", ".hdf5": "bfm2017"}
+
+
+def read_donor(path) -> DonorModel:
+    """Read an albedo donor by suffix: BFM 2009 ``.mat`` or BFM 2017 ``.h5`` / ``.hdf5``.
+
+    Raises
+    ------
+    DatasetError
+        Naming the file: not found, an unknown suffix, or whatever its reader rejects.
+    """
+    from pathlib import Path
+
+    path = Path(path)
+    fmt = DONOR_SUFFIXES.get(path.suffix.lower())
+    if fmt is None:
+        raise DatasetError(path, f"unknown donor format {path.suffix!r}: expected a BFM 2009 .mat or a BFM 2017 .h5")
+    if not path.is_file():
+        raise DatasetError(path, "donor file not found")
+    if fmt == "bfm2009":
+        from .bfm2009 import read_bfm2009 as reader
+    else:
+        from .bfm2017 import read_bfm2017 as reader
+    return reader(path)

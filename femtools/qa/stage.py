@@ -28,6 +28,7 @@ from typing import Literal
 import numpy as np
 
 from ..atomic import atomic_directory
+from ..datasets.bfm import DONOR_SUFFIXES
 from ..errors import DatasetError, InputError, OptionsError
 from ..provenance import write_options
 from .figures import LOOP_COLORS
@@ -36,7 +37,7 @@ from .stats import ZERO_AREA_MM2, MeshStats, mesh_stats
 
 STAGE = "qa"
 MESH_SUFFIXES = (".obj", ".ply")
-BFM_SUFFIXES = {".mat": "bfm2009", ".h5": "bfm2017", ".hdf5": "bfm2017"}
+BFM_SUFFIXES = DONOR_SUFFIXES
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -209,18 +210,13 @@ def _load_facewarehouse(root: Path, options: QAOptions) -> _Subject:
 
 
 def _load_bfm(path: Path, options: QAOptions) -> _Subject:
-    fmt = BFM_SUFFIXES.get(path.suffix.lower())
-    if fmt == "bfm2017":
-        from ..datasets.bfm2017 import read_bfm2017 as reader
-    elif fmt == "bfm2009":
-        from ..datasets.bfm2009 import read_bfm2009 as reader
-    else:
-        raise InputError(path, f"a BFM donor must be .mat (2009) or .h5 (2017), got {path.suffix!r}")
-    donor = reader(path)
+    from ..datasets.bfm import read_donor
+
+    donor = read_donor(path)
     sub = _Subject("bfm", f"{path.name} mean shape", np.asarray(donor.shape_mean), np.asarray(donor.F),
                    colors=np.clip(np.asarray(donor.tex_mean), 0.0, 1.0))
     d = {
-        "format": fmt, "n_vertices": donor.n_vertices, "n_shape_components": donor.n_shape,
+        "format": BFM_SUFFIXES[path.suffix.lower()], "n_vertices": donor.n_vertices, "n_shape_components": donor.n_shape,
         "n_texture_components": donor.n_tex,
         "shape_std_first_mm": float(donor.shape_std[0]) if donor.n_shape else None,
         "tex_std_first": float(donor.tex_std[0]) if donor.n_tex else None,

@@ -28,6 +28,7 @@ from .landmarks import LandmarkFitOptions
 from .laplacian import LaplacianOptions
 from .results import StepResult, distance_stats
 from ..atomic import check_replaceable
+from ..datasets.bfm import read_donor  # re-exported: the stages' one donor reader
 
 __all__ = ["RegisterOptions", "RegisterResult", "register_stage", "default_landmark_paths", "read_donor",
            "STEP_NAMES", "REGISTRATION_JSON"]
@@ -153,22 +154,6 @@ class RegisterResult:
     def step3(self) -> StepResult:
         return self.steps["laplacian"]
 
-
-def read_donor(path: str | os.PathLike):
-    """Read the donor by suffix: BFM 2009 ``.mat`` or BFM 2017 ``.h5``; returns a DonorModel."""
-    path = Path(path)
-    if not path.is_file():
-        raise InputError(path, "donor file not found")
-    suffix = path.suffix.lower()
-    if suffix == ".mat":
-        from ..datasets.bfm2009 import read_bfm2009
-
-        return read_bfm2009(path)
-    if suffix in (".h5", ".hdf5"):
-        from ..datasets.bfm2017 import read_bfm2017
-
-        return read_bfm2017(path)
-    raise InputError(path, f"unknown donor format {suffix!r}: expected a BFM 2009 .mat or a BFM 2017 .h5")
 
 
 def default_landmark_paths(donor_path: str | os.PathLike, landmarks_model=None, landmarks_donor=None) -> tuple[Path, Path]:

@@ -32,6 +32,7 @@ from ..atomic import atomic_directory, save_npy, write_json
 from ..errors import InputError, OptionsError
 from ..options import opt
 from ..atomic import check_replaceable
+from ..datasets.bfm import read_donor  # re-exported: the stages' one donor reader
 from ..progress import step_timer
 
 __all__ = ["TransferOptions", "TransferResult", "transfer_stage", "read_donor", "REGISTERED_VERTICES",
@@ -54,7 +55,6 @@ TRANSFER_FILES = {
     "options": "options.json",
     "report": "qa/index.html",
 }
-_DONOR_READERS = {".mat": "bfm2009", ".h5": "bfm2017", ".hdf5": "bfm2017"}
 
 
 
@@ -133,20 +133,6 @@ class TransferResult:
     warnings: tuple
     seconds: dict
 
-
-def read_donor(path: str | os.PathLike):
-    """Read a donor model by suffix: ``.mat`` (BFM 2009) or ``.h5``/``.hdf5`` (BFM 2017)."""
-    path = Path(path)
-    fmt = _DONOR_READERS.get(path.suffix.lower())
-    if fmt is None:
-        raise InputError(path, f"a donor must be a BFM 2009 .mat or BFM 2017 .h5 file, got {path.suffix!r}")
-    if not path.is_file():
-        raise InputError(path, "donor file does not exist")
-    if fmt == "bfm2009":
-        from ..datasets.bfm2009 import read_bfm2009 as reader
-    else:
-        from ..datasets.bfm2017 import read_bfm2017 as reader
-    return reader(path)
 
 
 def _read_registration(register_dir: Path) -> dict | None:
