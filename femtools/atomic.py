@@ -151,3 +151,20 @@ def check_replaceable(directory: str | os.PathLike, marker: str, what: str) -> P
         if any(directory.iterdir()) and not (directory / marker).is_file():
             raise InputError(directory, f"refusing to replace a non-empty directory that is not a {what} (no {marker})")
     return directory
+
+
+def read_json(path: str | os.PathLike, *, error: type | None = None) -> Any:
+    """Parse a JSON file (the reading counterpart of :func:`write_json`).
+
+    Raises
+    ------
+    InputError (or ``error``, an InputError subclass)
+        Naming the file when it cannot be read or parsed.
+    """
+    from .errors import InputError
+
+    error = error or InputError
+    try:
+        return json.loads(Path(path).read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise error(path, f"cannot be parsed as JSON ({exc})") from None

@@ -21,7 +21,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from ..errors import InputError, OptionsError
-from .decomposition import DEFAULT_CHUNK_BYTES, HosvdResult, hosvd
+from .decomposition import HosvdResult, hosvd
 from ..arrays import readonly_view
 
 __all__ = ["BuildOptions", "BilinearModel", "compute_priors", "model_from_hosvd", "build_bilinear"]

@@ -14,7 +14,6 @@ previous bundle untouched.
 from __future__ import annotations
 
 import hashlib
-import json
 import os
 from pathlib import Path
 from typing import Any, Mapping
@@ -22,7 +21,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from .. import __version__
-from ..atomic import atomic_directory, write_json
+from ..atomic import atomic_directory, read_json, write_json
 from ..errors import BundleError
 from ..provenance import write_options
 from .bilinear import BilinearModel, BuildOptions
@@ -142,10 +141,7 @@ def _read_meta(path: Path) -> dict:
         raise BundleError(path, "bundle directory does not exist")
     if not meta_path.is_file():
         raise BundleError(meta_path, "missing: not a femtools model bundle")
-    try:
-        meta = json.loads(meta_path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise BundleError(meta_path, f"cannot be parsed as JSON ({exc})") from None
+    meta = read_json(meta_path, error=BundleError)
     if not isinstance(meta, dict) or meta.get("format") != FORMAT:
         raise BundleError(meta_path, f"format is {meta.get('format') if isinstance(meta, dict) else None!r}, expected {FORMAT!r}")
     if meta.get("format_version") != FORMAT_VERSION:

@@ -17,14 +17,13 @@ from typing import Callable, Literal
 
 import numpy as np
 
-from ..atomic import atomic_directory
-from ..errors import InputError, OptionsError
+from ..atomic import atomic_directory, check_replaceable
+from ..errors import OptionsError
 from .bilinear import BilinearModel, BuildOptions, hosvd_info, model_from_hosvd
 from .bundle import META, write_bundle_files
 from .decomposition import HosvdResult, check_tensor, eigenbasis, mode_grams, mode_product_core
 from .recon_qa import ReconQA, ResidualAccumulator, grid_errors, resolve_grid, sample_vertices
 from ..options import opt
-from ..atomic import check_replaceable
 
 __all__ = ["BuildModelOptions", "BuildModelResult", "build_model_stage", "build_from_tensor", "write_stage_output"]
 

@@ -12,14 +12,13 @@ semantics file is given.
 
 from __future__ import annotations
 
-import json
 import os
 import shutil
 from pathlib import Path
 
 import numpy as np
 
-from ..atomic import save_npy
+from ..atomic import read_json as _read_json, save_npy
 from ..errors import InputError
 
 __all__ = ["vertex_columns", "level_model", "carry_rows", "carry_basis", "carry_transfer", "carry_uv",
@@ -156,12 +155,9 @@ def carry_uv(uv_dir: str | os.PathLike, level_to_full: np.ndarray, out_dir: str 
 
 def read_json(path: Path) -> dict:
     """A JSON object from ``path``, with an :class:`InputError` naming it when unreadable."""
-    try:
-        obj = json.loads(Path(path).read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise InputError(path, "file does not exist") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise InputError(path, f"cannot be parsed as JSON ({exc})") from None
+    if not Path(path).is_file():
+        raise InputError(path, "file does not exist")
+    obj = _read_json(path)
     if not isinstance(obj, dict):
         raise InputError(path, "is not a JSON object")
     return obj

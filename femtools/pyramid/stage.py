@@ -26,10 +26,9 @@ from typing import Callable, Literal
 
 import numpy as np
 
-from ..atomic import atomic_directory, write_json
-from ..errors import InputError, OptionsError
+from ..atomic import atomic_directory, check_replaceable, write_json
+from ..errors import OptionsError
 from ..options import opt
-from ..atomic import check_replaceable
 
 __all__ = ["DecimateOptions", "DecimateResult", "decimate_stage", "build_pyramid", "Pyramid", "PYRAMID_JSON"]
 

@@ -44,10 +44,10 @@ def dumps(doc: dict) -> str:
             rows = []
             for sk, sv in v.items():
                 if sk == "weights" and isinstance(sv, list):
-                    rows.append(f'    "weights": [\n' + ",\n".join("      " + one(r) for r in sv) + "\n    ]")
+                    rows.append('    "weights": [\n' + ",\n".join("      " + one(r) for r in sv) + "\n    ]")
                 else:
                     rows.append(f"    {json.dumps(sk)}: {one(sv)}")
-            lines.append(f'  "segments": {{\n' + ",\n".join(rows) + "\n  }")
+            lines.append('  "segments": {\n' + ",\n".join(rows) + "\n  }")
         else:
             lines.append(f"  {json.dumps(k)}: {one(v)}")
     return "{\n" + ",\n".join(lines) + "\n}\n"

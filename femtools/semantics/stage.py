@@ -25,12 +25,11 @@ from typing import Callable, Literal
 
 import numpy as np
 
-from ..atomic import atomic_directory
+from ..atomic import atomic_directory, check_replaceable
 from ..errors import InputError, OptionsError
 from ..options import opt
 from .carry import carry_semantics
 from .schema import Semantics
-from ..atomic import check_replaceable
 
 __all__ = ["SemanticsOptions", "SemanticsResult", "semantics_stage", "carry_semantics", "SEMANTICS_FILE",
            "load_synthetic_template"]

@@ -19,7 +19,6 @@ swapped in atomically::
 
 from __future__ import annotations
 
-import json
 import os
 import time
 from dataclasses import dataclass
@@ -28,10 +27,9 @@ from typing import Callable, Literal
 
 import numpy as np
 
-from ..atomic import atomic_directory, save_npy, write_json
+from ..atomic import atomic_directory, check_replaceable, read_json, save_npy, write_json
 from ..errors import InputError, OptionsError
 from ..options import opt
-from ..atomic import check_replaceable
 from ..datasets.bfm import read_donor  # re-exported: the stages' one donor reader
 from ..progress import step_timer
 
@@ -139,10 +137,7 @@ def _read_registration(register_dir: Path) -> dict | None:
     rj = register_dir / REGISTRATION_JSON
     if not rj.is_file():
         return None
-    try:
-        meta = json.loads(rj.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise InputError(rj, f"cannot be parsed as JSON ({exc})") from None
+    meta = read_json(rj)
     if not isinstance(meta, dict):
         raise InputError(rj, "is not a JSON object")
     return meta

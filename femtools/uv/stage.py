@@ -24,7 +24,6 @@ atomically::
 
 from __future__ import annotations
 
-import json
 import os
 import time
 from dataclasses import dataclass
@@ -33,11 +32,10 @@ from typing import Callable, Literal
 
 import numpy as np
 
-from ..atomic import atomic_directory, save_npy, write_json
+from ..atomic import atomic_directory, check_replaceable, read_json, save_npy, write_json
 from ..errors import InputError, OptionsError
 from ..options import opt
 from .unwrap import METHODS, UVResult
-from ..atomic import check_replaceable
 from ..progress import step_timer
 
 __all__ = ["UVOptions", "UVStageResult", "uv_stage", "UV_FILES", "pc_file"]
@@ -136,10 +134,7 @@ class UVStageResult:
 def _read_json(path: Path) -> dict | None:
     if not path.is_file():
         return None
-    try:
-        meta = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise InputError(path, f"cannot be parsed as JSON ({exc})") from None
+    meta = read_json(path)
     return meta if isinstance(meta, dict) else None
 
 
