@@ -10,9 +10,14 @@ Tensors
     its vertex mode, when flattened, is ``x0, y0, z0, x1, ...`` (row-major ``(n, 3)``), which
     is ``T.reshape(I, E, 3 * n)``.
 Images
-    ``(h, w, 3)`` RGB float in [0, 1]; depth ``(h, w)`` float millimetres with 0 meaning "no
-    measurement"; pinhole intrinsics fx, fy, cx, cy in pixels. Cameras use OpenCV axes at the
-    boundary (+x right, +y down, +z forward); :func:`opencv_to_model` converts to model axes.
+    ``(h, w, 3)`` RGB float in [0, 1]; depth ``(h, w)`` float millimetres with **NaN meaning
+    "no measurement"** inside femtools (files and sensors store 0; readers convert 0 to NaN and
+    writers NaN to 0). Pinhole intrinsics fx, fy, cx, cy in pixels, with **the centre of pixel
+    (0, 0) at (0, 0)** (OpenCV); landmark files counting from 1 (iBUG ``.pts``) are converted on
+    read and on write. Cameras use OpenCV axes at the boundary (+x right, +y down, +z
+    forward); :func:`opencv_to_model` converts to model axes, and a face looking into the
+    camera has the model-to-camera rotation :data:`MODEL_TO_CAMERA_FACING` = diag(1, -1, -1)
+    (see :class:`femtools.geometry.camera.Camera` and ``Pose``).
 Albedo
     Per-vertex RGB float in [0, 1] (BFM's 0..255 is divided by 255 on load).
 Units on load
@@ -45,6 +50,11 @@ FORWARD = np.array([0.0, 0.0, 1.0])
 
 #: Rotation taking OpenCV camera axes (+y down, +z forward) to model axes (+y up, +z to viewer).
 OPENCV_TO_MODEL = np.diag([1.0, -1.0, -1.0])
+
+#: Model-to-camera rotation of a face looking straight into an OpenCV camera: model +y (up) to
+#: camera -y (image up), model +z (towards the viewer) to camera -z (towards the camera).
+#: The same matrix as :data:`OPENCV_TO_MODEL` (the flip is its own inverse).
+MODEL_TO_CAMERA_FACING = np.diag([1.0, -1.0, -1.0])
 
 
 def to_mm(values: np.ndarray, unit: str) -> np.ndarray:

@@ -52,3 +52,16 @@ def test_ccw_face_normal_points_out():
     V = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], float)
     n = C.face_normals(V, np.array([[0, 1, 2]]))
     assert n[0, 2] > 0
+
+
+def test_model_to_camera_facing_is_a_rotation_that_turns_the_face_to_the_camera():
+    R = C.MODEL_TO_CAMERA_FACING
+    np.testing.assert_allclose(R @ R.T, np.eye(3))
+    assert np.linalg.det(R) == pytest.approx(1.0)
+    # model up (+y) is image up (camera -y: OpenCV +y points down the image)
+    np.testing.assert_allclose(R @ C.UP, [0.0, -1.0, 0.0])
+    # model +z (towards the viewer) points back towards the camera (camera -z)
+    np.testing.assert_allclose(R @ C.FORWARD, [0.0, 0.0, -1.0])
+    # applying the facing rotation equals the documented OpenCV/model axis conversion
+    p = np.array([[1.0, 2.0, 3.0]])
+    np.testing.assert_allclose(p @ R.T, C.model_to_opencv(p))
