@@ -71,7 +71,7 @@ def run_trimesh(r, donor: Path, lm_dir: Path) -> dict:
 
     from femtools.landmarks import read_landmarks
     from femtools.model import load_bundle
-    from femtools.registration.correspondence import SurfaceQuery
+    from femtools.geometry.surface import SurfaceQuery
     from femtools.registration.stage import read_donor
 
     model = load_bundle(json.loads(r.registration_json.read_text())["model"]["bundle"])
@@ -88,7 +88,7 @@ def run_trimesh(r, donor: Path, lm_dir: Path) -> dict:
                      # here); the donor's 50K vertices (3 mm spacing) stand in, via cKDTree
                      use_faces=importlib.util.find_spec("rtree") is not None)
     wall = time.perf_counter() - t
-    from femtools.registration.results import distance_stats
+    from femtools.geometry.stats import distance_stats
 
     dist = SurfaceQuery(d.shape_mean, d.F).closest_points(np.asarray(V)).distance
     return {"wall_s": wall, "stats": {m: round(v, 4) for m, v in distance_stats(dist).items()}}

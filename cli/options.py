@@ -1,99 +1,78 @@
-"""Click options generated from a stage's frozen options dataclass, one option per field.
+"""Click options generated from a stage's options dataclass, one option per (flattened) field.
 
-Keeping the mapping mechanical means the CLI can never drift from the library: a field added
-to a stage's options appears on its command with the same name, type, default and help.
+The mapping is mechanical (:func:`femtools.options.flat_fields`), so the CLI can never drift from
+the library: a field added to a stage's options, or to a step's options nested in it, appears on
+its command with the same name, default and help. Values are parsed by the same
+:func:`femtools.options.coerce` that ``femtools build --set`` uses.
 """
 
 from __future__ import annotations
 
-import dataclasses
-import types
 import typing
-from typing import Any, Callable, Literal, get_args, get_origin, get_type_hints
+from typing import Any, Callable, Literal, get_args, get_origin
 
 import click
 
-from femtools.errors import OptionsError
+from femtools.options import build_options, flat_fields, replace_flat, type_name
 
 
-class _TupleParam(click.ParamType):
-    """A comma-separated list (``5,10,20``) parsed into a tuple of ``item``."""
-
-    def __init__(self, item: type):
-        self.item = item
-        self.name = f"{item.__name__},..."
-
-    def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None):
-        if isinstance(value, tuple):
-            return value
-        try:
-            parts = [p for p in str(value).replace(" ", "").split(",") if p]
-            return tuple(self.item(p) for p in parts)
-        except ValueError:
-            self.fail(f"{value!r} is not a comma-separated list of {self.item.__name__}", param, ctx)
+def flag_name(flat: str) -> str:
+    """``dense_max_distance_mm`` -> ``--dense-max-distance-mm``."""
+    return "--" + flat.replace("_", "-")
 
 
-def _click_type(tp: Any) -> tuple[Any, bool]:
-    """Map a field annotation to ``(click type, is_flag)``."""
-    origin = get_origin(tp)
-    if origin in (typing.Union, types.UnionType):
-        args = [a for a in get_args(tp) if a is not type(None)]
-        if len(args) == 1:
-            return _click_type(args[0])
-    if origin is Literal:
-        return click.Choice([str(a) for a in get_args(tp)]), False
-    if origin is tuple:
-        args = get_args(tp)
-        return _TupleParam(args[0]), False
-    if tp is bool:
-        return bool, True
-    if tp in (int, float, str):
-        return tp, False
-    raise TypeError(f"options field type {tp!r} has no CLI mapping")
+def _shown(default: Any) -> Any:
+    if isinstance(default, tuple):
+        return ",".join(str(x) for x in default)
+    return default
 
 
 def dataclass_options(cls: type, *, exclude: tuple[str, ...] = ()) -> Callable:
-    """Decorate a click command with one ``--option`` per field of ``cls``.
+    """Decorate a click command with one ``--option`` per flat field of ``cls``.
 
-    Field ``foo_bar`` becomes ``--foo-bar`` (booleans ``--foo-bar/--no-foo-bar``); the help text
-    is the field's ``metadata["help"]``; the default is the dataclass default.
+    Field ``foo_bar`` becomes ``--foo-bar`` (booleans ``--foo-bar/--no-foo-bar``, choices a
+    ``click.Choice``); the help text is the field's ``metadata["help"]``; the default is the
+    dataclass default. Other values are taken as text and parsed by :func:`make_options`.
     """
-    hints = get_type_hints(cls)
+    fields = [f for f in flat_fields(cls) if f.name not in exclude]
 
     def decorator(f: Callable) -> Callable:
-        for field in reversed(dataclasses.fields(cls)):
-            if field.name in exclude:
-                continue
-            ctype, is_flag = _click_type(hints[field.name])
-            flag = "--" + field.name.replace("_", "-")
-            default = field.default
-            if default is dataclasses.MISSING and field.default_factory is not dataclasses.MISSING:
-                default = field.default_factory()
-            if isinstance(default, tuple):
-                default = ",".join(str(x) for x in default)
-            help_text = field.metadata.get("help", "")
-            if is_flag:
-                no = "--no-" + field.name.replace("_", "-")
-                f = click.option(f"{flag}/{no}", field.name, default=default, show_default=True, help=help_text)(f)
+        for field in reversed(fields):
+            tp = field.type
+            if get_origin(tp) in (typing.Union,):
+                tp = next(a for a in get_args(tp) if a is not type(None))
+            flag = flag_name(field.name)
+            if tp is bool:
+                f = click.option(f"{flag}/--no-{flag[2:]}", field.name, default=field.default, show_default=True,
+                                 help=field.help)(f)
+            elif get_origin(tp) is Literal:
+                f = click.option(flag, field.name, type=click.Choice([str(a) for a in get_args(tp)]),
+                                 default=str(field.default), show_default=True, help=field.help)(f)
             else:
-                f = click.option(flag, field.name, type=ctype, default=default, show_default=True, help=help_text)(f)
+                f = click.option(flag, field.name, type=str, metavar=type_name(tp), default=_shown(field.default),
+                                 show_default=True, help=field.help)(f)
         return f
 
     return decorator
 
 
-def make_options(cls: type, kwargs: dict[str, Any]) -> Any:
-    """Build ``cls`` from the parsed CLI values (popping them from ``kwargs``)."""
-    names = {f.name for f in dataclasses.fields(cls)}
+def make_options(cls: type, kwargs: dict[str, Any], *, base: Any = None) -> Any:
+    """Build ``cls`` from the parsed CLI values, popping them from ``kwargs``.
+
+    With ``base`` (a preset), only the options the user typed replace its values.
+
+    Raises
+    ------
+    femtools.errors.OptionsError
+        Naming the flag and the value (``--dense-max-distance-mm: 'abc' is not a number``).
+    """
+    names = {f.name for f in flat_fields(cls)}
     values = {k: kwargs.pop(k) for k in list(kwargs) if k in names}
-    hints = get_type_hints(cls)
+    if base is None:
+        return build_options(cls, values, where=flag_name)
+    ctx = click.get_current_context()
+    out = base
     for k, v in values.items():
-        if get_origin(hints[k]) is Literal and v is not None:
-            # click.Choice hands back strings; restore ints for Literal[1, 2, ...] fields
-            for a in get_args(hints[k]):
-                if str(a) == str(v):
-                    values[k] = a
-    try:
-        return cls(**values)
-    except (TypeError, ValueError) as exc:
-        raise OptionsError(str(exc)) from exc
+        if ctx.get_parameter_source(k) is not click.core.ParameterSource.DEFAULT:
+            out = replace_flat(out, k, v, where=flag_name(k))
+    return out

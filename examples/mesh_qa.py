@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from femtools.mesh import write_obj
-from femtools.qa import QAOptions, qa_stage
+from femtools.qa.stage import QAOptions, qa_stage
 
 
 def face_mask(n: int = 48) -> tuple[np.ndarray, np.ndarray]:

@@ -1,12 +1,235 @@
-"""The one convention of stage options: frozen, keyword-only dataclasses whose every field
-carries its CLI help text (``cli/options.py`` generates one ``--option`` per field from it)."""
+"""The one convention of stage options, and the one way text becomes an option value.
+
+Stage options are frozen, keyword-only dataclasses whose every field carries its help text
+(:func:`opt`). A field may itself be an options dataclass (a step's options nested in its stage's:
+``RegisterOptions(dense=DenseFitOptions(...))``). Both front ends see the same flat view of
+them (:func:`flat_fields`): the nested field ``dense.max_distance_mm`` is ``dense_max_distance_mm``
+on the command line (``--dense-max-distance-mm``) and in ``femtools build --set
+register.dense_max_distance_mm=2.5``, and both turn text into values through :func:`coerce`.
+
+Value syntax (the same everywhere): numbers as Python writes them (``2.5``, ``1e-3``); booleans
+``true/false``, ``yes/no``, ``on/off``, ``1/0``; lists comma-separated without brackets
+(``levels=8000,4000,2000``; an empty list is the empty string); choices by their name.
+"""
 
 from __future__ import annotations
 
-from dataclasses import field
-from typing import Any
+import dataclasses
+import types
+import typing
+from dataclasses import dataclass, field
+from typing import Any, Callable, Literal, get_args, get_origin, get_type_hints
+
+from .errors import OptionsError
+
+__all__ = ["opt", "FlatField", "flat_fields", "coerce", "build_options", "replace_flat", "type_name",
+           "options_summary"]
 
 
 def opt(default: Any, help_text: str) -> Any:
-    """A dataclass field with ``default`` and the CLI help ``help_text``."""
+    """A dataclass field with ``default`` and the CLI help ``help_text``.
+
+    A nested options dataclass as ``default`` becomes a ``default_factory`` of that value (dataclass
+    defaults must not be shared mutable objects; frozen ones are safe but dataclasses refuses them
+    by type, so the factory returns the same frozen value).
+    """
+    if dataclasses.is_dataclass(default) and not isinstance(default, type):
+        return field(default_factory=lambda d=default: d, metadata={"help": help_text})
     return field(default=default, metadata={"help": help_text})
+
+
+@dataclass(frozen=True)
+class FlatField:
+    """One leaf option of a (possibly nested) options dataclass.
+
+    Attributes
+    ----------
+    name : str
+        Flat name: the path joined with ``_`` (``dense_max_distance_mm``).
+    path : tuple of str
+        Attribute path from the top options (``("dense", "max_distance_mm")``).
+    type : type annotation
+    default : Any
+    help : str
+    """
+
+    name: str
+    path: tuple
+    type: Any
+    default: Any
+    help: str
+
+
+def _default(f: dataclasses.Field) -> Any:
+    if f.default is not dataclasses.MISSING:
+        return f.default
+    if f.default_factory is not dataclasses.MISSING:
+        return f.default_factory()
+    raise TypeError(f"option {f.name!r} has no default")
+
+
+def flat_fields(cls: type, *, _prefix: tuple = ()) -> list[FlatField]:
+    """Every leaf option of ``cls`` in declaration order, nested dataclasses expanded."""
+    hints = get_type_hints(cls)
+    out: list[FlatField] = []
+    for f in dataclasses.fields(cls):
+        tp = hints[f.name]
+        if isinstance(tp, type) and dataclasses.is_dataclass(tp):
+            sub = flat_fields(tp, _prefix=_prefix + (f.name,))
+            # the nested dataclass's own defaults may be overridden by the parent's default value
+            parent_default = _default(f)
+            for s in sub:
+                value = parent_default
+                for part in s.path[len(_prefix) + 1:]:
+                    value = getattr(value, part)
+                out.append(dataclasses.replace(s, default=value))
+            continue
+        out.append(FlatField("_".join(_prefix + (f.name,)), _prefix + (f.name,), tp, _default(f),
+                             f.metadata.get("help", "")))
+    return out
+
+
+def _strip_optional(tp: Any) -> Any:
+    if get_origin(tp) in (typing.Union, types.UnionType):
+        args = [a for a in get_args(tp) if a is not type(None)]
+        if len(args) == 1:
+            return args[0]
+    return tp
+
+
+def type_name(tp: Any) -> str:
+    """How a value of ``tp`` is written, for help and messages (``NUMBER,...``)."""
+    tp = _strip_optional(tp)
+    origin = get_origin(tp)
+    if origin is Literal:
+        return "|".join(str(a) for a in get_args(tp))
+    if origin is tuple:
+        return f"{type_name(get_args(tp)[0])},..."
+    return {bool: "true|false", int: "INTEGER", float: "NUMBER", str: "TEXT"}.get(tp, str(tp))
+
+
+def coerce(tp: Any, text: Any, where: str) -> Any:
+    """Turn ``text`` (the user's spelling) into a value of type ``tp``.
+
+    Parameters
+    ----------
+    tp : type annotation
+        ``int``, ``float``, ``str``, ``bool``, ``Literal[...]``, ``tuple[X, ...]`` or Optional of these.
+    text : str (or an already typed value, returned checked)
+    where : str
+        The user's name of the option (``--set register.dense_max_distance_mm`` or
+        ``--dense-max-distance-mm``), for the message.
+
+    Raises
+    ------
+    OptionsError
+        ``"{where}: 'abc' is not a number"``, in plain words.
+    """
+    tp = _strip_optional(tp)
+    origin = get_origin(tp)
+    if not isinstance(text, str):
+        if origin is tuple and isinstance(text, (tuple, list)):
+            return tuple(coerce(get_args(tp)[0], x, where) for x in text)
+        if origin is Literal and text in get_args(tp):
+            return text
+        if tp is float and isinstance(text, (int, float)) and not isinstance(text, bool):
+            return float(text)
+        if isinstance(tp, type) and isinstance(text, tp):
+            return text
+        text = str(text)
+    s = text.strip()
+    if origin is Literal:
+        for a in get_args(tp):
+            if str(a) == s:
+                return a
+        raise OptionsError(f"{where}: {text!r} is not one of {', '.join(str(a) for a in get_args(tp))}")
+    if origin is tuple:
+        item = get_args(tp)[0]
+        return tuple(coerce(item, p, where) for p in s.replace(" ", "").split(",") if p)
+    if tp is bool:
+        low = s.lower()
+        if low in ("1", "true", "yes", "on"):
+            return True
+        if low in ("0", "false", "no", "off"):
+            return False
+        raise OptionsError(f"{where}: {text!r} is not true or false")
+    if tp is int:
+        try:
+            return int(s)
+        except ValueError:
+            raise OptionsError(f"{where}: {text!r} is not a whole number") from None
+    if tp is float:
+        try:
+            return float(s)
+        except ValueError:
+            raise OptionsError(f"{where}: {text!r} is not a number") from None
+    if tp is str:
+        return text
+    raise OptionsError(f"{where}: options of type {tp!r} cannot be set from text")
+
+
+def _set_path(obj: Any, path: tuple, value: Any) -> Any:
+    if len(path) == 1:
+        return dataclasses.replace(obj, **{path[0]: value})
+    child = getattr(obj, path[0])
+    return dataclasses.replace(obj, **{path[0]: _set_path(child, path[1:], value)})
+
+
+def _invalid(exc: Exception, flat: FlatField | None, where: str | None) -> OptionsError:
+    msg = str(exc)
+    if flat is not None and where:
+        # step options name their own field (max_distance_mm); say the user's name for it
+        leaf = flat.path[-1]
+        if leaf in msg and flat.name != leaf:
+            msg = msg.replace(leaf, flat.name, 1)
+        return OptionsError(f"{where}: {msg}")
+    return OptionsError(msg)
+
+
+def replace_flat(options: Any, flat_name: str, text: Any, *, where: str) -> Any:
+    """``options`` with one flat option set from text (validated by the dataclasses).
+
+    Raises
+    ------
+    OptionsError
+        Unknown option, a value that does not parse, or one the options reject; naming ``where``.
+    """
+    fields = {f.name: f for f in flat_fields(type(options))}
+    f = fields.get(flat_name)
+    if f is None:
+        raise OptionsError(f"{where}: {type(options).__name__} has no option {flat_name!r}; options: "
+                           f"{', '.join(fields)}")
+    value = coerce(f.type, text, where)
+    try:
+        return _set_path(options, f.path, value)
+    except (TypeError, ValueError) as exc:  # OptionsError is a ValueError
+        raise _invalid(exc, f, where) from None
+
+
+def build_options(cls: type, values: dict[str, Any], *, where: Callable[[str], str] | None = None) -> Any:
+    """``cls`` built from flat values (names of :func:`flat_fields`; missing ones take defaults).
+
+    Parameters
+    ----------
+    cls : options dataclass type
+    values : dict of flat name -> text or value
+    where : callable(flat name) -> str, optional
+        The user's spelling of an option, for messages (the CLI passes ``--dense-max-distance-mm``).
+    """
+    where = where or (lambda n: n)
+    obj = cls()
+    for name, value in values.items():
+        obj = replace_flat(obj, name, value, where=where(name))
+    return obj
+
+
+def options_summary(options: Any) -> dict:
+    """Flat ``{name: value}`` of every leaf option (what ``--show-options`` prints)."""
+    out = {}
+    for f in flat_fields(type(options)):
+        v = options
+        for part in f.path:
+            v = getattr(v, part)
+        out[f.name] = list(v) if isinstance(v, tuple) else v
+    return out
+

@@ -75,6 +75,37 @@ def test_values_round_trip_into_the_dataclass():
 
 def test_bad_values_are_reported():
     r = CliRunner().invoke(_cmd, ["--grid", "1,x"])
-    assert r.exit_code != 0 and "comma-separated" in r.output
-    with pytest.raises(OptionsError, match="id_dims"):
-        make_options(_Opts, {"id_dims": 0})
+    assert r.exit_code != 0 and isinstance(r.exception, OptionsError)
+    assert str(r.exception) == "--grid: 'x' is not a whole number"
+    with pytest.raises(OptionsError, match="--id-dims: id_dims must be >= 1"):
+        make_options(_Opts, {"id_dims": "0"})
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class _Step:
+    max_distance_mm: float = dataclasses.field(default=3.0, metadata={"help": "reject beyond"})
+
+    def __post_init__(self):
+        if not self.max_distance_mm > 0:
+            raise OptionsError(f"max_distance_mm must be > 0, got {self.max_distance_mm}")
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class _Nested:
+    dense: _Step = dataclasses.field(default_factory=lambda: _Step(max_distance_mm=2.0), metadata={"help": "step"})
+    render: bool = dataclasses.field(default=True, metadata={"help": "figures"})
+
+
+def test_nested_options_are_flattened_with_the_parent_default():
+    @click.command()
+    @dataclass_options(_Nested)
+    def cmd(**kwargs):
+        click.echo(repr(make_options(_Nested, kwargs)))
+
+    r = CliRunner().invoke(cmd, ["--help"])
+    assert "--dense-max-distance-mm" in r.output and "default: 2.0" in r.output.replace("  ", " ")
+    r = CliRunner().invoke(cmd, ["--dense-max-distance-mm", "2.5", "--no-render"])
+    assert r.output.strip() == repr(_Nested(dense=_Step(max_distance_mm=2.5), render=False))
+    # the step's own message names its field; the user is told the flag they typed
+    with pytest.raises(OptionsError, match=r"^--dense-max-distance-mm: dense_max_distance_mm must be > 0"):
+        make_options(_Nested, {"dense_max_distance_mm": "-1"})

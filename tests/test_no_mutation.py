@@ -37,14 +37,14 @@ def _cases():
     from femtools.mesh import triangulate, validate_mesh
     from femtools.model import build_bilinear, hosvd, project
     from femtools.model.projection import solve_tikhonov
-    from femtools.qa import mesh_stats
+    from femtools.geometry.topology import mesh_stats
 
     V, F, Q, uv, Quv = _mesh()
     T = _tensor()
     m = _model()
     rng = np.random.default_rng(1)
     A = rng.normal(size=(30, 4))
-    from femtools.registration.correspondence import SurfaceQuery, reject_pairs, vertex_normals
+    from femtools.geometry.surface import SurfaceQuery, reject_pairs, vertex_normals
     from femtools.registration.rigid import umeyama
     from femtools.transfer.correspondence import correspondence_map
 

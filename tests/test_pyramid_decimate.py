@@ -7,7 +7,7 @@ import pytest
 
 from femtools.errors import MeshValidationError, OptionsError
 from femtools.pyramid import decimate_chain, decimate_mesh, faces_for_vertices, flipped_faces, surface_distance, topology
-from femtools.qa import mesh_stats
+from femtools.geometry.topology import mesh_stats
 
 METHODS = ("pymeshlab", "fast-simplification")
 

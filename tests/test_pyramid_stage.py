@@ -93,7 +93,7 @@ def test_non_manifold_model_is_a_clear_error(bundle, tmp_path):
 
     _, model = bundle
     F = np.asarray(model.faces)
-    from femtools.qa import mesh_stats
+    from femtools.geometry.topology import mesh_stats
 
     st = mesh_stats(np.zeros((model.n_vertices, 3)) + np.arange(model.n_vertices)[:, None], F)
     rim = {v for loop in st.boundary_loops for v in loop}

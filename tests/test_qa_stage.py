@@ -9,7 +9,7 @@ import pytest
 
 from femtools.errors import FemtoolsError, InputError, OptionsError
 from femtools.qa import stage as stage_mod
-from femtools.qa.render import rendering_available
+from femtools.reporting.render import rendering_available
 from femtools.qa.stage import QAOptions, qa_stage
 
 OK, WHY = rendering_available()

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from femtools.errors import InputError, OptionsError
-from femtools.registration.correspondence import SurfaceQuery
+from femtools.geometry.surface import SurfaceQuery
 from femtools.registration.laplacian import LaplacianDeformer, LaplacianOptions, boundary_vertices, deform_nonrigid
 
 
@@ -105,7 +105,7 @@ def test_solver_reproduces_rest_shape_and_translations(scene):
 def test_holes_neither_tear_nor_collapse(scene, donor, boundary_weight):
     import igl
 
-    from femtools.qa import mesh_stats
+    from femtools.geometry.topology import mesh_stats
 
     if donor == "disc":  # the closed donor really has no eye / mouth holes left
         assert mesh_stats(scene["disc"].V, scene["disc"].F).to_dict()["n_boundary_loops"] == 1

@@ -81,7 +81,7 @@ def synth_run(synth_case, tmp_path_factory):
 
 
 def _truth_distance(V, truth):
-    from femtools.registration.correspondence import SurfaceQuery
+    from femtools.geometry.surface import SurfaceQuery
 
     return SurfaceQuery(*truth).closest_points(V).distance
 
@@ -119,7 +119,7 @@ def test_artifacts_and_report(synth_run):
     assert "Step 3" in html and "p95" in html
     figs = {p.name for p in (out / "qa" / "figures").iterdir()}
     assert "energy.png" in figs
-    from femtools.qa import rendering_available
+    from femtools.reporting.render import rendering_available
 
     if rendering_available()[0]:
         assert {"laplacian_overlay.png", "laplacian_heat.png", "landmarks_heat.png"} <= figs

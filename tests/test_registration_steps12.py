@@ -4,9 +4,11 @@ import numpy as np
 import pytest
 
 from femtools.errors import InputError, OptionsError
-from femtools.registration import (DenseFitOptions, LandmarkFitOptions, RigidTransform, StepResult,
-                                   SurfaceQuery, distance_stats, fit_dense, fit_landmarks)
-from femtools.registration.dense import eligible_vertices
+from femtools.geometry.masks import eligible_vertices
+from femtools.geometry.stats import distance_stats
+from femtools.geometry.surface import SurfaceQuery
+from femtools.registration import (DenseFitOptions, LandmarkFitOptions, RigidTransform, StepResult, fit_dense,
+                                   fit_landmarks)
 
 
 def _rotation(deg, axis):
@@ -124,7 +126,7 @@ def test_step1_bad_landmarks(case, truth):
 
 
 def test_eligible_vertices_drop_boundary(case):
-    from femtools.qa import mesh_stats
+    from femtools.geometry.topology import mesh_stats
 
     F = case.model.faces
     loops = mesh_stats(case.model.synthesize(case.model.mu_alpha, case.model.mu_beta), F).boundary_loops

@@ -127,7 +127,7 @@ def test_cli_with_report(case, tmp_path):
     from click.testing import CliRunner
 
     from cli.main import main
-    from femtools.qa.render import rendering_available
+    from femtools.reporting.render import rendering_available
 
     root, _ = case
     ok, why = rendering_available()

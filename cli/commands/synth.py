@@ -7,7 +7,7 @@ from pathlib import Path
 import click
 
 from cli.errors import handle_errors
-from cli.options import dataclass_options
+from cli.options import dataclass_options, make_options
 from cli.progress import progress_bar
 from femtools.synth import PRESETS, SynthOptions, preset_options, synthesize
 
@@ -24,11 +24,8 @@ def command(out_dir: Path, preset: str, **kwargs) -> None:
     OUT_DIR/FaceWarehouse/Tester_<k>/Blendshape/{shape.bs,shape_0.obj},
     OUT_DIR/BFM/01_MorphableModel.mat, OUT_DIR/semantics/landmarks26_*.json, OUT_DIR/options.json.
     """
-    ctx = click.get_current_context()
     # Only the options the user typed override the preset; the rest come from the preset.
-    explicit = {k: v for k, v in kwargs.items()
-                if ctx.get_parameter_source(k) is not click.core.ParameterSource.DEFAULT}
-    options = preset_options(preset, **explicit)
+    options = make_options(SynthOptions, kwargs, base=preset_options(preset))
     with progress_bar("synth") as update:
         r = synthesize(out_dir, options, progress=update)
     click.echo(f"synth: {r.n_identities} identities x {r.n_expressions} expressions, "

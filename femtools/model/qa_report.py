@@ -13,7 +13,7 @@ __all__ = ["build_model_report"]
 
 
 def _spectrum_figure(model: BilinearModel) -> bytes:
-    from ..qa.plots import plot_lines
+    from ..reporting.plots import plot_lines
 
     series = {}
     for label, sv in (("identity (mode 2)", model.sv_id), ("expression (mode 3)", model.sv_exp)):
@@ -30,7 +30,7 @@ def build_model_report(
     seconds: Mapping[str, float],
     source: Mapping | None = None,
 ):
-    """Assemble the QA :class:`femtools.qa.report.Report` of a build.
+    """Assemble the QA :class:`femtools.reporting.report.Report` of a build.
 
     Parameters
     ----------
@@ -43,10 +43,10 @@ def build_model_report(
 
     Returns
     -------
-    femtools.qa.report.Report
+    femtools.reporting.report.Report
     """
-    from ..qa.plots import plot_grid, plot_lines
-    from ..qa.report import Report
+    from ..reporting.plots import plot_grid, plot_lines
+    from ..reporting.report import Report
 
     info = model.build_info
     r = Report("build-model: bilinear shape model (paper II-A)")

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ..qa.report import Report
+from ..reporting.report import Report
 from .stages import STAGES
 
 #: Figures (file stems) shown per stage, in order; a missing one is skipped.

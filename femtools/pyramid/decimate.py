@@ -88,7 +88,7 @@ def check_decimatable(V: np.ndarray, F: np.ndarray, *, name: str = "mesh"):
         Bad arrays, non-manifold edges or vertices, unreferenced vertices, inconsistent winding.
     """
     from ..mesh import validate_mesh
-    from ..qa import mesh_stats
+    from ..geometry.topology import mesh_stats
 
     V, F = validate_mesh(V, F, name=name)
     st = mesh_stats(V, F)
@@ -112,7 +112,7 @@ def check_decimatable(V: np.ndarray, F: np.ndarray, *, name: str = "mesh"):
 def _boundary_and_euler(F: np.ndarray, n_vertices: int) -> tuple[int, int]:
     """Boundary edge count and Euler characteristic of an already checked mesh.
 
-    Hand-written with numpy because :func:`femtools.qa.mesh_stats` computes far more (loops,
+    Hand-written with numpy because :func:`femtools.geometry.topology.mesh_stats` computes far more (loops,
     fans, lengths) and costs ~0.2 s on the full model, a fifth of the pyramid's time budget.
     """
     e = np.sort(F[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)

@@ -107,7 +107,7 @@ def level_map(V_full: np.ndarray, V_level: np.ndarray, F_level: np.ndarray, leve
     -------
     LevelMap
     """
-    from ..registration.correspondence import SurfaceQuery
+    from ..geometry.surface import SurfaceQuery
 
     idx = np.asarray(level_to_full, dtype=np.int64)
     V_full = np.asarray(V_full, dtype=np.float64)

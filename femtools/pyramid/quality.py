@@ -1,6 +1,6 @@
 """Quality of a decimated level against full resolution (paper II-C): distances and topology.
 
-Distances are surface to surface, both ways, through :class:`~femtools.registration.correspondence.SurfaceQuery`:
+Distances are surface to surface, both ways, through :class:`~femtools.geometry.surface.SurfaceQuery`:
 the vertices of one mesh are projected onto the other. Vertex-to-surface sampling bounds the
 Hausdorff distance from below; with the full mesh's vertices ~2 mm apart it is what the QA
 needs (the decimated vertices are full vertices, so the level-to-full direction is measured
@@ -64,7 +64,7 @@ def surface_distance(V_a: np.ndarray, F_a: np.ndarray, V_b: np.ndarray, F_b: np.
         Prebuilt queries on ``a`` / ``b`` (reuse when measuring many shapes of one topology is
         not possible: a query is built per geometry).
     """
-    from ..registration.correspondence import SurfaceQuery
+    from ..geometry.surface import SurfaceQuery
 
     qa = query_a if query_a is not None else SurfaceQuery(V_a, F_a, name="full")
     qb = query_b if query_b is not None else SurfaceQuery(V_b, F_b, name="level")
@@ -93,7 +93,7 @@ def flipped_faces(V_level: np.ndarray, F_level: np.ndarray, V_full: np.ndarray, 
     (j,) int64
         Indices of flipped level faces (normal dot reference < 0).
     """
-    from ..registration.correspondence import SurfaceQuery
+    from ..geometry.surface import SurfaceQuery
 
     q = query_full if query_full is not None else SurfaceQuery(V_full, F_full, name="full")
     cp = q.closest_points(_centroids(V_level, F_level))
@@ -103,7 +103,7 @@ def flipped_faces(V_level: np.ndarray, F_level: np.ndarray, V_full: np.ndarray, 
 
 def topology(V: np.ndarray, F: np.ndarray) -> dict:
     """Boundary loops, non-manifold edges/vertices, degenerate faces and Euler characteristic."""
-    from ..qa import mesh_stats
+    from ..geometry.topology import mesh_stats
 
     st = mesh_stats(V, F)
     return {"n_vertices": st.n_vertices, "n_faces": st.n_faces, "n_boundary_loops": st.n_boundary_loops,
@@ -183,8 +183,8 @@ def level_quality(model, levels, *, n_pairs: int = 10, seed: int = 0,
     dict of int -> LevelQuality
         By target.
     """
-    from ..qa import mesh_stats
-    from ..registration.correspondence import SurfaceQuery
+    from ..geometry.topology import mesh_stats
+    from ..geometry.surface import SurfaceQuery
 
     F_full = np.asarray(model.faces)
     levels = [(int(k), np.asarray(idx, dtype=np.int64), np.asarray(F, dtype=np.int64)) for k, idx, F in levels]

@@ -25,7 +25,7 @@ def quality_rows(quality: dict, n_full: int) -> list[dict]:
 
 
 def pyramid_report(model, pyramid, quality: dict, warnings, *, size=(360, 420)):
-    """Build the ``decimate`` QA :class:`~femtools.qa.Report` (not written).
+    """Build the ``decimate`` QA :class:`~femtools.reporting.Report` (not written).
 
     Parameters
     ----------
@@ -36,9 +36,9 @@ def pyramid_report(model, pyramid, quality: dict, warnings, *, size=(360, 420)):
     warnings : sequence of str
     size : (width, height) of one panel, pixels
     """
-    from ..qa.figures import render_grid
-    from ..qa.render import rendering_available
-    from ..qa.report import Report
+    from ..reporting.figures import render_grid
+    from ..reporting.render import rendering_available
+    from ..reporting.report import Report
 
     r = Report("Decimation pyramid (QSlim)")
     r.add_paragraph(f"Quadric-error decimation of the mean face ({model.n_vertices} vertices), one decimation "

@@ -222,7 +222,7 @@ def decimate_stage(bundle_dir: str | os.PathLike, out_dir: str | os.PathLike, op
     seconds = {"load": round(time.perf_counter() - t0, 4), **pyr.seconds}
     if progress is not None:
         progress(1, n_steps, "quality")
-    from ..qa import mesh_stats
+    from ..geometry.topology import mesh_stats
 
     t = time.perf_counter()
     full_loops = mesh_stats(pyr.V_mean, model.faces).n_boundary_loops

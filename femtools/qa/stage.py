@@ -12,7 +12,7 @@ Input kinds (``QAOptions.kind="auto"`` picks by path):
 Output (one atomic directory)::
 
     out_dir/qa.json       stats (MeshStats.to_dict with loops), dataset checks, warnings
-    out_dir/index.html    the report (stats table, figures), see :class:`~femtools.qa.Report`
+    out_dir/index.html    the report (stats table, figures), see :class:`~femtools.reporting.Report`
     out_dir/figures/      PNGs
     out_dir/report.json   structured report content
     out_dir/options.json  resolved options, femtools version, input fingerprint
@@ -31,9 +31,9 @@ from ..atomic import atomic_directory
 from ..datasets.bfm import DONOR_SUFFIXES
 from ..errors import DatasetError, InputError, OptionsError
 from ..provenance import write_options
-from .figures import LOOP_COLORS
-from .report import Report, check_replaceable
-from .stats import ZERO_AREA_MM2, MeshStats, mesh_stats
+from ..reporting.figures import LOOP_COLORS
+from ..reporting.report import Report, check_replaceable
+from ..geometry.topology import ZERO_AREA_MM2, MeshStats, mesh_stats
 
 STAGE = "qa"
 MESH_SUFFIXES = (".obj", ".ply")
@@ -321,8 +321,8 @@ def qa_stage(path: str | os.PathLike, out_dir: str | os.PathLike, options: QAOpt
 
 
 def _add_figures(report: Report, sub: _Subject, stats: MeshStats, options: QAOptions) -> list[str]:
-    from .figures import boundary_polylines, render_views
-    from .render import rendering_backend
+    from ..reporting.figures import boundary_polylines, render_views
+    from ..reporting.render import rendering_backend
 
     rendering_backend()  # a clear FemtoolsError naming what to install, before any work
     size = tuple(int(s) for s in options.image_size)

@@ -11,9 +11,9 @@ Three steps, each returning a :class:`StepResult`:
 
 :func:`register_stage` (``stage.py``) runs the three and writes the artifacts and QA report.
 
-Shared pieces: :class:`SurfaceQuery` and :func:`reject_pairs` (``correspondence.py``),
-:func:`umeyama` / :class:`RigidTransform` (``rigid.py``), :class:`StepResult` and
-:func:`distance_stats` (``results.py``). Heavy libraries (open3d, igl) load on first use.
+Shared pieces: :func:`umeyama` / :class:`RigidTransform` (``rigid.py``), :class:`StepResult`
+(``results.py``); surface queries, normals, masks and distance statistics are in
+:mod:`femtools.geometry`. Heavy libraries (open3d, igl) load on first use.
 """
 
 from __future__ import annotations
@@ -21,10 +21,8 @@ from __future__ import annotations
 import importlib
 
 _EXPORTS = {
-    "ClosestPoints": "correspondence", "SurfaceQuery": "correspondence",
-    "vertex_normals": "correspondence", "reject_pairs": "correspondence",
     "RigidTransform": "rigid", "umeyama": "rigid",
-    "StepResult": "results", "distance_stats": "results",
+    "StepResult": "results",
     "LandmarkFitOptions": "landmarks", "fit_landmarks": "landmarks",
     "DenseFitOptions": "dense", "fit_dense": "dense",
     "LaplacianOptions": "laplacian", "LaplacianDeformer": "laplacian", "deform_nonrigid": "laplacian",

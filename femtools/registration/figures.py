@@ -13,7 +13,8 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from .results import StepResult, distance_stats
+from ..geometry.stats import distance_stats
+from .results import StepResult
 
 __all__ = ["shared_clim", "stats_rows", "energy_plot", "step_figures", "registration_report"]
 
@@ -60,7 +61,7 @@ def stats_rows(distances: Mapping[str, np.ndarray], *, within_mm: float = 3.0) -
 
 def energy_plot(steps: Mapping[str, StepResult]) -> bytes:
     """Energy (mm^2, log scale) against iteration for every step, as PNG."""
-    from ..qa import plot_lines
+    from ..reporting.plots import plot_lines
 
     series = {STEP_TITLES.get(k, k): (np.arange(1, len(r.energy_history) + 1), np.asarray(r.energy_history))
               for k, r in steps.items() if len(r.energy_history)}
@@ -85,7 +86,7 @@ def step_figures(V, F, donor_V, donor_F, distance_mm, clim, *, title: str,
     clim : (lo, hi) mm
         Shared colour range (see :func:`shared_clim`).
     """
-    from ..qa import heat_map, overlay
+    from ..reporting.figures import heat_map, overlay
 
     over = overlay(V, F, donor_V, donor_F, views=VIEWS, size=size, title=title)
     heat = heat_map(V, F, np.nan_to_num(distance_mm, nan=0.0), clim=clim, views=VIEWS, size=size,
@@ -104,7 +105,7 @@ def registration_report(
     render: bool = True,
     within_mm: float = 3.0,
 ):
-    """The ``register`` stage's QA report (a :class:`femtools.qa.Report`, not yet written).
+    """The ``register`` stage's QA report (a :class:`femtools.reporting.Report`, not yet written).
 
     Parameters
     ----------
@@ -122,7 +123,8 @@ def registration_report(
     within_mm : float
         Threshold of the table's overlap column.
     """
-    from ..qa import Report, rendering_available
+    from ..reporting.report import Report
+    from ..reporting.render import rendering_available
 
     report = Report("Registration to the albedo donor (paper II-B)")
     report.add_paragraph(

@@ -28,7 +28,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import InputError, OptionsError
-from .results import StepResult, distance_stats
+from ..geometry.stats import distance_stats
+from .results import StepResult
 from .rigid import umeyama
 
 __all__ = ["LandmarkFitOptions", "fit_landmarks", "prior_energy"]

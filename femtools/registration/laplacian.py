@@ -45,7 +45,8 @@ import numpy as np
 
 from ..errors import InputError, OptionsError
 from ..options import opt
-from .results import StepResult, distance_stats
+from ..geometry.stats import distance_stats
+from .results import StepResult
 
 __all__ = ["LaplacianOptions", "LaplacianDeformer", "deform_nonrigid", "boundary_vertices"]
 
@@ -218,7 +219,7 @@ def distance_schedule(options: LaplacianOptions, start_distances: np.ndarray) ->
 
 def _targets(V: np.ndarray, F: np.ndarray, query, options: LaplacianOptions, max_distance_mm: float):
     """Closest donor points for ``V``, with rejected pairs targeting their own position."""
-    from .correspondence import reject_pairs, vertex_normals
+    from ..geometry.surface import reject_pairs, vertex_normals
 
     cp = query.closest_points(V)
     keep = np.asarray(reject_pairs(cp.distance, vertex_normals(V, F), cp.normal,
@@ -245,7 +246,7 @@ def deform_nonrigid(
         The step-2 mesh, already in the donor's frame.
     F : (m, 3) int64
         Model triangles, CCW.
-    query : femtools.registration.correspondence.SurfaceQuery
+    query : femtools.geometry.surface.SurfaceQuery
         Closest-point queries on the donor surface (built once by the caller).
     options : LaplacianOptions or None
     deformer : LaplacianDeformer or None

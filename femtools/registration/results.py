@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["StepResult", "distance_stats"]
+__all__ = ["StepResult"]
 
 
 def _readonly(a, dtype=np.float64):
@@ -20,35 +20,6 @@ def _readonly(a, dtype=np.float64):
     arr = np.array(a, dtype=dtype)  # a copy: the result never aliases a caller's array
     arr.setflags(write=False)
     return arr
-
-
-def distance_stats(d: np.ndarray) -> dict:
-    """Summary of per-vertex distances, the table of the paper's Fig. 2.
-
-    Parameters
-    ----------
-    d : (k,) float, mm
-        Distances; NaN entries (vertices without a distance) are ignored.
-
-    Returns
-    -------
-    dict
-        ``mean, median, p95, max, rms`` (float, mm; NaN when there is no finite value) and
-        ``n`` (int, number of finite distances used).
-    """
-    d = np.asarray(d, dtype=np.float64).ravel()
-    d = d[np.isfinite(d)]
-    if d.size == 0:
-        nan = float("nan")
-        return {"mean": nan, "median": nan, "p95": nan, "max": nan, "rms": nan, "n": 0}
-    return {
-        "mean": float(d.mean()),
-        "median": float(np.median(d)),
-        "p95": float(np.percentile(d, 95)),
-        "max": float(d.max()),
-        "rms": float(np.sqrt(np.mean(d * d))),
-        "n": int(d.size),
-    }
 
 
 @dataclass(frozen=True, eq=False)

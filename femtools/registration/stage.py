@@ -26,7 +26,8 @@ import numpy as np
 from ..errors import InputError, OptionsError
 from .landmarks import LandmarkFitOptions
 from .laplacian import LaplacianOptions
-from .results import StepResult, distance_stats
+from ..geometry.stats import distance_stats
+from .results import StepResult
 from ..atomic import check_replaceable
 from ..datasets.bfm import read_donor  # re-exported: the stages' one donor reader
 
@@ -266,7 +267,7 @@ def register_stage(
     from ..mesh import write_obj
     from ..model import load_bundle
     from ..provenance import write_options
-    from .correspondence import SurfaceQuery
+    from ..geometry.surface import SurfaceQuery
     from .dense import fit_dense
     from .figures import registration_report
     from .landmarks import fit_landmarks

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..qa.report import Report
+from ..reporting.report import Report
 from .schema import CONTOUR_NAMES, INNER49_GROUPS, INNER49_NAMES, Semantics
 
 __all__ = ["semantics_figure", "segments_figure", "semantics_report", "GROUP_COLORS"]
@@ -17,7 +17,7 @@ GROUP_COLORS = {"brows": "#8c564b", "nose": "#ff7f0e", "eyes": "#2ca02c", "mouth
 
 
 def _normals(V, F) -> np.ndarray:
-    from ..registration.correspondence import vertex_normals
+    from ..geometry.surface import vertex_normals
 
     return np.asarray(vertex_normals(V, F), dtype=np.float64)
 
@@ -33,8 +33,8 @@ def semantics_figure(V, F, sem: Semantics, *, views=("front", "three_quarter", "
     sem : Semantics
         ``sem.n_vertices == len(V)``.
     """
-    from ..qa.figures import compose
-    from ..qa.render import Polyline, add_mesh_actor, add_polylines, offscreen_plotter, png_bytes, screenshot, set_view
+    from ..reporting.figures import compose
+    from ..reporting.render import Polyline, add_mesh_actor, add_polylines, offscreen_plotter, png_bytes, screenshot, set_view
 
     V = np.asarray(V, dtype=np.float64)
     colors = np.tile(BASE_COLOR, (len(V), 1))
@@ -57,8 +57,8 @@ def semantics_figure(V, F, sem: Semantics, *, views=("front", "three_quarter", "
 
 def segments_figure(V, F, sem: Semantics, *, size=(400, 400)) -> bytes | None:
     """PNG of the binary (and weighted, when present) segments, or None without segments."""
-    from ..qa.figures import compose
-    from ..qa.render import render_frames
+    from ..reporting.figures import compose
+    from ..reporting.render import render_frames
     from ..transfer.qa_report import label_colors, weight_colors
 
     if not sem.has_segments or sem.segment_labels is None:
@@ -69,7 +69,7 @@ def segments_figure(V, F, sem: Semantics, *, size=(400, 400)) -> bytes | None:
     if sem.segment_weights is not None:
         frames += render_frames(V, F, ["front"], size=size, colors=weight_colors(sem.segment_weights))
         labels.append("weights: front")
-    from ..qa.render import png_bytes
+    from ..reporting.render import png_bytes
 
     return png_bytes(compose(frames, labels=labels))
 

@@ -193,7 +193,7 @@ def correspondence_map(V_registered, donor_V, donor_F, *, mode: Literal["barycen
         How the map's :meth:`~CorrespondenceMap.apply` moves data: interpolate inside the
         closest donor triangle (default) or copy the nearest donor vertex (the paper's way).
         Both correspondences are computed and stored either way.
-    query : femtools.registration.correspondence.SurfaceQuery, optional
+    query : femtools.geometry.surface.SurfaceQuery, optional
         A query structure already built on ``(donor_V, donor_F)`` (building it is the costly
         part; pass it to make several maps).
     name : str
@@ -209,7 +209,7 @@ def correspondence_map(V_registered, donor_V, donor_F, *, mode: Literal["barycen
         raise InputError("mode", f"expected one of {MODES}, got {mode!r}")
     P = validate_vertices(V_registered, name="V_registered")
     if query is None:
-        from ..registration.correspondence import SurfaceQuery
+        from ..geometry.surface import SurfaceQuery
 
         query = SurfaceQuery(donor_V, donor_F, name=name)  # validates the donor mesh
     DF = query.F

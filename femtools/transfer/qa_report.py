@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..qa.report import Report
+from ..reporting.report import Report
 
 #: segment colours (tab10 order) for binary labels and weight blends; grey for "none"
 SEGMENT_COLORS = np.array([[0.12, 0.47, 0.71], [0.84, 0.15, 0.16], [0.17, 0.63, 0.17], [1.0, 0.5, 0.05],
@@ -34,7 +34,7 @@ def weight_colors(weights: np.ndarray) -> np.ndarray:
 
 
 def _histogram(d: np.ndarray, threshold: float) -> bytes:
-    from ..qa.plots import plot_lines
+    from ..reporting.plots import plot_lines
 
     hi = max(float(np.percentile(d, 99.5)) if d.size else 1.0, threshold * 1.05, 1e-3)
     counts, edges = np.histogram(np.clip(d, 0.0, hi), bins=40, range=(0.0, hi))
@@ -44,7 +44,7 @@ def _histogram(d: np.ndarray, threshold: float) -> bytes:
 
 
 def transfer_report(model, V, donor, cmap, albedo, seg, summary: dict, *, size=(400, 400)) -> Report:
-    """Build the transfer QA :class:`~femtools.qa.Report` (figures rendered off-screen).
+    """Build the transfer QA :class:`~femtools.reporting.Report` (figures rendered off-screen).
 
     Parameters
     ----------
@@ -59,9 +59,9 @@ def transfer_report(model, V, donor, cmap, albedo, seg, summary: dict, *, size=(
         The ``transfer.json`` content (distance stats, Gram deviation, warnings).
     size : (width, height) pixels per panel
     """
-    from ..qa.figures import compose, heat_map, render_views
-    from ..qa.render import png_bytes, render_frames, rendering_backend
-    from ..registration.results import distance_stats
+    from ..reporting.figures import compose, heat_map, render_views
+    from ..reporting.render import png_bytes, render_frames, rendering_backend
+    from ..geometry.stats import distance_stats
 
     rendering_backend()  # a clear error naming what to install, before any rendering work
     size = tuple(int(s) for s in size)

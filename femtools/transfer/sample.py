@@ -159,7 +159,7 @@ def sample_stage(bundle_dir: str | os.PathLike, transfer_dir: str | os.PathLike,
     faces = list(zip(Vs, Cs))  # what sample_faces(model, albedo, n, **kw) returns, with the parameters kept
     png = None
     if options.figure:
-        from ..qa import render_grid
+        from ..reporting.figures import render_grid
 
         png = render_grid([{"V": V, "F": model.faces, "colors": C} for V, C in faces], ncols=options.ncols,
                           size=tuple(int(s) for s in options.image_size),

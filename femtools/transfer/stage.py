@@ -211,7 +211,7 @@ def transfer_stage(register_dir: str | os.PathLike, donor_path: str | os.PathLik
     """
     from ..model import load_bundle
     from ..provenance import write_options
-    from ..registration.results import distance_stats
+    from ..geometry.stats import distance_stats
     from .albedo import gram_deviation, save_albedo, transfer_albedo
     from .correspondence import correspondence_map, load_map, save_map
     from .segments import transfer_segments

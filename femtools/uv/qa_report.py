@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..qa.report import Report
+from ..reporting.report import Report
 
 __all__ = ["uv_report", "layout_figure", "maps_figure"]
 
@@ -31,7 +31,7 @@ def layout_figure(donor_uv, donor_F, model_uv=None, model_F=None, flipped=None) 
     from matplotlib.collections import PolyCollection
     from matplotlib.patches import Rectangle
 
-    from ..qa.plots import _figure, _png
+    from ..reporting.plots import _figure, _png
 
     panels = 1 if model_uv is None else 2
     fig = _figure((5.0 * panels, 5.2))
@@ -76,7 +76,7 @@ def maps_figure(mean_map, pc_maps, std, mask) -> bytes:
     mask : (h, w) bool
         Pixels with a value; the rest is left white.
     """
-    from ..qa.plots import _figure, _png
+    from ..reporting.plots import _figure, _png
 
     n = 1 + len(pc_maps)
     ncols = 2 if n > 1 else 1
@@ -99,7 +99,7 @@ def maps_figure(mean_map, pc_maps, std, mask) -> bytes:
 
 
 def uv_report(summary: dict, layout, muv, model, art_dir: str | Path, n_pc: int, *, size=(400, 400)) -> Report:
-    """Build the uv-stage :class:`~femtools.qa.Report` from the written artifacts in ``art_dir``.
+    """Build the uv-stage :class:`~femtools.reporting.Report` from the written artifacts in ``art_dir``.
 
     Parameters
     ----------
@@ -114,8 +114,8 @@ def uv_report(summary: dict, layout, muv, model, art_dir: str | Path, n_pc: int,
         Number of component maps written.
     size : (width, height) pixels per rendered panel
     """
-    from ..qa.figures import compose
-    from ..qa.render import png_bytes, render_frames, rendering_backend
+    from ..reporting.figures import compose
+    from ..reporting.render import png_bytes, render_frames, rendering_backend
     from .bake import sample_texture
 
     rendering_backend()  # fail early, naming what to install

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from femtools.errors import MeshValidationError
-from femtools.qa.stats import MeshStats, boundary_loops, mesh_stats
+from femtools.geometry.topology import MeshStats, boundary_loops, mesh_stats
 
 ICT = Path(__file__).resolve().parents[1].parent / "shared/data/ict_facekit/ict_face_light.npz"
 
@@ -89,7 +89,7 @@ def test_grid_with_hole_has_two_loops():
 def test_boundary_fallback_agrees_with_igl():
     V, F = grid(4, hole=True)
     s = mesh_stats(V, F)
-    from femtools.qa.stats import _unique_rows  # noqa: PLC0415
+    from femtools.geometry.topology import _unique_rows  # noqa: PLC0415
 
     half = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
     E, inv = _unique_rows(np.sort(half, axis=1))

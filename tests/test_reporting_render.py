@@ -7,9 +7,9 @@ import pytest
 from PIL import Image
 
 from femtools.errors import FemtoolsError, InputError
-from femtools.qa import render as render_mod
-from femtools.qa.figures import compose, heat_map, overlay, render_boundary, render_grid, render_views
-from femtools.qa.render import render_mesh, rendering_available
+from femtools.reporting import render as render_mod
+from femtools.reporting.figures import compose, heat_map, overlay, render_boundary, render_grid, render_views
+from femtools.reporting.render import render_mesh, rendering_available
 
 OK, WHY = rendering_available()
 needs_gl = pytest.mark.skipif(not OK, reason=f"off-screen rendering unavailable: {WHY}")

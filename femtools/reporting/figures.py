@@ -1,4 +1,4 @@
-"""Composite figures built on :mod:`femtools.qa.render`: several views, grids of faces, error
+"""Composite figures built on :mod:`femtools.reporting.render`: several views, grids of faces, error
 heat maps (the paper's Fig. 2b), deformed-over-target overlays (Fig. 2a) and boundary loops.
 
 All return PNG bytes; panels are composed with pillow.
@@ -99,7 +99,7 @@ def render_views(
     labels : bool or sequence of str
         ``True`` labels panels with the view names; ``False`` draws none.
     **kwargs
-        Colouring and overlay arguments of :func:`~femtools.qa.render.render_mesh`
+        Colouring and overlay arguments of :func:`~femtools.reporting.render.render_mesh`
         (``scalars``, ``cmap``, ``clim``, ``scalar_bar_title``, ``colors``, ``color``,
         ``polylines``, ``show_edges``, ``zoom``, ``title``).
     """
@@ -135,7 +135,7 @@ def render_grid(
     ----------
     meshes : sequence of (V, F) or dict
         Each item is ``(V, F)`` or a dict with ``V``, ``F`` and any per-item colouring keys of
-        :func:`~femtools.qa.render.render_mesh` (``colors``, ``scalars``, ``clim``, ...).
+        :func:`~femtools.reporting.render.render_mesh` (``colors``, ``scalars``, ``clim``, ...).
     ncols : int
         Panels per row.
     size : (width, height) of each panel, pixels

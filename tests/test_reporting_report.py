@@ -9,8 +9,8 @@ from PIL import Image
 
 import femtools
 from femtools.errors import InputError
-from femtools.qa import report as report_mod
-from femtools.qa.report import Report, format_value
+from femtools.reporting import report as report_mod
+from femtools.reporting.report import Report, format_value
 
 
 def png(w=8, h=6, color=(200, 30, 30)):
@@ -150,7 +150,7 @@ def test_toc_and_key_values(tmp_path):
 
 def test_links_are_escaped_and_relative(tmp_path):
     from femtools.errors import InputError
-    from femtools.qa.report import Report
+    from femtools.reporting.report import Report
 
     r = Report("links")
     r.add_link("model <report>", "../model/qa/index.html")

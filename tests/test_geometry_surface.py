@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from femtools.errors import InputError
-from femtools.registration.correspondence import SurfaceQuery, reject_pairs, vertex_normals
+from femtools.geometry.surface import SurfaceQuery, reject_pairs, vertex_normals
 from tests.conftest import quad_grid
 
 

@@ -7,7 +7,7 @@ import pytest
 from PIL import Image
 
 from femtools.errors import InputError
-from femtools.qa.plots import plot_grid, plot_lines
+from femtools.reporting.plots import plot_grid, plot_lines
 
 
 def decode(data):

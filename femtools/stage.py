@@ -1,0 +1,189 @@
+"""The stage skeleton: what every femtools stage does before and after its paper steps.
+
+A stage body reads as its steps; :func:`run_stage` owns the rest::
+
+    with run_stage("uv", out_dir, options, UVOptions, marker=UV_JSON, what="uv output",
+                   steps=("read", "unwrap", "bake"), progress=progress) as run:
+        with run.step("read"):
+            ...                                  # read inputs (errors leave nothing behind)
+        run.inputs.update(donor=donor_path)      # fingerprinted into options.json
+        with run.step("unwrap"):
+            ...
+        save_npy(run.tmp / "donor_uv.npy", uv)   # write into the temporary directory
+        run.write_report(report)                 # qa/index.html
+    # here out_dir has been swapped in whole, with options.json beside the artifacts
+
+It checks the options' type (``None`` gives the defaults), refuses a destination that is a
+file or someone else's non-empty folder, builds the output in a temporary sibling that is
+swapped in only when the body finished (:func:`femtools.atomic.atomic_directory`), times each
+declared step and reports ``progress(done, total, label)``, and writes ``options.json``
+(:func:`femtools.provenance.write_options`) with the resolved options and input fingerprints.
+
+Results derive from :class:`StageResult`, whose :meth:`StageResult.summary` is the one source
+of the headline figures the CLI prints, ``pipeline.json`` records and the build report shows.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Iterator, Mapping
+
+from .atomic import atomic_directory, check_replaceable
+from .errors import OptionsError
+
+__all__ = ["StageRun", "StageResult", "run_stage", "resolve_options"]
+
+
+def resolve_options(options: Any, options_type: type) -> Any:
+    """``options``, or the defaults of ``options_type`` when None; any other type is an error."""
+    if options is None:
+        return options_type()
+    if not isinstance(options, options_type):
+        raise OptionsError(f"options must be {options_type.__name__}, got {type(options).__name__}")
+    return options
+
+
+@dataclass
+class StageRun:
+    """The state of one stage run, handed to the stage body by :func:`run_stage`.
+
+    Attributes
+    ----------
+    name : str
+        The stage's CLI name (``uv``), recorded in ``options.json``.
+    out_dir : Path
+        The final output directory (absent or an earlier output until the swap).
+    tmp : Path
+        The temporary directory the body writes into.
+    options : options dataclass
+        The resolved options.
+    seconds : dict
+        Wall time per step (s, rounded to ms) and, after the body, ``total``.
+    inputs : dict of str -> path
+        Files and folders the stage read, fingerprinted into ``options.json``.
+    warnings : list of str
+    """
+
+    name: str
+    out_dir: Path
+    tmp: Path
+    options: Any
+    steps: tuple
+    progress: Callable[..., None] | None = None
+    seconds: dict = field(default_factory=dict)
+    inputs: dict = field(default_factory=dict)
+    warnings: list = field(default_factory=list)
+    _t0: float = field(default_factory=time.perf_counter)
+
+    @contextlib.contextmanager
+    def step(self, label: str) -> Iterator[None]:
+        """Time one declared step and report progress when it ends."""
+        if label not in self.steps:
+            raise ValueError(f"stage {self.name}: undeclared step {label!r} (declared: {self.steps})")
+        t = time.perf_counter()
+        yield
+        self.seconds[label] = round(time.perf_counter() - t, 3)
+        if self.progress is not None:
+            self.progress(self.steps.index(label) + 1, len(self.steps), label)
+
+    def final(self, name: str) -> Path:
+        """Where ``name`` (relative to the output) will be once the output is swapped in."""
+        return self.out_dir / name
+
+    def write_report(self, report, subdir: str = "qa") -> Path:
+        """Write a :class:`femtools.reporting.Report` into ``tmp/subdir``; returns its final path."""
+        (self.tmp / subdir).mkdir(exist_ok=True)
+        report.write_contents(self.tmp / subdir)
+        return self.final(f"{subdir}/index.html")
+
+    def elapsed(self) -> float:
+        """Seconds since the run started."""
+        return round(time.perf_counter() - self._t0, 3)
+
+
+@contextlib.contextmanager
+def run_stage(
+    name: str,
+    out_dir: str | os.PathLike,
+    options: Any,
+    options_type: type,
+    *,
+    marker: str,
+    what: str,
+    steps: tuple = (),
+    progress: Callable[..., None] | None = None,
+    inputs: Mapping[str, str | os.PathLike] | None = None,
+    write_provenance: bool = True,
+) -> Iterator[StageRun]:
+    """Run a stage body with the shared prologue and epilogue (see the module docstring).
+
+    Parameters
+    ----------
+    name : str
+        The stage's CLI name.
+    out_dir : path-like
+        The output directory, created or replaced as a whole.
+    options : options dataclass or None
+        Checked to be an ``options_type`` (None: its defaults).
+    marker : str
+        A file every output of this stage has: a non-empty directory without it is refused.
+    what : str
+        The output's name for messages (``"uv output"``).
+    steps : tuple of str
+        The step labels in order (progress is reported as ``k / len(steps)``).
+    progress : callable(done, total, label) or None
+    inputs : mapping, optional
+        Inputs known up front (more can be added to ``run.inputs`` in the body).
+    write_provenance : bool
+        Write ``options.json`` (a stage whose output format carries it itself may say no).
+
+    Yields
+    ------
+    StageRun
+
+    Raises
+    ------
+    OptionsError
+        Options of the wrong type.
+    InputError
+        A destination that is a file or a foreign non-empty directory; anything the body raises
+        propagates, and then ``out_dir`` is left exactly as it was.
+    """
+    options = resolve_options(options, options_type)
+    out = check_replaceable(Path(out_dir), marker, what)
+    with atomic_directory(out) as tmp:
+        run = StageRun(name=name, out_dir=out, tmp=tmp, options=options, steps=tuple(steps), progress=progress,
+                       inputs=dict(inputs or {}))
+        yield run
+        run.seconds["total"] = run.elapsed()
+        if write_provenance:
+            from .provenance import write_options
+
+            write_options(tmp, name, options, run.inputs)
+
+
+@dataclass(frozen=True)
+class StageResult:
+    """Base of every stage's typed result.
+
+    Subclasses add their own fields and implement :meth:`summary`.
+
+    Attributes
+    ----------
+    out_dir : Path
+    seconds : dict
+        Wall time per step and ``total``.
+    warnings : tuple of str
+    """
+
+    out_dir: Path
+    seconds: dict
+    warnings: tuple
+
+    def summary(self) -> dict:
+        """The headline figures (JSON-ready): printed by the CLI, kept in ``pipeline.json``."""
+        raise NotImplementedError(f"{type(self).__name__}.summary")
