@@ -1,0 +1,405 @@
+"""Ray-cast renderer of a posed triangle mesh: per pixel the visible triangle, its barycentrics,
+the depth and the normal; SH-shaded colour; per-vertex visibility.
+
+Fitting (paper III-A) needs to know which model triangle each pixel of a frame sees, and the
+QA overlays use the same renderer so that figures and fits agree on what is visible. The work
+is done by Open3D's ``RaycastingScene`` (an Embree BVH); this module sets it up once and keeps
+the per-pose cost low.
+
+How the cost is kept low
+------------------------
+- :class:`Renderer` is built once per camera and face array: it precomputes the pixel rays.
+- The scene is built from the *model-frame* vertices and kept until they change. A new pose
+  moves the rays into the model frame (``o = -R^T t``, ``d = R^T d_cam``), which leaves the ray
+  parameter unchanged; so tracking's rigid steps, a render and a visibility query at the same
+  shape pay for one BVH build (about 5.5 ms for the 22K-triangle model on the 2-core VM, see
+  ``benchmarks/bench_render.py``). Pass camera-frame vertices with ``pose=None`` to rebuild per
+  posed mesh.
+- Only the pixels inside the bounding box of the projected vertices are cast (exact when every
+  vertex is in front of the camera: a triangle projects inside the hull of its corners); the
+  whole image is cast otherwise, or with ``crop=False``.
+
+Conventions
+-----------
+- Camera axes are OpenCV (+x right, +y down, +z forward), mm; see :mod:`.camera`.
+- The ray of pixel ``(row i, column j)`` passes through the pixel centre ``(u, v) = (j, i)``
+  with direction ``((u - cx)/fx, (v - cy)/fy, 1)``. Its ``z`` component is 1, so Open3D's
+  ``t_hit`` (measured in units of the direction's length) *is* the depth ``z`` in mm.
+- Barycentrics: Open3D's ``primitive_uvs = (u, v)`` of triangle ``F[f] = (a, b, c)`` mean the
+  hit point ``(1 - u - v) V[a] + u V[b] + v V[c]``; :attr:`RenderResult.bary` stores the three
+  weights ``(1 - u - v, u, v)`` in the order of ``F[f]`` (tested to reproduce the hit point).
+- Normals are unit vectors in camera axes; ``normal`` interpolates the area-weighted vertex
+  normals of the posed mesh with the barycentrics (then renormalised), ``face_normal`` is the
+  triangle's own normal (outward for CCW faces, so a surface facing the camera has ``n_z < 0``).
+- Images outside the mask hold NaN depth, face ``-1`` and zeros elsewhere.
+- Shading is per vertex (:mod:`.sh`, 1st or 2nd order, RGB): ``albedo * E(n)`` at the vertices,
+  interpolated over each triangle with the barycentrics (Gouraud), as the fitter's colour term
+  compares per-vertex model colours with the image.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..errors import InputError
+from .camera import Camera, Pose
+
+__all__ = ["RenderResult", "Renderer", "render"]
+
+
+@dataclass(frozen=True, eq=False)
+class RenderResult:
+    """What a :class:`Renderer` sees in one image.
+
+    Attributes
+    ----------
+    face : (h, w) int64
+        Visible triangle per pixel, ``-1`` where the ray misses.
+    bary : (h, w, 3) float64
+        Weights of the corners ``F[face]`` (sum 1); zero where no hit.
+    depth : (h, w) float64, mm
+        Camera ``z`` of the hit; NaN where no hit.
+    normal : (h, w, 3) float64
+        Interpolated unit vertex normal, camera axes; zero where no hit.
+    face_normal : (h, w, 3) float64
+        Unit normal of the hit triangle, camera axes; zero where no hit.
+    vertex_normals : (n, 3) float64
+        Unit area-weighted vertex normals of the posed mesh, camera axes.
+    color : (h, w, 3) float64 or None
+        Shaded colour (not clipped), ``background`` where no hit; None without lighting.
+    vertex_colors : (n, 3) float64 or None
+        ``albedo * E(vertex_normals)``, the per-vertex shading that ``color`` interpolates.
+    timings : dict
+        ``build_ms`` (0 when the cached scene was reused), ``cast_ms`` (rays, Open3D cast and
+        scatter into images), ``shade_ms``, ``n_rays``.
+    """
+
+    face: np.ndarray
+    bary: np.ndarray
+    depth: np.ndarray
+    normal: np.ndarray
+    face_normal: np.ndarray
+    vertex_normals: np.ndarray
+    color: np.ndarray | None = None
+    vertex_colors: np.ndarray | None = None
+    timings: dict = field(default_factory=dict)
+
+    @property
+    def mask(self) -> np.ndarray:
+        """(h, w) bool: pixels whose ray hits the mesh."""
+        return self.face >= 0
+
+    def points(self, camera: Camera) -> np.ndarray:
+        """(h, w, 3) float64, mm: camera-frame hit points (NaN where no hit)."""
+        return camera.backproject_depth(self.depth)
+
+
+def _faces(F) -> np.ndarray:
+    F = np.asarray(F)
+    if F.ndim != 2 or F.shape[1] != 3 or F.shape[0] == 0:
+        raise InputError("F", f"expected a non-empty (m, 3) face array, got shape {F.shape}")
+    if not np.issubdtype(F.dtype, np.integer):
+        raise InputError("F", f"face indices must be integers, got {F.dtype}")
+    if F.min() < 0:
+        raise InputError("F", f"negative vertex index {int(F.min())}")
+    return np.ascontiguousarray(F, dtype=np.int64)
+
+
+def _ray_start(z: np.ndarray) -> float:
+    """Camera ``z`` where rays may start: just before the nearest vertex (``z`` is linear on a
+    triangle, so its minimum over the mesh is at a vertex); 0 (the centre) if any is behind."""
+    z_min = float(z.min())
+    return z_min - min(1.0, 0.5 * z_min) if z_min > 0 else 0.0
+
+
+class Renderer:
+    """Ray-cast renderer for one camera and one face array (solver object: set up once).
+
+    Parameters
+    ----------
+    camera : Camera
+        Intrinsics and image size; rays through every pixel centre are precomputed.
+    F : (m, 3) int64
+        Triangles (CCW seen from outside), fixed for the renderer's life; vertices change per
+        call.
+    nthreads : int, optional
+        Threads for Open3D's cast; 0 uses every core.
+    crop : bool, optional
+        Cast only the bounding box of the projected vertices (exact; see the module docstring).
+
+    Examples
+    --------
+    >>> r = Renderer(Camera.kinect_v1(), F)                          # doctest: +SKIP
+    >>> out = r.render(V, Pose.facing_camera(1000.0), albedo=A,
+    ...                coeffs=sh.ambient_directional(0.3, (0, 0, -1), 0.7, 1))  # doctest: +SKIP
+    >>> out.color.shape, out.depth.shape                             # doctest: +SKIP
+    ((480, 640, 3), (480, 640))
+    """
+
+    def __init__(self, camera: Camera, F: np.ndarray, *, nthreads: int = 0, crop: bool = True):
+        if not isinstance(camera, Camera):
+            raise InputError("camera", f"expected a femtools Camera, got {type(camera).__name__}")
+        self.camera = camera
+        self.F = _faces(F)
+        self.F.setflags(write=False)
+        self.nthreads = int(nthreads)
+        self.crop = bool(crop)
+        h, w = camera.shape
+        grid = camera.pixel_grid()
+        # float64 camera-frame directions (z = 1) for exact hit points; float32 copy for Open3D
+        self._dirs = np.stack([(grid[..., 0] - camera.cx) / camera.fx,
+                               (grid[..., 1] - camera.cy) / camera.fy, np.ones((h, w))], axis=-1)
+        self._V = None  # model-frame vertices of the cached scene
+        self._scene = None
+        self._Nv = None  # model-frame unit vertex normals
+        self._Nf = None  # model-frame unit face normals
+        self.last_build_ms = 0.0
+
+    # ----------------------------------------------------------------- scene
+    def _vertices(self, V, name="V") -> np.ndarray:
+        V = np.asarray(V, dtype=np.float64)
+        if V.ndim != 2 or V.shape[1] != 3:
+            raise InputError(name, f"expected (n, 3) vertices, got shape {V.shape}")
+        if int(self.F.max()) >= V.shape[0]:
+            raise InputError(name, f"{V.shape[0]} vertices but the faces index {int(self.F.max())}")
+        return V
+
+    def set_mesh(self, V: np.ndarray) -> float:
+        """Build the scene for vertices ``V`` (model frame) unless it is already built for them.
+
+        Parameters
+        ----------
+        V : (n, 3) float64, mm
+
+        Returns
+        -------
+        float
+            Milliseconds spent building (0.0 when the cached scene was reused).
+        """
+        V = self._vertices(V)
+        if self._V is not None and self._V.shape == V.shape and np.array_equal(self._V, V):
+            return 0.0
+        if not np.isfinite(V).all():
+            raise InputError("V", "vertices contain NaN or infinite values")
+        import open3d as o3d
+
+        from ..conventions import face_normals
+        from .surface import vertex_normals
+
+        t0 = time.perf_counter()
+        scene = o3d.t.geometry.RaycastingScene(nthreads=self.nthreads)
+        scene.add_triangles(o3d.core.Tensor(V.astype(np.float32)),
+                            o3d.core.Tensor(self.F.astype(np.uint32)))
+        # Open3D builds the BVH lazily on the first query: force it here so that the build is
+        # paid (and timed) once, not inside the first cast
+        scene.cast_rays(o3d.core.Tensor(np.array([[0, 0, 0, 0, 0, 1]], np.float32)),
+                        nthreads=self.nthreads)
+        Nf = face_normals(V, self.F)
+        length = np.linalg.norm(Nf, axis=1, keepdims=True)
+        self._Nf = np.divide(Nf, length, out=np.zeros_like(Nf), where=length > 0)
+        self._Nv = vertex_normals(V, self.F)
+        self._scene = scene
+        self._V = V.copy()
+        self.last_build_ms = (time.perf_counter() - t0) * 1e3
+        return self.last_build_ms
+
+    @staticmethod
+    def _pose(pose) -> tuple[np.ndarray, np.ndarray]:
+        if pose is None:
+            return np.eye(3), np.zeros(3)
+        if not isinstance(pose, Pose):
+            raise InputError("pose", f"expected a femtools Pose or None, got {type(pose).__name__}")
+        return pose.R, pose.t
+
+    def _window(self, P) -> tuple[int, int, int, int, float]:
+        """Rows, columns of the pixels to cast, and the ``z`` the rays start at."""
+        h, w = self.camera.shape
+        z_start = _ray_start(P[:, 2])
+        if z_start == 0.0:
+            return 0, h, 0, w, 0.0
+        if not self.crop:
+            return 0, h, 0, w, z_start
+        uv = self.camera.project(P)
+        lo = np.floor(uv.min(axis=0)).astype(int)
+        hi = np.ceil(uv.max(axis=0)).astype(int) + 1
+        return max(lo[1], 0), min(hi[1], h), max(lo[0], 0), min(hi[0], w), z_start
+
+    def _cast(self, dirs_cam: np.ndarray, R, t, z_start: float) -> dict:
+        import open3d as o3d
+
+        k = dirs_cam.shape[0]
+        # Rays start on the plane z = z_start in front of the mesh rather than at the camera
+        # centre: Embree intersects in float32 relative to the ray origin, so a nearby origin
+        # keeps hit points and barycentrics ~5x more precise at 700 mm. The ray parameter only
+        # shifts by z_start, as the camera-frame directions have z = 1.
+        rays = np.empty((k, 6), np.float32)
+        rays[:, :3] = (z_start * dirs_cam - t) @ R  # rows (R^T (z_start d - t))^T: model frame
+        rays[:, 3:] = dirs_cam @ R
+        out = self._scene.cast_rays(o3d.core.Tensor(rays), nthreads=self.nthreads)
+        hit = {key: out[key].numpy() for key in ("t_hit", "primitive_ids", "primitive_uvs")}
+        hit["t_hit"] = hit["t_hit"].astype(np.float64) + z_start
+        return hit
+
+    # ----------------------------------------------------------------- queries
+    def cast(self, V: np.ndarray, pose: Pose | None = None) -> RenderResult:
+        """Visible triangle, barycentrics, depth and normals per pixel (no shading).
+
+        Parameters
+        ----------
+        V : (n, 3) float64, mm
+            Model-frame vertices when ``pose`` is given, camera-frame vertices when it is None.
+        pose : Pose or None
+            Model-to-camera transform ``X_cam = R X + t``.
+
+        Returns
+        -------
+        RenderResult
+            With ``color`` and ``vertex_colors`` None.
+        """
+        build_ms = self.set_mesh(V)
+        R, t = self._pose(pose)
+        t0 = time.perf_counter()
+        h, w = self.camera.shape
+        r0, r1, c0, c1, z_start = self._window(self._V @ R.T + t)
+        face = np.full((h, w), -1, np.int64)
+        bary = np.zeros((h, w, 3))
+        depth = np.full((h, w), np.nan)
+        normal = np.zeros((h, w, 3))
+        face_normal = np.zeros((h, w, 3))
+        n_rays = max(r1 - r0, 0) * max(c1 - c0, 0)
+        if n_rays:
+            dirs = self._dirs[r0:r1, c0:c1].reshape(-1, 3)
+            hit = self._cast(dirs, R, t, z_start)
+            ok = np.isfinite(hit["t_hit"])
+            rows, cols = np.divmod(np.flatnonzero(ok), c1 - c0)
+            rows += r0
+            cols += c0
+            f = hit["primitive_ids"][ok].astype(np.int64)
+            uv = hit["primitive_uvs"][ok].astype(np.float64)
+            b = np.column_stack([1.0 - uv[:, 0] - uv[:, 1], uv[:, 0], uv[:, 1]])
+            face[rows, cols] = f
+            bary[rows, cols] = b
+            depth[rows, cols] = hit["t_hit"][ok]
+            Nf = self._Nf[f] @ R.T
+            face_normal[rows, cols] = Nf
+            n = np.einsum("kj,kjd->kd", b, self._Nv[self.F[f]]) @ R.T
+            length = np.linalg.norm(n, axis=1, keepdims=True)
+            normal[rows, cols] = np.divide(n, length, out=np.zeros_like(n), where=length > 0)
+        cast_ms = (time.perf_counter() - t0) * 1e3
+        return RenderResult(face=face, bary=bary, depth=depth, normal=normal,
+                            face_normal=face_normal, vertex_normals=self._Nv @ R.T,
+                            timings={"build_ms": build_ms, "cast_ms": cast_ms, "shade_ms": 0.0,
+                                     "n_rays": n_rays})
+
+    def render(self, V: np.ndarray, pose: Pose | None = None, *, albedo: np.ndarray,
+               coeffs: np.ndarray, background=0.0) -> RenderResult:
+        """Cast and shade: colour, depth, mask and normal map.
+
+        Parameters
+        ----------
+        V : (n, 3) float64, mm
+            Model-frame vertices with ``pose``, camera-frame vertices without.
+        pose : Pose or None
+        albedo : (n, 3) float64, [0, 1]
+            Per-vertex RGB albedo.
+        coeffs : (4, 3) or (9, 3) float64
+            SH lighting in camera axes, 1st or 2nd order (:mod:`.sh` conventions).
+        background : float or (3,) float
+            Colour of pixels without a hit.
+
+        Returns
+        -------
+        RenderResult
+            With ``color`` (h, w, 3) and ``vertex_colors`` (n, 3).
+        """
+        from . import sh
+
+        out = self.cast(V, pose)
+        t0 = time.perf_counter()
+        A = np.asarray(albedo, dtype=np.float64)
+        if A.shape != self._V.shape:
+            raise InputError("albedo", f"expected ({self._V.shape[0]}, 3), got {A.shape}")
+        vc = sh.shade(A, out.vertex_normals, coeffs)
+        h, w = self.camera.shape
+        color = np.empty((h, w, 3))
+        color[...] = np.broadcast_to(np.asarray(background, dtype=np.float64), (3,))
+        mask = out.mask
+        f = out.face[mask]
+        color[mask] = np.einsum("kj,kjd->kd", out.bary[mask], vc[self.F[f]])
+        timings = dict(out.timings, shade_ms=(time.perf_counter() - t0) * 1e3)
+        return RenderResult(face=out.face, bary=out.bary, depth=out.depth, normal=out.normal,
+                            face_normal=out.face_normal, vertex_normals=out.vertex_normals,
+                            color=color, vertex_colors=vc, timings=timings)
+
+    def visible_vertices(self, V: np.ndarray, pose: Pose | None = None, *, eps_mm: float = 0.5,
+                         front_facing: bool = False) -> np.ndarray:
+        """Which vertices the camera sees (one ray per vertex, cheap).
+
+        A vertex is visible when it projects onto the image, lies in front of the camera, and
+        the ray from the camera centre to it first hits one of its own triangles or hits
+        nothing more than ``eps_mm`` in front of it. Rays through a silhouette vertex that
+        graze past the mesh count as visible.
+
+        Parameters
+        ----------
+        V : (n, 3) float64, mm
+            Model-frame vertices with ``pose``, camera-frame vertices without.
+        pose : Pose or None
+        eps_mm : float
+            Depth tolerance for occlusion (float32 BVH precision is ~1e-4 mm at 1 m).
+        front_facing : bool
+            Also require the vertex normal to face the camera (``n . X < 0``), which excludes
+            the inside of an open mesh seen from behind.
+
+        Returns
+        -------
+        (n,) bool
+        """
+        self.set_mesh(V)
+        R, t = self._pose(pose)
+        P = self._V @ R.T + t
+        z = P[:, 2]
+        visible = (z > 0) & self.camera.inside(self.camera.project(P))
+        idx = np.flatnonzero(visible)
+        if idx.size:
+            hit = self._cast(P[idx] / z[idx, None], R, t, _ray_start(z[idx]))
+            f = hit["primitive_ids"].astype(np.int64)
+            t_hit = hit["t_hit"]
+            miss = ~np.isfinite(t_hit)
+            own = ~miss & (self.F[np.where(miss, 0, f)] == idx[:, None]).any(axis=1)
+            visible[idx] = miss | own | (t_hit >= z[idx] - eps_mm)
+        if front_facing:
+            visible &= np.einsum("ij,ij->i", self._Nv @ R.T, P) < 0
+        return visible
+
+
+def render(camera: Camera, V: np.ndarray, F: np.ndarray, pose: Pose | None = None, *,
+           albedo: np.ndarray | None = None, coeffs: np.ndarray | None = None,
+           background=0.0) -> RenderResult:
+    """One-shot :class:`Renderer` call: cast, and shade when ``albedo`` and ``coeffs`` are given.
+
+    Parameters
+    ----------
+    camera : Camera
+    V : (n, 3) float64, mm
+        Model-frame vertices with ``pose``, camera-frame vertices without.
+    F : (m, 3) int64
+    pose : Pose or None
+    albedo : (n, 3) float64 or None
+    coeffs : (4, 3) or (9, 3) float64 or None
+    background : float or (3,) float
+
+    Returns
+    -------
+    RenderResult
+    """
+    r = Renderer(camera, F)
+    if albedo is None and coeffs is None:
+        return r.cast(V, pose)
+    if albedo is None or coeffs is None:
+        raise InputError("albedo" if albedo is None else "coeffs",
+                         "shading needs both albedo and coeffs")
+    return r.render(V, pose, albedo=albedo, coeffs=coeffs, background=background)
