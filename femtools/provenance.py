@@ -22,17 +22,19 @@ HASH_LIMIT_BYTES = 64 * 1024 * 1024
 
 
 def options_dict(options: Any) -> dict:
-    """A JSON-ready dict of a (frozen) options dataclass, tuples as lists, paths as str."""
+    """A JSON-ready dict of a (frozen) options dataclass, tuples as lists, paths as str.
+
+    Nested step options are flattened as the CLI spells them (``dense_max_distance_mm``;
+    :func:`femtools.options.flat_fields`), so ``options.json`` maps one to one onto the options
+    of the stage's command and of ``femtools build --set``.
+    """
+    from .options import options_summary
+
     if not dataclasses.is_dataclass(options):
         raise TypeError(f"expected an options dataclass, got {type(options).__name__}")
     out = {}
-    for f in dataclasses.fields(options):
-        v = getattr(options, f.name)
-        if isinstance(v, tuple):
-            v = list(v)
-        elif isinstance(v, os.PathLike):
-            v = str(v)
-        out[f.name] = v
+    for k, v in options_summary(options).items():
+        out[k] = str(v) if isinstance(v, os.PathLike) else v
     return out
 
 

@@ -35,7 +35,7 @@ from typing import Any, Callable, Iterator, Mapping
 from .atomic import atomic_directory, check_replaceable
 from .errors import OptionsError
 
-__all__ = ["StageRun", "StageResult", "run_stage", "resolve_options"]
+__all__ = ["StageRun", "StageResult", "run_stage", "resolve_options", "record_path", "resolve_recorded"]
 
 
 def resolve_options(options: Any, options_type: type) -> Any:
@@ -45,6 +45,33 @@ def resolve_options(options: Any, options_type: type) -> Any:
     if not isinstance(options, options_type):
         raise OptionsError(f"options must be {options_type.__name__}, got {type(options).__name__}")
     return options
+
+
+def record_path(path: str | os.PathLike, artifact_dir: str | os.PathLike) -> str:
+    """How an artifact records an input path: relative to the artifact's own folder.
+
+    A build folder can then be moved or read from any working directory: the recorded path is
+    resolved against the artifact's location by :func:`resolve_recorded`. Paths on another
+    file-system root (no relative form) are recorded absolute.
+    """
+    target = Path(path).resolve()
+    try:
+        return os.path.relpath(target, Path(artifact_dir).resolve())
+    except ValueError:
+        return str(target)
+
+
+def resolve_recorded(artifact_dir: str | os.PathLike, recorded: str) -> Path:
+    """The path an artifact recorded (:func:`record_path`), resolved against the artifact's folder.
+
+    Older artifacts recorded paths as typed (relative to where the command ran); those resolve
+    against the artifact's folder first and, failing that, are returned as recorded.
+    """
+    p = Path(recorded)
+    if p.is_absolute():
+        return p
+    here = (Path(artifact_dir) / p).resolve()
+    return here if here.exists() or not p.exists() else p
 
 
 @dataclass
@@ -99,6 +126,10 @@ class StageRun:
         (self.tmp / subdir).mkdir(exist_ok=True)
         report.write_contents(self.tmp / subdir)
         return self.final(f"{subdir}/index.html")
+
+    def record(self, path: str | os.PathLike) -> str:
+        """``path`` as this stage's output records it (relative to ``out_dir``)."""
+        return record_path(path, self.out_dir)
 
     def elapsed(self) -> float:
         """Seconds since the run started."""

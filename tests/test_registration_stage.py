@@ -10,6 +10,10 @@ import numpy as np
 import pytest
 
 from femtools.errors import InputError
+
+from femtools.registration.dense import DenseFitOptions
+from femtools.registration.landmarks import LandmarkFitOptions
+from femtools.registration.laplacian import LaplacianOptions
 from femtools.registration.stage import RegisterOptions, register_stage
 
 ICT = Path(__file__).resolve().parents[1].parent / "shared/data/ict_facekit/ict_face_light.npz"
@@ -106,14 +110,19 @@ def test_artifacts_and_report(synth_run):
         d = np.load(out / f"step{k}_distance_mm.npy")
         assert d.shape == (len(V),) and np.isfinite(d).all()
         assert (out / f"step{k}.obj").stat().st_size > 0
-    doc = json.loads(r.registration_json.read_text())
+    from femtools.registration.artifacts import read_register
+
+    reg = read_register(out)
+    doc = reg.meta
+    assert (reg.bundle_dir / "bilinear.json").is_file() and not Path(doc["model"]["bundle"]).is_absolute()
+    np.testing.assert_array_equal(reg.registered_vertices(), r.step3.V)
     assert set(doc["steps"]) == {"landmarks", "dense", "laplacian"}
     for s in doc["steps"].values():
         assert {"mean", "median", "p95", "max"} <= set(s["distance_to_donor_mm"])
         assert s["iterations"] >= 1 and len(s["energy_history"]) >= 1
     assert len(doc["alpha"]) > 0 and np.allclose(np.asarray(doc["rigid"]["R"]) @ np.asarray(doc["rigid"]["R"]).T, np.eye(3))
     assert doc["landmarks"]["pairing"] == "by name"
-    opts = json.loads(r.options_json.read_text())
+    opts = json.loads((out / "options.json").read_text())
     assert opts["stage"] == "register" and "sha256" in opts["inputs"]["donor"]
     html = r.report_html.read_text()
     assert "Step 3" in html and "p95" in html
@@ -139,10 +148,10 @@ def test_failure_leaves_nothing_half_written(synth_case, tmp_path, monkeypatch):
     out = tmp_path / "reg"
     # no overlap after rejection (more pairs required than the model has vertices): clear error
     with pytest.raises(InputError, match="empty overlap"):
-        register_stage(root / "model", mat, out, RegisterOptions(render=False, dense_min_pairs=10 ** 6))
+        register_stage(root / "model", mat, out, RegisterOptions(render=False, dense=DenseFitOptions(min_pairs=10 ** 6)))
     assert not out.exists()
     # a failure while the output is being written leaves the previous output exactly as it was
-    register_stage(root / "model", mat, out, RegisterOptions(render=False, laplacian_stiffness=(1.0,)))
+    register_stage(root / "model", mat, out, RegisterOptions(render=False, laplacian=LaplacianOptions(stiffness=(1.0,))))
     before = {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()}
     import femtools.registration.figures as figures
 
@@ -198,23 +207,22 @@ def test_refuses_to_replace_unrelated_directory(synth_case, tmp_path):
     assert (out / "precious.txt").read_text() == "keep"
 
 
-def test_options_flatten_the_step_options():
-    from femtools.registration.dense import DenseFitOptions
-    from femtools.registration.landmarks import LandmarkFitOptions
-    from femtools.registration.laplacian import LaplacianOptions
+def test_options_nest_the_step_options_and_flatten_them_for_the_cli():
+    from femtools.errors import OptionsError
+    from femtools.options import build_options, flat_fields
 
     o = RegisterOptions()
-    assert o.landmark_options() == LandmarkFitOptions() or dataclasses.asdict(o.landmark_options()) == dataclasses.asdict(LandmarkFitOptions())
-    assert dataclasses.asdict(o.dense_options()) == dataclasses.asdict(DenseFitOptions())
-    assert dataclasses.asdict(o.laplacian_options()) == dataclasses.asdict(LaplacianOptions())
-    o2 = RegisterOptions(laplacian_stiffness=(2.0, 0.5), dense_point_to_plane=False)
-    assert o2.laplacian_options().stiffness == (2.0, 0.5) and o2.dense_options().point_to_plane is False
-    from femtools.errors import OptionsError
-
-    with pytest.raises(OptionsError):
-        RegisterOptions(laplacian_updates_per_stiffness=0)
-    for f in dataclasses.fields(RegisterOptions):
-        assert f.metadata.get("help"), f.name
+    assert o.landmark == LandmarkFitOptions() and o.dense == DenseFitOptions() and o.laplacian == LaplacianOptions()
+    o2 = build_options(RegisterOptions, {"laplacian_stiffness": "2,0.5", "dense_point_to_plane": "false"})
+    assert o2.laplacian.stiffness == (2.0, 0.5) and o2.dense.point_to_plane is False
+    assert o2 == RegisterOptions(laplacian=LaplacianOptions(stiffness=(2.0, 0.5)),
+                                 dense=DenseFitOptions(point_to_plane=False))
+    with pytest.raises(OptionsError, match="laplacian_updates_per_stiffness"):
+        build_options(RegisterOptions, {"laplacian_updates_per_stiffness": "0"})
+    names = [f.name for f in flat_fields(RegisterOptions)]
+    assert "dense_max_distance_mm" in names and "landmark_scale" in names and "render" in names
+    for f in flat_fields(RegisterOptions):
+        assert f.help, f.name
 
 
 def test_cli_register(synth_case, tmp_path):

@@ -9,7 +9,7 @@ import pytest
 from click.testing import CliRunner
 
 from femtools.errors import InputError
-from femtools.transfer import (REGISTERED_VERTICES, TRANSFER_FILES, SampleOptions, TransferOptions, load_albedo,
+from femtools.transfer import (TRANSFER_FILES, SampleOptions, TransferOptions, load_albedo,
                                load_map, sample_faces, sample_stage, transfer_albedo, transfer_stage)
 from tests import transfer_fixtures as tf
 
@@ -86,19 +86,15 @@ def test_failures_write_nothing(inputs, transferred, tmp_path, donor):
     with pytest.raises(InputError, match="6 vertices but the registration"):
         transfer_stage(root / "register", tmp_path / "other.mat", out, opts)
     # without the registration record, the map itself disagrees with the donor
-    bare_reg = tmp_path / "reg_only_vertices"
-    bare_reg.mkdir()
-    np.save(bare_reg / REGISTERED_VERTICES, V)
+    bare_reg = tf.write_registration(tmp_path / "reg_only_vertices", V)
     with pytest.raises(InputError, match=r"correspondence.npz: map refers to \d+ donor vertices"):
         transfer_stage(bare_reg, tmp_path / "other.mat", tmp_path / "x", opts, bundle_dir=root / "bundle",
                        correspondence=out / "correspondence.npz")
     assert _snapshot(out) == before and not (tmp_path / "x").exists()
-    bad = tmp_path / "reg_bad"
-    bad.mkdir()
-    np.save(bad / REGISTERED_VERTICES, V[:-3])
+    bad = tf.write_registration(tmp_path / "reg_bad", V[:-3])
     with pytest.raises(InputError, match="registered vertices but the model bundle has"):
         transfer_stage(bad, root / "donor.mat", tmp_path / "y", opts, bundle_dir=root / "bundle")
-    with pytest.raises(InputError, match="pass the bundle explicitly"):
+    with pytest.raises(InputError, match="does not record the model bundle"):
         transfer_stage(bad, root / "donor.mat", tmp_path / "y", opts)
     bare = dataclasses.replace(big, segments=None, segment_names=())
     write_bfm2009(tmp_path / "bare.mat", bare)
@@ -118,9 +114,7 @@ def test_failures_write_nothing(inputs, transferred, tmp_path, donor):
 
 def test_far_registration_warns(inputs, tmp_path):
     root, _, V, _ = inputs
-    reg = tmp_path / "reg"
-    reg.mkdir()
-    np.save(reg / REGISTERED_VERTICES, V + [0.0, 0.0, 5.0])  # 5 mm off the surface
+    reg = tf.write_registration(tmp_path / "reg", V + [0.0, 0.0, 5.0])  # 5 mm off the surface
     r = transfer_stage(reg, root / "donor.mat", tmp_path / "o", TransferOptions(qa=False), bundle_dir=root / "bundle")
     assert r.far_fraction > 0.9 and any("more than 3.0 mm" in w for w in r.warnings)
 

@@ -117,7 +117,7 @@ def test_failure_writes_nothing_and_keeps_earlier_output(inputs, done, tmp_path)
     (other / "keep.txt").write_text("x")
     with pytest.raises(InputError, match="not a uv output"):
         uv_stage(root / "donor.mat", root / "transfer", other, UVOptions(texture_size=64, render=False))
-    with pytest.raises(InputError, match="correspondence.npz"):
+    with pytest.raises(InputError, match="not a transfer output"):
         uv_stage(root / "donor.mat", root / "register", tmp_path / "x", UVOptions(render=False))
 
 
@@ -158,4 +158,4 @@ def test_cli(inputs, tmp_path):
     assert res.exit_code == 0, res.output
     assert "bijective" in res.output and (out / pc_file(0)).is_file() and not (out / pc_file(1)).exists()
     res = CliRunner().invoke(main, ["uv", str(root / "donor.mat"), str(tmp_path), str(tmp_path / "o2")])
-    assert res.exit_code != 0 and "correspondence.npz" in res.output
+    assert res.exit_code != 0 and "not a transfer output" in res.output

@@ -109,7 +109,6 @@ def write_stage_inputs(root):
 
     from femtools.datasets.bfm2009 import write_bfm2009
     from femtools.model import build_bilinear, save_bundle
-    from femtools.transfer import REGISTERED_VERTICES
 
     donor, _ = make_donor()
     V, F = model_mesh(donor.shape_mean)
@@ -117,9 +116,20 @@ def write_stage_inputs(root):
     T = (V[None, None] + rng.normal(scale=1.5, size=(4, 3) + V.shape)).astype(np.float32)
     save_bundle(root / "bundle", build_bilinear(T, faces=F))
     write_bfm2009(root / "donor.mat", donor)
-    reg = root / "register"
-    reg.mkdir()
-    np.save(reg / REGISTERED_VERTICES, V)
-    (reg / "registration.json").write_text(json.dumps(
-        {"model": {"bundle": str(root / "bundle")}, "donor": {"n_vertices": donor.n_vertices}}))
+    write_registration(root / "register", V, bundle=root / "bundle", n_donor=donor.n_vertices)
     return root, donor, V, F
+
+
+def write_registration(reg, V, *, bundle=None, n_donor=None):
+    """A minimal registration output (the step-3 vertices and a registration.json) in ``reg``."""
+    import json
+
+    from femtools.registration.artifacts import REGISTRATION_JSON, step_files
+
+    reg.mkdir(parents=True, exist_ok=True)
+    np.save(reg / step_files(3)["vertices"], V)
+    doc = {"model": {"bundle": str(bundle)} if bundle is not None else {}}
+    if n_donor is not None:
+        doc["donor"] = {"n_vertices": n_donor}
+    (reg / REGISTRATION_JSON).write_text(json.dumps(doc))
+    return reg

@@ -9,6 +9,7 @@ import click
 from cli.errors import handle_errors
 from cli.options import dataclass_options, make_options
 from cli.progress import progress_bar
+from cli.summary import echo_result
 from femtools.registration.stage import RegisterOptions, register_stage
 
 
@@ -33,12 +34,4 @@ def command(bundle: Path, donor: Path, out_dir: Path, landmarks_model: Path | No
     with progress_bar("register") as update:
         r = register_stage(bundle, donor, out_dir, options, landmarks_model=landmarks_model,
                            landmarks_donor=landmarks_donor, progress=update)
-    click.echo(f"{'step':<12}{'iters':>6}{'conv':>6}{'mean':>9}{'median':>9}{'p95':>9}{'max':>9}  (mm to donor)")
-    for k, (name, step) in enumerate(r.steps.items(), start=1):
-        s = r.distance_stats[name]
-        click.echo(f"{k} {name:<10}{step.iterations:>6}{'yes' if step.converged else 'no':>6}"
-                   f"{s['mean']:>9.3f}{s['median']:>9.3f}{s['p95']:>9.3f}{s['max']:>9.3f}")
-    sec = r.seconds
-    click.echo(f"register: steps {sec.get('steps_total', 0.0):.1f} s, total {sec.get('total', 0.0):.1f} s"
-               + (f", donor units per mm {r.donor_unit_scale:.4g}" if r.donor_unit_scale != 1.0 else ""))
-    click.echo(f"register: output {r.out_dir}, report {r.report_html}")
+    echo_result("register", r, report=r.report_html)

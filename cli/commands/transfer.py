@@ -9,6 +9,7 @@ import click
 from cli.errors import handle_errors
 from cli.options import dataclass_options, make_options
 from cli.progress import progress_bar
+from cli.summary import echo_result
 from femtools.transfer.stage import TransferOptions, transfer_stage
 
 
@@ -17,7 +18,7 @@ from femtools.transfer.stage import TransferOptions, transfer_stage
 @click.argument("donor", type=click.Path(path_type=Path, dir_okay=False))
 @click.argument("out_dir", type=click.Path(path_type=Path, file_okay=False))
 @click.option("--bundle", "bundle", type=click.Path(path_type=Path, file_okay=False), default=None,
-              help="model bundle (default: the one REGISTER_DIR/registration.json records)")
+              help="model bundle (default: the one the registration in REGISTER_DIR records)")
 @click.option("--map", "map_path", type=click.Path(path_type=Path, dir_okay=False), default=None,
               help="reuse a saved correspondence.npz instead of computing the map")
 @dataclass_options(TransferOptions)
@@ -34,12 +35,4 @@ def command(register_dir: Path, donor: Path, out_dir: Path, bundle: Path | None,
     with progress_bar("transfer") as update:
         r = transfer_stage(register_dir, donor, out_dir, options, bundle_dir=bundle, correspondence=map_path,
                            progress=update)
-    d = r.distance_mm
-    click.echo(f"transfer: {r.n_vertices} model vertices <- {r.n_donor_vertices} donor vertices ({r.mode}); "
-               f"distance mean {d['mean']:.3f} mm, p95 {d['p95']:.3f} mm, max {d['max']:.3f} mm")
-    click.echo(f"transfer: {r.n_components} albedo components (max column cosine "
-               f"{r.gram['max_offdiag_cosine']:.3f}, not re-orthonormalised); segments: "
-               f"{', '.join(r.segment_names) if r.segment_names else 'none'}")
-    for w in r.warnings:
-        click.echo(f"transfer: warning: {w}")
-    click.echo(f"transfer: {r.out_dir}" + (f", report {r.paths['report']}" if "report" in r.paths else ""))
+    echo_result("transfer", r, report=r.paths.get("report"))

@@ -1,7 +1,8 @@
 """The ``register`` stage: bilinear model bundle + albedo donor -> registered meshes + QA (II-B).
 
 Runs the paper's three steps -- landmark fit, dense parametric fit, non-rigid Laplacian
-deformation -- and writes one directory artifact, atomically (nothing half-written on failure)::
+deformation -- and writes one directory artifact, atomically (nothing half-written on failure; file names and
+the reader :func:`~femtools.registration.artifacts.read_register` in ``artifacts.py``)::
 
     out_dir/step{1,2,3}_vertices.npy     (n, 3) float64, registered model vertices, donor frame
     out_dir/step{1,2,3}.obj              the same on the model's topology (template polygons, uv)
@@ -16,110 +17,50 @@ from __future__ import annotations
 
 import dataclasses
 import os
-import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, get_type_hints
+from typing import Callable
 
 import numpy as np
 
-from ..errors import InputError, OptionsError
+from ..errors import InputError
+from ..options import opt
+from ..stage import StageResult, run_stage
+from .artifacts import REGISTRATION_JSON, STEP_NAMES, step_files
+from .dense import DenseFitOptions
 from .landmarks import LandmarkFitOptions
 from .laplacian import LaplacianOptions
-from ..geometry.stats import distance_stats
 from .results import StepResult
-from ..atomic import check_replaceable
-from ..datasets.bfm import read_donor  # re-exported: the stages' one donor reader
 
-__all__ = ["RegisterOptions", "RegisterResult", "register_stage", "default_landmark_paths", "read_donor",
-           "STEP_NAMES", "REGISTRATION_JSON"]
+__all__ = ["RegisterOptions", "RegisterResult", "register_stage", "default_landmark_paths", "STEP_NAMES",
+           "REGISTRATION_JSON"]
 
-#: Step names in pipeline order; file stems are ``step1`` .. ``step3``.
-STEP_NAMES = ("landmarks", "dense", "laplacian")
-REGISTRATION_JSON = "registration.json"
 _SCHEMA = {"schema": "femtools.registration", "version": 1}
+STEPS = ("read", "landmarks", "dense", "laplacian", "write")
 
 
-def _dense_options_cls():
-    from .dense import DenseFitOptions
+@dataclass(frozen=True, kw_only=True)
+class RegisterOptions:
+    """Options of the ``register`` stage: one nested options dataclass per paper step.
 
-    return DenseFitOptions
-
-
-# (prefix, options class loader, method name, {field: flat name suffix} renames)
-_GROUPS = (
-    ("landmark", lambda: LandmarkFitOptions, "landmark_options", {"lam": "lambda"}),
-    ("dense", _dense_options_cls, "dense_options", {}),
-    ("laplacian", lambda: LaplacianOptions, "laplacian_options", {}),
-)
-
-
-def _flat_name(prefix: str, name: str, renames: dict) -> str:
-    return f"{prefix}_{renames.get(name, name)}"
-
-
-def _make_register_options():
-    """Build :class:`RegisterOptions` with one flat, prefixed field per step option.
-
-    The CLI maps fields one-to-one to ``--options``, so the per-step dataclasses are flattened
-    here *from their own definitions* (type, default, help): a field added to a step's options
-    appears on ``femtools register`` without anyone keeping two lists in sync.
+    On the command line and in ``--set`` the step options are flattened with the field name as
+    prefix (``landmark_scale``, ``dense_max_distance_mm``, ``laplacian_stiffness``).
     """
-    fields = []
-    for prefix, loader, _, renames in _GROUPS:
-        cls = loader()
-        hints = get_type_hints(cls)
-        for f in dataclasses.fields(cls):
-            default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
-            fields.append((_flat_name(prefix, f.name, renames), hints[f.name],
-                           dataclasses.field(default=default, metadata=dict(f.metadata))))
-    fields.append(("render", bool, dataclasses.field(default=True, metadata={
-        "help": "render the overlay and heat-map figures of the QA report (needs an off-screen pyvista backend)"})))
 
-    def _group(self, index: int):
-        prefix, loader, _, renames = _GROUPS[index]
-        cls = loader()
-        values = {f.name: getattr(self, _flat_name(prefix, f.name, renames)) for f in dataclasses.fields(cls)}
-        return cls(**values)
-
-    def __post_init__(self):
-        # Validate every step's options up front, so a bad value fails before any work.
-        for i in range(len(_GROUPS)):
-            try:
-                _group(self, i)
-            except OptionsError:
-                raise
-            except (TypeError, ValueError) as exc:
-                raise OptionsError(str(exc)) from exc
-
-    namespace = {"__post_init__": __post_init__, "__module__": __name__}
-    for i, (_, _, method, _) in enumerate(_GROUPS):
-        namespace[method] = (lambda i: lambda self: _group(self, i))(i)
-        namespace[method].__doc__ = f"The options of step {i + 1} built from the prefixed fields."
-    cls = dataclasses.make_dataclass("RegisterOptions", fields, namespace=namespace, frozen=True, kw_only=True)
-    cls.__doc__ = (
-        "Options of the ``register`` stage: the options of the three steps, flattened with the "
-        "prefixes ``landmark_`` (:class:`LandmarkFitOptions`), "
-        "``dense_`` (:class:`DenseFitOptions`) and ``laplacian_`` (:class:`LaplacianOptions`), "
-        "plus ``render``. ``landmark_options()``, ``dense_options()`` and ``laplacian_options()`` "
-        "return the per-step dataclasses.")
-    return cls
-
-
-RegisterOptions = _make_register_options()
+    landmark: LandmarkFitOptions = opt(LandmarkFitOptions(), "step 1: landmark fit (eq. 4)")
+    dense: DenseFitOptions = opt(DenseFitOptions(), "step 2: dense parametric fit with outlier rejection")
+    laplacian: LaplacianOptions = opt(LaplacianOptions(), "step 3: Laplacian surface editing")
+    render: bool = opt(True, "render the overlay and heat-map figures of the QA report (needs an off-screen "
+                             "pyvista backend)")
 
 
 @dataclass(frozen=True)
-class RegisterResult:
-    """What :func:`register_stage` wrote.
+class RegisterResult(StageResult):
+    """What :func:`register_stage` wrote (``out_dir``, ``seconds``, ``warnings`` from :class:`StageResult`).
 
     Attributes
     ----------
-    out_dir : Path
-    registration_json, options_json : Path
     report_html : Path
-    vertices, objs, distances : dict of step name -> Path
-        ``step{k}_vertices.npy``, ``step{k}.obj``, ``step{k}_distance_mm.npy``.
     steps : dict of step name -> StepResult
         ``landmarks``, ``dense``, ``laplacian`` (vertices in the frame the steps ran in: the
         donor's, rescaled to mm when ``donor_unit_scale != 1``).
@@ -127,21 +68,14 @@ class RegisterResult:
         mean / median / p95 / max / rms (mm) of the distance to the donor surface.
     donor_unit_scale : float
         Donor units per millimetre (1.0 unless the landmark fit estimated a scale).
-    seconds : dict
-        Wall time per phase and ``total``.
+
+    The files are read back with :func:`~femtools.registration.artifacts.read_register`.
     """
 
-    out_dir: Path
-    registration_json: Path
-    options_json: Path
     report_html: Path
-    vertices: dict
-    objs: dict
-    distances: dict
     steps: dict
     distance_stats: dict
     donor_unit_scale: float
-    seconds: dict
 
     @property
     def step1(self) -> StepResult:
@@ -155,6 +89,8 @@ class RegisterResult:
     def step3(self) -> StepResult:
         return self.steps["laplacian"]
 
+    def summary(self) -> dict:
+        return {step: {k: s[k] for k in ("mean", "median", "p95", "max")} for step, s in self.distance_stats.items()}
 
 
 def default_landmark_paths(donor_path: str | os.PathLike, landmarks_model=None, landmarks_donor=None) -> tuple[Path, Path]:
@@ -200,18 +136,14 @@ def _check_units(V_model: np.ndarray, V_donor: np.ndarray, donor_path: Path, opt
         return float(np.linalg.norm(V.max(axis=0) - V.min(axis=0)))
 
     ratio = diag(V_donor) / max(diag(V_model), 1e-300)
-    limit = options.landmark_max_unit_ratio
-    if not options.landmark_scale and not (1 / limit <= ratio <= limit):
+    limit = options.landmark.max_unit_ratio
+    if not options.landmark.scale and not (1 / limit <= ratio <= limit):
         guess = {1e-3: " (metres?)", 1e-2: " (centimetres?)", 1e3: " (micrometres?)"}
         hint = next((g for k, g in guess.items() if 0.3 * k <= ratio <= 3 * k), "")
         raise InputError(donor_path, f"donor extent {diag(V_donor):.4g} against the model's {diag(V_model):.4g} mm "
                                      f"(ratio {ratio:.3g}): the donor seems to be in other units{hint}; convert it "
                                      "to mm or pass --landmark-scale to estimate the scale")
     return ratio
-
-
-def _check_destination(out_dir: Path) -> None:
-    check_replaceable(out_dir, REGISTRATION_JSON, "registration output")
 
 
 def _in_mm_frame(step: StepResult, unit: float) -> StepResult:
@@ -262,106 +194,87 @@ def register_stage(
         Naming the file: missing or bad bundle, donor or landmark files, landmark indices out
         of range, a donor in other units (without ``landmark_scale``), no overlap after rejection.
     """
-    from ..atomic import atomic_directory, save_npy, write_json
+    from ..atomic import save_npy, write_json
+    from ..datasets.bfm import read_donor
+    from ..geometry.stats import distance_stats
+    from ..geometry.surface import SurfaceQuery
     from ..landmarks import read_landmarks
     from ..mesh import write_obj
     from ..model import load_bundle
-    from ..provenance import write_options
-    from ..geometry.surface import SurfaceQuery
     from .dense import fit_dense
     from .figures import registration_report
     from .landmarks import fit_landmarks
     from .laplacian import deform_nonrigid
 
-    options = RegisterOptions() if options is None else options
-    if not isinstance(options, RegisterOptions):
-        raise OptionsError(f"options must be RegisterOptions, got {type(options).__name__}")
-    t0 = time.perf_counter()
-    bundle_dir, donor_path, out_dir = Path(bundle_dir), Path(donor_path), Path(out_dir)
-    report = progress or (lambda done, total, label=None: None)
-    _check_destination(out_dir)
-    if not donor_path.is_file():
-        raise InputError(donor_path, "donor file not found")
-    path_lm_model, path_lm_donor = default_landmark_paths(donor_path, landmarks_model, landmarks_donor)
-    model = load_bundle(bundle_dir)
-    donor = read_donor(donor_path)
-    lm_model = read_landmarks(path_lm_model, n_vertices=model.n_vertices)
-    lm_donor = read_landmarks(path_lm_donor, n_vertices=donor.shape_mean.shape[0])
-    idx_model, idx_donor, pairing = _pair_landmarks(lm_model, lm_donor, path_lm_model, path_lm_donor)
-    V_mean = model.synthesize(model.mu_alpha, model.mu_beta)
-    unit_ratio = _check_units(V_mean, donor.shape_mean, donor_path, options)
-    seconds = {"read": time.perf_counter() - t0}
-    report(0, 3, "landmark fit")
-
-    t = time.perf_counter()
-    query = SurfaceQuery(donor.shape_mean, donor.F, name=str(donor_path))
-    step1 = fit_landmarks(model, idx_model, donor.shape_mean[idx_donor], options.landmark_options(),
-                          query=query, model_name=str(path_lm_model), donor_name=str(path_lm_donor))
-    seconds["landmarks"] = time.perf_counter() - t
-    # With scale estimation the donor is brought to mm (its size relative to the model) for the
-    # dense steps, whose thresholds are in mm; results are written back in donor units.
-    unit = float(step1.s) if options.landmark_scale and step1.s else 1.0
-    if unit != 1.0:
-        query = SurfaceQuery(donor.shape_mean / unit, donor.F, name=str(donor_path))
-        step1 = _in_mm_frame(step1, unit)
-    report(1, 3, "dense fit")
-    t = time.perf_counter()
-    step2 = fit_dense(model, query, step1, options.dense_options())
-    seconds["dense"] = time.perf_counter() - t
-    report(2, 3, "Laplacian deformation")
-    t = time.perf_counter()
-    step3 = deform_nonrigid(step2.V, model.faces, query, options.laplacian_options())
-    seconds["laplacian"] = time.perf_counter() - t
-    steps = {"landmarks": step1, "dense": step2, "laplacian": step3}
-    distances = {k: np.asarray(query.closest_points(r.V).distance) for k, r in steps.items()}
-    stats = {k: distance_stats(d) for k, d in distances.items()}
-    report(3, 3, "writing")
-
-    faces = model.template_faces if model.template_faces is not None else model.faces
-    has_uv = model.template_faces is not None and model.uv is not None and model.faces_uv is not None
-    paths = {"vertices": {}, "objs": {}, "distances": {}}
-    _check_destination(out_dir)
-    t = time.perf_counter()
-    with atomic_directory(out_dir) as tmp:
-        for k, name in enumerate(STEP_NAMES, start=1):
-            V_out = steps[name].V * unit
-            save_npy(tmp / f"step{k}_vertices.npy", V_out)
-            save_npy(tmp / f"step{k}_distance_mm.npy", distances[name])
-            write_obj(tmp / f"step{k}.obj", V_out, faces, uv=model.uv if has_uv else None,
-                      faces_uv=model.faces_uv if has_uv else None)
-            paths["vertices"][name] = out_dir / f"step{k}_vertices.npy"
-            paths["distances"][name] = out_dir / f"step{k}_distance_mm.npy"
-            paths["objs"][name] = out_dir / f"step{k}.obj"
-        pose = step2 if step2.R is not None else step1
-        seconds["steps_total"] = seconds["landmarks"] + seconds["dense"] + seconds["laplacian"]
-        doc = {
-            **_SCHEMA,
-            "model": {"bundle": str(bundle_dir), "n_vertices": model.n_vertices, "n_faces": int(len(model.faces))},
-            "donor": {"path": str(donor_path), "n_vertices": int(len(donor.shape_mean)), "n_faces": int(len(donor.F)),
-                      "unit_scale": unit, "extent_ratio_to_model": unit_ratio},
-            "landmarks": {"model": str(path_lm_model), "donor": str(path_lm_donor), "n": int(len(idx_model)),
-                          "pairing": pairing},
-            "frame": "donor (vertices in donor units; distances in mm)",
-            "steps": {name: {**steps[name].summary(), "distance_to_donor_mm": stats[name]} for name in STEP_NAMES},
-            "rigid": {"R": pose.R, "t": None if pose.t is None else pose.t * unit,
-                      "s": (pose.s if pose.s is not None else 1.0) * unit},
-            "alpha": pose.alpha, "beta": pose.beta,
-            "seconds": seconds,
-        }
-        write_json(tmp / REGISTRATION_JSON, doc)
-        write_options(tmp, "register", options, {"bundle": bundle_dir, "donor": donor_path,
-                                                 "landmarks_model": path_lm_model, "landmarks_donor": path_lm_donor})
-        info = {"model bundle": str(bundle_dir), "model vertices": model.n_vertices, "donor": str(donor_path),
-                "donor vertices": int(len(donor.shape_mean)), "landmarks": f"{len(idx_model)} ({pairing})",
-                "donor units per mm": unit, "registration seconds (3 steps)": seconds["steps_total"]}
-        rep = registration_report(steps, distances, model.faces, query.V, query.F, info=info, render=options.render,
-                                  within_mm=options.laplacian_max_distance_mm)
-        rep.add_json("registration", doc)
-        (tmp / "qa").mkdir()
-        rep.write_contents(tmp / "qa")
-        seconds["write"] = time.perf_counter() - t
-    seconds["total"] = time.perf_counter() - t0
-    return RegisterResult(out_dir=out_dir, registration_json=out_dir / REGISTRATION_JSON,
-                          options_json=out_dir / "options.json", report_html=out_dir / "qa" / "index.html",
-                          vertices=paths["vertices"], objs=paths["objs"], distances=paths["distances"],
-                          steps=steps, distance_stats=stats, donor_unit_scale=unit, seconds=seconds)
+    with run_stage("register", out_dir, options, RegisterOptions, marker=REGISTRATION_JSON,
+                   what="registration output", steps=STEPS, progress=progress) as run:
+        options = run.options
+        with run.step("read"):
+            donor_path = Path(donor_path)
+            if not donor_path.is_file():
+                raise InputError(donor_path, "donor is not a file" if donor_path.exists() else "donor file not found")
+            path_lm_model, path_lm_donor = default_landmark_paths(donor_path, landmarks_model, landmarks_donor)
+            model = load_bundle(bundle_dir)
+            donor = read_donor(donor_path)
+            lm_model = read_landmarks(path_lm_model, n_vertices=model.n_vertices)
+            lm_donor = read_landmarks(path_lm_donor, n_vertices=donor.shape_mean.shape[0])
+            idx_model, idx_donor, pairing = _pair_landmarks(lm_model, lm_donor, path_lm_model, path_lm_donor)
+            V_mean = model.synthesize(model.mu_alpha, model.mu_beta)
+            unit_ratio = _check_units(V_mean, donor.shape_mean, donor_path, options)
+            run.inputs.update(bundle=bundle_dir, donor=donor_path, landmarks_model=path_lm_model,
+                              landmarks_donor=path_lm_donor)
+        with run.step("landmarks"):
+            query = SurfaceQuery(donor.shape_mean, donor.F, name=str(donor_path))
+            step1 = fit_landmarks(model, idx_model, donor.shape_mean[idx_donor], options.landmark, query=query,
+                                  model_name=str(path_lm_model), donor_name=str(path_lm_donor))
+            # With scale estimation the donor is brought to mm (its size relative to the model) for the
+            # dense steps, whose thresholds are in mm; results are written back in donor units.
+            unit = float(step1.s) if options.landmark.scale and step1.s else 1.0
+            if unit != 1.0:
+                query = SurfaceQuery(donor.shape_mean / unit, donor.F, name=str(donor_path))
+                step1 = _in_mm_frame(step1, unit)
+        with run.step("dense"):
+            step2 = fit_dense(model, query, step1, options.dense)
+        with run.step("laplacian"):
+            step3 = deform_nonrigid(step2.V, model.faces, query, options.laplacian)
+        steps = {"landmarks": step1, "dense": step2, "laplacian": step3}
+        distances = {k: np.asarray(query.closest_points(r.V).distance) for k, r in steps.items()}
+        stats = {k: distance_stats(d) for k, d in distances.items()}
+        faces = model.template_faces if model.template_faces is not None else model.faces
+        has_uv = model.template_faces is not None and model.uv is not None and model.faces_uv is not None
+        with run.step("write"):
+            for k, name in enumerate(STEP_NAMES, start=1):
+                files = step_files(k)
+                V_out = steps[name].V * unit
+                save_npy(run.tmp / files["vertices"], V_out)
+                save_npy(run.tmp / files["distance"], distances[name])
+                write_obj(run.tmp / files["obj"], V_out, faces, uv=model.uv if has_uv else None,
+                          faces_uv=model.faces_uv if has_uv else None)
+            pose = step2 if step2.R is not None else step1
+            steps_total = run.seconds["landmarks"] + run.seconds["dense"] + run.seconds["laplacian"]
+            doc = {
+                **_SCHEMA,
+                "model": {"bundle": run.record(bundle_dir), "n_vertices": model.n_vertices,
+                          "n_faces": int(len(model.faces))},
+                "donor": {"path": run.record(donor_path), "n_vertices": int(len(donor.shape_mean)),
+                          "n_faces": int(len(donor.F)), "unit_scale": unit, "extent_ratio_to_model": unit_ratio},
+                "landmarks": {"model": run.record(path_lm_model), "donor": run.record(path_lm_donor),
+                              "n": int(len(idx_model)), "pairing": pairing},
+                "frame": "donor (vertices in donor units; distances in mm)",
+                "steps": {name: {**steps[name].summary(), "distance_to_donor_mm": stats[name]} for name in STEP_NAMES},
+                "rigid": {"R": pose.R, "t": None if pose.t is None else pose.t * unit,
+                          "s": (pose.s if pose.s is not None else 1.0) * unit},
+                "alpha": pose.alpha, "beta": pose.beta,
+                "seconds": {**run.seconds, "steps_total": steps_total},
+            }
+            write_json(run.tmp / REGISTRATION_JSON, doc)
+            info = {"model bundle": str(bundle_dir), "model vertices": model.n_vertices, "donor": str(donor_path),
+                    "donor vertices": int(len(donor.shape_mean)), "landmarks": f"{len(idx_model)} ({pairing})",
+                    "donor units per mm": unit, "registration seconds (3 steps)": steps_total}
+            rep = registration_report(steps, distances, model.faces, query.V, query.F, info=info,
+                                      render=options.render, within_mm=options.laplacian.max_distance_mm)
+            rep.add_json("registration", doc)
+            report_html = run.write_report(rep)
+        run.seconds["steps_total"] = steps_total
+    return RegisterResult(out_dir=run.out_dir, seconds=run.seconds, warnings=tuple(run.warnings),
+                          report_html=report_html, steps=steps, distance_stats=stats, donor_unit_scale=unit)

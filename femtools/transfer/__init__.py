@@ -8,7 +8,8 @@
   heat-smoothed weights, Fig. 5).
 - :mod:`.sample` -- :func:`sample_faces` (random identity, expression, albedo; Fig. 3b) and the
   ``femtools sample`` stage.
-- :mod:`.stage` -- the ``femtools transfer`` stage.
+- :mod:`.stage` -- the ``femtools transfer`` stage; :mod:`.artifacts` -- its file names and
+  :func:`read_transfer`, through which other stages read its output.
 
 Every submodule imports only numpy at the top level (open3d, igl, scipy, pyvista load on use).
 """
@@ -17,12 +18,13 @@ from .albedo import ALBEDO_FILES, AlbedoModel, gram_deviation, load_albedo, save
 from .correspondence import CorrespondenceMap, correspondence_map, load_map, save_map
 from .sample import SampleOptions, SampleResult, sample_faces, sample_parameters, sample_stage
 from .segments import SegmentTransfer, heat_smooth, transfer_segments
-from .stage import REGISTERED_VERTICES, TRANSFER_FILES, TransferOptions, TransferResult, read_donor, transfer_stage
+from .artifacts import TRANSFER_FILES, TransferOutput, read_transfer
+from .stage import TransferOptions, TransferResult, transfer_stage
 
 __all__ = [
     "ALBEDO_FILES", "AlbedoModel", "gram_deviation", "load_albedo", "save_albedo", "transfer_albedo",
     "CorrespondenceMap", "correspondence_map", "load_map", "save_map",
     "SampleOptions", "SampleResult", "sample_faces", "sample_parameters", "sample_stage",
     "SegmentTransfer", "heat_smooth", "transfer_segments",
-    "REGISTERED_VERTICES", "TRANSFER_FILES", "TransferOptions", "TransferResult", "read_donor", "transfer_stage",
+    "TRANSFER_FILES", "TransferOutput", "read_transfer", "TransferOptions", "TransferResult", "transfer_stage",
 ]
