@@ -82,7 +82,7 @@ def test_tilted_plane_depth_is_z_not_ray_length():
     np.testing.assert_allclose(out.face_normal.reshape(-1, 3), np.tile(expected_n, (z.size, 1)),
                                atol=1e-9)
     # points() lies on the plane
-    P = out.points(CAM)
+    P = out.points
     np.testing.assert_allclose(P[..., 2], D + k * P[..., 1], rtol=2e-6)
 
 
@@ -103,11 +103,22 @@ def test_sphere_depth_and_silhouette(sphere):
     assert np.hypot(u0 - cam.cx, v0 - cam.cy).min() >= r_px - 1.0
     assert abs(np.sqrt(out.mask.sum() / np.pi) - r_px) < 1.0
     # normal map: the analytic sphere normal at the hit point, in camera axes
-    P = out.points(cam)[out.mask]
+    P = out.points[out.mask]
     n_true = (P - [0, 0, DIST]) / RADIUS
     n_true /= np.linalg.norm(n_true, axis=1, keepdims=True)
     assert np.einsum("ij,ij->i", out.normal[out.mask], n_true).min() > np.cos(np.radians(1.5))
     assert np.einsum("ij,ij->i", out.face_normal[out.mask], n_true).min() > np.cos(np.radians(3))
+
+
+def test_vertex_normals_match_the_geometry_core(sphere):
+    from femtools.geometry.surface import vertex_normals
+
+    V, F, _ = sphere
+    rng = np.random.default_rng(3)
+    Vn = V * rng.uniform(0.8, 1.2, size=(len(V), 1))  # uneven areas: the weighting matters
+    pose = Pose(_rotation(rng), np.array([0.0, 0.0, DIST]))
+    out = Renderer(CAM, F).cast(Vn, pose)
+    np.testing.assert_allclose(out.vertex_normals, vertex_normals(Vn, F) @ pose.R.T, atol=1e-12)
 
 
 def test_barycentrics_reproduce_hit_point(sphere):
@@ -120,8 +131,10 @@ def test_barycentrics_reproduce_hit_point(sphere):
     assert mask.sum() > 1000
     P = pose.apply(V)
     f = out.face[mask]
+    np.testing.assert_array_equal(out.hit_points, out.points[mask])  # hit list in mask order
+    np.testing.assert_array_equal(out.hit_face, f)
     interp = np.einsum("kj,kjd->kd", out.bary[mask], P[F[f]])
-    hit = out.points(CAM)[mask]
+    hit = out.points[mask]
     err = np.linalg.norm(interp - hit, axis=1) / np.linalg.norm(hit, axis=1)
     assert err.max() < 1e-6
     assert out.bary[mask].min() > -1e-6
@@ -164,7 +177,7 @@ def test_sh_shading_of_a_sphere_matches_analytic_irradiance(sphere, order):
                                   coeffs=coeffs, background=[0.0, 0.0, 1.0])
     mask = out.mask
     np.testing.assert_array_equal(out.color[~mask], [[0, 0, 1]] * (~mask).sum())
-    n = (out.points(cam)[mask] - [0, 0, DIST]) / RADIUS
+    n = (out.points[mask] - [0, 0, DIST]) / RADIUS
     c = n @ d
     series = 0.25 + 0.5 * c + (5 / 32 * (3 * c**2 - 1) if order == 2 else 0.0)
     expected = albedo * (ambient + series[:, None] * strength)

@@ -41,9 +41,11 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
+from ..arrays import readonly_view
 from ..errors import InputError
 from .camera import Camera, Pose
 
@@ -52,49 +54,117 @@ __all__ = ["RenderResult", "Renderer", "render"]
 
 @dataclass(frozen=True, eq=False)
 class RenderResult:
-    """What a :class:`Renderer` sees in one image.
+    """What a :class:`Renderer` sees in one image: a list of hit pixels, and images from it.
+
+    The per-hit arrays are what fitting uses (one row per pixel that sees the mesh, in
+    row-major pixel order); the ``(h, w)`` images are assembled from them on first access, so a
+    fitter that never looks at them does not pay for them.
 
     Attributes
     ----------
-    face : (h, w) int64
-        Visible triangle per pixel, ``-1`` where the ray misses.
-    bary : (h, w, 3) float64
-        Weights of the corners ``F[face]`` (sum 1); zero where no hit.
-    depth : (h, w) float64, mm
-        Camera ``z`` of the hit; NaN where no hit.
-    normal : (h, w, 3) float64
-        Interpolated unit vertex normal, camera axes; zero where no hit.
-    face_normal : (h, w, 3) float64
-        Unit normal of the hit triangle, camera axes; zero where no hit.
+    camera : Camera
+    pixels : (k,) int64
+        Flat (row-major) index ``row * w + col`` of each hit pixel.
+    hit_face : (k,) int64
+        Visible triangle of each hit pixel.
+    hit_bary : (k, 3) float64
+        Weights of the corners ``F[hit_face]`` (sum 1, each >= -1e-6 up to float32 rounding).
+    hit_depth : (k,) float64, mm
+        Camera ``z`` of the hit.
+    hit_normal : (k, 3) float64
+        Interpolated unit vertex normal at the hit, camera axes.
+    hit_face_normal : (k, 3) float64
+        Unit normal of the hit triangle, camera axes.
     vertex_normals : (n, 3) float64
         Unit area-weighted vertex normals of the posed mesh, camera axes.
-    color : (h, w, 3) float64 or None
-        Shaded colour (not clipped), ``background`` where no hit; None without lighting.
+    hit_color : (k, 3) float64 or None
+        Shaded colour (not clipped); None without lighting.
     vertex_colors : (n, 3) float64 or None
-        ``albedo * E(vertex_normals)``, the per-vertex shading that ``color`` interpolates.
+        ``albedo * E(vertex_normals)``, the per-vertex shading ``hit_color`` interpolates.
+    background : (3,) float64
+        Colour of the pixels without a hit in :attr:`color`.
     timings : dict
-        ``build_ms`` (0 when the cached scene was reused), ``cast_ms`` (rays, Open3D cast and
-        scatter into images), ``shade_ms``, ``n_rays``.
+        ``build_ms`` (0 when the cached scene was reused), ``cast_ms`` (rays, Open3D cast, hit
+        lists), ``shade_ms``, ``n_rays``.
     """
 
-    face: np.ndarray
-    bary: np.ndarray
-    depth: np.ndarray
-    normal: np.ndarray
-    face_normal: np.ndarray
+    camera: Camera
+    pixels: np.ndarray
+    hit_face: np.ndarray
+    hit_bary: np.ndarray
+    hit_depth: np.ndarray
+    hit_normal: np.ndarray
+    hit_face_normal: np.ndarray
     vertex_normals: np.ndarray
-    color: np.ndarray | None = None
+    hit_color: np.ndarray | None = None
     vertex_colors: np.ndarray | None = None
+    background: np.ndarray = field(default_factory=lambda: np.zeros(3))
     timings: dict = field(default_factory=dict)
 
-    @property
+    def __post_init__(self) -> None:
+        for name in ("pixels", "hit_face", "hit_bary", "hit_depth", "hit_normal",
+                     "hit_face_normal", "vertex_normals", "hit_color", "vertex_colors",
+                     "background"):
+            value = getattr(self, name)
+            if value is not None:
+                object.__setattr__(self, name, readonly_view(value))
+
+    def _image(self, values: np.ndarray, fill, dtype=np.float64) -> np.ndarray:
+        h, w = self.camera.shape
+        img = np.empty((h * w,) + values.shape[1:], dtype=dtype)
+        img[...] = fill
+        img[self.pixels] = values
+        img = img.reshape((h, w) + values.shape[1:])
+        img.setflags(write=False)
+        return img
+
+    @cached_property
     def mask(self) -> np.ndarray:
         """(h, w) bool: pixels whose ray hits the mesh."""
-        return self.face >= 0
+        return self._image(np.ones(len(self.pixels), bool), False, bool)
 
-    def points(self, camera: Camera) -> np.ndarray:
-        """(h, w, 3) float64, mm: camera-frame hit points (NaN where no hit)."""
-        return camera.backproject_depth(self.depth)
+    @cached_property
+    def face(self) -> np.ndarray:
+        """(h, w) int64: visible triangle per pixel, ``-1`` where the ray misses."""
+        return self._image(self.hit_face, -1, np.int64)
+
+    @cached_property
+    def bary(self) -> np.ndarray:
+        """(h, w, 3) float64: barycentric weights of ``F[face]``; zero where no hit."""
+        return self._image(self.hit_bary, 0.0)
+
+    @cached_property
+    def depth(self) -> np.ndarray:
+        """(h, w) float64, mm: camera ``z`` of the hit; NaN where no hit."""
+        return self._image(self.hit_depth, np.nan)
+
+    @cached_property
+    def normal(self) -> np.ndarray:
+        """(h, w, 3) float64: interpolated unit vertex normal, camera axes; zero where no hit."""
+        return self._image(self.hit_normal, 0.0)
+
+    @cached_property
+    def face_normal(self) -> np.ndarray:
+        """(h, w, 3) float64: unit triangle normal, camera axes; zero where no hit."""
+        return self._image(self.hit_face_normal, 0.0)
+
+    @cached_property
+    def color(self) -> np.ndarray | None:
+        """(h, w, 3) float64: shaded colour, :attr:`background` where no hit; None unlit."""
+        return None if self.hit_color is None else self._image(self.hit_color, self.background)
+
+    @property
+    def hit_points(self) -> np.ndarray:
+        """(k, 3) float64, mm: camera-frame hit points (``hit_depth`` times the pixel ray)."""
+        h, w = self.camera.shape
+        rows, cols = np.divmod(self.pixels, w)
+        uv = np.column_stack([cols, rows]).astype(np.float64)
+        return self.camera.backproject(uv, np.asarray(self.hit_depth))
+
+    @property
+    def points(self) -> np.ndarray:
+        """(h, w, 3) float64, mm: camera-frame hit points; NaN where no hit."""
+        return self.camera.backproject_depth(self.depth)
 
 
 def _faces(F) -> np.ndarray:
@@ -106,6 +176,21 @@ def _faces(F) -> np.ndarray:
     if F.min() < 0:
         raise InputError("F", f"negative vertex index {int(F.min())}")
     return np.ascontiguousarray(F, dtype=np.int64)
+
+
+def _mul(X: np.ndarray, M: np.ndarray) -> np.ndarray:
+    """``X @ M`` for ``(k, 3)`` rows and a ``(3, 3)`` matrix, without BLAS.
+
+    Hand-written as an einsum because OpenBLAS's threads and Open3D's workers contend on a small
+    machine: on the 2-core VM a 307200 x 3 product right after a cast took 110-145 ms through
+    ``@`` instead of about 1 ms.
+    """
+    return np.einsum("kj,ji->ki", X, M)
+
+
+def _unit(N: np.ndarray) -> np.ndarray:
+    length = np.linalg.norm(N, axis=1, keepdims=True)
+    return np.divide(N, length, out=np.zeros_like(N), where=length > 0)
 
 
 def _ray_start(z: np.ndarray) -> float:
@@ -145,6 +230,7 @@ class Renderer:
         self.camera = camera
         self.F = _faces(F)
         self.F.setflags(write=False)
+        self._max_index = int(self.F.max())
         self.nthreads = int(nthreads)
         self.crop = bool(crop)
         h, w = camera.shape
@@ -152,6 +238,8 @@ class Renderer:
         # float64 camera-frame directions (z = 1) for exact hit points; float32 copy for Open3D
         self._dirs = np.stack([(grid[..., 0] - camera.cx) / camera.fx,
                                (grid[..., 1] - camera.cy) / camera.fy, np.ones((h, w))], axis=-1)
+        self._F32 = None
+        self._inc = None
         self._V = None  # model-frame vertices of the cached scene
         self._scene = None
         self._Nv = None  # model-frame unit vertex normals
@@ -159,12 +247,27 @@ class Renderer:
         self.last_build_ms = 0.0
 
     # ----------------------------------------------------------------- scene
+    def _incidence(self, n: int):
+        """(n, m) sparse vertex-face incidence, built once per vertex count.
+
+        The area-weighted vertex normals are ``incidence @ C`` with ``C`` the unnormalised face
+        normals: the same normals as :func:`femtools.geometry.surface.vertex_normals` (libigl;
+        tested equal), at about a tenth of its cost per pose, as the faces never change.
+        """
+        if self._inc is None or self._inc.shape[0] != n:
+            from scipy.sparse import csr_matrix
+
+            m = self.F.shape[0]
+            self._inc = csr_matrix((np.ones(3 * m), (self.F.ravel(), np.repeat(np.arange(m), 3))),
+                                   shape=(n, m))
+        return self._inc
+
     def _vertices(self, V, name="V") -> np.ndarray:
         V = np.asarray(V, dtype=np.float64)
         if V.ndim != 2 or V.shape[1] != 3:
             raise InputError(name, f"expected (n, 3) vertices, got shape {V.shape}")
-        if int(self.F.max()) >= V.shape[0]:
-            raise InputError(name, f"{V.shape[0]} vertices but the faces index {int(self.F.max())}")
+        if self._max_index >= V.shape[0]:
+            raise InputError(name, f"{V.shape[0]} vertices but the faces index {self._max_index}")
         return V
 
     def set_mesh(self, V: np.ndarray) -> float:
@@ -179,6 +282,7 @@ class Renderer:
         float
             Milliseconds spent building (0.0 when the cached scene was reused).
         """
+        t0 = time.perf_counter()
         V = self._vertices(V)
         if self._V is not None and self._V.shape == V.shape and np.array_equal(self._V, V):
             return 0.0
@@ -187,20 +291,18 @@ class Renderer:
         import open3d as o3d
 
         from ..conventions import face_normals
-        from .surface import vertex_normals
 
-        t0 = time.perf_counter()
+        if self._F32 is None:
+            self._F32 = o3d.core.Tensor(self.F.astype(np.uint32))
         scene = o3d.t.geometry.RaycastingScene(nthreads=self.nthreads)
-        scene.add_triangles(o3d.core.Tensor(V.astype(np.float32)),
-                            o3d.core.Tensor(self.F.astype(np.uint32)))
+        scene.add_triangles(o3d.core.Tensor(V.astype(np.float32)), self._F32)
         # Open3D builds the BVH lazily on the first query: force it here so that the build is
         # paid (and timed) once, not inside the first cast
         scene.cast_rays(o3d.core.Tensor(np.array([[0, 0, 0, 0, 0, 1]], np.float32)),
                         nthreads=self.nthreads)
-        Nf = face_normals(V, self.F)
-        length = np.linalg.norm(Nf, axis=1, keepdims=True)
-        self._Nf = np.divide(Nf, length, out=np.zeros_like(Nf), where=length > 0)
-        self._Nv = vertex_normals(V, self.F)
+        C = face_normals(V, self.F)  # |C| = 2 area, so summing C weights by area
+        self._Nf = _unit(C)
+        self._Nv = _unit(self._incidence(V.shape[0]) @ C)
         self._scene = scene
         self._V = V.copy()
         self.last_build_ms = (time.perf_counter() - t0) * 1e3
@@ -236,8 +338,9 @@ class Renderer:
         # keeps hit points and barycentrics ~5x more precise at 700 mm. The ray parameter only
         # shifts by z_start, as the camera-frame directions have z = 1.
         rays = np.empty((k, 6), np.float32)
-        rays[:, :3] = (z_start * dirs_cam - t) @ R  # rows (R^T (z_start d - t))^T: model frame
-        rays[:, 3:] = dirs_cam @ R
+        d_model = _mul(dirs_cam, R)  # rows (R^T d)^T: the directions in the model frame
+        rays[:, 3:] = d_model
+        rays[:, :3] = z_start * d_model - R.T @ t
         out = self._scene.cast_rays(o3d.core.Tensor(rays), nthreads=self.nthreads)
         hit = {key: out[key].numpy() for key in ("t_hit", "primitive_ids", "primitive_uvs")}
         hit["t_hit"] = hit["t_hit"].astype(np.float64) + z_start
@@ -263,34 +366,28 @@ class Renderer:
         R, t = self._pose(pose)
         t0 = time.perf_counter()
         h, w = self.camera.shape
-        r0, r1, c0, c1, z_start = self._window(self._V @ R.T + t)
-        face = np.full((h, w), -1, np.int64)
-        bary = np.zeros((h, w, 3))
-        depth = np.full((h, w), np.nan)
-        normal = np.zeros((h, w, 3))
-        face_normal = np.zeros((h, w, 3))
+        r0, r1, c0, c1, z_start = self._window(_mul(self._V, R.T) + t)
         n_rays = max(r1 - r0, 0) * max(c1 - c0, 0)
         if n_rays:
             dirs = self._dirs[r0:r1, c0:c1].reshape(-1, 3)
             hit = self._cast(dirs, R, t, z_start)
-            ok = np.isfinite(hit["t_hit"])
-            rows, cols = np.divmod(np.flatnonzero(ok), c1 - c0)
-            rows += r0
-            cols += c0
+            ok = np.flatnonzero(np.isfinite(hit["t_hit"]))
+            rows, cols = np.divmod(ok, c1 - c0)
+            pixels = (rows + r0) * w + cols + c0
             f = hit["primitive_ids"][ok].astype(np.int64)
             uv = hit["primitive_uvs"][ok].astype(np.float64)
             b = np.column_stack([1.0 - uv[:, 0] - uv[:, 1], uv[:, 0], uv[:, 1]])
-            face[rows, cols] = f
-            bary[rows, cols] = b
-            depth[rows, cols] = hit["t_hit"][ok]
-            Nf = self._Nf[f] @ R.T
-            face_normal[rows, cols] = Nf
-            n = np.einsum("kj,kjd->kd", b, self._Nv[self.F[f]]) @ R.T
-            length = np.linalg.norm(n, axis=1, keepdims=True)
-            normal[rows, cols] = np.divide(n, length, out=np.zeros_like(n), where=length > 0)
+            depth = hit["t_hit"][ok]
+            face_normal = _mul(self._Nf[f], R.T)
+            n = _mul(np.einsum("kj,kjd->kd", b, self._Nv[self.F[f]]), R.T)
+            normal = _unit(n)
+        else:
+            pixels, f, depth = np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0)
+            b = normal = face_normal = np.zeros((0, 3))
         cast_ms = (time.perf_counter() - t0) * 1e3
-        return RenderResult(face=face, bary=bary, depth=depth, normal=normal,
-                            face_normal=face_normal, vertex_normals=self._Nv @ R.T,
+        return RenderResult(camera=self.camera, pixels=pixels, hit_face=f, hit_bary=b,
+                            hit_depth=depth, hit_normal=normal, hit_face_normal=face_normal,
+                            vertex_normals=_mul(self._Nv, R.T),
                             timings={"build_ms": build_ms, "cast_ms": cast_ms, "shade_ms": 0.0,
                                      "n_rays": n_rays})
 
@@ -322,17 +419,18 @@ class Renderer:
         A = np.asarray(albedo, dtype=np.float64)
         if A.shape != self._V.shape:
             raise InputError("albedo", f"expected ({self._V.shape[0]}, 3), got {A.shape}")
+        bg = np.asarray(background, dtype=np.float64).reshape(-1)
+        if bg.size not in (1, 3) or not np.isfinite(bg).all():
+            raise InputError("background", f"expected a finite scalar or RGB triple, got {background!r}")
         vc = sh.shade(A, out.vertex_normals, coeffs)
-        h, w = self.camera.shape
-        color = np.empty((h, w, 3))
-        color[...] = np.broadcast_to(np.asarray(background, dtype=np.float64), (3,))
-        mask = out.mask
-        f = out.face[mask]
-        color[mask] = np.einsum("kj,kjd->kd", out.bary[mask], vc[self.F[f]])
+        color = np.einsum("kj,kjd->kd", out.hit_bary, vc[self.F[out.hit_face]])
         timings = dict(out.timings, shade_ms=(time.perf_counter() - t0) * 1e3)
-        return RenderResult(face=out.face, bary=out.bary, depth=out.depth, normal=out.normal,
-                            face_normal=out.face_normal, vertex_normals=out.vertex_normals,
-                            color=color, vertex_colors=vc, timings=timings)
+        return RenderResult(camera=self.camera, pixels=out.pixels, hit_face=out.hit_face,
+                            hit_bary=out.hit_bary, hit_depth=out.hit_depth,
+                            hit_normal=out.hit_normal, hit_face_normal=out.hit_face_normal,
+                            vertex_normals=out.vertex_normals, hit_color=color,
+                            vertex_colors=vc, background=np.broadcast_to(bg, (3,)).copy(),
+                            timings=timings)
 
     def visible_vertices(self, V: np.ndarray, pose: Pose | None = None, *, eps_mm: float = 0.5,
                          front_facing: bool = False) -> np.ndarray:
@@ -360,7 +458,7 @@ class Renderer:
         """
         self.set_mesh(V)
         R, t = self._pose(pose)
-        P = self._V @ R.T + t
+        P = _mul(self._V, R.T) + t
         z = P[:, 2]
         visible = (z > 0) & self.camera.inside(self.camera.project(P))
         idx = np.flatnonzero(visible)
@@ -372,7 +470,7 @@ class Renderer:
             own = ~miss & (self.F[np.where(miss, 0, f)] == idx[:, None]).any(axis=1)
             visible[idx] = miss | own | (t_hit >= z[idx] - eps_mm)
         if front_facing:
-            visible &= np.einsum("ij,ij->i", self._Nv @ R.T, P) < 0
+            visible &= np.einsum("ij,ij->i", _mul(self._Nv, R.T), P) < 0
         return visible
 
 
