@@ -35,6 +35,7 @@ def transfer_dir(bundle, tmp_path_factory):
     np.save(d / "albedo_std.npy", np.array([0.3, 0.2, 0.1, 0.05]))
     np.save(d / "segments_labels.npy", rng.integers(-1, 4, n).astype(np.int8))
     (d / "segments.json").write_text(json.dumps({"names": ["a", "b", "c", "d"]}))
+    (d / "transfer.json").write_text("{}")
     np.save(d / "model_uv.npy", rng.random((n, 2)))
     return d
 
@@ -110,10 +111,14 @@ def test_non_manifold_model_is_a_clear_error(bundle, tmp_path):
 
 def test_bad_carry_inputs_and_destination(bundle, tmp_path):
     (tmp_path / "t").mkdir()
+    opts = DecimateOptions(levels=(1000,), quality_pairs=0, render=False)
+    with pytest.raises(InputError, match="not a transfer output"):
+        decimate_stage(bundle[0], tmp_path / "o", opts, transfer_dir=tmp_path / "t")
+    (tmp_path / "t" / "transfer.json").write_text("{}")
     np.save(tmp_path / "t" / "albedo_mean.npy", np.zeros((5, 3)))
-    with pytest.raises(InputError, match="albedo"):
-        decimate_stage(bundle[0], tmp_path / "o", DecimateOptions(levels=(1000,), quality_pairs=0, render=False),
-                       transfer_dir=tmp_path / "t")
+    with pytest.raises(InputError, match="albedo_basis.npy: missing albedo file"):
+        decimate_stage(bundle[0], tmp_path / "o", opts, transfer_dir=tmp_path / "t")
+    assert not (tmp_path / "o").exists()
     (tmp_path / "mine").mkdir()
     (tmp_path / "mine" / "data.txt").write_text("x")
     with pytest.raises(InputError, match="not a decimate output"):
@@ -129,6 +134,6 @@ def test_cli_decimate(bundle, tmp_path):
     r = CliRunner().invoke(main, ["decimate", str(bundle[0]), str(tmp_path / "o"), "--levels", "1500",
                                   "--quality-pairs", "1", "--no-render"])
     assert r.exit_code == 0, r.output
-    assert "level 1500" in r.output and (tmp_path / "o" / "level_1500" / "maps.npz").is_file()
+    assert "levels 1500: vertices 1500" in r.output and (tmp_path / "o" / "level_1500" / "maps.npz").is_file()
     r = CliRunner().invoke(main, ["decimate", str(bundle[0]), str(tmp_path / "o2"), "--levels", "90000"])
     assert r.exit_code != 0 and "above" in r.output

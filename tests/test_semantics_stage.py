@@ -9,7 +9,7 @@ import pytest
 
 from femtools.errors import InputError, OptionsError
 from femtools.semantics import read_semantics, write_semantics
-from femtools.semantics.stage import SemanticsOptions, semantics_stage
+from femtools.semantics.stage import SemanticsInputs, SemanticsOptions, semantics_stage
 from semantics_fixtures import synthetic, template
 
 N_TEMPLATE = 1500
@@ -35,14 +35,38 @@ def case(tmp_path_factory):
     return root, model
 
 
+def _write_transfer(tr, n, *, labels=None, names=(), cmap=None):
+    """A transfer output through the transfer stage's own writer (flat grey albedo)."""
+    from femtools.atomic import write_json
+    from femtools.transfer.albedo import AlbedoModel
+    from femtools.transfer.artifacts import TRANSFER_JSON, write_vertex_arrays
+    from femtools.transfer.correspondence import save_map
+
+    tr.mkdir(parents=True, exist_ok=True)
+    albedo = AlbedoModel(mean=np.full((n, 3), 0.5), basis=np.zeros((3 * n, 1), np.float32), std=np.ones(1))
+    write_vertex_arrays(tr, albedo=albedo, segment_labels=labels,
+                        segment_weights=None if labels is None else np.eye(len(names))[labels],
+                        segments_meta=None if labels is None else {"names": list(names)})
+    if cmap is not None:
+        save_map(tr / "correspondence.npz", cmap)
+    write_json(tr / TRANSFER_JSON, {"n_vertices": n})
+    return tr
+
+
+def _inputs(**kw):
+    if "import_path" in kw:
+        kw["import_paths"] = (kw.pop("import_path"),)
+    return SemanticsInputs(**kw)
+
+
 def _no_temp_left(d):
     return not [p for p in d.parent.iterdir() if "femtools-tmp" in p.name]
 
 
 def test_synthetic_source(case, tmp_path):
     root, model = case
-    r = semantics_stage(root / "bundle", tmp_path / "sem", NO_QA, synth_dir=root / "synth")
-    assert r.source == "synthetic" and r.summary["landmarks"] == 49
+    r = semantics_stage(root / "bundle", tmp_path / "sem", NO_QA, _inputs(synth_dir=root / "synth"))
+    assert r.source == "synthetic" and r.summary()["landmarks"] == 49 and r.counts["landmarks"] == 49
     sem = read_semantics(r.paths["semantics"], n_vertices=model.n_vertices, faces=model.faces)
     np.testing.assert_array_equal(sem.landmarks, synthetic(N_TEMPLATE).landmarks)
     opts = json.loads((tmp_path / "sem" / "options.json").read_text())
@@ -52,19 +76,19 @@ def test_synthetic_source(case, tmp_path):
 def test_failure_keeps_earlier_output(case, tmp_path):
     root, _ = case
     out = tmp_path / "sem"
-    semantics_stage(root / "bundle", out, NO_QA, synth_dir=root / "synth")
+    semantics_stage(root / "bundle", out, NO_QA, _inputs(synth_dir=root / "synth"))
     before = (out / "semantics.json").read_bytes()
     bad = tmp_path / "bad.csv"
     bad.write_text("nose_tip, 99999999\n")
     with pytest.raises(InputError, match="bad.csv"):
-        semantics_stage(root / "bundle", out, NO_QA, import_path=bad)
+        semantics_stage(root / "bundle", out, NO_QA, _inputs(import_path=bad))
     assert (out / "semantics.json").read_bytes() == before and _no_temp_left(out)
     # a foreign non-empty directory is never replaced
     foreign = tmp_path / "data"
     foreign.mkdir()
     (foreign / "keep.txt").write_text("x")
     with pytest.raises(InputError, match="not a semantics output"):
-        semantics_stage(root / "bundle", foreign, NO_QA, synth_dir=root / "synth")
+        semantics_stage(root / "bundle", foreign, NO_QA, _inputs(synth_dir=root / "synth"))
     assert (foreign / "keep.txt").is_file()
 
 
@@ -72,39 +96,34 @@ def test_import_source_and_segment_attachment(case, tmp_path):
     root, model = case
     n = model.n_vertices
     src = write_semantics(tmp_path / "marked.json", synthetic(N_TEMPLATE).replace(source="imported"))
-    tr = tmp_path / "transfer"
-    tr.mkdir()
     labels = (np.arange(n) % 3).astype(np.int8)
-    np.save(tr / "segments_labels.npy", labels)
-    np.save(tr / "segments_weights.npy", np.eye(3)[labels])
-    (tr / "segments.json").write_text(json.dumps({"names": ["a", "b", "c"]}))
-    r = semantics_stage(root / "bundle", tmp_path / "sem", NO_QA, import_path=src, transfer_dir=tr)
+    tr = _write_transfer(tmp_path / "transfer", n, labels=labels, names=("a", "b", "c"))
+    r = semantics_stage(root / "bundle", tmp_path / "sem", NO_QA, _inputs(import_path=src, transfer_dir=tr))
     assert r.source == "import" and r.semantics.segment_names == ("a", "b", "c")
     np.testing.assert_array_equal(read_semantics(r.paths["semantics"]).segment_labels, labels)
     np.save(tr / "segments_labels.npy", labels[:-1])
     with pytest.raises(InputError, match="segments_labels.npy"):
-        semantics_stage(root / "bundle", tmp_path / "sem2", NO_QA, import_path=src, transfer_dir=tr)
+        semantics_stage(root / "bundle", tmp_path / "sem2", NO_QA, _inputs(import_path=src, transfer_dir=tr))
 
 
 def test_transfer_source_from_reference_mesh(case, tmp_path):
     from femtools.mesh import write_ply
-    from femtools.transfer.correspondence import correspondence_map, save_map
+    from femtools.transfer.correspondence import correspondence_map
 
     root, model = case
     V = np.asarray(model.synthesize(model.mu_alpha, model.mu_beta), dtype=np.float64)
     F = np.asarray(model.faces)
     write_ply(tmp_path / "ref.ply", V, F)
     ref = write_semantics(tmp_path / "ref.json", synthetic(N_TEMPLATE))
-    (tmp_path / "tr").mkdir()
-    save_map(tmp_path / "tr" / "correspondence.npz", correspondence_map(V, V, F))
-    opts = SemanticsOptions(render=False, source="transfer", reference_mesh=str(tmp_path / "ref.ply"),
-                            segments="skip")
-    r = semantics_stage(root / "bundle", tmp_path / "sem", opts, reference=ref, transfer_dir=tmp_path / "tr")
+    _write_transfer(tmp_path / "tr", len(V), cmap=correspondence_map(V, V, F))
+    opts = SemanticsOptions(render=False, source="transfer", segments="skip")
+    r = semantics_stage(root / "bundle", tmp_path / "sem", opts,
+                        _inputs(reference=ref, reference_mesh=tmp_path / "ref.ply", transfer_dir=tmp_path / "tr"))
     assert r.semantics.source == "transferred" and not r.semantics.has_segments
     np.testing.assert_array_equal(r.semantics.landmarks, synthetic(N_TEMPLATE).landmarks)
     with pytest.raises(OptionsError, match="needs reference_mesh"):
-        semantics_stage(root / "bundle", tmp_path / "x", SemanticsOptions(source="transfer"), reference=ref,
-                        transfer_dir=tmp_path / "tr")
+        semantics_stage(root / "bundle", tmp_path / "x", SemanticsOptions(source="transfer"),
+                        _inputs(reference=ref, transfer_dir=tmp_path / "tr"))
 
 
 def test_bad_inputs(case, tmp_path):
@@ -112,14 +131,14 @@ def test_bad_inputs(case, tmp_path):
     with pytest.raises(OptionsError, match="nothing to make semantics from"):
         semantics_stage(root / "bundle", tmp_path / "a", NO_QA)
     with pytest.raises(InputError, match="options.json"):
-        semantics_stage(root / "bundle", tmp_path / "b", NO_QA, synth_dir=tmp_path)
+        semantics_stage(root / "bundle", tmp_path / "b", NO_QA, _inputs(synth_dir=tmp_path))
     other = tmp_path / "synth2"
     from femtools.provenance import write_options
     from femtools.synth import SynthOptions
 
     write_options(other, "synth", SynthOptions(template_vertices=3000))
     with pytest.raises(InputError, match="not built from this synth output"):
-        semantics_stage(root / "bundle", tmp_path / "c", NO_QA, synth_dir=other)
+        semantics_stage(root / "bundle", tmp_path / "c", NO_QA, _inputs(synth_dir=other))
     assert not (tmp_path / "c").exists()
 
 
@@ -137,7 +156,7 @@ def test_cli_with_report(case, tmp_path):
         args.append("--no-render")
     res = CliRunner().invoke(main, args)
     assert res.exit_code == 0, res.output
-    assert "49 landmarks, 17 contours" in res.output
+    assert "semantics: landmarks: 49" in res.output and "semantics: contours: 17" in res.output
     if ok:
         html = (tmp_path / "sem" / "qa" / "index.html").read_text()
         assert "semantics.png" in html and (tmp_path / "sem" / "qa" / "figures" / "segments.png").is_file()

@@ -9,6 +9,7 @@ import click
 from cli.errors import handle_errors
 from cli.options import dataclass_options, make_options
 from cli.progress import progress_bar
+from cli.summary import echo_result
 from femtools.pyramid.stage import DecimateOptions, decimate_stage
 
 
@@ -18,13 +19,13 @@ from femtools.pyramid.stage import DecimateOptions, decimate_stage
 @click.option("--transfer-dir", "transfer_dir", type=click.Path(path_type=Path, file_okay=False), default=None,
               help="a `femtools transfer` output whose albedo and segments are carried to every level")
 @click.option("--uv-dir", "uv_dir", type=click.Path(path_type=Path), default=None,
-              help="a `femtools uv` output (model_uv.npy) whose per-vertex UVs are carried")
-@click.option("--semantics", "semantics_path", type=click.Path(path_type=Path, dir_okay=False), default=None,
-              help="semantics JSON moved to surviving vertices at every level")
+              help="a `femtools uv` output whose per-vertex model UVs are carried")
+@click.option("--semantics", "semantics_dir", type=click.Path(path_type=Path), default=None,
+              help="a `femtools semantics` output (or its semantics.json) moved to surviving vertices at every level")
 @dataclass_options(DecimateOptions)
 @handle_errors
 def command(bundle: Path, out_dir: Path, transfer_dir: Path | None, uv_dir: Path | None,
-            semantics_path: Path | None, **kwargs) -> None:
+            semantics_dir: Path | None, **kwargs) -> None:
     """Decimate the model in BUNDLE to a pyramid of levels with maps, written to OUT_DIR.
 
     Writes OUT_DIR/level_<k>/ (model bundle, maps.npz, carried arrays), maps_between.npz,
@@ -33,13 +34,5 @@ def command(bundle: Path, out_dir: Path, transfer_dir: Path | None, uv_dir: Path
     options = make_options(DecimateOptions, kwargs)
     with progress_bar("decimate") as update:
         r = decimate_stage(bundle, out_dir, options, transfer_dir=transfer_dir, uv_dir=uv_dir,
-                           semantics_path=semantics_path, progress=update)
-    for k, lv in r.levels.items():
-        q = lv["quality"]
-        click.echo(f"decimate: level {k}: {lv['n_vertices']} vertices, {lv['n_faces']} faces; Hausdorff max "
-                   f"{q['hausdorff_mm']['max']:.3f} mm, mean distance {q['mean_mm']['mean']:.4f} mm; "
-                   f"{q['topology']['n_boundary_loops']} boundary loops, {q['n_flipped_faces']} flipped faces")
-    for w in r.warnings:
-        click.echo(f"decimate: warning: {w}")
-    click.echo(f"decimate: {r.n_full_vertices} -> {', '.join(str(lv['n_vertices']) for lv in r.levels.values())} "
-               f"vertices in {r.seconds['decimate'] + r.seconds['maps']:.2f} s (decimation + maps); {r.out_dir}")
+                           semantics_dir=semantics_dir, progress=update)
+    echo_result("decimate", r, report=r.out_dir / "qa" / "index.html" if options.render else None)

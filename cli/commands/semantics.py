@@ -9,7 +9,8 @@ import click
 from cli.errors import handle_errors
 from cli.options import dataclass_options, make_options
 from cli.progress import progress_bar
-from femtools.semantics.stage import SemanticsOptions, semantics_stage
+from cli.summary import echo_result
+from femtools.semantics.stage import SemanticsInputs, SemanticsOptions, semantics_stage
 
 
 @click.command("semantics")
@@ -18,9 +19,19 @@ from femtools.semantics.stage import SemanticsOptions, semantics_stage
 @click.option("--import", "import_paths", type=click.Path(path_type=Path, dir_okay=False), multiple=True,
               help="user-marked file to import (semantics JSON, 49-landmark JSON, or text/CSV items); "
                    "repeat to merge several files")
-@dataclass_options(SemanticsOptions, exclude=("import_path",))
+@click.option("--synth-dir", type=click.Path(path_type=Path, file_okay=False), default=None,
+              help="output of `femtools synth` (its template regenerates the synthetic semantics)")
+@click.option("--transfer-dir", type=click.Path(path_type=Path, file_okay=False), default=None,
+              help="output of `femtools transfer`: its segments are attached, and its correspondence map carries "
+                   "the reference's semantics for --source transfer")
+@click.option("--reference", type=click.Path(path_type=Path, dir_okay=False), default=None,
+              help="semantics JSON marked on the reference mesh (--source transfer)")
+@click.option("--reference-mesh", type=click.Path(path_type=Path, dir_okay=False), default=None,
+              help="the mesh that JSON indexes: the donor (.mat/.h5) or a .obj/.ply with its vertices")
+@dataclass_options(SemanticsOptions)
 @handle_errors
-def command(bundle: Path, out_dir: Path, import_paths: tuple[Path, ...], **kwargs) -> None:
+def command(bundle: Path, out_dir: Path, import_paths: tuple[Path, ...], synth_dir, transfer_dir, reference,
+            reference_mesh, **kwargs) -> None:
     """Write OUT_DIR/semantics.json for the model BUNDLE, with options.json and qa/index.html.
 
     The upper-face region, 49 inner landmarks, 17 face-contour lines and segments are generated
@@ -28,12 +39,8 @@ def command(bundle: Path, out_dir: Path, import_paths: tuple[Path, ...], **kwarg
     reference mesh (--reference, --reference-mesh, --transfer-dir).
     """
     options = make_options(SemanticsOptions, kwargs)
+    inputs = SemanticsInputs(synth_dir=synth_dir, transfer_dir=transfer_dir, import_paths=tuple(import_paths),
+                             reference=reference, reference_mesh=reference_mesh)
     with progress_bar("semantics") as update:
-        r = semantics_stage(bundle, out_dir, options, import_path=list(import_paths) or None, progress=update)
-    s = r.summary
-    click.echo(f"semantics: {r.source}: {s['n_vertices']} vertices, upper face {s['upper_face_vertices']} "
-               f"({s['upper_face_fraction']:.0%}), {s['landmarks']} landmarks, {s['contours']} contours of "
-               f"{s['contour_vertices_min']}-{s['contour_vertices_max']} vertices; segments: {s['segments']}")
-    for w in r.warnings:
-        click.echo(f"semantics: warning: {w}")
-    click.echo(f"semantics: {r.paths['semantics']}" + (f", report {r.paths['report']}" if "report" in r.paths else ""))
+        r = semantics_stage(bundle, out_dir, options, inputs, progress=update)
+    echo_result("semantics", r, report=r.paths.get("report"))

@@ -109,9 +109,8 @@ def _register(ctx, opts, out, progress):
     from ..registration.stage import register_stage
 
     lm_model, lm_donor = ctx.landmarks
-    r = register_stage(ctx.dir("build-model"), ctx.donor, out, opts, landmarks_model=lm_model,
-                       landmarks_donor=lm_donor, progress=progress)
-    return {step: {k: s[k] for k in ("mean", "median", "p95", "max")} for step, s in r.distance_stats.items()}
+    return register_stage(ctx.dir("build-model"), ctx.donor, out, opts, landmarks_model=lm_model,
+                          landmarks_donor=lm_donor, progress=progress).summary()
 
 
 def _register_options(o):
@@ -123,10 +122,8 @@ def _register_options(o):
 def _transfer(ctx, opts, out, progress):
     from ..transfer.stage import transfer_stage
 
-    r = transfer_stage(ctx.dir("register"), ctx.donor, out, opts, bundle_dir=ctx.dir("build-model"),
-                       progress=progress)
-    return {"components": r.n_components, "mode": r.mode, "distance_mm": r.distance_mm,
-            "segments": list(r.segment_names), "warnings": list(r.warnings)}
+    return transfer_stage(ctx.dir("register"), ctx.donor, out, opts, bundle_dir=ctx.dir("build-model"),
+                          progress=progress).summary()
 
 
 def _transfer_options(o):
@@ -151,11 +148,8 @@ def _sample_options(o):
 def _uv(ctx, opts, out, progress):
     from ..uv.stage import uv_stage
 
-    r = uv_stage(ctx.donor, ctx.dir("transfer"), out, opts, bundle_dir=ctx.dir("build-model"), progress=progress)
-    lay = r.layout.summary()
-    return {"method": lay["method"], "bijective": lay["bijective"], "flipped": lay["n_flipped"],
-            "coverage": round(r.coverage, 3), "components": r.n_components, "roundtrip": r.roundtrip,
-            "warnings": list(r.warnings)}
+    return uv_stage(ctx.donor, ctx.dir("transfer"), out, opts, bundle_dir=ctx.dir("build-model"),
+                    progress=progress).summary()
 
 
 def _uv_options(o):
@@ -165,14 +159,12 @@ def _uv_options(o):
 
 
 def _semantics(ctx, opts, out, progress):
-    from ..semantics.stage import semantics_stage
+    from ..semantics.stage import SemanticsInputs, semantics_stage
 
     o = ctx.options
-    r = semantics_stage(ctx.dir("build-model"), out, opts, synth_dir=ctx.dir("synth") if o.synthetic else None,
-                        transfer_dir=ctx.dir("transfer"), import_path=o.semantics or None, progress=progress)
-    s = r.semantics
-    return {"source": s.source, "upper_face_vertices": int(len(s.upper_face)), "landmarks": int(len(s.landmarks)),
-            "contours": len(s.contours), "segments": list(s.segment_names)}
+    inputs = SemanticsInputs(synth_dir=ctx.dir("synth") if o.synthetic else None, transfer_dir=ctx.dir("transfer"),
+                             import_paths=(o.semantics,) if o.semantics else ())
+    return semantics_stage(ctx.dir("build-model"), out, opts, inputs, progress=progress).summary()
 
 
 def _semantics_options(o):
@@ -184,13 +176,9 @@ def _semantics_options(o):
 def _decimate(ctx, opts, out, progress):
     from ..pyramid.stage import decimate_stage
 
-    sem = ctx.dir("semantics") / "semantics.json"
-    use_sem = STAGES["semantics"].applies(ctx.options) and sem.is_file()
-    r = decimate_stage(ctx.dir("build-model"), out, opts, transfer_dir=ctx.dir("transfer"),
-                       uv_dir=ctx.dir("uv"), semantics_path=sem if use_sem else None, progress=progress)
-    return {"full_vertices": r.n_full_vertices,
-            "levels": {str(k): {"vertices": v["n_vertices"], "faces": v["n_faces"]} for k, v in r.levels.items()},
-            "warnings": list(r.warnings)}
+    use_sem = STAGES["semantics"].applies(ctx.options)
+    return decimate_stage(ctx.dir("build-model"), out, opts, transfer_dir=ctx.dir("transfer"), uv_dir=ctx.dir("uv"),
+                          semantics_dir=ctx.dir("semantics") if use_sem else None, progress=progress).summary()
 
 
 def _decimate_options(o):

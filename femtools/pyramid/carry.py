@@ -13,30 +13,13 @@ semantics file is given.
 from __future__ import annotations
 
 import os
-import shutil
 from pathlib import Path
 
 import numpy as np
 
-from ..atomic import read_json as _read_json, save_npy
 from ..errors import InputError
 
-__all__ = ["vertex_columns", "level_model", "carry_rows", "carry_basis", "carry_transfer", "carry_uv",
-           "TRANSFER_ARRAYS", "UV_FILE"]
-
-#: per-vertex arrays of a transfer output: file -> layout ("rows": (n, ...), "xyz": (3n, M), "same": copied)
-TRANSFER_ARRAYS = {
-    "albedo_mean.npy": "rows",
-    "albedo_basis.npy": "xyz",
-    "albedo_std.npy": "same",
-    "segments_labels.npy": "rows",
-    "segments_weights.npy": "rows",
-}
-#: side files of a transfer output copied as they are (names, counts)
-TRANSFER_SIDE_FILES = ("segments.json",)
-#: the UV stage's per-model-vertex coordinates
-UV_FILE = "model_uv.npy"
-
+__all__ = ["vertex_columns", "level_model", "carry_rows", "carry_basis", "carry_transfer", "carry_uv"]
 
 def vertex_columns(index: np.ndarray) -> np.ndarray:
     """Flattened ``x, y, z`` columns of vertices ``index``: ``(3k,) int64`` (``3v + c``)."""
@@ -91,73 +74,41 @@ def carry_basis(B: np.ndarray, level_to_full: np.ndarray, *, n_full: int, name: 
     return np.ascontiguousarray(B[vertex_columns(level_to_full)])
 
 
-def _load(path: Path) -> np.ndarray:
-    try:
-        return np.load(path, allow_pickle=False)
-    except (OSError, ValueError, EOFError) as exc:
-        raise InputError(path, f"not a readable .npy array ({exc})") from None
-
-
-def carry_transfer(transfer_dir: str | os.PathLike, level_to_full: np.ndarray, out_dir: str | os.PathLike, *,
-                   n_full: int) -> list[str]:
+def carry_transfer(transfer, level_to_full: np.ndarray, out_dir: str | os.PathLike, *, n_full: int) -> list[str]:
     """Write a transfer output's per-vertex arrays at a level into ``out_dir``.
 
-    Carries whichever of :data:`TRANSFER_ARRAYS` exist (the albedo files are required) and
-    copies ``segments.json``.
+    Parameters
+    ----------
+    transfer : TransferOutput
+        From :func:`femtools.transfer.artifacts.read_transfer` (albedo, segments).
+    level_to_full : (k,) int64
+    out_dir : path-like
+    n_full : int
 
     Returns
     -------
     list of str
-        File names written.
-
-    Raises
-    ------
-    InputError
-        Naming the file: albedo missing, unreadable, or not one row (or 3 rows) per model vertex.
+        File names written (by the transfer stage's own writer).
     """
-    transfer_dir, out_dir = Path(transfer_dir), Path(out_dir)
-    if not transfer_dir.is_dir():
-        raise InputError(transfer_dir, "transfer directory does not exist")
-    written = []
-    for fname, layout in TRANSFER_ARRAYS.items():
-        p = transfer_dir / fname
-        if not p.is_file():
-            if fname.startswith("albedo_"):
-                raise InputError(p, "missing albedo file (is this a femtools transfer directory?)")
-            continue
-        X = _load(p)
-        if layout == "rows":
-            X = carry_rows(X, level_to_full, n_full=n_full, name=str(p))
-        elif layout == "xyz":
-            X = carry_basis(X, level_to_full, n_full=n_full, name=str(p))
-        save_npy(out_dir / fname, X)
-        written.append(fname)
-    for fname in TRANSFER_SIDE_FILES:
-        if (transfer_dir / fname).is_file():
-            shutil.copyfile(transfer_dir / fname, out_dir / fname)
-            written.append(fname)
-    return written
+    from ..transfer.albedo import AlbedoModel
+    from ..transfer.artifacts import write_vertex_arrays
+
+    a = transfer.albedo
+    albedo = AlbedoModel(mean=carry_rows(a.mean, level_to_full, n_full=n_full, name="albedo mean"),
+                         basis=carry_basis(a.basis, level_to_full, n_full=n_full, name="albedo basis"),
+                         std=a.std, units=a.units, source={**a.source, "level_to_full": "rows"})
+    labels = weights = None
+    if transfer.segment_labels is not None:
+        labels = carry_rows(transfer.segment_labels, level_to_full, n_full=n_full, name="segment labels")
+    if transfer.segment_weights is not None:
+        weights = carry_rows(transfer.segment_weights, level_to_full, n_full=n_full, name="segment weights")
+    return write_vertex_arrays(Path(out_dir), albedo=albedo, segment_labels=labels, segment_weights=weights,
+                               segments_meta=transfer.segments_meta)
 
 
-def carry_uv(uv_dir: str | os.PathLike, level_to_full: np.ndarray, out_dir: str | os.PathLike, *,
+def carry_uv(model_uv: np.ndarray, level_to_full: np.ndarray, out_dir: str | os.PathLike, *,
              n_full: int) -> list[str]:
-    """Write the UV stage's per-vertex ``model_uv.npy (n, 2)`` at a level as ``(k, 2)``."""
-    uv_dir = Path(uv_dir)
-    p = uv_dir / UV_FILE if uv_dir.is_dir() else uv_dir
-    if not p.is_file():
-        raise InputError(p, f"missing {UV_FILE} (run `femtools uv` first)")
-    uv = _load(p)
-    if uv.ndim != 2 or uv.shape[1] != 2:
-        raise InputError(p, f"expected (n, 2) texture coordinates, got shape {uv.shape}")
-    save_npy(Path(out_dir) / UV_FILE, carry_rows(uv, level_to_full, n_full=n_full, name=str(p)))
-    return [UV_FILE]
+    """Write the UV stage's per-vertex ``(n, 2)`` model UVs at a level as ``(k, 2)``."""
+    from ..uv.artifacts import write_model_uv
 
-
-def read_json(path: Path) -> dict:
-    """A JSON object from ``path``, with an :class:`InputError` naming it when unreadable."""
-    if not Path(path).is_file():
-        raise InputError(path, "file does not exist")
-    obj = _read_json(path)
-    if not isinstance(obj, dict):
-        raise InputError(path, "is not a JSON object")
-    return obj
+    return [write_model_uv(Path(out_dir), carry_rows(model_uv, level_to_full, n_full=n_full, name="model UVs"))]

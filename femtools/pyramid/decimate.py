@@ -34,8 +34,10 @@ from ..errors import MeshValidationError, OptionsError
 
 __all__ = ["METHODS", "Decimation", "faces_for_vertices", "check_decimatable", "decimate_mesh", "decimate_chain"]
 
-METHODS = ("fast-simplification", "pymeshlab")
-Method = Literal["fast-simplification", "pymeshlab"]
+METHODS = ("pymeshlab", "fast-simplification")
+Method = Literal["pymeshlab", "fast-simplification"]
+#: the one default back end (vertex subset, no flips; see the module docstring)
+DEFAULT_METHOD: Method = "pymeshlab"
 
 
 @dataclass(frozen=True, eq=False)
@@ -163,7 +165,7 @@ def _pymeshlab(V: np.ndarray, F: np.ndarray, n_faces: int, boundary_weight: floa
     return index[order].astype(np.int64), inverse[Fd]
 
 
-def decimate_mesh(V: np.ndarray, F: np.ndarray, target: int, *, method: Method = "fast-simplification",
+def decimate_mesh(V: np.ndarray, F: np.ndarray, target: int, *, method: Method = DEFAULT_METHOD,
                   name: str = "mesh", boundary_weight: float = 1.0, checked: bool = False) -> Decimation:
     """Decimate a manifold triangle mesh to about ``target`` vertices, keeping a vertex subset.
 
@@ -222,7 +224,7 @@ def decimate_mesh(V: np.ndarray, F: np.ndarray, target: int, *, method: Method =
                       target=target, method=method, seconds=seconds)
 
 
-def decimate_chain(V: np.ndarray, F: np.ndarray, targets, *, method: Method = "fast-simplification",
+def decimate_chain(V: np.ndarray, F: np.ndarray, targets, *, method: Method = DEFAULT_METHOD,
                    name: str = "mesh") -> list[Decimation]:
     """Decimate to several vertex counts, each level from the previous (finer) one.
 

@@ -1,7 +1,9 @@
 """The ``decimate`` stage: the QSlim pyramid with correspondence maps (paper II-C, Fig. 6).
 
-Reads a model bundle (and optionally a transfer output, a UV output and a semantics file),
-decimates the mean face once per level and writes, as one directory swapped in atomically::
+Reads a model bundle (and optionally a transfer output, a UV output and a semantics output, each
+through its stage's reader), decimates the mean face once per level and writes, as one directory
+swapped in atomically (names and the reader :func:`~femtools.pyramid.artifacts.read_pyramid` in
+``artifacts.py``)::
 
     out_dir/level_<k>/              one per level (k = target vertex count)
         bilinear.json, core.npy, ... the level's model bundle (femtools.model bundle format)
@@ -9,7 +11,7 @@ decimates the mean face once per level and writes, as one directory swapped in a
         albedo_mean.npy, albedo_basis.npy, albedo_std.npy, segments_*.npy, segments.json
                                      (with ``transfer_dir``)
         model_uv.npy                 (with ``uv_dir``)
-        semantics.json               (with ``semantics_path``)
+        semantics.json               (with ``semantics_dir``)
     out_dir/maps_between.npz         every level-to-level map (maps.save_between)
     out_dir/pyramid.json             counts, quality per level, warnings, timings
     out_dir/options.json             provenance
@@ -22,17 +24,21 @@ import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Literal
+from typing import Callable
 
 import numpy as np
 
-from ..atomic import atomic_directory, check_replaceable, write_json
+from ..atomic import write_json
 from ..errors import OptionsError
 from ..options import opt
+from ..stage import StageResult, run_stage
+from .artifacts import LEVEL_MAP, MAPS_BETWEEN, PYRAMID_JSON, PyramidOutput, level_dirname, read_pyramid
+from .decimate import DEFAULT_METHOD, Method
 
-__all__ = ["DecimateOptions", "DecimateResult", "decimate_stage", "build_pyramid", "Pyramid", "PYRAMID_JSON"]
+__all__ = ["DecimateOptions", "DecimateResult", "decimate_stage", "build_pyramid", "Pyramid", "PYRAMID_JSON",
+           "read_pyramid", "PyramidOutput"]
 
-PYRAMID_JSON = "pyramid.json"
+STEPS = ("read", "decimate", "quality", "carry", "report")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -40,8 +46,8 @@ class DecimateOptions:
     """Options of the ``decimate`` stage (levels from the paper: 8K, 4K, 2K)."""
 
     levels: tuple[int, ...] = opt((8000, 4000, 2000), "target vertex counts, strictly decreasing (paper: 8K, 4K, 2K)")
-    method: Literal["pymeshlab", "fast-simplification"] = opt(
-        "pymeshlab", "QSlim back end: MeshLab's quadric edge collapse without optimal placement (vertex subset, "
+    method: Method = opt(
+        DEFAULT_METHOD, "QSlim back end: MeshLab's quadric edge collapse without optimal placement (vertex subset, "
         "no flips) or fast-simplification (faster; vertices snapped back, may flip a few faces)")
     chained: bool = opt(True, "decimate each level from the previous one (nested levels: coarse vertices are "
                               "vertices of every finer level) instead of each from full resolution")
@@ -88,7 +94,7 @@ class Pyramid:
     seconds: dict
 
 
-def build_pyramid(model, levels=(8000, 4000, 2000), *, method: str = "pymeshlab", chained: bool = True,
+def build_pyramid(model, levels=(8000, 4000, 2000), *, method: Method = DEFAULT_METHOD, chained: bool = True,
                   name: str = "model") -> Pyramid:
     """Decimate a model's mean face to several levels and compute the maps.
 
@@ -133,44 +139,43 @@ def build_pyramid(model, levels=(8000, 4000, 2000), *, method: str = "pymeshlab"
 
 
 @dataclass(frozen=True)
-class DecimateResult:
-    """What :func:`decimate_stage` produced.
+class DecimateResult(StageResult):
+    """What :func:`decimate_stage` produced (``out_dir``, ``seconds``, ``warnings`` from :class:`StageResult`).
 
     Attributes
     ----------
-    out_dir : Path
     levels : dict of int -> dict
         Per target: ``n_vertices``, ``n_faces``, ``dir`` (Path), ``files`` and ``quality``.
     n_full_vertices : int
-    warnings : tuple of str
-    seconds : dict
     """
 
-    out_dir: Path
     levels: dict
     n_full_vertices: int
-    warnings: tuple
-    seconds: dict
+
+    def summary(self) -> dict:
+        return {"full_vertices": self.n_full_vertices,
+                "levels": {str(k): {"vertices": v["n_vertices"], "faces": v["n_faces"]} for k, v in self.levels.items()},
+                "warnings": list(self.warnings)}
 
 
-def _check_destination(out_dir: Path) -> None:
-    check_replaceable(out_dir, PYRAMID_JSON, "decimate output")
-
-
-def _carry_semantics(semantics_path: Path, lmap, level_V, level_F, out: Path) -> str:
-    """Carry the semantics onto one level (validated on read and on write) as ``semantics.json``."""
-    from ..semantics import carry_semantics, read_semantics, write_semantics
-
-    sem = read_semantics(semantics_path, n_vertices=len(lmap.nearest))
-    # the level's own positions let contours be re-snapped as smooth paths on the level mesh
-    carried = carry_semantics(sem, lmap, lmap.level_to_full, level_F, level_V=level_V)
-    write_semantics(out / "semantics.json", carried)
-    return "semantics.json"
+def _level_warnings(quality: dict, full_loops: int) -> list[str]:
+    warnings = []
+    for k, q in quality.items():
+        if abs(q.n_vertices - k) > 0.02 * k:
+            warnings.append(f"level {k}: {q.n_vertices} vertices, more than 2% off the target")
+        if not q.boundary_loops_kept:
+            warnings.append(f"level {k}: {q.topology['n_boundary_loops']} boundary loops, full resolution has "
+                            f"{full_loops}")
+        if q.topology["n_nonmanifold_edges"]:
+            warnings.append(f"level {k}: {q.topology['n_nonmanifold_edges']} non-manifold edges")
+        if q.n_flipped_faces:
+            warnings.append(f"level {k}: up to {q.n_flipped_faces} faces flipped against the full surface")
+    return warnings
 
 
 def decimate_stage(bundle_dir: str | os.PathLike, out_dir: str | os.PathLike, options: DecimateOptions | None = None,
                    *, transfer_dir: str | os.PathLike | None = None, uv_dir: str | os.PathLike | None = None,
-                   semantics_path: str | os.PathLike | None = None,
+                   semantics_dir: str | os.PathLike | None = None,
                    progress: Callable[..., None] | None = None) -> DecimateResult:
     """Run ``femtools decimate``: levels, maps, carried model and data, quality, QA report.
 
@@ -185,10 +190,10 @@ def decimate_stage(bundle_dir: str | os.PathLike, out_dir: str | os.PathLike, op
     transfer_dir : path-like, optional
         A ``femtools transfer`` output: its albedo and segment arrays are carried per level.
     uv_dir : path-like, optional
-        A ``femtools uv`` output (or the ``model_uv.npy`` file): per-vertex UVs carried.
-    semantics_path : path-like, optional
-        Semantics JSON handed to ``femtools.semantics.carry_semantics(sem, full_to_level,
-        level_to_full, level_F)`` per level (``full_to_level`` is the level's :class:`LevelMap`).
+        A ``femtools uv`` output: its per-vertex model UVs are carried.
+    semantics_dir : path-like, optional
+        A ``femtools semantics`` output (or its ``semantics.json``), handed to
+        ``femtools.semantics.carry_semantics`` per level.
     progress : callable(done, total, label), optional
 
     Raises
@@ -200,92 +205,73 @@ def decimate_stage(bundle_dir: str | os.PathLike, out_dir: str | os.PathLike, op
     InputError
         Bad bundle, transfer, UV or semantics inputs, or a destination that is not ours.
     """
+    from ..geometry.topology import mesh_stats
     from ..model import load_bundle
     from ..model.bundle import write_bundle_files
-    from ..provenance import write_options
+    from ..semantics import carry_semantics, write_semantics
+    from ..semantics.artifacts import SEMANTICS_FILE, read_semantics_output
+    from ..transfer.artifacts import read_transfer
+    from ..uv.artifacts import read_model_uv
     from .carry import carry_transfer, carry_uv, level_model
     from .maps import save_between, save_level_map
     from .quality import level_quality
 
-    options = options or DecimateOptions()
-    if not isinstance(options, DecimateOptions):
-        raise OptionsError(f"options must be DecimateOptions, got {type(options).__name__}")
-    bundle_dir, out_dir = Path(bundle_dir), Path(out_dir)
-    _check_destination(out_dir)
-    t0 = time.perf_counter()
-    model = load_bundle(bundle_dir, mmap=True)
-    n_steps = 3 + len(options.levels)
-    if progress is not None:
-        progress(0, n_steps, "decimate")
-    pyr = build_pyramid(model, options.levels, method=options.method, chained=options.chained,
-                        name=str(bundle_dir / "faces.npy"))
-    seconds = {"load": round(time.perf_counter() - t0, 4), **pyr.seconds}
-    if progress is not None:
-        progress(1, n_steps, "quality")
-    from ..geometry.topology import mesh_stats
+    with run_stage("decimate", out_dir, options, DecimateOptions, marker=PYRAMID_JSON, what="decimate output",
+                   steps=STEPS, progress=progress) as run:
+        options = run.options
+        with run.step("read"):
+            bundle_dir = Path(bundle_dir)
+            model = load_bundle(bundle_dir, mmap=True)
+            n = model.n_vertices
+            transfer = read_transfer(transfer_dir, n_vertices=n, correspondence=False) if transfer_dir is not None else None
+            model_uv = read_model_uv(uv_dir, n) if uv_dir is not None else None
+            sem = read_semantics_output(semantics_dir, n_vertices=n) if semantics_dir is not None else None
+            run.inputs.update({k: v for k, v in (("bundle", bundle_dir), ("transfer_dir", transfer_dir),
+                                                 ("uv_dir", uv_dir), ("semantics", semantics_dir)) if v is not None})
+        with run.step("decimate"):
+            pyr = build_pyramid(model, options.levels, method=options.method, chained=options.chained,
+                                name=str(bundle_dir / "faces.npy"))
+        with run.step("quality"):
+            full_loops = mesh_stats(pyr.V_mean, model.faces).n_boundary_loops
+            quality = level_quality(model, [(d.target, d.source_index, d.F) for d in pyr.levels],
+                                    n_pairs=options.quality_pairs, seed=options.seed, full_loops=full_loops)
+            run.warnings.extend(_level_warnings(quality, full_loops))
+        levels_out: dict = {}
+        with run.step("carry"):
+            for d in pyr.levels:
+                ldir = run.tmp / level_dirname(d.target)
+                ldir.mkdir()
+                info = {"target": d.target, "method": d.method, "chained": options.chained,
+                        "source": run.record(bundle_dir)}
+                write_bundle_files(ldir, level_model(model, d.source_index, d.F, info=info), options=options,
+                                   inputs={"bundle": bundle_dir / "bilinear.json"}, stage="decimate")
+                save_level_map(ldir / LEVEL_MAP, pyr.maps[d.target])
+                files = [LEVEL_MAP]
+                if transfer is not None:
+                    files += carry_transfer(transfer, d.source_index, ldir, n_full=n)
+                if model_uv is not None:
+                    files += carry_uv(model_uv, d.source_index, ldir, n_full=n)
+                if sem is not None:
+                    # the level's own positions let contours be re-snapped as smooth paths on the level mesh
+                    lmap = pyr.maps[d.target]
+                    write_semantics(ldir / SEMANTICS_FILE, carry_semantics(sem, lmap, lmap.level_to_full, d.F,
+                                                                           level_V=d.V))
+                    files.append(SEMANTICS_FILE)
+                levels_out[d.target] = {"n_vertices": d.n_vertices, "n_faces": int(len(d.F)),
+                                        "dir": run.final(ldir.name), "files": files,
+                                        "quality": quality[d.target].to_dict(), "seconds": round(d.seconds, 4)}
+            save_between(run.tmp / MAPS_BETWEEN, pyr.maps)
+        with run.step("report"):
+            if options.render:
+                from .report import pyramid_report
 
-    t = time.perf_counter()
-    full_loops = mesh_stats(pyr.V_mean, model.faces).n_boundary_loops
-    quality = level_quality(model, [(d.target, d.source_index, d.F) for d in pyr.levels],
-                            n_pairs=options.quality_pairs, seed=options.seed, full_loops=full_loops)
-    seconds["quality"] = round(time.perf_counter() - t, 4)
-    warnings = []
-    for k, q in quality.items():
-        if abs(q.n_vertices - k) > 0.02 * k:
-            warnings.append(f"level {k}: {q.n_vertices} vertices, more than 2% off the target")
-        if not q.boundary_loops_kept:
-            warnings.append(f"level {k}: {q.topology['n_boundary_loops']} boundary loops, full resolution has "
-                            f"{full_loops}")
-        if q.topology["n_nonmanifold_edges"]:
-            warnings.append(f"level {k}: {q.topology['n_nonmanifold_edges']} non-manifold edges")
-        if q.n_flipped_faces:
-            warnings.append(f"level {k}: up to {q.n_flipped_faces} faces flipped against the full surface")
-
-    levels_out: dict = {}
-    with atomic_directory(out_dir) as tmp:
-        t = time.perf_counter()
-        for i, d in enumerate(pyr.levels):
-            ldir = tmp / f"level_{d.target}"
-            ldir.mkdir()
-            info = {"target": d.target, "method": d.method, "chained": options.chained, "source": str(bundle_dir)}
-            write_bundle_files(ldir, level_model(model, d.source_index, d.F, info=info), options=options,
-                               inputs={"bundle": bundle_dir / "bilinear.json"}, stage="decimate")
-            save_level_map(ldir / "maps.npz", pyr.maps[d.target])
-            files = ["maps.npz"]
-            if transfer_dir is not None:
-                files += carry_transfer(transfer_dir, d.source_index, ldir, n_full=model.n_vertices)
-            if uv_dir is not None:
-                files += carry_uv(uv_dir, d.source_index, ldir, n_full=model.n_vertices)
-            if semantics_path is not None:
-                files.append(_carry_semantics(Path(semantics_path), pyr.maps[d.target], d.V, d.F, ldir))
-            levels_out[d.target] = {"n_vertices": d.n_vertices, "n_faces": int(len(d.F)),
-                                    "dir": out_dir / ldir.name, "files": files,
-                                    "quality": quality[d.target].to_dict(), "seconds": round(d.seconds, 4)}
-            if progress is not None:
-                progress(2 + i, n_steps, f"level {d.target}")
-        save_between(tmp / "maps_between.npz", pyr.maps)
-        seconds["carry_save"] = round(time.perf_counter() - t, 4)
-        if options.render:
-            from .report import pyramid_report
-
-            t = time.perf_counter()
-            qa_dir = tmp / "qa"
-            qa_dir.mkdir()
-            pyramid_report(model, pyr, quality, warnings, size=options.image_size).write_contents(qa_dir)
-            seconds["qa"] = round(time.perf_counter() - t, 4)
-        seconds["total"] = round(time.perf_counter() - t0, 4)
-        write_json(tmp / PYRAMID_JSON, {
-            "n_full_vertices": model.n_vertices, "n_full_faces": int(len(model.faces)),
-            "full_boundary_loops": full_loops, "method": options.method, "chained": options.chained,
+                run.write_report(pyramid_report(model, pyr, quality, run.warnings, size=options.image_size))
+        seconds = {**run.seconds, **pyr.seconds, "total": run.elapsed()}
+        write_json(run.tmp / PYRAMID_JSON, {
+            "n_full_vertices": n, "n_full_faces": int(len(model.faces)), "full_boundary_loops": full_loops,
+            "method": options.method, "chained": options.chained,
             "levels": {str(k): {**{a: b for a, b in v.items() if a != "dir"}, "dir": v["dir"].name}
                        for k, v in levels_out.items()},
-            "warnings": warnings, "seconds": seconds, "bundle": str(bundle_dir)})
-        inputs = {"bundle": bundle_dir}
-        for key, p in (("transfer_dir", transfer_dir), ("uv_dir", uv_dir), ("semantics", semantics_path)):
-            if p is not None:
-                inputs[key] = p
-        write_options(tmp, "decimate", options, inputs)
-    if progress is not None:
-        progress(n_steps, n_steps, "done")
-    return DecimateResult(out_dir=out_dir, levels=levels_out, n_full_vertices=model.n_vertices,
-                          warnings=tuple(warnings), seconds=seconds)
+            "warnings": run.warnings, "seconds": seconds, "bundle": run.record(bundle_dir)})
+    return DecimateResult(out_dir=run.out_dir, seconds=run.seconds, warnings=tuple(run.warnings), levels=levels_out,
+                          n_full_vertices=n)

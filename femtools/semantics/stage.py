@@ -6,8 +6,8 @@ Writes, as one directory swapped in atomically::
     out_dir/options.json        provenance (options, version, input checksums)
     out_dir/qa/index.html       mean shape with upper face, 49 landmarks, 17 contours; segments
 
-Sources (``SemanticsOptions.source``): ``synthetic`` regenerates the synthetic template from
-the synth directory's ``options.json`` and derives the semantics from its parametric
+Sources (``SemanticsOptions.source``): ``synthetic`` regenerates the synthetic template of
+the synth output and derives the semantics from its parametric
 coordinates; ``import`` reads user-marked files; ``transfer`` carries semantics marked on a
 reference mesh (the donor the model was registered to) through the transfer stage's
 correspondence map; ``auto`` picks import, then transfer, then synthetic, by what is given.
@@ -18,40 +18,32 @@ from __future__ import annotations
 
 import json
 import os
-import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Literal
+from typing import Callable, Literal, Sequence
 
 import numpy as np
 
-from ..atomic import atomic_directory, check_replaceable
 from ..errors import InputError, OptionsError
 from ..options import opt
+from ..stage import StageResult, run_stage
+from .artifacts import SEMANTICS_FILE, read_semantics_output
 from .carry import carry_semantics
 from .schema import Semantics
 
-__all__ = ["SemanticsOptions", "SemanticsResult", "semantics_stage", "carry_semantics", "SEMANTICS_FILE",
-           "load_synthetic_template"]
+__all__ = ["SemanticsOptions", "SemanticsResult", "SemanticsInputs", "semantics_stage", "carry_semantics",
+           "SEMANTICS_FILE", "read_semantics_output", "load_synthetic_template"]
 
-SEMANTICS_FILE = "semantics.json"
+STEPS = ("make", "check", "write")
 
 
 @dataclass(frozen=True, kw_only=True)
 class SemanticsOptions:
-    """Options of the ``semantics`` stage."""
+    """Options of the ``semantics`` stage (its input files are arguments: :class:`SemanticsInputs`)."""
 
     source: Literal["auto", "synthetic", "import", "transfer"] = opt(
         "auto", "where the semantics come from: generated for the synthetic template, imported from user-marked "
         "files, transferred from a reference mesh, or auto (import, else transfer, else synthetic)")
-    synth_dir: str = opt("", "output of `femtools synth` (its options.json regenerates the template)")
-    transfer_dir: str = opt("", "output of `femtools transfer`: its segments are attached, and its "
-                                "correspondence.npz maps the model onto the reference for source=transfer")
-    import_path: str = opt("", "user-marked file to import: a femtools.semantics JSON, a femtools.landmarks JSON "
-                               "(49 inner landmarks) or a text/CSV item file")
-    reference: str = opt("", "semantics JSON marked on the reference mesh (source=transfer)")
-    reference_mesh: str = opt("", "the reference mesh that JSON indexes: the donor (.mat/.h5) or a .obj/.ply "
-                                  "with the donor's vertices")
     segments: Literal["auto", "skip"] = opt("auto", "attach the transfer stage's segments when available, or skip")
     render: bool = opt(True, "write the QA report with figures (needs off-screen OpenGL)")
     image_size: tuple[int, ...] = opt((400, 400), "width,height of one figure panel in pixels")
@@ -65,31 +57,80 @@ class SemanticsOptions:
             raise OptionsError(f"image_size must be width,height >= 16 pixels, got {self.image_size}")
 
 
-@dataclass(frozen=True)
-class SemanticsResult:
-    """What :func:`semantics_stage` produced.
+@dataclass(frozen=True, kw_only=True)
+class SemanticsInputs:
+    """The files the semantics come from (each optional; the source decides which are needed).
 
     Attributes
     ----------
-    out_dir : Path
+    synth_dir : path or None
+        Output of ``femtools synth`` (its template regenerates the synthetic semantics).
+    transfer_dir : path or None
+        Output of ``femtools transfer``: its segments are attached, and its correspondence map
+        carries the reference's semantics for ``source=transfer``.
+    import_paths : tuple of path
+        User-marked files to import (semantics JSON, 49-landmark JSON, text/CSV items), merged.
+    reference : path or None
+        Semantics JSON marked on the reference mesh (``source=transfer``).
+    reference_mesh : path or None
+        The mesh that JSON indexes: the donor (``.mat`` / ``.h5``) or an ``.obj`` / ``.ply``.
+    """
+
+    synth_dir: str | os.PathLike | None = None
+    transfer_dir: str | os.PathLike | None = None
+    import_paths: tuple = ()
+    reference: str | os.PathLike | None = None
+    reference_mesh: str | os.PathLike | None = None
+
+    def resolve_source(self, source: str) -> str:
+        """The source ``auto`` stands for, checked to have its inputs."""
+        src = source
+        if src == "auto":
+            src = "import" if self.import_paths else "transfer" if self.reference else \
+                "synthetic" if self.synth_dir else ""
+            if not src:
+                raise OptionsError("nothing to make semantics from: give a synth directory, a file to import, or a "
+                                   "reference with its mesh and a transfer directory")
+        need = {"synthetic": [("synth_dir", self.synth_dir)], "import": [("import", self.import_paths)],
+                "transfer": [("reference", self.reference), ("reference_mesh", self.reference_mesh),
+                             ("transfer_dir", self.transfer_dir)]}[src]
+        missing = [k for k, v in need if not v]
+        if missing:
+            raise OptionsError(f"source={src} needs {', '.join(missing)}")
+        return src
+
+    def fingerprinted(self, source: str) -> dict:
+        """The inputs this source reads, for ``options.json``."""
+        if source == "import":
+            return {f"import_{i}": p for i, p in enumerate(self.import_paths)}
+        out = {k: getattr(self, k) for k in ("synth_dir", "transfer_dir", "reference", "reference_mesh")}
+        return {k: v for k, v in out.items() if v is not None}
+
+
+@dataclass(frozen=True)
+class SemanticsResult(StageResult):
+    """What :func:`semantics_stage` produced (``out_dir``, ``seconds``, ``warnings`` from :class:`StageResult`).
+
+    Attributes
+    ----------
     paths : dict of str -> Path
         ``semantics``, ``options`` and (when rendered) ``report``.
     semantics : Semantics
     source : str
         The source used (``auto`` resolved).
-    summary : dict
-        Counts written to the report: upper-face size, contour lengths, segments.
-    warnings : tuple of str
-    seconds : dict
+    counts : dict
+        Written to the report: upper-face size, contour lengths, segments.
     """
 
-    out_dir: Path
     paths: dict
     semantics: Semantics
     source: str
-    summary: dict
-    warnings: tuple
-    seconds: dict
+    counts: dict
+
+    def summary(self) -> dict:
+        s = self.semantics
+        return {"source": s.source, "upper_face_vertices": int(len(s.upper_face)), "landmarks": int(len(s.landmarks)),
+                "contours": len(s.contours), "segments": list(s.segment_names)}
 
 
 def load_synthetic_template(synth_dir: str | os.PathLike):
@@ -126,7 +167,7 @@ def _synthetic(model, synth_dir: Path) -> Semantics:
 
 def _reference_vertices(path: Path) -> np.ndarray:
     if path.suffix.lower() in (".mat", ".h5", ".hdf5"):
-        from ..transfer.stage import read_donor
+        from ..datasets.bfm import read_donor
 
         return np.asarray(read_donor(path).shape_mean, dtype=np.float64)
     from ..mesh import read_mesh
@@ -137,16 +178,16 @@ def _reference_vertices(path: Path) -> np.ndarray:
 
 
 def _transferred(model, reference: Path, reference_mesh: Path, transfer_dir: Path) -> Semantics:
-    from ..transfer.correspondence import load_map
     from .io import read_semantics
     from .transfer import transfer_through_map
 
     V_ref = _reference_vertices(reference_mesh)
     ref = read_semantics(reference, n_vertices=len(V_ref))
-    cmap_path = transfer_dir / "correspondence.npz"
-    cmap = load_map(cmap_path)
-    if cmap.n_vertices != model.n_vertices:
-        raise InputError(cmap_path, f"map has {cmap.n_vertices} model vertices, the bundle {model.n_vertices}")
+    from ..transfer.artifacts import read_transfer
+
+    tr = read_transfer(transfer_dir, n_vertices=model.n_vertices)
+    cmap_path = tr.path("correspondence")
+    cmap = tr.cmap
     if cmap.n_donor != len(V_ref):
         raise InputError(cmap_path, f"map refers to {cmap.n_donor} reference vertices but {reference_mesh} has "
                                     f"{len(V_ref)}: it was not registered to this reference")
@@ -158,50 +199,21 @@ def _transferred(model, reference: Path, reference_mesh: Path, transfer_dir: Pat
 
 def read_transfer_segments(transfer_dir: Path, n: int) -> dict | None:
     """Segments written by ``femtools transfer`` as Semantics fields, or None if it wrote none."""
-    meta_p, lab_p, w_p = (transfer_dir / f for f in ("segments.json", "segments_labels.npy", "segments_weights.npy"))
-    if not meta_p.is_file():
+    from ..transfer.artifacts import read_transfer
+
+    tr = read_transfer(transfer_dir, n_vertices=n, correspondence=False)
+    if not tr.segment_names:
         return None
-    try:
-        names = json.loads(meta_p.read_text(encoding="utf-8"))["names"]
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError, KeyError, TypeError) as exc:
-        raise InputError(meta_p, f"cannot read the segment names ({exc})") from None
-    out = {"segment_names": tuple(names)}
-    for key, p in (("segment_labels", lab_p), ("segment_weights", w_p)):
-        if p.is_file():
-            try:
-                a = np.load(p, allow_pickle=False)
-            except (OSError, ValueError, EOFError) as exc:
-                raise InputError(p, f"not a readable .npy array ({exc})") from None
-            if len(a) != n:
-                raise InputError(p, f"{len(a)} rows but the model has {n} vertices")
-            out[key] = a
+    out = {"segment_names": tr.segment_names}
+    if tr.segment_labels is not None:
+        out["segment_labels"] = tr.segment_labels
+    if tr.segment_weights is not None:
+        out["segment_weights"] = tr.segment_weights
     return out
 
 
-def _check_destination(out_dir: Path) -> None:
-    check_replaceable(out_dir, SEMANTICS_FILE, "semantics output")
-
-
-def _resolve_source(options: SemanticsOptions, synth_dir, transfer_dir, import_path, reference) -> str:
-    src = options.source
-    if src == "auto":
-        src = "import" if import_path else "transfer" if reference else "synthetic" if synth_dir else ""
-        if not src:
-            raise OptionsError("nothing to make semantics from: give a synth directory, a file to import, or a "
-                               "reference with its mesh and a transfer directory")
-    need = {"synthetic": [("synth_dir", synth_dir)], "import": [("import_path", import_path)],
-            "transfer": [("reference", reference), ("reference_mesh", options.reference_mesh),
-                         ("transfer_dir", transfer_dir)]}[src]
-    missing = [k for k, v in need if not v]
-    if missing:
-        raise OptionsError(f"source={src} needs {', '.join(missing)}")
-    return src
-
-
 def semantics_stage(bundle_dir: str | os.PathLike, out_dir: str | os.PathLike,
-                    options: SemanticsOptions | None = None, *, synth_dir: str | os.PathLike | None = None,
-                    transfer_dir: str | os.PathLike | None = None, import_path=None,
-                    reference: str | os.PathLike | None = None,
+                    options: SemanticsOptions | None = None, inputs: SemanticsInputs | None = None, *,
                     progress: Callable[..., None] | None = None) -> SemanticsResult:
     """Run ``femtools semantics``: make, check and write the model's semantics with a QA report.
 
@@ -213,10 +225,8 @@ def semantics_stage(bundle_dir: str | os.PathLike, out_dir: str | os.PathLike,
         Created or replaced as a whole; a non-empty directory that is not a semantics output is
         refused.
     options : SemanticsOptions, optional
-    synth_dir, transfer_dir, reference : path-like, optional
-        Override the options' fields of the same name.
-    import_path : path-like or sequence of path-like, optional
-        Overrides ``options.import_path``; several files are merged item by item.
+    inputs : SemanticsInputs
+        The synth output, transfer output, files to import or reference to use.
     progress : callable(done, total, label), optional
 
     Raises
@@ -228,78 +238,55 @@ def semantics_stage(bundle_dir: str | os.PathLike, out_dir: str | os.PathLike,
         The chosen source lacks an input.
     """
     from ..model import load_bundle
-    from ..provenance import write_options
     from .io import import_semantics, write_semantics
     from .paths import check_on_mesh
 
-    options = options or SemanticsOptions()
-    if not isinstance(options, SemanticsOptions):
-        raise OptionsError(f"options must be SemanticsOptions, got {type(options).__name__}")
-    t0 = time.perf_counter()
-    synth_dir = synth_dir if synth_dir is not None else (options.synth_dir or None)
-    transfer_dir = transfer_dir if transfer_dir is not None else (options.transfer_dir or None)
-    import_path = import_path if import_path is not None else (options.import_path or None)
-    reference = reference if reference is not None else (options.reference or None)
-    src = _resolve_source(options, synth_dir, transfer_dir, import_path, reference)
-    bundle_dir, out_dir = Path(bundle_dir), Path(out_dir)
-    _check_destination(out_dir)
-    model = load_bundle(bundle_dir, mmap=True)
-    F = np.asarray(model.faces)
-    n = model.n_vertices
-    mesh = f"model bundle ({n} vertices)"
-    if src == "synthetic":
-        sem = _synthetic(model, Path(synth_dir))
-    elif src == "import":
-        sem = import_semantics(import_path if not isinstance(import_path, (str, os.PathLike)) else [import_path],
-                               n_vertices=n, faces=F, mesh=mesh)
-    else:
-        sem = _transferred(model, Path(reference), Path(options.reference_mesh), Path(transfer_dir))
-    seconds = {"make": round(time.perf_counter() - t0, 3)}
-    if progress is not None:
-        progress(1, 3, src)
+    inputs = inputs or SemanticsInputs()
+    with run_stage("semantics", out_dir, options, SemanticsOptions, marker=SEMANTICS_FILE, what="semantics output",
+                   steps=STEPS, progress=progress) as run:
+        options = run.options
+        src = inputs.resolve_source(options.source)
+        with run.step("make"):
+            bundle_dir = Path(bundle_dir)
+            model = load_bundle(bundle_dir, mmap=True)
+            F, n = np.asarray(model.faces), model.n_vertices
+            if src == "synthetic":
+                sem = _synthetic(model, Path(inputs.synth_dir))
+            elif src == "import":
+                sem = import_semantics(list(inputs.import_paths), n_vertices=n, faces=F,
+                                       mesh=f"model bundle ({n} vertices)")
+            else:
+                sem = _transferred(model, Path(inputs.reference), Path(inputs.reference_mesh),
+                                   Path(inputs.transfer_dir))
+            run.inputs.update(bundle=bundle_dir, **inputs.fingerprinted(src))
+        with run.step("check"):
+            if inputs.transfer_dir is not None and options.segments == "auto":
+                seg = read_transfer_segments(Path(inputs.transfer_dir), n)
+                if seg is None:
+                    run.warnings.append(f"{inputs.transfer_dir} holds no segments; segments kept from the {src} "
+                                        "semantics")
+                else:
+                    sem = sem.replace(segment_labels=None, segment_weights=None, segment_names=())
+                    sem = sem.replace(**seg, provenance={**sem.provenance,
+                                                          "segments": f"transferred ({inputs.transfer_dir})"})
+            elif options.segments == "skip" and sem.has_segments:
+                sem = sem.replace(segment_labels=None, segment_weights=None, segment_names=(),
+                                  provenance={**sem.provenance, "segments": None})
+            check_on_mesh(sem, F, name=f"{src} semantics for {bundle_dir}")
+        lengths = [len(c) for c in sem.contours]
+        counts = {"source": sem.source, "n_vertices": n, "upper_face_vertices": int(len(sem.upper_face)),
+                  "upper_face_fraction": round(len(sem.upper_face) / n, 4), "landmarks": len(sem.landmarks),
+                  "distinct_landmark_vertices": int(len(np.unique(sem.landmarks))), "contours": len(lengths),
+                  "contour_vertices_min": min(lengths), "contour_vertices_max": max(lengths),
+                  "segments": ", ".join(sem.segment_names) or "none", "bundle": str(bundle_dir)}
+        paths = {"semantics": run.final(SEMANTICS_FILE), "options": run.final("options.json")}
+        with run.step("write"):
+            write_semantics(run.tmp / SEMANTICS_FILE, sem)
+            if options.render:
+                from .qa_report import semantics_report
 
-    warnings = []
-    if transfer_dir is not None and options.segments == "auto":
-        seg = read_transfer_segments(Path(transfer_dir), n)
-        if seg is None:
-            warnings.append(f"{transfer_dir} holds no segments; segments kept from the {src} semantics")
-        else:
-            sem = sem.replace(segment_labels=None, segment_weights=None, segment_names=())
-            sem = sem.replace(**seg, provenance={**sem.provenance, "segments": f"transferred ({transfer_dir})"})
-    elif options.segments == "skip" and sem.has_segments:
-        sem = sem.replace(segment_labels=None, segment_weights=None, segment_names=(),
-                          provenance={**sem.provenance, "segments": None})
-    check_on_mesh(sem, F, name=f"{src} semantics for {bundle_dir}")
-
-    lengths = [len(c) for c in sem.contours]
-    summary = {"source": sem.source, "n_vertices": n, "upper_face_vertices": int(len(sem.upper_face)),
-               "upper_face_fraction": round(len(sem.upper_face) / n, 4), "landmarks": len(sem.landmarks),
-               "distinct_landmark_vertices": int(len(np.unique(sem.landmarks))), "contours": len(lengths),
-               "contour_vertices_min": min(lengths), "contour_vertices_max": max(lengths),
-               "segments": ", ".join(sem.segment_names) or "none", "bundle": str(bundle_dir)}
-    inputs = {"bundle": bundle_dir / "bilinear.json"}
-    for key, p in (("synth_dir", synth_dir), ("transfer_dir", transfer_dir), ("reference", reference),
-                   ("reference_mesh", options.reference_mesh or None)):
-        if p is not None and src != "import":
-            inputs[key] = p
-    if import_path is not None and src == "import":
-        files = [import_path] if isinstance(import_path, (str, os.PathLike)) else list(import_path)
-        inputs.update({f"import_{i}": p for i, p in enumerate(files)})
-    paths = {"semantics": out_dir / SEMANTICS_FILE, "options": out_dir / "options.json"}
-    with atomic_directory(out_dir) as tmp:
-        write_semantics(tmp / SEMANTICS_FILE, sem)
-        if progress is not None:
-            progress(2, 3, "write")
-        if options.render:
-            from .qa_report import semantics_report
-
-            V = np.asarray(model.synthesize(model.mu_alpha, model.mu_beta), dtype=np.float64)
-            (tmp / "qa").mkdir()
-            semantics_report(V, F, sem, summary, size=tuple(options.image_size)).write_contents(tmp / "qa")
-            paths["report"] = out_dir / "qa" / "index.html"
-        seconds["total"] = round(time.perf_counter() - t0, 3)
-        write_options(tmp, "semantics", options, inputs)
-    if progress is not None:
-        progress(3, 3, "report")
-    return SemanticsResult(out_dir=out_dir, paths=paths, semantics=sem, source=src, summary=summary,
-                           warnings=tuple(warnings), seconds=seconds)
+                V = np.asarray(model.synthesize(model.mu_alpha, model.mu_beta), dtype=np.float64)
+                paths["report"] = run.write_report(semantics_report(V, F, sem, counts,
+                                                                    size=tuple(options.image_size)))
+    return SemanticsResult(out_dir=run.out_dir, seconds=run.seconds, warnings=tuple(run.warnings), paths=paths,
+                           semantics=sem, source=src, counts=counts)

@@ -112,7 +112,7 @@ def write_vertex_arrays(directory: Path, *, albedo, segment_labels=None, segment
 
 
 def read_transfer(directory: str | os.PathLike, *, n_vertices: int | None = None,
-                  correspondence: bool = True) -> TransferOutput:
+                  correspondence: bool = True, carried: bool = False) -> TransferOutput:
     """Read and validate a ``femtools transfer`` output (or a pyramid level's carried copy).
 
     Parameters
@@ -121,7 +121,9 @@ def read_transfer(directory: str | os.PathLike, *, n_vertices: int | None = None
     n_vertices : int, optional
         Expected model vertex count (checked against every per-vertex array).
     correspondence : bool
-        Read ``correspondence.npz`` (a pyramid level holds none: then ``cmap`` is None).
+        Read ``correspondence.npz`` (else ``cmap`` is None).
+    carried : bool
+        ``directory`` is a pyramid level's carried copy (no ``transfer.json``, no map).
 
     Raises
     ------
@@ -137,7 +139,8 @@ def read_transfer(directory: str | os.PathLike, *, n_vertices: int | None = None
         raise InputError(d, "transfer directory does not exist: run `femtools transfer` first")
     meta_p = d / TRANSFER_JSON
     meta = read_json(meta_p) if meta_p.is_file() else None
-    if correspondence and not isinstance(meta, dict):
+    correspondence = correspondence and not carried
+    if not carried and not isinstance(meta, dict):
         raise InputError(d, f"not a transfer output (no {TRANSFER_JSON}): run `femtools transfer` first")
     cmap = None
     if correspondence:
