@@ -193,7 +193,10 @@ class Camera:
         if depth.shape != self.shape:
             raise InputError("depth", f"depth image is {depth.shape[::-1] if depth.ndim == 2 else depth.shape} "
                              f"(w, h) but the camera is {self.width}x{self.height}")
-        return self.backproject(self.pixel_grid(), depth)
+        # separable rays: X depends on the column only, Y on the row only (no (h, w, 2) grid)
+        x = (np.arange(self.width) - self.cx) / self.fx
+        y = (np.arange(self.height) - self.cy) / self.fy
+        return np.stack([x[None, :] * depth, y[:, None] * depth, depth], axis=-1)
 
     def inside(self, uv: np.ndarray) -> np.ndarray:
         """(k,) bool: whether each pixel position lies on the image (NaN is outside)."""

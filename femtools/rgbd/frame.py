@@ -208,9 +208,16 @@ def reproject_depth(depth: np.ndarray, depth_camera: Camera, depth_to_color: Pos
         Depth (Z in the colour camera).
     source : (h_c, w_c) int64, only with ``return_source``
     """
-    P = depth_camera.backproject_depth(depth).reshape(-1, 3)
-    src = np.flatnonzero(~np.isnan(P[:, 2]))
-    Q = depth_to_color.apply(P[src])
+    depth = np.asarray(depth, dtype=np.float64)
+    if depth.shape != depth_camera.shape:
+        raise InputError("depth", f"depth image is {_wh(depth.shape)} but the depth camera is "
+                                  f"{depth_camera.width}x{depth_camera.height}")
+    # lift only the valid pixels (typically 30-70 % of a Kinect frame)
+    src = np.flatnonzero(np.isfinite(depth.reshape(-1)))
+    z = depth.reshape(-1)[src]
+    v, u = np.divmod(src, depth_camera.width)
+    P = depth_camera.backproject(np.column_stack([u, v]).astype(np.float64), z)
+    Q = depth_to_color.apply(P)
     uv = color_camera.project(Q)
     ok = color_camera.inside(uv)
     src, Q, uv = src[ok], Q[ok], uv[ok]
