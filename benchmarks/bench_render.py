@@ -12,8 +12,11 @@ camera, 525 px focal length) at 640x480 and at the level's image size (2K @ 160x
 - ``cast``: rays of the projected box, the cast and the images (triangle, barycentrics,
   depth, normals), cached scene; ``cast full``: the same for every pixel (``crop=False``);
 - ``shade``: 1st-order SH per vertex + interpolation into the colour image;
-- ``total new shape``: a whole ``render`` call for a new shape (what a fitting iteration pays);
+- ``total new shape``: a whole ``render`` call for a new shape (what a fitting iteration pays),
+  per-hit lists only; ``+ images``: the same plus the (h, w) colour, depth, mask and normal
+  images (what a QA overlay or synth-frames pays);
   ``total new pose``: the same for a new pose of a cached shape (tracking's rigid steps);
+- ``full-frame total``: ``total new shape`` with ``crop=False`` (every pixel cast);
 - ``visible``: :meth:`Renderer.visible_vertices` (one ray per vertex, cached scene).
 
 Then the peer: trimesh's ``RayMeshIntersector`` (``trimesh.ray.ray_triangle``, numpy + rtree)
@@ -42,7 +45,7 @@ def _median_ms(fn, repeats: int) -> float:
 def _levels(build: Path):
     """(name, V, F, albedo, image scale) for the full model and each pyramid level."""
     from femtools.model import load_bundle
-    from femtools.transfer.artifacts import read_transfer
+    from femtools.transfer.albedo import load_albedo
 
     out = []
     for name, bundle, transfer, scale in (("full", "model", "transfer", 1.0),
@@ -55,8 +58,8 @@ def _levels(build: Path):
         m = load_bundle(build / bundle)
         V = m.synthesize(m.mu_alpha, m.mu_beta)
         try:
-            albedo = read_transfer(build / transfer, n_vertices=m.n_vertices,
-                                   correspondence=False).albedo.mean
+            albedo = load_albedo(build / transfer).mean
+            assert albedo.shape == (m.n_vertices, 3), albedo.shape
         except Exception as exc:  # a build without albedo still benchmarks the geometry
             print(f"{name}: no albedo ({exc}); using a constant 0.6")
             albedo = np.full((m.n_vertices, 3), 0.6)
@@ -106,6 +109,12 @@ def bench_level(name, V, F, albedo, camera, repeats: int) -> dict:
                                     .timings["shade_ms"] for _ in range(repeats)]))
     row["total_shape"] = _median_ms(lambda i: r.render(shapes[i], pose, albedo=albedo,
                                                        coeffs=coeffs), repeats)
+
+    def with_images(i):
+        out = r.render(shapes[i], pose, albedo=albedo, coeffs=coeffs)
+        return out.color, out.depth, out.mask, out.normal
+
+    row["total_images"] = _median_ms(with_images, repeats)
     r.set_mesh(V)
     row["total_pose"] = _median_ms(lambda i: r.render(V, yaw[i], albedo=albedo, coeffs=coeffs),
                                    repeats)
@@ -182,7 +191,7 @@ def main(argv=None) -> None:
           f"median of {args.repeats}; mean face at 1000 mm, Kinect v1 (f = 525 px)")
     head = (f"{'level':5s} {'image':8s} {'faces':>6s} {'rays':>7s} {'hits':>6s} {'bvh':>6s} "
             f"{'build':>6s} {'cast':>6s} {'cast full':>9s} {'shade':>6s} {'total new shape':>15s} "
-            f"{'total new pose':>14s} {'full-frame total':>16s} {'visible':>7s}")
+            f"{'+ images':>8s} {'total new pose':>14s} {'full-frame total':>16s} {'visible':>7s}")
     print(head)
     runs = []
     for name, V, F, albedo, scale in levels:
@@ -193,7 +202,7 @@ def main(argv=None) -> None:
         r = bench_level(name, V, F, albedo, cam, args.repeats)
         print(f"{r['name']:5s} {r['size']:8s} {r['n_faces']:6d} {r['rays']:7d} {r['hits']:6d} "
               f"{r['bvh']:6.2f} {r['build']:6.2f} {r['cast']:6.2f} {r['cast_full']:9.2f} "
-              f"{r['shade']:6.2f} {r['total_shape']:15.2f} {r['total_pose']:14.2f} "
+              f"{r['shade']:6.2f} {r['total_shape']:15.2f} {r['total_images']:8.2f} {r['total_pose']:14.2f} "
               f"{r['total_shape_full']:16.2f} {r['visible']:7.2f}")
     if levels and levels[0][0] == "full":
         _, V, F, _, _ = levels[0]

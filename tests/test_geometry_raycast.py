@@ -157,6 +157,9 @@ def test_crop_is_exact_and_scene_is_cached(sphere):
     for name in ("face", "bary", "depth", "normal", "face_normal"):
         np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
     assert a.timings["build_ms"] > 0
+    one = render(CAM, V, F, pose)  # the one-shot function is the same cast
+    np.testing.assert_array_equal(one.face, a.face)
+    assert one.color is None
     # a new pose of the same shape reuses the scene; a new shape rebuilds it
     c = r_crop.cast(V, Pose(np.eye(3), [0, 0, DIST]))
     assert c.timings["build_ms"] == 0.0

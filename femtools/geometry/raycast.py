@@ -8,16 +8,19 @@ the per-pose cost low.
 
 How the cost is kept low
 ------------------------
-- :class:`Renderer` is built once per camera and face array: it precomputes the pixel rays.
+- :class:`Renderer` is built once per camera and face array (pixel-ray terms, the sparse
+  vertex-face incidence for normals).
 - The scene is built from the *model-frame* vertices and kept until they change. A new pose
-  moves the rays into the model frame (``o = -R^T t``, ``d = R^T d_cam``), which leaves the ray
-  parameter unchanged; so tracking's rigid steps, a render and a visibility query at the same
-  shape pay for one BVH build (about 5.5 ms for the 22K-triangle model on the 2-core VM, see
-  ``benchmarks/bench_render.py``). Pass camera-frame vertices with ``pose=None`` to rebuild per
-  posed mesh.
+  moves the rays into the model frame (``o = R^T (o_cam - t)``, ``d = R^T d_cam``), which
+  leaves the ray parameter unchanged; so tracking's rigid steps, a render and a visibility
+  query at the same shape pay for one BVH build (5-6 ms of the ~14 ms of a new shape of the
+  22K-triangle model on the 2-core VM, see ``benchmarks/bench_render.py``). Camera-frame
+  vertices with ``pose=None`` work too (the scene is then rebuilt per posed mesh).
 - Only the pixels inside the bounding box of the projected vertices are cast (exact when every
   vertex is in front of the camera: a triangle projects inside the hull of its corners); the
   whole image is cast otherwise, or with ``crop=False``.
+- Results are per-hit lists; the ``(h, w)`` images are assembled only when asked for.
+- No BLAS in the per-ray path (see :func:`_mul`).
 
 Conventions
 -----------
@@ -26,8 +29,9 @@ Conventions
   with direction ``((u - cx)/fx, (v - cy)/fy, 1)``. Its ``z`` component is 1, so Open3D's
   ``t_hit`` (measured in units of the direction's length) *is* the depth ``z`` in mm.
 - Barycentrics: Open3D's ``primitive_uvs = (u, v)`` of triangle ``F[f] = (a, b, c)`` mean the
-  hit point ``(1 - u - v) V[a] + u V[b] + v V[c]``; :attr:`RenderResult.bary` stores the three
-  weights ``(1 - u - v, u, v)`` in the order of ``F[f]`` (tested to reproduce the hit point).
+  hit point ``(1 - u - v) V[a] + u V[b] + v V[c]``; :attr:`RenderResult.hit_bary` stores the
+  three weights ``(1 - u - v, u, v)`` in the order of ``F[f]`` (tested to reproduce the hit
+  point to 1e-6 of its distance; rays start just in front of the mesh for float32 precision).
 - Normals are unit vectors in camera axes; ``normal`` interpolates the area-weighted vertex
   normals of the posed mesh with the barycentrics (then renormalised), ``face_normal`` is the
   triangle's own normal (outward for CCW faces, so a surface facing the camera has ``n_z < 0``).
@@ -111,8 +115,12 @@ class RenderResult:
 
     def _image(self, values: np.ndarray, fill, dtype=np.float64) -> np.ndarray:
         h, w = self.camera.shape
-        img = np.empty((h * w,) + values.shape[1:], dtype=dtype)
-        img[...] = fill
+        if np.all(np.asarray(fill) == 0):
+            # calloc'd: only the pages the hits touch are written
+            img = np.zeros((h * w,) + values.shape[1:], dtype=dtype)
+        else:
+            img = np.empty((h * w,) + values.shape[1:], dtype=dtype)
+            img[...] = fill
         img[self.pixels] = values
         img = img.reshape((h, w) + values.shape[1:])
         img.setflags(write=False)
@@ -189,7 +197,8 @@ def _mul(X: np.ndarray, M: np.ndarray) -> np.ndarray:
 
 
 def _unit(N: np.ndarray) -> np.ndarray:
-    length = np.linalg.norm(N, axis=1, keepdims=True)
+    """Rows scaled to unit length; zero rows stay zero."""
+    length = np.sqrt(np.einsum("ij,ij->i", N, N))[:, None]
     return np.divide(N, length, out=np.zeros_like(N), where=length > 0)
 
 
@@ -233,11 +242,10 @@ class Renderer:
         self._max_index = int(self.F.max())
         self.nthreads = int(nthreads)
         self.crop = bool(crop)
-        h, w = camera.shape
-        grid = camera.pixel_grid()
-        # float64 camera-frame directions (z = 1) for exact hit points; float32 copy for Open3D
-        self._dirs = np.stack([(grid[..., 0] - camera.cx) / camera.fx,
-                               (grid[..., 1] - camera.cy) / camera.fy, np.ones((h, w))], axis=-1)
+        # the camera-frame ray of pixel (i, j) is (x[j], y[i], 1): separable, so a rotated
+        # grid of rays is one broadcast sum of a row term and a column term
+        self._x = (np.arange(camera.width) - camera.cx) / camera.fx
+        self._y = (np.arange(camera.height) - camera.cy) / camera.fy
         self._F32 = None
         self._inc = None
         self._V = None  # model-frame vertices of the cached scene
@@ -329,22 +337,41 @@ class Renderer:
         hi = np.ceil(uv.max(axis=0)).astype(int) + 1
         return max(lo[1], 0), min(hi[1], h), max(lo[0], 0), min(hi[0], w), z_start
 
-    def _cast(self, dirs_cam: np.ndarray, R, t, z_start: float) -> dict:
+    def _pixel_rays(self, r0, r1, c0, c1, R, t, z_start: float) -> np.ndarray:
+        """Model-frame rays ``(k, 6) float32`` of the pixels ``[r0:r1, c0:c1]``, row-major.
+
+        Rays start on the plane ``z = z_start`` just in front of the mesh rather than at the
+        camera centre: Embree intersects in float32 relative to the ray origin, so a nearby
+        origin keeps hits and barycentrics ~10x more precise at 700 mm. The ray parameter only
+        shifts by ``z_start``, as the camera-frame directions have ``z = 1``. Each term is
+        formed in float64 and rounded once (``R^T (z_start d - t)`` cancels ~1000 mm down to
+        ~100 mm).
+        """
+        # R^T d = x R^T e_x + y R^T e_y + R^T e_z, and the rows of R are R^T e_x, R^T e_y, R^T e_z;
+        # (origin, direction) of every pixel is one broadcast sum of a row and a column term
+        col = self._x[c0:c1, None] * R[0]
+        row = self._y[r0:r1, None] * R[1] + R[2]
+        col6 = np.concatenate([z_start * col, col], axis=1)
+        row6 = np.concatenate([z_start * row - R.T @ t, row], axis=1)
+        rays = np.empty((r1 - r0, c1 - c0, 6), np.float32)
+        np.add(row6[:, None, :], col6[None, :, :], out=rays, casting="same_kind")
+        return rays.reshape(-1, 6)
+
+    def _point_rays(self, P: np.ndarray, R, t, z_start: float) -> np.ndarray:
+        """Model-frame rays ``(k, 6) float32`` from the plane ``z = z_start`` through the
+        camera-frame points ``P`` (``z > 0``)."""
+        d = _mul(P / P[:, 2:3], R)  # rows (R^T d)^T
+        rays = np.empty((P.shape[0], 6), np.float32)
+        rays[:, 3:] = d
+        rays[:, :3] = z_start * d - R.T @ t
+        return rays
+
+    def _cast(self, rays: np.ndarray) -> dict:
+        """Open3D's ``t_hit`` (float32, from the ray origins), ``primitive_ids``, ``_uvs``."""
         import open3d as o3d
 
-        k = dirs_cam.shape[0]
-        # Rays start on the plane z = z_start in front of the mesh rather than at the camera
-        # centre: Embree intersects in float32 relative to the ray origin, so a nearby origin
-        # keeps hit points and barycentrics ~5x more precise at 700 mm. The ray parameter only
-        # shifts by z_start, as the camera-frame directions have z = 1.
-        rays = np.empty((k, 6), np.float32)
-        d_model = _mul(dirs_cam, R)  # rows (R^T d)^T: the directions in the model frame
-        rays[:, 3:] = d_model
-        rays[:, :3] = z_start * d_model - R.T @ t
         out = self._scene.cast_rays(o3d.core.Tensor(rays), nthreads=self.nthreads)
-        hit = {key: out[key].numpy() for key in ("t_hit", "primitive_ids", "primitive_uvs")}
-        hit["t_hit"] = hit["t_hit"].astype(np.float64) + z_start
-        return hit
+        return {key: out[key].numpy() for key in ("t_hit", "primitive_ids", "primitive_uvs")}
 
     # ----------------------------------------------------------------- queries
     def cast(self, V: np.ndarray, pose: Pose | None = None) -> RenderResult:
@@ -369,15 +396,14 @@ class Renderer:
         r0, r1, c0, c1, z_start = self._window(_mul(self._V, R.T) + t)
         n_rays = max(r1 - r0, 0) * max(c1 - c0, 0)
         if n_rays:
-            dirs = self._dirs[r0:r1, c0:c1].reshape(-1, 3)
-            hit = self._cast(dirs, R, t, z_start)
+            hit = self._cast(self._pixel_rays(r0, r1, c0, c1, R, t, z_start))
             ok = np.flatnonzero(np.isfinite(hit["t_hit"]))
             rows, cols = np.divmod(ok, c1 - c0)
             pixels = (rows + r0) * w + cols + c0
             f = hit["primitive_ids"][ok].astype(np.int64)
             uv = hit["primitive_uvs"][ok].astype(np.float64)
             b = np.column_stack([1.0 - uv[:, 0] - uv[:, 1], uv[:, 0], uv[:, 1]])
-            depth = hit["t_hit"][ok]
+            depth = hit["t_hit"][ok].astype(np.float64) + z_start
             face_normal = _mul(self._Nf[f], R.T)
             n = _mul(np.einsum("kj,kjd->kd", b, self._Nv[self.F[f]]), R.T)
             normal = _unit(n)
@@ -463,9 +489,10 @@ class Renderer:
         visible = (z > 0) & self.camera.inside(self.camera.project(P))
         idx = np.flatnonzero(visible)
         if idx.size:
-            hit = self._cast(P[idx] / z[idx, None], R, t, _ray_start(z[idx]))
+            z_start = _ray_start(z)  # all vertices: an off-image triangle may still occlude
+            hit = self._cast(self._point_rays(P[idx], R, t, z_start))
             f = hit["primitive_ids"].astype(np.int64)
-            t_hit = hit["t_hit"]
+            t_hit = hit["t_hit"].astype(np.float64) + z_start
             miss = ~np.isfinite(t_hit)
             own = ~miss & (self.F[np.where(miss, 0, f)] == idx[:, None]).any(axis=1)
             visible[idx] = miss | own | (t_hit >= z[idx] - eps_mm)
