@@ -187,7 +187,8 @@ def main(argv=None) -> None:
     build = Path(args.build)
     kinect = Camera.kinect_v1()
     levels = _levels(build)
-    print(f"build {build}; open3d {o3d.__version__}; {os.cpu_count()} cores; "
+    load = " ".join(f"{x:.2f}" for x in os.getloadavg())
+    print(f"build {build}; open3d {o3d.__version__}; {os.cpu_count()} cores, load average {load}; "
           f"median of {args.repeats}; mean face at 1000 mm, Kinect v1 (f = 525 px)")
     head = (f"{'level':5s} {'image':8s} {'faces':>6s} {'rays':>7s} {'hits':>6s} {'bvh':>6s} "
             f"{'build':>6s} {'cast':>6s} {'cast full':>9s} {'shade':>6s} {'total new shape':>15s} "

@@ -249,6 +249,19 @@ def test_mesh_behind_camera_casts_whole_image():
     assert out.mask.any() and np.nanmin(out.depth) > 0
 
 
+def test_inputs_are_not_mutated(sphere):
+    V, F, _ = sphere
+    V0, F0 = V.copy(), F.copy()
+    albedo = np.full(V.shape, 0.5)
+    r = Renderer(CAM, F)
+    r.render(V, Pose.facing_camera(DIST), albedo=albedo, coeffs=np.ones((4, 3)))
+    r.visible_vertices(V, Pose.facing_camera(DIST), front_facing=True)
+    np.testing.assert_array_equal(V, V0)
+    np.testing.assert_array_equal(F, F0)
+    assert F.flags.writeable and V.flags.writeable and albedo.flags.writeable
+    assert (albedo == 0.5).all()
+
+
 def test_bad_input(sphere):
     V, F, _ = sphere
     with pytest.raises(InputError, match="F"):

@@ -49,7 +49,7 @@ from functools import cached_property
 
 import numpy as np
 
-from ..arrays import readonly_view
+from ..arrays import readonly_copy, readonly_view
 from ..errors import InputError
 from .camera import Camera, Pose
 
@@ -237,8 +237,7 @@ class Renderer:
         if not isinstance(camera, Camera):
             raise InputError("camera", f"expected a femtools Camera, got {type(camera).__name__}")
         self.camera = camera
-        self.F = _faces(F)
-        self.F.setflags(write=False)
+        self.F = readonly_copy(_faces(F))  # a copy: the caller's array keeps its flags
         self._max_index = int(self.F.max())
         self.nthreads = int(nthreads)
         self.crop = bool(crop)
