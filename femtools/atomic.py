@@ -26,15 +26,57 @@ def _umask() -> int:
     return mask
 
 
+def _tmp_prefix(path: Path) -> str:
+    # The writer's pid is part of the name, so a later write can tell a stale temporary (its
+    # process is gone: killed, power cut) from one a live process is still filling.
+    return f".{path.name}.femtools-tmp-{os.getpid()}-"
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # someone else's live process
+        return True
+    return True
+
+
+def remove_stale_temporaries(path: str | os.PathLike) -> list[Path]:
+    """Delete temporaries of ``path`` left by writers that no longer run (a SIGKILLed stage).
+
+    Returns the paths removed. Temporaries of live processes (this one included) are kept.
+    """
+    path = Path(path)
+    removed = []
+    if not path.parent.is_dir():
+        return removed
+    prefix = f".{path.name}.femtools-tmp-"
+    for p in path.parent.iterdir():
+        if not p.name.startswith(prefix):
+            continue
+        pid_text = p.name[len(prefix):].split("-", 1)[0]
+        if not pid_text.isdigit() or _pid_alive(int(pid_text)):
+            continue
+        if p.is_dir() and not p.is_symlink():
+            shutil.rmtree(p, ignore_errors=True)
+        else:
+            with contextlib.suppress(FileNotFoundError):
+                p.unlink()
+        removed.append(p)
+    return removed
+
+
 def _tmp_sibling(path: Path, kind: str) -> Path:
     # mkstemp/mkdtemp create 0600/0700 entries; artifacts are meant to be shared, so give them
     # the modes an ordinary open()/mkdir() would (0666/0777 less the umask).
     path.parent.mkdir(parents=True, exist_ok=True)
+    remove_stale_temporaries(path)
     if kind == "dir":
-        tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.femtools-tmp-", dir=path.parent))
+        tmp = Path(tempfile.mkdtemp(prefix=_tmp_prefix(path), dir=path.parent))
         os.chmod(tmp, 0o777 & ~_umask())
         return tmp
-    fd, name = tempfile.mkstemp(prefix=f".{path.name}.femtools-tmp-", dir=path.parent)
+    fd, name = tempfile.mkstemp(prefix=_tmp_prefix(path), dir=path.parent)
     os.close(fd)
     os.chmod(name, 0o666 & ~_umask())
     return Path(name)

@@ -1,6 +1,7 @@
 """Atomic writes: a failure leaves the earlier artifact intact and no temp files behind."""
 
 import json
+import os
 
 import numpy as np
 import pytest
@@ -93,3 +94,28 @@ def test_artifacts_get_ordinary_permissions(tmp_path):
         os.umask(mask)
     assert stat.S_IMODE(p.stat().st_mode) == 0o644
     assert stat.S_IMODE((tmp_path / "d").stat().st_mode) == 0o755
+
+
+def test_stale_temporaries_of_a_killed_writer_are_removed_by_the_next_write(tmp_path):
+    import subprocess
+    import sys
+
+    out = tmp_path / "artifact"
+    atomic.write_text(tmp_path / "keep.txt", "x")
+    code = (
+        "import os, signal, sys\n"
+        "from femtools.atomic import atomic_directory\n"
+        f"with atomic_directory({str(out)!r}) as tmp:\n"
+        "    (tmp / 'half.npy').write_bytes(b'0' * 100)\n"
+        "    os.kill(os.getpid(), signal.SIGKILL)\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True)
+    assert proc.returncode == -9
+    assert len(_leftovers(tmp_path)) == 1 and not out.exists()
+    # a temporary of a live process (this one) is never touched
+    live = tmp_path / f".artifact.femtools-tmp-{os.getpid()}-abc"
+    live.mkdir()
+    with atomic.atomic_directory(out) as tmp:
+        (tmp / "whole.npy").write_bytes(b"1")
+    assert _leftovers(tmp_path) == [live.name] and (out / "whole.npy").is_file()
+    assert (tmp_path / "keep.txt").read_text() == "x"

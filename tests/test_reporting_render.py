@@ -86,12 +86,35 @@ def test_views_grid_heatmap_overlay_sizes():
     err = np.hypot(V[:, 0], V[:, 1]) / 10
     data = heat_map(V, F, err, size=(300, 300))
     hm = decode(data)
-    assert hm.shape == (300, 300, 3) and len(data) < 200_000
+    assert hm.shape[1] == 300 + 2 * 6 and hm.shape[0] > 300 and len(data) < 200_000  # panel, padding, legend
     hot = (hm[..., 0] > 150) & (hm[..., 2] < 80)  # the red/orange part of the "hot" map
     assert hot.sum() > 200
     ov = decode(overlay(V + np.array([0, 0, 0.5]), F, V, F, size=(200, 200)))
     red = (ov[..., 0] > 150) & (ov[..., 1] < 90)
     assert red.sum() > 1000  # the offset red mesh is in front of the white target
+
+
+@needs_gl
+def test_heat_map_masks_vertices_without_counterpart_and_caps_outliers():
+    from femtools.reporting.figures import robust_clim
+
+    V, F = plane(12)
+    err = np.full(len(V), 0.5)
+    left = V[:, 0] < np.median(V[:, 0])
+    err[left] = 500.0  # far vertices (no counterpart): must neither set the scale nor look hot
+    mask = ~left
+    assert robust_clim(err, mask) == (0.0, 0.5)
+    assert robust_clim(err)[1] == 500.0  # without the mask the far half sets the cap
+    data = heat_map(V, F, err, mask=mask, size=(300, 300))
+    hm = decode(data)[:300]  # the panel, above the legend
+    grey = (np.abs(hm[..., 0].astype(int) - hm[..., 1]) < 12) & (np.abs(hm[..., 1].astype(int) - hm[..., 2]) < 12) \
+        & (hm[..., 0] > 90) & (hm[..., 0] < 200)
+    assert grey.sum() > 2000
+    # a few values above an explicit cap are drawn in the named above-cap colour (blue)
+    err2 = np.where(left, 5.0, 0.5)
+    hm2 = decode(heat_map(V, F, err2, clim=(0.0, 1.0), size=(300, 300)))[:300]
+    blue = (hm2[..., 2] > 120) & (hm2[..., 0] < 100)
+    assert blue.sum() > 2000
 
 
 @needs_gl

@@ -26,16 +26,38 @@ STEP_TITLES = {"landmarks": "Step 1: landmark fit", "dense": "Step 2: dense fit"
                "laplacian": "Step 3: Laplacian deformation"}
 
 
-def shared_clim(distances: Sequence[np.ndarray], *, floor_mm: float = 0.5) -> tuple[float, float]:
+def counterpart_mask(distance_mm: np.ndarray, within_mm: float) -> np.ndarray:
+    """Vertices with a counterpart on the donor: finite distance within the rejection distance.
+
+    The others (a neck or ears beyond a face-only donor) are drawn grey and kept off the scale.
+    """
+    d = np.asarray(distance_mm, dtype=np.float64)
+    return np.isfinite(d) & (d <= within_mm)
+
+
+def step_within_mm(distance_mm: np.ndarray, within_mm: float = 3.0) -> float:
+    """The counterpart distance of one step: the final rejection distance, or three times the
+    step's median distance when that is larger (the dense step starts that loose, so an early
+    step's face is not all grey)."""
+    d = np.asarray(distance_mm, dtype=np.float64)
+    d = d[np.isfinite(d)]
+    return float(max(within_mm, 3.0 * np.median(d))) if d.size else float(within_mm)
+
+
+def shared_clim(distances: Sequence[np.ndarray], *, within_mm: float = 3.0, percentile: float = 99.0,
+                floor_mm: float = 0.5) -> tuple[float, float]:
     """One colour range ``(0, hi)`` mm for the heat maps of all steps.
 
-    ``hi`` is the largest 95th percentile over the steps (at least ``floor_mm``), so the map of
-    the worst step is not washed out by a few far vertices (the model's neck and ears lie
-    outside the donor) and later steps are comparable on the same scale.
+    ``hi`` is the largest ``percentile`` over the steps of the distances of vertices that have a
+    counterpart (:func:`counterpart_mask`), at least ``floor_mm``: vertices without one cannot
+    set the scale (the face would be uniformly black), and the steps are comparable on one scale.
+    Values above ``hi`` are drawn in the heat map's above-cap colour, named in its legend.
     """
-    his = [np.nanpercentile(d, 95) for d in distances if np.isfinite(d).any()]
-    hi = max([floor_mm, *his])
-    return 0.0, float(hi)
+    from ..reporting.figures import robust_clim
+
+    his = [robust_clim(d, counterpart_mask(d, within_mm), percentile=percentile, floor=floor_mm)[1]
+           for d in distances]
+    return 0.0, float(max([floor_mm, *his]))
 
 
 def stats_rows(distances: Mapping[str, np.ndarray], *, within_mm: float = 3.0) -> list[dict]:
@@ -59,17 +81,23 @@ def stats_rows(distances: Mapping[str, np.ndarray], *, within_mm: float = 3.0) -
     return rows
 
 
+#: What each step minimises (they differ, so each gets its own panel and axis).
+ENERGY_LABELS = {"landmarks": "eq. (4) on landmarks (mm\u00b2)", "dense": "eq. (4) on dense pairs (mm\u00b2)",
+                 "laplacian": "Laplacian + pull energy (mm\u00b2)"}
+
+
 def energy_plot(steps: Mapping[str, StepResult]) -> bytes:
-    """Energy (mm^2, log scale) against iteration for every step, as PNG."""
-    from ..reporting.plots import plot_lines
+    """Energy against iteration, one panel (own axis, log scale) per step, as PNG."""
+    from ..reporting.plots import plot_panels
 
-    series = {STEP_TITLES.get(k, k): (np.arange(1, len(r.energy_history) + 1), np.asarray(r.energy_history))
+    panels = {STEP_TITLES.get(k, k): (np.arange(1, len(r.energy_history) + 1), np.asarray(r.energy_history))
               for k, r in steps.items() if len(r.energy_history)}
-    return plot_lines(series, xlabel="iteration (step 3: correspondence update)",
-                      ylabel="energy (mm\u00b2)", title="Registration energy per step", logy=True)
+    ylabels = {STEP_TITLES.get(k, k): ENERGY_LABELS.get(k, "energy") for k in steps}
+    return plot_panels(panels, xlabel="iteration (step 3: correspondence update)", ylabels=ylabels,
+                       title="Registration energy per step (different objectives: one axis each)", logy=True)
 
 
-def step_figures(V, F, donor_V, donor_F, distance_mm, clim, *, title: str,
+def step_figures(V, F, donor_V, donor_F, distance_mm, clim, *, title: str, within_mm: float = 3.0,
                  size: tuple[int, int] = (420, 420)) -> tuple[bytes, bytes]:
     """``(overlay PNG, heat map PNG)`` of one step (Fig. 2a and 2b), two views each.
 
@@ -85,12 +113,15 @@ def step_figures(V, F, donor_V, donor_F, distance_mm, clim, *, title: str,
         Distance of each model vertex to the donor surface.
     clim : (lo, hi) mm
         Shared colour range (see :func:`shared_clim`).
+    within_mm : float
+        Vertices farther than this from the donor have no counterpart: drawn grey.
     """
     from ..reporting.figures import heat_map, overlay
 
     over = overlay(V, F, donor_V, donor_F, views=VIEWS, size=size, title=title)
-    heat = heat_map(V, F, np.nan_to_num(distance_mm, nan=0.0), clim=clim, views=VIEWS, size=size,
-                    title=title, bar_title="distance to donor (mm)")
+    heat = heat_map(V, F, distance_mm, clim=clim, mask=counterpart_mask(distance_mm, within_mm), views=VIEWS,
+                    size=size, title=f"{title}: distance to the donor (colour cap p99 = {clim[1]:.3g} mm)",
+                    bar_title="mm", cap_label=f"> {clim[1]:.3g} mm (p99 cap)")
     return over, heat
 
 
@@ -144,18 +175,22 @@ def registration_report(
     report.add_table(summary, caption="Convergence")
     report.add_image("energy", energy_plot(steps), caption="Energy per iteration of each step (log scale).")
     ok, why = rendering_available() if render else (False, "rendering disabled by option")
-    clim = shared_clim(list(distances.values()))
+    within = {k: step_within_mm(d, within_mm) for k, d in distances.items()}
+    clim = shared_clim([d for d in distances.values()], within_mm=max(within.values()))
     if not ok:
         report.add_paragraph(f"Mesh figures skipped: {why}.")
         return report
     for name, r in steps.items():
         title = STEP_TITLES.get(name, name)
         report.add_heading(title)
-        over, heat = step_figures(r.V, F, donor_V, donor_F, distances[name], clim, title=title)
+        over, heat = step_figures(r.V, F, donor_V, donor_F, distances[name], clim, title=title,
+                                  within_mm=within[name])
         report.add_image(f"{name}_overlay", over,
                          caption=f"{title}: registered model (red) over the donor (white), front and "
                                  "three-quarter views (paper Fig. 2a).")
         report.add_image(f"{name}_heat", heat,
                          caption=f"{title}: distance to the donor surface, mm, shared scale "
-                                 f"0-{clim[1]:.2f} mm (paper Fig. 2b).")
+                                 f"0-{clim[1]:.2f} mm (the 99th percentile of the vertices with a counterpart); "
+                                 f"grey: no counterpart within {within[name]:.2g} mm; blue: above the cap "
+                                 "(paper Fig. 2b).")
     return report

@@ -32,6 +32,7 @@ def compose(
     labels: Sequence[str] | None = None,
     pad: int = 6,
     background=(255, 255, 255),
+    title: str | None = None,
 ) -> np.ndarray:
     """Tile ``(h, w, 3) uint8`` images row by row into one image, optional label under each.
 
@@ -45,6 +46,9 @@ def compose(
         One caption per panel, drawn beneath it.
     pad : int
         Gap in pixels between panels and around the border.
+    title : str, optional
+        A heading over the whole figure, wrapped to its width (a title drawn inside one 3D panel
+        is cut off when it is longer than the panel).
 
     Returns
     -------
@@ -63,13 +67,27 @@ def compose(
     font = ImageFont.load_default(size=max(12, cw // 22)) if labels else None
     label_h = (font.size + 8) if font is not None else 0
     W = ncols * cw + (ncols + 1) * pad
-    H = nrows * (ch + label_h) + (nrows + 1) * pad
+    title_lines: list[str] = []
+    title_font = None
+    if title:
+        title_font = ImageFont.load_default(size=max(14, min(22, W // 40)))
+        probe = ImageDraw.Draw(Image.new("RGB", (1, 1)))
+        for word in str(title).split():
+            if title_lines and probe.textlength(f"{title_lines[-1]} {word}", font=title_font) <= W - 2 * pad:
+                title_lines[-1] = f"{title_lines[-1]} {word}"
+            else:
+                title_lines.append(word)
+    title_h = len(title_lines) * (title_font.size + 6) + pad if title_lines else 0
+    H = title_h + nrows * (ch + label_h) + (nrows + 1) * pad
     canvas = Image.new("RGB", (W, H), tuple(background))
     draw = ImageDraw.Draw(canvas)
+    for k, line in enumerate(title_lines):
+        tw = draw.textlength(line, font=title_font)
+        draw.text(((W - tw) / 2, pad + k * (title_font.size + 6)), line, fill=(20, 20, 20), font=title_font)
     for i, im in enumerate(images):
         r, c = divmod(i, ncols)
         x0 = pad + c * (cw + pad)
-        y0 = pad + r * (ch + label_h + pad)
+        y0 = title_h + pad + r * (ch + label_h + pad)
         tile = Image.fromarray(np.asarray(im, dtype=np.uint8)[..., :3])
         canvas.paste(tile, (x0 + (cw - tile.width) // 2, y0 + (ch - tile.height) // 2))
         if labels is not None:
@@ -163,17 +181,34 @@ def render_grid(
     return png_bytes(compose(frames, ncols=ncols, labels=labels))
 
 
+#: Colour of vertices without a counterpart (not on the colour scale).
+NO_COUNTERPART_COLOR = (0.62, 0.62, 0.62)
+#: Colour of values above the colour cap.
+ABOVE_CAP_COLOR = "#2b8cbe"
+
+
+def robust_clim(values, mask=None, *, percentile: float = 99.0, floor: float = 0.5) -> tuple[float, float]:
+    """``(0, cap)``: the ``percentile`` of the finite ``values`` where ``mask`` holds (at least ``floor``)."""
+    v = np.asarray(values, dtype=np.float64)
+    if mask is not None:
+        v = v[np.asarray(mask, dtype=bool)]
+    v = v[np.isfinite(v)]
+    return 0.0, float(max(floor, np.percentile(v, percentile))) if v.size else float(floor)
+
+
 def heat_map(
     V,
     F,
     error_mm,
     *,
     clim: tuple[float, float] | None = None,
+    mask=None,
     cmap: str = "hot",
     views: Sequence[View] = ("front",),
     size: tuple[int, int] = (600, 600),
     title: str | None = None,
     bar_title: str = "error (mm)",
+    cap_label: str | None = None,
 ) -> bytes:
     """Per-vertex error in mm as colour on the mesh, with a colour bar in mm (paper Fig. 2b).
 
@@ -182,22 +217,74 @@ def heat_map(
     V : (n, 3) float64, mm
     F : (m, 3) int64
     error_mm : (n,) float, mm
-        Non-negative per-vertex error (e.g. distance to the target surface).
+        Non-negative per-vertex error (e.g. distance to the target surface); NaN: no value.
     clim : (lo, hi) mm, optional
-        Colour range; default ``(0, max error)`` so heat maps of successive steps can share
-        a range when the caller passes the same ``clim``.
+        Colour range; default ``(0, p99)`` of the values inside ``mask`` (:func:`robust_clim`),
+        so a few far vertices cannot wash the face out. Pass the same ``clim`` to heat maps that
+        should share a scale.
+    mask : (n,) bool, optional
+        Vertices that have a counterpart (e.g. within the rejection distance). The others, and
+        NaN values, are drawn grey and do not set the scale.
     cmap : str
-        Matplotlib colormap; ``"hot"`` as in the paper.
+        Matplotlib colormap; ``"hot"`` as in the paper. Values above the cap are drawn in
+        :data:`ABOVE_CAP_COLOR`, named in the legend.
     views : sequence of views
         One panel per view, side by side.
+    title : str, optional
+        Heading over the panels (wrapped to the figure's width).
+    bar_title : str
+        Colour-bar title; say the unit (``"distance (mm)"``).
+    cap_label : str, optional
+        Legend text of the above-cap colour (default ``"> {hi} mm"``).
     """
-    err = np.asarray(error_mm, dtype=np.float64)
+    err = np.array(error_mm, dtype=np.float64)
+    if mask is not None:
+        m = np.asarray(mask, dtype=bool)
+        if m.shape != err.shape:
+            raise InputError("mask", f"expected {err.shape} like the errors, got {m.shape}")
+        err[~m] = np.nan
     if clim is None:
-        hi = float(np.nanmax(err)) if err.size else 1.0
-        clim = (0.0, hi if hi > 0 else 1.0)
-    frames = render_frames(V, F, list(views), size=size, title=title, scalars=err, cmap=cmap,
-                           clim=clim, scalar_bar_title=bar_title)
-    return png_bytes(frames[0] if len(frames) == 1 else compose(frames))
+        clim = robust_clim(err)
+    hi = float(clim[1])
+    frames = render_frames(V, F, list(views), size=size, scalars=err, cmap=cmap, clim=clim,
+                           scalar_bar_title=bar_title, nan_color=NO_COUNTERPART_COLOR, above_color=ABOVE_CAP_COLOR)
+    legend = [(ABOVE_CAP_COLOR, cap_label or f"> {hi:.3g} mm (above the colour cap)")]
+    if np.isnan(err).any():
+        legend.append(("#9e9e9e", "no counterpart (not on the scale)"))
+    return png_bytes(add_legend(compose(frames, title=title), legend))
+
+
+def add_legend(image: np.ndarray, entries: Sequence[tuple[Any, str]], *, pad: int = 6) -> np.ndarray:
+    """Append a row of colour swatches with their labels under ``image``: an in-image legend."""
+    from PIL import Image, ImageColor, ImageDraw, ImageFont
+
+    if not entries:
+        return image
+    im = Image.fromarray(np.asarray(image, dtype=np.uint8))
+    font = ImageFont.load_default(size=max(12, min(16, im.width // 50)))
+    sw = font.size
+    row_h = sw + 2 * pad
+    probe = ImageDraw.Draw(im)
+    rows: list[list[tuple]] = [[]]
+    x = pad
+    for color, text in entries:
+        w = sw + 4 + probe.textlength(str(text), font=font) + 3 * pad
+        if rows[-1] and x + w > im.width:
+            rows.append([])
+            x = pad
+        rows[-1].append((color, str(text), x))
+        x += w
+    out = Image.new("RGB", (im.width, im.height + len(rows) * row_h), (255, 255, 255))
+    out.paste(im, (0, 0))
+    draw = ImageDraw.Draw(out)
+    for r, row in enumerate(rows):
+        y = im.height + r * row_h + pad
+        for color, text, x0 in row:
+            rgb = ImageColor.getrgb(color) if isinstance(color, str) else tuple(int(round(255 * c)) if max(color) <= 1
+                                                                               else int(c) for c in color)
+            draw.rectangle([x0, y, x0 + sw, y + sw], fill=rgb, outline=(60, 60, 60))
+            draw.text((x0 + sw + 4, y), text, fill=(30, 30, 30), font=font)
+    return np.asarray(out)
 
 
 def overlay(
@@ -230,12 +317,10 @@ def overlay(
     with offscreen_plotter(size, background=background) as pl:
         add_mesh_actor(pl, V_b, F_b, color=color_b, name="target")
         add_mesh_actor(pl, V_a, F_a, color=color_a, opacity=opacity_a, name="deformed")
-        if title:
-            pl.add_text(str(title), position="upper_edge", font_size=12, color="black")
         for view in views:
             set_view(pl, view)
             frames.append(screenshot(pl))
-    return png_bytes(frames[0] if len(frames) == 1 else compose(frames, background=(140, 148, 158)))
+    return png_bytes(compose(frames, title=title))
 
 
 #: Colours cycled over boundary loops, longest loop first (matplotlib's tab10 without grey).

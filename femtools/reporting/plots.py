@@ -112,6 +112,47 @@ def plot_lines(
     return _png(fig)
 
 
+def plot_panels(
+    panels: Mapping[str, tuple],
+    *,
+    xlabel: str = "",
+    ylabels: Mapping[str, str] | None = None,
+    title: str | None = None,
+    logy: bool = False,
+    size_per_panel: tuple[float, float] = (3.4, 3.0),
+) -> bytes:
+    """One small line chart per named ``(x, y)`` series, side by side, each on its own y axis.
+
+    For quantities that must not share an axis (the three registration steps minimise different
+    objectives, so their energies are not comparable).
+
+    Parameters
+    ----------
+    panels : dict of str -> (x, y)
+        Panel title -> its series.
+    ylabels : dict of str -> str, optional
+        Y-axis label per panel (with units); default none.
+    """
+    if not panels:
+        raise InputError("panels", "no panels to plot")
+    data = {str(k): _xy(str(k), v) for k, v in panels.items()}
+    n = len(data)
+    fig = _figure((size_per_panel[0] * n, size_per_panel[1]))
+    axes = fig.subplots(1, n, squeeze=False)[0]
+    for ax, (label, (x, y)) in zip(axes, data.items()):
+        ax.plot(x, y, marker="o" if len(x) <= 60 else None, ms=3.0, lw=1.5)
+        if logy and (y > 0).all():
+            ax.set_yscale("log")
+        ax.set_title(label, fontsize=10)
+        ax.set_xlabel(xlabel, fontsize=9)
+        if ylabels and label in ylabels:
+            ax.set_ylabel(ylabels[label], fontsize=9)
+        ax.grid(True, which="major", alpha=0.3)
+    if title:
+        fig.suptitle(title)
+    return _png(fig)
+
+
 def plot_grid(
     values,
     *,

@@ -141,12 +141,12 @@ def to_polydata(V, F, *, name: str = "mesh"):
     return pv.PolyData(V.copy(), cells)
 
 
-def _check_per_vertex(arr, n: int, width: int | None, what: str) -> np.ndarray:
+def _check_per_vertex(arr, n: int, width: int | None, what: str, *, allow_nan: bool = False) -> np.ndarray:
     a = np.asarray(arr, dtype=np.float64)
     want = (n,) if width is None else (n, width)
     if a.shape != want:
         raise InputError(what, f"expected shape {want} (one per vertex), got {a.shape}")
-    if not np.isfinite(a).all():
+    if not (np.isfinite(a) | (allow_nan & np.isnan(a))).all():
         raise InputError(what, "contains NaN or infinite values")
     return a
 
@@ -173,11 +173,14 @@ def add_mesh_actor(
     opacity: float = 1.0,
     show_edges: bool = False,
     name: str = "mesh",
+    nan_color=None,
+    above_color=None,
 ):
     """Add one shaded triangle mesh to ``plotter`` (smooth shading, mild specular).
 
     Parameters are as in :func:`render_mesh`; ``colors`` wins over ``scalars``, which wins over
-    the constant ``color``.
+    the constant ``color``. With ``scalars``, ``nan_color`` colours NaN values and
+    ``above_color`` values above ``clim[1]``.
     """
     poly = to_polydata(V, F, name=name)
     n = poly.n_points
@@ -189,16 +192,20 @@ def add_mesh_actor(
         poly.point_data["rgb"] = _rgb_uint8(colors, n)
         kw.update(scalars="rgb", rgb=True)
     elif scalars is not None:
-        s = _check_per_vertex(scalars, n, None, "scalars")
+        s = _check_per_vertex(scalars, n, None, "scalars", allow_nan=nan_color is not None)
         poly.point_data["scalars"] = s
         if clim is None:
-            lo, hi = float(s.min(initial=0.0)), float(s.max(initial=0.0))
+            lo, hi = float(np.nanmin(s, initial=0.0)), float(np.nanmax(s, initial=0.0))
             clim = (lo, hi if hi > lo else lo + 1.0)
         kw.update(scalars="scalars", cmap=cmap, clim=tuple(float(c) for c in clim))
+        if nan_color is not None:
+            kw["nan_color"] = nan_color
+        if above_color is not None:
+            kw["above_color"] = above_color
         if scalar_bar_title is not None:
             kw["scalar_bar_args"] = dict(
                 title=scalar_bar_title, vertical=True, color="black", n_labels=5, fmt=_bar_format(clim),
-                position_x=0.86, position_y=0.12, width=0.07, height=0.76,
+                position_x=0.84, position_y=0.12, width=0.07, height=0.76,
                 title_font_size=16, label_font_size=14,
             )
         else:

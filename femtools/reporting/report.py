@@ -27,7 +27,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from .. import __version__
-from ..atomic import json_default, atomic_directory, write_bytes, write_json, write_text
+from ..atomic import atomic_directory, check_replaceable, json_default, write_bytes, write_json, write_text
 from ..errors import InputError
 
 _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
@@ -335,34 +335,10 @@ class Report:
         InputError
             If ``directory`` is a file or a non-empty directory that is not a report.
         """
-        directory = check_replaceable(directory)
+        directory = check_replaceable(directory, "report.json", "femtools report")
         with atomic_directory(directory) as tmp:
             self.write_contents(tmp)
         return directory / "index.html"
-
-
-def check_replaceable(directory: str | os.PathLike) -> Path:
-    """Refuse to replace ``directory`` unless it is absent, empty, or an earlier report.
-
-    Writing a report swaps the whole directory, so a non-empty directory without
-    ``report.json`` (someone's data) would be deleted; that raises instead.
-
-    Raises
-    ------
-    InputError
-        If ``directory`` is a file, or a non-empty directory without ``report.json``.
-    """
-    directory = Path(directory)
-    if directory.exists():
-        if not directory.is_dir():
-            raise InputError(directory, "report destination exists and is not a directory")
-        if any(directory.iterdir()) and not (directory / "report.json").is_file():
-            raise InputError(
-                directory,
-                "refusing to replace a non-empty directory that is not a femtools report "
-                "(no report.json); choose an empty or new directory",
-            )
-    return directory
 
 
 def _table_html(block: dict) -> str:
