@@ -12,26 +12,10 @@ from femtools.rgbd.manifest_checks import CHECKERS, detect
 MANIFESTS = Path(__file__).resolve().parents[1] / "data_manifests"
 
 
-class Checks:
-    """The interface of femtools.datasets.manifest._Checks (add, count, strict)."""
-
-    def __init__(self, strict=False):
-        self.rows, self.strict = [], strict
-
-    def add(self, check, ok, detail):
-        self.rows.append((check, bool(ok), detail))
-
-    def count(self, check, got, release):
-        self.add(check, release is None or got == release or not self.strict, f"{got} (release {release})")
-
-
 def _checks(strict=False):
-    try:  # the real collector, when manifest.py still has it
-        from femtools.datasets.manifest import _Checks
+    from femtools.datasets.manifest import _Checks
 
-        return _Checks(strict)
-    except ImportError:
-        return Checks(strict)
+    return _Checks(strict)
 
 
 def _row(c, name):
@@ -68,6 +52,11 @@ def test_biwi_check_passes_a_small_copy_and_reports_problems(tmp_path):
     CHECKERS["biwi"](tmp_path, _manifest("biwi"), c)
     assert all(ok for _, ok, _ in c.rows), c.rows
     assert _row(c, "frames")[2].startswith("5")
+    # and through `femtools datasets check` (detected by layout)
+    from femtools.datasets.manifest import check_dataset
+
+    rep = check_dataset(tmp_path)
+    assert rep.name == "biwi" and rep.ok, rep.to_dict()
     strict = _checks(strict=True)
     CHECKERS["biwi"](tmp_path, _manifest("biwi"), strict)
     assert not _row(strict, "sequences")[1]  # 2 sequences, the release has 24

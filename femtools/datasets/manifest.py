@@ -1,4 +1,5 @@
-"""Dataset manifests (``<repo>/data_manifests/*.json``) and a cheap on-disk check against them.
+"""Dataset manifests (``<repo>/data_manifests/*.json``, shipped in the wheel as
+``femtools/manifests/*.json``) and a cheap on-disk check against them.
 
 :func:`check_dataset` reads headers and array shapes only (``shape.bs`` headers, MAT/HDF5/npz
 array headers), never whole models, so checking a 1 GB FaceWarehouse copy takes well under a
@@ -21,15 +22,24 @@ from ..errors import DatasetError, FemtoolsError
 __all__ = ["MANIFEST_DIR", "DATASETS", "load_manifest", "detect_dataset", "check_dataset", "CheckReport",
            "CheckOptions"]
 
-MANIFEST_DIR = Path(__file__).resolve().parents[2] / "data_manifests"
-DATASETS = ("facewarehouse", "bfm2009", "bfm2017", "ict_facekit")
+def _manifest_dir() -> Path:
+    # An installed wheel carries them as package data femtools/manifests/ (pyproject maps the
+    # promised top-level data_manifests/ folder there); a source tree or editable install reads
+    # the folder itself.
+    installed = Path(__file__).resolve().parents[1] / "manifests"
+    return installed if installed.is_dir() else Path(__file__).resolve().parents[2] / "data_manifests"
+
+
+MANIFEST_DIR = _manifest_dir()
+DATASETS = ("facewarehouse", "bfm2009", "bfm2017", "ict_facekit", "biwi", "facewarehouse_trainingpose")
 
 
 @dataclass(frozen=True, kw_only=True)
 class CheckOptions:
     """Options of ``femtools datasets check`` (one CLI option per field)."""
 
-    name: Literal["auto", "facewarehouse", "bfm2009", "bfm2017", "ict_facekit"] = field(
+    name: Literal["auto", "facewarehouse", "bfm2009", "bfm2017", "ict_facekit", "biwi",
+                  "facewarehouse_trainingpose"] = field(
         default="auto", metadata={"help": "Which dataset PATH is; auto detects it from the layout."})
     strict: bool = field(
         default=False,
@@ -79,6 +89,11 @@ def detect_dataset(path: str | os.PathLike) -> tuple[str, Path]:
         h5 = sorted(path.glob("model2017*.h5"))
         if h5:
             return "bfm2017", h5[0]
+        from ..rgbd import manifest_checks
+
+        name = manifest_checks.detect(path)
+        if name:
+            return name, path
         raise DatasetError(path, "cannot tell which dataset this folder is (no Tester_*, 01_MorphableModel.mat, model2017*.h5)")
     suffix = path.suffix.lower()
     if not path.exists():
@@ -251,6 +266,14 @@ _CHECKERS = {
 }
 
 
+def _checker(name: str):
+    if name in _CHECKERS:
+        return _CHECKERS[name]
+    from ..rgbd.manifest_checks import CHECKERS  # the RGB-D datasets' checks live with their readers
+
+    return CHECKERS[name]
+
+
 def check_dataset(path: str | os.PathLike, name: str | None = None, *, strict: bool = False) -> CheckReport:
     """Check a dataset copy against its manifest (cheaply: headers and shapes).
 
@@ -282,7 +305,7 @@ def check_dataset(path: str | os.PathLike, name: str | None = None, *, strict: b
         raise DatasetError(target, "not found")
     c = _Checks(strict)
     try:
-        _CHECKERS[name](target, man, c)
+        _checker(name)(target, man, c)
     except DatasetError as exc:
         c.add("readable", False, str(exc))
     return CheckReport(name=name, path=str(target), checks=tuple(c.rows))
