@@ -30,11 +30,14 @@ def test_synth_small_via_cli(tmp_path):
     # explicit options override the preset, the rest come from it
     assert opts["n_identities"] == 4 and opts["n_expressions"] == 3 and opts["template_vertices"] == 3000
     assert len(list((tmp_path / "s" / "FaceWarehouse").glob("Tester_*"))) == 4
+    assert "synth: identities: 4" in r.output and "synth: expressions: 3" in r.output
 
 
 def test_build_model_via_cli(built, small_synth):
     out, output = built
-    assert "core 20 x 10" in output and "clipped" in output
+    # the summary the pipeline records, and the clipping of the asked 50 x 25 dims to the data
+    assert "build-model: id_dims: 20" in output and "build-model: exp_dims: 10" in output
+    assert "warning: asked for 50 x 25" in output and "clipped to the data's 20 x 10" in output
     from femtools.datasets.facewarehouse import read_facewarehouse
     from femtools.model import load_bundle
 
@@ -50,7 +53,7 @@ def test_build_model_via_cli(built, small_synth):
 def test_qa_and_datasets_check_via_cli(small_synth, tmp_path):
     r = run("qa", small_synth / "FaceWarehouse", tmp_path / "qa")
     assert r.exit_code == 0, r.output
-    assert "4 boundary loops" in r.output
+    assert "qa: boundary_loops: 4" in r.output
     r = run("datasets", "check", small_synth, "--json", tmp_path / "check.json")
     assert r.exit_code == 0, r.output
     assert json.loads((tmp_path / "check.json").read_text())["ok"] is True

@@ -63,8 +63,12 @@ def test_degenerate_duplicate_unreferenced():
         validate_mesh(V, F[:1], allow_unreferenced=False)
 
 
-def test_errors_are_input_errors():
-    assert issubclass(MeshValidationError, InputError)
+def test_validation_errors_reach_the_cli_as_input_errors_naming_the_mesh():
+    # the CLI prints an InputError as one line "path: problem" and exits 2
+    with pytest.raises(InputError) as exc:
+        validate_mesh(V, [[0, 1, 7]], name="head.obj")
+    assert type(exc.value) is MeshValidationError and exc.value.path == "head.obj"
+    assert str(exc.value).startswith("head.obj: ") and exc.value.problem in str(exc.value)
 
 
 def test_mesh_is_frozen_and_read_only(grid):

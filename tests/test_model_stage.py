@@ -7,9 +7,10 @@ import json
 import numpy as np
 import pytest
 
-from femtools.errors import DatasetError, InputError, OptionsError
+from femtools.errors import BundleError, DatasetError, InputError, OptionsError
+from femtools.model.artifacts import read_model
 from femtools.model.bundle import load_bundle
-from femtools.model.stage import BuildModelOptions, build_model_stage
+from femtools.model.stage import STEPS, BuildModelOptions, build_model_stage
 
 from conftest import quad_grid
 
@@ -64,6 +65,31 @@ def test_stage_writes_bundle_and_report(dataset, tmp_path):
     assert np.load(out / "qa" / "per_vertex_error_mm.npy").shape == (20, 2)
     opts_json = json.loads((out / "options.json").read_text())
     assert opts_json["stage"] == "build-model" and opts_json["options"]["qa_id_dims"] == [1, 2, 4]
+    assert "listing_sha256" in opts_json["inputs"]["dataset"]
+    # the figures the pipeline records (pipeline.json) and the CLI prints
+    assert r.summary() == {"identities": 6, "expressions": 4, "vertices": 20, "id_dims": 6, "exp_dims": 3,
+                           "recon_mean_mm": r.recon_mean_mm, "recon_max_mm": r.recon_max_mm}
+    assert r.out_dir == out and r.bilinear_json == out / "bilinear.json"
+    assert [w for w in r.warnings if "asked for 50 x 3" in w and "clipped to the data's 6 x 3" in w]
+    assert set(STEPS) <= set(r.seconds) and "total" in r.seconds
+
+
+def test_read_model(dataset, tmp_path):
+    root, T = dataset
+    out = tmp_path / "model"
+    build_model_stage(root, out, BuildModelOptions(qa=False, id_dims=6, exp_dims=4))
+    m = read_model(out)
+    assert isinstance(m.core.base, np.memmap) and m.n_vertices == 20  # memory-mapped by default
+    # full rank: the bundle reproduces a training mesh
+    np.testing.assert_allclose(m.synthesize_training(2, 3), T[2, 3], atol=1e-3)
+    assert not isinstance(read_model(out, mmap=False, verify=True).core.base, np.memmap)
+    with pytest.raises(InputError, match="nowhere: model bundle directory does not exist"):
+        read_model(tmp_path / "nowhere")
+    with pytest.raises(InputError, match=r"fw: not a model bundle \(no bilinear.json\)"):
+        read_model(root)
+    (out / "core.npy").write_bytes(b"junk")
+    with pytest.raises(BundleError, match="core.npy"):
+        read_model(out)
 
 
 def test_sampled_grid_and_no_qa(dataset, tmp_path):
@@ -73,6 +99,7 @@ def test_sampled_grid_and_no_qa(dataset, tmp_path):
     assert qa["grid"]["n_vertices_used"] == 7 and "seed 1" in qa["grid"]["vertex_set"]
     r2 = build_model_stage(root, tmp_path / "m2", BuildModelOptions(qa=False, n_identities=3, n_expressions=2))
     assert r2.report_html is None and r2.recon_mean_mm is None and not (tmp_path / "m2" / "qa").exists()
+    assert r2.summary()["recon_mean_mm"] is None and set(r2.paths) == {"meta", "options"}
     assert (r2.id_dims, r2.exp_dims) == (3, 2) and load_bundle(tmp_path / "m2").core.shape == (3, 2, 60)
 
 

@@ -8,7 +8,6 @@ import numpy as np
 import pytest
 
 from femtools.errors import FemtoolsError, InputError, OptionsError
-from femtools.qa import stage as stage_mod
 from femtools.reporting.render import rendering_available
 from femtools.qa.stage import QAOptions, qa_stage
 
@@ -41,6 +40,28 @@ def test_mesh_file_stats_only(tmp_path):
     opts = json.loads((tmp_path / "qa/options.json").read_text())
     assert opts["stage"] == "qa" and opts["options"]["render"] is False
     assert "sha256" in opts["inputs"]["input"]
+    # 7 x 7 grid points, 35 quads = 70 triangles, one component with an outer and an inner loop
+    assert res.summary() == {"kind": "mesh", "vertices": 49, "faces": 70, "components": 1, "boundary_loops": 2,
+                             "nonmanifold_edges": 0, "degenerate_faces": 0, "figures": [], "warnings": []}
+
+
+def test_read_qa_round_trip_and_bad_folders(tmp_path):
+    from femtools.mesh import write_obj
+    from femtools.qa.artifacts import read_qa
+
+    write_obj(tmp_path / "g.obj", *holey_grid())
+    res = qa_stage(tmp_path / "g.obj", tmp_path / "qa", NO_RENDER)
+    out = read_qa(tmp_path / "qa")
+    assert out.kind == "mesh" and out.warnings == () and out.stats["n_boundary_loops"] == 2
+    assert out.path("report") == res.report_path and out.meta["input"] == str(tmp_path / "g.obj")
+    with pytest.raises(InputError, match="does not exist"):
+        read_qa(tmp_path / "nowhere")
+    (tmp_path / "other").mkdir()
+    with pytest.raises(InputError, match=r"other: not a qa output \(no qa.json\)"):
+        read_qa(tmp_path / "other")
+    (tmp_path / "qa" / "qa.json").write_text('{"stage": "uv"}')
+    with pytest.raises(InputError, match="qa.json: not the record"):
+        read_qa(tmp_path / "qa")
 
 
 def test_units_scale_mesh(tmp_path):
@@ -154,9 +175,10 @@ def test_bad_inputs_and_out_dir(tmp_path):
     from femtools.mesh import write_obj
 
     write_obj(tmp_path / "g.obj", *holey_grid(2))
-    with pytest.raises(InputError, match="not a femtools report"):
+    with pytest.raises(InputError, match=r"not a qa report \(no qa.json\)"):
         qa_stage(tmp_path / "g.obj", data, NO_RENDER)
     assert (data / "keep.txt").read_text() == "keep"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["data", "g.obj", "x.stl"]  # nothing left behind
 
 
 def test_failure_keeps_earlier_report(tmp_path, monkeypatch):
@@ -169,7 +191,9 @@ def test_failure_keeps_earlier_report(tmp_path, monkeypatch):
     def boom(*a, **k):
         raise FemtoolsError("options writer failed")
 
-    monkeypatch.setattr(stage_mod, "write_options", boom)
+    import femtools.provenance
+
+    monkeypatch.setattr(femtools.provenance, "write_options", boom)  # the last file the stage writes
     with pytest.raises(FemtoolsError):
         qa_stage(tmp_path / "g.obj", tmp_path / "qa", NO_RENDER)
     assert (tmp_path / "qa/qa.json").read_bytes() == before

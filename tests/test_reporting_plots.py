@@ -52,9 +52,6 @@ def test_bad_input(call, match):
 
 
 def test_no_pyplot_state_leak():
-    import matplotlib
-
     plot_lines({"a": ([0, 1], [0, 1])})
     pyplot = __import__("sys").modules.get("matplotlib.pyplot")
     assert pyplot is None or not pyplot.get_fignums()
-    assert matplotlib.get_backend() is not None

@@ -8,6 +8,8 @@ import click
 
 from cli.errors import handle_errors
 from cli.options import dataclass_options, make_options
+from cli.progress import progress_bar
+from cli.summary import echo_result
 from femtools.qa.stage import QAOptions, qa_stage
 
 
@@ -22,10 +24,6 @@ def command(path: Path, out_dir: Path, **kwargs) -> None:
     Writes OUT_DIR/qa.json, OUT_DIR/index.html with figures, and OUT_DIR/options.json.
     """
     options = make_options(QAOptions, kwargs)
-    r = qa_stage(path, out_dir, options)
-    s = r.stats
-    click.echo(f"qa: {r.kind} {path}: {s.n_vertices} vertices, {s.n_faces} faces, "
-               f"{s.n_boundary_loops} boundary loops, {s.n_nonmanifold_edges} non-manifold edges")
-    for w in r.warnings:
-        click.echo(f"qa: warning: {w}")
-    click.echo(f"qa: report {r.report_path}")
+    with progress_bar("qa") as update:
+        r = qa_stage(path, out_dir, options, progress=update)
+    echo_result("qa", r, report=r.report_path)

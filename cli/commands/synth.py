@@ -9,6 +9,7 @@ import click
 from cli.errors import handle_errors
 from cli.options import dataclass_options, make_options
 from cli.progress import progress_bar
+from cli.summary import echo_result
 from femtools.synth import PRESETS, SynthOptions, preset_options, synthesize
 
 
@@ -22,13 +23,11 @@ def command(out_dir: Path, preset: str, **kwargs) -> None:
     """Write a synthetic FaceWarehouse dataset and BFM 2009 donor into OUT_DIR.
 
     OUT_DIR/FaceWarehouse/Tester_<k>/Blendshape/{shape.bs,shape_0.obj},
-    OUT_DIR/BFM/01_MorphableModel.mat, OUT_DIR/semantics/landmarks26_*.json, OUT_DIR/options.json.
+    OUT_DIR/BFM/01_MorphableModel.mat, OUT_DIR/semantics/landmarks26_*.json, OUT_DIR/synth.json,
+    OUT_DIR/options.json.
     """
     # Only the options the user typed override the preset; the rest come from the preset.
     options = make_options(SynthOptions, kwargs, base=preset_options(preset))
     with progress_bar("synth") as update:
         r = synthesize(out_dir, options, progress=update)
-    click.echo(f"synth: {r.n_identities} identities x {r.n_expressions} expressions, "
-               f"template {r.n_template_vertices} vertices, donor {r.n_donor_vertices} vertices "
-               f"in {sum(r.timings.values()):.1f} s")
-    click.echo(f"synth: wrote {r.out_dir}")
+    echo_result("synth", r)

@@ -1,33 +1,40 @@
 """The ``build-model`` stage: FaceWarehouse-layout dataset -> bilinear model bundle + QA report.
 
-``out_dir`` becomes the bundle (``bilinear.json``, arrays, ``options.json``) with the QA
-report in ``out_dir/qa/`` (``index.html``, figures, ``recon_qa.json``,
-``per_vertex_error_mm.npy``). Everything is built in a temporary sibling directory and
-swapped in at the end, so a failure leaves no partial output and an earlier bundle intact.
+``out_dir`` becomes the bundle (``bilinear.json``, arrays, ``options.json``; format in
+``docs/bundle.md``) with the QA report in ``out_dir/qa/`` (``index.html``, figures,
+``recon_qa.json``, ``per_vertex_error_mm.npy``); file names in
+:data:`~femtools.model.artifacts.MODEL_FILES`, reader :func:`~femtools.model.artifacts.read_model`.
+The directory is built aside and swapped in whole (:func:`femtools.stage.run_stage`), so a
+failure leaves no partial output and an earlier bundle intact.
 """
 
 from __future__ import annotations
 
+import contextlib
 import os
 import resource
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Literal
+from typing import Callable, ContextManager, Literal
 
 import numpy as np
 
-from ..atomic import atomic_directory, check_replaceable
+from ..atomic import save_npy
 from ..errors import OptionsError
+from ..options import opt
+from ..stage import StageResult, StageRun, run_stage
+from .artifacts import MODEL_FILES, MODEL_JSON, read_model
 from .bilinear import BilinearModel, BuildOptions, hosvd_info, model_from_hosvd
-from .bundle import META, write_bundle_files
+from .bundle import write_bundle_files
 from .decomposition import HosvdResult, check_tensor, eigenbasis, mode_grams, mode_product_core
 from .recon_qa import ReconQA, ResidualAccumulator, grid_errors, resolve_grid, sample_vertices
-from ..options import opt
 
-__all__ = ["BuildModelOptions", "BuildModelResult", "build_model_stage", "build_from_tensor", "write_stage_output"]
+__all__ = ["BuildModelOptions", "BuildModelResult", "build_model_stage", "build_from_tensor", "write_stage_output",
+           "MODEL_FILES", "MODEL_JSON", "read_model"]
 
-
+#: the steps of a build (paper II-A: mode Gram matrices and their eigenvectors, then the core)
+STEPS = ("read", "gram_eigen", "core", "qa_grid", "write")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -65,12 +72,14 @@ class BuildModelOptions:
 
 
 @dataclass(frozen=True)
-class BuildModelResult:
-    """What :func:`build_model_stage` produced.
+class BuildModelResult(StageResult):
+    """What :func:`build_model_stage` produced (``out_dir`` is the bundle; ``seconds``, ``warnings``
+    from :class:`~femtools.stage.StageResult`).
 
     Attributes
     ----------
-    bundle_dir, bilinear_json, report_html : Path (report None when QA is off)
+    paths : dict of str -> Path
+        Files written (keys of :data:`MODEL_FILES`; the QA files only when QA is on).
     id_dims, exp_dims : int
         Dims used (after clipping); ``*_requested`` as asked.
     n_identities, n_expressions, n_vertices : int
@@ -80,13 +89,9 @@ class BuildModelResult:
         Size of the float32 training tensor.
     peak_rss_bytes : int
         Process peak resident set size when the stage finished (``ru_maxrss``).
-    seconds : dict
-        Wall time per step and ``total``.
     """
 
-    bundle_dir: Path
-    bilinear_json: Path
-    report_html: Path | None
+    paths: dict
     id_dims: int
     exp_dims: int
     id_dims_requested: int
@@ -99,7 +104,20 @@ class BuildModelResult:
     recon_rms_mm: float | None
     tensor_bytes: int
     peak_rss_bytes: int
-    seconds: dict
+
+    @property
+    def bilinear_json(self) -> Path:
+        return self.paths["meta"]
+
+    @property
+    def report_html(self) -> Path | None:
+        """``qa/index.html`` (None when QA is off)."""
+        return self.paths.get("report")
+
+    def summary(self) -> dict:
+        return {"identities": self.n_identities, "expressions": self.n_expressions, "vertices": self.n_vertices,
+                "id_dims": self.id_dims, "exp_dims": self.exp_dims, "recon_mean_mm": self.recon_mean_mm,
+                "recon_max_mm": self.recon_max_mm}
 
 
 class _SampleGatherer:
@@ -115,6 +133,19 @@ class _SampleGatherer:
         self.X[:, :, 3 * a : 3 * b] = X[:, :, (3 * local[:, None] + np.arange(3)).ravel()]
 
 
+def _timed(seconds: dict, step: Callable[[str], ContextManager] | None) -> Callable[[str], ContextManager]:
+    """A ``timed(label)`` context recording ``seconds[label]`` inside ``step(label)`` (if given)."""
+
+    @contextlib.contextmanager
+    def timed(label: str):
+        t = time.perf_counter()
+        with step(label) if step is not None else contextlib.nullcontext():
+            yield
+        seconds[label] = round(time.perf_counter() - t, 3)
+
+    return timed
+
+
 def build_from_tensor(
     tensor: np.ndarray,
     options: BuildModelOptions,
@@ -127,49 +158,72 @@ def build_from_tensor(
     extra_info: dict | None = None,
     progress: Callable[..., None] | None = None,
     name: str = "tensor",
+    step: Callable[[str], ContextManager] | None = None,
 ) -> tuple[BilinearModel, ReconQA | None, dict]:
     """Build the model and its reconstruction QA from an in-memory tensor (two slab passes).
 
-    Returns ``(model, qa, seconds)``; the QA's vertex sample is gathered during the Gram pass
-    and the exact chosen-dims errors during the core pass, so the tensor is read twice.
+    The QA's vertex sample is gathered during the Gram pass and the exact chosen-dims errors
+    during the core pass, so the tensor is read twice.
+
+    Parameters
+    ----------
+    tensor : (I, E, n, 3) float32, mm
+    options : BuildModelOptions
+    faces : (m, 3) int64
+    step : callable(label) -> context manager, optional
+        Wraps the steps ``gram_eigen``, ``core`` and ``qa_grid`` (the stage passes ``run.step``).
+
+    Returns
+    -------
+    (model, qa, seconds)
+        ``qa`` is None when ``options.qa`` is off; ``seconds`` per step.
     """
-    seconds = {}
+    seconds: dict = {}
+    timed = _timed(seconds, step)
     T = check_tensor(tensor, name)
     I, E, n, _ = T.shape
     chunk = options.chunk_mib << 20
-    t = time.perf_counter()
-    sample = None
-    if options.qa:
-        verts = sample_vertices(n, options.qa_vertices, options.qa_seed)
-        sample = _SampleGatherer(I, E, np.arange(n) if verts is None else verts)
-    G_id, G_exp = mode_grams(T, chunk_bytes=chunk, progress=progress, name=name, on_slab=sample)
-    U_id, sv_id = eigenbasis(G_id)
-    U_exp, sv_exp = eigenbasis(G_exp)
     K_id, K_exp = min(options.id_dims, I), min(options.exp_dims, E)
-    seconds["gram_eigen"] = time.perf_counter() - t
-    t = time.perf_counter()
-    acc = ResidualAccumulator(U_id[:, :K_id], U_exp[:, :K_exp], n) if options.qa else None
-    core = mode_product_core(T, U_id[:, :K_id], U_exp[:, :K_exp], chunk_bytes=chunk,
-                             progress=progress, name=name, on_slab=acc)
-    seconds["core" + ("_and_exact_error" if options.qa else "")] = time.perf_counter() - t
-    h = HosvdResult(core, U_id, U_exp, sv_id, sv_exp, K_id, K_exp)
-    info = {**hosvd_info(h, options.build_options(), I, E), **(extra_info or {})}
-    model = model_from_hosvd(h, faces, template_faces=template_faces, uv=uv, faces_uv=faces_uv,
-                             tester_names=tester_names, build_info=info)
-    qa = None
-    if options.qa:
-        t = time.perf_counter()
-        grid = grid_errors(sample.X, U_id, U_exp, resolve_grid(options.qa_id_dims, I, (K_id,)),
-                           resolve_grid(options.qa_exp_dims, E, (K_exp,)),
-                           vertices=None if len(sample.vertices) == n else sample.vertices,
-                           n_vertices=n, seed=options.qa_seed)
-        seconds["qa_grid"] = time.perf_counter() - t
-        qa = ReconQA(acc.result(), grid, dict(seconds))
+    sample = acc = grid = None
+    with timed("gram_eigen"):
+        if options.qa:
+            verts = sample_vertices(n, options.qa_vertices, options.qa_seed)
+            sample = _SampleGatherer(I, E, np.arange(n) if verts is None else verts)
+        G_id, G_exp = mode_grams(T, chunk_bytes=chunk, progress=progress, name=name, on_slab=sample)
+        U_id, sv_id = eigenbasis(G_id)
+        U_exp, sv_exp = eigenbasis(G_exp)
+    with timed("core"):
+        # with QA on, the same pass accumulates the exact training error at the chosen dims
+        acc = ResidualAccumulator(U_id[:, :K_id], U_exp[:, :K_exp], n) if options.qa else None
+        core = mode_product_core(T, U_id[:, :K_id], U_exp[:, :K_exp], chunk_bytes=chunk,
+                                 progress=progress, name=name, on_slab=acc)
+        h = HosvdResult(core, U_id, U_exp, sv_id, sv_exp, K_id, K_exp)
+        info = {**hosvd_info(h, options.build_options(), I, E), **(extra_info or {})}
+        model = model_from_hosvd(h, faces, template_faces=template_faces, uv=uv, faces_uv=faces_uv,
+                                 tester_names=tester_names, build_info=info)
+    with timed("qa_grid"):
+        if options.qa:
+            grid = grid_errors(sample.X, U_id, U_exp, resolve_grid(options.qa_id_dims, I, (K_id,)),
+                               resolve_grid(options.qa_exp_dims, E, (K_exp,)),
+                               vertices=None if len(sample.vertices) == n else sample.vertices,
+                               n_vertices=n, seed=options.qa_seed)
+    qa = ReconQA(acc.result(), grid, dict(seconds)) if options.qa else None
     return model, qa, seconds
 
 
-def _check_destination(out_dir: Path) -> None:
-    check_replaceable(out_dir, META, "model bundle")
+def _write_outputs(run: StageRun, model: BilinearModel, qa: ReconQA | None, source: dict | None) -> dict:
+    """Write the bundle (with its options.json) and the QA report into ``run.tmp``; final paths."""
+    write_bundle_files(run.tmp, model, options=run.options, inputs=run.inputs)
+    keys = ("meta", "options") + (("report", "recon_qa", "per_vertex_error") if qa is not None else ())
+    if qa is not None:
+        from .qa_report import build_model_report
+
+        (run.tmp / "qa").mkdir()
+        save_npy(run.tmp / MODEL_FILES["per_vertex_error"],
+                 np.stack([qa.chosen.per_vertex_mean_mm, qa.chosen.per_vertex_max_mm], axis=1))
+        run.write_report(build_model_report(model, qa, seconds={**run.seconds, "total_before_report": run.elapsed()},
+                                            source=source))
+    return {k: run.final(MODEL_FILES[k]) for k in keys}
 
 
 def write_stage_output(
@@ -183,33 +237,19 @@ def write_stage_output(
     source: dict | None = None,
     t0: float | None = None,
 ) -> Path:
-    """Write bundle + QA report as one directory artifact, atomically; returns ``bilinear.json``.
+    """Write a model built in memory (:func:`build_from_tensor`) as ``build-model`` does.
 
-    ``seconds`` is updated in place with ``write_bundle``, ``write_report`` and ``total``
-    (from ``t0``, a ``time.perf_counter()`` stamp).
+    The bundle and its QA report, swapped in whole; returns ``bilinear.json``. ``seconds`` is
+    updated in place with ``write`` and ``total`` (from ``t0``, a ``time.perf_counter()`` stamp).
     """
-    out_dir = Path(out_dir)
-    _check_destination(out_dir)
     t0 = time.perf_counter() if t0 is None else t0
-    with atomic_directory(out_dir) as tmp:
-        t = time.perf_counter()
-        meta_path = write_bundle_files(tmp, model, options=options, inputs=inputs)
-        seconds["write_bundle"] = time.perf_counter() - t
-        if qa is not None:
-            from .qa_report import build_model_report
-
-            t = time.perf_counter()
-            qa_dir = tmp / "qa"
-            qa_dir.mkdir()
-            # (n, 2): mean and max over the training meshes, per vertex, mm
-            np.save(qa_dir / "per_vertex_error_mm.npy", np.stack(
-                [qa.chosen.per_vertex_mean_mm, qa.chosen.per_vertex_max_mm], axis=1), allow_pickle=False)
-            report = build_model_report(model, qa, seconds={**seconds, "total_before_report": time.perf_counter() - t0},
-                                        source=source)
-            report.write_contents(qa_dir)
-            seconds["write_report"] = time.perf_counter() - t
-    seconds["total"] = time.perf_counter() - t0
-    return out_dir / meta_path.name
+    with run_stage("build-model", out_dir, options, BuildModelOptions, marker=MODEL_JSON, what="model bundle",
+                   steps=("write",), inputs=inputs, write_provenance=False) as run:
+        run.seconds.update(seconds)
+        with run.step("write"):
+            paths = _write_outputs(run, model, qa, source)
+    seconds.update(write=run.seconds["write"], total=round(time.perf_counter() - t0, 3))
+    return paths["meta"]
 
 
 def build_model_stage(
@@ -238,35 +278,35 @@ def build_model_stage(
     DatasetError, MeshFormatError
         From the reader, naming the file.
     InputError
-        Bad destination or tensor.
+        Bad destination or tensor. Nothing is written on failure.
     """
     from ..datasets.facewarehouse import read_facewarehouse
 
-    options = options or BuildModelOptions()
-    dataset_root, out_dir = Path(dataset_root), Path(out_dir)
-    _check_destination(out_dir)
-    t0 = time.perf_counter()
-    reader_progress = None if progress is None else (lambda d, n: progress(d, n, "reading testers"))
-    data = read_facewarehouse(dataset_root, testers=options.n_identities or None,
-                              n_expressions=options.n_expressions or None, source=options.source,
-                              units=options.units, progress=reader_progress, lazy=True)
-    seconds = {"read": time.perf_counter() - t0}
-    tmpl = data.template
-    tri = tmpl.triangulated()
-    uniform = tmpl.is_uniform
-    model, qa, s = build_from_tensor(
-        data.tensor, options, faces=tri.F, template_faces=tmpl.faces if uniform else None,
-        uv=tmpl.uv if uniform and tmpl.uv is not None else None,
-        faces_uv=tmpl.faces_uv if uniform and tmpl.uv is not None else None,
-        tester_names=data.tester_names, progress=progress, name=str(dataset_root),
-        extra_info={"source": dict(data.source), "template_polygons":
-                    "stored" if uniform else "mixed polygon sizes: only the triangulation is stored"})
-    seconds.update(s)
-    meta_path = write_stage_output(out_dir, model, qa, options, {"dataset": dataset_root}, seconds,
-                                   source=data.source, t0=t0)
+    with run_stage("build-model", out_dir, options, BuildModelOptions, marker=MODEL_JSON, what="model bundle",
+                   steps=STEPS, progress=progress, write_provenance=False) as run:
+        options = run.options  # the bundle writer records them (and run.inputs) in options.json
+        with run.step("read"):
+            data = read_facewarehouse(dataset_root, testers=options.n_identities or None,
+                                      n_expressions=options.n_expressions or None, source=options.source,
+                                      units=options.units, lazy=True,
+                                      progress=None if progress is None else
+                                      (lambda d, n: progress(d, n, "reading testers")))
+            run.inputs.update(dataset=dataset_root)
+        tmpl = data.template
+        uniform, with_uv = tmpl.is_uniform, tmpl.is_uniform and tmpl.uv is not None
+        model, qa, _ = build_from_tensor(
+            data.tensor, options, faces=tmpl.triangulated().F, template_faces=tmpl.faces if uniform else None,
+            uv=tmpl.uv if with_uv else None, faces_uv=tmpl.faces_uv if with_uv else None,
+            tester_names=data.tester_names, progress=progress, name=str(dataset_root), step=run.step,
+            extra_info={"source": dict(data.source), "template_polygons":
+                        "stored" if uniform else "mixed polygon sizes: only the triangulation is stored"})
+        if (model.id_dims, model.exp_dims) != (options.id_dims, options.exp_dims):
+            run.warnings.append(f"asked for {options.id_dims} x {options.exp_dims} identity x expression dims, "
+                                f"clipped to the data's {model.id_dims} x {model.exp_dims}")
+        with run.step("write"):
+            paths = _write_outputs(run, model, qa, data.source)
     return BuildModelResult(
-        bundle_dir=out_dir, bilinear_json=meta_path,
-        report_html=(out_dir / "qa" / "index.html") if qa is not None else None,
+        out_dir=run.out_dir, seconds=run.seconds, warnings=tuple(run.warnings), paths=paths,
         id_dims=model.id_dims, exp_dims=model.exp_dims,
         id_dims_requested=options.id_dims, exp_dims_requested=options.exp_dims,
         n_identities=model.n_identities, n_expressions=model.n_expressions, n_vertices=model.n_vertices,
@@ -275,5 +315,4 @@ def build_model_stage(
         recon_rms_mm=None if qa is None else qa.chosen.rms_mm,
         tensor_bytes=int(data.tensor.nbytes),
         peak_rss_bytes=int(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss) * 1024,
-        seconds=seconds,
     )

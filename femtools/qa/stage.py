@@ -9,7 +9,8 @@ Input kinds (``QAOptions.kind="auto"`` picks by path):
 - a Basel Face Model donor (``.mat``: BFM 2009, ``.h5``: BFM 2017): the mean shape with its
   mean albedo, and the model dimensions.
 
-Output (one atomic directory)::
+Output (one directory swapped in whole; file names in :data:`~femtools.qa.artifacts.QA_FILES`,
+reader :func:`~femtools.qa.artifacts.read_qa`)::
 
     out_dir/qa.json       stats (MeshStats.to_dict with loops), dataset checks, warnings
     out_dir/index.html    the report (stats table, figures), see :class:`~femtools.reporting.Report`
@@ -23,19 +24,24 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
+from typing import Callable, Literal
 
 import numpy as np
 
-from ..atomic import atomic_directory
 from ..datasets.bfm import DONOR_SUFFIXES
 from ..errors import DatasetError, InputError, OptionsError
-from ..provenance import write_options
-from ..reporting.figures import LOOP_COLORS
-from ..reporting.report import Report, check_replaceable
 from ..geometry.topology import ZERO_AREA_MM2, MeshStats, mesh_stats
+from ..options import opt
+from ..reporting.figures import LOOP_COLORS
+from ..reporting.report import Report
+from ..stage import StageResult, run_stage
+from .artifacts import QA_FILES, QA_JSON, QAOutput, read_qa
+
+__all__ = ["QAOptions", "QAResult", "qa_stage", "detect_kind", "mesh_warnings", "QA_FILES", "QA_JSON", "QAOutput",
+           "read_qa"]
 
 STAGE = "qa"
+STEPS = ("read", "stats", "figures", "write")
 MESH_SUFFIXES = (".obj", ".ply")
 BFM_SUFFIXES = DONOR_SUFFIXES
 
@@ -44,31 +50,17 @@ BFM_SUFFIXES = DONOR_SUFFIXES
 class QAOptions:
     """Options of ``femtools qa`` (one CLI option per field)."""
 
-    kind: Literal["auto", "mesh", "facewarehouse", "bfm"] = field(
-        default="auto",
-        metadata={"help": "What the input is: auto picks mesh for .obj/.ply, bfm for .mat/.h5, "
-                          "facewarehouse for a directory."},
-    )
-    units: Literal["auto", "mm", "cm", "dm", "m", "um"] = field(
-        default="auto",
-        metadata={"help": "Length unit of a mesh file or FaceWarehouse data; auto means mm for mesh "
-                          "files and inferred from the head size for FaceWarehouse (BFM readers know "
-                          "their unit)."},
-    )
-    render: bool = field(
-        default=True,
-        metadata={"help": "Render figures off-screen (needs EGL or OSMesa); --no-render writes stats only."},
-    )
-    views: Literal["front", "three_quarter", "side", "all"] = field(
-        default="all", metadata={"help": "Views of the mesh figure: one view or all three side by side."},
-    )
-    image_size: tuple[int, ...] = field(
-        default=(480, 480), metadata={"help": "Width,height of each figure panel in pixels."},
-    )
-    show_edges: bool = field(default=False, metadata={"help": "Draw the wireframe on the figure."})
-    zero_area_mm2: float = field(
-        default=ZERO_AREA_MM2, metadata={"help": "Faces with at most this area (mm^2) count as degenerate."},
-    )
+    kind: Literal["auto", "mesh", "facewarehouse", "bfm"] = opt(
+        "auto", "What the input is: auto picks mesh for .obj/.ply, bfm for .mat/.h5, facewarehouse for a directory.")
+    units: Literal["auto", "mm", "cm", "dm", "m", "um"] = opt(
+        "auto", "Length unit of a mesh file or FaceWarehouse data; auto means mm for mesh files and inferred from "
+                "the head size for FaceWarehouse (BFM readers know their unit).")
+    render: bool = opt(True, "Render figures off-screen (needs EGL or OSMesa); --no-render writes stats only.")
+    views: Literal["front", "three_quarter", "side", "all"] = opt(
+        "all", "Views of the mesh figure: one view or all three side by side.")
+    image_size: tuple[int, ...] = opt((480, 480), "Width,height of each figure panel in pixels.")
+    show_edges: bool = opt(False, "Draw the wireframe on the figure.")
+    zero_area_mm2: float = opt(ZERO_AREA_MM2, "Faces with at most this area (mm^2) count as degenerate.")
 
     def __post_init__(self):
         if len(self.image_size) != 2 or not all(64 <= int(s) <= 4096 for s in self.image_size):
@@ -82,12 +74,12 @@ class QAOptions:
 
 
 @dataclass(frozen=True)
-class QAResult:
-    """What :func:`qa_stage` wrote and found.
+class QAResult(StageResult):
+    """What :func:`qa_stage` wrote and found (``out_dir``, ``seconds``, ``warnings`` from
+    :class:`~femtools.stage.StageResult`; ``warnings`` are the problems found, empty if clean).
 
     Attributes
     ----------
-    out_dir : Path
     report_path : Path
         ``out_dir/index.html``.
     qa_json : Path
@@ -95,22 +87,25 @@ class QAResult:
         ``"mesh"``, ``"facewarehouse"`` or ``"bfm"``.
     stats : MeshStats
         Of the mesh, the FaceWarehouse template or the BFM mean shape.
-    warnings : tuple of str
-        Problems found (non-manifold edges, vertex-count mismatches, ...); empty if clean.
     details : dict
         Kind-specific checks (per-tester counts, model dimensions).
     figures : tuple of str
         Names of the PNGs under ``out_dir/figures``.
     """
 
-    out_dir: Path
     report_path: Path
     qa_json: Path
     kind: str
     stats: MeshStats
-    warnings: tuple[str, ...]
     details: dict
     figures: tuple[str, ...]
+
+    def summary(self) -> dict:
+        s = self.stats
+        return {"kind": self.kind, "vertices": s.n_vertices, "faces": s.n_faces, "components": s.n_components,
+                "boundary_loops": s.n_boundary_loops, "nonmanifold_edges": s.n_nonmanifold_edges,
+                "degenerate_faces": s.n_degenerate_faces, "figures": list(self.figures),
+                "warnings": list(self.warnings)}
 
 
 @dataclass
@@ -254,39 +249,7 @@ def mesh_warnings(stats: MeshStats) -> list[str]:
     return out
 
 
-def qa_stage(path: str | os.PathLike, out_dir: str | os.PathLike, options: QAOptions | None = None) -> QAResult:
-    """Run QA on a mesh file, FaceWarehouse directory or BFM donor and write the report.
-
-    Parameters
-    ----------
-    path : str or PathLike
-        Input (see the module docstring for the kinds).
-    out_dir : str or PathLike
-        Report directory; replaced atomically (an existing non-report directory is refused).
-    options : QAOptions, optional
-
-    Returns
-    -------
-    QAResult
-
-    Raises
-    ------
-    InputError
-        Unreadable or unrecognised input, or an ``out_dir`` that is not a report directory.
-    FemtoolsError
-        ``render=True`` but off-screen rendering is unavailable (pass ``render=False``).
-    """
-    options = QAOptions() if options is None else options
-    path, out_dir = Path(path), Path(out_dir)
-    check_replaceable(out_dir)
-    kind = detect_kind(path) if options.kind == "auto" else options.kind
-    if not path.exists():
-        raise InputError(path, "input not found")
-    loader = {"mesh": _load_mesh, "facewarehouse": _load_facewarehouse, "bfm": _load_bfm}[kind]
-    sub = loader(path, options)
-    stats = mesh_stats(sub.V, sub.F, name=str(path), zero_area_mm2=options.zero_area_mm2)
-    warnings = mesh_warnings(stats) + sub.warnings
-
+def _report(path: Path, kind: str, sub: _Subject, stats: MeshStats, warnings: list) -> Report:
     report = Report(f"QA: {path.name}")
     report.add_paragraph(f"Input: {path} ({kind}). Statistics of: {sub.label}. Lengths in mm, areas in mm\u00b2.")
     report.add_heading("Checks")
@@ -302,22 +265,62 @@ def qa_stage(path: str | os.PathLike, out_dir: str | os.PathLike, options: QAOpt
     for caption, rows in sub.tables:
         report.add_heading(caption.split(" (")[0])
         report.add_table(rows, caption=caption)
+    return report
 
-    figures = []
-    if options.render:
-        figures = _add_figures(report, sub, stats, options)
 
-    qa = {
-        "stage": STAGE, "input": str(path), "kind": kind, "subject": sub.label,
-        "stats": stats.to_dict(loops=True), "warnings": warnings, "details": sub.details,
-        "figures": [f"figures/{f}.png" for f in figures],
-    }
-    report.add_json("qa", qa)
-    with atomic_directory(out_dir) as tmp:
-        report.write_contents(tmp)
-        write_options(tmp, STAGE, options, {"input": path})
-    return QAResult(out_dir, out_dir / "index.html", out_dir / "qa.json", kind, stats, tuple(warnings),
-                    sub.details, tuple(figures))
+_LOADERS = {"mesh": _load_mesh, "facewarehouse": _load_facewarehouse, "bfm": _load_bfm}
+
+
+def qa_stage(path: str | os.PathLike, out_dir: str | os.PathLike, options: QAOptions | None = None, *,
+             progress: Callable[..., None] | None = None) -> QAResult:
+    """Run QA on a mesh file, FaceWarehouse directory or BFM donor and write the report.
+
+    Parameters
+    ----------
+    path : str or PathLike
+        Input (see the module docstring for the kinds).
+    out_dir : str or PathLike
+        Report directory; replaced whole (a non-empty directory that is not a qa output is refused).
+    options : QAOptions, optional
+    progress : callable(done, total, label), optional
+
+    Returns
+    -------
+    QAResult
+
+    Raises
+    ------
+    InputError
+        Unreadable or unrecognised input, or an ``out_dir`` that is not a qa output. Nothing is
+        written on failure.
+    FemtoolsError
+        ``render=True`` but off-screen rendering is unavailable (pass ``render=False``).
+    """
+    with run_stage(STAGE, out_dir, options, QAOptions, marker=QA_JSON, what="qa report", steps=STEPS,
+                   progress=progress) as run:
+        options, path = run.options, Path(path)
+        with run.step("read"):
+            kind = detect_kind(path) if options.kind == "auto" else options.kind
+            if not path.exists():
+                raise InputError(path, "input not found")
+            sub = _LOADERS[kind](path, options)
+            run.inputs.update(input=path)
+        with run.step("stats"):
+            stats = mesh_stats(sub.V, sub.F, name=str(path), zero_area_mm2=options.zero_area_mm2)
+            run.warnings.extend(mesh_warnings(stats) + sub.warnings)
+            report = _report(path, kind, sub, stats, run.warnings)
+        with run.step("figures"):
+            figures = _add_figures(report, sub, stats, options) if options.render else []
+        with run.step("write"):
+            report.add_json(QA_JSON.removesuffix(".json"), {
+                "stage": STAGE, "input": str(path), "kind": kind, "subject": sub.label,
+                "stats": stats.to_dict(loops=True), "warnings": run.warnings, "details": sub.details,
+                "figures": [f"{QA_FILES['figures']}/{f}.png" for f in figures]})
+            # the qa output is the report itself: its files sit at the top of out_dir, not in qa/
+            report.write_contents(run.tmp)
+    return QAResult(out_dir=run.out_dir, seconds=run.seconds, warnings=tuple(run.warnings),
+                    report_path=run.final(QA_FILES["report"]), qa_json=run.final(QA_JSON), kind=kind, stats=stats,
+                    details=sub.details, figures=tuple(figures))
 
 
 def _add_figures(report: Report, sub: _Subject, stats: MeshStats, options: QAOptions) -> list[str]:

@@ -5,9 +5,12 @@ meshed disc of the same face with shape and albedo PCA, segments and 26 landmark
 them in the real formats, so the whole pipeline runs on a fresh machine.
 
 Modules: :mod:`.head` (the parametric surface), :mod:`.identity`, :mod:`.expressions`,
-:mod:`.template`, :mod:`.donor`, :mod:`.albedo`, :mod:`.semantics`, :mod:`.stage`.
+:mod:`.template`, :mod:`.donor`, :mod:`.albedo`, :mod:`.semantics`, :mod:`.stage`; :mod:`.artifacts`
+holds the output's file names and :func:`read_synth`, through which other stages read it.
 """
 
+from .artifacts import SYNTH_FILES, SynthOutput, read_synth, synthetic_template
 from .stage import PRESETS, SynthOptions, SynthResult, preset_options, synthesize
 
-__all__ = ["PRESETS", "SynthOptions", "SynthResult", "preset_options", "synthesize"]
+__all__ = ["PRESETS", "SynthOptions", "SynthResult", "preset_options", "synthesize", "SYNTH_FILES", "SynthOutput",
+           "read_synth", "synthetic_template"]

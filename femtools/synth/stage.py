@@ -1,37 +1,39 @@
 """The ``synth`` stage: write the synthetic FaceWarehouse dataset and BFM 2009 donor to disk.
 
-Output layout (everything in the real formats, through :mod:`femtools.datasets` writers)::
+Output layout (everything in the real formats, through :mod:`femtools.datasets` writers; file
+names in :data:`~femtools.synth.artifacts.SYNTH_FILES`, reader
+:func:`~femtools.synth.artifacts.read_synth`)::
 
     out_dir/FaceWarehouse/Tester_<k>/Blendshape/{shape.bs, shape_0.obj, ...}
     out_dir/BFM/01_MorphableModel.mat
     out_dir/semantics/landmarks26_model.json     (template vertex indices)
     out_dir/semantics/landmarks26_donor.json     (donor vertex indices and positions)
+    out_dir/synth.json                           where each artifact is, counts, timings
     out_dir/options.json
 
-The directory is built aside and swapped in whole (:func:`femtools.atomic.atomic_directory`);
-the same options give the same data.
+The directory is built aside and swapped in whole (:func:`femtools.stage.run_stage`); the same
+options give the same data.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import os
-import time
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Callable, Literal
 
 import numpy as np
 
-from ..atomic import atomic_directory
+from ..atomic import write_json
 from ..errors import OptionsError
 from ..landmarks import Landmarks, write_landmarks
-from ..provenance import write_options
 from ..options import opt
+from ..stage import StageResult, run_stage
+from .artifacts import RECORDED, SYNTH_FILES, SYNTH_JSON, SynthOutput, read_synth
 
-__all__ = ["SynthOptions", "SynthResult", "preset_options", "synthesize", "PRESETS"]
+__all__ = ["SynthOptions", "SynthResult", "preset_options", "synthesize", "PRESETS", "SYNTH_FILES", "SYNTH_JSON",
+           "SynthOutput", "read_synth"]
 
-
+STEPS = ("template", "identities", "expressions", "write_facewarehouse", "donor", "write_donor")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -84,29 +86,28 @@ def preset_options(name: str = "default", **overrides) -> SynthOptions:
 
 
 @dataclass(frozen=True)
-class SynthResult:
-    """What :func:`synthesize` wrote.
+class SynthResult(StageResult):
+    """What :func:`synthesize` wrote (``out_dir``, ``seconds``, ``warnings`` from :class:`~femtools.stage.StageResult`).
 
     Attributes
     ----------
-    out_dir : Path
     paths : dict of str -> Path
-        ``facewarehouse``, ``bfm``, ``landmarks_model``, ``landmarks_donor``, ``options``.
+        Keys of :data:`SYNTH_FILES`: ``facewarehouse``, ``donor``, ``landmarks_model``,
+        ``landmarks_donor``, ``synth``, ``options``.
     n_identities, n_expressions, n_template_vertices, n_donor_vertices : int
-    timings : dict of str -> float
-        Seconds spent per step (``template``, ``identities``, ``expressions``, ``write_fw``,
-        ``donor``, ``write_bfm``).
     options : SynthOptions
     """
 
-    out_dir: Path
     paths: dict
     n_identities: int
     n_expressions: int
     n_template_vertices: int
     n_donor_vertices: int
-    timings: dict
     options: SynthOptions
+
+    def summary(self) -> dict:
+        return {"identities": self.n_identities, "expressions": self.n_expressions,
+                "template_vertices": self.n_template_vertices, "donor_vertices": self.n_donor_vertices}
 
 
 def _landmarks(vertices, positions, mesh, n) -> Landmarks:
@@ -116,19 +117,30 @@ def _landmarks(vertices, positions, mesh, n) -> Landmarks:
                      vertices=vertices, positions=positions, mesh=mesh, n_vertices=n)
 
 
+def sample_identity_surfaces(template, options: SynthOptions):
+    """Identity vectors ``(I, P)`` and the neutral faces ``(I, n, 3) float64`` mm on ``template``."""
+    from .identity import identity_surface, sample_identities
+
+    Z = sample_identities(np.random.default_rng([options.seed, 1]), options.n_identities)
+    return Z, np.stack([identity_surface(template.theta, template.phi, z) for z in Z])
+
+
+def apply_expressions(template, V0: np.ndarray, options: SynthOptions) -> np.ndarray:
+    """The tensor ``(I, E, n, 3) float32`` mm: every neutral face through the expression rig."""
+    from .expressions import ExpressionRig
+
+    # each person's expressiveness (mouth, jaw, eyes, brows): log-normal, about +-20 %
+    gains = np.exp(0.2 * np.random.default_rng([options.seed, 5]).standard_normal((len(V0), 4)))
+    return ExpressionRig(template).apply(V0, range(options.n_expressions), gains=gains)
+
+
 def generate_tensor(options: SynthOptions):
     """The template, identity vectors ``(I, P)`` and tensor ``(I, E, n, 3) float32`` mm."""
-    from .expressions import ExpressionRig
-    from .identity import identity_surface, sample_identities
     from .template import build_template
 
     template = build_template(options.template_vertices)
-    Z = sample_identities(np.random.default_rng([options.seed, 1]), options.n_identities)
-    V0 = np.stack([identity_surface(template.theta, template.phi, z) for z in Z])
-    # each person's expressiveness (mouth, jaw, eyes, brows): log-normal, about +-20 %
-    gains = np.exp(0.2 * np.random.default_rng([options.seed, 5]).standard_normal((len(Z), 4)))
-    tensor = ExpressionRig(template).apply(V0, range(options.n_expressions), gains=gains)
-    return template, Z, tensor
+    Z, V0 = sample_identity_surfaces(template, options)
+    return template, Z, apply_expressions(template, V0, options)
 
 
 def build_donor(options: SynthOptions):
@@ -156,11 +168,12 @@ def build_donor(options: SynthOptions):
 
 def synthesize(out_dir: str | os.PathLike, options: SynthOptions | None = None,
                progress: Callable[..., None] | None = None) -> SynthResult:
-    """Generate the synthetic datasets and write them to ``out_dir`` (replaced atomically).
+    """Generate the synthetic datasets and write them to ``out_dir`` (replaced whole).
 
     Parameters
     ----------
     out_dir : str or PathLike
+        Created or replaced; a non-empty directory that is not a synth output is refused.
     options : SynthOptions, optional
         Default: ``SynthOptions()`` (150 x 47, 11.5K-vertex template, 50K-vertex donor).
     progress : callable, optional
@@ -168,51 +181,39 @@ def synthesize(out_dir: str | os.PathLike, options: SynthOptions | None = None,
     """
     from ..datasets.bfm2009 import write_bfm2009
     from ..datasets.facewarehouse import write_facewarehouse
+    from .template import build_template
 
-    options = SynthOptions() if options is None else options
-    if not isinstance(options, SynthOptions):
-        raise OptionsError(f"options must be SynthOptions, got {type(options).__name__}")
-    out_dir = Path(out_dir)
-    timings: dict = {}
-    steps = 6
-    clock = [time.perf_counter()]
-
-    def step(k, label):
-        now = time.perf_counter()
-        timings[label] = round(now - clock[0], 3)
-        clock[0] = now
-        if progress is not None:
-            progress(k, steps, label)
-
-    with atomic_directory(out_dir) as tmp:
-        template, _Z, tensor = generate_tensor(options)
-        step(3, "expressions")
-        write_facewarehouse(tmp / "FaceWarehouse", tensor, template.quads, template.uv, template.quads,
-                            objs=options.objs)
-        n_tv = template.n_vertices
-        del tensor
-        step(4, "write_fw")
-        mesh, _zd, donor = build_donor(options)
-        step(5, "donor")
-        (tmp / "BFM").mkdir()
-        write_bfm2009(tmp / "BFM" / "01_MorphableModel.mat", donor)
-        sem = tmp / "semantics"
-        sem.mkdir()
-        write_landmarks(sem / "landmarks26_model.json",
-                        _landmarks(template.landmarks, None, "synthetic FaceWarehouse template", n_tv))
-        write_landmarks(sem / "landmarks26_donor.json",
-                        _landmarks(mesh.landmarks, donor.shape_mean[mesh.landmarks],
-                                   "synthetic BFM 2009 donor", mesh.n_vertices))
-        write_options(tmp, "synth", options)
-        step(6, "write_bfm")
-    paths = {
-        "facewarehouse": out_dir / "FaceWarehouse",
-        "bfm": out_dir / "BFM" / "01_MorphableModel.mat",
-        "landmarks_model": out_dir / "semantics" / "landmarks26_model.json",
-        "landmarks_donor": out_dir / "semantics" / "landmarks26_donor.json",
-        "options": out_dir / "options.json",
-    }
-    return SynthResult(out_dir=out_dir, paths=paths, n_identities=options.n_identities,
-                       n_expressions=options.n_expressions, n_template_vertices=n_tv,
-                       n_donor_vertices=mesh.n_vertices, timings=timings,
-                       options=dataclasses.replace(options))
+    with run_stage("synth", out_dir, options, SynthOptions, marker=SYNTH_JSON, what="synth output", steps=STEPS,
+                   progress=progress) as run:
+        options, tmp = run.options, run.tmp
+        with run.step("template"):
+            template = build_template(options.template_vertices)
+        with run.step("identities"):
+            _Z, V0 = sample_identity_surfaces(template, options)
+        with run.step("expressions"):
+            tensor = apply_expressions(template, V0, options)
+        with run.step("write_facewarehouse"):
+            write_facewarehouse(tmp / SYNTH_FILES["facewarehouse"], tensor, template.quads, template.uv,
+                                template.quads, objs=options.objs)
+            del tensor, V0  # the default tensor is 1 GB: free it before the donor is built
+        with run.step("donor"):
+            mesh, _zd, donor = build_donor(options)
+        with run.step("write_donor"):
+            for key in ("donor", "landmarks_model"):
+                (tmp / SYNTH_FILES[key]).parent.mkdir(parents=True, exist_ok=True)
+            write_bfm2009(tmp / SYNTH_FILES["donor"], donor)
+            write_landmarks(tmp / SYNTH_FILES["landmarks_model"], _landmarks(
+                template.landmarks, None, "synthetic FaceWarehouse template", template.n_vertices))
+            write_landmarks(tmp / SYNTH_FILES["landmarks_donor"], _landmarks(
+                mesh.landmarks, donor.shape_mean[mesh.landmarks], "synthetic BFM 2009 donor", mesh.n_vertices))
+        write_json(tmp / SYNTH_JSON, {
+            "stage": "synth", **{k: run.record(run.final(SYNTH_FILES[k])) for k in RECORDED},
+            "n_identities": options.n_identities, "n_expressions": options.n_expressions,
+            "template": {"generator": "femtools.synth.template.build_template",
+                         "requested_vertices": options.template_vertices, "n_vertices": template.n_vertices,
+                         "n_quads": int(len(template.quads))},
+            "n_donor_vertices": mesh.n_vertices, "seed": options.seed, "seconds": dict(run.seconds)})
+    return SynthResult(out_dir=run.out_dir, seconds=run.seconds, warnings=tuple(run.warnings),
+                       paths={k: run.final(f) for k, f in SYNTH_FILES.items()}, n_identities=options.n_identities,
+                       n_expressions=options.n_expressions, n_template_vertices=template.n_vertices,
+                       n_donor_vertices=mesh.n_vertices, options=options)
