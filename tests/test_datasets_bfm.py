@@ -104,8 +104,11 @@ def test_bfm2017_round_trip(tmp_path, donor):
         assert f["shape/representer/cells"].shape == (3, len(donor.F))
         np.testing.assert_allclose(f["shape/model/pcaVariance"][()], donor.shape_std**2, rtol=1e-6)
     back = read_bfm2017(p)
-    _same(back, donor, segments=False)
-    assert back.segments is None and back.exp_basis is None
+    _same(back, donor)  # femtools' segmentation group carries the segments, by name
+    assert back.segment_names == donor.segment_names and back.exp_basis is None
+    with h5py.File(p, "a") as f:  # a real release file has no segmentation
+        del f["segmentation"]
+    assert read_bfm2017(p).segments is None
 
 
 def test_bfm2017_wrong_shapes(tmp_path, donor):
@@ -161,3 +164,62 @@ def test_read_donor_dispatches_by_suffix(tmp_path, donor):
         read_donor(tmp_path / "nope.mat")
     with pytest.raises(DatasetError, match="d.obj: unknown donor format"):
         read_donor(tmp_path / "d.obj")
+
+
+def _face_donor(names):
+    """A donor whose vertices sit where their segment is: eyes at eye height, the nose tip forward
+    and low, the mouth below, the rest on the cheeks; labels index ``names`` (any order)."""
+    from femtools.datasets.bfm import DonorModel
+
+    where = {"eyes": (30.0, 35.0, 70.0), "nose": (0.0, -20.0, 95.0), "mouth": (0.0, -55.0, 75.0),
+             "rest": (70.0, -10.0, 30.0)}
+    rng = np.random.default_rng(4)
+    V, labels = [], []
+    for k, nm in enumerate(names):
+        V.append(np.asarray(where[nm]) + rng.normal(scale=2.0, size=(5, 3)))
+        labels += [k] * 5
+    V = np.vstack(V)
+    n = len(V)
+    F = np.array([[i, i + 1, i + 2] for i in range(n - 2)])
+    Q, _ = np.linalg.qr(rng.normal(size=(3 * n, 2)))
+    return DonorModel(shape_mean=V, shape_basis=Q.astype(np.float32), shape_std=np.array([2.0, 1.0]),
+                      tex_mean=np.full((n, 3), 0.5), tex_basis=Q.astype(np.float32), tex_std=np.array([0.1, 0.05]),
+                      F=F, segments=np.array(labels, dtype=np.int8), segment_names=tuple(names))
+
+
+def _where_segments_are(donor):
+    return {nm: donor.shape_mean[donor.segments == k].mean(0) for k, nm in enumerate(donor.segment_names)}
+
+
+@pytest.mark.parametrize("suffix", [".mat", ".h5"])
+@pytest.mark.parametrize("names", [("eyes", "nose", "mouth", "rest"), ("nose", "eyes", "mouth", "rest"),
+                                   ("rest", "mouth", "nose", "eyes")])
+def test_segments_round_trip_by_name(tmp_path, suffix, names):
+    """Issue: the synthetic writer laid out (eyes, nose, ...) and the reader named (nose, eyes, ...)."""
+    from femtools.datasets.bfm import read_donor
+    from femtools.datasets.bfm2009 import write_bfm2009
+    from femtools.datasets.bfm2017 import write_bfm2017
+
+    donor = _face_donor(names)
+    p = tmp_path / f"d{suffix}"
+    (write_bfm2009 if suffix == ".mat" else write_bfm2017)(p, donor)
+    back = read_donor(p)
+    assert set(back.segment_names) == set(names)
+    got, want = _where_segments_are(back), _where_segments_are(donor)
+    for nm in names:
+        np.testing.assert_allclose(got[nm], want[nm], atol=1e-2)
+    assert got["eyes"][1] > 20 and got["nose"][2] > 90 and got["mouth"][1] < -40  # the nose is on the nose
+
+
+def test_segment_column_names_can_be_given_on_read(tmp_path):
+    from femtools.datasets.bfm import read_donor
+    from femtools.datasets.bfm2009 import write_bfm2009
+    from femtools.errors import DatasetError
+
+    donor = _face_donor(("nose", "eyes", "mouth", "rest"))
+    p = write_bfm2009(tmp_path / "d.mat", donor)
+    assert read_donor(p).segment_names == ("nose", "eyes", "mouth", "rest")  # the documented order
+    swapped = read_donor(p, segment_names=("eyes", "nose", "mouth", "rest"))  # a file laid out otherwise
+    assert _where_segments_are(swapped)["eyes"][2] > 90  # what the user asked for: column 0 called eyes
+    with pytest.raises(DatasetError, match="4 segment columns but 3"):
+        read_donor(p, segment_names=("a", "b", "c"))

@@ -31,7 +31,7 @@ def _truth(V):
 def test_labels_inside_regions(setup, rule):
     donor, V, F, cmap = setup
     s = transfer_segments(cmap, donor, V, F, label_rule=rule)
-    assert s.names == ("left", "middle", "right") and s.labels.dtype == np.int8
+    assert s.names == ("nose", "eyes", "mouth") and s.labels.dtype == np.int8
     lab, d = _truth(V)
     inside = d > 2 * tf.H_DONOR
     assert inside.sum() > 0.7 * len(V)

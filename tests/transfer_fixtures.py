@@ -95,7 +95,7 @@ def make_donor(*, n_components: int = 5, segments: bool = True, seed: int = 1):
     donor = DonorModel(shape_mean=V, shape_basis=Qs.astype(np.float32), shape_std=np.array([3.0, 1.0]),
                        tex_mean=albedo(V), tex_basis=Q.astype(np.float32),
                        tex_std=np.linspace(0.08, 0.02, n_components), F=F, segments=seg,
-                       segment_names=("left", "middle", "right") if segments else ())
+                       segment_names=("nose", "eyes", "mouth") if segments else ())  # BFM segbin names
     return donor, {"waves": waves, "R_inv": np.linalg.inv(R)}
 
 

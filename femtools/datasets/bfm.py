@@ -166,8 +166,36 @@ def mask_from_segments(segments: np.ndarray, n_segments: int) -> np.ndarray:
 DONOR_SUFFIXES = {".mat": "bfm2009", ".h5": "bfm2017", ".hdf5": "bfm2017"}
 
 
-def read_donor(path) -> DonorModel:
+def order_segments(segments, names: tuple, order: tuple) -> tuple:
+    """Relabel ``segments`` (indices into ``names``) as indices into ``order``, for a writer
+    whose file stores the segments by position in ``order``.
+
+    Returns ``(labels (n,) int8, order)``; raises ValueError when a name is not in ``order``.
+    """
+    missing = [nm for nm in names if nm not in order]
+    if missing:
+        raise ValueError(f"segment names {missing} are not among the file's columns {list(order)}")
+    lut = np.array([order.index(nm) for nm in names] + [-1], dtype=np.int8)  # -1 maps to -1
+    seg = np.asarray(segments, dtype=np.int64)
+    return lut[np.where(seg >= 0, seg, len(names))], tuple(order)
+
+
+def name_segments(n_columns: int, names: tuple | None, default: tuple, path) -> tuple:
+    """The names of a file's segment columns: ``names`` (the user's, validated) or ``default``."""
+    if names:
+        names = tuple(str(x) for x in names)
+        if len(names) != n_columns or len(set(names)) != len(names):
+            raise DatasetError(path, f"{n_columns} segment columns but {len(names)} distinct names were given "
+                                     f"({', '.join(names)})")
+        return names
+    return default[:n_columns] if n_columns <= len(default) else tuple(f"segment{i}" for i in range(n_columns))
+
+
+def read_donor(path, *, segment_names: tuple | None = None) -> DonorModel:
     """Read an albedo donor by suffix: BFM 2009 ``.mat`` or BFM 2017 ``.h5`` / ``.hdf5``.
+
+    ``segment_names`` names the file's segment columns in order when they differ from the
+    documented order (the BFM 2009 ``segbin`` order cannot be checked without the real file).
 
     Raises
     ------
@@ -186,4 +214,4 @@ def read_donor(path) -> DonorModel:
         from .bfm2009 import read_bfm2009 as reader
     else:
         from .bfm2017 import read_bfm2017 as reader
-    return reader(path)
+    return reader(path, segment_names=segment_names)

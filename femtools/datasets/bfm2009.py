@@ -27,7 +27,7 @@ import numpy as np
 
 from ..atomic import atomic_path
 from ..errors import DatasetError
-from .bfm import DonorModel, mask_from_segments, segments_from_mask
+from .bfm import DonorModel, mask_from_segments, name_segments, order_segments, segments_from_mask
 
 __all__ = ["read_bfm2009", "write_bfm2009", "BFM2009_SEGMENT_NAMES", "REQUIRED_FIELDS"]
 
@@ -75,8 +75,11 @@ def _check_unit_columns(basis: np.ndarray, key: str, path: Path) -> float:
     return float(np.abs(norms - 1).max()) if len(norms) else 0.0
 
 
-def read_bfm2009(path: str | os.PathLike) -> DonorModel:
+def read_bfm2009(path: str | os.PathLike, *, segment_names: tuple | None = None) -> DonorModel:
     """Read ``01_MorphableModel.mat`` as a :class:`DonorModel` (mm, [0, 1], CCW).
+
+    ``segbin`` columns are named in the documented order :data:`BFM2009_SEGMENT_NAMES`, or by
+    ``segment_names`` (one name per column, in column order) when given.
 
     Raises
     ------
@@ -124,7 +127,7 @@ def read_bfm2009(path: str | os.PathLike) -> DonorModel:
         if sb.ndim != 2 or sb.shape[0] != n:
             raise DatasetError(path, f"field segbin must be ({n}, 4), got {np.asarray(fields['segbin']).shape}")
         segments, overlap = segments_from_mask(sb)
-        names = BFM2009_SEGMENT_NAMES[: sb.shape[1]] if sb.shape[1] <= 4 else tuple(f"segment{i}" for i in range(sb.shape[1]))
+        names = name_segments(sb.shape[1], segment_names, BFM2009_SEGMENT_NAMES, path)
     return DonorModel(
         shape_mean=mu.astype(np.float64).reshape(n, 3) * UM_TO_MM,
         shape_basis=pcs["shapePC"].astype(np.float32, copy=False),
@@ -166,8 +169,20 @@ def write_bfm2009(path: str | os.PathLike, donor: DonorModel) -> Path:
         "tl": (donor.F[:, [0, 2, 1]] + 1).astype(np.float64),
     }
     if donor.segments is not None:
-        k = max(len(donor.segment_names), int(donor.segments.max()) + 1, 1)
-        data["segbin"] = mask_from_segments(donor.segments, k)
+        # segbin stores segments by column position, read back in BFM's documented order: lay the
+        # columns out in that order, by name, so a write/read round trip keeps every segment
+        names = tuple(donor.segment_names)
+        if names and set(names) <= set(BFM2009_SEGMENT_NAMES):
+            # columns up to the last segment present in BFM's order (a subset keeps its names)
+            used = tuple(nm for nm in BFM2009_SEGMENT_NAMES[:max(BFM2009_SEGMENT_NAMES.index(x) for x in names) + 1])
+            labels, order = order_segments(donor.segments, names, used)
+        elif names:
+            raise DatasetError(path, f"segments {list(names)} cannot be stored in segbin, whose columns are "
+                                     f"{list(BFM2009_SEGMENT_NAMES)}")
+        else:
+            labels, order = donor.segments, ()
+        k = max(len(order), int(np.max(labels, initial=-1)) + 1, 1)
+        data["segbin"] = mask_from_segments(labels, k)
     with atomic_path(path) as tmp:
         with open(tmp, "wb") as fh:
             scipy.io.savemat(fh, data, do_compression=False, oned_as="column")

@@ -12,7 +12,9 @@ release)::
     expression/model/...      expression PCA in mm (optional for our reader)
 
 BFM 2017 is in millimetres and [0, 1] colour (unlike 2009's µm and 0..255), so no scaling is
-applied; it has no 4-segment mask (``segments`` is None).
+applied. The release has no segmentation; femtools stores a donor's segments in an extra group
+``segmentation/labels`` (N,) int8 (-1 = none) with the names in its ``names`` attribute, read
+back by name (absent in the real files: ``segments`` is None).
 """
 
 from __future__ import annotations
@@ -24,7 +26,7 @@ import numpy as np
 
 from ..atomic import atomic_path
 from ..errors import DatasetError
-from .bfm import DonorModel
+from .bfm import DonorModel, name_segments
 
 __all__ = ["read_bfm2017", "write_bfm2017"]
 
@@ -55,8 +57,11 @@ def _pca(f, group: str, n3: int, path: Path, required: bool = True):
     return mean.astype(np.float64), basis.astype(np.float32, copy=False), np.sqrt(var.astype(np.float64))
 
 
-def read_bfm2017(path: str | os.PathLike) -> DonorModel:
+def read_bfm2017(path: str | os.PathLike, *, segment_names: tuple | None = None) -> DonorModel:
     """Read a BFM 2017 ``.h5`` as a :class:`DonorModel` (shape, colour, expression if present).
+
+    Segments (femtools' ``segmentation`` group) are named by the file's ``names`` attribute, or
+    by ``segment_names`` when given.
 
     Raises
     ------
@@ -87,6 +92,15 @@ def read_bfm2017(path: str | os.PathLike) -> DonorModel:
         shape = _pca(f, "shape", 3 * n, path)
         color = _pca(f, "color", 3 * n, path)
         expr = _pca(f, "expression", 3 * n, path, required=False)
+        segments, seg_names = None, ()
+        if "segmentation/labels" in f:
+            segments = np.asarray(f["segmentation/labels"]).astype(np.int8)
+            if segments.shape != (n,):
+                raise DatasetError(path, f"/segmentation/labels must be ({n},), got {segments.shape}")
+            stored = tuple(str(x.decode() if isinstance(x, bytes) else x)
+                           for x in f["segmentation/labels"].attrs.get("names", ()))
+            k = int(segments.max(initial=-1)) + 1
+            seg_names = name_segments(max(k, len(stored)), segment_names, stored, path)
     return DonorModel(
         shape_mean=shape[0].reshape(n, 3),
         shape_basis=shape[1],
@@ -95,6 +109,8 @@ def read_bfm2017(path: str | os.PathLike) -> DonorModel:
         tex_basis=color[1],
         tex_std=color[2],
         F=F,
+        segments=segments,
+        segment_names=seg_names,
         source={
             "path": str(path),
             "format": "bfm2017 (statismo hdf5)",
@@ -134,4 +150,7 @@ def write_bfm2017(path: str | os.PathLike, donor: DonorModel) -> Path:
                 f[f"{g}/model/noiseVariance"] = np.float32(0.0)
                 f[f"{g}/representer/points"] = pts
                 f[f"{g}/representer/cells"] = cells
+            if donor.segments is not None:
+                f["segmentation/labels"] = np.asarray(donor.segments, dtype=np.int8)
+                f["segmentation/labels"].attrs["names"] = [str(x) for x in donor.segment_names]
     return Path(path)

@@ -57,9 +57,9 @@ def semantics_figure(V, F, sem: Semantics, *, views=("front", "three_quarter", "
 
 def segments_figure(V, F, sem: Semantics, *, size=(400, 400)) -> bytes | None:
     """PNG of the binary (and weighted, when present) segments, or None without segments."""
-    from ..reporting.figures import compose
+    from ..reporting.figures import add_legend, compose
     from ..reporting.render import render_frames
-    from ..transfer.qa_report import label_colors, weight_colors
+    from ..transfer.qa_report import label_colors, segment_legend, weight_colors
 
     if not sem.has_segments or sem.segment_labels is None:
         return None
@@ -71,7 +71,7 @@ def segments_figure(V, F, sem: Semantics, *, size=(400, 400)) -> bytes | None:
         labels.append("weights: front")
     from ..reporting.render import png_bytes
 
-    return png_bytes(compose(frames, labels=labels))
+    return png_bytes(add_legend(compose(frames, labels=labels), segment_legend(sem.segment_names)))
 
 
 def semantics_report(V, F, sem: Semantics, summary: dict, *, size=(400, 400)) -> Report:

@@ -19,6 +19,11 @@ def segment_colors(n_segments: int) -> np.ndarray:
     return SEGMENT_COLORS[np.arange(n_segments) % len(SEGMENT_COLORS)]
 
 
+def segment_legend(names) -> list:
+    """In-image legend entries ``(colour, name)`` of the segment colours, "none" in grey."""
+    return [*zip(segment_colors(len(names)), names), (NONE_COLOR, "no segment")]
+
+
 def label_colors(labels: np.ndarray, n_segments: int) -> np.ndarray:
     """Per-vertex RGB of binary labels (``-1`` grey)."""
     pal = np.vstack([segment_colors(n_segments), NONE_COLOR])
@@ -59,7 +64,7 @@ def transfer_report(model, V, donor, cmap, albedo, seg, summary: dict, *, size=(
         The ``transfer.json`` content (distance stats, Gram deviation, warnings).
     size : (width, height) pixels per panel
     """
-    from ..reporting.figures import compose, heat_map, render_views
+    from ..reporting.figures import add_legend, compose, heat_map, render_views
     from ..reporting.render import png_bytes, render_frames, rendering_backend
     from ..geometry.stats import distance_stats
 
@@ -96,12 +101,12 @@ def transfer_report(model, V, donor, cmap, albedo, seg, summary: dict, *, size=(
     if seg is not None:
         rep.add_heading("Segments (Fig. 5)")
         S = len(seg.names)
-        legend = ", ".join(f"{nm}: rgb{tuple(int(255 * c) for c in col)}" for nm, col in zip(seg.names, segment_colors(S)))
         frames = render_frames(mean_face, F, ["front"], size=size, colors=label_colors(seg.labels, S))
         frames += render_frames(mean_face, F, ["front"], size=size, colors=weight_colors(seg.weights))
-        rep.add_image("segments", png_bytes(compose(frames, labels=["binary", "weighted"])),
-                      caption=f"Binary labels and smooth weights (colours blended by weight) on the mean face. {legend}; "
-                              "grey: no segment.")
+        fig = add_legend(compose(frames, labels=["binary", "weighted"]), segment_legend(seg.names))
+        rep.add_image("segments", png_bytes(fig),
+                      caption="Binary labels and smooth weights (colours blended by weight) on the mean face; the "
+                              "legend under the figure names each colour, so a swapped segment shows at once.")
         counts = np.bincount(seg.labels.astype(np.int64) + 1, minlength=S + 1)
         rep.add_table([{"segment": nm, "vertices (binary)": int(c), "total weight": float(seg.weights[:, i].sum())}
                        for i, (nm, c) in enumerate(zip(seg.names, counts[1:]))]

@@ -51,6 +51,9 @@ class TransferOptions:
     max_far_fraction: float = opt(0.05, "warn when more than this fraction of vertices is beyond max_distance_mm")
     segments: Literal["auto", "require", "skip"] = opt(
         "auto", "transfer the donor's segments when it has them (auto), fail if it has none (require), or skip")
+    donor_segment_names: tuple[str, ...] = opt(
+        (), "names of the donor's segment columns in column order, when they differ from the documented order "
+            "(BFM 2009 segbin: nose,eyes,mouth,rest); check the in-image legend of the segment figure")
     label_rule: Literal["face", "nearest"] = opt(
         "face", "binary segment label: largest barycentric weight among the closest triangle's corners, or the "
         "nearest donor vertex's label")
@@ -162,7 +165,7 @@ def transfer_stage(register_dir: str | os.PathLike, donor_path: str | os.PathLik
             model = load_bundle(bundle, mmap=True)
             V = reg.registered_vertices(model.n_vertices)
             F = np.asarray(model.faces)
-            donor = read_donor(donor_path)
+            donor = read_donor(donor_path, segment_names=options.donor_segment_names or None)
             if reg.donor_vertices is not None and reg.donor_vertices != donor.n_vertices:
                 raise InputError(donor_path, f"donor has {donor.n_vertices} vertices but the registration in "
                                  f"{register_dir} was made against a donor with {reg.donor_vertices}")
