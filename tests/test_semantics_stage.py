@@ -20,8 +20,7 @@ NO_QA = SemanticsOptions(render=False)
 def case(tmp_path_factory):
     """A tiny bundle built on the 1.5K synthetic template, and a synth directory naming it."""
     from femtools.model import BuildOptions, build_bilinear, save_bundle
-    from femtools.provenance import write_options
-    from femtools.synth import SynthOptions
+    from femtools.synth import synthesize
 
     root = tmp_path_factory.mktemp("sem_stage")
     t = template(N_TEMPLATE)
@@ -30,9 +29,15 @@ def case(tmp_path_factory):
     tensor = (base + rng.normal(0, 0.5, (3, 2, 1, 3)) + rng.normal(0, 0.2, (3, 2) + t.canonical.shape))
     model = build_bilinear(tensor.astype(np.float32), BuildOptions(), faces=t.triangles(), template_faces=t.quads)
     save_bundle(root / "bundle", model)
-    (root / "synth").mkdir()
-    write_options(root / "synth", "synth", SynthOptions(template_vertices=N_TEMPLATE))
+    synthesize(root / "synth", _tiny_synth(N_TEMPLATE))
     return root, model
+
+
+def _tiny_synth(n_template):
+    from femtools.synth import SynthOptions
+
+    return SynthOptions(template_vertices=n_template, n_identities=2, n_expressions=1, donor_vertices=2000,
+                        n_albedo_components=20, n_shape_components=2)
 
 
 def _write_transfer(tr, n, *, labels=None, names=(), cmap=None):
@@ -130,13 +135,12 @@ def test_bad_inputs(case, tmp_path):
     root, _ = case
     with pytest.raises(OptionsError, match="nothing to make semantics from"):
         semantics_stage(root / "bundle", tmp_path / "a", NO_QA)
-    with pytest.raises(InputError, match="options.json"):
+    with pytest.raises(InputError, match="not a synth output"):
         semantics_stage(root / "bundle", tmp_path / "b", NO_QA, _inputs(synth_dir=tmp_path))
     other = tmp_path / "synth2"
-    from femtools.provenance import write_options
-    from femtools.synth import SynthOptions
+    from femtools.synth import synthesize
 
-    write_options(other, "synth", SynthOptions(template_vertices=3000))
+    synthesize(other, _tiny_synth(3000))
     with pytest.raises(InputError, match="not built from this synth output"):
         semantics_stage(root / "bundle", tmp_path / "c", NO_QA, _inputs(synth_dir=other))
     assert not (tmp_path / "c").exists()

@@ -24,23 +24,29 @@ class Context:
     def dir(self, stage: str) -> Path:
         return self.out / STAGES[stage].directory
 
+    def synth(self):
+        """The synthetic default this build made (:func:`femtools.synth.artifacts.read_synth`)."""
+        from ..synth.artifacts import read_synth
+
+        return read_synth(self.dir("synth"))
+
     @property
     def facewarehouse(self) -> Path:
         o = self.options
-        return Path(o.facewarehouse) if o.facewarehouse else self.dir("synth") / "FaceWarehouse"
+        return Path(o.facewarehouse) if o.facewarehouse else self.synth().facewarehouse
 
     @property
     def donor(self) -> Path:
         o = self.options
-        return Path(o.donor) if o.donor else self.dir("synth") / "BFM" / "01_MorphableModel.mat"
+        return Path(o.donor) if o.donor else self.synth().donor
 
     @property
     def landmarks(self) -> tuple[Path, Path]:
         o = self.options
         if o.landmarks_model:
             return Path(o.landmarks_model), Path(o.landmarks_donor)
-        sem = self.dir("synth") / "semantics"
-        return sem / "landmarks26_model.json", sem / "landmarks26_donor.json"
+        s = self.synth()
+        return s.landmarks_model, s.landmarks_donor
 
 
 @dataclass(frozen=True)

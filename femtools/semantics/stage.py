@@ -16,7 +16,6 @@ The transfer stage's segments are attached whenever a transfer directory is give
 
 from __future__ import annotations
 
-import json
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -134,34 +133,25 @@ class SemanticsResult(StageResult):
 
 
 def load_synthetic_template(synth_dir: str | os.PathLike):
-    """The synthetic template of a ``femtools synth`` output, regenerated from its options.json."""
-    from ..synth.template import build_template
+    """The synthetic template of a ``femtools synth`` output (regenerated from its options)."""
+    from ..synth.artifacts import read_synth
 
-    p = Path(synth_dir) / "options.json"
-    try:
-        meta = json.loads(p.read_text(encoding="utf-8"))
-        n = meta["options"]["template_vertices"]
-    except FileNotFoundError:
-        raise InputError(p, "missing: not a `femtools synth` output directory") from None
-    except (UnicodeDecodeError, json.JSONDecodeError, KeyError, TypeError) as exc:
-        raise InputError(p, f"does not record options.template_vertices ({exc})") from None
-    if meta.get("stage") != "synth" or not isinstance(n, int) or isinstance(n, bool) or n < 200:
-        raise InputError(p, "not the options.json of a `femtools synth` run")
-    return build_template(n)
+    return read_synth(synth_dir).template()
 
 
 def _synthetic(model, synth_dir: Path) -> Semantics:
+    from ..synth.artifacts import read_synth
     from .synthetic import synthetic_semantics
 
-    template = load_synthetic_template(synth_dir)
-    p = synth_dir / "options.json"
+    synth = read_synth(synth_dir)
+    template = synth.template()
     if template.n_vertices != model.n_vertices:
-        raise InputError(p, f"the synthetic template has {template.n_vertices} vertices but the model "
-                            f"{model.n_vertices}: the bundle was not built from this synth output")
+        raise InputError(synth.record, f"the synthetic template has {template.n_vertices} vertices but the model "
+                                       f"{model.n_vertices}: the bundle was not built from this synth output")
     tf = model.template_faces
     if tf is not None and (tf.shape != template.quads.shape or not np.array_equal(tf, template.quads)):
-        raise InputError(p, "the synthetic template's quads differ from the bundle's template faces: "
-                            "the bundle was not built from this synth output")
+        raise InputError(synth.record, "the synthetic template's quads differ from the bundle's template faces: "
+                                       "the bundle was not built from this synth output")
     return synthetic_semantics(template, np.asarray(model.faces), mesh=f"model bundle ({model.n_vertices} vertices)")
 
 
