@@ -57,15 +57,6 @@ OPENCV_TO_MODEL = np.diag([1.0, -1.0, -1.0])
 MODEL_TO_CAMERA_FACING = np.diag([1.0, -1.0, -1.0])
 
 
-def to_mm(values: np.ndarray, unit: str) -> np.ndarray:
-    """Scale ``values`` given in ``unit`` (one of :data:`TO_MM`) to millimetres (float64)."""
-    try:
-        factor = TO_MM[unit]
-    except KeyError:
-        raise ValueError(f"unknown unit {unit!r}; expected one of {sorted(TO_MM)}") from None
-    return np.asarray(values, dtype=np.float64) * factor
-
-
 def opencv_to_model(points: np.ndarray) -> np.ndarray:
     """Convert ``(k, 3)`` points from OpenCV camera axes to model axes (same units)."""
     return np.asarray(points, dtype=np.float64) @ OPENCV_TO_MODEL.T
@@ -74,20 +65,6 @@ def opencv_to_model(points: np.ndarray) -> np.ndarray:
 def model_to_opencv(points: np.ndarray) -> np.ndarray:
     """Inverse of :func:`opencv_to_model` (the conversion is its own inverse)."""
     return np.asarray(points, dtype=np.float64) @ OPENCV_TO_MODEL.T
-
-
-def flatten_vertices(V: np.ndarray) -> np.ndarray:
-    """``(..., n, 3) -> (..., 3n)`` in the tensor order ``x0, y0, z0, x1, ...``."""
-    V = np.asarray(V)
-    return V.reshape(*V.shape[:-2], V.shape[-2] * 3)
-
-
-def unflatten_vertices(x: np.ndarray) -> np.ndarray:
-    """``(..., 3n) -> (..., n, 3)``, the inverse of :func:`flatten_vertices`."""
-    x = np.asarray(x)
-    if x.shape[-1] % 3:
-        raise ValueError(f"last axis {x.shape[-1]} is not a multiple of 3")
-    return x.reshape(*x.shape[:-1], x.shape[-1] // 3, 3)
 
 
 def face_normals(V: np.ndarray, F: np.ndarray) -> np.ndarray:

@@ -19,23 +19,9 @@ def test_axes_right_handed_y_up_z_forward():
     np.testing.assert_allclose(x, [1.0, 0.0, 0.0])
 
 
-def test_unit_conversion():
-    np.testing.assert_allclose(C.to_mm([1.0], "cm"), [10.0])
-    np.testing.assert_allclose(C.to_mm([2500.0], "um"), [2.5])
-    np.testing.assert_allclose(C.to_mm([0.2], "m"), [200.0])
-    with pytest.raises(ValueError, match="unknown unit"):
-        C.to_mm([1.0], "furlong")
-
-
-def test_tensor_flattening_is_row_major_xyz():
-    V = np.arange(12.0).reshape(4, 3)
-    x = C.flatten_vertices(V)
-    np.testing.assert_array_equal(x[:6], [0, 1, 2, 3, 4, 5])  # x0 y0 z0 x1 y1 z1
-    np.testing.assert_array_equal(C.unflatten_vertices(x), V)
-    T = np.zeros((2, 3, 4, 3))
-    assert C.flatten_vertices(T).shape == (2, 3, 12)
-    with pytest.raises(ValueError):
-        C.unflatten_vertices(np.zeros(7))
+def test_unit_factors_to_mm():
+    # the loaders scale by these (BFM 2009 in micrometres, ICT-FaceKit in centimetres)
+    assert C.TO_MM == {"um": 1e-3, "mm": 1.0, "cm": 10.0, "dm": 100.0, "m": 1000.0}
 
 
 def test_opencv_conversion_flips_y_and_z_and_is_involution():

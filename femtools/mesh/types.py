@@ -15,7 +15,7 @@ from ..errors import MeshValidationError
 from .validate import validate_faces, validate_vertices
 from ..arrays import readonly_copy
 
-__all__ = ["Mesh", "PolyMesh", "Polygons", "polygon_sizes", "iter_polygons"]
+__all__ = ["Mesh", "PolyMesh", "Polygons", "polygon_sizes"]
 
 #: Polygons: ``(m, k) int64`` when every face has k corners, else a tuple of 1-D int64 arrays.
 Polygons = Union[np.ndarray, tuple]
@@ -52,11 +52,6 @@ def polygon_sizes(faces: Polygons) -> np.ndarray:
     if isinstance(faces, np.ndarray):
         return np.full(len(faces), faces.shape[1], dtype=np.int64)
     return np.array([len(f) for f in faces], dtype=np.int64)
-
-
-def iter_polygons(faces: Polygons):
-    """Iterate over polygons as 1-D int64 arrays, whatever the storage."""
-    return iter(faces)
 
 
 @dataclass(frozen=True, eq=False)

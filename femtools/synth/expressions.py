@@ -18,7 +18,7 @@ from .head import EYE_X, EYE_Y, MOUTH_Y
 from .semantics import EYE_HALF_AXES, LANDMARKS
 from .template import Template
 
-__all__ = ["EXPRESSION_NAMES", "ExpressionRig", "expression_tensor"]
+__all__ = ["EXPRESSION_NAMES", "ExpressionRig"]
 
 _LM = {name: i for i, (name, *_rest) in enumerate(LANDMARKS)}
 
@@ -328,9 +328,3 @@ def _region(act) -> int:
         return 3
     return 0
 
-
-def expression_tensor(template: Template, V0: np.ndarray, n_expressions: int = 47) -> np.ndarray:
-    """The ``(I, n_expressions, n, 3) float32`` mm tensor of identities ``V0 (I, n, 3)``."""
-    if not 1 <= n_expressions <= len(EXPRESSION_NAMES):
-        raise ValueError(f"n_expressions must be in 1..{len(EXPRESSION_NAMES)}, got {n_expressions}")
-    return ExpressionRig(template).apply(V0, range(n_expressions))

@@ -33,7 +33,6 @@ __all__ = [
     "direction",
     "domain_limits",
     "face_surface",
-    "in_domain",
 ]
 
 #: Head-centred origin of the star-shaped parametrisation, mm (about mouth height, behind the face).
@@ -100,13 +99,6 @@ def domain_limits(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """
     t = np.degrees(np.asarray(theta, dtype=np.float64)) / THETA_MAX_DEG
     return np.radians(PHI_RANGE_DEG[0] + 14.0 * t**2), np.radians(PHI_RANGE_DEG[1] - 4.0 * t**2)
-
-
-def in_domain(theta: np.ndarray, phi: np.ndarray) -> np.ndarray:
-    """Whether parameters lie inside the face mask (bool ``(n,)``)."""
-    lo, hi = domain_limits(theta)
-    t = np.degrees(theta) / THETA_MAX_DEG
-    return (np.abs(t) <= 1.0) & (phi >= lo) & (phi <= hi)
 
 
 @dataclass(frozen=True)
