@@ -40,7 +40,7 @@ CENTER = np.array([0.0, -30.0, -10.0])
 #: Half-range of the azimuth covered by the FaceWarehouse-like mask (behind the ears), degrees.
 THETA_MAX_DEG = 102.0
 #: Elevation range (front neck to top of forehead), degrees; the sides are trimmed by
-#: :func:`in_domain`.
+#: :func:`domain_limits`.
 PHI_RANGE_DEG = (-70.0, 60.0)
 
 # Profile curves (elevation deg, radius mm) at the front (theta = 0), side (90 deg) and back
