@@ -11,6 +11,7 @@ from click.testing import CliRunner
 from femtools.errors import InputError
 from femtools.transfer import (TRANSFER_FILES, SampleOptions, TransferOptions, load_albedo,
                                load_map, sample_faces, sample_stage, transfer_albedo, transfer_stage)
+from femtools.transfer.sample import read_sample
 from tests import transfer_fixtures as tf
 
 
@@ -152,6 +153,28 @@ def test_sample_stage_and_cli(inputs, transferred, tmp_path):
     assert len(r.objs) == 4 and all(p.is_file() for p in r.objs + r.colors) and r.grid_png.is_file()
     p = np.load(r.parameters)
     assert p["alpha"].shape[0] == 4 and p["albedo_coeffs"].shape == (4, 5)
+    assert r.summary() == {"faces": 4, "grid": str(tmp_path / "s" / "faces.png")}
+    assert json.loads((tmp_path / "s" / "options.json").read_text())["stage"] == "sample"
+    # read back: the same faces sample_faces draws for these options
+    from femtools.mesh import read_mesh
+    from femtools.model import load_bundle
+
+    back = read_sample(tmp_path / "s")
+    assert back.n_faces == 4 and back.objs == r.objs and back.grid_png == r.grid_png
+    np.testing.assert_array_equal(back.parameters["alpha"], p["alpha"])
+    V2, C2 = sample_faces(load_bundle(root / "bundle"), load_albedo(out), 4, seed=0)[2]
+    np.testing.assert_allclose(read_mesh(back.objs[2]).V, V2, atol=1e-5)  # OBJ text precision
+    np.testing.assert_array_equal(np.load(back.colors[2]), C2)
+    with pytest.raises(InputError, match=r"not a sample output \(no parameters.npz\)"):
+        read_sample(out)
+    (tmp_path / "s" / "face_003.obj").unlink()
+    with pytest.raises(InputError, match="face_003.obj: missing"):
+        read_sample(tmp_path / "s")
+    with pytest.raises(InputError, match=r"not a sample output \(no parameters.npz\)"):
+        sample_stage(root / "bundle", out, out, SampleOptions(n=1, figure=False))  # would replace the transfer
+    with pytest.raises(InputError, match="not a model bundle"):
+        sample_stage(out, out, tmp_path / "s2", SampleOptions(n=1, figure=False))
+    assert not (tmp_path / "s2").exists()
     res = CliRunner().invoke(main, ["sample", str(root / "bundle"), str(out), str(tmp_path / "c"), "--n", "2",
                                     "--seed", "1", "--no-figure"], catch_exceptions=False)
     assert res.exit_code == 0, res.output

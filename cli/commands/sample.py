@@ -8,6 +8,8 @@ import click
 
 from cli.errors import handle_errors
 from cli.options import dataclass_options, make_options
+from cli.progress import progress_bar
+from cli.summary import echo_result
 from femtools.transfer.sample import SampleOptions, sample_stage
 
 
@@ -20,9 +22,9 @@ from femtools.transfer.sample import SampleOptions, sample_stage
 def command(bundle: Path, transfer_dir: Path, out_dir: Path, **kwargs) -> None:
     """Random identities, expressions and albedos from BUNDLE and the albedo model in TRANSFER_DIR.
 
-    Writes OUT_DIR/faces.png (grid), face_<k>.obj, face_<k>_colors.npy, parameters.npz, options.json.
+    Writes OUT_DIR/faces.png (grid), face_<kkk>.obj, face_<kkk>_colors.npy, parameters.npz, options.json.
     """
     options = make_options(SampleOptions, kwargs)
-    r = sample_stage(bundle, transfer_dir, out_dir, options)
-    click.echo(f"sample: {len(r.objs)} faces (seed {options.seed}) -> {r.out_dir}"
-               + (f", grid {r.grid_png}" if r.grid_png else ""))
+    with progress_bar("sample") as update:
+        r = sample_stage(bundle, transfer_dir, out_dir, options, progress=update)
+    echo_result("sample", r)

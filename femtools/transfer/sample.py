@@ -4,11 +4,12 @@
 Gaussian priors, II-A) and albedo coefficients ``c ~ N(0, I)`` in units of the donor's standard
 deviations; each scale option multiplies the spread (0 gives the mean).
 
-``femtools sample BUNDLE TRANSFER_DIR OUT_DIR`` writes::
+``femtools sample BUNDLE TRANSFER_DIR OUT_DIR`` writes (file names in :data:`SAMPLE_FILES` and
+:func:`face_files`; reader :func:`read_sample`)::
 
     out_dir/faces.png               grid of the random faces (front view), like Fig. 3b
-    out_dir/face_<k>.obj            the shapes (model topology)
-    out_dir/face_<k>_colors.npy     (n, 3) float64 RGB in [0, 1] per vertex
+    out_dir/face_<kkk>.obj          the shapes (model topology), k = 000, 001, ...
+    out_dir/face_<kkk>_colors.npy   (n, 3) float64 RGB in [0, 1] per vertex
     out_dir/parameters.npz          alpha (N, K_id), beta (N, K_exp), albedo_coeffs (N, M)
     out_dir/options.json
 """
@@ -18,21 +19,31 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
-from ..atomic import atomic_directory, atomic_path
+from ..atomic import atomic_path, save_npy, write_bytes
 from ..errors import InputError, OptionsError
-from .albedo import AlbedoModel
 from ..options import opt
+from ..stage import StageResult, run_stage
+from .albedo import AlbedoModel
 
 __all__ = ["SampleOptions", "SampleResult", "sample_faces", "sample_parameters", "sample_stage",
-           "SAMPLE_GRID", "SAMPLE_PARAMETERS"]
+           "SAMPLE_FILES", "SAMPLE_GRID", "SAMPLE_PARAMETERS", "face_files", "SampleOutput", "read_sample"]
 
-SAMPLE_GRID = "faces.png"
-SAMPLE_PARAMETERS = "parameters.npz"
+#: artifact name -> file name inside a sample output (the faces: :func:`face_files`)
+SAMPLE_FILES = {"grid": "faces.png", "parameters": "parameters.npz", "options": "options.json"}
+SAMPLE_GRID = SAMPLE_FILES["grid"]
+#: the file every sample output has (the stage's marker)
+SAMPLE_PARAMETERS = SAMPLE_FILES["parameters"]
+
+STEPS = ("read", "sample", "render", "write")
 
 
+def face_files(k: int) -> dict:
+    """File names of face ``k`` (0-based): ``obj`` (the shape) and ``colors`` (per-vertex RGB)."""
+    return {"obj": f"face_{k:03d}.obj", "colors": f"face_{k:03d}_colors.npy"}
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -61,15 +72,77 @@ class SampleOptions:
 
 
 @dataclass(frozen=True)
-class SampleResult:
-    """What :func:`sample_stage` wrote: ``out_dir``, the ``obj`` and ``colors`` paths, the grid PNG
-    (None when ``figure`` is off) and ``parameters`` (the npz)."""
+class SampleResult(StageResult):
+    """What :func:`sample_stage` wrote (``out_dir``, ``seconds``, ``warnings`` from :class:`StageResult`):
+    the ``objs`` and ``colors`` paths, the grid PNG (None when ``figure`` is off) and ``parameters``
+    (the npz)."""
 
-    out_dir: Path
     objs: tuple
     colors: tuple
     grid_png: Path | None
     parameters: Path
+
+    def summary(self) -> dict:
+        return {"faces": len(self.objs), "grid": str(self.grid_png) if self.grid_png else None}
+
+
+@dataclass(frozen=True, eq=False)
+class SampleOutput:
+    """A ``femtools sample`` output as read back by :func:`read_sample`.
+
+    Attributes
+    ----------
+    directory : Path
+    objs, colors : tuple of Path
+        Face ``k``'s shape (OBJ, model topology) and ``(n, 3)`` RGB colours in [0, 1].
+    grid_png : Path or None
+        The grid image (None when it was not rendered).
+    parameters : dict of str -> ndarray
+        ``alpha (N, K_id)``, ``beta (N, K_exp)``, ``albedo_coeffs (N, M)``.
+    """
+
+    directory: Path
+    objs: tuple
+    colors: tuple
+    grid_png: Path | None
+    parameters: dict
+
+    @property
+    def n_faces(self) -> int:
+        return len(self.objs)
+
+
+def read_sample(directory: str | os.PathLike) -> SampleOutput:
+    """Read and validate a ``femtools sample`` output.
+
+    Raises
+    ------
+    InputError
+        Naming the folder when it is not a sample output, or the file that is missing or bad.
+    """
+    d = Path(directory)
+    if not d.is_dir():
+        raise InputError(d, "sample directory does not exist: run `femtools sample` first")
+    p = d / SAMPLE_PARAMETERS
+    if not p.is_file():
+        raise InputError(d, f"not a sample output (no {SAMPLE_PARAMETERS}): run `femtools sample` first")
+    try:
+        with np.load(p, allow_pickle=False) as z:
+            params = {k: z[k] for k in z.files}
+    except (OSError, ValueError, EOFError) as exc:
+        raise InputError(p, f"not a readable .npz archive ({exc})") from None
+    keys = ("alpha", "beta", "albedo_coeffs")
+    if any(k not in params or params[k].ndim != 2 for k in keys) or len({len(params[k]) for k in keys}) != 1:
+        raise InputError(p, f"expected 2-D arrays {', '.join(keys)} with one row per face")
+    files = [face_files(k) for k in range(len(params["alpha"]))]
+    for f in files:
+        for name in f.values():
+            if not (d / name).is_file():
+                raise InputError(d / name, f"missing: {p.name} lists {len(files)} faces")
+    grid = d / SAMPLE_GRID
+    return SampleOutput(directory=d, objs=tuple(d / f["obj"] for f in files),
+                        colors=tuple(d / f["colors"] for f in files),
+                        grid_png=grid if grid.is_file() else None, parameters=params)
 
 
 def sample_parameters(model, albedo: AlbedoModel, n: int, *, seed: int, id_scale: float = 1.0,
@@ -120,63 +193,65 @@ def sample_faces(model, albedo: AlbedoModel, n: int, *, seed: int, id_scale: flo
 
 
 def sample_stage(bundle_dir: str | os.PathLike, transfer_dir: str | os.PathLike, out_dir: str | os.PathLike,
-                 options: SampleOptions | None = None) -> SampleResult:
+                 options: SampleOptions | None = None, *,
+                 progress: Callable[..., None] | None = None) -> SampleResult:
     """Run ``femtools sample``: random faces as OBJs + colours and a grid image (Fig. 3b).
 
     Parameters
     ----------
     bundle_dir : path-like
-        Bilinear model bundle (``femtools build-model``).
+        Bilinear model bundle (``femtools build-model``; read by :func:`~femtools.model.read_model`).
     transfer_dir : path-like
-        Output of ``femtools transfer`` (``albedo_*.npy``).
+        Output of ``femtools transfer`` (its albedo model; read by
+        :func:`~femtools.transfer.artifacts.read_transfer`).
     out_dir : path-like
         Created or replaced as a whole (a non-empty directory that is not a sample output is
         refused).
     options : SampleOptions, optional
+    progress : callable(done, total, label), optional
+
+    Raises
+    ------
+    InputError
+        Naming the file: a missing or bad bundle or transfer output, an albedo model made for
+        another model, a bad destination. Nothing is written on failure.
     """
     from ..mesh import write_obj
-    from ..model import load_bundle
-    from ..provenance import write_options
-    from .albedo import load_albedo
+    from ..model.artifacts import read_model
+    from .artifacts import read_transfer
 
-    options = options or SampleOptions()
-    out_dir = Path(out_dir)
-    if out_dir.exists():
-        if not out_dir.is_dir():
-            raise InputError(out_dir, "output exists and is not a directory")
-        if any(out_dir.iterdir()) and not (out_dir / SAMPLE_PARAMETERS).is_file():
-            raise InputError(out_dir, f"refusing to replace a non-empty directory that is not a sample "
-                             f"output (no {SAMPLE_PARAMETERS})")
-    model = load_bundle(bundle_dir)
-    albedo = load_albedo(transfer_dir)
-    if albedo.n_vertices != model.n_vertices:
-        raise InputError(transfer_dir, f"albedo model has {albedo.n_vertices} vertices but the bundle "
-                         f"{bundle_dir} has {model.n_vertices}")
-    kw = dict(seed=options.seed, id_scale=options.id_scale, exp_scale=options.exp_scale, tex_scale=options.tex_scale)
-    params = sample_parameters(model, albedo, options.n, **kw)
-    Vs = model.synthesize(params["alpha"], params["beta"])
-    Cs = albedo.synthesize(params["albedo_coeffs"])
-    faces = list(zip(Vs, Cs))  # what sample_faces(model, albedo, n, **kw) returns, with the parameters kept
-    png = None
-    if options.figure:
-        from ..reporting.figures import render_grid
+    with run_stage("sample", out_dir, options, SampleOptions, marker=SAMPLE_PARAMETERS, what="sample output",
+                   steps=STEPS, progress=progress) as run:
+        options = run.options
+        with run.step("read"):
+            model = read_model(bundle_dir)
+            albedo = read_transfer(transfer_dir, n_vertices=model.n_vertices).albedo
+            run.inputs.update(bundle=bundle_dir, transfer=transfer_dir)
+        with run.step("sample"):
+            params = sample_parameters(model, albedo, options.n, seed=options.seed, id_scale=options.id_scale,
+                                       exp_scale=options.exp_scale, tex_scale=options.tex_scale)
+            # what sample_faces returns, with the parameters kept
+            faces = list(zip(model.synthesize(params["alpha"], params["beta"]),
+                             albedo.synthesize(params["albedo_coeffs"])))
+        with run.step("render"):
+            png = None
+            if options.figure:
+                from ..reporting.figures import render_grid
 
-        png = render_grid([{"V": V, "F": model.faces, "colors": C} for V, C in faces], ncols=options.ncols,
-                          size=tuple(int(s) for s in options.image_size),
-                          labels=[f"face {k}" for k in range(options.n)])
-    objs, cols = [], []
-    with atomic_directory(out_dir) as tmp:
-        for k, (V, C) in enumerate(faces):
-            write_obj(tmp / f"face_{k:03d}.obj", V, model.faces)
-            np.save(tmp / f"face_{k:03d}_colors.npy", C, allow_pickle=False)
-            objs.append(out_dir / f"face_{k:03d}.obj")
-            cols.append(out_dir / f"face_{k:03d}_colors.npy")
-        with atomic_path(tmp / SAMPLE_PARAMETERS) as p:
-            with open(p, "wb") as fh:
+                png = render_grid([{"V": V, "F": model.faces, "colors": C} for V, C in faces], ncols=options.ncols,
+                                  size=tuple(int(s) for s in options.image_size),
+                                  labels=[f"face {k}" for k in range(options.n)])
+        with run.step("write"):
+            for k, (V, C) in enumerate(faces):
+                write_obj(run.tmp / face_files(k)["obj"], V, model.faces)
+                save_npy(run.tmp / face_files(k)["colors"], C)
+            with atomic_path(run.tmp / SAMPLE_PARAMETERS) as p, open(p, "wb") as fh:
                 np.savez(fh, **params)
-        if png is not None:
-            (tmp / SAMPLE_GRID).write_bytes(png)
-        write_options(tmp, "sample", options, {"bundle": bundle_dir, "transfer": transfer_dir})
-    return SampleResult(out_dir=out_dir, objs=tuple(objs), colors=tuple(cols),
-                        grid_png=out_dir / SAMPLE_GRID if png is not None else None,
-                        parameters=out_dir / SAMPLE_PARAMETERS)
+            if png is not None:
+                write_bytes(run.tmp / SAMPLE_GRID, png)
+    files = [face_files(k) for k in range(len(faces))]
+    return SampleResult(out_dir=run.out_dir, seconds=run.seconds, warnings=tuple(run.warnings),
+                        objs=tuple(run.final(f["obj"]) for f in files),
+                        colors=tuple(run.final(f["colors"]) for f in files),
+                        grid_png=run.final(SAMPLE_GRID) if png is not None else None,
+                        parameters=run.final(SAMPLE_PARAMETERS))
