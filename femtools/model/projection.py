@@ -1,26 +1,49 @@
-"""Projection of a mesh onto the bilinear model: best ``alpha, beta`` by alternating least squares.
+"""Projection of a mesh onto the bilinear model: best ``alpha, beta`` (optionally a rigid pose) by a
+joint Levenberg-Marquardt with analytic Jacobians (:mod:`.gauss_newton`).
 
-Objective (the data and prior terms of paper eq. 4, without the rigid pose)::
+Objective (the data and prior terms of paper eq. 4)::
 
-    |S(alpha, beta) - V|^2 + lam_id (alpha - mu_a)^T Q_a (alpha - mu_a)
-                           + lam_exp (beta - mu_b)^T Q_b (beta - mu_b),   Q = diag(1 / sigma^2)
+    |S(alpha, beta) - x|^2 + lam_id |(alpha - mu_a) / sigma_a|^2 + lam_exp |(beta - mu_b) / sigma_b|^2
 
-``S`` is linear in ``alpha`` at fixed ``beta`` (:meth:`BilinearModel.identity_basis`) and in
-``beta`` at fixed ``alpha``, so each half-step is a Tikhonov least-squares solve and the
-objective never increases. Without priors the pair is defined only up to ``(s alpha,
-beta / s)``; the result is then rescaled so that ``|beta| = |mu_beta|`` (a fixed gauge).
+with ``x = V``: **the input must be in the model's vertex order and already rigidly aligned** to
+the model. With ``rigid=True``, ``x = R^T (V - t)`` (so ``V ~ R S + t``) and the pose is estimated
+jointly. Every term is a least-squares residual block: the data residual ``S - x`` with
+``dS/dalpha = C x3 beta``, ``dS/dbeta = C x2 alpha`` (float32 contractions of the core: one per
+trial step, two per accepted step), the priors as ``sqrt(lam) (p - mu) / sigma``.
+
+Start: the prior means ``(mu_alpha, mu_beta)`` (with ``rigid=True`` and a Umeyama alignment of
+the mean face to ``V``), then LM on all unknowns together. Measured on the synthetic default
+model, 12 faces drawn from the priors: LM from the means reaches the float32 floor (RMS ~3e-5 mm)
+in 3-4 steps on every face, while a start by one linear solve for ``alpha`` (at ``mu_beta``) and
+then ``beta`` lands in a spurious basin on 7 of them (RMS 0.06-0.1 mm after 15-35 steps); the
+old alternating scheme stalls the same way.
+
+Gauge: without priors the pair is defined only up to ``(s alpha, beta / s)``. The start is
+rescaled so that ``u . beta = |mu_beta|`` (``u = mu_beta / |mu_beta|``), and a gauge residual
+``w (u . beta - |mu_beta|)`` removes the flat direction during the solve; it is zero along the
+solution's orbit, so it does not change the fitted shape. The result is then rescaled so that
+``|beta| = |mu_beta|`` (the documented gauge). With a prior (either ``lambda > 0``) there is no
+gauge term and no rescaling. The default prior weights stay 0 (a pure shape fit).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import time
+import warnings
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from ..errors import InputError
 from .bilinear import BilinearModel
+from .gauss_newton import (GramBlock, LMOptions, ResidualBlock, bilinear_jacobians, inverse_pose_jacobian,
+                           levenberg_marquardt, normal_equations, prior_block, rotate_update)
 
-__all__ = ["ProjectionResult", "project", "solve_tikhonov"]
+__all__ = ["ProjectionResult", "ProjectionWarning", "ProjectionProblem", "project", "solve_tikhonov"]
+
+
+class ProjectionWarning(UserWarning):
+    """:func:`project` stopped before converging (the result is still returned)."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -32,17 +55,27 @@ class ProjectionResult:
     alpha : (K_id,) float64
     beta : (K_exp,) float64
     iterations : int
-        Alternating rounds performed.
+        Levenberg-Marquardt steps tried (1 for the linear fixed-``beta`` case).
     converged : bool
-        True when the relative objective decrease fell below ``tol`` (or the fit is exact).
+        False when the solver stopped on ``max_iter`` or without progress (a
+        :class:`ProjectionWarning` was then issued).
     residual_history : tuple of float
-        RMS vertex distance (mm) after each round.
+        RMS vertex distance (mm) at the start and after each accepted step.
     per_vertex_error : (n,) float64, mm
-        Distance of each (fitted) vertex to its target.
+        Distance of each fitted vertex (``R S + t``) to its target.
     rms_mm : float
         Final RMS vertex distance.
     objective_history : tuple of float
-        Objective (mm^2, prior terms included) after each round.
+        Objective (mm^2, prior and gauge terms included) at the start and after each accepted step.
+    reason : str
+        Why the solver stopped (see :class:`~femtools.model.gauss_newton.LMResult`; ``"linear"``
+        for the one-step fixed-``beta`` solve).
+    seconds : float
+        Wall time of the call.
+    R : (3, 3) float64
+        Rotation (identity unless ``rigid=True``).
+    t : (3,) float64, mm
+        Translation (zero unless ``rigid=True``).
     """
 
     alpha: np.ndarray
@@ -53,6 +86,10 @@ class ProjectionResult:
     per_vertex_error: np.ndarray
     rms_mm: float
     objective_history: tuple = ()
+    reason: str = ""
+    seconds: float = 0.0
+    R: np.ndarray = field(default_factory=lambda: np.eye(3))
+    t: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
 
 def solve_tikhonov(A: np.ndarray, x: np.ndarray, lam: float, sigma: np.ndarray, mu: np.ndarray) -> np.ndarray:
@@ -82,13 +119,214 @@ def solve_tikhonov(A: np.ndarray, x: np.ndarray, lam: float, sigma: np.ndarray, 
     return np.linalg.lstsq(A, x, rcond=None)[0]
 
 
-def _objective(r2: float, model, alpha, beta, lam_id, lam_exp) -> float:
-    f = r2
-    if lam_id > 0:
-        f += lam_id * float(np.sum(((alpha - model.mu_alpha) / np.maximum(model.sigma_alpha, 1e-300)) ** 2))
-    if lam_exp > 0:
-        f += lam_exp * float(np.sum(((beta - model.mu_beta) / np.maximum(model.sigma_beta, 1e-300)) ** 2))
-    return f
+def _solve_psd(H: np.ndarray, g: np.ndarray) -> np.ndarray:
+    """``H^+ g`` for a small symmetric PSD ``H``: Cholesky with a 1e-12 relative ridge, else lstsq."""
+    from scipy.linalg import LinAlgError, cho_factor, cho_solve
+
+    ridge = 1e-12 * max(float(np.trace(H)) / max(len(H), 1), 1e-300)
+    try:
+        return cho_solve(cho_factor(H + ridge * np.eye(len(H)), check_finite=False), g, check_finite=False)
+    except LinAlgError:
+        return np.linalg.lstsq(H, g, rcond=None)[0]
+
+
+class ProjectionProblem:
+    """The least-squares problem :func:`project` solves, exposed for baselines and tests.
+
+    The parameter vector is ``x = [alpha (K_id), beta (K_exp, unless fixed), rotation vector (3),
+    t (3, mm)]`` (the last two with ``rigid=True``). Steps are applied by :meth:`retract`
+    (``R <- expm([w]x) R``), so :meth:`jacobian` is the derivative in the step ``dx`` at ``x``.
+    Calling the problem, ``problem(x, jacobian)``, gives the
+    :class:`~femtools.model.gauss_newton.NormalEquations` that
+    :func:`~femtools.model.gauss_newton.levenberg_marquardt` expects; the data term's
+    ``J^T J`` is formed from the contracted pieces ``[C x3 beta | C x2 alpha | pose]`` without a
+    float64 ``J``.
+
+    Parameters
+    ----------
+    model : BilinearModel
+    V : (k, 3) float, mm
+        Target vertices, in the model's vertex order (rows ``vertices`` when given).
+    lambda_id, lambda_exp : float, >= 0
+        Prior weights.
+    beta : (K_exp,) float or None
+        Fixed expression (not a parameter then).
+    vertices : (k,) int64 or None
+        Fit only these model vertices.
+    rigid : bool
+        Estimate ``R, t`` with ``V ~ R S + t``.
+    """
+
+    def __init__(self, model: BilinearModel, V: np.ndarray, *, lambda_id: float = 0.0, lambda_exp: float = 0.0,
+                 beta: np.ndarray | None = None, vertices: np.ndarray | None = None, rigid: bool = False):
+        V = np.asarray(V, dtype=np.float64)
+        k = model.n_vertices if vertices is None else len(np.asarray(vertices).ravel())
+        if V.shape != (k, 3):
+            raise InputError("V", f"expected ({k}, 3) target vertices, got {V.shape}")
+        if not np.isfinite(V).all():
+            raise InputError("V", "target vertices hold NaN or infinite values")
+        if not (lambda_id >= 0 and lambda_exp >= 0):
+            raise InputError("lambda", "prior weights must be >= 0")
+        K1, K2 = model.id_dims, model.exp_dims
+        if beta is not None and np.shape(beta) != (K2,):
+            raise InputError("beta", f"expected ({K2},) expression weights, got {np.shape(beta)}")
+        self.model, self.V, self.rigid = model, V, bool(rigid)
+        self.core = model.core if vertices is None else model.core_rows(vertices)
+        self.lambda_id, self.lambda_exp = float(lambda_id), float(lambda_exp)
+        self.fixed_beta = None if beta is None else np.array(beta, dtype=np.float64)
+        self.sl_a = slice(0, K1)
+        n = K1
+        self.sl_b = None if beta is not None else slice(n, n + K2)
+        n += 0 if beta is not None else K2
+        self.sl_pose = slice(n, n + 6) if rigid else None
+        self.n_params = n + (6 if rigid else 0)
+        self.gauge: tuple[np.ndarray, float, float] | None = None  # (u, c, weight): w (u . beta - c)
+        self.cost_atol = 0.0
+        self._cache: dict[str, tuple[bytes, np.ndarray]] = {}
+
+    # -------------------------------------------------------------- parameters
+    def pack(self, alpha, beta=None, R=None, t=None) -> np.ndarray:
+        """The parameter vector of ``alpha, beta, R, t`` (``beta`` ignored when fixed)."""
+        from scipy.spatial.transform import Rotation
+
+        parts = [np.asarray(alpha, dtype=np.float64).ravel()]
+        if self.sl_b is not None:
+            parts.append(np.asarray(beta, dtype=np.float64).ravel())
+        if self.rigid:
+            parts += [Rotation.from_matrix(np.eye(3) if R is None else R).as_rotvec(),
+                      np.zeros(3) if t is None else np.asarray(t, dtype=np.float64)]
+        return np.concatenate(parts)
+
+    def unpack(self, x: np.ndarray):
+        """``alpha, beta, R, t`` of a parameter vector (``R, t = I, 0`` unless rigid)."""
+        from scipy.spatial.transform import Rotation
+
+        alpha = x[self.sl_a]
+        beta = self.fixed_beta if self.sl_b is None else x[self.sl_b]
+        if not self.rigid:
+            return alpha, beta, np.eye(3), np.zeros(3)
+        p = x[self.sl_pose]
+        return alpha, beta, Rotation.from_rotvec(p[:3]).as_matrix(), p[3:]
+
+    def retract(self, x: np.ndarray, dx: np.ndarray) -> np.ndarray:
+        """Apply a step: ``x + dx``, the rotation composed as ``expm([w]x) R``."""
+        from scipy.spatial.transform import Rotation
+
+        y = x + dx
+        if self.rigid:
+            s = self.sl_pose.start
+            R = rotate_update(Rotation.from_rotvec(x[s:s + 3]).as_matrix(), dx[s:s + 3])
+            y[s:s + 3] = Rotation.from_matrix(R).as_rotvec()
+        return y
+
+    # -------------------------------------------------------------- terms
+    def _contract(self, which: str, w: np.ndarray) -> np.ndarray:
+        """``C x3 beta (K_id, 3k)`` or ``C x2 alpha (K_exp, 3k)``, cached for the last weights."""
+        key = np.asarray(w, dtype=np.float64).tobytes()
+        hit = self._cache.get(which)
+        if hit is None or hit[0] != key:
+            if which == "A":
+                M = bilinear_jacobians(self.core, None, w)[1].T
+            else:
+                M = bilinear_jacobians(self.core, w, None)[2].T
+            hit = self._cache[which] = (key, M)
+        return hit[1]
+
+    def rescale(self, x: np.ndarray, s: float) -> np.ndarray:
+        """``x`` with ``(s alpha, beta / s)`` (the same shape); cached contractions rescaled, not redone."""
+        y = x.copy()
+        y[self.sl_a] *= s
+        y[self.sl_b] /= s
+        for which, f, sl in (("A", 1.0 / s, self.sl_b), ("B", s, self.sl_a)):
+            hit = self._cache.get(which)
+            if hit is not None and hit[0] == np.asarray(x[sl]).tobytes():
+                self._cache[which] = (np.asarray(y[sl]).tobytes(), hit[1] * hit[1].dtype.type(f))
+        return y
+
+    def shape(self, alpha, beta) -> np.ndarray:
+        """``S (3k,)`` float64 in the model frame (float32 contraction for the full core)."""
+        return np.asarray(alpha, dtype=np.float64) @ self._contract("A", beta).astype(np.float64, copy=False)
+
+    def _target(self, R, t) -> np.ndarray:
+        return (self.V if not self.rigid else (self.V - t) @ R).ravel()
+
+    def blocks(self, x: np.ndarray, jacobian: bool = True, which=("alpha", "beta", "pose")) -> list:
+        """Residual / Gram blocks at ``x``: ``data`` (Gram form), ``prior_id``, ``prior_exp``, ``gauge``.
+
+        ``which`` restricts the data Jacobian to some parameter groups (the others' columns are
+        then absent, used by the linear start solves).
+        """
+        alpha, beta, R, t = self.unpack(x)
+        A = self._contract("A", beta)
+        r = np.asarray(alpha, dtype=np.float64) @ A.astype(np.float64, copy=False) - self._target(R, t)
+        out = []
+        if not jacobian:
+            out.append(GramBlock("data", 0.5 * float(r @ r)))
+        else:
+            rows, cols = [], []
+            if "alpha" in which:
+                rows.append(A)
+                cols.append(np.arange(self.sl_a.start, self.sl_a.stop))
+            if self.sl_b is not None and "beta" in which:
+                rows.append(self._contract("B", alpha))
+                cols.append(np.arange(self.sl_b.start, self.sl_b.stop))
+            if self.rigid and "pose" in which:
+                rows.append(-inverse_pose_jacobian(R, t, self.V).reshape(-1, 6).T.astype(A.dtype))
+                cols.append(np.arange(self.sl_pose.start, self.sl_pose.stop))
+            # J^T J and J^T r straight from the contracted rows, accumulated in float64: the model's
+            # conditioning (cond J ~ 1e5-1e9) leaves nothing of the small directions after a
+            # float32 sum, while the float32 rounding of the rows themselves only slows the steps
+            X = np.concatenate(rows, axis=0)
+            H = (X @ X.T).astype(np.float64)
+            g = (X @ r.astype(X.dtype)).astype(np.float64)
+            out.append(GramBlock("data", 0.5 * float(r @ r), g, H, np.concatenate(cols)))
+        m = self.model
+        if self.lambda_id > 0:
+            out.append(prior_block("prior_id", alpha, m.mu_alpha, m.sigma_alpha, self.lambda_id, self.sl_a,
+                                   jacobian=jacobian))
+        if self.sl_b is not None and self.lambda_exp > 0:
+            out.append(prior_block("prior_exp", beta, m.mu_beta, m.sigma_beta, self.lambda_exp, self.sl_b,
+                                   jacobian=jacobian))
+        if self.sl_b is not None and self.gauge is not None:
+            u, c, w = self.gauge
+            out.append(ResidualBlock("gauge", np.array([w * (u @ beta - c)]), (w * u)[None] if jacobian else None,
+                                     self.sl_b))
+        return out
+
+    def __call__(self, x: np.ndarray, jacobian: bool = True):
+        return normal_equations(self.blocks(x, jacobian), self.n_params)
+
+    def residual(self, x: np.ndarray) -> np.ndarray:
+        """All residuals stacked ``(m,)`` float64: data (mm), priors, gauge (for ``least_squares``)."""
+        alpha, beta, R, t = self.unpack(x)
+        parts = [self.shape(alpha, beta) - self._target(R, t)]
+        parts += [b.r for b in self.blocks(x, jacobian=False)[1:]]
+        return np.concatenate(parts)
+
+    def jacobian(self, x: np.ndarray) -> np.ndarray:
+        """Dense ``d residual / d dx (m, p)`` float64 at ``x`` (for ``least_squares`` and tests)."""
+        alpha, beta, R, t = self.unpack(x)
+        bl = self.blocks(x, jacobian=True)
+        J = np.zeros((self.V.size, self.n_params))
+        J[:, self.sl_a] = self._contract("A", beta).T
+        if self.sl_b is not None:
+            J[:, self.sl_b] = self._contract("B", alpha).T
+        if self.rigid:
+            J[:, self.sl_pose] = -inverse_pose_jacobian(R, t, self.V).reshape(-1, 6)
+        rows = [J]
+        for b in bl[1:]:
+            Jb = np.zeros((len(b.r), self.n_params))
+            Jb[:, b.cols] = b.J
+            rows.append(Jb)
+        return np.vstack(rows)
+
+    def solve_group(self, x: np.ndarray, group: str) -> np.ndarray:
+        """``x`` with one linear group (``"alpha"`` or ``"beta"``) replaced by its exact minimiser."""
+        sl = self.sl_a if group == "alpha" else self.sl_b
+        ne = normal_equations(self.blocks(x, True, which=(group,)), self.n_params)
+        y = x.copy()
+        y[sl] -= _solve_psd(ne.H[sl, sl], ne.g[sl])
+        return y
 
 
 def project(
@@ -103,8 +341,14 @@ def project(
     vertices: np.ndarray | None = None,
     max_iter: int = 50,
     tol: float = 1e-10,
+    rigid: bool = False,
 ) -> ProjectionResult:
-    """Fit ``alpha, beta`` to a mesh in model correspondence (no rigid pose).
+    """Fit ``alpha, beta`` (and with ``rigid=True`` a pose ``R, t``) to a mesh in model correspondence.
+
+    The input must be in the model's vertex order (row ``i`` is model vertex ``i``, or
+    ``vertices[i]``) and, unless ``rigid=True``, already rigidly aligned to the model (the model
+    frame, mm). Joint Levenberg-Marquardt on all unknowns, priors as residuals, analytic
+    Jacobians; see the module docstring for the start and the gauge.
 
     Parameters
     ----------
@@ -112,76 +356,88 @@ def project(
     V : (n, 3) float, mm
         Target vertices (``(k, 3)`` when ``vertices`` is given).
     lambda_id, lambda_exp : float, >= 0
-        Prior weights of paper eq. 4 (0: no prior).
+        Prior weights of paper eq. 4 (0: no prior, the default).
     beta : (K_exp,) float or None
-        Fixed expression (then only ``alpha`` is solved, in one step).
-    alpha0, beta0 : initial values (default ``mu_alpha``, ``mu_beta``).
+        Fixed expression; then only ``alpha`` (and the pose) is solved, in one linear step when
+        not rigid.
+    alpha0, beta0 : (K_id,), (K_exp,) float or None
+        Start values (default ``mu_alpha``, ``mu_beta``).
     vertices : (k,) int64 or None
-        Fit only these vertices (landmarks).
+        Fit only these vertices (landmarks, or a pyramid level's rows).
     max_iter : int
-        Maximum alternating rounds.
+        Maximum Levenberg-Marquardt steps.
     tol : float
-        Stop when the objective decreases by less than ``tol`` relative.
+        Relative tolerance of the cost decrease, step and gradient tests; the solver also stops
+        when the RMS residual reaches the float32 rounding level of the model (~4e-7 relative).
+    rigid : bool
+        Estimate ``R, t`` jointly (``V ~ R S + t``), started from a Umeyama alignment of the
+        start face to ``V``.
 
     Returns
     -------
     ProjectionResult
+
+    Warns
+    -----
+    ProjectionWarning
+        When the solver stops without converging (``converged`` is then False).
     """
-    V = np.asarray(V, dtype=np.float64)
-    k = model.n_vertices if vertices is None else len(np.asarray(vertices).ravel())
-    if V.shape != (k, 3):
-        raise InputError("V", f"expected ({k}, 3) target vertices, got {V.shape}")
-    if not np.isfinite(V).all():
-        raise InputError("V", "target vertices hold NaN or infinite values")
-    if lambda_id < 0 or lambda_exp < 0:
-        raise InputError("lambda", "prior weights must be >= 0")
-    x = V.ravel()
-    fixed = beta is not None
-    b0 = beta if fixed else (model.mu_beta if beta0 is None else beta0)
-    b = np.array(b0, dtype=np.float64)
+    t0 = time.perf_counter()
+    P = ProjectionProblem(model, V, lambda_id=lambda_id, lambda_exp=lambda_exp, beta=beta,
+                          vertices=vertices, rigid=rigid)
+    K1, K2 = model.id_dims, model.exp_dims
     a = np.array(model.mu_alpha if alpha0 is None else alpha0, dtype=np.float64)
-    if b.shape != (model.exp_dims,) or a.shape != (model.id_dims,):
-        raise InputError("alpha/beta", f"expected ({model.id_dims},) and ({model.exp_dims},) parameters")
-    core_v = model.core_rows(vertices) if vertices is not None else None
+    b = np.array(P.fixed_beta if P.fixed_beta is not None else (model.mu_beta if beta0 is None else beta0),
+                 dtype=np.float64)
+    if a.shape != (K1,) or b.shape != (K2,) or not (np.isfinite(a).all() and np.isfinite(b).all()):
+        raise InputError("alpha/beta", f"expected finite ({K1},) and ({K2},) parameters")
+    S0 = P.shape(a, b).reshape(-1, 3)
+    # float32 synthesis rounds at ~1e-7 of the coordinates: 4x that RMS is the floor of the fit
+    eps = np.finfo(P.core.dtype).eps
+    P.cost_atol = 0.5 * S0.size * (4.0 * eps * float(np.sqrt(np.mean(S0 ** 2)))) ** 2
+    R, t = np.eye(3), np.zeros(3)
+    if rigid:
+        from ..registration.rigid import umeyama
 
-    def basis_id(beta_):
-        if core_v is None:
-            return model.identity_basis(beta_)
-        return np.matmul(beta_, core_v).T
-
-    def basis_exp(alpha_):
-        if core_v is None:
-            return model.expression_basis(alpha_)
-        return (alpha_ @ core_v.reshape(model.id_dims, -1)).reshape(model.exp_dims, -1).T
-
-    res_hist, obj_hist = [], []
-    converged = False
-    it = 0
-    scale_x = max(float(x @ x), 1e-300)
-    for it in range(1, max_iter + 1):
-        a = solve_tikhonov(basis_id(b), x, lambda_id, model.sigma_alpha, model.mu_alpha)
-        if not fixed:
-            Bm = basis_exp(a)
-            b = solve_tikhonov(Bm, x, lambda_exp, model.sigma_beta, model.mu_beta)
-            r = Bm @ b - x
-        else:
-            r = basis_id(b) @ a - x
-        r2 = float(r @ r)
-        obj = _objective(r2, model, a, b, lambda_id, 0.0 if fixed else lambda_exp)
-        res_hist.append(float(np.sqrt(r2 / k)))
-        obj_hist.append(obj)
-        if fixed or r2 <= 1e-24 * scale_x:
-            converged = True
-            break
-        if len(obj_hist) > 1 and obj_hist[-2] - obj <= tol * max(obj_hist[-2], 1e-300):
-            converged = True
-            break
-    if not fixed and lambda_id == 0 and lambda_exp == 0:
-        nb, nm = np.linalg.norm(b), np.linalg.norm(model.mu_beta)
-        if nb > 0 and nm > 0:
-            a, b = a * (nb / nm), b * (nm / nb)
-    S = model.synthesize(a, b, vertices=vertices)
-    err = np.linalg.norm(S - V, axis=1)
-    return ProjectionResult(alpha=a, beta=b, iterations=it, converged=converged,
-                            residual_history=tuple(res_hist), per_vertex_error=err,
-                            rms_mm=float(np.sqrt(np.mean(err ** 2))), objective_history=tuple(obj_hist))
+        tr = umeyama(S0, P.V)
+        R, t = tr.R, tr.t
+    x = P.pack(a, b, R, t)
+    if P.sl_b is None and not rigid:
+        x = P.solve_group(x, "alpha")
+    u = c = None
+    if P.sl_b is not None and lambda_id == 0 and lambda_exp == 0:
+        c = float(np.linalg.norm(model.mu_beta))
+        u = model.mu_beta / c if c > 0 else None
+        ub = float(u @ x[P.sl_b]) if u is not None else 0.0
+        if ub != 0.0:
+            x = P.rescale(x, ub / c)  # (s alpha, beta / s): the same S, the start put on the gauge
+            Bm = P._contract("B", x[P.sl_a])
+            # weight on the scale of the data's beta block: trace(J_beta^T J_beta) / K_exp
+            P.gauge = (u, c, float(np.sqrt(max(np.einsum("ij,ij->", Bm, Bm, dtype=np.float64) / K2, 1e-300))))
+    if P.sl_b is None and not rigid:
+        ne = P(x, False)
+        iterations, converged, reason, hist, bhist = 1, bool(np.isfinite(ne.cost)), "linear", (ne.cost,), (ne.block_costs,)
+    else:
+        lm = levenberg_marquardt(P, x, retract=P.retract,
+                                 options=LMOptions(max_iter=max_iter, ftol=tol, xtol=tol, gtol=tol,
+                                                   cost_atol=P.cost_atol))
+        x, iterations, converged, reason = lm.x, lm.iterations, lm.converged, lm.reason
+        hist, bhist = lm.cost_history, lm.block_history
+    a, b, R, t = P.unpack(x)
+    a, b = a.copy(), b.copy()
+    err = np.linalg.norm(P.shape(a, b).reshape(-1, 3) - P._target(R, t).reshape(-1, 3), axis=1)
+    if P.gauge is not None:
+        nb = np.linalg.norm(b)
+        if nb > 0:
+            a, b = a * (nb / c), b * (c / nb)
+    k = len(err)
+    rms = float(np.sqrt(np.mean(err ** 2)))
+    if not converged:
+        warnings.warn(f"project: not converged after {iterations} iterations ({reason}), RMS {rms:.3g} mm; "
+                      "raise max_iter, or check that V is in the model's vertex order and rigidly aligned "
+                      "(or pass rigid=True)", ProjectionWarning, stacklevel=2)
+    return ProjectionResult(
+        alpha=a, beta=np.array(b), iterations=int(iterations), converged=bool(converged),
+        residual_history=tuple(float(np.sqrt(2.0 * h.get("data", 0.0) / k)) for h in bhist),
+        per_vertex_error=err, rms_mm=rms, objective_history=tuple(2.0 * float(h) for h in hist),
+        reason=reason, seconds=time.perf_counter() - t0, R=np.array(R), t=np.array(t))

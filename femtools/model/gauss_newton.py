@@ -1,0 +1,474 @@
+"""Dense Gauss-Newton / Levenberg-Marquardt on stacked residual blocks, with the bilinear and pose
+Jacobians the model fitters share (projection, and the RGB-D fitting of paper section III).
+
+Three parts, numpy and scipy only (no stage or file code):
+
+- **Bilinear Jacobians.** ``S = C x2 alpha x3 beta`` (paper eq. 3) for a set of vertex rows;
+  ``dS/dalpha = C x3 beta`` ``(3k, K_id)`` and ``dS/dbeta = C x2 alpha`` ``(3k, K_exp)``, from
+  one contraction of the (row-restricted) core with each weight vector
+  (:func:`bilinear_jacobians`).
+- **Levenberg-Marquardt** (:func:`levenberg_marquardt`). The problem is a callable returning
+  residual blocks: :class:`ResidualBlock` ``(r, J, weights, robust loss)``, or a
+  :class:`GramBlock` whose ``J^T W J``, ``J^T W r`` the caller formed more cheaply than ``J``.
+  Each step solves ``(J^T W J + mu D) dx = -J^T W r`` by Cholesky (``scipy.linalg.cho_factor``),
+  ``D = diag(J^T W J)`` (Marquardt's scaling) or ``I``; ``mu`` follows the gain ratio (Nielsen's
+  update). Robust losses are those of ``scipy.optimize.least_squares`` (``huber``, ``soft_l1``,
+  ``cauchy``) applied by iteratively reweighted least squares, so ``J^T W r`` is the exact gradient.
+- **Pose.** ``R <- expm([w]x) R, t <- t + dt``: the Jacobian of ``R v + t`` in ``(w, dt)`` is
+  ``[-[R v]x, I]`` (:func:`pose_jacobian`); for ``R^T (y - t)`` it is ``R^T [[y - t]x, -I]``
+  (:func:`inverse_pose_jacobian`).
+
+Cost convention (as ``scipy.optimize.least_squares``): ``cost = 1/2 sum_i w_i s^2 rho(r_i^2 / s^2)``,
+``rho(z) = z`` for the plain least-squares loss.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable, Sequence, Union
+
+import numpy as np
+
+__all__ = [
+    "ResidualBlock", "GramBlock", "NormalEquations", "LMOptions", "LMResult", "normal_equations",
+    "levenberg_marquardt", "prior_block", "robust_rho", "irls_weights", "bilinear_jacobians",
+    "skew", "rotate_update", "pose_jacobian", "inverse_pose_jacobian",
+]
+
+_LOSSES = ("linear", "huber", "soft_l1", "cauchy")
+Cols = Union[slice, np.ndarray, None]
+
+
+# ---------------------------------------------------------------------------------------- blocks
+def robust_rho(z: np.ndarray, loss: str) -> tuple[np.ndarray, np.ndarray]:
+    """``rho(z)`` and ``rho'(z)`` of a scipy ``least_squares`` loss at ``z = (r / scale)^2``."""
+    z = np.asarray(z, dtype=np.float64)
+    if loss == "linear":
+        return z, np.ones_like(z)
+    if loss == "huber":
+        big = z > 1.0
+        sq = np.sqrt(np.where(big, z, 1.0))
+        return np.where(big, 2.0 * sq - 1.0, z), np.where(big, 1.0 / sq, 1.0)
+    if loss == "soft_l1":
+        s = np.sqrt(1.0 + z)
+        return 2.0 * (s - 1.0), 1.0 / s
+    if loss == "cauchy":
+        return np.log1p(z), 1.0 / (1.0 + z)
+    raise ValueError(f"unknown loss {loss!r}; expected one of {_LOSSES}")
+
+
+def irls_weights(r: np.ndarray, loss: str = "huber", scale: float = 1.0) -> np.ndarray:
+    """IRLS weights ``rho'((r / scale)^2)`` of a robust loss (1 for inliers of ``huber``)."""
+    return robust_rho((np.asarray(r, dtype=np.float64) / scale) ** 2, loss)[1]
+
+
+@dataclass(frozen=True, eq=False)
+class ResidualBlock:
+    """One term of the objective: residuals and their Jacobian in some of the parameters.
+
+    Attributes
+    ----------
+    name : str
+    r : (m,) float
+        Residuals (unit of the term, e.g. mm).
+    J : (m, q) float or None
+        ``dr / dx[cols]``; None for a cost-only evaluation.
+    cols : slice, (q,) int array or None
+        Parameters the columns of ``J`` refer to (all when None).
+    weights : (m,) float >= 0 or None
+        Fixed per-residual weights ``w_i`` (e.g. ``1 / sigma_i^2``, confidences).
+    loss : str
+        ``"linear"``, ``"huber"``, ``"soft_l1"`` or ``"cauchy"`` (scipy's definitions).
+    scale : float
+        Soft inlier threshold of the robust loss (unit of ``r``).
+    """
+
+    name: str
+    r: np.ndarray
+    J: np.ndarray | None = None
+    cols: Cols = None
+    weights: np.ndarray | None = None
+    loss: str = "linear"
+    scale: float = 1.0
+
+    def contribution(self) -> tuple[float, np.ndarray | None, np.ndarray | None]:
+        """``(cost, J^T W r, J^T W J)``, ``W = weights * rho'``; gradient terms None without ``J``."""
+        r = np.asarray(self.r, dtype=np.float64).ravel()
+        w = np.ones_like(r) if self.weights is None else np.asarray(self.weights, dtype=np.float64).ravel()
+        rho, drho = robust_rho((r / self.scale) ** 2, self.loss)
+        cost = 0.5 * self.scale ** 2 * float(w @ rho)
+        if self.J is None:
+            return cost, None, None
+        J = np.asarray(self.J, dtype=np.float64).reshape(len(r), -1)
+        WJ = J * (w * drho)[:, None]
+        return cost, WJ.T @ r, J.T @ WJ
+
+
+@dataclass(frozen=True, eq=False)
+class GramBlock:
+    """A term given by its normal-equation contributions (when ``J`` itself is never formed).
+
+    Attributes
+    ----------
+    name : str
+    cost : float
+        ``1/2 r^T W r`` of the term.
+    g : (q,) float or None
+        ``J^T W r``; None for a cost-only evaluation.
+    H : (q, q) float or None
+        ``J^T W J`` (symmetric, positive semi-definite).
+    cols : slice, (q,) int array or None
+    """
+
+    name: str
+    cost: float
+    g: np.ndarray | None = None
+    H: np.ndarray | None = None
+    cols: Cols = None
+
+    def contribution(self):
+        return float(self.cost), self.g, self.H
+
+
+Block = Union[ResidualBlock, GramBlock]
+
+
+@dataclass(frozen=True, eq=False)
+class NormalEquations:
+    """The summed blocks at one point: ``cost``, gradient ``g = J^T W r (p,)``, ``H = J^T W J (p, p)``
+    (``g, H`` None for a cost-only evaluation), and each block's cost by name."""
+
+    cost: float
+    g: np.ndarray | None
+    H: np.ndarray | None
+    block_costs: dict = field(default_factory=dict)
+
+
+def normal_equations(blocks: Sequence[Block], n_params: int) -> NormalEquations:
+    """Sum residual / Gram blocks into :class:`NormalEquations` over ``n_params`` parameters."""
+    cost, costs = 0.0, {}
+    g = np.zeros(n_params)
+    H = np.zeros((n_params, n_params))
+    full = True
+    for b in blocks:
+        c, gb, Hb = b.contribution()
+        cost += c
+        costs[b.name] = costs.get(b.name, 0.0) + c
+        if gb is None or Hb is None:
+            full = False
+            continue
+        if b.cols is None:
+            g += gb
+            H += Hb
+        elif isinstance(b.cols, slice):
+            g[b.cols] += gb
+            H[b.cols, b.cols] += Hb
+        else:
+            idx = np.asarray(b.cols, dtype=np.int64)
+            np.add.at(g, idx, gb)
+            H[np.ix_(idx, idx)] += Hb
+    return NormalEquations(cost, g if full else None, 0.5 * (H + H.T) if full else None, costs)
+
+
+def prior_block(name: str, p: np.ndarray, mu: np.ndarray, sigma: np.ndarray, lam: float,
+                cols: Cols, *, jacobian: bool = True) -> ResidualBlock:
+    """Gaussian prior as residuals ``sqrt(lam) (p - mu) / sigma`` (sigma floored at ``1e-12 max``)."""
+    s = np.maximum(np.asarray(sigma, dtype=np.float64), 1e-12 * max(float(np.max(sigma)), 1e-300))
+    w = np.sqrt(lam) / s
+    return ResidualBlock(name, w * (np.asarray(p, dtype=np.float64) - mu), np.diag(w) if jacobian else None, cols)
+
+
+# ---------------------------------------------------------------------------------------- solver
+@dataclass(frozen=True, kw_only=True)
+class LMOptions:
+    """Stopping and damping settings of :func:`levenberg_marquardt`.
+
+    Attributes
+    ----------
+    max_iter : int
+        Maximum steps (each step evaluates the problem once at a trial point).
+    ftol : float
+        Stop when the predicted (and the actual) cost decrease of an undamped-enough step is
+        below ``ftol * cost``.
+    xtol : float
+        Stop when an accepted step is small: ``|D dx| <= xtol |D x|``, ``D = sqrt(diag H)``.
+    gtol : float
+        Stop when every gradient entry is small against its column and the residual,
+        ``|g_j| <= gtol sqrt(H_jj) sqrt(2 cost)`` (the cosine test of MINPACK).
+    cost_atol : float
+        Cost of the rounding error of the residuals, ``1/2 |e|^2`` (e.g. of a float32
+        synthesis); 0 for exact arithmetic. Stop when ``cost <= cost_atol``; a cost is then
+        only known to ``+-(cost_atol + 2 sqrt(cost cost_atol))``, and decreases below that
+        stop the solver too (reason ``"noise_floor"``).
+    mu0 : float
+        Initial damping (relative to ``D`` for Marquardt's scaling).
+    damping : str
+        ``"marquardt"`` (``D = diag H``, floored) or ``"levenberg"`` (``D = max(diag H) I``).
+    """
+
+    max_iter: int = 50
+    ftol: float = 1e-10
+    xtol: float = 1e-10
+    gtol: float = 1e-10
+    cost_atol: float = 0.0
+    mu0: float = 1e-6
+    damping: str = "marquardt"
+
+    def __post_init__(self):
+        if self.max_iter < 0 or min(self.ftol, self.xtol, self.gtol, self.cost_atol) < 0 or self.mu0 < 0:
+            raise ValueError("LMOptions: max_iter, tolerances and mu0 must be >= 0")
+        if self.damping not in ("marquardt", "levenberg"):
+            raise ValueError(f"LMOptions.damping must be 'marquardt' or 'levenberg', got {self.damping!r}")
+
+
+@dataclass(frozen=True, eq=False)
+class LMResult:
+    """Result of :func:`levenberg_marquardt`.
+
+    Attributes
+    ----------
+    x : (p,) float64
+        Final parameters.
+    cost : float
+        Final cost (``1/2 sum w rho``).
+    cost_history : tuple of float
+        Cost at the start and after each accepted step.
+    iterations : int
+        Steps tried (problem evaluations at trial points).
+    accepted : int
+        Steps accepted.
+    converged : bool
+    reason : str
+        ``"cost_atol"``, ``"noise_floor"``, ``"ftol"``, ``"xtol"``, ``"gtol"`` (converged), or
+        ``"max_iter"``, ``"not_finite"``, ``"no_progress"`` (not converged).
+    mu : float
+        Damping at the end.
+    block_history : tuple of dict
+        Each block's cost (by name) at the start and after each accepted step.
+    normal : NormalEquations
+        The last full linearisation (for covariances, ``inv(H)``); at ``x`` unless the solver
+        stopped on an accepted step (then at the point before it).
+    """
+
+    x: np.ndarray
+    cost: float
+    cost_history: tuple
+    iterations: int
+    accepted: int
+    converged: bool
+    reason: str
+    mu: float
+    block_history: tuple
+    normal: NormalEquations
+
+
+Evaluation = Union[NormalEquations, Sequence[Block]]
+
+
+def _as_normal(ev: Evaluation, p: int) -> NormalEquations:
+    return ev if isinstance(ev, NormalEquations) else normal_equations(ev, p)
+
+
+def levenberg_marquardt(
+    fun: Callable[[np.ndarray, bool], Evaluation],
+    x0: np.ndarray,
+    *,
+    retract: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None,
+    options: LMOptions | None = None,
+) -> LMResult:
+    """Minimise ``sum of blocks`` by Levenberg-Marquardt with analytic Jacobians.
+
+    Parameters
+    ----------
+    fun : callable ``fun(x, jacobian) -> NormalEquations or sequence of blocks``
+        With ``jacobian=False`` only the cost is needed (blocks may have ``J=None``); the
+        solver asks for the Jacobian only at accepted points, so ``fun`` may cache work shared
+        by the two calls at one ``x``.
+    x0 : (p,) float
+        Start.
+    retract : callable ``(x, dx) -> x`` or None
+        How a step is applied (a rotation is composed, not added); ``x + dx`` when None.
+    options : LMOptions or None
+
+    Returns
+    -------
+    LMResult
+    """
+    from scipy.linalg import LinAlgError, cho_factor, cho_solve
+
+    opt = options or LMOptions()
+    retract = retract or (lambda x, dx: x + dx)
+    x = np.array(x0, dtype=np.float64).ravel()
+    p = x.size
+    ne = _as_normal(fun(x, True), p)
+    hist, bhist = [ne.cost], [dict(ne.block_costs)]
+    mu, nu = opt.mu0, 2.0
+    it = acc = 0
+    reason = "max_iter"
+    if not (np.isfinite(ne.cost) and np.isfinite(ne.g).all() and np.isfinite(ne.H).all()):
+        return LMResult(x, ne.cost, tuple(hist), 0, 0, False, "not_finite", mu, tuple(bhist), ne)
+    while True:
+        cost, g, H = ne.cost, ne.g, ne.H
+        if cost <= opt.cost_atol:
+            reason = "cost_atol"
+            break
+        d = np.clip(np.diag(H), 0.0, None)
+        col = np.sqrt(d)
+        live = col > 0
+        if np.all(np.abs(g[live]) <= opt.gtol * col[live] * np.sqrt(2.0 * cost)) and np.all(g[~live] == 0):
+            reason = "gtol"
+            break
+        if it >= opt.max_iter:
+            reason = "max_iter"
+            break
+        dmax = float(d.max()) if d.size else 0.0
+        D = np.maximum(d, 1e-12 * dmax + 1e-300) if opt.damping == "marquardt" else np.full(p, dmax + 1e-300)
+        it += 1
+        try:
+            dx = -cho_solve(cho_factor(H + mu * np.diag(D), check_finite=False), g, check_finite=False)
+        except LinAlgError:
+            mu, nu = mu * nu if mu > 0 else 1e-12, nu * 2.0
+            continue
+        prered = -float(g @ dx + 0.5 * dx @ (H @ dx))
+        small_damping = mu <= 1.0
+        noise = opt.cost_atol + 2.0 * np.sqrt(max(cost, 0.0) * opt.cost_atol)
+        if small_damping and prered <= opt.ftol * cost + noise:
+            reason = "ftol" if prered <= opt.ftol * cost else "noise_floor"
+            break
+        xn = retract(x, dx)
+        nen = _as_normal(fun(xn, False), p)
+        cn = nen.cost
+        actred = cost - cn
+        rho = actred / prered if prered > 0 else -1.0
+        if np.isfinite(cn) and rho > 0:
+            acc += 1
+            step_small = np.linalg.norm(col * dx) <= opt.xtol * np.linalg.norm(col * x)
+            x = xn
+            hist.append(cn)
+            bhist.append(dict(nen.block_costs))
+            mu *= max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
+            nu = 2.0
+            if cn <= opt.cost_atol:
+                reason = "cost_atol"
+                break
+            if small_damping and actred <= opt.ftol * cost + noise and prered <= opt.ftol * cost + noise:
+                reason = "ftol" if max(actred, prered) <= opt.ftol * cost else "noise_floor"
+                break
+            if step_small:
+                reason = "xtol"
+                break
+            ne = _as_normal(fun(x, True), p)
+            if not (np.isfinite(ne.g).all() and np.isfinite(ne.H).all()):
+                reason = "not_finite"
+                break
+        else:
+            if abs(actred) <= noise and prered <= 4.0 * noise:
+                reason = "noise_floor"  # the step's effect is below what the cost can resolve
+                break
+            if mu > 1e30:
+                reason = "no_progress"
+                break
+            mu, nu = (mu if mu > 0 else 1e-12) * nu, nu * 2.0
+    converged = reason in ("cost_atol", "noise_floor", "ftol", "xtol", "gtol")
+    return LMResult(x, hist[-1], tuple(hist), it, acc, converged, reason, mu, tuple(bhist), ne)
+
+
+# ---------------------------------------------------------------------------------------- bilinear
+def bilinear_jacobians(core: np.ndarray, alpha: np.ndarray | None, beta: np.ndarray | None):
+    """Contract a (row-restricted) bilinear core with the weights: shape and its two Jacobians.
+
+    Parameters
+    ----------
+    core : (K_id, K_exp, 3k) float32 or float64, mm
+        ``BilinearModel.core`` (float32; contracted in float32 so the full core is never
+        widened, ~1e-7 relative rounding) or ``BilinearModel.core_rows`` (float64).
+    alpha : (K_id,) float or None
+        When None, ``dS/dbeta`` and ``S`` are not computed.
+    beta : (K_exp,) float or None
+        When None, ``dS/dalpha`` and ``S`` are not computed (``S = dS/dalpha @ alpha``).
+
+    Returns
+    -------
+    S : (3k,) float64 or None
+        ``C x2 alpha x3 beta`` (needs both weights).
+    dS_dalpha : (3k, K_id) or None
+        ``C x3 beta``; the transpose of a C-contiguous ``(K_id, 3k)`` array (core dtype).
+    dS_dbeta : (3k, K_exp) or None
+        ``C x2 alpha``; likewise the transpose of a ``(K_exp, 3k)`` array.
+    """
+    K1, K2, m = core.shape
+    dt = core.dtype
+    A = B = S = None
+    if beta is not None:
+        b = np.asarray(beta, dtype=dt).reshape(K2)
+        A = np.empty((K1, m), dtype=dt)
+        # one GEMV per identity slab (each (K_exp, 3k), contiguous): ~one pass over the core,
+        # where numpy's batched matmul of a vector with the 3-D core is ~20x slower
+        for i in range(K1):
+            np.dot(b, core[i], out=A[i])
+    if alpha is not None:
+        a = np.asarray(alpha, dtype=dt).reshape(K1)
+        B = (a @ core.reshape(K1, K2 * m)).reshape(K2, m)
+        if beta is not None:
+            S = np.asarray(alpha, dtype=np.float64) @ A if dt == np.float64 else \
+                (np.asarray(alpha, dtype=np.float64) @ A.astype(np.float64))
+    return S, (None if A is None else A.T), (None if B is None else B.T)
+
+
+# ---------------------------------------------------------------------------------------- pose
+def skew(v: np.ndarray) -> np.ndarray:
+    """``[v]x`` with ``[v]x y = v x y``; ``(..., 3) -> (..., 3, 3)``."""
+    v = np.asarray(v, dtype=np.float64)
+    K = np.zeros(v.shape[:-1] + (3, 3))
+    K[..., 0, 1], K[..., 0, 2], K[..., 1, 2] = -v[..., 2], v[..., 1], -v[..., 0]
+    K[..., 1, 0], K[..., 2, 0], K[..., 2, 1] = v[..., 2], -v[..., 1], v[..., 0]
+    return K
+
+
+def rotate_update(R: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """``expm([w]x) R`` (the small-rotation update; ``w`` a rotation vector, radians)."""
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.from_rotvec(np.asarray(w, dtype=np.float64)).as_matrix() @ R
+
+
+def pose_jacobian(R: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Jacobian of ``R v + t`` in ``(w, dt)`` under ``R <- expm([w]x) R, t <- t + dt``.
+
+    Parameters
+    ----------
+    R : (3, 3) float
+    v : (k, 3) float, mm
+
+    Returns
+    -------
+    (k, 3, 6) float64
+        ``[-[R v]x, I]`` per point.
+    """
+    Rv = np.asarray(v, dtype=np.float64) @ np.asarray(R, dtype=np.float64).T
+    J = np.zeros((len(Rv), 3, 6))
+    J[:, :, :3] = -skew(Rv)
+    J[:, :, 3:] = np.eye(3)
+    return J
+
+
+def inverse_pose_jacobian(R: np.ndarray, t: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Jacobian of ``R^T (y - t)`` (data into the model frame) in ``(w, dt)``, same update.
+
+    Parameters
+    ----------
+    R : (3, 3) float
+    t : (3,) float, mm
+    y : (k, 3) float, mm
+
+    Returns
+    -------
+    (k, 3, 6) float64
+        ``R^T [[y - t]x, -I]`` per point.
+    """
+    R = np.asarray(R, dtype=np.float64)
+    u = np.asarray(y, dtype=np.float64) - np.asarray(t, dtype=np.float64)
+    J = np.empty((len(u), 3, 6))
+    J[:, :, :3] = np.einsum("kj,ikl->ijl", R, skew(u))
+    J[:, :, 3:] = -R.T
+    return J
