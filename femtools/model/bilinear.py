@@ -235,7 +235,9 @@ class BilinearModel:
         return (a @ core.reshape(self.id_dims, -1)).reshape(self.exp_dims, -1).T.astype(np.float64)
 
     def project(self, V: np.ndarray, **kwargs) -> "ProjectionResult":  # noqa: F821
-        """Best ``alpha, beta`` for a mesh; see :func:`femtools.model.projection.project`."""
+        """Best ``alpha, beta`` for a mesh in the model's vertex order, rigidly aligned to the model
+        unless ``rigid=True`` (then ``R, t`` too); see :func:`femtools.model.projection.project`.
+        Warns :class:`~femtools.model.projection.ProjectionWarning` when it does not converge."""
         from .projection import project
 
         return project(self, V, **kwargs)
