@@ -66,6 +66,12 @@ def _write_case(root: Path, tensor, faces, landmark_vertices, train: int, truth_
     return root, (V_true, faces)
 
 
+def _lm(root: Path) -> dict:
+    """The case's landmark files (a hand-made case is no synth output: they are named explicitly)."""
+    return {"landmarks_model": root / "semantics" / "landmarks26_model.json",
+            "landmarks_donor": root / "semantics" / "landmarks26_donor.json"}
+
+
 @pytest.fixture(scope="module")
 def synth_case(tmp_path_factory):
     from femtools.synth.stage import generate_tensor, preset_options
@@ -80,7 +86,7 @@ def synth_case(tmp_path_factory):
 def synth_run(synth_case, tmp_path_factory):
     root, truth = synth_case
     out = tmp_path_factory.mktemp("reg_out") / "reg"
-    r = register_stage(root / "model", root / "BFM" / "01_MorphableModel.mat", out, RegisterOptions())
+    r = register_stage(root / "model", root / "BFM" / "01_MorphableModel.mat", out, RegisterOptions(), **_lm(root))
     return r, truth
 
 
@@ -148,10 +154,12 @@ def test_failure_leaves_nothing_half_written(synth_case, tmp_path, monkeypatch):
     out = tmp_path / "reg"
     # no overlap after rejection (more pairs required than the model has vertices): clear error
     with pytest.raises(InputError, match="empty overlap"):
-        register_stage(root / "model", mat, out, RegisterOptions(render=False, dense=DenseFitOptions(min_pairs=10 ** 6)))
+        register_stage(root / "model", mat, out, RegisterOptions(render=False, dense=DenseFitOptions(min_pairs=10 ** 6)),
+                       **_lm(root))
     assert not out.exists()
     # a failure while the output is being written leaves the previous output exactly as it was
-    register_stage(root / "model", mat, out, RegisterOptions(render=False, laplacian=LaplacianOptions(stiffness=(1.0,))))
+    register_stage(root / "model", mat, out, RegisterOptions(render=False, laplacian=LaplacianOptions(stiffness=(1.0,))),
+                   **_lm(root))
     before = {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()}
     import femtools.registration.figures as figures
 
@@ -160,7 +168,7 @@ def test_failure_leaves_nothing_half_written(synth_case, tmp_path, monkeypatch):
 
     monkeypatch.setattr(figures, "registration_report", boom)
     with pytest.raises(RuntimeError, match="disk on fire"):
-        register_stage(root / "model", mat, out, RegisterOptions(render=False))
+        register_stage(root / "model", mat, out, RegisterOptions(render=False), **_lm(root))
     assert {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()} == before
     assert [p.name for p in tmp_path.iterdir()] == ["reg"]  # no temporary siblings left
 
@@ -173,16 +181,21 @@ def test_donor_in_metres_detected(synth_case, tmp_path):
     donor = read_bfm2009(mat)
     write_bfm2009(mat, dataclasses.replace(donor, shape_mean=donor.shape_mean / 1000.0))
     with pytest.raises(InputError, match=r"other units \(metres\?\).*--landmark-scale") as e:
-        register_stage(case / "model", mat, tmp_path / "out", RegisterOptions(render=False))
+        register_stage(case / "model", mat, tmp_path / "out", RegisterOptions(render=False), **_lm(case))
     assert str(mat) in str(e.value)
     assert not (tmp_path / "out").exists()
 
 
 def test_donor_without_landmarks_is_a_clear_error(synth_case, tmp_path):
     case = _case_copy(synth_case[0], tmp_path)
-    (case / "semantics" / "landmarks26_donor.json").unlink()
+    # a donor that is no synth output's, without a donor landmark file: told which flag to pass
     with pytest.raises(InputError, match="--landmarks-donor"):
-        register_stage(case / "model", case / "BFM" / "01_MorphableModel.mat", tmp_path / "out")
+        register_stage(case / "model", case / "BFM" / "01_MorphableModel.mat", tmp_path / "out",
+                       landmarks_model=_lm(case)["landmarks_model"])
+    # a landmark file that does not exist: named
+    (case / "semantics" / "landmarks26_donor.json").unlink()
+    with pytest.raises(InputError, match="landmarks26_donor.json"):
+        register_stage(case / "model", case / "BFM" / "01_MorphableModel.mat", tmp_path / "out", **_lm(case))
     assert not (tmp_path / "out").exists()
 
 
@@ -194,7 +207,7 @@ def test_landmark_index_out_of_range_names_the_file(synth_case, tmp_path):
     doc["landmarks"][3]["vertex"] = 10 ** 7
     path.write_text(json.dumps(doc))
     with pytest.raises(InputError, match="out of range") as e:
-        register_stage(case / "model", case / "BFM" / "01_MorphableModel.mat", tmp_path / "out")
+        register_stage(case / "model", case / "BFM" / "01_MorphableModel.mat", tmp_path / "out", **_lm(case))
     assert str(path) in str(e.value)
 
 
@@ -203,7 +216,7 @@ def test_refuses_to_replace_unrelated_directory(synth_case, tmp_path):
     out.mkdir()
     (out / "precious.txt").write_text("keep")
     with pytest.raises(InputError, match="refusing"):
-        register_stage(synth_case[0] / "model", synth_case[0] / "BFM" / "01_MorphableModel.mat", out)
+        register_stage(synth_case[0] / "model", synth_case[0] / "BFM" / "01_MorphableModel.mat", out, **_lm(synth_case[0]))
     assert (out / "precious.txt").read_text() == "keep"
 
 
@@ -233,7 +246,9 @@ def test_cli_register(synth_case, tmp_path):
     out = tmp_path / "out"
     res = CliRunner().invoke(main, ["register", str(synth_case[0] / "model"),
                                     str(synth_case[0] / "BFM" / "01_MorphableModel.mat"), str(out), "--no-render",
-                                    "--laplacian-stiffness", "3,1,0.3"])
+                                    "--laplacian-stiffness", "3,1,0.3",
+                                    "--landmarks-model", str(_lm(synth_case[0])["landmarks_model"]),
+                                    "--landmarks-donor", str(_lm(synth_case[0])["landmarks_donor"])])
     assert res.exit_code == 0, res.output
     assert "laplacian" in res.output and "report" in res.output
     assert json.loads((out / "options.json").read_text())["options"]["laplacian_stiffness"] == [3.0, 1.0, 0.3]
@@ -263,7 +278,7 @@ def test_known_truth_on_ict_geometry(tmp_path):
     case.mkdir()
     root, truth = _write_case(case, data.tensor, tri.F, np.array(pick), train=39, truth_identity=39, target_mm=2.0)
     r = register_stage(root / "model", root / "BFM" / "01_MorphableModel.mat", tmp_path / "reg",
-                       RegisterOptions(render=False))
+                       RegisterOptions(render=False), **_lm(root))
     assert n == r.step3.V.shape[0]
     means = [_truth_distance(s.V, truth).mean() for s in (r.step1, r.step2, r.step3)]
     assert means[0] >= means[1] >= means[2], means

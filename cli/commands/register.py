@@ -18,9 +18,9 @@ from femtools.registration.stage import RegisterOptions, register_stage
 @click.argument("donor", type=click.Path(path_type=Path))
 @click.argument("out_dir", type=click.Path(path_type=Path, file_okay=False))
 @click.option("--landmarks-model", type=click.Path(path_type=Path, dir_okay=False), default=None,
-              help="landmark file of the model (default: DONOR/../../semantics/landmarks26_model.json, the synth layout)")
+              help="landmark file of the model (default, for a synthetic donor: the one its `femtools synth` output holds)")
 @click.option("--landmarks-donor", type=click.Path(path_type=Path, dir_okay=False), default=None,
-              help="landmark file of the donor (default: DONOR/../../semantics/landmarks26_donor.json)")
+              help="landmark file of the donor (default, for a synthetic donor: the one its `femtools synth` output holds)")
 @dataclass_options(RegisterOptions)
 @handle_errors
 def command(bundle: Path, donor: Path, out_dir: Path, landmarks_model: Path | None,

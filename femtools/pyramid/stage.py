@@ -207,7 +207,7 @@ def decimate_stage(bundle_dir: str | os.PathLike, out_dir: str | os.PathLike, op
     """
     from ..geometry.topology import mesh_stats
     from ..model import load_bundle
-    from ..model.bundle import write_bundle_files
+    from ..model.bundle import META as BUNDLE_META, write_bundle_files
     from ..semantics import carry_semantics, write_semantics
     from ..semantics.artifacts import SEMANTICS_FILE, read_semantics_output
     from ..transfer.artifacts import read_transfer
@@ -244,7 +244,7 @@ def decimate_stage(bundle_dir: str | os.PathLike, out_dir: str | os.PathLike, op
                 info = {"target": d.target, "method": d.method, "chained": options.chained,
                         "source": run.record(bundle_dir)}
                 write_bundle_files(ldir, level_model(model, d.source_index, d.F, info=info), options=options,
-                                   inputs={"bundle": bundle_dir / "bilinear.json"}, stage="decimate")
+                                   inputs={"bundle": bundle_dir / BUNDLE_META}, stage="decimate")
                 save_level_map(ldir / LEVEL_MAP, pyr.maps[d.target])
                 files = [LEVEL_MAP]
                 if transfer is not None:

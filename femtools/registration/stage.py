@@ -94,28 +94,32 @@ class RegisterResult(StageResult):
 
 
 def default_landmark_paths(donor_path: str | os.PathLike, landmarks_model=None, landmarks_donor=None) -> tuple[Path, Path]:
-    """The landmark files to use: as given, else ``<donor dir>/../semantics/landmarks26_*.json``.
+    """The landmark files to use: as given, else those of the synth output the donor belongs to.
 
-    The default is the layout ``femtools synth`` writes (``BFM/01_MorphableModel.mat`` next to
-    ``semantics/``); for any other donor both files must be given.
+    The default serves the synthetic donor (``femtools synth`` writes the landmark files of its
+    template and donor, read through :func:`femtools.synth.artifacts.find_synth_output`); for
+    any other donor both files must be given.
 
     Raises
     ------
     InputError
-        Naming the donor when a file is not given and the default does not exist.
+        Naming the donor when a file is not given and there is no default.
     """
+    from ..synth.artifacts import find_synth_output
+
     donor_path = Path(donor_path)
-    sem = donor_path.resolve().parent.parent / "semantics"
+    if landmarks_model is not None and landmarks_donor is not None:
+        return Path(landmarks_model), Path(landmarks_donor)
+    synth = find_synth_output(donor_path)
     out = []
     for given, kind in ((landmarks_model, "model"), (landmarks_donor, "donor")):
         if given is not None:
             out.append(Path(given))
-            continue
-        default = sem / f"landmarks26_{kind}.json"
-        if not default.is_file():
-            raise InputError(donor_path, f"no {kind} landmark file given and no default at {default}; pass "
-                                         f"--landmarks-{kind} FILE (schema in docs/landmarks.md)")
-        out.append(default)
+        elif synth is None:
+            raise InputError(donor_path, f"no {kind} landmark file given and the donor is not a `femtools synth` "
+                                         f"output's; pass --landmarks-{kind} FILE (schema in docs/landmarks.md)")
+        else:
+            out.append(getattr(synth, f"landmarks_{kind}"))
     return out[0], out[1]
 
 
@@ -173,15 +177,15 @@ def register_stage(
     bundle_dir : path-like
         Bilinear model bundle (``femtools build-model``).
     donor_path : path-like
-        Donor: BFM 2009 ``01_MorphableModel.mat`` (or the synthetic one) or BFM 2017 ``.h5``;
+        Donor: BFM 2009 ``.mat`` (or the synthetic one) or BFM 2017 ``.h5``;
         its mean shape is the registration target.
     out_dir : path-like
         Directory to create or replace (a non-empty directory without ``registration.json`` is
         refused).
     options : RegisterOptions or None
     landmarks_model, landmarks_donor : path-like or None
-        Landmark files (``docs/landmarks.md``) of the model and the donor; default
-        ``<donor dir>/../semantics/landmarks26_{model,donor}.json`` (the synthetic layout).
+        Landmark files (``docs/landmarks.md``) of the model and the donor; default: those of the
+        synth output the donor is part of (:func:`default_landmark_paths`).
     progress : callable(done, total, label) or None
 
     Returns

@@ -21,7 +21,7 @@ from pathlib import Path
 from ..atomic import read_json
 from ..errors import InputError, OptionsError
 
-__all__ = ["SYNTH_FILES", "SYNTH_JSON", "SynthOutput", "read_synth", "synthetic_template"]
+__all__ = ["SYNTH_FILES", "SYNTH_JSON", "SynthOutput", "read_synth", "synthetic_template", "find_synth_output"]
 
 #: artifact name -> path inside a synth output
 SYNTH_FILES = {
@@ -149,3 +149,17 @@ def read_synth(directory: str | os.PathLike) -> SynthOutput:
 def synthetic_template(directory: str | os.PathLike):
     """The synthetic template of a ``femtools synth`` output (``read_synth(directory).template()``)."""
     return read_synth(directory).template()
+
+
+def find_synth_output(donor_path: str | os.PathLike) -> SynthOutput | None:
+    """The synth output whose donor ``donor_path`` is, or None when it is not one's."""
+    p = Path(donor_path).resolve()
+    for parent in list(p.parents)[:3]:
+        if (parent / SYNTH_JSON).is_file() or (parent / SYNTH_FILES["options"]).is_file():
+            try:
+                out = read_synth(parent)
+            except InputError:
+                continue
+            if out.donor.resolve() == p:
+                return out
+    return None
