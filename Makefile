@@ -16,11 +16,13 @@ demo: setup
 	$(BIN)/femtools build $(OUT)
 	@echo "demo: model in $(OUT)/, report $(OUT)/report/index.html"
 
-# The test suite (what CI runs).
+# The test suite (what CI runs): the linter, then the tests.
 test: setup
+	$(BIN)/ruff check .
 	$(BIN)/python -m pytest -q -m "not slow"
 
 test-all: setup
+	$(BIN)/ruff check .
 	$(BIN)/python -m pytest -q
 
 bench: setup

@@ -36,7 +36,7 @@ import numpy as np
 
 def _femtools(*args: str) -> None:
     exe = Path(sys.executable).with_name("femtools")
-    cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "cli.main"]
+    cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "femtools_cli.main"]
     subprocess.run(cmd + list(args), check=True)
 
 

@@ -14,17 +14,17 @@ from femtools import __version__
 
 #: name -> (module path, one-line help shown by ``femtools --help``), in pipeline order.
 COMMANDS: dict[str, tuple[str, str]] = {
-    "build": ("cli.commands.build", "The main job: every stage below in order, resumable, one report."),
-    "synth": ("cli.commands.synth", "Write the procedural synthetic FaceWarehouse + BFM data."),
-    "build-model": ("cli.commands.build_model", "Build the bilinear (HOSVD) shape model bundle."),
-    "register": ("cli.commands.register", "Register the model to the albedo donor (3 steps, Fig. 2)."),
-    "transfer": ("cli.commands.transfer", "Transfer the donor's albedo model and segments to the model."),
-    "sample": ("cli.commands.sample", "Render random faces: identity, expression and albedo (Fig. 3b)."),
-    "uv": ("cli.commands.uv", "UV-unwrap the donor, bake albedo texture maps, give the model UVs (Fig. 4)."),
-    "semantics": ("cli.commands.semantics", "Upper face, 49 landmarks, 17 contours and segments as JSON (II-C)."),
-    "decimate": ("cli.commands.decimate", "QSlim pyramid (8K/4K/2K) with correspondence maps and carried data (Fig. 6)."),
-    "qa": ("cli.commands.qa", "Mesh / dataset QA: topology, holes, edge lengths, figure."),
-    "datasets": ("cli.commands.datasets", "Check a local copy of a licensed dataset."),
+    "build": ("femtools_cli.commands.build", "The main job: every stage below in order, resumable, one report."),
+    "synth": ("femtools_cli.commands.synth", "Write the procedural synthetic FaceWarehouse + BFM data."),
+    "build-model": ("femtools_cli.commands.build_model", "Build the bilinear (HOSVD) shape model bundle."),
+    "register": ("femtools_cli.commands.register", "Register the model to the albedo donor (3 steps, Fig. 2)."),
+    "transfer": ("femtools_cli.commands.transfer", "Transfer the donor's albedo model and segments to the model."),
+    "sample": ("femtools_cli.commands.sample", "Render random faces: identity, expression and albedo (Fig. 3b)."),
+    "uv": ("femtools_cli.commands.uv", "UV-unwrap the donor, bake albedo texture maps, give the model UVs (Fig. 4)."),
+    "semantics": ("femtools_cli.commands.semantics", "Upper face, 49 landmarks, 17 contours and segments as JSON (II-C)."),
+    "decimate": ("femtools_cli.commands.decimate", "QSlim pyramid (8K/4K/2K) with correspondence maps and carried data (Fig. 6)."),
+    "qa": ("femtools_cli.commands.qa", "Mesh / dataset QA: topology, holes, edge lengths, figure."),
+    "datasets": ("femtools_cli.commands.datasets", "Check a local copy of a licensed dataset."),
 }
 
 
@@ -54,6 +54,15 @@ def main() -> None:
     Each stage reads inspectable artifacts and writes new ones (atomically) with an
     options.json and a QA report beside them. Run ``femtools STAGE --help`` for its options.
     """
+    import signal
+
+    # SIGTERM (a batch scheduler's kill, a closed terminal) unwinds like Ctrl-C: the stage's
+    # temporary output is removed and the earlier artifact stays as it was.
+    signal.signal(signal.SIGTERM, _terminate)
+
+
+def _terminate(signum, frame) -> None:
+    raise SystemExit(128 + signum)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -119,3 +119,36 @@ def test_stale_temporaries_of_a_killed_writer_are_removed_by_the_next_write(tmp_
         (tmp / "whole.npy").write_bytes(b"1")
     assert _leftovers(tmp_path) == [live.name] and (out / "whole.npy").is_file()
     assert (tmp_path / "keep.txt").read_text() == "x"
+
+
+def test_sigterm_during_a_stage_leaves_the_earlier_output_and_no_temporary(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "qa_out"
+    mesh = tmp_path / "m.obj"
+    mesh.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
+    ok = subprocess.run([sys.executable, "-m", "femtools_cli.main", "qa", str(mesh), str(out), "--no-render"],
+                        capture_output=True, text=True)
+    assert ok.returncode == 0, ok.stderr
+    before = {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()}
+    # a stage that is killed while it writes: the qa stage body made slow by a patched report writer
+    code = (
+        "import time, femtools.reporting.report as r\n"
+        "orig = r.Report.write_contents\n"
+        "def slow(self, d):\n"
+        "    print('writing', flush=True); time.sleep(30); return orig(self, d)\n"
+        "r.Report.write_contents = slow\n"
+        "import sys; from femtools_cli.main import main\n"
+        f"sys.argv = ['femtools', 'qa', {str(mesh)!r}, {str(out)!r}, '--no-render']\n"
+        "main()\n"
+    )
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    assert proc.stdout.readline().strip() == "writing"
+    proc.send_signal(signal.SIGTERM)
+    assert proc.wait(timeout=20) == 128 + signal.SIGTERM
+    time.sleep(0.1)
+    assert _leftovers(tmp_path) == []
+    assert {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()} == before

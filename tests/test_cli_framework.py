@@ -9,8 +9,8 @@ import click
 import pytest
 from click.testing import CliRunner
 
-from cli.main import COMMANDS, main
-from cli.options import dataclass_options, make_options
+from femtools_cli.main import COMMANDS, main
+from femtools_cli.options import dataclass_options, make_options
 from femtools import __version__
 from femtools.errors import OptionsError
 
@@ -28,7 +28,7 @@ def test_help_imports_no_heavy_library():
     code = (
         "import sys\n"
         "from click.testing import CliRunner\n"
-        "from cli.main import main\n"
+        "from femtools_cli.main import main\n"
         "r = CliRunner().invoke(main, ['--help'])\n"
         "assert r.exit_code == 0, r.output\n"
         "heavy = [m for m in ('numpy', 'open3d', 'pyvista', 'vtk', 'pymeshlab', 'igl', 'scipy', 'h5py') if m in sys.modules]\n"

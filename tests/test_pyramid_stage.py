@@ -129,7 +129,7 @@ def test_bad_carry_inputs_and_destination(bundle, tmp_path):
 def test_cli_decimate(bundle, tmp_path):
     from click.testing import CliRunner
 
-    from cli.main import main
+    from femtools_cli.main import main
 
     r = CliRunner().invoke(main, ["decimate", str(bundle[0]), str(tmp_path / "o"), "--levels", "1500",
                                   "--quality-pairs", "1", "--no-render"])

@@ -215,7 +215,7 @@ def test_options_contract():
         QAOptions(image_size=(10,))
     with pytest.raises(OptionsError, match="zero_area"):
         QAOptions(zero_area_mm2=-1.0)
-    cli_options = pytest.importorskip("cli.options")
+    cli_options = pytest.importorskip("femtools_cli.options")
     cli_options.dataclass_options(QAOptions)(lambda **kw: None)  # every field maps to a CLI option
 
 

@@ -241,7 +241,7 @@ def test_options_nest_the_step_options_and_flatten_them_for_the_cli():
 def test_cli_register(synth_case, tmp_path):
     from click.testing import CliRunner
 
-    from cli.main import main
+    from femtools_cli.main import main
 
     out = tmp_path / "out"
     res = CliRunner().invoke(main, ["register", str(synth_case[0] / "model"),

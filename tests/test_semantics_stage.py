@@ -149,7 +149,7 @@ def test_bad_inputs(case, tmp_path):
 def test_cli_with_report(case, tmp_path):
     from click.testing import CliRunner
 
-    from cli.main import main
+    from femtools_cli.main import main
     from femtools.reporting.render import rendering_available
 
     root, _ = case

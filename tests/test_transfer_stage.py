@@ -145,7 +145,7 @@ def test_sample_faces_deterministic(inputs, transferred):
 
 
 def test_sample_stage_and_cli(inputs, transferred, tmp_path):
-    from cli.main import main
+    from femtools_cli.main import main
 
     root, *_ = inputs
     out, _ = transferred

@@ -147,7 +147,7 @@ def test_options_help_and_validation():
 
 
 def test_cli(inputs, tmp_path):
-    from cli.main import main
+    from femtools_cli.main import main
 
     root, *_ = inputs
     res = CliRunner().invoke(main, ["uv", "--help"])

@@ -7,9 +7,9 @@ from pathlib import Path
 
 import click
 
-from cli.errors import handle_errors
-from cli.options import dataclass_options, make_options
-from cli.progress import progress_bar
+from femtools_cli.errors import handle_errors
+from femtools_cli.options import dataclass_options, make_options
+from femtools_cli.progress import progress_bar
 from femtools.pipeline import PipelineOptions, run_pipeline
 from femtools.pipeline.runner import describe_options
 

@@ -7,8 +7,8 @@ from pathlib import Path
 
 import click
 
-from cli.errors import handle_errors
-from cli.options import dataclass_options, make_options
+from femtools_cli.errors import handle_errors
+from femtools_cli.options import dataclass_options, make_options
 from femtools.datasets.manifest import DATASETS, CheckOptions, check_dataset, load_manifest
 
 

@@ -6,10 +6,10 @@ from pathlib import Path
 
 import click
 
-from cli.errors import handle_errors
-from cli.options import dataclass_options, make_options
-from cli.progress import progress_bar
-from cli.summary import echo_result
+from femtools_cli.errors import handle_errors
+from femtools_cli.options import dataclass_options, make_options
+from femtools_cli.progress import progress_bar
+from femtools_cli.summary import echo_result
 from femtools.qa.stage import QAOptions, qa_stage
 
 
