@@ -6,13 +6,12 @@ import json
 
 import numpy as np
 import pytest
+from conftest import quad_grid
 
 from femtools.errors import BundleError, DatasetError, InputError, OptionsError
 from femtools.model.artifacts import read_model
 from femtools.model.bundle import load_bundle
 from femtools.model.stage import STEPS, BuildModelOptions, build_model_stage
-
-from conftest import quad_grid
 
 
 def face_tensor(I=6, E=4, seed=0):
@@ -94,7 +93,7 @@ def test_read_model(dataset, tmp_path):
 
 def test_sampled_grid_and_no_qa(dataset, tmp_path):
     root, _ = dataset
-    r = build_model_stage(root, tmp_path / "m1", BuildModelOptions(qa_vertices=7, qa_seed=1))
+    build_model_stage(root, tmp_path / "m1", BuildModelOptions(qa_vertices=7, qa_seed=1))
     qa = json.loads((tmp_path / "m1" / "qa" / "recon_qa.json").read_text())
     assert qa["grid"]["n_vertices_used"] == 7 and "seed 1" in qa["grid"]["vertex_set"]
     r2 = build_model_stage(root, tmp_path / "m2", BuildModelOptions(qa=False, n_identities=3, n_expressions=2))

@@ -5,7 +5,6 @@ import copy
 
 import numpy as np
 import pytest
-
 from conftest import quad_grid
 
 
@@ -34,10 +33,10 @@ def _model():
 def _cases():
     from femtools import conventions as C
     from femtools.datasets.facewarehouse import infer_unit
+    from femtools.geometry.topology import mesh_stats
     from femtools.mesh import triangulate, validate_mesh
     from femtools.model import build_bilinear, hosvd, project
     from femtools.model.projection import solve_tikhonov
-    from femtools.geometry.topology import mesh_stats
 
     V, F, Q, uv, Quv = _mesh()
     T = _tensor()

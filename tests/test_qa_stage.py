@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from femtools.errors import FemtoolsError, InputError, OptionsError
-from femtools.reporting.render import rendering_available
 from femtools.qa.stage import QAOptions, qa_stage
+from femtools.reporting.render import rendering_available
 
 OK, WHY = rendering_available()
 NO_RENDER = QAOptions(render=False)

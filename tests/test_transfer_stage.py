@@ -9,8 +9,17 @@ import pytest
 from click.testing import CliRunner
 
 from femtools.errors import InputError
-from femtools.transfer import (TRANSFER_FILES, SampleOptions, TransferOptions, load_albedo,
-                               load_map, sample_faces, sample_stage, transfer_albedo, transfer_stage)
+from femtools.transfer import (
+    TRANSFER_FILES,
+    SampleOptions,
+    TransferOptions,
+    load_albedo,
+    load_map,
+    sample_faces,
+    sample_stage,
+    transfer_albedo,
+    transfer_stage,
+)
 from femtools.transfer.sample import read_sample
 from tests import transfer_fixtures as tf
 
@@ -100,7 +109,8 @@ def test_failures_write_nothing(inputs, transferred, tmp_path, donor):
     bare = dataclasses.replace(big, segments=None, segment_names=())
     write_bfm2009(tmp_path / "bare.mat", bare)
     with pytest.raises(InputError, match="no segmentation"):
-        transfer_stage(root / "register", tmp_path / "bare.mat", tmp_path / "y", TransferOptions(segments="require", qa=False))
+        transfer_stage(root / "register", tmp_path / "bare.mat", tmp_path / "y",
+                       TransferOptions(segments="require", qa=False))
     assert not (tmp_path / "y").exists()
     r = transfer_stage(root / "register", tmp_path / "bare.mat", tmp_path / "z", opts)  # auto: skipped, noted
     assert r.segment_names == () and "segments_labels" not in r.paths and any("segment" in w for w in r.warnings)

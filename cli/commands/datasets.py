@@ -7,9 +7,9 @@ from pathlib import Path
 
 import click
 
+from femtools.datasets.manifest import DATASETS, CheckOptions, check_dataset, load_manifest
 from femtools_cli.errors import handle_errors
 from femtools_cli.options import dataclass_options, make_options
-from femtools.datasets.manifest import DATASETS, CheckOptions, check_dataset, load_manifest
 
 
 @click.group("datasets")

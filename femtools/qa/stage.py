@@ -211,8 +211,8 @@ def _load_bfm(path: Path, options: QAOptions) -> _Subject:
     sub = _Subject("bfm", f"{path.name} mean shape", np.asarray(donor.shape_mean), np.asarray(donor.F),
                    colors=np.clip(np.asarray(donor.tex_mean), 0.0, 1.0))
     d = {
-        "format": BFM_SUFFIXES[path.suffix.lower()], "n_vertices": donor.n_vertices, "n_shape_components": donor.n_shape,
-        "n_texture_components": donor.n_tex,
+        "format": BFM_SUFFIXES[path.suffix.lower()], "n_vertices": donor.n_vertices,
+        "n_shape_components": donor.n_shape, "n_texture_components": donor.n_tex,
         "shape_std_first_mm": float(donor.shape_std[0]) if donor.n_shape else None,
         "tex_std_first": float(donor.tex_std[0]) if donor.n_tex else None,
         "segment_names": list(donor.segment_names),

@@ -88,7 +88,7 @@ class SynthOutput:
         template = build_template(self.options.template_vertices)
         if self.n_template_vertices is not None and template.n_vertices != self.n_template_vertices:
             raise InputError(self.record, f"records a {self.n_template_vertices}-vertex template but its options "
-                                          f"regenerate {template.n_vertices} vertices: made by another femtools version")
+                                          f"regenerate {template.n_vertices} vertices: made by another femtools")
         return template
 
 
