@@ -13,7 +13,7 @@ camera, 525 px focal length) at 640x480 and at the level's image size (2K @ 160x
   depth, normals), cached scene; ``cast full``: the same for every pixel (``crop=False``);
 - ``shade``: 1st-order SH per vertex + interpolation into the colour image;
 - ``total new shape``: a whole ``render`` call for a new shape (what a fitting iteration pays),
-  per-hit lists only; ``+ images``: the same plus the (h, w) colour, depth, mask and normal
+  per-hit lists only (``best``: the fastest repeat, a guide on a shared machine); ``+ images``: the same plus the (h, w) colour, depth, mask and normal
   images (what a QA overlay or synth-frames pays);
   ``total new pose``: the same for a new pose of a cached shape (tracking's rigid steps);
 - ``full-frame total``: ``total new shape`` with ``crop=False`` (every pixel cast);
@@ -33,12 +33,14 @@ from pathlib import Path
 import numpy as np
 
 
-def _median_ms(fn, repeats: int) -> float:
+def _median_ms(fn, repeats: int, best: dict | None = None, key: str = "") -> float:
     times = []
     for i in range(repeats):
         t0 = time.perf_counter()
         fn(i)
         times.append(time.perf_counter() - t0)
+    if best is not None:
+        best[key] = float(np.min(times) * 1e3)
     return float(np.median(times) * 1e3)
 
 
@@ -108,7 +110,7 @@ def bench_level(name, V, F, albedo, camera, repeats: int) -> dict:
     row["shade"] = float(np.median([r.render(V, pose, albedo=albedo, coeffs=coeffs)
                                     .timings["shade_ms"] for _ in range(repeats)]))
     row["total_shape"] = _median_ms(lambda i: r.render(shapes[i], pose, albedo=albedo,
-                                                       coeffs=coeffs), repeats)
+                                                       coeffs=coeffs), repeats, row, "best")
 
     def with_images(i):
         out = r.render(shapes[i], pose, albedo=albedo, coeffs=coeffs)
@@ -191,7 +193,7 @@ def main(argv=None) -> None:
     print(f"build {build}; open3d {o3d.__version__}; {os.cpu_count()} cores, load average {load}; "
           f"median of {args.repeats}; mean face at 1000 mm, Kinect v1 (f = 525 px)")
     head = (f"{'level':5s} {'image':8s} {'faces':>6s} {'rays':>7s} {'hits':>6s} {'bvh':>6s} "
-            f"{'build':>6s} {'cast':>6s} {'cast full':>9s} {'shade':>6s} {'total new shape':>15s} "
+            f"{'build':>6s} {'cast':>6s} {'cast full':>9s} {'shade':>6s} {'total new shape':>15s} {'(best)':>6s} "
             f"{'+ images':>8s} {'total new pose':>14s} {'full-frame total':>16s} {'visible':>7s}")
     print(head)
     runs = []
@@ -203,7 +205,7 @@ def main(argv=None) -> None:
         r = bench_level(name, V, F, albedo, cam, args.repeats)
         print(f"{r['name']:5s} {r['size']:8s} {r['n_faces']:6d} {r['rays']:7d} {r['hits']:6d} "
               f"{r['bvh']:6.2f} {r['build']:6.2f} {r['cast']:6.2f} {r['cast_full']:9.2f} "
-              f"{r['shade']:6.2f} {r['total_shape']:15.2f} {r['total_images']:8.2f} {r['total_pose']:14.2f} "
+              f"{r['shade']:6.2f} {r['total_shape']:15.2f} {r['best']:6.2f} {r['total_images']:8.2f} {r['total_pose']:14.2f} "
               f"{r['total_shape_full']:16.2f} {r['visible']:7.2f}")
     if levels and levels[0][0] == "full":
         _, V, F, _, _ = levels[0]

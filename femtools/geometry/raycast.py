@@ -186,13 +186,20 @@ def _faces(F) -> np.ndarray:
     return np.ascontiguousarray(F, dtype=np.int64)
 
 
-def _mul(X: np.ndarray, M: np.ndarray) -> np.ndarray:
-    """``X @ M`` for ``(k, 3)`` rows and a ``(3, 3)`` matrix, without BLAS.
+#: Rows up to which ``(k, 3) @ (3, 3)`` stays in OpenBLAS's single-threaded path.
+_BLAS_ROWS = 65536
 
-    Hand-written as an einsum because OpenBLAS's threads and Open3D's workers contend on a small
-    machine: on the 2-core VM a 307200 x 3 product right after a cast took 110-145 ms through
-    ``@`` instead of about 1 ms.
+
+def _mul(X: np.ndarray, M: np.ndarray) -> np.ndarray:
+    """``X @ M`` for ``(k, 3)`` rows and a ``(3, 3)`` matrix, kept off threaded BLAS.
+
+    OpenBLAS threads such a product above ~10^5 rows, and on a busy 2-core machine its threads
+    contend with Open3D's and everyone else's: measured on the VM, 307200 rows took 110-200 ms
+    through ``@`` (1 ms when idle) and 10 ms through einsum, while up to 10^5 rows ``@`` stays
+    single-threaded and is 10x faster than einsum (0.02 ms for 11K rows).
     """
+    if X.shape[0] <= _BLAS_ROWS:
+        return X @ M
     return np.einsum("kj,ji->ki", X, M)
 
 
@@ -332,9 +339,10 @@ class Renderer:
         if not self.crop:
             return 0, h, 0, w, z_start
         uv = self.camera.project(P)
-        lo = np.floor(uv.min(axis=0)).astype(int)
-        hi = np.ceil(uv.max(axis=0)).astype(int) + 1
-        return max(lo[1], 0), min(hi[1], h), max(lo[0], 0), min(hi[0], w), z_start
+        u, v = uv[:, 0], uv[:, 1]  # per-column reductions: 10x faster than axis=0 on (k, 2)
+        r0, r1 = int(np.floor(v.min())), int(np.ceil(v.max())) + 1
+        c0, c1 = int(np.floor(u.min())), int(np.ceil(u.max())) + 1
+        return max(r0, 0), min(r1, h), max(c0, 0), min(c1, w), z_start
 
     def _pixel_rays(self, r0, r1, c0, c1, R, t, z_start: float) -> np.ndarray:
         """Model-frame rays ``(k, 6) float32`` of the pixels ``[r0:r1, c0:c1]``, row-major.
