@@ -89,14 +89,52 @@ def test_options_and_overrides_are_checked(tmp_path):
     d = default_stage_options(PipelineOptions())
     assert apply_overrides(d, ["build-model.id_dims=40"])["build-model"].id_dims == 40
     assert apply_overrides(d, ["build_model.qa=false"])["build-model"].qa is False
-    for bad, msg in (["nope.x=1"], "unknown stage"), (["build-model.nope=1"], "no option"), \
-                    (["build-model.id_dims=abc"], "id_dims"), (["build-model"], "STAGE.FIELD"):
+    for bad, msg in (["nope.x=1"], "there is no stage 'nope'"), (["build-model.nope=1"], "no option 'nope'"), \
+                    (["build-model.id_dims=abc"], r"^--set build-model.id_dims=abc: 'abc' is not a whole number$"), \
+                    (["register.dense_max_distance_mm=abc"],
+                     r"^--set register.dense_max_distance_mm=abc: 'abc' is not a number$"), \
+                    (["register.dense_max_distance_mm=-1"],
+                     r"^--set register.dense_max_distance_mm=-1: dense_max_distance_mm must be"), \
+                    (["build-model"], "STAGE.FIELD"):
         with pytest.raises(OptionsError, match=msg):
             apply_overrides(d, bad)
+    assert apply_overrides(d, ["decimate.levels=6000,3000"])["decimate"].levels == (6000, 3000)
     (tmp_path / "x").mkdir()
     (tmp_path / "x" / "precious.txt").write_text("keep")
     with pytest.raises(InputError, match="not a femtools build"):
         run_pipeline(tmp_path / "x", PipelineOptions(preset="small"))
+
+
+def test_inputs_are_checked_before_the_first_stage(small_synth, tmp_path):
+    sem = small_synth / "semantics"
+    base = dict(facewarehouse=str(small_synth / "FaceWarehouse"), landmarks_model=str(sem / "landmarks26_model.json"),
+                landmarks_donor=str(sem / "landmarks26_donor.json"))
+    out = tmp_path / "fem"
+    with pytest.raises(InputError, match=r"BFM: --donor: is a folder; give the file"):
+        run_pipeline(out, PipelineOptions(donor=str(small_synth / "BFM"), **base))
+    assert not out.exists()  # nothing ran: build-model did not take its minute first
+    with pytest.raises(InputError, match="--landmarks-model: file does not exist"):
+        run_pipeline(out, PipelineOptions(donor=str(small_synth / "BFM" / "01_MorphableModel.mat"),
+                                          **{**base, "landmarks_model": str(tmp_path / "none.json")}))
+    with pytest.raises(InputError, match="--facewarehouse: folder does not exist"):
+        run_pipeline(out, PipelineOptions(donor=str(small_synth / "BFM" / "01_MorphableModel.mat"),
+                                          **{**base, "facewarehouse": str(tmp_path / "nofw")}))
+    with pytest.raises(OptionsError, match="--landmarks-model and --landmarks-donor"):
+        PipelineOptions(facewarehouse="/x", donor="/y.mat")
+    assert not out.exists()
+
+
+def test_rerun_reasons_name_the_change(built):
+    out, _ = built
+    run_pipeline(out, PipelineOptions(preset="small"))  # whatever earlier tests left: back to the defaults
+    r = run_pipeline(out, PipelineOptions(preset="small"), overrides=["transfer.mode=nearest"])
+    st = {s.name: s for s in r.stages}
+    assert st["transfer"].status == "ran" and "option mode: barycentric -> nearest" in st["transfer"].reasons
+    assert any(x == "upstream stage transfer changed" for x in st["uv"].reasons)
+    assert st["register"].status == "skipped"
+    r = run_pipeline(out, PipelineOptions(preset="small"))  # the --set dropped: told why it reruns
+    st = {s.name: s for s in r.stages}
+    assert "option mode: nearest -> barycentric" in st["transfer"].reasons
 
 
 def test_build_cli(built):
@@ -104,7 +142,10 @@ def test_build_cli(built):
     r = CliRunner().invoke(main, ["build", str(out), "--preset", "small", "--set", "transfer.mode=nearest"])
     assert r.exit_code == 0, r.output
     assert "skipped" in r.output and "report" in r.output
-    r = CliRunner().invoke(main, ["build", str(out), "--show-options"])
+    r = CliRunner().invoke(main, ["build", "--show-options", "--set", "register.dense_max_distance_mm=2.5"])
     assert r.exit_code == 0 and '"build-model"' in r.output
+    assert json.loads(r.output)["register"]["dense_max_distance_mm"] == 2.5  # resolved, no OUT_DIR needed
+    r = CliRunner().invoke(main, ["build", "--show-options", "--set", "register.dense_max_distance_mm=abc"])
+    assert r.exit_code == 2 and "'abc' is not a number" in r.output and "--set --set" not in r.output
     r = CliRunner().invoke(main, ["build", str(out), "--set", "bogus"])
     assert r.exit_code == 2 and "STAGE.FIELD" in r.output

@@ -15,32 +15,32 @@ from femtools.pipeline.runner import describe_options
 
 
 @click.command("build")
-@click.argument("out_dir", type=click.Path(path_type=Path, file_okay=False))
+@click.argument("out_dir", type=click.Path(path_type=Path, file_okay=False), required=False)
 @dataclass_options(PipelineOptions)
 @click.option("--set", "overrides", multiple=True, metavar="STAGE.FIELD=VALUE",
               help="Change one stage option, e.g. --set build-model.id_dims=40 "
-                   "--set register.dense_max_distance_mm=2.5 (repeatable; see --show-options).")
-@click.option("--show-options", is_flag=True, help="Print every stage's options (JSON) and exit.")
+                   "--set register.dense_max_distance_mm=2.5 --set decimate.levels=6000,3000 (repeatable; lists "
+                   "comma-separated without spaces, booleans true/false; --show-options lists every field).")
+@click.option("--show-options", is_flag=True,
+              help="Print every stage's resolved options (--set applied and checked) as JSON and exit; "
+                   "OUT_DIR is not needed.")
 @handle_errors
-def command(out_dir: Path, overrides: tuple, show_options: bool, **kwargs) -> None:
+def command(out_dir: Path | None, overrides: tuple, show_options: bool, **kwargs) -> None:
     """Build the whole model into OUT_DIR: synth (no data given) -> build-model -> register ->
     transfer -> sample -> uv -> semantics -> decimate, with one report OUT_DIR/report/index.html.
 
     Stages whose inputs and options are unchanged since the last build are skipped (--force
-    reruns everything).
+    reruns everything); a stage that reruns says why.
     """
     options = make_options(PipelineOptions, kwargs)
     if show_options:
-        click.echo(json.dumps(describe_options(options), indent=2, default=str))
+        click.echo(json.dumps(describe_options(options, overrides), indent=2, default=str))
         return
-    events = []
-
-    def on_stage(name: str, status: str) -> None:
-        if status != "running":
-            events.append((name, status))
-
+    if out_dir is None:
+        raise click.UsageError("missing argument OUT_DIR (the build folder)")
     with progress_bar("build") as update:
-        r = run_pipeline(out_dir, options, overrides=overrides, progress=update, on_stage=on_stage)
+        r = run_pipeline(out_dir, options, overrides=overrides, progress=update)
     for s in r.stages:
-        click.echo(f"build: {s.name:12s} {s.status:8s} {s.seconds:7.1f} s")
+        why = f"  ({'; '.join(s.reasons)})" if s.status == "ran" and s.reasons else ""
+        click.echo(f"build: {s.name:12s} {s.status:8s} {s.seconds:7.1f} s{why}")
     click.echo(f"build: {r.seconds:.1f} s; model in {r.out_dir}, report {r.report_html}")

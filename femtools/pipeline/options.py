@@ -2,11 +2,10 @@
 
 from __future__ import annotations
 
-import dataclasses
-import types
 import typing
 from dataclasses import dataclass
-from typing import Any, Literal, get_args, get_origin, get_type_hints
+from pathlib import Path
+from typing import Any, Literal
 
 from ..errors import OptionsError
 from ..options import opt
@@ -32,40 +31,52 @@ class PipelineOptions:
 
     def __post_init__(self):
         if bool(self.facewarehouse) != bool(self.donor):
-            raise OptionsError("give both facewarehouse and donor for real data, or neither for the synthetic default")
+            raise OptionsError("give both --facewarehouse and --donor for real data, or neither for the synthetic "
+                               "default")
         if self.donor and not (self.landmarks_model and self.landmarks_donor):
-            raise OptionsError("real data need landmarks_model and landmarks_donor files (26 landmarks marked on "
-                               "both models, docs/landmarks.md)")
+            raise OptionsError("real data need --landmarks-model and --landmarks-donor files (26 landmarks marked "
+                               "on both models, docs/landmarks.md)")
 
     @property
     def synthetic(self) -> bool:
         return not self.facewarehouse
 
 
-def _coerce(tp: Any, text: str, where: str) -> Any:
-    origin = get_origin(tp)
-    if origin in (typing.Union, types.UnionType):
-        args = [a for a in get_args(tp) if a is not type(None)]
-        return _coerce(args[0], text, where)
-    try:
-        if origin is Literal:
-            for a in get_args(tp):
-                if str(a) == text:
-                    return a
-            raise ValueError(f"expected one of {', '.join(str(a) for a in get_args(tp))}")
-        if origin is tuple:
-            item = get_args(tp)[0]
-            return tuple(item(p) for p in text.replace(" ", "").split(",") if p)
-        if tp is bool:
-            low = text.lower()
-            if low in ("1", "true", "yes", "on"):
-                return True
-            if low in ("0", "false", "no", "off"):
-                return False
-            raise ValueError("expected true or false")
-        return tp(text)
-    except ValueError as exc:
-        raise OptionsError(f"--set {where}={text}: {exc}") from None
+#: The command-line flag of each data path (messages name what the user typed).
+FLAGS = {"facewarehouse": "--facewarehouse", "donor": "--donor", "landmarks_model": "--landmarks-model",
+         "landmarks_donor": "--landmarks-donor", "semantics": "--semantics"}
+
+
+def check_inputs(options: PipelineOptions) -> None:
+    """Check every input path of a build before its first stage runs.
+
+    Raises
+    ------
+    InputError
+        Naming the path and the flag it was given with: missing, a folder where a file is
+        expected (or the reverse), or a donor of an unknown format.
+    """
+    from ..datasets.bfm import DONOR_SUFFIXES
+    from ..errors import InputError
+
+    o = options
+    if o.facewarehouse:
+        p = Path(o.facewarehouse)
+        if not p.is_dir():
+            raise InputError(p, f"{FLAGS['facewarehouse']}: " + ("is a file, not the FaceWarehouse root folder"
+                                                                 if p.exists() else "folder does not exist"))
+    for key in ("donor", "landmarks_model", "landmarks_donor", "semantics"):
+        value = getattr(o, key)
+        if not value:
+            continue
+        p = Path(value)
+        if p.is_dir():
+            raise InputError(p, f"{FLAGS[key]}: is a folder; give the file")
+        if not p.is_file():
+            raise InputError(p, f"{FLAGS[key]}: file does not exist")
+        if key == "donor" and p.suffix.lower() not in DONOR_SUFFIXES:
+            raise InputError(p, f"{FLAGS[key]}: unknown donor format {p.suffix!r}; expected a BFM 2009 .mat or a "
+                                "BFM 2017 .h5")
 
 
 def apply_overrides(defaults: dict[str, Any], overrides: typing.Iterable[str]) -> dict[str, Any]:
@@ -76,29 +87,36 @@ def apply_overrides(defaults: dict[str, Any], overrides: typing.Iterable[str]) -
     defaults : dict of stage name -> options dataclass instance
     overrides : iterable of str
         ``"build-model.id_dims=40"``, ``"register.dense_max_distance_mm=2.5"``,
-        ``"decimate.levels=6000,3000"``; stage names as the CLI spells them (``-`` or ``_``).
+        ``"decimate.levels=6000,3000"``; stage names as the CLI spells them (``-`` or ``_``),
+        fields as the stage's command spells its options (nested step options flattened:
+        ``dense_max_distance_mm``), values in the syntax of :mod:`femtools.options` (lists
+        comma-separated without brackets or spaces, booleans true/false).
 
     Returns
     -------
     dict of stage name -> options dataclass instance (validated by the dataclass)
+
+    Raises
+    ------
+    OptionsError
+        ``--set register.dense_max_distance_mm=abc: 'abc' is not a number``: the user's
+        stage, field and value in plain words.
     """
+    from ..options import flat_fields, replace_flat
+
     out = dict(defaults)
     canon = {k.replace("-", "_"): k for k in defaults}
     for item in overrides:
         key, sep, value = item.partition("=")
-        stage, dot, field = key.strip().partition(".")
+        stage, dot, name = key.strip().partition(".")
         if not sep or not dot:
-            raise OptionsError(f"--set {item!r}: expected STAGE.FIELD=VALUE")
-        name = canon.get(stage.replace("-", "_"))
-        if name is None:
-            raise OptionsError(f"--set {item!r}: unknown stage {stage!r}; stages: {', '.join(defaults)}")
-        cls = type(out[name])
-        hints = get_type_hints(cls)
-        if field not in hints or field not in {f.name for f in dataclasses.fields(cls)}:
-            raise OptionsError(f"--set {item!r}: {name} has no option {field!r}; options: "
-                               f"{', '.join(f.name for f in dataclasses.fields(cls))}")
-        try:
-            out[name] = dataclasses.replace(out[name], **{field: _coerce(hints[field], value.strip(), key)})
-        except (TypeError, ValueError) as exc:
-            raise OptionsError(f"--set {item!r}: {exc}") from None
+            raise OptionsError(f"--set {item}: expected STAGE.FIELD=VALUE (for example "
+                               "--set register.dense_max_distance_mm=2.5)")
+        stage_name = canon.get(stage.replace("-", "_"))
+        if stage_name is None:
+            raise OptionsError(f"--set {item}: there is no stage {stage!r}; stages: {', '.join(defaults)}")
+        names = [f.name for f in flat_fields(type(out[stage_name]))]
+        if name not in names:
+            raise OptionsError(f"--set {item}: {stage_name} has no option {name!r}; its options: {', '.join(names)}")
+        out[stage_name] = replace_flat(out[stage_name], name, value.strip(), where=f"--set {stage_name}.{name}={value}")
     return out

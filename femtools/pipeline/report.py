@@ -60,14 +60,18 @@ def write_build_report(ctx, runs) -> Path:
         r.add_heading(_TITLES.get(s.name, s.name))
         if s.summary:
             r.add_key_values(_flat(s.summary), caption=f"{s.name}: summary")
-        figures = stage_dir / "qa" / "figures"
-        for stem in KEY_FIGURES.get(s.name, ()):
-            png = figures / f"{stem}.png"
-            if png.is_file():
-                r.add_image(f"{s.name}-{stem}", png.read_bytes(), caption=f"{s.name}: {stem.replace('_', ' ')}")
-        if s.name == "sample" and (stage_dir / "faces.png").is_file():
-            r.add_image("sample-faces", (stage_dir / "faces.png").read_bytes(),
-                        caption="Random identities, expressions and albedos drawn from the priors (Fig. 3b)")
+        report_dir = (stage_dir / spec.report).parent if spec.report else None
+        for stem in KEY_FIGURES.get(s.name, ()) if report_dir else ():
+            png = Report.read_figure(report_dir, stem)
+            if png is not None:
+                r.add_image(f"{s.name}-{stem}", png, caption=f"{s.name}: {stem.replace('_', ' ')}")
+        if s.name == "sample":
+            from ..transfer.sample import read_sample
+
+            grid = read_sample(stage_dir).grid_png
+            if grid is not None:
+                r.add_image("sample-faces", Path(grid).read_bytes(),
+                            caption="Random identities, expressions and albedos drawn from the priors (Fig. 3b)")
         if spec.report and (stage_dir / spec.report).is_file():
             r.add_link(f"Full {s.name} report", f"../{spec.directory}/{spec.report}")
     return r.write(ctx.out / "report")

@@ -10,7 +10,6 @@ failed build keeps everything finished before it and resumes from the failed sta
 
 from __future__ import annotations
 
-import dataclasses
 import hashlib
 import json
 import time
@@ -22,7 +21,7 @@ from .. import __version__
 from ..atomic import write_json
 from ..errors import FemtoolsError, InputError
 from ..provenance import input_fingerprint, options_dict
-from .options import PipelineOptions, apply_overrides
+from .options import PipelineOptions, apply_overrides, check_inputs
 from .stages import STAGES, Context
 
 PIPELINE_JSON = "pipeline.json"
@@ -31,13 +30,18 @@ REPORT_DIR = "report"
 
 @dataclass(frozen=True)
 class StageRun:
-    """What happened to one stage: ``status`` is ``ran``, ``skipped`` (unchanged) or ``n/a``."""
+    """What happened to one stage: ``status`` is ``ran`` or ``skipped`` (unchanged).
+
+    ``reasons`` says why a stage ran (``options: dense_max_distance_mm 3.0 -> 2.5``, ``upstream
+    build-model reran``, ``input donor changed``, ``first run``, ``--force``).
+    """
 
     name: str
     status: str
     key: str
     seconds: float
     summary: dict
+    reasons: tuple = ()
 
 
 @dataclass(frozen=True)
@@ -58,23 +62,64 @@ def default_stage_options(options: PipelineOptions) -> dict[str, Any]:
     return {name: spec.default_options(options) for name, spec in STAGES.items() if spec.applies(options)}
 
 
-def stage_key(name: str, stage_options: Any, upstream_keys: dict, external: dict) -> str:
-    """The resumability key of one stage run (see the module docstring)."""
-    doc = {
+def key_parts(name: str, stage_options: Any, upstream_keys: dict, external: dict) -> dict:
+    """What a stage's key is made of: recorded in ``pipeline.json`` to say why a stage reruns."""
+    return {
         "stage": name,
         "femtools_version": __version__,
         "options": options_dict(stage_options),
         "upstream": upstream_keys,
         "external": {k: input_fingerprint(p) for k, p in sorted(external.items())},
     }
-    return hashlib.sha256(json.dumps(doc, sort_keys=True, default=str).encode()).hexdigest()
+
+
+def stage_key(name: str, stage_options: Any, upstream_keys: dict, external: dict) -> str:
+    """The resumability key of one stage run (see the module docstring)."""
+    return _digest(key_parts(name, stage_options, upstream_keys, external))
+
+
+def _digest(parts: dict) -> str:
+    return hashlib.sha256(json.dumps(parts, sort_keys=True, default=str).encode()).hexdigest()
+
+
+def _short(v: Any) -> str:
+    text = json.dumps(v, default=str) if isinstance(v, (list, dict)) else str(v)
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
+def rerun_reasons(previous: dict, parts: dict, *, force: bool) -> list[str]:
+    """Why a stage runs, from its previous record and its key parts now (plain words)."""
+    if force:
+        return ["--force"]
+    if not previous:
+        return ["first run"]
+    if previous.get("status") == "failed":
+        return ["it failed last time"]
+    old = previous.get("key_parts")
+    if not isinstance(old, dict):
+        return ["no earlier record of its inputs"]
+    reasons = []
+    if old.get("femtools_version") != parts["femtools_version"]:
+        reasons.append(f"femtools {old.get('femtools_version')} -> {parts['femtools_version']}")
+    o_old, o_new = old.get("options", {}), parts["options"]
+    for k in sorted(set(o_old) | set(o_new)):
+        if o_old.get(k, "(unset)") != o_new.get(k, "(unset)"):
+            reasons.append(f"option {k}: {_short(o_old.get(k, '(unset)'))} -> {_short(o_new.get(k, '(unset)'))}")
+    for k, v in parts["upstream"].items():
+        if old.get("upstream", {}).get(k) != v:
+            reasons.append(f"upstream stage {k} changed")
+    for k, v in parts["external"].items():
+        if old.get("external", {}).get(k) != v:
+            reasons.append(f"input {k} ({v.get('path')}) changed")
+    return reasons or ["its output folder is missing"]
 
 
 def _load_state(out: Path) -> dict:
     path = out / PIPELINE_JSON
     if not path.is_file():
         if out.exists() and any(out.iterdir()):
-            raise InputError(out, f"refusing to build into a non-empty folder that is not a femtools build (no {PIPELINE_JSON})")
+            raise InputError(out, "refusing to build into a non-empty folder that is not a femtools build "
+                                  f"(no {PIPELINE_JSON})")
         return {}
     try:
         return json.loads(path.read_text()).get("stages", {})
@@ -125,11 +170,10 @@ def run_pipeline(
     """
     options = options or PipelineOptions()
     out = Path(out_dir)
+    chosen = resolve_stage_options(options, overrides=overrides, stage_options=stage_options)
+    check_inputs(options)
     state = _load_state(out)
     out.mkdir(parents=True, exist_ok=True)
-    chosen = default_stage_options(options)
-    chosen.update(stage_options or {})
-    chosen = apply_overrides(chosen, overrides)
     ctx = Context(out, options)
     t0 = time.perf_counter()
     keys: dict[str, str] = {}
@@ -139,7 +183,8 @@ def run_pipeline(
             continue
         opts = chosen[name]
         up = {u: keys[u] for u in spec.upstream if u in keys}
-        key = stage_key(name, opts, up, spec.external(ctx))
+        parts = key_parts(name, opts, up, spec.external(ctx))
+        key = _digest(parts)
         keys[name] = key
         stage_dir = ctx.dir(name)
         previous = state.get(name, {})
@@ -150,6 +195,7 @@ def run_pipeline(
             if on_stage:
                 on_stage(name, "skipped")
             continue
+        reasons = tuple(rerun_reasons(previous, parts, force=options.force))
         if on_stage:
             on_stage(name, "running")
         sub = None if progress is None else (lambda d, n, label=None, _s=name: progress(d, n, f"{_s}: {label or ''}"))
@@ -157,14 +203,14 @@ def run_pipeline(
         try:
             summary = spec.run(ctx, opts, stage_dir, sub)
         except FemtoolsError as exc:
-            state[name] = {"key": None, "status": "failed", "error": str(exc)}
+            state[name] = {"key": None, "status": "failed", "error": str(exc), "key_parts": parts}
             _save_state(out, options, state)
             raise
         seconds = round(time.perf_counter() - t, 3)
         state[name] = {"key": key, "status": "ran", "seconds": seconds, "summary": summary,
-                       "options": options_dict(opts)}
+                       "options": options_dict(opts), "reasons": list(reasons), "key_parts": parts}
         _save_state(out, options, state)
-        runs.append(StageRun(name, "ran", key, seconds, summary))
+        runs.append(StageRun(name, "ran", key, seconds, summary, reasons))
         if on_stage:
             on_stage(name, "ran")
     _save_state(out, options, state)
@@ -174,6 +220,15 @@ def run_pipeline(
     return PipelineResult(out, tuple(runs), report, round(time.perf_counter() - t0, 3))
 
 
-def describe_options(options: PipelineOptions) -> dict:
-    """Every stage's default options as JSON-ready dicts (for ``femtools build --show-options``)."""
-    return {name: dataclasses.asdict(o) for name, o in default_stage_options(options).items()}
+def resolve_stage_options(options: PipelineOptions, *, overrides: Iterable[str] = (),
+                          stage_options: dict | None = None) -> dict[str, Any]:
+    """Every applicable stage's options: defaults, ``stage_options`` replacing them, ``overrides`` on top."""
+    chosen = default_stage_options(options)
+    chosen.update(stage_options or {})
+    return apply_overrides(chosen, overrides)
+
+
+def describe_options(options: PipelineOptions, overrides: Iterable[str] = ()) -> dict:
+    """Every stage's resolved options, overrides applied and validated, as the flat fields that
+    ``--set STAGE.FIELD=VALUE`` takes (for ``femtools build --show-options``)."""
+    return {name: options_dict(o) for name, o in resolve_stage_options(options, overrides=overrides).items()}

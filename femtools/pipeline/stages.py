@@ -85,9 +85,7 @@ class StageSpec:
 def _synth(ctx, opts, out, progress):
     from ..synth import synthesize
 
-    r = synthesize(out, opts, progress=progress)
-    return {"identities": r.n_identities, "expressions": r.n_expressions,
-            "template_vertices": r.n_template_vertices, "donor_vertices": r.n_donor_vertices}
+    return synthesize(out, opts, progress=progress).summary()
 
 
 def _synth_options(o: PipelineOptions):
@@ -99,10 +97,7 @@ def _synth_options(o: PipelineOptions):
 def _build_model(ctx, opts, out, progress):
     from ..model.stage import build_model_stage
 
-    r = build_model_stage(ctx.facewarehouse, out, opts, progress=progress)
-    return {"identities": r.n_identities, "expressions": r.n_expressions, "vertices": r.n_vertices,
-            "id_dims": r.id_dims, "exp_dims": r.exp_dims, "recon_mean_mm": r.recon_mean_mm,
-            "recon_max_mm": r.recon_max_mm}
+    return build_model_stage(ctx.facewarehouse, out, opts, progress=progress).summary()
 
 
 def _build_model_options(o):
@@ -141,8 +136,7 @@ def _transfer_options(o):
 def _sample(ctx, opts, out, progress):
     from ..transfer.sample import sample_stage
 
-    r = sample_stage(ctx.dir("build-model"), ctx.dir("transfer"), out, opts)
-    return {"faces": len(r.objs), "grid": str(r.grid_png) if r.grid_png else None}
+    return sample_stage(ctx.dir("build-model"), ctx.dir("transfer"), out, opts, progress=progress).summary()
 
 
 def _sample_options(o):

@@ -306,6 +306,13 @@ class Report:
         parts.append("</main></body></html>")
         return "\n".join(parts) + "\n"
 
+    @staticmethod
+    def read_figure(directory: str | os.PathLike, name: str) -> bytes | None:
+        """The PNG of figure ``name`` in a written report's ``directory``, or None (the build
+        report gathers the stages' key figures this way, without knowing the report's layout)."""
+        p = Path(directory) / "figures" / f"{name}.png"
+        return p.read_bytes() if p.is_file() else None
+
     def write_contents(self, directory: str | os.PathLike) -> Path:
         """Write the report files into an existing directory (not atomic by itself).
 
