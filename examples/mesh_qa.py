@@ -3,6 +3,7 @@
 Usage::
 
     python examples/mesh_qa.py [MESH.obj|MESH.ply] [OUT_DIR]
+    python examples/mesh_qa.py OUT_DIR            (the procedural mask, report into OUT_DIR)
 
 Without a mesh it builds a procedural face-like mask (a curved sheet with two eye holes and a
 mouth opening, so four boundary loops) and runs the ``femtools qa`` stage on it. The report is
@@ -54,9 +55,11 @@ def face_mask(n: int = 48) -> tuple[np.ndarray, np.ndarray]:
 def main(argv: list[str]) -> int:
     render = "--no-render" not in argv and not os.environ.get("FEMTOOLS_NO_RENDER")
     args = [a for a in argv if a != "--no-render"]
+    if len(args) == 1 and Path(args[0]).suffix.lower() not in (".obj", ".ply"):
+        args = [None, args[0]]  # only an output folder: the procedural mask into it
     out_dir = Path(args[1]) if len(args) > 1 else Path("out/examples/mesh_qa")
     with tempfile.TemporaryDirectory() as tmp:
-        if args:
+        if args and args[0] is not None:
             mesh_path = Path(args[0])
         else:
             mesh_path = Path(tmp) / "face_mask.obj"

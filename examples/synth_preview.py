@@ -4,7 +4,8 @@ Usage::
 
     python examples/synth_preview.py [out.png] [--small]
 
-Writes ``docs/images/synthetic_faces.png`` by default (off-screen pyvista, no display needed).
+Writes ``out/examples/synthetic_faces.png`` by default (off-screen pyvista, no display needed);
+the README's picture is made with ``python examples/synth_preview.py docs/images/synthetic_faces.png``.
 ``--small`` uses a coarse template (a quick smoke test).
 """
 
@@ -63,6 +64,6 @@ def render(out_png: Path, template_vertices: int = 11_510, size: int = 230) -> P
 if __name__ == "__main__":
     args = [a for a in sys.argv[1:] if not a.startswith("--")]
     small = "--small" in sys.argv
-    out = Path(args[0]) if args else Path(__file__).resolve().parents[1] / "docs/images/synthetic_faces.png"
+    out = Path(args[0]) if args else Path("out/examples/synthetic_faces.png")  # never a tracked file by default
     p = render(out, 3000 if small else 11_510, 150 if small else 230)
     print(f"wrote {p} ({p.stat().st_size / 1024:.0f} KB)")

@@ -9,7 +9,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLES = {
     "build_small_model.py": lambda tmp: [str(tmp / "out")],
-    "mesh_qa.py": lambda tmp: [],  # writes its own mask mesh; output under cwd (tmp)
+    "mesh_qa.py": lambda tmp: [str(tmp / "qa_out")],  # its own mask mesh; only an output folder given
     "synth_preview.py": lambda tmp: [str(tmp / "preview.png"), "--small"],
     "transfer_albedo.py": lambda tmp: [str(tmp / "out")],
 }
@@ -25,3 +25,15 @@ def test_example_runs(name, tmp_path):
     r = subprocess.run([sys.executable, str(ROOT / "examples" / name), *args], cwd=tmp_path,
                        capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stdout + r.stderr
+    if name == "mesh_qa.py":
+        assert (tmp_path / "qa_out" / "index.html").is_file()
+
+
+def test_synth_preview_default_writes_no_tracked_file(tmp_path):
+    tracked = ROOT / "docs" / "images" / "synthetic_faces.png"
+    before = tracked.stat().st_mtime_ns
+    r = subprocess.run([sys.executable, str(ROOT / "examples" / "synth_preview.py"), "--small"], cwd=tmp_path,
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert (tmp_path / "out" / "examples" / "synthetic_faces.png").is_file()
+    assert tracked.stat().st_mtime_ns == before
