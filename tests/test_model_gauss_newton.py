@@ -217,3 +217,23 @@ def test_priors_pull_towards_the_mean(model):
     d = [np.abs(r.alpha - model.mu_alpha).sum() + np.abs(r.beta - model.mu_beta).sum() for r in (free, mid, strong)]
     assert d[0] > d[1] > d[2] and d[2] < 1e-4
     assert free.rms_mm <= mid.rms_mm <= strong.rms_mm
+
+
+def test_cached_start_matches_an_explicit_start(model):
+    _, _, V = _in_span(model, 9)
+    cached = project(model, V)  # start pieces from the per-model cache
+    explicit = project(model, V, alpha0=model.mu_alpha.copy(), beta0=model.mu_beta.copy())
+    assert cached.iterations == explicit.iterations
+    np.testing.assert_allclose(cached.alpha, explicit.alpha, rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose(cached.beta, explicit.beta, rtol=1e-6, atol=1e-9)
+
+
+def test_large_vertex_subset_keeps_float32_rows():
+    m = build_bilinear(small_tensor(I=6, E=5, n=1300, seed=4), BuildOptions(id_dims=4, exp_dims=3))
+    a, b, V = _in_span(m, 10)
+    rows = np.arange(100, 1300)
+    P = ProjectionProblem(m, V[rows], vertices=rows)
+    assert P.core.dtype == np.float32 and P.core.shape == (4, 3, 3 * len(rows))
+    r = project(m, V[rows], vertices=rows)
+    assert r.converged and r.rms_mm < 1e-3 and r.per_vertex_error.shape == (len(rows),)
+    np.testing.assert_allclose(np.outer(r.alpha, r.beta), np.outer(a, b), rtol=1e-3, atol=1e-6)

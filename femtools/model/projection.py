@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import time
 import warnings
+import weakref
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -130,6 +131,26 @@ def _solve_psd(H: np.ndarray, g: np.ndarray) -> np.ndarray:
         return np.linalg.lstsq(H, g, rcond=None)[0]
 
 
+_START: "weakref.WeakKeyDictionary[BilinearModel, dict]" = weakref.WeakKeyDictionary()
+
+
+def _start_pieces(model: BilinearModel, rows_key, core: np.ndarray):
+    """``C x3 mu_beta``, ``C x2 mu_alpha`` and their Gram, computed once per model and vertex set.
+
+    Every projection from the prior means starts with the same linearisation; caching it (on the
+    read-only model, at most 4 vertex sets) saves two passes over the core and one Gram per call.
+    """
+    per = _START.setdefault(model, {})
+    if rows_key not in per:
+        if len(per) >= 4:
+            per.pop(next(iter(per)))
+        _, dA, dB = bilinear_jacobians(core, model.mu_alpha, model.mu_beta)
+        A0, B0 = dA.T, dB.T
+        X = np.concatenate([A0, B0], axis=0)
+        per[rows_key] = (A0, B0, (X @ X.T).astype(np.float64))
+    return per[rows_key]
+
+
 class ProjectionProblem:
     """The least-squares problem :func:`project` solves, exposed for baselines and tests.
 
@@ -152,7 +173,8 @@ class ProjectionProblem:
     beta : (K_exp,) float or None
         Fixed expression (not a parameter then).
     vertices : (k,) int64 or None
-        Fit only these model vertices.
+        Fit only these model vertices (their core rows are widened to float64 up to 1000
+        vertices, kept float32 above).
     rigid : bool
         Estimate ``R, t`` with ``V ~ R S + t``.
     """
@@ -171,7 +193,17 @@ class ProjectionProblem:
         if beta is not None and np.shape(beta) != (K2,):
             raise InputError("beta", f"expected ({K2},) expression weights, got {np.shape(beta)}")
         self.model, self.V, self.rigid = model, V, bool(rigid)
-        self.core = model.core if vertices is None else model.core_rows(vertices)
+        if vertices is None:
+            self.core = model.core
+        elif k <= 1000:
+            self.core = model.core_rows(vertices)  # landmark-sized: widened, exact arithmetic
+        else:
+            # a pyramid level's rows: kept in the core's float32 (half the copy, and the same
+            # float32 contractions as the full core)
+            v = np.asarray(vertices, dtype=np.int64).ravel()
+            if v.min() < 0 or v.max() >= model.n_vertices:
+                raise InputError("vertices", f"indices outside [0, {model.n_vertices})")
+            self.core = np.take(model.core, (3 * v[:, None] + np.arange(3)).ravel(), axis=2)
         self.lambda_id, self.lambda_exp = float(lambda_id), float(lambda_exp)
         self.fixed_beta = None if beta is None else np.array(beta, dtype=np.float64)
         self.sl_a = slice(0, K1)
@@ -183,6 +215,8 @@ class ProjectionProblem:
         self.gauge: tuple[np.ndarray, float, float] | None = None  # (u, c, weight): w (u . beta - c)
         self.cost_atol = 0.0
         self._cache: dict[str, tuple[bytes, np.ndarray]] = {}
+        self._gram: tuple | None = None
+        self._rows_key = None if vertices is None else np.asarray(vertices, dtype=np.int64).tobytes()
 
     # -------------------------------------------------------------- parameters
     def pack(self, alpha, beta=None, R=None, t=None) -> np.ndarray:
@@ -219,6 +253,52 @@ class ProjectionProblem:
             y[s:s + 3] = Rotation.from_matrix(R).as_rotvec()
         return y
 
+    def start(self, alpha0: np.ndarray | None = None, beta0: np.ndarray | None = None) -> np.ndarray:
+        """The start of :func:`project` (sets the rounding floor ``cost_atol`` and the gauge term).
+
+        ``alpha0, beta0`` (default the prior means); with ``rigid=True`` the pose of a Umeyama
+        alignment of that face to ``V``; with ``beta`` fixed and not rigid, ``alpha`` solved
+        exactly. Without priors the start is moved along ``(s alpha, beta / s)`` onto the gauge
+        ``u . beta = |mu_beta|`` and the gauge residual is switched on.
+        """
+        m, (K1, K2) = self.model, (self.model.id_dims, self.model.exp_dims)
+        a = np.array(m.mu_alpha if alpha0 is None else alpha0, dtype=np.float64)
+        b = np.array(self.fixed_beta if self.fixed_beta is not None else (m.mu_beta if beta0 is None else beta0),
+                     dtype=np.float64)
+        if a.shape != (K1,) or b.shape != (K2,) or not (np.isfinite(a).all() and np.isfinite(b).all()):
+            raise InputError("alpha/beta", f"expected finite ({K1},) and ({K2},) parameters")
+        if alpha0 is None and beta0 is None and self.fixed_beta is None and not self.rigid:
+            A0, B0, H0 = _start_pieces(m, self._rows_key, self.core)
+            self._cache["A"] = (m.mu_beta.tobytes(), A0)
+            self._cache["B"] = (m.mu_alpha.tobytes(), B0)
+            self._gram = ((m.mu_beta.tobytes(), m.mu_alpha.tobytes()), H0)
+        S0 = self.shape(a, b).reshape(-1, 3)
+        # a float32 contraction rounds at ~1e-7 of the coordinates: 4x that, per coordinate, is
+        # the floor below which costs cannot be compared
+        eps = float(np.finfo(self.core.dtype).eps)
+        self.cost_atol = 0.5 * S0.size * (4.0 * eps * float(np.sqrt(np.mean(S0 ** 2)))) ** 2
+        R, t = np.eye(3), np.zeros(3)
+        if self.rigid:
+            from ..registration.rigid import umeyama
+
+            tr = umeyama(S0, self.V)
+            R, t = tr.R, tr.t
+        x = self.pack(a, b, R, t)
+        if self.sl_b is None and not self.rigid:
+            return self.solve_group(x, "alpha")
+        c = float(np.linalg.norm(m.mu_beta))
+        if self.sl_b is not None and self.lambda_id == 0 and self.lambda_exp == 0 and c > 0:
+            u = m.mu_beta / c
+            ub = float(u @ x[self.sl_b])
+            if ub != 0.0:
+                if abs(ub / c - 1.0) > 1e-12:  # (s alpha, beta / s): the same S, the start on the gauge
+                    x = self.rescale(x, ub / c)
+                Bm = self._contract("B", x[self.sl_a])
+                # the weight on the scale of the data's beta block, trace(J_b^T J_b) / K_exp
+                w = float(np.sqrt(max(np.einsum("ij,ij->", Bm, Bm, dtype=np.float64) / K2, 1e-300)))
+                self.gauge = (u, c, w)
+        return x
+
     # -------------------------------------------------------------- terms
     def _contract(self, which: str, w: np.ndarray) -> np.ndarray:
         """``C x3 beta (K_id, 3k)`` or ``C x2 alpha (K_exp, 3k)``, cached for the last weights."""
@@ -245,7 +325,13 @@ class ProjectionProblem:
 
     def shape(self, alpha, beta) -> np.ndarray:
         """``S (3k,)`` float64 in the model frame (float32 contraction for the full core)."""
-        return np.asarray(alpha, dtype=np.float64) @ self._contract("A", beta).astype(np.float64, copy=False)
+        return self._synth(alpha, self._contract("A", beta))
+
+    @staticmethod
+    def _synth(alpha, A: np.ndarray) -> np.ndarray:
+        # ``alpha @ (C x3 beta)`` in the rows' precision: float32 adds ~3e-6 mm RMS to the ~5e-6 mm
+        # of the contraction, under the 4 eps floor, for a tenth of the time of widening ``A``
+        return (np.asarray(alpha, dtype=A.dtype) @ A).astype(np.float64)
 
     def _target(self, R, t) -> np.ndarray:
         return (self.V if not self.rigid else (self.V - t) @ R).ravel()
@@ -258,7 +344,7 @@ class ProjectionProblem:
         """
         alpha, beta, R, t = self.unpack(x)
         A = self._contract("A", beta)
-        r = np.asarray(alpha, dtype=np.float64) @ A.astype(np.float64, copy=False) - self._target(R, t)
+        r = self._synth(alpha, A) - self._target(R, t)
         out = []
         if not jacobian:
             out.append(GramBlock("data", 0.5 * float(r @ r)))
@@ -273,13 +359,18 @@ class ProjectionProblem:
             if self.rigid and "pose" in which:
                 rows.append(-inverse_pose_jacobian(R, t, self.V).reshape(-1, 6).T.astype(A.dtype))
                 cols.append(np.arange(self.sl_pose.start, self.sl_pose.stop))
-            # J^T J and J^T r straight from the contracted rows, accumulated in float64: the model's
-            # conditioning (cond J ~ 1e5-1e9) leaves nothing of the small directions after a
-            # float32 sum, while the float32 rounding of the rows themselves only slows the steps
-            X = np.concatenate(rows, axis=0)
-            H = (X @ X.T).astype(np.float64)
+            # J^T J and J^T r from the contracted rows by two GEMMs in the core's precision, no
+            # float64 J: H only preconditions the step (float64 sums gave the same 3-4 steps on the
+            # synthetic default, at 2.5x the time), and the rounding of g is relative to |r|, so
+            # it does not move the fixed point
+            X = np.concatenate(rows, axis=0) if rows else np.zeros((0, r.size), self.core.dtype)
+            key = (self._cache["A"][0], self._cache["B"][0]) if len(rows) == 2 and not self.rigid else None
+            if key is not None and self._gram is not None and self._gram[0] == key:
+                H = self._gram[1]  # the start's Gram, computed once per model
+            else:
+                H = (X @ X.T).astype(np.float64)
             g = (X @ r.astype(X.dtype)).astype(np.float64)
-            out.append(GramBlock("data", 0.5 * float(r @ r), g, H, np.concatenate(cols)))
+            out.append(GramBlock("data", 0.5 * float(r @ r), g, H, np.concatenate(cols) if cols else cols))
         m = self.model
         if self.lambda_id > 0:
             out.append(prior_block("prior_id", alpha, m.mu_alpha, m.sigma_alpha, self.lambda_id, self.sl_a,
@@ -306,7 +397,7 @@ class ProjectionProblem:
     def jacobian(self, x: np.ndarray) -> np.ndarray:
         """Dense ``d residual / d dx (m, p)`` float64 at ``x`` (for ``least_squares`` and tests)."""
         alpha, beta, R, t = self.unpack(x)
-        bl = self.blocks(x, jacobian=True)
+        bl = self.blocks(x, jacobian=True, which=())
         J = np.zeros((self.V.size, self.n_params))
         J[:, self.sl_a] = self._contract("A", beta).T
         if self.sl_b is not None:
@@ -385,35 +476,7 @@ def project(
     t0 = time.perf_counter()
     P = ProjectionProblem(model, V, lambda_id=lambda_id, lambda_exp=lambda_exp, beta=beta,
                           vertices=vertices, rigid=rigid)
-    K1, K2 = model.id_dims, model.exp_dims
-    a = np.array(model.mu_alpha if alpha0 is None else alpha0, dtype=np.float64)
-    b = np.array(P.fixed_beta if P.fixed_beta is not None else (model.mu_beta if beta0 is None else beta0),
-                 dtype=np.float64)
-    if a.shape != (K1,) or b.shape != (K2,) or not (np.isfinite(a).all() and np.isfinite(b).all()):
-        raise InputError("alpha/beta", f"expected finite ({K1},) and ({K2},) parameters")
-    S0 = P.shape(a, b).reshape(-1, 3)
-    # float32 synthesis rounds at ~1e-7 of the coordinates: 4x that RMS is the floor of the fit
-    eps = np.finfo(P.core.dtype).eps
-    P.cost_atol = 0.5 * S0.size * (4.0 * eps * float(np.sqrt(np.mean(S0 ** 2)))) ** 2
-    R, t = np.eye(3), np.zeros(3)
-    if rigid:
-        from ..registration.rigid import umeyama
-
-        tr = umeyama(S0, P.V)
-        R, t = tr.R, tr.t
-    x = P.pack(a, b, R, t)
-    if P.sl_b is None and not rigid:
-        x = P.solve_group(x, "alpha")
-    u = c = None
-    if P.sl_b is not None and lambda_id == 0 and lambda_exp == 0:
-        c = float(np.linalg.norm(model.mu_beta))
-        u = model.mu_beta / c if c > 0 else None
-        ub = float(u @ x[P.sl_b]) if u is not None else 0.0
-        if ub != 0.0:
-            x = P.rescale(x, ub / c)  # (s alpha, beta / s): the same S, the start put on the gauge
-            Bm = P._contract("B", x[P.sl_a])
-            # weight on the scale of the data's beta block: trace(J_beta^T J_beta) / K_exp
-            P.gauge = (u, c, float(np.sqrt(max(np.einsum("ij,ij->", Bm, Bm, dtype=np.float64) / K2, 1e-300))))
+    x = P.start(alpha0, beta0)
     if P.sl_b is None and not rigid:
         ne = P(x, False)
         iterations, converged, reason, hist, bhist = 1, bool(np.isfinite(ne.cost)), "linear", (ne.cost,), (ne.block_costs,)
@@ -427,7 +490,7 @@ def project(
     a, b = a.copy(), b.copy()
     err = np.linalg.norm(P.shape(a, b).reshape(-1, 3) - P._target(R, t).reshape(-1, 3), axis=1)
     if P.gauge is not None:
-        nb = np.linalg.norm(b)
+        nb, c = np.linalg.norm(b), P.gauge[1]
         if nb > 0:
             a, b = a * (nb / c), b * (c / nb)
     k = len(err)
