@@ -5,6 +5,10 @@ A small numpy parser rather than open3d: open3d's ``read_triangle_mesh`` may pos
 here; a structured-dtype parse is also exact and fast. Elements other than ``vertex`` and
 ``face`` are parsed and skipped. Polygon faces are triangulated with
 :func:`femtools.mesh.triangulate` (shorter quad diagonal), keeping the vertices.
+
+Vertex colours: :func:`write_ply` writes ``property uchar red/green/blue`` when given colours
+(what MeshLab, Blender and trimesh show), :func:`read_ply_colors` reads them back as
+``(n, 3) float64`` in [0, 1] (uchar / 255, ushort / 65535, float as stored).
 """
 
 from __future__ import annotations
@@ -15,12 +19,12 @@ from pathlib import Path
 import numpy as np
 
 from ..atomic import write_bytes
-from ..errors import MeshFormatError
+from ..errors import MeshFormatError, MeshValidationError
 from .triangulate import triangulate
 from .types import Mesh
 from .validate import validate_mesh
 
-__all__ = ["read_ply", "write_ply"]
+__all__ = ["read_ply", "read_ply_colors", "write_ply", "colors_to_uint8"]
 
 _TYPES = {
     "char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1",
@@ -149,26 +153,9 @@ def _read_ascii(text_lines, elements, path):
     return out
 
 
-def read_ply(path: str | os.PathLike) -> Mesh:
-    """Read a PLY mesh (vertices in file order; polygons triangulated).
-
-    Parameters
-    ----------
-    path : str or PathLike
-
-    Returns
-    -------
-    Mesh
-        ``V (n, 3) float64`` (file unit), ``F (m, 3) int64``.
-
-    Raises
-    ------
-    MeshFormatError
-        Missing file, bad header, truncated body, missing ``x y z`` or face indices.
-    MeshValidationError
-        NaN coordinates or face indices out of range.
-    """
-    path = Path(path)
+def _read(path: Path) -> tuple[Mesh, dict, dict]:
+    """The mesh, the parsed ``vertex`` element (property name -> values) and its declared
+    property types (name -> numpy type code)."""
     try:
         data = path.read_bytes()
     except (FileNotFoundError, IsADirectoryError):
@@ -208,14 +195,98 @@ def read_ply(path: str | os.PathLike) -> Mesh:
                     raise MeshFormatError(path, f"face {i} references a vertex outside 0..{len(V) - 1}")
             F, _ = triangulate(polys, V)
     V, F = validate_mesh(V, F, name=str(path), allow_degenerate=True, allow_duplicate=True)
-    return Mesh(V, F, name=str(path))
+    declared = {p[0]: p[1] for name, _, props in elements if name == "vertex" for p in props}
+    return Mesh(V, F, name=str(path)), vx, declared
 
 
-def write_ply(path: str | os.PathLike, V, F, *, binary: bool = True) -> Path:
+def read_ply(path: str | os.PathLike) -> Mesh:
+    """Read a PLY mesh (vertices in file order; polygons triangulated).
+
+    Parameters
+    ----------
+    path : str or PathLike
+
+    Returns
+    -------
+    Mesh
+        ``V (n, 3) float64`` (file unit), ``F (m, 3) int64``.
+
+    Raises
+    ------
+    MeshFormatError
+        Missing file, bad header, truncated body, missing ``x y z`` or face indices.
+    MeshValidationError
+        NaN coordinates or face indices out of range.
+    """
+    return _read(Path(path))[0]
+
+
+def read_ply_colors(path: str | os.PathLike) -> tuple[Mesh, np.ndarray | None]:
+    """Read a PLY mesh and its per-vertex colours.
+
+    Parameters
+    ----------
+    path : str or PathLike
+
+    Returns
+    -------
+    mesh : Mesh
+        As :func:`read_ply` returns it.
+    colors : (n, 3) float64, RGB in [0, 1], or None
+        ``red, green, blue`` vertex properties (None when the file has none): uchar divided
+        by 255, ushort by 65535, float and double as stored.
+
+    Raises
+    ------
+    MeshFormatError
+        As :func:`read_ply`; also colours of another type, only some of the three channels,
+        or float colours outside [0, 1].
+    """
+    path = Path(path)
+    mesh, vx, declared = _read(path)
+    present = [c for c in ("red", "green", "blue") if c in vx]
+    if not present:
+        return mesh, None
+    if len(present) != 3:
+        raise MeshFormatError(path, f"vertex colours need red, green and blue; the file has only {', '.join(present)}")
+    types = {declared[c] for c in ("red", "green", "blue")}
+    if len(types) != 1 or not types <= {"u1", "u2", "f4", "f8"}:
+        raise MeshFormatError(path, "vertex colours must all be uchar, all ushort or all float")
+    # ascii bodies are parsed as float whatever the type: scale by the declared one
+    scale = {"u1": 255.0, "u2": 65535.0}.get(types.pop())
+    C = np.stack([np.asarray(vx[c], dtype=np.float64) for c in ("red", "green", "blue")], axis=1)
+    if scale is not None:
+        C = C / scale
+    elif len(C) and (not np.isfinite(C).all() or C.min() < 0.0 or C.max() > 1.0):
+        raise MeshFormatError(path, "float vertex colours must be finite and in [0, 1]")
+    return mesh, C
+
+
+def colors_to_uint8(colors, n_vertices: int, *, name: str = "colors") -> np.ndarray:
+    """``(n, 3)`` float RGB in [0, 1] -> ``(n, 3) uint8`` (rounded), checked.
+
+    Raises
+    ------
+    MeshValidationError
+        Naming ``name``: not ``(n_vertices, 3)``, non-finite, or outside [0, 1].
+    """
+    try:
+        C = np.asarray(colors, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise MeshValidationError(name, f"vertex colours are not numbers ({exc})") from None
+    if C.shape != (n_vertices, 3):
+        raise MeshValidationError(name, f"vertex colours must be ({n_vertices}, 3) RGB, got shape {C.shape}")
+    if C.size and (not np.isfinite(C).all() or C.min() < 0.0 or C.max() > 1.0):
+        raise MeshValidationError(name, f"vertex colours must be finite and in [0, 1] (got {np.nanmin(C):.4g} .. "
+                                        f"{np.nanmax(C):.4g})")
+    return np.round(C * 255.0).astype(np.uint8)
+
+
+def write_ply(path: str | os.PathLike, V, F, *, binary: bool = True, colors=None) -> Path:
     """Write a triangle (or polygon) mesh as PLY atomically.
 
     Vertices are written as ``double`` so a round trip is exact; faces as
-    ``list uchar int``.
+    ``list uchar int``; colours, when given, as ``uchar red, green, blue`` per vertex.
 
     Parameters
     ----------
@@ -223,11 +294,14 @@ def write_ply(path: str | os.PathLike, V, F, *, binary: bool = True) -> Path:
     F : (m, k) int, 0-based
     binary : bool
         ``binary_little_endian`` (default) or ``ascii``.
+    colors : (n, 3) float, RGB in [0, 1], optional
+        Per-vertex colours, rounded to 8 bits (:func:`read_ply_colors` reads them back).
     """
     from .validate import validate_faces, validate_vertices
 
     Va = validate_vertices(V, name=str(path))
     Fa = validate_faces(F, len(Va), name=str(path), corners=None)
+    C8 = None if colors is None else colors_to_uint8(colors, len(Va), name=str(path))
     k = Fa.shape[1]
     header = (
         "ply\n"
@@ -235,18 +309,29 @@ def write_ply(path: str | os.PathLike, V, F, *, binary: bool = True) -> Path:
         "comment written by femtools\n"
         f"element vertex {len(Va)}\n"
         "property double x\nproperty double y\nproperty double z\n"
-        f"element face {len(Fa)}\n"
+        + ("" if C8 is None else "property uchar red\nproperty uchar green\nproperty uchar blue\n")
+        + f"element face {len(Fa)}\n"
         "property list uchar int vertex_indices\n"
         "end_header\n"
     ).encode("ascii")
     if binary:
+        fields = [("xyz", "<f8", (3,))] + ([] if C8 is None else [("rgb", "u1", (3,))])
+        vrec = np.empty(len(Va), dtype=np.dtype(fields))
+        vrec["xyz"] = Va
+        if C8 is not None:
+            vrec["rgb"] = C8
         fdt = np.dtype([("n", "u1"), ("idx", "<i4", (k,))])
         frec = np.empty(len(Fa), dtype=fdt)
         frec["n"] = k
         frec["idx"] = Fa
-        body = Va.astype("<f8").tobytes() + frec.tobytes()
+        body = vrec.tobytes() + frec.tobytes()
     else:
-        vtxt = "".join(("%.17g %.17g %.17g\n" * len(Va)) % tuple(Va.ravel().tolist())) if len(Va) else ""
+        if C8 is None:
+            vtxt = "".join(("%.17g %.17g %.17g\n" * len(Va)) % tuple(Va.ravel().tolist())) if len(Va) else ""
+        else:
+            rows = [f"{x:.17g} {y:.17g} {z:.17g} {r} {g} {b}\n"
+                    for (x, y, z), (r, g, b) in zip(Va.tolist(), C8.tolist())]
+            vtxt = "".join(rows)
         row = f"{k}" + " %d" * k + "\n"
         ftxt = (row * len(Fa)) % tuple(Fa.ravel().tolist()) if len(Fa) else ""
         body = (vtxt + ftxt).encode("ascii")
