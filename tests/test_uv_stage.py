@@ -159,3 +159,31 @@ def test_cli(inputs, tmp_path):
     assert "bijective" in res.output and (out / pc_file(0)).is_file() and not (out / pc_file(1)).exists()
     res = CliRunner().invoke(main, ["uv", str(root / "donor.mat"), str(tmp_path), str(tmp_path / "o2")])
     assert res.exit_code != 0 and "not a transfer output" in res.output
+
+
+def test_recorded_paths_work_from_another_working_directory(inputs, tmp_path, monkeypatch):
+    """Issue: transfer.json recorded "bundle_dir": "out/model" and `femtools uv` failed elsewhere."""
+    import shutil
+
+    from femtools.transfer import TransferOptions, read_transfer, transfer_stage
+    from femtools_cli.main import main
+
+    root, *_ = inputs
+    build = tmp_path / "work" / "out"
+    build.mkdir(parents=True)
+    for name in ("bundle", "register"):
+        shutil.copytree(root / name, build / name)
+    shutil.copy(root / "donor.mat", build / "donor.mat")
+    tf.write_registration(build / "register", np.load(build / "register" / "step3_vertices.npy"),
+                          bundle="out/bundle")  # as `femtools register out/bundle ...` records it, from work/
+    monkeypatch.chdir(tmp_path / "work")
+    transfer_stage("out/register", "out/donor.mat", "out/transfer", TransferOptions(qa=False))
+    recorded = json.loads((build / "transfer" / "transfer.json").read_text())["bundle_dir"]
+    assert not recorded.startswith("/") and recorded == "../bundle"  # relative to the transfer folder
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    monkeypatch.chdir(elsewhere)
+    assert read_transfer(build / "transfer").bundle_dir.resolve() == (build / "bundle").resolve()
+    res = CliRunner().invoke(main, ["uv", str(build / "donor.mat"), str(build / "transfer"), str(build / "uv"),
+                                    "--texture-size", "64", "--components", "1", "--no-render"])
+    assert res.exit_code == 0, res.output

@@ -13,6 +13,7 @@ from .carry import carry_basis, carry_rows, carry_transfer, carry_uv, level_mode
 from .decimate import METHODS, Decimation, check_decimatable, decimate_chain, decimate_mesh, faces_for_vertices
 from .maps import LevelMap, between, level_map, load_level_map, save_between, save_level_map
 from .quality import LevelQuality, SurfaceDistance, flipped_faces, level_quality, surface_distance, topology
+from .artifacts import PyramidLevel, PyramidOutput, read_pyramid
 from .stage import DecimateOptions, DecimateResult, Pyramid, build_pyramid, decimate_stage
 
 __all__ = [
@@ -21,4 +22,5 @@ __all__ = [
     "LevelMap", "between", "level_map", "load_level_map", "save_between", "save_level_map",
     "LevelQuality", "SurfaceDistance", "flipped_faces", "level_quality", "surface_distance", "topology",
     "DecimateOptions", "DecimateResult", "Pyramid", "build_pyramid", "decimate_stage",
+    "PyramidLevel", "PyramidOutput", "read_pyramid",
 ]
