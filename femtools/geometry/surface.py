@@ -133,12 +133,9 @@ class SurfaceQuery:
         return int(self.F.shape[0])
 
     def _queries(self, P, name: str) -> np.ndarray:
-        P = np.asarray(P, dtype=np.float64)
-        if P.ndim != 2 or P.shape[1] != 3:
-            raise InputError(name, f"expected (k, 3) query points, got shape {P.shape}")
-        if not np.isfinite(P).all():
-            raise InputError(name, "query points hold NaN or infinite values")
-        return P
+        from .points import validate_points
+
+        return validate_points(P, name=name)
 
     def closest_points(self, P: np.ndarray) -> ClosestPoints:
         """Closest point on the surface of each query point.
