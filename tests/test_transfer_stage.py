@@ -160,7 +160,8 @@ def test_sample_stage_and_cli(inputs, transferred, tmp_path):
     root, *_ = inputs
     out, _ = transferred
     r = sample_stage(root / "bundle", out, tmp_path / "s", SampleOptions(n=4, image_size=(120, 120)))
-    assert len(r.objs) == 4 and all(p.is_file() for p in r.objs + r.colors) and r.grid_png.is_file()
+    assert len(r.objs) == 4 and all(p.is_file() for p in r.objs + r.colors + r.plys) and r.grid_png.is_file()
+    assert r.textured == () and not list((tmp_path / "s").glob("*_textured*"))  # no uv output given
     p = np.load(r.parameters)
     assert p["alpha"].shape[0] == 4 and p["albedo_coeffs"].shape == (4, 5)
     assert r.summary() == {"faces": 4, "grid": str(tmp_path / "s" / "faces.png")}
@@ -175,10 +176,21 @@ def test_sample_stage_and_cli(inputs, transferred, tmp_path):
     V2, C2 = sample_faces(load_bundle(root / "bundle"), load_albedo(out), 4, seed=0)[2]
     np.testing.assert_allclose(read_mesh(back.objs[2]).V, V2, atol=1e-5)  # OBJ text precision
     np.testing.assert_array_equal(np.load(back.colors[2]), C2)
+    # the PLY holds the same face with its albedo as 8-bit vertex colours
+    from femtools.mesh.ply import read_ply_colors
+
+    assert back.plys == r.plys and back.textured == ()
+    mesh, colors = read_ply_colors(back.plys[2])
+    np.testing.assert_array_equal(mesh.V, V2)
+    np.testing.assert_array_equal(mesh.F, load_bundle(root / "bundle").faces)
+    np.testing.assert_array_equal(colors, np.round(C2 * 255) / 255)
     with pytest.raises(InputError, match=r"not a sample output \(no parameters.npz\)"):
         read_sample(out)
     (tmp_path / "s" / "face_003.obj").unlink()
     with pytest.raises(InputError, match="face_003.obj: missing"):
+        read_sample(tmp_path / "s")
+    (tmp_path / "s" / "face_001.ply").unlink()
+    with pytest.raises(InputError, match="face_001.ply: missing"):
         read_sample(tmp_path / "s")
     with pytest.raises(InputError, match=r"not a sample output \(no parameters.npz\)"):
         sample_stage(root / "bundle", out, out, SampleOptions(n=1, figure=False))  # would replace the transfer
@@ -196,3 +208,98 @@ def test_sample_stage_and_cli(inputs, transferred, tmp_path):
     res = CliRunner().invoke(main, ["transfer", str(tmp_path / "nowhere"), str(root / "donor.mat"),
                                     str(tmp_path / "t2")], catch_exceptions=False)
     assert res.exit_code == 2 and "nowhere" in res.output and not (tmp_path / "t2").exists()
+
+
+@pytest.fixture(scope="module")
+def uv_out(inputs, transferred):
+    """A uv output (all 5 components, 128 px) of the transferred albedo."""
+    from femtools.uv.stage import UVOptions, uv_stage
+
+    root, *_ = inputs
+    out, _ = transferred
+    uv_stage(root / "donor.mat", out, root / "uv", UVOptions(texture_size=128, render=False))
+    return root / "uv"
+
+
+def test_sample_textured_objs(inputs, transferred, uv_out, tmp_path):
+    from PIL import Image
+
+    from femtools.mesh import read_obj
+    from femtools.model import load_bundle
+    from femtools.uv.bake import sample_texture
+    from femtools_cli.main import main
+
+    root, *_ = inputs
+    out, _ = transferred
+    model = load_bundle(root / "bundle")
+    # tex_scale: the analytic donor's components are faint (std <= 0.08 over unit columns of 3n entries);
+    # scaled up, each face's texture differs visibly and a texture ignoring the coefficients fails
+    r = sample_stage(root / "bundle", out, tmp_path / "s", SampleOptions(n=3, figure=False, tex_scale=150.0),
+                     uv_dir=uv_out)
+    assert len(r.textured) == 3 and r.warnings == ()
+    back = read_sample(tmp_path / "s")
+    assert back.textured == r.textured
+    coeffs = back.parameters["albedo_coeffs"]
+    muv = np.load(uv_out / "model_uv.npy")
+    std = np.load(uv_out / "texture_std.npy")
+    pcs = [np.load(uv_out / f"texture_pc_{j:03d}.npy").astype(np.float64) for j in range(5)]
+    for k, obj in enumerate(r.textured):
+        lines = obj.read_text().splitlines()
+        assert lines[:2] == [f"mtllib face_{k:03d}_textured.mtl", f"usemtl face_{k:03d}_textured"]
+        assert f"map_Kd face_{k:03d}_textured.png" in obj.with_suffix(".mtl").read_text()
+        mesh = read_obj(obj)
+        np.testing.assert_allclose(mesh.V, read_obj(back.objs[k]).V)
+        np.testing.assert_array_equal(mesh.faces, model.faces)
+        np.testing.assert_array_equal(mesh.faces_uv, model.faces)
+        np.testing.assert_allclose(mesh.uv, muv, atol=1e-8)
+        # the texture is the generative texture at the face's coefficients ...
+        tex = np.load(uv_out / "texture_mean.npy").astype(np.float64) + sum(
+            coeffs[k, j] * std[j] * pcs[j] for j in range(5))
+        with Image.open(obj.with_suffix(".png")) as im:
+            png = np.asarray(im, dtype=np.float64) / 255
+        assert np.abs(png - np.clip(tex, 0, 1)).max() <= 0.5 / 255 + 1e-4  # float32 sum, 8-bit rounding
+        # ... so read at the model UVs it is the face's per-vertex albedo
+        diff = np.abs(sample_texture(png, muv) - np.load(back.colors[k]))
+        assert diff.mean() < 0.01 and np.percentile(diff, 99) < 0.05
+    # the first faces' textures differ (each face has its own albedo)
+    with Image.open(r.textured[0].with_suffix(".png")) as a, Image.open(r.textured[1].with_suffix(".png")) as b:
+        assert np.abs(np.asarray(a, float) - np.asarray(b, float)).mean() > 1
+    r.textured[2].with_suffix(".png").unlink()
+    with pytest.raises(InputError, match="face_002_textured.png: missing"):
+        read_sample(tmp_path / "s")
+    res = CliRunner().invoke(main, ["sample", str(root / "bundle"), str(out), str(tmp_path / "c"), "--n", "1",
+                                    "--no-figure", "--uv-dir", str(uv_out)], catch_exceptions=False)
+    assert res.exit_code == 0, res.output
+    assert (tmp_path / "c" / "face_000_textured.png").is_file() and (tmp_path / "c" / "face_000.ply").is_file()
+
+
+def test_sample_textures_with_fewer_components_and_bad_uv(inputs, transferred, uv_out, tmp_path):
+    import shutil
+
+    root, *_ = inputs
+    out, _ = transferred
+    few = tmp_path / "uv2"
+    shutil.copytree(uv_out, few)
+    meta = json.loads((few / "uv.json").read_text())
+    meta["texture"]["n_components"] = 2
+    (few / "uv.json").write_text(json.dumps(meta))
+    np.save(few / "texture_std.npy", np.load(uv_out / "texture_std.npy")[:2])
+    r = sample_stage(root / "bundle", out, tmp_path / "s", SampleOptions(n=1, figure=False), uv_dir=few)
+    assert any("first 2 of the 5 albedo components" in w for w in r.warnings)
+    from femtools.transfer.sample import albedo_textures
+    from femtools.uv.artifacts import read_uv
+
+    c = read_sample(tmp_path / "s").parameters["albedo_coeffs"]
+    np.testing.assert_allclose(albedo_textures(read_uv(few), c), albedo_textures(read_uv(uv_out), c[:, :2]))
+    assert not np.allclose(albedo_textures(read_uv(uv_out), c), albedo_textures(read_uv(uv_out), c[:, :2]))
+    # a uv output of another model, or of another donor, or no uv output: refused, nothing written
+    np.save(few / "model_uv.npy", np.load(uv_out / "model_uv.npy")[:-1])
+    with pytest.raises(InputError, match="model_uv.npy: .* model UVs but the model has"):
+        sample_stage(root / "bundle", out, tmp_path / "x", SampleOptions(n=1, figure=False), uv_dir=few)
+    np.save(few / "model_uv.npy", np.load(uv_out / "model_uv.npy"))
+    np.save(few / "texture_std.npy", np.load(uv_out / "texture_std.npy")[:2] * 1.1)
+    with pytest.raises(InputError, match="texture_std.npy: .*another donor"):
+        sample_stage(root / "bundle", out, tmp_path / "x", SampleOptions(n=1, figure=False), uv_dir=few)
+    with pytest.raises(InputError, match="not a uv output"):
+        sample_stage(root / "bundle", out, tmp_path / "x", SampleOptions(n=1, figure=False), uv_dir=out)
+    assert not (tmp_path / "x").exists()

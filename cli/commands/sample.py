@@ -1,4 +1,4 @@
-"""``femtools sample BUNDLE TRANSFER_DIR OUT_DIR``: random textured faces (paper Fig. 3b)."""
+"""``femtools sample BUNDLE TRANSFER_DIR OUT_DIR [--uv-dir UV_DIR]``: random textured faces (paper Fig. 3b)."""
 
 from __future__ import annotations
 
@@ -17,14 +17,19 @@ from femtools_cli.summary import echo_result
 @click.argument("bundle", type=click.Path(path_type=Path, file_okay=False))
 @click.argument("transfer_dir", type=click.Path(path_type=Path, file_okay=False))
 @click.argument("out_dir", type=click.Path(path_type=Path, file_okay=False))
+@click.option("--uv-dir", type=click.Path(path_type=Path, file_okay=False), default=None,
+              help="Output of `femtools uv` for this model: also write each face as a textured OBJ "
+                   "(face_<kkk>_textured.obj/.mtl/.png, its albedo baked from the uv texture maps).")
 @dataclass_options(SampleOptions)
 @handle_errors
-def command(bundle: Path, transfer_dir: Path, out_dir: Path, **kwargs) -> None:
+def command(bundle: Path, transfer_dir: Path, out_dir: Path, uv_dir: Path | None, **kwargs) -> None:
     """Random identities, expressions and albedos from BUNDLE and the albedo model in TRANSFER_DIR.
 
-    Writes OUT_DIR/faces.png (grid), face_<kkk>.obj, face_<kkk>_colors.npy, parameters.npz, options.json.
+    Writes OUT_DIR/faces.png (grid), face_<kkk>.obj, face_<kkk>_colors.npy, face_<kkk>.ply (vertex
+    colours; opens in colour in MeshLab and Blender), with --uv-dir face_<kkk>_textured.obj/.mtl/.png,
+    and parameters.npz, options.json.
     """
     options = make_options(SampleOptions, kwargs)
     with progress_bar("sample") as update:
-        r = sample_stage(bundle, transfer_dir, out_dir, options, progress=update)
+        r = sample_stage(bundle, transfer_dir, out_dir, options, uv_dir=uv_dir, progress=update)
     echo_result("sample", r)

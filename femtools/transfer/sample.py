@@ -4,14 +4,25 @@
 Gaussian priors, II-A) and albedo coefficients ``c ~ N(0, I)`` in units of the donor's standard
 deviations; each scale option multiplies the spread (0 gives the mean).
 
-``femtools sample BUNDLE TRANSFER_DIR OUT_DIR`` writes (file names in :data:`SAMPLE_FILES` and
-:func:`face_files`; reader :func:`read_sample`)::
+``femtools sample BUNDLE TRANSFER_DIR OUT_DIR [--uv-dir UV_DIR]`` writes (file names in
+:data:`SAMPLE_FILES` and :func:`face_files`; reader :func:`read_sample`)::
 
     out_dir/faces.png               grid of the random faces (front view), like Fig. 3b
     out_dir/face_<kkk>.obj          the shapes (model topology), k = 000, 001, ...
     out_dir/face_<kkk>_colors.npy   (n, 3) float64 RGB in [0, 1] per vertex
+    out_dir/face_<kkk>.ply          shape + per-vertex albedo as 8-bit vertex colours (opens in
+                                    colour in MeshLab and Blender)
+    out_dir/face_<kkk>_textured.obj with a uv output only: the shape with the model UVs,
+    out_dir/face_<kkk>_textured.mtl   its material (map_Kd) and the face's albedo texture,
+    out_dir/face_<kkk>_textured.png   baked from the uv stage's maps (see below)
     out_dir/parameters.npz          alpha (N, K_id), beta (N, K_exp), albedo_coeffs (N, M)
     out_dir/options.json
+
+The texture of face ``k`` is the uv stage's generative texture at the face's albedo
+coefficients: ``texture_mean + sum_j c_j * texture_std[j] * texture_pc_j``, clipped to [0, 1]
+(:func:`albedo_textures`), so sampled at the model UVs it is the face's per-vertex albedo up
+to the baking error. When the uv stage baked fewer components than the albedo model has, the
+texture uses the first ones only (a warning says so).
 """
 
 from __future__ import annotations
@@ -29,21 +40,32 @@ from ..options import opt
 from ..stage import StageResult, run_stage
 from .albedo import AlbedoModel
 
-__all__ = ["SampleOptions", "SampleResult", "sample_faces", "sample_parameters", "sample_stage",
-           "SAMPLE_FILES", "SAMPLE_GRID", "SAMPLE_PARAMETERS", "face_files", "SampleOutput", "read_sample"]
+__all__ = ["SampleOptions", "SampleResult", "sample_faces", "sample_parameters", "sample_stage", "albedo_textures",
+           "SAMPLE_FILES", "SAMPLE_GRID", "SAMPLE_PARAMETERS", "FACE_FILES", "TEXTURED_FILES", "face_files",
+           "SampleOutput", "read_sample"]
 
 #: artifact name -> file name inside a sample output (the faces: :func:`face_files`)
 SAMPLE_FILES = {"grid": "faces.png", "parameters": "parameters.npz", "options": "options.json"}
 SAMPLE_GRID = SAMPLE_FILES["grid"]
 #: the file every sample output has (the stage's marker)
 SAMPLE_PARAMETERS = SAMPLE_FILES["parameters"]
+#: keys of :func:`face_files` every face has, and those a face has when a uv output was given
+FACE_FILES = ("obj", "colors", "ply")
+TEXTURED_FILES = ("textured_obj", "textured_mtl", "textured_png")
 
-STEPS = ("read", "sample", "render", "write")
+STEPS = ("read", "sample", "render", "write", "bake")
+#: faces whose textures are held in memory at once while baking (8 x 1024^2 RGB float32: 100 MB)
+_BAKE_CHUNK = 8
 
 
 def face_files(k: int) -> dict:
-    """File names of face ``k`` (0-based): ``obj`` (the shape) and ``colors`` (per-vertex RGB)."""
-    return {"obj": f"face_{k:03d}.obj", "colors": f"face_{k:03d}_colors.npy"}
+    """File names of face ``k`` (0-based): ``obj`` (the shape), ``colors`` (per-vertex RGB),
+    ``ply`` (shape with vertex colours) and, with a uv output, ``textured_obj``,
+    ``textured_mtl`` and ``textured_png`` (the textured OBJ triple)."""
+    stem = f"face_{k:03d}"
+    return {"obj": f"{stem}.obj", "colors": f"{stem}_colors.npy", "ply": f"{stem}.ply",
+            "textured_obj": f"{stem}_textured.obj", "textured_mtl": f"{stem}_textured.mtl",
+            "textured_png": f"{stem}_textured.png"}
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -74,13 +96,15 @@ class SampleOptions:
 @dataclass(frozen=True)
 class SampleResult(StageResult):
     """What :func:`sample_stage` wrote (``out_dir``, ``seconds``, ``warnings`` from :class:`StageResult`):
-    the ``objs`` and ``colors`` paths, the grid PNG (None when ``figure`` is off) and ``parameters``
-    (the npz)."""
+    the ``objs``, ``colors`` and ``plys`` paths, the grid PNG (None when ``figure`` is off),
+    ``parameters`` (the npz) and ``textured`` (the textured OBJs; empty without a uv output)."""
 
     objs: tuple
     colors: tuple
     grid_png: Path | None
     parameters: Path
+    plys: tuple = ()
+    textured: tuple = ()
 
     def summary(self) -> dict:
         return {"faces": len(self.objs), "grid": str(self.grid_png) if self.grid_png else None}
@@ -99,6 +123,11 @@ class SampleOutput:
         The grid image (None when it was not rendered).
     parameters : dict of str -> ndarray
         ``alpha (N, K_id)``, ``beta (N, K_exp)``, ``albedo_coeffs (N, M)``.
+    plys : tuple of Path
+        Face ``k``'s shape with 8-bit vertex colours.
+    textured : tuple of Path
+        Face ``k``'s textured OBJ (its ``.mtl`` and ``.png`` beside it); empty when the
+        sample ran without a uv output.
     """
 
     directory: Path
@@ -106,6 +135,8 @@ class SampleOutput:
     colors: tuple
     grid_png: Path | None
     parameters: dict
+    plys: tuple = ()
+    textured: tuple = ()
 
     @property
     def n_faces(self) -> int:
@@ -135,14 +166,46 @@ def read_sample(directory: str | os.PathLike) -> SampleOutput:
     if any(k not in params or params[k].ndim != 2 for k in keys) or len({len(params[k]) for k in keys}) != 1:
         raise InputError(p, f"expected 2-D arrays {', '.join(keys)} with one row per face")
     files = [face_files(k) for k in range(len(params["alpha"]))]
+    # textured outputs have the triple for face 0; then every face must have it
+    textured = (d / files[0]["textured_obj"]).is_file()
     for f in files:
-        for name in f.values():
-            if not (d / name).is_file():
-                raise InputError(d / name, f"missing: {p.name} lists {len(files)} faces")
+        for key in FACE_FILES + (TEXTURED_FILES if textured else ()):
+            if not (d / f[key]).is_file():
+                raise InputError(d / f[key], f"missing: {p.name} lists {len(files)} faces")
     grid = d / SAMPLE_GRID
     return SampleOutput(directory=d, objs=tuple(d / f["obj"] for f in files),
                         colors=tuple(d / f["colors"] for f in files),
-                        grid_png=grid if grid.is_file() else None, parameters=params)
+                        grid_png=grid if grid.is_file() else None, parameters=params,
+                        plys=tuple(d / f["ply"] for f in files),
+                        textured=tuple(d / f["textured_obj"] for f in files) if textured else ())
+
+
+def albedo_textures(uv, coeffs) -> np.ndarray:
+    """Albedo texture maps of faces with albedo coefficients ``coeffs``, from a uv output's maps.
+
+    ``texture_mean + sum_j c_j * texture_std[j] * texture_pc_j`` (paper II-B: the generative
+    albedo as texture maps), clipped to [0, 1]. Each component map is read once.
+
+    Parameters
+    ----------
+    uv : femtools.uv.artifacts.UVOutput
+        From :func:`~femtools.uv.artifacts.read_uv`.
+    coeffs : (B, k) float, units of the standard deviations
+        The first ``min(k, uv.n_components)`` columns are used.
+
+    Returns
+    -------
+    (B, h, w, 3) float32, RGB in [0, 1]; row 0 is ``v = 1``
+    """
+    c = np.atleast_2d(np.asarray(coeffs, dtype=np.float64))
+    k = min(c.shape[1], uv.n_components)
+    weights = (c[:, :k] * uv.texture_std[:k]).astype(np.float32)
+    out = np.repeat(np.asarray(uv.texture_mean(), dtype=np.float32)[None], len(c), axis=0)
+    for j in range(k):
+        pc = np.asarray(uv.texture_pc(j), dtype=np.float32)
+        for b in range(len(c)):  # in place: no (B, h, w, 3) temporary per component
+            out[b] += weights[b, j] * pc
+    return np.clip(out, 0.0, 1.0, out=out)
 
 
 def sample_parameters(model, albedo: AlbedoModel, n: int, *, seed: int, id_scale: float = 1.0,
@@ -193,9 +256,10 @@ def sample_faces(model, albedo: AlbedoModel, n: int, *, seed: int, id_scale: flo
 
 
 def sample_stage(bundle_dir: str | os.PathLike, transfer_dir: str | os.PathLike, out_dir: str | os.PathLike,
-                 options: SampleOptions | None = None, *,
+                 options: SampleOptions | None = None, *, uv_dir: str | os.PathLike | None = None,
                  progress: Callable[..., None] | None = None) -> SampleResult:
-    """Run ``femtools sample``: random faces as OBJs + colours and a grid image (Fig. 3b).
+    """Run ``femtools sample``: random faces as OBJs + colours, coloured PLYs, textured OBJs (with
+    a uv output) and a grid image (Fig. 3b).
 
     Parameters
     ----------
@@ -208,15 +272,21 @@ def sample_stage(bundle_dir: str | os.PathLike, transfer_dir: str | os.PathLike,
         Created or replaced as a whole (a non-empty directory that is not a sample output is
         refused).
     options : SampleOptions, optional
+    uv_dir : path-like, optional
+        Output of ``femtools uv`` for this model and donor (read by
+        :func:`~femtools.uv.artifacts.read_uv`): each face also gets a textured OBJ whose
+        texture is its albedo baked from the uv maps (module notes).
     progress : callable(done, total, label), optional
 
     Raises
     ------
     InputError
-        Naming the file: a missing or bad bundle or transfer output, an albedo model made for
-        another model, a bad destination. Nothing is written on failure.
+        Naming the file: a missing or bad bundle, transfer or uv output, an albedo model or
+        model UVs made for another model, texture maps of another donor, a bad destination.
+        Nothing is written on failure.
     """
     from ..mesh import write_obj
+    from ..mesh.export import write_colored_ply, write_textured_obj
     from ..model.artifacts import read_model
     from .artifacts import read_transfer
 
@@ -227,6 +297,13 @@ def sample_stage(bundle_dir: str | os.PathLike, transfer_dir: str | os.PathLike,
             model = read_model(bundle_dir)
             albedo = read_transfer(transfer_dir, n_vertices=model.n_vertices).albedo
             run.inputs.update(bundle=bundle_dir, transfer=transfer_dir)
+            uv = None if uv_dir is None else _read_uv_for(uv_dir, model.n_vertices, albedo)
+            if uv is not None:
+                run.inputs.update(uv=uv_dir)
+                if uv.n_components < albedo.n_components:
+                    run.warnings.append(f"the textures use the first {uv.n_components} of the {albedo.n_components} "
+                                        f"albedo components (the uv stage baked {uv.n_components}); the vertex "
+                                        "colours use all")
         with run.step("sample"):
             params = sample_parameters(model, albedo, options.n, seed=options.seed, id_scale=options.id_scale,
                                        exp_scale=options.exp_scale, tex_scale=options.tex_scale)
@@ -245,13 +322,38 @@ def sample_stage(bundle_dir: str | os.PathLike, transfer_dir: str | os.PathLike,
             for k, (V, C) in enumerate(faces):
                 write_obj(run.tmp / face_files(k)["obj"], V, model.faces)
                 save_npy(run.tmp / face_files(k)["colors"], C)
+                write_colored_ply(run.tmp / face_files(k)["ply"], V, model.faces, C)
             with atomic_path(run.tmp / SAMPLE_PARAMETERS) as p, open(p, "wb") as fh:
                 np.savez(fh, **params)
             if png is not None:
                 write_bytes(run.tmp / SAMPLE_GRID, png)
+        with run.step("bake"):
+            for start in range(0, len(faces) if uv is not None else 0, _BAKE_CHUNK):
+                textures = albedo_textures(uv, params["albedo_coeffs"][start:start + _BAKE_CHUNK])
+                for k, tex in enumerate(textures, start=start):
+                    # per-vertex model UVs: each triangle's corners index the UVs as they index V
+                    write_textured_obj(run.tmp / face_files(k)["textured_obj"], faces[k][0], model.faces,
+                                       uv.model_uv, model.faces, tex)
     files = [face_files(k) for k in range(len(faces))]
     return SampleResult(out_dir=run.out_dir, seconds=run.seconds, warnings=tuple(run.warnings),
                         objs=tuple(run.final(f["obj"]) for f in files),
                         colors=tuple(run.final(f["colors"]) for f in files),
                         grid_png=run.final(SAMPLE_GRID) if png is not None else None,
-                        parameters=run.final(SAMPLE_PARAMETERS))
+                        parameters=run.final(SAMPLE_PARAMETERS),
+                        plys=tuple(run.final(f["ply"]) for f in files),
+                        textured=tuple(run.final(f["textured_obj"]) for f in files) if uv is not None else ())
+
+
+def _read_uv_for(uv_dir, n_vertices: int, albedo: AlbedoModel):
+    """The uv output, checked to belong to this model (UV count) and this albedo (its stds)."""
+    from ..uv.artifacts import read_uv
+
+    uv = read_uv(uv_dir)
+    if len(uv.model_uv) != n_vertices:
+        raise InputError(uv.path("model_uv"), f"{len(uv.model_uv)} model UVs but the model has {n_vertices} "
+                                              "vertices: was the uv stage run for another model?")
+    k = min(uv.n_components, albedo.n_components)
+    if len(uv.texture_std) < k or not np.allclose(uv.texture_std[:k], albedo.std[:k], rtol=1e-6, atol=0.0):
+        raise InputError(uv.path("texture_std"), "the texture maps' standard deviations differ from the transferred "
+                                                 "albedo's: was the uv stage run with another donor?")
+    return uv
