@@ -69,9 +69,9 @@ def run_trimesh(r, donor: Path, lm_dir: Path) -> dict:
     import trimesh
     from trimesh.registration import nricp_amberg
 
+    from femtools.geometry.surface import SurfaceQuery
     from femtools.landmarks import read_landmarks
     from femtools.model import load_bundle
-    from femtools.geometry.surface import SurfaceQuery
     from femtools.registration.stage import read_donor
 
     model = load_bundle(json.loads(r.registration_json.read_text())["model"]["bundle"])

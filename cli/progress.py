@@ -13,7 +13,7 @@ def progress_bar(description: str, *, enabled: bool = True) -> Iterator[Callable
     if not enabled or not sys.stderr.isatty():
         yield lambda done, total, label=None: None
         return
-    from rich.progress import BarColumn, Progress, TimeElapsedColumn, TextColumn
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
     with Progress(TextColumn("{task.description}"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
                   TimeElapsedColumn(), transient=True) as prog:

@@ -9,10 +9,10 @@ import click
 import pytest
 from click.testing import CliRunner
 
-from femtools_cli.main import COMMANDS, main
-from femtools_cli.options import dataclass_options, make_options
 from femtools import __version__
 from femtools.errors import OptionsError
+from femtools_cli.main import COMMANDS, main
+from femtools_cli.options import dataclass_options, make_options
 
 
 def test_help_lists_stages_and_version():

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
-
 from conftest import ICT_NPZ
+
 from femtools.datasets.facewarehouse import read_facewarehouse
 from femtools.datasets.ict import ICT_EXPRESSIONS, load_ict, write_ict_as_facewarehouse
 from femtools.errors import DatasetError

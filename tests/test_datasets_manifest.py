@@ -2,8 +2,8 @@ import json
 
 import numpy as np
 import pytest
-
 from conftest import ICT_NPZ
+
 from femtools.datasets.bfm2009 import write_bfm2009
 from femtools.datasets.bfm2017 import write_bfm2017
 from femtools.datasets.facewarehouse import write_facewarehouse

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from femtools.datasets.facewarehouse import read_facewarehouse, write_facewarehouse
 from femtools.datasets import stacked  # (not the class: pytest would try to collect Test*)
+from femtools.datasets.facewarehouse import read_facewarehouse, write_facewarehouse
 from femtools.errors import DatasetError
 
 

@@ -2,8 +2,8 @@ import time
 
 import numpy as np
 import pytest
-
 from conftest import ICT_NPZ, quad_grid
+
 from femtools.conventions import face_normals
 from femtools.errors import MeshFormatError, MeshValidationError
 from femtools.mesh import (

@@ -4,12 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from test_model_hosvd import small_tensor
 
 from femtools.errors import InputError
 from femtools.model.bilinear import BilinearModel, BuildOptions, build_bilinear
 from femtools.model.projection import project
-
-from test_model_hosvd import small_tensor
 
 
 @pytest.fixture(scope="module")

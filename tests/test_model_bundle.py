@@ -6,13 +6,12 @@ import json
 
 import numpy as np
 import pytest
+from conftest import quad_grid
+from test_model_hosvd import small_tensor
 
 from femtools.errors import BundleError
 from femtools.model.bilinear import BuildOptions, build_bilinear
 from femtools.model.bundle import FORMAT_VERSION, load_bundle, save_bundle
-
-from conftest import quad_grid
-from test_model_hosvd import small_tensor
 
 
 @pytest.fixture(scope="module")

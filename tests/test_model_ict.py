@@ -6,7 +6,6 @@ import json
 
 import numpy as np
 import pytest
-
 from conftest import ICT_NPZ
 
 pytestmark = pytest.mark.real_data
@@ -35,14 +34,14 @@ def test_full_rank_reproduces_ict_faces(ict_build):
     r, T = ict_build
     assert (r.id_dims, r.exp_dims, r.n_vertices) == (30, 12, 11248)
     assert r.recon_max_mm < 1e-3  # float32 core: ~1e-5 mm round-off on a 340 mm head
-    m = load_bundle(r.bundle_dir, mmap=True)
+    m = load_bundle(r.out_dir, mmap=True)
     for i, e in [(0, 0), (7, 3), (29, 11)]:
         np.testing.assert_allclose(m.synthesize_training(i, e), T[i, e], atol=1e-3)
 
 
 def test_error_falls_monotonically_with_dims(ict_build):
     r, _ = ict_build
-    qa = json.loads((r.bundle_dir / "qa" / "recon_qa.json").read_text())
+    qa = json.loads((r.out_dir / "qa" / "recon_qa.json").read_text())
     g = qa["grid"]
     mean = np.array([c["mean_mm"] for c in g["cells"]]).reshape(len(g["id_grid"]), len(g["exp_grid"]))
     assert np.all(np.diff(mean, axis=0) <= 1e-6) and np.all(np.diff(mean, axis=1) <= 1e-6)
@@ -54,8 +53,8 @@ def test_priors_sane_and_first_mode_is_the_average_face(ict_build):
     from femtools.model.bundle import load_bundle
 
     r, T = ict_build
-    m = load_bundle(r.bundle_dir)
-    I, E = m.n_identities, m.n_expressions
+    m = load_bundle(r.out_dir)
+    I = m.n_identities
     assert np.all(m.sigma_alpha > 0) and np.all(m.sigma_beta > 0)
     assert np.all(np.abs(m.mu_alpha) <= 1 / np.sqrt(I) + 1e-12)
     assert m.mu_alpha[0] == pytest.approx(1 / np.sqrt(I), rel=0.05)  # near-constant first column

@@ -6,10 +6,10 @@ import shutil
 import pytest
 from click.testing import CliRunner
 
-from femtools_cli.main import main
 from femtools.errors import InputError, OptionsError
 from femtools.pipeline import PipelineOptions, apply_overrides, run_pipeline
 from femtools.pipeline.runner import default_stage_options
+from femtools_cli.main import main
 
 
 @pytest.fixture(scope="module")

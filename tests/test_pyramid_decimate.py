@@ -6,8 +6,15 @@ import numpy as np
 import pytest
 
 from femtools.errors import MeshValidationError, OptionsError
-from femtools.pyramid import decimate_chain, decimate_mesh, faces_for_vertices, flipped_faces, surface_distance, topology
 from femtools.geometry.topology import mesh_stats
+from femtools.pyramid import (
+    decimate_chain,
+    decimate_mesh,
+    faces_for_vertices,
+    flipped_faces,
+    surface_distance,
+    topology,
+)
 
 METHODS = ("pymeshlab", "fast-simplification")
 

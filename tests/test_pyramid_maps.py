@@ -7,8 +7,16 @@ import numpy as np
 import pytest
 
 from femtools.errors import InputError
-from femtools.pyramid import (between, build_pyramid, level_model, load_level_map, save_between, save_level_map,
-                              surface_distance, vertex_columns)
+from femtools.pyramid import (
+    between,
+    build_pyramid,
+    level_model,
+    load_level_map,
+    save_between,
+    save_level_map,
+    surface_distance,
+    vertex_columns,
+)
 
 LEVELS = (2400, 1200, 600)
 

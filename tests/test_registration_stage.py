@@ -10,7 +10,6 @@ import numpy as np
 import pytest
 
 from femtools.errors import InputError
-
 from femtools.registration.dense import DenseFitOptions
 from femtools.registration.landmarks import LandmarkFitOptions
 from femtools.registration.laplacian import LaplacianOptions

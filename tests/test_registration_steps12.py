@@ -7,8 +7,14 @@ from femtools.errors import InputError, OptionsError
 from femtools.geometry.masks import eligible_vertices
 from femtools.geometry.stats import distance_stats
 from femtools.geometry.surface import SurfaceQuery
-from femtools.registration import (DenseFitOptions, LandmarkFitOptions, RigidTransform, StepResult, fit_dense,
-                                   fit_landmarks)
+from femtools.registration import (
+    DenseFitOptions,
+    LandmarkFitOptions,
+    RigidTransform,
+    StepResult,
+    fit_dense,
+    fit_landmarks,
+)
 
 
 def _rotation(deg, axis):

@@ -63,6 +63,7 @@ def test_front_view_axes():
     img = decode(render_mesh(V, F, colors=halves_by_colour(V, V[:, 1]), size=(200, 200)))
     top, bottom = img[40:90, 60:140], img[110:160, 60:140]
     assert top[..., 0].mean() > top[..., 2].mean() + 40  # +y (red) at the top
+    assert bottom[..., 2].mean() > bottom[..., 0].mean() + 40
 
 
 @needs_gl

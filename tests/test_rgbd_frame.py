@@ -5,8 +5,14 @@ import pytest
 
 from femtools.errors import InputError
 from femtools.geometry.camera import Camera, Pose
-from femtools.rgbd.frame import (DEPTH_METRES_BELOW, DEPTH_TENTH_MM_ABOVE, Frame, FrameSequence,
-                                 register_depth_to_color, reproject_depth)
+from femtools.rgbd.frame import (
+    DEPTH_METRES_BELOW,
+    DEPTH_TENTH_MM_ABOVE,
+    Frame,
+    FrameSequence,
+    register_depth_to_color,
+    reproject_depth,
+)
 
 CAM = Camera(fx=40.0, fy=40.0, cx=15.5, cy=11.5, width=32, height=24)
 

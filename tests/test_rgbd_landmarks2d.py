@@ -6,8 +6,17 @@ import numpy as np
 import pytest
 
 from femtools.errors import InputError
-from femtools.rgbd.landmarks2d import (SCHEMES, LandmarkTrack, ibug68_to_inner49_contour17, read_landmarks2d,
-                                       read_landmarks_csv, read_pts, validate_landmarks, write_landmarks2d, write_pts)
+from femtools.rgbd.landmarks2d import (
+    SCHEMES,
+    LandmarkTrack,
+    ibug68_to_inner49_contour17,
+    read_landmarks2d,
+    read_landmarks_csv,
+    read_pts,
+    validate_landmarks,
+    write_landmarks2d,
+    write_pts,
+)
 
 
 def _pts_text(points, n=None):

@@ -4,8 +4,10 @@ import json
 from pathlib import Path
 
 import numpy as np
+
 from femtools.geometry.camera import Camera, Pose
-from femtools.rgbd import biwi, facewarehouse_poses as fwp
+from femtools.rgbd import biwi
+from femtools.rgbd import facewarehouse_poses as fwp
 from femtools.rgbd.frame import Frame
 from femtools.rgbd.manifest_checks import CHECKERS, detect
 

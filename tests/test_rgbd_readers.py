@@ -10,7 +10,8 @@ from PIL import Image
 
 from femtools.errors import InputError
 from femtools.geometry.camera import Camera, Pose
-from femtools.rgbd import biwi, facewarehouse_poses as fwp
+from femtools.rgbd import biwi
+from femtools.rgbd import facewarehouse_poses as fwp
 from femtools.rgbd.folder import read_folder, write_folder
 from femtools.rgbd.frame import Frame
 

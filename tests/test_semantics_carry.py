@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from semantics_fixtures import grid, grid_semantics
 
 from femtools.errors import InputError
 from femtools.semantics import carry_semantics
 from femtools.semantics.paths import check_on_mesh, edge_graph, is_edge_path
-from semantics_fixtures import grid, grid_semantics
 
 NX, NY = 20, 21
 

@@ -6,12 +6,19 @@ import json
 
 import numpy as np
 import pytest
+from semantics_fixtures import grid, grid_semantics
 
 from femtools.landmarks import Landmarks, write_landmarks
-from femtools.semantics import (CONTOUR_NAMES, INNER49_GROUPS, INNER49_NAMES, SemanticsError, export_items,
-                                import_semantics, write_semantics)
+from femtools.semantics import (
+    CONTOUR_NAMES,
+    INNER49_GROUPS,
+    INNER49_NAMES,
+    SemanticsError,
+    export_items,
+    import_semantics,
+    write_semantics,
+)
 from femtools.semantics.io import read_items
-from semantics_fixtures import grid, grid_semantics
 
 
 def _same(a, b):

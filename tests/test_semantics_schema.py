@@ -8,12 +8,21 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from semantics_fixtures import grid, grid_semantics
 
 from femtools.errors import InputError
-from femtools.semantics import (CONTOUR_NAMES, INNER49, SCHEMA, Semantics, SemanticsError, from_document,
-                                read_semantics, to_document, write_semantics)
+from femtools.semantics import (
+    CONTOUR_NAMES,
+    INNER49,
+    SCHEMA,
+    Semantics,
+    SemanticsError,
+    from_document,
+    read_semantics,
+    to_document,
+    write_semantics,
+)
 from femtools.semantics.paths import check_on_mesh
-from semantics_fixtures import grid, grid_semantics
 
 SCHEMA_FILE = Path(__file__).resolve().parents[1] / "femtools/data/semantics/femtools.semantics.v1.schema.json"
 

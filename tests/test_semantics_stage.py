@@ -6,11 +6,11 @@ import json
 
 import numpy as np
 import pytest
+from semantics_fixtures import synthetic, template
 
 from femtools.errors import InputError, OptionsError
 from femtools.semantics import read_semantics, write_semantics
 from femtools.semantics.stage import SemanticsInputs, SemanticsOptions, semantics_stage
-from semantics_fixtures import synthetic, template
 
 N_TEMPLATE = 1500
 NO_QA = SemanticsOptions(render=False)
@@ -149,8 +149,8 @@ def test_bad_inputs(case, tmp_path):
 def test_cli_with_report(case, tmp_path):
     from click.testing import CliRunner
 
-    from femtools_cli.main import main
     from femtools.reporting.render import rendering_available
+    from femtools_cli.main import main
 
     root, _ = case
     ok, why = rendering_available()

@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 import numpy as np
+from semantics_fixtures import synthetic, template
 
 from femtools.semantics import CONTOUR_NAMES, INNER49_NAMES
 from femtools.semantics.paths import check_on_mesh, edge_graph, is_edge_path
 from femtools.semantics.synthetic import INNER49_CANONICAL, UPPER_FACE_FRONT_Y, synthetic_semantics
 from femtools.synth.head import EYE_X, EYE_Y, MOUTH_HALF_WIDTH, MOUTH_Y
 from femtools.synth.semantics import EYE_HALF_AXES
-from semantics_fixtures import synthetic, template
 
 
 def _boundary_vertices(F):

@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from semantics_fixtures import synthetic, template
 
 from femtools.errors import InputError
 from femtools.semantics.paths import check_on_mesh
 from femtools.semantics.transfer import distinct_nearest, transfer_semantics, transfer_through_map
-from semantics_fixtures import synthetic, template
 
 
 def _rotation(seed):

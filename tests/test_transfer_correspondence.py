@@ -10,8 +10,16 @@ import numpy as np
 import pytest
 
 from femtools.errors import InputError
-from femtools.transfer import (AlbedoModel, correspondence_map, gram_deviation, load_albedo, load_map,
-                               save_albedo, save_map, transfer_albedo)
+from femtools.transfer import (
+    AlbedoModel,
+    correspondence_map,
+    gram_deviation,
+    load_albedo,
+    load_map,
+    save_albedo,
+    save_map,
+    transfer_albedo,
+)
 from tests import transfer_fixtures as tf
 
 

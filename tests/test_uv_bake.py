@@ -6,8 +6,16 @@ import pytest
 from scipy import ndimage
 
 from femtools.errors import InputError
-from femtools.uv.bake import (bake, bake_vertex_maps, dilation_fill, pixel_centres, rasterize, sample_texture,
-                              to_uint8, write_png)
+from femtools.uv.bake import (
+    bake,
+    bake_vertex_maps,
+    dilation_fill,
+    pixel_centres,
+    rasterize,
+    sample_texture,
+    to_uint8,
+    write_png,
+)
 from tests import transfer_fixtures as tf
 
 

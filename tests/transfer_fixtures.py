@@ -105,7 +105,6 @@ def write_stage_inputs(root):
 
     Returns ``(root, donor, V, F)``.
     """
-    import json
 
     from femtools.datasets.bfm2009 import write_bfm2009
     from femtools.model import build_bilinear, save_bundle

@@ -7,11 +7,11 @@ from pathlib import Path
 
 import click
 
+from femtools.pipeline import PipelineOptions, run_pipeline
+from femtools.pipeline.runner import describe_options
 from femtools_cli.errors import handle_errors
 from femtools_cli.options import dataclass_options, make_options
 from femtools_cli.progress import progress_bar
-from femtools.pipeline import PipelineOptions, run_pipeline
-from femtools.pipeline.runner import describe_options
 
 
 @click.command("build")

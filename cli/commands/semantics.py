@@ -6,11 +6,11 @@ from pathlib import Path
 
 import click
 
+from femtools.semantics.stage import SemanticsInputs, SemanticsOptions, semantics_stage
 from femtools_cli.errors import handle_errors
 from femtools_cli.options import dataclass_options, make_options
 from femtools_cli.progress import progress_bar
 from femtools_cli.summary import echo_result
-from femtools.semantics.stage import SemanticsInputs, SemanticsOptions, semantics_stage
 
 
 @click.command("semantics")

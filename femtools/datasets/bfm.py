@@ -10,8 +10,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..errors import DatasetError
 from ..arrays import readonly_copy
+from ..errors import DatasetError
 
 __all__ = ["DonorModel", "DONOR_SUFFIXES", "read_donor", "segments_from_mask", "mask_from_segments"]
 

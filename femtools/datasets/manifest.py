@@ -144,7 +144,8 @@ def _check_facewarehouse(path: Path, man: dict, c: _Checks) -> None:
                 problems.append(str(exc))
         elif not (t / "Blendshape" / "shape_0.obj").is_file():
             problems.append(f"{t / 'Blendshape'}: neither shape.bs nor shape_0.obj")
-    c.add("tester files", not problems, "; ".join(problems[:3]) + (" ..." if len(problems) > 3 else "") or f"{len(testers)} testers readable")
+    detail = "; ".join(problems[:3]) + (" ..." if len(problems) > 3 else "")
+    c.add("tester files", not problems, detail or f"{len(testers)} testers readable")
     if headers:
         distinct = sorted(set(headers.values()))
         c.add("shape.bs headers agree", len(distinct) == 1, f"(shapes, vertices, faces) = {distinct[:3]}")

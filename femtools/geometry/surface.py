@@ -12,8 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import InputError
 from ..arrays import readonly_copy
+from ..errors import InputError
 
 __all__ = ["ClosestPoints", "SurfaceQuery", "vertex_normals", "reject_pairs"]
 

@@ -11,9 +11,9 @@ from typing import Sequence, Union
 
 import numpy as np
 
+from ..arrays import readonly_copy
 from ..errors import MeshValidationError
 from .validate import validate_faces, validate_vertices
-from ..arrays import readonly_copy
 
 __all__ = ["Mesh", "PolyMesh", "Polygons", "polygon_sizes"]
 

@@ -20,9 +20,9 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from ..arrays import readonly_view
 from ..errors import InputError, OptionsError
 from .decomposition import HosvdResult, hosvd
-from ..arrays import readonly_view
 
 __all__ = ["BuildOptions", "BilinearModel", "compute_priors", "model_from_hosvd", "build_bilinear"]
 

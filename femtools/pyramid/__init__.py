@@ -9,11 +9,11 @@ fast-simplification), :mod:`.maps` (level <-> full and level <-> level maps, ``.
 
 from __future__ import annotations
 
+from .artifacts import PyramidLevel, PyramidOutput, read_pyramid
 from .carry import carry_basis, carry_rows, carry_transfer, carry_uv, level_model, vertex_columns
 from .decimate import METHODS, Decimation, check_decimatable, decimate_chain, decimate_mesh, faces_for_vertices
 from .maps import LevelMap, between, level_map, load_level_map, save_between, save_level_map
 from .quality import LevelQuality, SurfaceDistance, flipped_faces, level_quality, surface_distance, topology
-from .artifacts import PyramidLevel, PyramidOutput, read_pyramid
 from .stage import DecimateOptions, DecimateResult, Pyramid, build_pyramid, decimate_stage
 
 __all__ = [

@@ -89,8 +89,8 @@ def check_decimatable(V: np.ndarray, F: np.ndarray, *, name: str = "mesh"):
     MeshValidationError
         Bad arrays, non-manifold edges or vertices, unreferenced vertices, inconsistent winding.
     """
-    from ..mesh import validate_mesh
     from ..geometry.topology import mesh_stats
+    from ..mesh import validate_mesh
 
     V, F = validate_mesh(V, F, name=name)
     st = mesh_stats(V, F)
@@ -128,8 +128,9 @@ def _fast_simplification(V: np.ndarray, F: np.ndarray, n_faces: int) -> tuple[np
     _, _, collapses = fast_simplification.simplify(
         np.array(V, dtype=np.float64, order="C"), np.array(F, dtype=np.int64, order="C"),
         target_count=n_faces, return_collapses=True, preserve_border=True)
-    # (Fresh writable copies: the C++ binding rejects read-only arrays.) Replaying the record on the source gives the topology and, per source vertex, the output
-    # vertex it became; a survivor (never the removed end of a collapse) maps to itself.
+    # (Fresh writable copies: the C++ binding rejects read-only arrays.) Replaying the record on the source gives
+    # the topology and, per source vertex, the output vertex it became; a survivor (never the removed end of a
+    # collapse) maps to itself.
     _, F_out, mapping = fast_simplification.replay_simplification(
         np.array(V, dtype=np.float64, order="C"), np.array(F, dtype=np.int64, order="C"), collapses)
     kept = np.setdiff1d(np.arange(len(V)), np.asarray(collapses)[:, 1]) if len(collapses) else np.arange(len(V))

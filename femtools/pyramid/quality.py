@@ -183,8 +183,8 @@ def level_quality(model, levels, *, n_pairs: int = 10, seed: int = 0,
     dict of int -> LevelQuality
         By target.
     """
-    from ..geometry.topology import mesh_stats
     from ..geometry.surface import SurfaceQuery
+    from ..geometry.topology import mesh_stats
 
     F_full = np.asarray(model.faces)
     levels = [(int(k), np.asarray(idx, dtype=np.int64), np.asarray(F, dtype=np.int64)) for k, idx, F in levels]

@@ -207,7 +207,8 @@ def decimate_stage(bundle_dir: str | os.PathLike, out_dir: str | os.PathLike, op
     """
     from ..geometry.topology import mesh_stats
     from ..model import load_bundle
-    from ..model.bundle import META as BUNDLE_META, write_bundle_files
+    from ..model.bundle import META as BUNDLE_META
+    from ..model.bundle import write_bundle_files
     from ..semantics import carry_semantics, write_semantics
     from ..semantics.artifacts import SEMANTICS_FILE, read_semantics_output
     from ..transfer.artifacts import read_transfer

@@ -33,9 +33,9 @@ import numpy as np
 
 from ..errors import InputError, OptionsError
 from ..geometry.masks import eligible_vertices
+from ..geometry.stats import distance_stats
 from ..geometry.surface import SurfaceQuery, reject_pairs, vertex_normals
 from .landmarks import prior_energy
-from ..geometry.stats import distance_stats
 from .results import StepResult
 from .rigid import RigidTransform, umeyama
 

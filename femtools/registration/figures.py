@@ -154,8 +154,8 @@ def registration_report(
     within_mm : float
         Threshold of the table's overlap column.
     """
-    from ..reporting.report import Report
     from ..reporting.render import rendering_available
+    from ..reporting.report import Report
 
     report = Report("Registration to the albedo donor (paper II-B)")
     report.add_paragraph(

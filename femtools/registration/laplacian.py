@@ -44,8 +44,8 @@ from typing import Callable
 import numpy as np
 
 from ..errors import InputError, OptionsError
-from ..options import opt
 from ..geometry.stats import distance_stats
+from ..options import opt
 from .results import StepResult
 
 __all__ = ["LaplacianOptions", "LaplacianDeformer", "deform_nonrigid", "boundary_vertices"]

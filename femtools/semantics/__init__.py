@@ -9,8 +9,18 @@ write, import user-marked files), :mod:`.carry` (down the decimation pyramid), :
 
 from .carry import carry_semantics
 from .io import export_items, import_semantics, read_semantics, write_semantics
-from .schema import (CONTOUR_NAMES, INNER49, INNER49_GROUPS, INNER49_NAMES, SCHEMA, VERSION, Semantics,
-                     SemanticsError, from_document, to_document)
+from .schema import (
+                     CONTOUR_NAMES,
+                     INNER49,
+                     INNER49_GROUPS,
+                     INNER49_NAMES,
+                     SCHEMA,
+                     VERSION,
+                     Semantics,
+                     SemanticsError,
+                     from_document,
+                     to_document,
+)
 
 __all__ = ["CONTOUR_NAMES", "INNER49", "INNER49_GROUPS", "INNER49_NAMES", "SCHEMA", "VERSION", "Semantics",
            "SemanticsError", "carry_semantics", "export_items", "from_document", "import_semantics",

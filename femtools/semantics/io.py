@@ -22,8 +22,7 @@ from typing import Sequence
 import numpy as np
 
 from ..atomic import json_default, write_text
-from .schema import (CONTOUR_NAMES, INNER49_NAMES, SCHEMA, Semantics, SemanticsError, from_document,
-                     to_document)
+from .schema import CONTOUR_NAMES, INNER49_NAMES, SCHEMA, Semantics, SemanticsError, from_document, to_document
 
 __all__ = ["dumps", "read_semantics", "write_semantics", "import_semantics", "read_items", "export_items"]
 

@@ -34,7 +34,15 @@ def semantics_figure(V, F, sem: Semantics, *, views=("front", "three_quarter", "
         ``sem.n_vertices == len(V)``.
     """
     from ..reporting.figures import compose
-    from ..reporting.render import Polyline, add_mesh_actor, add_polylines, offscreen_plotter, png_bytes, screenshot, set_view
+    from ..reporting.render import (
+        Polyline,
+        add_mesh_actor,
+        add_polylines,
+        offscreen_plotter,
+        png_bytes,
+        screenshot,
+        set_view,
+    )
 
     V = np.asarray(V, dtype=np.float64)
     colors = np.tile(BASE_COLOR, (len(V), 1))

@@ -15,10 +15,10 @@ Every submodule imports only numpy at the top level (open3d, igl, scipy, pyvista
 """
 
 from .albedo import ALBEDO_FILES, AlbedoModel, gram_deviation, load_albedo, save_albedo, transfer_albedo
+from .artifacts import TRANSFER_FILES, TransferOutput, read_transfer
 from .correspondence import CorrespondenceMap, correspondence_map, load_map, save_map
 from .sample import SampleOptions, SampleResult, sample_faces, sample_parameters, sample_stage
 from .segments import SegmentTransfer, heat_smooth, transfer_segments
-from .artifacts import TRANSFER_FILES, TransferOutput, read_transfer
 from .stage import TransferOptions, TransferResult, transfer_stage
 
 __all__ = [

@@ -25,10 +25,10 @@ from pathlib import Path
 
 import numpy as np
 
+from ..arrays import readonly_copy
 from ..atomic import save_npy
 from ..errors import InputError
 from .correspondence import CorrespondenceMap
-from ..arrays import readonly_copy
 
 __all__ = ["AlbedoModel", "transfer_albedo", "gram_deviation", "save_albedo", "load_albedo", "ALBEDO_FILES"]
 

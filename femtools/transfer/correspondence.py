@@ -23,9 +23,9 @@ from typing import Literal
 
 import numpy as np
 
+from ..arrays import readonly_copy
 from ..atomic import atomic_path
 from ..errors import InputError
-from ..arrays import readonly_copy
 
 __all__ = ["CorrespondenceMap", "correspondence_map", "save_map", "load_map", "MAP_FORMAT", "MAP_FORMAT_VERSION",
            "MODES"]

@@ -64,9 +64,9 @@ def transfer_report(model, V, donor, cmap, albedo, seg, summary: dict, *, size=(
         The ``transfer.json`` content (distance stats, Gram deviation, warnings).
     size : (width, height) pixels per panel
     """
+    from ..geometry.stats import distance_stats
     from ..reporting.figures import add_legend, compose, heat_map, render_views
     from ..reporting.render import png_bytes, render_frames, rendering_backend
-    from ..geometry.stats import distance_stats
 
     rendering_backend()  # a clear error naming what to install, before any rendering work
     size = tuple(int(s) for s in size)
