@@ -9,13 +9,14 @@ camera, 525 px focal length) at 640x480 and at the level's image size (2K @ 160x
 
 - ``bvh``: Open3D ``RaycastingScene`` build alone (add_triangles + the lazy BVH commit);
 - ``build``: :meth:`Renderer.set_mesh` for a new shape (BVH + vertex and face normals);
-- ``cast``: rays of the projected box, the cast and the images (triangle, barycentrics,
+- ``cast``: rays of the projected box, the cast and the per-hit lists (triangle, barycentrics,
   depth, normals), cached scene; ``cast full``: the same for every pixel (``crop=False``);
-- ``shade``: 1st-order SH per vertex + interpolation into the colour image;
+- ``shade``: 1st-order SH per vertex + interpolation to the hit pixels;
 - ``total new shape``: a whole ``render`` call for a new shape (what a fitting iteration pays),
-  per-hit lists only (``best``: the fastest repeat, a guide on a shared machine); ``+ images``: the same plus the (h, w) colour, depth, mask and normal
-  images (what a QA overlay or synth-frames pays);
-  ``total new pose``: the same for a new pose of a cached shape (tracking's rigid steps);
+  per-hit lists only; ``(best)``: its fastest repeat, a guide on a shared machine;
+- ``+ images``: the same plus the (h, w) colour, depth, mask and normal images (what a QA
+  overlay or synth-frames pays);
+- ``total new pose``: ``render`` for a new pose of a cached shape (tracking's rigid steps);
 - ``full-frame total``: ``total new shape`` with ``crop=False`` (every pixel cast);
 - ``visible``: :meth:`Renderer.visible_vertices` (one ray per vertex, cached scene).
 
