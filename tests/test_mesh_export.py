@@ -164,3 +164,86 @@ def test_trimesh_shows_texture_and_vertex_colours(tmp_path):
     p = trimesh.load(tmp_path / "c.ply", process=False)
     np.testing.assert_array_equal(np.asarray(p.visual.vertex_colors)[:, :3], np.round(C * 255).astype(np.uint8))
     np.testing.assert_array_equal(p.faces, F)
+
+
+# -- femtools export-mesh: the meshes to mark landmarks on ------------------------------------
+
+@pytest.fixture
+def sources(tmp_path, donor, grid, fw_tensor):
+    """A donor .mat, a FaceWarehouse root and a model bundle, all tiny, under ``tmp_path``."""
+    from femtools.datasets.bfm2009 import write_bfm2009
+    from femtools.datasets.facewarehouse import write_facewarehouse
+    from femtools.mesh import triangulate
+    from femtools.model import build_bilinear, save_bundle
+
+    V, Q, uv, Quv = grid
+    write_bfm2009(tmp_path / "donor.mat", donor)
+    write_facewarehouse(tmp_path / "fw", fw_tensor, Q, uv, Quv)
+    model = build_bilinear(fw_tensor, faces=triangulate(Q)[0], template_faces=Q, uv=uv, faces_uv=Quv)
+    save_bundle(tmp_path / "bundle", model)
+    return tmp_path, model
+
+
+def test_export_donor_mean_with_albedo(sources):
+    from femtools.datasets.bfm import read_donor
+    from femtools.datasets.export import export_mesh
+
+    root, _ = sources
+    d = read_donor(root / "donor.mat")
+    r = export_mesh(root / "donor.mat", root / "donor.ply")
+    assert (r.kind, r.n_vertices, r.n_faces, r.colors, r.uv) == ("donor", d.n_vertices, len(d.F), True, False)
+    mesh, colors = read_ply_colors(root / "donor.ply")
+    np.testing.assert_array_equal(mesh.V, d.shape_mean)  # doubles: the exact donor vertices, donor order
+    np.testing.assert_array_equal(mesh.F, d.F)
+    np.testing.assert_array_equal(colors, np.round(np.clip(d.tex_mean, 0, 1) * 255) / 255)
+    r = export_mesh(root / "donor.mat", root / "donor.obj")
+    assert not r.colors and any("not written to an OBJ" in n for n in r.notes)
+    np.testing.assert_allclose(read_obj(root / "donor.obj").V, d.shape_mean, rtol=1e-8)
+
+
+def test_export_facewarehouse_template_and_model_mean(sources, grid, fw_tensor):
+    from femtools.datasets.export import export_mesh, read_source_mesh
+
+    root, model = sources
+    V, Q, uv, Quv = grid
+    r = export_mesh(root / "fw", root / "fw.obj")
+    assert (r.kind, r.n_vertices, r.n_faces, r.uv) == ("facewarehouse", len(V), len(Q), True)
+    assert "Tester_1 neutral" in r.description
+    back = read_obj(root / "fw.obj")
+    np.testing.assert_allclose(back.V, fw_tensor[0, 0], atol=1e-5)  # the first tester's neutral, mm
+    np.testing.assert_array_equal(back.faces, Q)  # quads kept
+    np.testing.assert_allclose(back.uv, uv, atol=1e-8)
+    r = export_mesh(root / "fw", root / "fw.ply")
+    assert r.n_faces == len(Q) and not r.colors and any("texture coordinates" in n for n in r.notes)
+    np.testing.assert_allclose(read_ply(root / "fw.ply").V, fw_tensor[0, 0], atol=1e-6)
+    r = export_mesh(root / "bundle", root / "mean.obj")
+    assert r.kind == "model" and r.uv
+    mean = model.synthesize(model.mu_alpha, model.mu_beta)
+    np.testing.assert_allclose(read_obj(root / "mean.obj").V, mean, atol=1e-5)
+    np.testing.assert_array_equal(read_obj(root / "mean.obj").faces, Q)
+    # the importer's view of a written mesh: the same vertices
+    np.testing.assert_array_equal(read_source_mesh(root / "fw.ply", mesh_files=True).V, read_ply(root / "fw.ply").V)
+
+
+def test_export_bad_input_names_the_file(sources):
+    from femtools.datasets.export import export_mesh, read_source_mesh
+
+    root, _ = sources
+    (root / "notes.txt").write_text("x")
+    (root / "empty").mkdir()
+    cases = [
+        ((root / "donor.mat", root / "d.stl"), r"d.stl: output must be a .ply or .obj file, got '.stl'"),
+        ((root / "donor.mat", root / "empty"), r"empty: output must be a .ply or .obj"),
+        ((root / "notes.txt", root / "d.ply"), r"notes.txt: unknown kind of file '.txt': expected a donor"),
+        ((root / "empty", root / "d.ply"), r"empty: folder is neither a model bundle"),
+        ((root / "nowhere", root / "d.ply"), r"nowhere: not found: expected a donor"),
+        ((root / "fw.ply", root / "d.ply"), r"fw.ply: not found"),
+    ]
+    for args, message in cases:
+        with pytest.raises(InputError, match=message):
+            export_mesh(*args)
+    assert not (root / "d.ply").exists() and not (root / "d.stl").exists()
+    write_ply(root / "m.ply", np.eye(3), [[0, 1, 2]])
+    with pytest.raises(InputError, match=r"unknown kind of file '.ply'"):  # a mesh is not a source to export
+        read_source_mesh(root / "m.ply")
+    assert read_source_mesh(root / "m.ply", mesh_files=True).kind == "mesh"  # but one to snap picks to

@@ -1,0 +1,190 @@
+"""MeshLab PickPoints (``.pp``) files imported as femtools landmark files.
+
+MeshLab's *Edit > PickPoints* tool saves the points a user clicked on a mesh as XML::
+
+    <!DOCTYPE PickedPoints>
+    <PickedPoints>
+     <DocumentData> ... <DataFileName name="donor_mean.ply"/> ... </DocumentData>
+     <point x="0.41" y="-29.8" z="112.1" name="nose_tip" active="1"/>
+     ...
+    </PickedPoints>
+
+Coordinates are in the mesh's own frame and unit (mm for a mesh from ``femtools
+export-mesh``). A picked point lies on a triangle, not on a vertex, so :func:`import_pickpoints`
+snaps each to its nearest mesh vertex and reports the distance: a large snap means the point
+was picked on another mesh, or the mesh moved. Points left unticked in MeshLab
+(``active="0"``) are skipped with a warning.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .errors import InputError
+from .landmarks import Landmarks
+
+__all__ = ["PickPointsWarning", "PickedPoints", "read_pickpoints", "import_pickpoints", "DEFAULT_MAX_SNAP_MM"]
+
+#: Snap distance (mm) above which :func:`import_pickpoints` warns: a click lands within a
+#: triangle, so on a mesh with ~1-2 mm edges an honest pick snaps well under this.
+DEFAULT_MAX_SNAP_MM = 2.0
+
+
+class PickPointsWarning(UserWarning):
+    """Something in a PickPoints import worth a look (skipped points, far snaps, shared vertices)."""
+
+
+@dataclass(frozen=True, eq=False)
+class PickedPoints:
+    """The active points of a ``.pp`` file.
+
+    Attributes
+    ----------
+    names : tuple of str
+        Unique names, in file order.
+    points : (k, 3) float64
+        Picked positions (mesh units; mm for femtools meshes).
+    skipped : tuple of str
+        Names of the inactive points that were left out.
+    data_file : str
+        The mesh file MeshLab recorded (``DataFileName``), or "".
+    """
+
+    names: tuple
+    points: np.ndarray
+    skipped: tuple
+    data_file: str
+
+
+def read_pickpoints(pp_path: str | os.PathLike) -> PickedPoints:
+    """Parse a MeshLab PickPoints file.
+
+    Raises
+    ------
+    InputError
+        Naming the file: missing, not XML, not ``<PickedPoints>``, a point without a name or
+        with a missing / non-numeric / non-finite coordinate, duplicate names, no active point.
+    """
+    import xml.etree.ElementTree as ET
+
+    path = Path(pp_path)
+    try:
+        root = ET.fromstring(path.read_bytes())
+    except (FileNotFoundError, IsADirectoryError):
+        raise InputError(path, "PickPoints file not found") from None
+    except ET.ParseError as exc:
+        raise InputError(path, f"not a MeshLab PickPoints file: bad XML ({exc})") from None
+    if root.tag != "PickedPoints":
+        raise InputError(path, f"not a MeshLab PickPoints file: the root element is <{root.tag}>, not <PickedPoints>")
+    names, points, skipped, seen = [], [], [], set()
+    for i, el in enumerate(root.findall("point")):
+        name = (el.get("name") or "").strip()
+        if not name:
+            raise InputError(path, f"point {i} has no name")
+        if name in seen:
+            raise InputError(path, f"duplicate point name {name!r}")
+        seen.add(name)
+        try:
+            xyz = [float(el.get(c)) for c in "xyz"]
+        except (TypeError, ValueError):
+            raise InputError(path, f"point {name!r}: x, y and z must be numbers, got "
+                                   f"{[el.get(c) for c in 'xyz']}") from None
+        if not all(math.isfinite(v) for v in xyz):
+            raise InputError(path, f"point {name!r}: coordinates are not finite")
+        active = (el.get("active") or "1").strip()
+        if active not in ("0", "1"):
+            raise InputError(path, f"point {name!r}: active must be 0 or 1, got {active!r}")
+        if active == "0":
+            skipped.append(name)
+            continue
+        names.append(name)
+        points.append(xyz)
+    if not seen:
+        raise InputError(path, "no <point> elements: pick the landmarks in MeshLab (Edit > PickPoints) and save")
+    if not names:
+        raise InputError(path, f"all {len(skipped)} points are inactive (unticked in PickPoints)")
+    data = root.find("DocumentData/DataFileName")
+    return PickedPoints(names=tuple(names), points=np.array(points, dtype=np.float64), skipped=tuple(skipped),
+                        data_file=(data.get("name") or "") if data is not None else "")
+
+
+def _paper_groups() -> dict:
+    # the paper's 26 landmarks (docs/landmarks.md) carry their group; other names get none
+    from .synth.semantics import LANDMARKS
+
+    return {name: group for name, group, *_ in LANDMARKS}
+
+
+def import_pickpoints(pp_path: str | os.PathLike, V, *, n_vertices: int | None = None, mesh: str = "",
+                      max_snap_mm: float = DEFAULT_MAX_SNAP_MM) -> tuple[Landmarks, np.ndarray]:
+    """A PickPoints file as femtools landmarks: each point snapped to its nearest vertex of ``V``.
+
+    Parameters
+    ----------
+    pp_path : path-like
+        MeshLab PickPoints ``.pp`` file picked on the mesh whose vertices are ``V``.
+    V : (n, 3) float, mm
+        The mesh's vertices in the order the landmark file must index (the mesh
+        ``femtools export-mesh`` wrote).
+    n_vertices : int, optional
+        Vertex count the landmarks are meant for (the model's or the donor's); ``V`` must have
+        it. Recorded in the landmark file (default ``len(V)``).
+    mesh : str
+        What mesh the indices refer to (recorded); default: the ``.pp`` file's DataFileName.
+    max_snap_mm : float
+        Warn (:class:`PickPointsWarning`) for points farther than this from their vertex.
+
+    Returns
+    -------
+    landmarks : Landmarks
+        Names in file order, the snapped ``vertices``, ``positions = V[vertices]``, groups of the
+        paper's 26 names (others: ""); write it with :func:`femtools.landmarks.write_landmarks`.
+    snap_mm : (k,) float64, mm
+        Distance from each picked point to its vertex.
+
+    Warns
+    -----
+    PickPointsWarning
+        Inactive points skipped; snaps above ``max_snap_mm``; two landmarks on one vertex.
+
+    Raises
+    ------
+    InputError
+        Naming the file (see :func:`read_pickpoints`), or ``V`` when it is not ``(n, 3)``
+        finite or has another vertex count than ``n_vertices``.
+    """
+    from scipy.spatial import cKDTree
+
+    from .mesh.validate import validate_vertices
+
+    path = Path(pp_path)
+    Va = validate_vertices(V, name=mesh or "V")
+    if n_vertices is not None and len(Va) != int(n_vertices):
+        raise InputError(mesh or "V", f"has {len(Va)} vertices, the landmarks are for {int(n_vertices)}")
+    if len(Va) == 0:
+        raise InputError(mesh or "V", "the mesh has no vertices")
+    picked = read_pickpoints(path)
+    if picked.skipped:
+        warnings.warn(PickPointsWarning(f"{path}: skipped {len(picked.skipped)} inactive point(s): "
+                                        f"{', '.join(picked.skipped)}"), stacklevel=2)
+    snap, idx = cKDTree(Va).query(picked.points)
+    idx = np.asarray(idx, dtype=np.int64)
+    far = [f"{n} ({d:.2f} mm)" for n, d in zip(picked.names, snap) if d > max_snap_mm]
+    if far:
+        warnings.warn(PickPointsWarning(f"{path}: {len(far)} point(s) more than {max_snap_mm:g} mm from the nearest "
+                                        f"vertex (picked on another mesh?): {', '.join(far)}"), stacklevel=2)
+    vals, counts = np.unique(idx, return_counts=True)
+    for v in vals[counts > 1]:
+        shared = [n for n, i in zip(picked.names, idx) if i == v]
+        warnings.warn(PickPointsWarning(f"{path}: {', '.join(shared)} snap to the same vertex {int(v)}"),
+                      stacklevel=2)
+    groups = _paper_groups()
+    lm = Landmarks(names=picked.names, groups=tuple(groups.get(n, "") for n in picked.names), vertices=idx,
+                   positions=Va[idx], mesh=mesh or picked.data_file or path.name, n_vertices=len(Va))
+    return lm, np.asarray(snap, dtype=np.float64)
