@@ -25,6 +25,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "decimate": ("femtools_cli.commands.decimate", "QSlim pyramid (8K/4K/2K) with correspondence maps and carried data (Fig. 6)."),
     "qa": ("femtools_cli.commands.qa", "Mesh / dataset QA: topology, holes, edge lengths, figure."),
     "datasets": ("femtools_cli.commands.datasets", "Check a local copy of a licensed dataset."),
+    "export-mesh": ("femtools_cli.commands.export_mesh", "Write the donor mean / FaceWarehouse template / mean face to mark landmarks on."),
+    "landmarks": ("femtools_cli.commands.landmarks", "Landmark files: import MeshLab PickPoints (.pp); detect 2-D landmarks in frames."),
 }
 
 

@@ -94,3 +94,116 @@ def test_bad_option_is_reported(small_synth, tmp_path):
     assert not (tmp_path / "s").exists()
     r = run("build-model", small_synth / "FaceWarehouse", tmp_path / "m", "--units", "furlong")
     assert r.exit_code == 2 and "furlong" in r.output
+
+
+# -- marking the registration landmarks on real data: export-mesh -> PickPoints -> import-pp -----
+
+def _write_pp(path, names, points):
+    rows = "".join(f' <point x="{x!r}" y="{y!r}" z="{z!r}" active="1" name="{n}"/>\n'
+                   for n, (x, y, z) in zip(names, points.tolist()))
+    path.write_text(f"<!DOCTYPE PickedPoints>\n<PickedPoints>\n{rows}</PickedPoints>\n")
+    return path
+
+
+def test_export_mesh_and_import_pickpoints_recover_the_synth_landmarks(small_synth, tmp_path):
+    """The README's marking steps on the synthetic data, whose 26 landmarks are the known truth:
+    points 'picked' 0.05 mm off the true vertices of the exported meshes come back as exactly
+    the synth's landmark files, and the registration's reader accepts them."""
+    from femtools.datasets.bfm import read_donor
+    from femtools.landmarks import read_landmarks
+    from femtools.mesh.ply import read_ply_colors
+
+    donor_mat = small_synth / "BFM" / "01_MorphableModel.mat"
+    truth = {"donor": read_landmarks(small_synth / "semantics" / "landmarks26_donor.json"),
+             "model": read_landmarks(small_synth / "semantics" / "landmarks26_model.json")}
+    r = run("export-mesh", donor_mat, tmp_path / "donor_mean.ply")
+    assert r.exit_code == 0, r.output
+    assert "vertex colours" in r.output and f"output {tmp_path / 'donor_mean.ply'}" in r.output
+    r = run("export-mesh", small_synth / "FaceWarehouse", tmp_path / "template.obj")
+    assert r.exit_code == 0 and "Tester_1 neutral" in r.output and "uv" in r.output, r.output
+    run("export-mesh", small_synth / "FaceWarehouse", tmp_path / "template.ply")
+    donor = read_donor(donor_mat)
+    rng = np.random.default_rng(0)
+    for kind, mesh in (("donor", tmp_path / "donor_mean.ply"), ("model", tmp_path / "template.ply")):
+        V = read_ply_colors(mesh)[0].V
+        lm = truth[kind]
+        off = rng.normal(size=(len(lm), 3))
+        off *= 0.05 / np.linalg.norm(off, axis=1, keepdims=True)
+        pp = _write_pp(tmp_path / f"{kind}.pp", lm.names, V[lm.vertices] + off)
+        # MESH as the exported file or as its source: the same vertices
+        for source in (mesh, donor_mat if kind == "donor" else small_synth / "FaceWarehouse"):
+            out = tmp_path / f"{kind}_{source.name}.json"
+            r = run("landmarks", "import-pp", pp, source, out)
+            assert r.exit_code == 0, r.output
+            # the only warning: landmarks the synth itself puts on one vertex (the lips' inner midpoints
+            # of the slightly open mouth on the coarse donor)
+            shared = [n for n, v in zip(lm.names, lm.vertices) if (lm.vertices == v).sum() > 1]
+            warned = [ln for ln in r.output.splitlines() if "warning" in ln]
+            assert all("snap to the same vertex" in ln for ln in warned) and len(warned) == len(shared) // 2
+            assert all(n in "".join(warned) for n in shared) and "26 landmarks on" in r.output
+            assert "nose_tip" in r.output and "snap   0.050 mm" in r.output
+            back = read_landmarks(out, n_vertices=donor.n_vertices if kind == "donor" else len(V))
+            assert back.names == lm.names and back.groups == lm.groups
+            np.testing.assert_array_equal(back.vertices, lm.vertices)
+    # one point dragged 3 mm off: flagged against the default 2 mm, not against --max-snap-mm 5
+    lm = truth["donor"]
+    P = donor.shape_mean[lm.vertices].copy()
+    P[lm.index("nose_tip")] += [0.0, 0.0, 3.0]
+    pp = _write_pp(tmp_path / "far.pp", lm.names, P)
+    r = run("landmarks", "import-pp", pp, donor_mat, tmp_path / "far.json")
+    assert r.exit_code == 0 and "> 2 mm" in r.output and "warning: " in r.output and "nose_tip (3.00 mm)" in r.output
+    r = run("landmarks", "import-pp", pp, donor_mat, tmp_path / "far.json", "--max-snap-mm", "5")
+    assert r.exit_code == 0 and "> 5 mm" not in r.output and "more than" not in r.output
+
+
+def test_export_mesh_and_import_pp_bad_input(built, tmp_path):
+    bundle, _ = built
+    r = run("export-mesh", bundle, tmp_path / "mean.obj")
+    assert r.exit_code == 0 and "model mean face" in r.output, r.output
+    _one_line_error(run("export-mesh", bundle, tmp_path / "mean.stl"), "mean.stl", ".ply or .obj")
+    (tmp_path / "notes.txt").write_text("x")
+    _one_line_error(run("export-mesh", tmp_path / "notes.txt", tmp_path / "m.ply"), "notes.txt", "expected a donor")
+    pp = _write_pp(tmp_path / "a.pp", ["nose_tip"], np.zeros((1, 3)))
+    _one_line_error(run("landmarks", "import-pp", pp, tmp_path / "notes.txt", tmp_path / "a.json"), "notes.txt")
+    _one_line_error(run("landmarks", "import-pp", pp, tmp_path / "mean.obj", tmp_path / "a.txt"), "a.txt", ".json")
+    (tmp_path / "bad.pp").write_text("<PickedPoints><point")
+    _one_line_error(run("landmarks", "import-pp", tmp_path / "bad.pp", tmp_path / "mean.obj", tmp_path / "a.json"),
+                    "bad.pp", "bad XML")
+    assert not (tmp_path / "a.json").exists() and not (tmp_path / "m.ply").exists()
+    r = run("landmarks", "import-pp", pp, bundle, tmp_path / "a.json")  # a bundle: its mean face
+    assert r.exit_code == 0 and "model mean face" in r.output, r.output
+
+
+def test_landmarks_detect_without_the_extra_exits_2_with_the_hint(tmp_path, monkeypatch):
+    import builtins
+
+    from PIL import Image
+
+    from femtools.rgbd import detect
+
+    (tmp_path / "frames").mkdir()
+    Image.fromarray(np.full((32, 32, 3), 128, np.uint8)).save(tmp_path / "frames" / "frame_0001.png")
+    real_import = builtins.__import__
+
+    def no_dlib(name, *args, **kwargs):
+        if name == "dlib":
+            raise ImportError("No module named 'dlib'")
+        return real_import(name, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "__import__", no_dlib)
+    monkeypatch.setattr(detect, "_DEFAULT", None)
+    r = run("landmarks", "detect", tmp_path / "frames", tmp_path / "lm.csv")
+    _one_line_error(r, "femtools[detect]", "dlib")
+    assert not (tmp_path / "lm.csv").exists()
+    _one_line_error(run("landmarks", "detect", tmp_path / "nowhere", tmp_path / "lm.csv"), "nowhere")
+
+
+@pytest.mark.skipif(not all(__import__("importlib").util.find_spec(m) for m in ("dlib", "face_recognition_models")),
+                    reason="needs the detect extra (pip install 'femtools[detect]')")
+def test_landmarks_detect_with_the_extra(tmp_path):
+    from PIL import Image
+
+    (tmp_path / "frames").mkdir()
+    Image.fromarray(np.full((64, 64, 3), 128, np.uint8)).save(tmp_path / "frames" / "frame_0001.png")
+    _one_line_error(run("landmarks", "detect", tmp_path / "frames", tmp_path / "lm.csv", "--upsample", "0"),
+                    "no face found in any of the 1 frames")
