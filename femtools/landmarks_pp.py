@@ -14,6 +14,10 @@ export-mesh``). A picked point lies on a triangle, not on a vertex, so :func:`im
 snaps each to its nearest mesh vertex and reports the distance: a large snap means the point
 was picked on another mesh, or the mesh moved. Points left unticked in MeshLab
 (``active="0"``) are skipped with a warning.
+
+:func:`write_pickpoints_template` writes a PickPoints template (``.pptpl``, the dialog's
+*Load Template*) listing the paper's 26 landmark names, so the names in the ``.pp`` files of
+the model and of the donor are spelt the same (the registration pairs them by name).
 """
 
 from __future__ import annotations
@@ -29,7 +33,8 @@ import numpy as np
 from .errors import InputError
 from .landmarks import Landmarks
 
-__all__ = ["PickPointsWarning", "PickedPoints", "read_pickpoints", "import_pickpoints", "DEFAULT_MAX_SNAP_MM"]
+__all__ = ["PickPointsWarning", "PickedPoints", "read_pickpoints", "import_pickpoints", "write_pickpoints_template",
+           "paper_landmark_names", "DEFAULT_MAX_SNAP_MM"]
 
 #: Snap distance (mm) above which :func:`import_pickpoints` warns: a click lands within a
 #: triangle, so on a mesh with ~1-2 mm edges an honest pick snaps well under this.
@@ -119,6 +124,39 @@ def _paper_groups() -> dict:
     from .synth.semantics import LANDMARKS
 
     return {name: group for name, group, *_ in LANDMARKS}
+
+
+def paper_landmark_names() -> tuple:
+    """The 26 registration landmarks of the paper (Sec. II-B), in the documented order."""
+    return tuple(_paper_groups())
+
+
+def write_pickpoints_template(path: str | os.PathLike, names=None) -> Path:
+    """Write a MeshLab PickPoints template (``.pptpl``) of landmark names, atomically.
+
+    In MeshLab's PickPoints dialog, *Load Template* lists the names; each right-click on the
+    mesh then places the selected one.
+
+    Parameters
+    ----------
+    path : path-like
+    names : sequence of str, optional
+        Default: :func:`paper_landmark_names`.
+
+    Raises
+    ------
+    InputError
+        Naming the file: an empty, non-unique or non-text list of names.
+    """
+    from xml.sax.saxutils import quoteattr
+
+    from .atomic import write_text
+
+    names = paper_landmark_names() if names is None else tuple(names)
+    if not names or not all(isinstance(n, str) and n.strip() for n in names) or len(set(names)) != len(names):
+        raise InputError(path, "template names must be a non-empty list of unique, non-empty strings")
+    rows = "".join(f" <point name={quoteattr(n)}/>\n" for n in names)
+    return write_text(path, f"<!DOCTYPE PickPointsTemplate>\n<PickPointsTemplate>\n{rows}</PickPointsTemplate>\n")
 
 
 def import_pickpoints(pp_path: str | os.PathLike, V, *, n_vertices: int | None = None, mesh: str = "",

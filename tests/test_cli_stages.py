@@ -119,6 +119,8 @@ def test_export_mesh_and_import_pickpoints_recover_the_synth_landmarks(small_syn
     r = run("export-mesh", donor_mat, tmp_path / "donor_mean.ply")
     assert r.exit_code == 0, r.output
     assert "vertex colours" in r.output and f"output {tmp_path / 'donor_mean.ply'}" in r.output
+    r = run("landmarks", "template", tmp_path / "femtools26.pptpl")
+    assert r.exit_code == 0 and "26 names" in r.output and (tmp_path / "femtools26.pptpl").is_file(), r.output
     r = run("export-mesh", small_synth / "FaceWarehouse", tmp_path / "template.obj")
     assert r.exit_code == 0 and "Tester_1 neutral" in r.output and "uv" in r.output, r.output
     run("export-mesh", small_synth / "FaceWarehouse", tmp_path / "template.ply")

@@ -111,3 +111,20 @@ def test_missing_file_and_wrong_mesh(tmp_path):
         import_pickpoints(pp, V, n_vertices=21, mesh="model mean")
     with pytest.raises(InputError, match=r"vertices must have shape \(n, 3\)"):
         import_pickpoints(pp, V[:, :2])
+
+
+def test_pickpoints_template_lists_the_paper_names(tmp_path):
+    import xml.etree.ElementTree as ET
+
+    from femtools.landmarks_pp import paper_landmark_names, write_pickpoints_template
+
+    names = paper_landmark_names()
+    assert len(names) == 26 and names[0] == "right_eye_outer" and names[-1] == "left_ear_back"
+    root = ET.parse(write_pickpoints_template(tmp_path / "t.pptpl")).getroot()
+    assert root.tag == "PickPointsTemplate" and [p.get("name") for p in root.findall("point")] == list(names)
+    root = ET.parse(write_pickpoints_template(tmp_path / "o.pptpl", ["a&b", 'say "x"'])).getroot()
+    assert [p.get("name") for p in root.findall("point")] == ["a&b", 'say "x"']  # escaped, read back
+    for bad in ([], ["a", "a"], ["a", " "]):
+        with pytest.raises(InputError, match="bad.pptpl: template names"):
+            write_pickpoints_template(tmp_path / "bad.pptpl", bad)
+    assert not (tmp_path / "bad.pptpl").exists()

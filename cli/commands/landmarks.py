@@ -56,6 +56,20 @@ def import_pp(pp: Path, mesh: Path, out: Path, max_snap_mm: float) -> None:
     click.echo(f"landmarks: output {out}")
 
 
+@command.command("template")
+@click.argument("out", type=click.Path(path_type=Path, dir_okay=False))
+@handle_errors
+def template(out: Path) -> None:
+    """Write OUT (.pptpl), a MeshLab PickPoints template of the paper's 26 landmark names.
+
+    In MeshLab: Edit > PickPoints, Load Template OUT, then right-click each landmark in turn.
+    """
+    from femtools.landmarks_pp import paper_landmark_names, write_pickpoints_template
+
+    write_pickpoints_template(out)
+    click.echo(f"landmarks: {len(paper_landmark_names())} names; output {out}")
+
+
 @command.command("detect")
 @click.argument("frames", type=click.Path(path_type=Path, file_okay=False))
 @click.argument("out", type=click.Path(path_type=Path, dir_okay=False))
