@@ -209,3 +209,14 @@ def test_landmarks_detect_with_the_extra(tmp_path):
     Image.fromarray(np.full((64, 64, 3), 128, np.uint8)).save(tmp_path / "frames" / "frame_0001.png")
     _one_line_error(run("landmarks", "detect", tmp_path / "frames", tmp_path / "lm.csv", "--upsample", "0"),
                     "no face found in any of the 1 frames")
+
+
+@pytest.mark.xfail(strict=True, reason="femtools.options.build_options sets the flags one at a time, so "
+                   "PipelineOptions' check that --facewarehouse comes with --donor and the landmark files fails "
+                   "on the first flag (fix reported to the lead; remove this mark with it)")
+def test_build_takes_the_real_data_flags(small_synth):
+    sem = small_synth / "semantics"
+    r = run("build", "--facewarehouse", small_synth / "FaceWarehouse", "--donor",
+            small_synth / "BFM" / "01_MorphableModel.mat", "--landmarks-model", sem / "landmarks26_model.json",
+            "--landmarks-donor", sem / "landmarks26_donor.json", "--show-options")
+    assert r.exit_code == 0, r.output
