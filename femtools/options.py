@@ -209,6 +209,10 @@ def replace_flat(options: Any, flat_name: str, text: Any, *, where: str) -> Any:
 def build_options(cls: type, values: dict[str, Any], *, where: Callable[[str], str] | None = None) -> Any:
     """``cls`` built from flat values (names of :func:`flat_fields`; missing ones take defaults).
 
+    Every value is parsed first, then each (nested) dataclass is constructed once with all of its
+    values, so checks that involve several fields (``PipelineOptions``: both ``--facewarehouse``
+    and ``--donor``) see them together.
+
     Parameters
     ----------
     cls : options dataclass type
@@ -217,10 +221,34 @@ def build_options(cls: type, values: dict[str, Any], *, where: Callable[[str], s
         The user's spelling of an option, for messages (the CLI passes ``--dense-max-distance-mm``).
     """
     where = where or (lambda n: n)
-    obj = cls()
+    fields = {f.name: f for f in flat_fields(cls)}
+    parsed: dict[tuple, Any] = {}
     for name, value in values.items():
-        obj = replace_flat(obj, name, value, where=where(name))
-    return obj
+        f = fields.get(name)
+        if f is None:
+            raise OptionsError(f"{where(name)}: {cls.__name__} has no option {name!r}; options: {', '.join(fields)}")
+        parsed[f.path] = (coerce(f.type, value, where(name)), f)
+
+    def construct(tp: type, prefix: tuple, default: Any) -> Any:
+        kwargs = {}
+        hints = get_type_hints(tp)
+        for fld in dataclasses.fields(tp):
+            path = prefix + (fld.name,)
+            sub = hints[fld.name]
+            if isinstance(sub, type) and dataclasses.is_dataclass(sub):
+                if any(k[: len(path)] == path for k in parsed):
+                    kwargs[fld.name] = construct(sub, path, getattr(default, fld.name) if default is not None
+                                                 else _default(fld))
+            elif path in parsed:
+                kwargs[fld.name] = parsed[path][0]
+        try:
+            return dataclasses.replace(default, **kwargs) if default is not None else tp(**kwargs)
+        except (TypeError, ValueError) as exc:  # OptionsError is a ValueError
+            named = [parsed[k][1] for k in parsed if k[: len(prefix)] == prefix]
+            culprit = next((f for f in named if f.path[-1] in str(exc)), named[0] if len(named) == 1 else None)
+            raise _invalid(exc, culprit, where(culprit.name) if culprit else None) from None
+
+    return construct(cls, (), None)
 
 
 def options_summary(options: Any) -> dict:

@@ -211,9 +211,6 @@ def test_landmarks_detect_with_the_extra(tmp_path):
                     "no face found in any of the 1 frames")
 
 
-@pytest.mark.xfail(strict=True, reason="femtools.options.build_options sets the flags one at a time, so "
-                   "PipelineOptions' check that --facewarehouse comes with --donor and the landmark files fails "
-                   "on the first flag (fix reported to the lead; remove this mark with it)")
 def test_build_takes_the_real_data_flags(small_synth):
     sem = small_synth / "semantics"
     r = run("build", "--facewarehouse", small_synth / "FaceWarehouse", "--donor",
