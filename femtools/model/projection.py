@@ -134,7 +134,7 @@ def _solve_psd(H: np.ndarray, g: np.ndarray) -> np.ndarray:
 _START: "weakref.WeakKeyDictionary[BilinearModel, dict]" = weakref.WeakKeyDictionary()
 
 
-def _start_pieces(model: BilinearModel, rows_key, core: np.ndarray):
+def _start_pieces(model: BilinearModel, rows_key, core: np.ndarray, cols: np.ndarray | None):
     """``C x3 mu_beta``, ``C x2 mu_alpha`` and their Gram, computed once per model and vertex set.
 
     Every projection from the prior means starts with the same linearisation; caching it (on the
@@ -145,7 +145,7 @@ def _start_pieces(model: BilinearModel, rows_key, core: np.ndarray):
         if len(per) >= 4:
             per.pop(next(iter(per)))
         _, dA, dB = bilinear_jacobians(core, model.mu_alpha, model.mu_beta)
-        A0, B0 = dA.T, dB.T
+        A0, B0 = (dA.T, dB.T) if cols is None else (dA.T[:, cols], dB.T[:, cols])
         X = np.concatenate([A0, B0], axis=0)
         per[rows_key] = (A0, B0, (X @ X.T).astype(np.float64))
     return per[rows_key]
@@ -174,7 +174,7 @@ class ProjectionProblem:
         Fixed expression (not a parameter then).
     vertices : (k,) int64 or None
         Fit only these model vertices (their core rows are widened to float64 up to 1000
-        vertices, kept float32 above).
+        vertices; above, the float32 core is contracted whole and the rows taken from it).
     rigid : bool
         Estimate ``R, t`` with ``V ~ R S + t``.
     """
@@ -193,17 +193,16 @@ class ProjectionProblem:
         if beta is not None and np.shape(beta) != (K2,):
             raise InputError("beta", f"expected ({K2},) expression weights, got {np.shape(beta)}")
         self.model, self.V, self.rigid = model, V, bool(rigid)
-        if vertices is None:
-            self.core = model.core
-        elif k <= 1000:
+        self.core, self._cols = model.core, None
+        if vertices is not None and k <= 1000:
             self.core = model.core_rows(vertices)  # landmark-sized: widened, exact arithmetic
-        else:
-            # a pyramid level's rows: kept in the core's float32 (half the copy, and the same
-            # float32 contractions as the full core)
+        elif vertices is not None:
+            # many rows (a pyramid level's): contract the whole float32 core and keep the rows'
+            # columns, cheaper than gathering a copy of the core's rows on every call
             v = np.asarray(vertices, dtype=np.int64).ravel()
             if v.min() < 0 or v.max() >= model.n_vertices:
                 raise InputError("vertices", f"indices outside [0, {model.n_vertices})")
-            self.core = np.take(model.core, (3 * v[:, None] + np.arange(3)).ravel(), axis=2)
+            self._cols = (3 * v[:, None] + np.arange(3)).ravel()
         self.lambda_id, self.lambda_exp = float(lambda_id), float(lambda_exp)
         self.fixed_beta = None if beta is None else np.array(beta, dtype=np.float64)
         self.sl_a = slice(0, K1)
@@ -267,8 +266,8 @@ class ProjectionProblem:
                      dtype=np.float64)
         if a.shape != (K1,) or b.shape != (K2,) or not (np.isfinite(a).all() and np.isfinite(b).all()):
             raise InputError("alpha/beta", f"expected finite ({K1},) and ({K2},) parameters")
-        if alpha0 is None and beta0 is None and self.fixed_beta is None and not self.rigid:
-            A0, B0, H0 = _start_pieces(m, self._rows_key, self.core)
+        if alpha0 is None and beta0 is None and self.fixed_beta is None:
+            A0, B0, H0 = _start_pieces(m, self._rows_key, self.core, self._cols)
             self._cache["A"] = (m.mu_beta.tobytes(), A0)
             self._cache["B"] = (m.mu_alpha.tobytes(), B0)
             self._gram = ((m.mu_beta.tobytes(), m.mu_alpha.tobytes()), H0)
@@ -309,6 +308,8 @@ class ProjectionProblem:
                 M = bilinear_jacobians(self.core, None, w)[1].T
             else:
                 M = bilinear_jacobians(self.core, w, None)[2].T
+            if self._cols is not None:
+                M = M[:, self._cols]
             hit = self._cache[which] = (key, M)
         return hit[1]
 
