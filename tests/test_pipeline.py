@@ -22,7 +22,7 @@ def built(tmp_path_factory):
 def test_every_stage_runs_and_one_report(built):
     out, r = built
     names = [s.name for s in r.stages]
-    assert names == ["synth", "build-model", "register", "transfer", "sample", "uv", "semantics", "decimate"]
+    assert names == ["synth", "build-model", "register", "transfer", "uv", "sample", "semantics", "decimate"]
     assert all(s.status == "ran" for s in r.stages)
     assert r.report_html == out / "report" / "index.html" and r.report_html.is_file()
     html = r.report_html.read_text()

@@ -27,7 +27,7 @@ from femtools_cli.progress import progress_bar
 @handle_errors
 def command(out_dir: Path | None, overrides: tuple, show_options: bool, **kwargs) -> None:
     """Build the whole model into OUT_DIR: synth (no data given) -> build-model -> register ->
-    transfer -> sample -> uv -> semantics -> decimate, with one report OUT_DIR/report/index.html.
+    transfer -> uv -> sample -> semantics -> decimate, with one report OUT_DIR/report/index.html.
 
     Stages whose inputs and options are unchanged since the last build are skipped (--force
     reruns everything); a stage that reruns says why.

@@ -1,7 +1,7 @@
 """``femtools build``: the whole model construction as one resumable command.
 
 :func:`run_pipeline` runs synth (unless real data are given) -> build-model -> register ->
-transfer -> sample -> uv -> semantics -> decimate into one build folder with one QA report
+transfer -> uv -> sample -> semantics -> decimate into one build folder with one QA report
 (:mod:`.report`); see :mod:`.runner` for how unchanged stages are skipped.
 """
 

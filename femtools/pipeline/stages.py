@@ -136,7 +136,8 @@ def _transfer_options(o):
 def _sample(ctx, opts, out, progress):
     from ..transfer.sample import sample_stage
 
-    return sample_stage(ctx.dir("build-model"), ctx.dir("transfer"), out, opts, progress=progress).summary()
+    return sample_stage(ctx.dir("build-model"), ctx.dir("transfer"), out, opts, uv_dir=ctx.dir("uv"),
+                        progress=progress).summary()
 
 
 def _sample_options(o):
@@ -223,8 +224,9 @@ register_spec(StageSpec("build-model", "model", ("synth",), _real("facewarehouse
 register_spec(StageSpec("register", "register", ("build-model", "synth"),
                         _real("donor", "landmarks_model", "landmarks_donor"), _register_options, _register))
 register_spec(StageSpec("transfer", "transfer", ("register",), _real("donor"), _transfer_options, _transfer))
-register_spec(StageSpec("sample", "sample", ("transfer",), _none, _sample_options, _sample, report=""))
 register_spec(StageSpec("uv", "uv", ("transfer",), _real("donor"), _uv_options, _uv))
+# after uv: each random face is also written as a textured OBJ baked from the uv stage's maps
+register_spec(StageSpec("sample", "sample", ("transfer", "uv"), _none, _sample_options, _sample, report=""))
 register_spec(StageSpec("semantics", "semantics", ("build-model", "transfer", "synth"),
                         lambda ctx: {"semantics": Path(ctx.options.semantics)} if ctx.options.semantics else {},
                         _semantics_options, _semantics,
