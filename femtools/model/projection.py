@@ -147,7 +147,10 @@ def _start_pieces(model: BilinearModel, rows_key, core: np.ndarray, cols: np.nda
         _, dA, dB = bilinear_jacobians(core, model.mu_alpha, model.mu_beta)
         A0, B0 = (dA.T, dB.T) if cols is None else (dA.T[:, cols], dB.T[:, cols])
         X = np.concatenate([A0, B0], axis=0)
-        per[rows_key] = (A0, B0, (X @ X.T).astype(np.float64))
+        H0 = (X @ X.T).astype(np.float64)
+        for arr in (A0, B0, H0):
+            arr.setflags(write=False)  # shared by every later call
+        per[rows_key] = (A0, B0, H0)
     return per[rows_key]
 
 
