@@ -121,17 +121,132 @@ def test_failure_writes_nothing_and_keeps_earlier_output(inputs, done, tmp_path)
         uv_stage(root / "donor.mat", root / "register", tmp_path / "x", UVOptions(render=False))
 
 
-def test_non_disc_donor_message(inputs, tmp_path):
+def cut_donor(donor, drop_faces):
+    """``donor`` with faces removed and the vertices no face uses any more dropped (order kept).
+
+    The bases keep their columns unit-norm with the standard deviations rescaled, so the model
+    on the kept vertices is unchanged. Returns ``(DonorModel, old_to_new (n,) int64, -1 dropped)``.
+    """
+    keep_f = np.ones(len(donor.F), bool)
+    keep_f[drop_faces] = False
+    F = np.asarray(donor.F)[keep_f]
+    used = np.unique(F)
+    old_to_new = np.full(donor.n_vertices, -1, dtype=np.int64)
+    old_to_new[used] = np.arange(len(used))
+
+    def rows(basis, std):
+        b = np.asarray(basis, dtype=np.float64).reshape(donor.n_vertices, 3, -1)[used].reshape(3 * len(used), -1)
+        norm = np.linalg.norm(b, axis=0)
+        return b / norm, np.asarray(std) * norm
+
+    sb, ss = rows(donor.shape_basis, donor.shape_std)
+    tb, ts = rows(donor.tex_basis, donor.tex_std)
+    cut = dataclasses.replace(donor, shape_mean=donor.shape_mean[used], shape_basis=sb, shape_std=ss,
+                              tex_mean=donor.tex_mean[used], tex_basis=tb, tex_std=ts, F=old_to_new[F],
+                              segments=None if donor.segments is None else donor.segments[used])
+    return cut, old_to_new
+
+
+#: the hole cut into the analytic donor: centre and semi-axes (mm) of an ellipse in x, y
+HOLE = (100.0, 80.0, 16.0, 10.0)
+
+
+@pytest.fixture(scope="module")
+def holey(inputs, tmp_path_factory):
+    """The analytic donor with an elliptic hole where the model is closed, transferred and unwrapped."""
+    from femtools.datasets.bfm2009 import write_bfm2009
+    from femtools.transfer import TransferOptions, transfer_stage
+
+    root, donor, V, F = inputs
+    cx, cy, a, b = HOLE
+    c = donor.shape_mean[donor.F].mean(1)
+    cut, _ = cut_donor(donor, np.flatnonzero(((c[:, 0] - cx) / a) ** 2 + ((c[:, 1] - cy) / b) ** 2 < 1))
+    d = tmp_path_factory.mktemp("holey")
+    write_bfm2009(d / "holey.mat", cut)
+    tf.write_registration(d / "register", V, bundle=root / "bundle", n_donor=cut.n_vertices)
+    transfer_stage(d / "register", d / "holey.mat", d / "transfer", TransferOptions(qa=False))
+    r = uv_stage(d / "holey.mat", d / "transfer", d / "uv", UVOptions(texture_size=128, components="2", dilation_px=2,
+                                                                      image_size=(120, 120)))
+    return d, cut, V, F, r
+
+
+def test_donor_with_a_hole_is_unwrapped_and_the_hole_stays_empty(holey):
+    from PIL import Image
+
+    d, cut, V, F, r = holey
+    meta = json.loads((d / "uv" / "uv.json").read_text())
+    lay = meta["layout"]
+    assert lay["method"] == "lscm" and lay["bijective"] and lay["n_holes"] == 1 and lay["max_covering"] == 1
+    assert np.load(d / "uv" / "donor_uv.npy").shape == (cut.n_vertices, 2)  # donor vertex order, no fill vertex
+    # the hole in the texture: no value at its centre, the dilation margin along its rim
+    mask = np.asarray(Image.open(d / "uv" / "texture_mask.png"))[..., 0]
+    u, v = meta["holes"][0]["uv_centre"]
+    assert mask[int((1 - v) * 128), int(u * 128)] == 0
+    hp = meta["texture"]["hole_pixels"]
+    assert hp["empty"] > 0 and hp["margin"] > 0 and hp["empty"] + hp["margin"] == hp["total"]
+    assert (mask == 128).sum() >= hp["margin"] and (mask == 0).sum() >= hp["empty"]
+    html = (d / "uv" / "qa" / "index.html").read_text()
+    assert "holes" in html and "filled virtually" in html and (d / "uv" / "qa" / "figures" / "uv_layout.png").is_file()
+
+
+def test_model_vertices_over_the_hole_take_the_rim_uv_and_are_counted(holey):
+    d, cut, V, F, r = holey
+    meta = json.loads((d / "uv" / "uv.json").read_text())
+    cx, cy, a, b = HOLE
+    # the model is closed where the donor has the hole; how deep inside the ellipse each vertex is (mm, ~)
+    rho = np.sqrt(((V[:, 0] - cx) / a) ** 2 + ((V[:, 1] - cy) / b) ** 2)
+    depth = (1 - rho) * min(a, b)
+    from femtools.transfer import load_map
+    from femtools.uv.model_uv import hole_rim_of
+
+    cmap = load_map(d / "transfer" / "correspondence.npz")
+    layout_holes = [np.asarray(h) for h in r.layout.holes]
+    on_rim = hole_rim_of(cmap, layout_holes) == 0
+    over = on_rim & (cmap.surface_distance > 1.0)
+    over_idx = np.flatnonzero(over)
+    assert meta["model"]["n_over_hole"] == len(over_idx) == meta["holes"][0]["n_over_hole"] > 5
+    # every vertex well inside the hole (> 3 mm) is over it; none outside the hole (the rim has 2 mm
+    # triangles, so the cut ellipse is ragged by up to one of them)
+    assert over[depth > 3.0].all() and not over[depth < -2.5].any()
+    assert meta["model"]["n_on_hole_rim"] >= len(over_idx)
+    # their UVs lie on the hole's rim in UV (the closest donor point's UV)
+    muv = np.load(d / "uv" / "model_uv.npy")
+    rim = r.layout.uv[layout_holes[0]]
+    seg_a, seg_b = rim, np.roll(rim, -1, axis=0)
+    p = muv[over_idx][:, None]
+    t = np.clip(((p - seg_a) * (seg_b - seg_a)).sum(-1) / ((seg_b - seg_a) ** 2).sum(-1), 0, 1)
+    dist = np.linalg.norm(seg_a + t[..., None] * (seg_b - seg_a) - p, axis=-1).min(1)
+    assert dist.max() < 1e-9
+    # the texture at those UVs is still the transferred (rim) albedo: the round trip holds
+    assert meta["roundtrip"]["p99"] < 0.02
+    assert meta["hole_policy"].startswith("UV of the closest donor point on the hole's rim")
+    assert any("over donor holes" in w for w in r.warnings) == (meta["model"]["n_flipped_over_hole"] > 0)
+
+
+def test_non_manifold_donor_is_refused_by_the_stage(inputs, tmp_path):
     from femtools.datasets.bfm2009 import write_bfm2009
 
     root, donor, V, F = inputs
-    # drop a block of faces in the middle: a hole -> two boundary loops
-    c = donor.shape_mean[donor.F].mean(1)
-    keep = ~((np.abs(c[:, 0] - 100) < 10) & (np.abs(c[:, 1] - 80) < 10))
-    p = tmp_path / "holey.mat"
-    write_bfm2009(p, dataclasses.replace(donor, F=donor.F[keep]))
-    with pytest.raises(InputError, match=r"holey.mat.*donor with no UV-able disc"):
-        uv_stage(p, root / "transfer", tmp_path / "o", UVOptions(render=False))
+    # a fan of three faces on one inner edge, the third to a new vertex above it: non-manifold
+    e = np.asarray(donor.F[500, :2])
+    Vn = np.concatenate([donor.shape_mean, [donor.shape_mean[e].mean(0) + [0, 0, 10.0]]])
+    n = len(Vn)
+    grow = np.concatenate([np.asarray(donor.tex_basis, dtype=np.float64), np.zeros((3, donor.n_tex))])
+    grow[-3:, 0] = 1e-3
+    grow /= np.linalg.norm(grow, axis=0)
+    sgrow = np.concatenate([np.asarray(donor.shape_basis, dtype=np.float64), np.zeros((3, donor.n_shape))])
+    bad = dataclasses.replace(donor, shape_mean=Vn, shape_basis=sgrow, tex_mean=np.concatenate([donor.tex_mean,
+                              [[0.5, 0.5, 0.5]]]), tex_basis=grow, F=np.concatenate([donor.F, [[e[1], e[0], n - 1]]]),
+                              segments=np.concatenate([donor.segments, [-1]]).astype(np.int8))
+    p = tmp_path / "bad.mat"
+    write_bfm2009(p, bad)
+    from femtools.transfer import TransferOptions, transfer_stage
+
+    tf.write_registration(tmp_path / "register", V, bundle=root / "bundle", n_donor=n)
+    transfer_stage(tmp_path / "register", p, tmp_path / "transfer", TransferOptions(qa=False))
+    with pytest.raises(InputError, match=r"bad.mat: donor with no UV-able surface: 1 non-manifold edges"):
+        uv_stage(p, tmp_path / "transfer", tmp_path / "o", UVOptions(render=False))
+    assert not (tmp_path / "o").exists()
 
 
 def test_options_help_and_validation():
@@ -187,3 +302,20 @@ def test_recorded_paths_work_from_another_working_directory(inputs, tmp_path, mo
     res = CliRunner().invoke(main, ["uv", str(build / "donor.mat"), str(build / "transfer"), str(build / "uv"),
                                     "--texture-size", "64", "--components", "1", "--no-render"])
     assert res.exit_code == 0, res.output
+
+
+def test_hole_rim_of_known_points():
+    """Rim vertex, rim edge, a chord between two rim vertices and an interior point, by hand."""
+    from types import SimpleNamespace
+
+    from femtools.uv.model_uv import hole_rim_of
+
+    rim = np.array([10, 11, 12, 13])  # rim edges 10-11, 11-12, 12-13, 13-10
+    corners = np.array([[10, 20, 21], [11, 12, 20], [10, 12, 20], [20, 21, 22], [13, 10, 11]])
+    bary = np.array([[1.0, 0, 0], [0.4, 0.6, 0], [0.5, 0.5, 0], [0.2, 0.3, 0.5], [0.3, 0.3, 0.4]])
+    cmap = SimpleNamespace(bary=bary, corners=corners, n_donor=30)
+    assert hole_rim_of(cmap, [rim]).tolist() == [0, 0, -1, -1, -1]
+    assert hole_rim_of(cmap, []).tolist() == [-1] * 5
+    # float32 round-off in a stored map still counts as on the rim
+    cmap.bary = np.array([[1.0 - 4e-9, 4e-9, 0]] * 5)
+    assert hole_rim_of(cmap, [rim])[0] == 0

@@ -2,7 +2,10 @@
 principal components into dense texture maps, and give the bilinear model UV coordinates through
 the registration correspondence.
 
-Modules: :mod:`.unwrap` (LSCM / xatlas layout, bijectivity and distortion), :mod:`.bake`
+Modules: :mod:`.unwrap` (the layout: LSCM of the disc with holes filled virtually, repaired by
+Tutte + SLIM when it folds, xatlas for non-discs), :mod:`.topology` (disc, holes, refusals,
+virtual fill), :mod:`.solvers` (LSCM, Tutte, SLIM, xatlas), :mod:`.quality` (bijectivity
+certificate, distortion), :mod:`.bake`
 (rasterise once, bake many maps, dilate, sample), :mod:`.model_uv` (model UVs, flips, seams),
 :mod:`.stage` (``femtools uv``). Heavy imports (igl, xatlas, scipy, matplotlib) stay inside
 functions so importing this package is cheap.

@@ -16,7 +16,7 @@ def _edges(F: np.ndarray) -> np.ndarray:
     return np.unique(E, axis=0)
 
 
-def layout_figure(donor_uv, donor_F, model_uv=None, model_F=None, flipped=None) -> bytes:
+def layout_figure(donor_uv, donor_F, model_uv=None, model_F=None, flipped=None, holes=()) -> bytes:
     """Wireframes in UV space: the donor layout, and the model's UVs over it (flips in red).
 
     Parameters
@@ -27,6 +27,8 @@ def layout_figure(donor_uv, donor_F, model_uv=None, model_F=None, flipped=None) 
     model_F : (f, 3) int64, optional
     flipped : (g,) int64, optional
         Model faces drawn filled in red.
+    holes : sequence of (h_i,) int64
+        Donor hole rims (indices into ``donor_uv``), outlined in orange on both panels.
     """
     from matplotlib.collections import PolyCollection
     from matplotlib.patches import Rectangle
@@ -48,6 +50,11 @@ def layout_figure(donor_uv, donor_F, model_uv=None, model_F=None, flipped=None) 
         ax.plot(np.column_stack([seg[:, 0, 0], seg[:, 1, 0], nan]).ravel(),
                 np.column_stack([seg[:, 0, 1], seg[:, 1, 1], nan]).ravel(),
                 linewidth=0.15, color="#1f3b73", in_layout=False)
+        for rim in holes:
+            ring = np.asarray(donor_uv)[np.append(np.asarray(rim), rim[0])]
+            ax.plot(ring[:, 0], ring[:, 1], color="#e07b00", linewidth=1.0, in_layout=False)
+        if holes and title.startswith("donor"):
+            title += f", {len(holes)} holes (orange)"
         if title.startswith("model") and flipped is not None and len(flipped):
             ax.add_collection(PolyCollection(np.asarray(uv)[np.asarray(F)[flipped]], facecolors="red",
                                              edgecolors="red", linewidths=0.5))
@@ -124,9 +131,14 @@ def uv_report(summary: dict, layout, muv, model, art_dir: str | Path, n_pc: int,
     F = np.asarray(model.faces, dtype=np.int64)
     rep = Report("UV atlas and texture maps")
     lay = summary["layout"]
-    rep.add_paragraph(f"Donor unwrapped with {lay['method']} into {lay['n_charts']} chart(s): "
-                      f"{lay['n_flipped']} flipped triangles, {lay['n_boundary_intersections']} boundary crossings "
-                      f"({'bijective' if lay['bijective'] else 'NOT bijective'}). Texture maps "
+    fill = (f" Its {lay['n_holes']} holes (open eyes, mouth) were filled virtually for the flattening "
+            f"({lay['n_fill_vertices']} centre vertices, {lay['n_fill_faces']} fan triangles) and dropped again: "
+            "the holes are empty in the layout and the texture but for the dilation margin."
+            if lay.get("n_holes") else "")
+    rep.add_paragraph(f"Donor unwrapped with {lay['method']} (solver {lay.get('solver', lay['method'])}) into "
+                      f"{lay['n_charts']} chart(s): {lay['n_flipped']} flipped triangles, "
+                      f"{lay['n_boundary_intersections']} boundary crossings, max covering {lay.get('max_covering', 1)} "
+                      f"({'bijective' if lay['bijective'] else 'NOT bijective'}).{fill} Texture maps "
                       f"{summary['texture']['width']} x {summary['texture']['height']} px with a "
                       f"{summary['texture']['dilation_px']} px dilation margin; {n_pc} component maps.")
     for w in summary.get("warnings", ()):
@@ -139,10 +151,20 @@ def uv_report(summary: dict, layout, muv, model, art_dir: str | Path, n_pc: int,
                        caption="Model UVs: flipped / collapsed / seam triangles, and the mean texture sampled at the "
                                "model's UVs vs the per-vertex transferred albedo (RGB in [0, 1])")
 
+    if summary.get("holes"):
+        rows = [{k: v for k, v in h.items() if k != "uv_centre"} for h in summary["holes"]]
+        rep.add_table(rows, caption="Donor holes filled virtually: rim vertices, 3D perimeter (mm), UV area (fraction "
+                                    "of the square), and model vertices whose closest donor point is on the rim / over "
+                                    f"the hole. Policy: {summary.get('hole_policy', '')}")
+        hp = summary["texture"].get("hole_pixels", {})
+        if hp:
+            rep.add_key_values(hp, caption="Texture pixels inside the donor holes: margin (dilated from the rim, "
+                                           "128 in the mask) and empty (0 in the mask)")
+
     rep.add_heading("UV layout")
-    rep.add_image("uv_layout", layout_figure(layout.uv, layout.faces, muv.uv, F, muv.flipped),
-                  caption="Left: the donor's layout in the unit square. Right: the model's triangles at their UVs; "
-                          "holes (eyes, mouth) appear as gaps.")
+    rep.add_image("uv_layout", layout_figure(layout.uv, layout.faces, muv.uv, F, muv.flipped, holes=layout.holes),
+                  caption="Left: the donor's layout in the unit square (donor holes outlined in orange). Right: the "
+                          "model's triangles at their UVs; the model's own holes (eyes, mouth) appear as gaps.")
 
     rep.add_heading("Texture maps (Fig. 4)")
     mean_map = np.load(art_dir / "texture_mean.npy")

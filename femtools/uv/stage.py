@@ -15,9 +15,11 @@ atomically (file names in :data:`UV_FILES`, reader :func:`~femtools.uv.artifacts
                                   per-vertex values, *unscaled* (unit-norm columns)
     out_dir/texture_std.npy       (K,) float64 coefficient standard deviations, so a texture is
                                   mean + sum_k c_k * std[k] * pc_k with c_k ~ N(0, 1)
-    out_dir/texture_mask.png      8-bit mask: 255 covered, 128 dilation margin, 0 empty
-    out_dir/uv.json               layout (bijectivity, distortion), model flips and seams,
-                                  texture round-trip error, timings
+    out_dir/texture_mask.png      8-bit mask: 255 covered, 128 dilation margin, 0 empty (donor
+                                  holes such as open eyes and mouth are empty but for the margin)
+    out_dir/uv.json               layout (solver, bijectivity, distortion, filled holes), model
+                                  flips and seams, model vertices on / over donor holes, texture
+                                  round-trip error, timings
     out_dir/options.json          provenance
     out_dir/qa/index.html         UV layout, Fig. 4 maps, textured model
 """
@@ -48,8 +50,14 @@ class UVOptions:
     """Options of the ``uv`` stage."""
 
     method: Literal["lscm", "xatlas"] = opt(
-        "lscm", "unwrapping: one least-squares conformal chart of the donor disc (libigl; vertex order kept) or "
-                "xatlas packed charts (splits vertices on seams)")
+        "lscm", "unwrapping: one least-squares conformal chart of the donor disc (libigl; holes such as open eyes "
+                "and mouth filled virtually and dropped again; vertex order kept; xatlas when the donor is no disc "
+                "even filled) or xatlas packed charts (splits vertices on seams)")
+    repair: bool = opt(True, "when the LSCM layout is not one-to-one, re-solve it from a Tutte embedding with SLIM "
+                             "(conformal energy, never flips a triangle)")
+    hole_tolerance_mm: float = opt(
+        1.0, "a model vertex whose closest donor point is on a hole's rim and farther than this (mm) counts as over "
+             "the hole (it takes the rim's UV; counted in uv.json)")
     texture_size: int = opt(1024, "texture width = height in pixels")
     dilation_px: int = opt(8, "margin in pixels filled around the charts from the nearest covered pixel")
     components: str = opt("all", "principal components to bake: 'all' or a count (the first N)")
@@ -71,6 +79,8 @@ class UVOptions:
             raise OptionsError(f"components must be 'all' or a count >= 0, got {self.components!r}")
         if len(self.image_size) != 2 or min(self.image_size) < 16:
             raise OptionsError(f"image_size must be width,height >= 16 pixels, got {self.image_size}")
+        if not self.hole_tolerance_mm >= 0:
+            raise OptionsError(f"hole_tolerance_mm must be >= 0, got {self.hole_tolerance_mm}")
         if not self.roundtrip_tolerance > 0:
             raise OptionsError(f"roundtrip_tolerance must be > 0, got {self.roundtrip_tolerance}")
 
@@ -119,6 +129,35 @@ def _mask_image(raster) -> np.ndarray:
     return np.repeat(m.reshape(raster.height, raster.width)[..., None], 3, axis=2)
 
 
+def hole_pixels(layout, raster) -> dict:
+    """Texture pixels whose centre lies in a donor hole, split by what the mask gives them.
+
+    The holes are rasterised through their virtual fill (not baked): ``empty`` pixels have no
+    value, ``margin`` pixels were filled by the dilation from the rim.
+    """
+    from .bake import rasterize
+
+    if not layout.n_holes:
+        return {"total": 0, "margin": 0, "empty": 0}
+    inside = rasterize(np.concatenate([layout.uv, layout.fill_uv]), layout.fill_faces,
+                       (raster.width, raster.height), dilation_px=0).covered & ~raster.covered
+    filled = raster.filled
+    return {"total": int(inside.sum()), "margin": int((inside & filled).sum()), "empty": int((inside & ~filled).sum())}
+
+
+def layout_warnings(layout) -> list[str]:
+    """What the donor layout needs to be told about: a fallback, a repair, no bijectivity."""
+    out = []
+    if layout.fallback_reason:
+        out.append(f"donor {layout.fallback_reason}: laid out with xatlas charts ({layout.n_charts} charts)")
+    if layout.repair_reason:
+        out.append(layout.repair_reason)
+    if not layout.bijective:
+        out.append(f"donor UV layout is not bijective: {layout.n_flipped} flipped triangles, "
+                   f"{layout.n_boundary_intersections} boundary crossings, max covering {layout.max_covering}")
+    return out
+
+
 def uv_stage(donor_path: str | os.PathLike, transfer_dir: str | os.PathLike, out_dir: str | os.PathLike,
              options: UVOptions | None = None, *, bundle_dir: str | os.PathLike | None = None,
              progress: Callable[..., None] | None = None) -> UVStageResult:
@@ -140,7 +179,8 @@ def uv_stage(donor_path: str | os.PathLike, transfer_dir: str | os.PathLike, out
     Raises
     ------
     InputError
-        Naming the file: a donor that is not a disc ("donor with no UV-able disc"), a missing or
+        Naming the file: a donor no unwrapper takes ("donor with no UV-able surface": non-manifold,
+        duplicate faces, inconsistent winding, unused vertices), a missing or
         mismatched correspondence map, a missing bundle, a bad destination. Nothing is written
         on failure.
     """
@@ -148,7 +188,7 @@ def uv_stage(donor_path: str | os.PathLike, transfer_dir: str | os.PathLike, out
     from ..model import load_bundle
     from ..transfer.artifacts import read_transfer
     from .bake import bake_vertex_maps, rasterize, sample_texture, write_png
-    from .model_uv import model_uv
+    from .model_uv import HOLE_POLICY, model_uv
     from .unwrap import unwrap_disc
 
     with run_stage("uv", out_dir, options, UVOptions, marker=UV_JSON, what="uv output", steps=STEPS,
@@ -172,11 +212,13 @@ def uv_stage(donor_path: str | os.PathLike, transfer_dir: str | os.PathLike, out
             F_model = np.asarray(model.faces, dtype=np.int64)
             run.inputs.update(donor=donor_path, correspondence=tr.path("correspondence"), bundle=bundle)
         with run.step("unwrap"):
-            layout = unwrap_disc(donor.shape_mean, donor.F, method=options.method, name=str(donor_path))
+            layout = unwrap_disc(donor.shape_mean, donor.F, method=options.method, name=str(donor_path),
+                                 repair=options.repair)
         with run.step("model_uv"):
-            muv = model_uv(cmap, layout, F_model)
+            muv = model_uv(cmap, layout, F_model, hole_tolerance_mm=options.hole_tolerance_mm)
         with run.step("rasterize"):
             raster = rasterize(layout.uv, layout.faces, options.texture_size, dilation_px=options.dilation_px)
+            holes = hole_pixels(layout, raster)
             # xatlas splits vertices: per-vertex donor data is gathered onto the split vertices
             vmap = layout.vertex_map
             tex_mean = donor.tex_mean[vmap]
@@ -189,15 +231,18 @@ def uv_stage(donor_path: str | os.PathLike, transfer_dir: str | os.PathLike, out
                    "texture": {"width": raster.width, "height": raster.height, "dilation_px": options.dilation_px,
                                "coverage": float(raster.covered.mean()),
                                "dilated_fraction": float(raster.dilated.sum() / raster.covered.size),
+                               "hole_pixels": holes,
                                "n_components": n_pc, "pc_scaling": "unscaled basis columns; multiply by texture_std",
                                "image_convention": "row 0 = v 1; pixel centre u = (j + 0.5) / w, "
-                                                   "v = 1 - (i + 0.5) / h"}}
-        if not layout.bijective:
-            run.warnings.append(f"donor UV layout is not bijective: {layout.n_flipped} flipped triangles, "
-                                f"{layout.n_boundary_intersections} boundary crossings")
+                                                   "v = 1 - (i + 0.5) / h"},
+                   "holes": [{**h, **c} for h, c in zip(layout.hole_summaries(), muv.hole_counts(layout.n_holes))],
+                   "hole_policy": HOLE_POLICY}
+        run.warnings.extend(layout_warnings(layout))
         if muv.n_flipped:
+            m = summary["model"]
+            over = f"; {m['n_flipped_over_hole']} of them over donor holes" if m["n_flipped_over_hole"] else ""
             run.warnings.append(f"{muv.n_flipped} model triangles ({muv.n_flipped / max(len(F_model), 1):.2%}) are "
-                                "flipped in UV (model surface folding over the donor, e.g. beyond its border)")
+                                f"flipped in UV (model surface folding over the donor, e.g. beyond its border{over})")
         if muv.n_seam_faces:
             run.warnings.append(f"{muv.n_seam_faces} model triangles straddle a UV chart seam")
         tmp = run.tmp

@@ -1,11 +1,28 @@
-"""UV unwrapping of the donor disc (paper II-B, UV unwrapping [11]: Levy et al., LSCM, 2002).
+"""UV unwrapping of the donor (paper II-B, UV unwrapping [11]: Levy et al., LSCM, 2002).
 
 The donor (BFM) is a topological disc, so one least-squares conformal map lays it out in the
-plane without cuts: :func:`unwrap_disc` with ``method="lscm"`` (libigl) pins two boundary
-vertices far apart and solves for the rest. ``method="xatlas"`` is the alternative chart
-packer; it may cut the mesh into charts and so *split* vertices, which changes the vertex set:
-its result carries ``vertex_map`` (split vertex -> original vertex) and ``faces`` (the split
-faces, same order as the input faces).
+plane without cuts. A real donor may have open eyes and mouth: :func:`unwrap_disc` then fills
+each hole virtually (:func:`~femtools.uv.topology.fill_holes`: a centre vertex and a fan per
+hole, appended after the donor's vertices), flattens the filled disc and drops the fill again,
+so the layout keeps the donor's vertices in their order and the holes stay empty in UV (see
+:mod:`femtools.uv.topology` for why fill rather than cut).
+
+``method="lscm"`` (default):
+
+1. LSCM of the (filled) disc, two rim vertices pinned far apart (:func:`~.solvers.lscm`);
+2. if that layout is not one-to-one (LSCM folds triangles over at sharp creases such as the
+   ICT mouth corners) and ``repair`` is on, a Tutte embedding of the filled disc (one-to-one by
+   construction) relaxed by SLIM on a conformal energy, which never flips a triangle
+   (:func:`~.solvers.tutte`, :func:`~.solvers.slim_conformal`);
+3. a donor that is no disc even with its holes filled (several components, handles, closed) is
+   laid out with xatlas charts instead, and :attr:`UVResult.fallback_reason` says why.
+
+``method="xatlas"`` asks for the chart packer directly. It may cut the mesh into charts and so
+*split* vertices, which changes the vertex set: its result carries ``vertex_map`` (split vertex ->
+original vertex) and ``faces`` (the split faces, same order as the input faces).
+
+Every layout is certified (:mod:`femtools.uv.quality`): no flipped triangle, no crossing boundary
+edges (outer rim, hole rims, chart rims) and no point covered twice.
 
 UV convention: ``uv[:, 0] = u`` to the right, ``uv[:, 1] = v`` up, both in [0, 1]; a texture
 image's row 0 is ``v = 1`` (see :mod:`femtools.uv.bake`). UV triangles keep the 3D
@@ -21,14 +38,20 @@ import numpy as np
 
 from ..arrays import readonly_copy
 from ..errors import InputError
+from .quality import (
+    boundary_self_intersections,
+    distortion_stats,
+    jacobian_singular_values,
+    max_covering,
+    signed_uv_areas,
+)
+from .solvers import UV_PAD, lscm, normalise, slim_conformal, tutte, upright, xatlas_charts
+from .topology import DonorTopology, donor_topology, fill_holes
 
 __all__ = ["UVResult", "unwrap_disc", "check_disc", "signed_uv_areas", "jacobian_singular_values",
-           "distortion_stats", "boundary_self_intersections", "METHODS"]
+           "distortion_stats", "boundary_self_intersections", "max_covering", "METHODS", "UV_PAD"]
 
 METHODS = ("lscm", "xatlas")
-#: UV margin kept around the layout inside [0, 1]^2 so dilation and bilinear lookups at the
-#: border stay inside the image.
-UV_PAD = 0.01
 
 
 @dataclass(frozen=True, eq=False)
@@ -38,7 +61,7 @@ class UVResult:
     Attributes
     ----------
     uv : (k, 2) float64, in [0, 1]^2
-        One row per (possibly split) vertex; ``k == n`` for LSCM.
+        One row per (possibly split) vertex; ``k == n`` (donor vertex order) for LSCM.
     faces : (m, 3) int64
         Faces indexing ``uv`` (the input faces for LSCM; xatlas's split faces, same order).
     vertex_map : (k,) int64
@@ -46,12 +69,30 @@ class UVResult:
     chart : (m,) int64
         Chart of each face (all 0 for LSCM on a disc).
     method : str
+        ``lscm`` or ``xatlas``: what laid the donor out.
     n_flipped : int
         Faces whose signed UV area is <= 0 (a bijective layout has none).
     n_boundary_intersections : int
-        Pairs of crossing boundary edges of the layout; 0 with no flips means no overlaps.
+        Pairs of crossing boundary edges (outer rim, hole rims, chart rims).
+    max_covering : int
+        Most triangles covering a point next to a boundary (:func:`~.quality.max_covering`);
+        1 for a one-to-one layout.
     distortion : dict
-        :func:`distortion_stats` (conformal ratio ``s1 / s2`` and area ratio quantiles).
+        :func:`distortion_stats` (conformal ratio ``s1 / s2`` and area ratio quantiles) over the
+        donor's own faces (the virtual fill is not counted).
+    solver : str
+        ``lscm``, ``tutte+slim`` (the repair) or ``xatlas``.
+    holes : tuple of (h_i,) int64
+        The donor's hole rims (donor vertex indices, in rim order) that were filled virtually.
+    hole_perimeters_mm : tuple of float
+    fill_uv : (h, 2) float64
+        UV of each hole's virtual centre vertex (inside the hole; dropped from ``uv``).
+    fill_faces : (f, 3) int64
+        The virtual fan faces, indexing ``concatenate([uv, fill_uv])``.
+    n_fill_flipped : int
+        Virtual faces flipped in UV (they are dropped, so this does not break bijectivity).
+    fallback_reason, repair_reason : str
+        Why xatlas was used instead of LSCM, why LSCM's layout was repaired ('' if not).
     """
 
     uv: np.ndarray
@@ -62,14 +103,30 @@ class UVResult:
     n_flipped: int
     n_boundary_intersections: int
     distortion: dict = field(default_factory=dict)
+    max_covering: int = 1
+    solver: str = ""
+    holes: tuple = ()
+    hole_perimeters_mm: tuple = ()
+    fill_uv: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    fill_faces: np.ndarray = field(default_factory=lambda: np.zeros((0, 3), dtype=np.int64))
+    n_fill_flipped: int = 0
+    fallback_reason: str = ""
+    repair_reason: str = ""
 
     def __post_init__(self):
-        for name, dt in (("uv", np.float64), ("faces", np.int64), ("vertex_map", np.int64), ("chart", np.int64)):
+        for name, dt in (("uv", np.float64), ("faces", np.int64), ("vertex_map", np.int64), ("chart", np.int64),
+                         ("fill_uv", np.float64), ("fill_faces", np.int64)):
             object.__setattr__(self, name, readonly_copy(getattr(self, name), dt))
+        object.__setattr__(self, "holes", tuple(readonly_copy(h, np.int64) for h in self.holes))
+        object.__setattr__(self, "solver", self.solver or self.method)
 
     @property
     def n_charts(self) -> int:
         return int(self.chart.max()) + 1 if self.chart.size else 0
+
+    @property
+    def n_holes(self) -> int:
+        return len(self.holes)
 
     @property
     def splits_vertices(self) -> bool:
@@ -78,22 +135,37 @@ class UVResult:
 
     @property
     def bijective(self) -> bool:
-        """No flipped triangle and no crossing boundary: the layout is one-to-one."""
-        return self.n_flipped == 0 and self.n_boundary_intersections == 0
+        """No flipped triangle, no crossing boundary, nothing covered twice: the layout is one-to-one."""
+        return self.n_flipped == 0 and self.n_boundary_intersections == 0 and self.max_covering <= 1
+
+    def hole_summaries(self) -> list[dict]:
+        """Per filled hole: rim vertices, 3D perimeter and UV area (fraction of the unit square)."""
+        out = []
+        for k, rim in enumerate(self.holes):
+            p = self.uv[rim]
+            area = 0.5 * abs(float(np.dot(p[:, 0], np.roll(p[:, 1], -1)) - np.dot(p[:, 1], np.roll(p[:, 0], -1))))
+            out.append({"hole": k, "n_rim_vertices": len(rim), "perimeter_mm": float(self.hole_perimeters_mm[k])
+                        if k < len(self.hole_perimeters_mm) else None, "uv_area": area,
+                        "uv_centre": [float(x) for x in self.fill_uv[k]] if k < len(self.fill_uv) else None})
+        return out
 
     def summary(self) -> dict:
         """JSON-ready description (for ``uv.json``)."""
-        return {"method": self.method, "n_uv_vertices": len(self.uv), "n_faces": len(self.faces),
-                "n_charts": self.n_charts, "splits_vertices": bool(self.splits_vertices),
+        return {"method": self.method, "solver": self.solver, "n_uv_vertices": len(self.uv),
+                "n_faces": len(self.faces), "n_charts": self.n_charts, "splits_vertices": bool(self.splits_vertices),
                 "n_flipped": self.n_flipped, "n_boundary_intersections": self.n_boundary_intersections,
-                "bijective": bool(self.bijective), "distortion": self.distortion}
+                "max_covering": self.max_covering, "bijective": bool(self.bijective), "distortion": self.distortion,
+                "n_holes": self.n_holes, "holes": self.hole_summaries(), "n_fill_vertices": len(self.fill_uv),
+                "n_fill_faces": len(self.fill_faces), "n_fill_flipped": self.n_fill_flipped,
+                "fallback_reason": self.fallback_reason, "repair_reason": self.repair_reason}
 
 
 def check_disc(F: np.ndarray, n_vertices: int, *, name: str = "donor") -> np.ndarray:
     """Check a triangle mesh is a topological disc and return its ordered boundary loop.
 
     A disc is connected, edge- and vertex-manifold, has exactly one boundary loop and Euler
-    characteristic 1.
+    characteristic 1. (:func:`unwrap_disc` does not need this: it fills holes first; see
+    :func:`~femtools.uv.topology.donor_topology`.)
 
     Parameters
     ----------
@@ -142,183 +214,58 @@ def check_disc(F: np.ndarray, n_vertices: int, *, name: str = "donor") -> np.nda
     return np.asarray(loops[0], dtype=np.int64)
 
 
-def signed_uv_areas(uv: np.ndarray, F: np.ndarray) -> np.ndarray:
-    """``(m,) float64``: signed area of each UV triangle (> 0 for counter-clockwise)."""
-    uv = np.asarray(uv, dtype=np.float64)
-    e1 = uv[F[:, 1]] - uv[F[:, 0]]
-    e2 = uv[F[:, 2]] - uv[F[:, 0]]
-    return 0.5 * (e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
+def _certificate(uv, F) -> tuple[int, int, int]:
+    """``(flipped, boundary crossings, max covering)`` of a layout."""
+    n_flipped = int((signed_uv_areas(uv, F) <= 0).sum())
+    return n_flipped, boundary_self_intersections(uv, F), max_covering(uv, F)
 
 
-def jacobian_singular_values(V: np.ndarray, uv: np.ndarray, F: np.ndarray, F_uv: np.ndarray | None = None):
-    """Singular values ``s1 >= s2`` of each face's 3D -> UV Jacobian.
-
-    Parameters
-    ----------
-    V : (n, 3) float64, mm
-    uv : (k, 2) float64
-    F : (m, 3) int64 into ``V``
-    F_uv : (m, 3) int64 into ``uv``, optional (default ``F``)
-
-    Returns
-    -------
-    s : (m, 2) float64, UV units per mm
-        Degenerate 3D faces give NaN.
-    """
-    V = np.asarray(V, dtype=np.float64)
-    F_uv = F if F_uv is None else F_uv
-    a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
-    e1, e2 = b - a, c - a
-    # an orthonormal frame in each triangle's plane: x along e1, y completing it
-    l1 = np.linalg.norm(e1, axis=1)
-    n = np.cross(e1, e2)
-    area2 = np.linalg.norm(n, axis=1)
-    ok = (l1 > 0) & (area2 > 0)
-    x = np.where(ok[:, None], e1 / np.where(l1 > 0, l1, 1)[:, None], 0.0)
-    y = np.cross(np.where(ok[:, None], n / np.where(area2 > 0, area2, 1)[:, None], 0.0), x)
-    P = np.stack([np.stack([l1, np.zeros_like(l1)], 1), np.stack([(e2 * x).sum(1), (e2 * y).sum(1)], 1)], 2)
-    q = np.asarray(uv, dtype=np.float64)
-    Q = np.stack([q[F_uv[:, 1]] - q[F_uv[:, 0]], q[F_uv[:, 2]] - q[F_uv[:, 0]]], 2)  # (m, 2, 2) columns = edges
-    det = P[:, 0, 0] * P[:, 1, 1] - P[:, 0, 1] * P[:, 1, 0]
-    det = np.where(ok, det, 1.0)
-    Pinv = np.stack([np.stack([P[:, 1, 1], -P[:, 0, 1]], 1), np.stack([-P[:, 1, 0], P[:, 0, 0]], 1)], 1) / det[:, None, None]
-    J = Q @ Pinv
-    s = np.linalg.svd(J, compute_uv=False)
-    s[~ok] = np.nan
-    return s
-
-
-def distortion_stats(V, uv, F, F_uv=None) -> dict:
-    """Angle and area distortion of a layout from the Jacobians' singular values.
-
-    ``conformal`` is ``s1 / s2`` (1: angles kept); ``area`` is ``s1 * s2`` divided by the
-    layout's total UV area over its total 3D area (1: area kept up to the global scale). Each
-    has ``median``, ``p95``, ``p99``, ``max`` and the 3D-area-weighted ``mean``;
-    ``uv_per_mm`` is the global scale (UV units per mm, i.e. texels per mm / texture size).
-    """
-    F = np.asarray(F, dtype=np.int64)
-    F_uv = F if F_uv is None else np.asarray(F_uv, dtype=np.int64)
-    s = jacobian_singular_values(V, uv, F, F_uv)
-    V = np.asarray(V, dtype=np.float64)
-    area3 = 0.5 * np.linalg.norm(np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]), axis=1)
-    area_uv = np.abs(signed_uv_areas(uv, F_uv))
-    scale2 = area_uv.sum() / area3.sum()
-    ok = np.isfinite(s).all(1) & (s[:, 1] > 0)
-    conformal = s[ok, 0] / s[ok, 1]
-    area = s[ok, 0] * s[ok, 1] / scale2
-    w = area3[ok] / area3[ok].sum()
-
-    def q(x):
-        return {"median": float(np.median(x)), "p95": float(np.quantile(x, 0.95)),
-                "p99": float(np.quantile(x, 0.99)), "max": float(x.max()), "mean": float((w * x).sum())}
-
-    return {"conformal": q(conformal), "area": q(area), "uv_per_mm": float(np.sqrt(scale2)),
-            "n_degenerate": int((~ok).sum())}
-
-
-def boundary_self_intersections(uv: np.ndarray, F: np.ndarray) -> int:
-    """Number of pairs of non-adjacent boundary edges of a layout that cross.
-
-    A layout of a disc with no flipped triangle is one-to-one exactly when its boundary is a
-    simple polygon, so this plus the flip count certifies bijectivity without an O(m^2) test.
-    """
-    import igl
-
-    uv = np.asarray(uv, dtype=np.float64)
-    loops = igl.boundary_loop_all(np.ascontiguousarray(F, dtype=np.int64))
-    if not loops:
-        return 0
-    E = np.concatenate([np.stack([lp, np.roll(lp, -1)], 1) for lp in map(np.asarray, loops)])
-    p, r = uv[E[:, 0]], uv[E[:, 1]] - uv[E[:, 0]]
-    chunk = max(16, int(2e6 // len(E)))  # bounds the (chunk, |E|) temporaries to ~16 MB each
-    count = 0
-    for s0 in range(0, len(E), chunk):
-        sl = slice(s0, s0 + chunk)
-        # segment i: p_i + t r_i, segment j: p_j + u r_j; cross where 0 < t, u < 1
-        rxs = r[sl, None, 0] * r[None, :, 1] - r[sl, None, 1] * r[None, :, 0]
-        d = p[None] - p[sl, None]
-        t = (d[..., 0] * r[None, :, 1] - d[..., 1] * r[None, :, 0])
-        u = (d[..., 0] * r[sl, None, 1] - d[..., 1] * r[sl, None, 0])
-        par = np.abs(rxs) < 1e-300
-        rxs = np.where(par, 1.0, rxs)
-        t, u = t / rxs, u / rxs
-        shared = (E[sl, None, :, None] == E[None, :, None, :]).any((2, 3))
-        hit = (~par) & (~shared) & (t > 0) & (t < 1) & (u > 0) & (u < 1)
-        count += int(hit.sum())
-    return count // 2
-
-
-def _normalise(uv: np.ndarray) -> np.ndarray:
-    """Scale and translate into [UV_PAD, 1 - UV_PAD]^2 keeping the aspect ratio, centred."""
-    lo, hi = uv.min(0), uv.max(0)
+def _flatten_filled(V, F, topo: DonorTopology, repair: bool, iterations: int):
+    """LSCM of the virtually filled donor, repaired by Tutte + SLIM when not one-to-one."""
+    filled = fill_holes(V, F, topo.holes)
+    n, m = filled.n_vertices, filled.n_faces
+    raw = lscm(filled.V, filled.F, topo.outer)
+    solver, reason = "lscm", ""
+    cert = _certificate(raw[:n], F)
+    if repair and (cert[0] or cert[1] or cert[2] > 1):
+        reason = (f"LSCM layout not one-to-one ({cert[0]} flipped triangles, {cert[1]} boundary crossings, "
+                  f"max covering {cert[2]}): re-solved from a Tutte embedding with SLIM")
+        fixed = slim_conformal(filled.V, filled.F, tutte(filled.V, filled.F, topo.outer), iterations)
+        fixed_cert = _certificate(fixed[:n], F)
+        # keep LSCM's layout if the repair did no better (it should never happen: SLIM keeps Tutte's
+        # positive triangles), so the certificate below reports what was kept
+        if (fixed_cert[0], fixed_cert[1]) <= (cert[0], cert[1]):
+            raw, solver = fixed, "tutte+slim"
+    up = upright(raw, filled.V)
+    # scale from the donor's own vertices; the hole centres lie inside and follow the same map
+    lo, hi = up[:n].min(0), up[:n].max(0)
     ext = float((hi - lo).max())
     if not ext > 0:
         raise InputError("uv", "layout collapsed to a point")
-    s = (1 - 2 * UV_PAD) / ext
-    return (uv - (lo + hi) / 2) * s + 0.5
+    uv_all = (up - (lo + hi) / 2) * ((1 - 2 * UV_PAD) / ext) + 0.5
+    fill_faces = filled.fill_faces
+    n_fill_flipped = int((signed_uv_areas(uv_all, fill_faces) <= 0).sum()) if len(fill_faces) else 0
+    return uv_all[:n], uv_all[n:], fill_faces, n_fill_flipped, solver, reason, m
 
 
-def _lscm(V, F, loop):
-    import igl
-
-    # pin two boundary vertices far apart (the farthest pair from an arbitrary start, twice)
-    i0 = loop[int(np.argmax(((V[loop] - V[loop[0]]) ** 2).sum(1)))]
-    i1 = loop[int(np.argmax(((V[loop] - V[i0]) ** 2).sum(1)))]
-    dist = float(np.linalg.norm(V[i1] - V[i0]))
-    uv, _ = igl.lscm(V, F, np.array([i0, i1], dtype=np.int64), np.array([[0.0, 0.0], [dist, 0.0]]))
-    if not np.isfinite(uv).all():
-        raise InputError("donor", "LSCM produced non-finite UVs (degenerate triangles?)")
-    # LSCM's energy is orientation-aware but the pinned pair fixes only a similarity; a
-    # mirror-image solution would turn every triangle over, so keep the majority positive
-    if (signed_uv_areas(uv, F) < 0).sum() > len(F) / 2:
-        uv[:, 0] = -uv[:, 0]
-    return _upright(uv, V)
-
-
-def _upright(uv, V):
-    """Rotate the layout so the face stands upright (+x -> +u, +y -> +v) as seen from the front.
-
-    The pinned pair leaves the rotation arbitrary; the best rotation onto the frontal (x, y)
-    projection (orthogonal Procrustes with det = +1) makes texture maps readable like Fig. 4.
-    """
-    a = uv - uv.mean(0)
-    b = V[:, :2] - V[:, :2].mean(0)
-    U, _, Vt = np.linalg.svd(a.T @ b)
-    R = U @ np.diag([1.0, np.sign(np.linalg.det(U @ Vt))]) @ Vt
-    return a @ R
-
-
-def _xatlas(V, F):
-    import igl
-    import xatlas
-
-    vmap, faces, uv = xatlas.parametrize(V.astype(np.float32), F.astype(np.uint32))
-    faces = faces.astype(np.int64)
-    vmap = vmap.astype(np.int64)
-    if len(faces) != len(F) or not (vmap[faces] == F).all():
-        # xatlas keeps the face order for a clean triangle mesh; the seam logic downstream relies on it
-        raise InputError("donor", "xatlas reordered or dropped faces; use method='lscm'")
-    _, chart = igl.facet_components(np.ascontiguousarray(faces))
-    chart = np.asarray(chart, dtype=np.int64)
-    uv = uv.astype(np.float64)
-    # xatlas packs charts with (u, v) in a y-down image; a flip of v keeps CCW faces positive
-    if (signed_uv_areas(uv, faces) < 0).sum() > len(faces) / 2:
-        uv[:, 1] = -uv[:, 1]
-    return uv, faces, vmap, chart
-
-
-def unwrap_disc(V, F, *, method: Literal["lscm", "xatlas"] = "lscm", name: str = "donor") -> UVResult:
-    """Lay out a disc-shaped mesh in the unit square (paper II-B, UV unwrapping).
+def unwrap_disc(V, F, *, method: Literal["lscm", "xatlas"] = "lscm", name: str = "donor", repair: bool = True,
+                repair_iterations: int = 20) -> UVResult:
+    """Lay out a donor mesh in the unit square (paper II-B, UV unwrapping); see the module docstring.
 
     Parameters
     ----------
     V : (n, 3) float64, mm
     F : (m, 3) int64, counter-clockwise
     method : {"lscm", "xatlas"}
-        ``lscm``: one conformal chart, vertex order kept. ``xatlas``: packed charts, vertices
-        on chart seams split (see :attr:`UVResult.vertex_map`).
+        ``lscm``: one conformal chart of the disc (holes filled virtually), vertex order kept;
+        falls back to xatlas for meshes that are no disc even filled. ``xatlas``: packed
+        charts, vertices on chart seams split (see :attr:`UVResult.vertex_map`).
     name : str
         File or array named in errors.
+    repair : bool
+        Re-solve a non-bijective LSCM layout from a Tutte embedding with SLIM.
+    repair_iterations : int
+        SLIM iterations of the repair.
 
     Returns
     -------
@@ -327,23 +274,32 @@ def unwrap_disc(V, F, *, method: Literal["lscm", "xatlas"] = "lscm", name: str =
     Raises
     ------
     InputError
-        The mesh is not a disc ("donor with no UV-able disc ..."), or the solver failed.
+        A mesh no unwrapper takes (``"donor with no UV-able surface: ..."``: unused vertices,
+        duplicate faces, non-manifold edges or vertices, inconsistent winding), an unknown
+        method, or a solver failure.
     """
     from ..mesh import validate_mesh
 
     if method not in METHODS:
         raise InputError(name, f"unknown UV method {method!r}; expected one of {METHODS}")
     V, F = validate_mesh(V, F, name=name)
-    loop = check_disc(F, len(V), name=name)
+    topo = donor_topology(V, F, name=name)
+    fallback = ""
+    if method == "lscm" and not topo.disc_after_fill:
+        fallback = f"not a disc even with its holes filled: {topo.reason_not_disc}"
+        method = "xatlas"
     if method == "lscm":
-        uv = _lscm(V, F, loop)
+        uv, fill_uv, fill_faces, n_fill_flipped, solver, reason, _ = _flatten_filled(V, F, topo, repair,
+                                                                                      repair_iterations)
         faces, vmap, chart = F, np.arange(len(V), dtype=np.int64), np.zeros(len(F), dtype=np.int64)
+        holes, perims = topo.holes, topo.perimeters_mm[1:]
     else:
-        uv, faces, vmap, chart = _xatlas(V, F)
-    uv = _normalise(uv)
-    n_flipped = int((signed_uv_areas(uv, faces) <= 0).sum())
+        uv, faces, vmap, chart = xatlas_charts(V, F)
+        uv = normalise(uv)
+        fill_uv, fill_faces, n_fill_flipped, solver, reason, holes, perims = (np.zeros((0, 2)), np.zeros((0, 3)), 0,
+                                                                              "xatlas", "", (), ())
+    n_flipped, n_cross, cover = _certificate(uv, faces)
     return UVResult(uv=uv, faces=faces, vertex_map=vmap, chart=chart, method=method, n_flipped=n_flipped,
-                    # over all charts' boundaries: packed charts crossing each other overlap too
-                    n_boundary_intersections=boundary_self_intersections(uv, faces),
-                    distortion=distortion_stats(V, uv, F, faces))
-
+                    n_boundary_intersections=n_cross, max_covering=cover, distortion=distortion_stats(V, uv, F, faces),
+                    solver=solver, holes=holes, hole_perimeters_mm=perims, fill_uv=fill_uv, fill_faces=fill_faces,
+                    n_fill_flipped=n_fill_flipped, fallback_reason=fallback, repair_reason=reason)
