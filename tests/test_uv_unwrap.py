@@ -320,7 +320,6 @@ def test_handle_falls_back_to_xatlas():
     ("nonmanifold_edge", "1 non-manifold edges"),
     ("nonmanifold_vertex", "non-manifold vertices"),
     ("duplicate", "1 duplicate faces"),
-    ("unused", "1 vertices are not used by any face"),
     ("winding", "wound in opposite directions"),
 ])
 def test_bad_donors_are_refused_clearly(problem, match):
@@ -339,8 +338,6 @@ def test_bad_donors_are_refused_clearly(problem, match):
         F = np.concatenate([F, F2])
     elif problem == "duplicate":
         F = np.concatenate([F, F[:1, [1, 2, 0]]])
-    elif problem == "unused":
-        V = np.concatenate([V, [[0.0, 0.0, 500.0]]])
     else:
         F = F.copy()
         F[7] = F[7, ::-1]
@@ -348,3 +345,26 @@ def test_bad_donors_are_refused_clearly(problem, match):
     prefix = "" if problem == "duplicate" else "donor with no UV-able surface: .*"
     with pytest.raises(InputError, match=rf"bad.mat: {prefix}{match}"):
         unwrap_disc(V, F, name="bad.mat")
+
+
+@pytest.mark.parametrize("method", ["lscm", "xatlas"])
+def test_unused_vertices_take_their_nearest_vertex_uv(method):
+    """A donor cropped by deleting faces keeps vertices no face uses: the layout of the rest is unchanged."""
+    V, F, _ = holey_disc(h=6.0)
+    extra = np.array([[0.5, 0.2, 3.0], [-24.0, 21.5, 1.0]])  # one over the disc, one in a hole (off its centre)
+    V2 = np.concatenate([extra, V])  # unused vertices first: every index shifts
+    F2 = F + len(extra)
+    ref = unwrap_disc(V, F, method=method)
+    r = unwrap_disc(V2, F2, method=method)
+    assert r.n_unreferenced == 2 and r.summary()["n_unreferenced"] == 2 and r.bijective
+    assert (r.vertex_map[r.faces] == F2).all()
+    assert np.allclose(r.uv[: len(ref.uv)] if method == "xatlas" else r.uv[2:], ref.uv)
+    near = np.argmin(((V[None] - extra[:, None]) ** 2).sum(-1), axis=1)
+    got = r.uv[np.searchsorted(r.vertex_map, [0, 1])] if method == "lscm" else r.uv[len(ref.uv):]
+    assert np.allclose(got, ref.uv[near] if method == "lscm" else ref.uv[np.argmax(ref.vertex_map[:, None] == near,
+                                                                                   axis=0)])
+    if method == "lscm":
+        assert [len(h) for h in r.holes] == [len(h) for h in ref.holes]
+        assert all((h2 == h + 2).all() for h, h2 in zip(ref.holes, r.holes))
+        # donor vertices shift by 2, and so do the hole centres appended after them
+        assert (r.fill_faces == ref.fill_faces + 2).all()

@@ -152,6 +152,9 @@ def layout_warnings(layout) -> list[str]:
         out.append(f"donor {layout.fallback_reason}: laid out with xatlas charts ({layout.n_charts} charts)")
     if layout.repair_reason:
         out.append(layout.repair_reason)
+    if layout.n_unreferenced:
+        out.append(f"{layout.n_unreferenced} donor vertices are used by no face: they take their nearest vertex's UV "
+                   "(no texel and no model UV depends on them)")
     if not layout.bijective:
         out.append(f"donor UV layout is not bijective: {layout.n_flipped} flipped triangles, "
                    f"{layout.n_boundary_intersections} boundary crossings, max covering {layout.max_covering}")
@@ -180,7 +183,7 @@ def uv_stage(donor_path: str | os.PathLike, transfer_dir: str | os.PathLike, out
     ------
     InputError
         Naming the file: a donor no unwrapper takes ("donor with no UV-able surface": non-manifold,
-        duplicate faces, inconsistent winding, unused vertices), a missing or
+        duplicate faces, inconsistent winding), a missing or
         mismatched correspondence map, a missing bundle, a bad destination. Nothing is written
         on failure.
     """

@@ -23,7 +23,9 @@ curved, possibly non-convex rim (a mouth slit), and adds one vertex per hole.
 
 Meshes that stay no disc after filling (several components, handles, closed) are laid out with
 xatlas charts instead; meshes no unwrapper can be trusted with (non-manifold, duplicate faces,
-inconsistent winding, unused vertices) raise :class:`~femtools.errors.InputError`.
+inconsistent winding) raise :class:`~femtools.errors.InputError`. Vertices no face uses are the
+caller's to drop first (:func:`donor_topology` wants none; :func:`~femtools.uv.unwrap.unwrap_disc`
+lays out the used part and gives them their nearest vertex's UV).
 """
 
 from __future__ import annotations
@@ -106,13 +108,13 @@ def donor_topology(V, F, *, name: str = "donor") -> DonorTopology:
     Raises
     ------
     InputError
-        ``"donor with no UV-able surface: ..."`` for unused vertices (they would get no UV),
-        duplicate faces, non-manifold edges or vertices, or inconsistent winding.
+        ``"donor with no UV-able surface: ..."`` for unused vertices (the solvers cannot place
+        them), duplicate faces, non-manifold edges or vertices, or inconsistent winding.
     """
     from ..geometry.topology import mesh_stats
 
     s = mesh_stats(V, F, name=name)
-    problems = [(s.n_unreferenced_vertices, "vertices are not used by any face (they would get no UV)"),
+    problems = [(s.n_unreferenced_vertices, "vertices are not used by any face (drop them first)"),
                 (s.n_duplicate_faces, "duplicate faces (the same three vertices twice)"),
                 (s.n_nonmanifold_edges, "non-manifold edges (shared by more than two faces)"),
                 (s.n_nonmanifold_vertices, "non-manifold vertices (fans touching at a vertex)"),

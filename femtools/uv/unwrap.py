@@ -31,6 +31,7 @@ orientation: counter-clockwise faces (seen from +z, outside) have positive signe
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -93,6 +94,9 @@ class UVResult:
         Virtual faces flipped in UV (they are dropped, so this does not break bijectivity).
     fallback_reason, repair_reason : str
         Why xatlas was used instead of LSCM, why LSCM's layout was repaired ('' if not).
+    n_unreferenced : int
+        Donor vertices no face uses: laid out with their nearest used vertex's UV (no texel and
+        no model UV depends on them).
     """
 
     uv: np.ndarray
@@ -112,6 +116,7 @@ class UVResult:
     n_fill_flipped: int = 0
     fallback_reason: str = ""
     repair_reason: str = ""
+    n_unreferenced: int = 0
 
     def __post_init__(self):
         for name, dt in (("uv", np.float64), ("faces", np.int64), ("vertex_map", np.int64), ("chart", np.int64),
@@ -157,7 +162,8 @@ class UVResult:
                 "max_covering": self.max_covering, "bijective": bool(self.bijective), "distortion": self.distortion,
                 "n_holes": self.n_holes, "holes": self.hole_summaries(), "n_fill_vertices": len(self.fill_uv),
                 "n_fill_faces": len(self.fill_faces), "n_fill_flipped": self.n_fill_flipped,
-                "fallback_reason": self.fallback_reason, "repair_reason": self.repair_reason}
+                "fallback_reason": self.fallback_reason, "repair_reason": self.repair_reason,
+                "n_unreferenced": self.n_unreferenced}
 
 
 def check_disc(F: np.ndarray, n_vertices: int, *, name: str = "donor") -> np.ndarray:
@@ -270,19 +276,52 @@ def unwrap_disc(V, F, *, method: Literal["lscm", "xatlas"] = "lscm", name: str =
     Returns
     -------
     UVResult
+        Vertices no face uses (a donor cropped by deleting faces) get the UV of their nearest
+        used vertex and are counted in :attr:`UVResult.n_unreferenced`.
 
     Raises
     ------
     InputError
-        A mesh no unwrapper takes (``"donor with no UV-able surface: ..."``: unused vertices,
-        duplicate faces, non-manifold edges or vertices, inconsistent winding), an unknown
-        method, or a solver failure.
+        A mesh no unwrapper takes (``"donor with no UV-able surface: ..."``: duplicate faces,
+        non-manifold edges or vertices, inconsistent winding), an unknown method, or a solver
+        failure.
     """
     from ..mesh import validate_mesh
 
     if method not in METHODS:
         raise InputError(name, f"unknown UV method {method!r}; expected one of {METHODS}")
     V, F = validate_mesh(V, F, name=name)
+    n = len(V)
+    used = np.unique(F)
+    if len(used) == n:
+        return _unwrap_used(V, F, method, name, repair, repair_iterations)
+    # the solvers cannot place a vertex without faces: lay out the used part, then give the others
+    # their nearest used vertex's UV (in 3D), which no texel or model UV reads
+    from scipy.spatial import cKDTree
+
+    old_to_new = np.full(n, -1, dtype=np.int64)
+    old_to_new[used] = np.arange(len(used))
+    r = _unwrap_used(V[used], old_to_new[F], method, name, repair, repair_iterations)
+    unused = np.flatnonzero(old_to_new < 0)
+    near = cKDTree(V[used]).query(V[unused])[1]
+    if r.method == "lscm":
+        uv = np.zeros((n, 2))
+        uv[used] = r.uv
+        uv[unused] = r.uv[near]
+        faces, vmap = F, np.arange(n, dtype=np.int64)
+    else:  # split vertices: the unused ones are appended as extra UV vertices
+        first = np.full(len(used), -1, dtype=np.int64)
+        first[r.vertex_map[::-1]] = np.arange(len(r.vertex_map))[::-1]
+        uv = np.concatenate([r.uv, r.uv[first[near]]])
+        faces, vmap = r.faces, np.concatenate([used[r.vertex_map], unused])
+    n_used = len(used)
+    ff = np.where(r.fill_faces < n_used, used[np.minimum(r.fill_faces, n_used - 1)], r.fill_faces - n_used + n)
+    return dataclasses.replace(r, uv=uv, faces=faces, vertex_map=vmap, holes=tuple(used[h] for h in r.holes),
+                               fill_faces=ff, n_unreferenced=len(unused))
+
+
+def _unwrap_used(V, F, method, name, repair, repair_iterations) -> UVResult:
+    """:func:`unwrap_disc` of a mesh whose every vertex is used by a face."""
     topo = donor_topology(V, F, name=name)
     fallback = ""
     if method == "lscm" and not topo.disc_after_fill:
