@@ -23,6 +23,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "uv": ("femtools_cli.commands.uv", "UV-unwrap the donor, bake albedo texture maps, give the model UVs (Fig. 4)."),
     "semantics": ("femtools_cli.commands.semantics", "Upper face, 49 landmarks, 17 contours and segments as JSON (II-C)."),
     "decimate": ("femtools_cli.commands.decimate", "QSlim pyramid (8K/4K/2K) with correspondence maps and carried data (Fig. 6)."),
+    "synth-frames": ("femtools_cli.commands.synth_frames", "Synthetic Kinect v1 frames and sequences with truth, rendered from a build."),
     "qa": ("femtools_cli.commands.qa", "Mesh / dataset QA: topology, holes, edge lengths, figure."),
     "datasets": ("femtools_cli.commands.datasets", "Check a local copy of a licensed dataset."),
     "export-mesh": ("femtools_cli.commands.export_mesh", "Write the donor mean / FaceWarehouse template / mean face to mark landmarks on."),
