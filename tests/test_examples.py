@@ -11,6 +11,7 @@ EXAMPLES = {
     "build_small_model.py": lambda tmp: [str(tmp / "out")],
     "mesh_qa.py": lambda tmp: [str(tmp / "qa_out")],  # its own mask mesh; only an output folder given
     "synth_preview.py": lambda tmp: [str(tmp / "preview.png"), "--small"],
+    "synth_frames_preview.py": lambda tmp: [str(tmp / "frames.png"), "--small"],  # builds a small build in tmp
     "transfer_albedo.py": lambda tmp: [str(tmp / "out")],
 }
 
