@@ -170,3 +170,15 @@ def test_bad_input():
         silhouette_vertices(V + [0, 0, DIST], N, vis, [np.array([0, len(V)])])
     with pytest.raises(InputError, match="grazing_cos"):
         silhouette_vertices(V + [0, 0, DIST], N, vis, lines(), grazing_cos=1.5)
+
+
+def test_inputs_are_not_mutated():
+    V, _ = sphere()
+    pose = pose_at(30.0)
+    Vc, N = pose.apply(V), pose.rotate(V / R_SPHERE)
+    vis = grazing_cosines(Vc, N) < 0
+    L = lines()
+    before = [a.copy() for a in (Vc, N, vis)] + [c.copy() for c in L]
+    silhouette_vertices(Vc, N, vis, L)
+    for a, b in zip([Vc, N, vis] + L, before):
+        np.testing.assert_array_equal(a, b)

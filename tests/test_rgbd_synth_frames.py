@@ -321,3 +321,20 @@ def test_cli(build, tmp_path):
     assert out.meta["summary"]["frames"] == 2 and out.build_dir.resolve() == build.resolve()
     bad = CliRunner().invoke(main, ["synth-frames", str(build / "model"), str(tmp_path / "g")])
     assert bad.exit_code == 2 and "run `femtools build" in bad.output
+
+
+def test_sensor_functions_do_not_mutate_inputs():
+    from femtools.rgbd.synth_frames_sensor import color_sensor, depth_holes
+
+    rng = np.random.default_rng(2)
+    z = rng.uniform(900, 1100, (20, 30))
+    z[:3] = np.nan
+    cos = rng.uniform(0, 1, z.shape)
+    rgb = rng.uniform(0, 1, (20, 30, 3))
+    before = [z.copy(), cos.copy(), rgb.copy()]
+    kinect_depth(z, rng, baseline_mm=75, focal_px=580, noise_at_1m_mm=1.5, subpixel=8)
+    holes = depth_holes(z, cos, rng, grazing_deg=75, edge_px=2, edge_jump_mm=20, dropout=0.1)
+    color_sensor(rgb, rng, noise=0.05)
+    for a, b in zip((z, cos, rgb), before):
+        np.testing.assert_array_equal(a, b)
+    assert holes[3].all() and not holes[:3].any()  # the row next to the missing rows is an edge
