@@ -86,7 +86,8 @@ class BuildInputs:
 
     @property
     def n_render(self) -> int:
-        return int(self.F.max()) + 1 if self.level_to_full is None else len(self.level_to_full)
+        """Vertices of the rendered mesh."""
+        return int(self.model.n_vertices) if self.level_to_full is None else len(self.level_to_full)
 
 
 def read_build(build_dir: str | os.PathLike, level: int = 0) -> BuildInputs:
@@ -238,7 +239,8 @@ def _render_sequence(root: Path, k: int, plist: list[dict], synth: FrameSynthesi
     _write_truth(tdir, rows, constants)
     yaw = [r["angles_deg"][1] for r in rows]
     record = {"name": name, "frames": name, "truth": truth_dirname(k), "n_frames": n,
-              "biwi": biwi_dirname(k) if options.biwi else None, "light": plist[0]["light"],
+              "biwi": biwi_dirname(k) if options.biwi else None,
+              "light": plist[0]["light"] if options.motion == "smooth" else None,
               "depth_kept": float(np.mean([s["depth_kept"] for s in stats])),
               "missing_landmarks": [s["landmarks_missing"] for s in stats],
               "yaw_range_deg": [float(min(yaw)), float(max(yaw))]}

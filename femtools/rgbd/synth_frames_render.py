@@ -220,7 +220,6 @@ class FrameSynthesizer:
                  "landmark_vertices": full_idx, "landmarks_true": uv, "landmarks": noisy, "occluder_cam": occ}
         n_hit = int(np.isfinite(z_clean).sum())
         stats = {"depth_kept": float(np.isfinite(depth).sum() / max(n_hit, 1)),
-                 "landmarks_missing": int(np.isnan(noisy[:, 0]).sum()),
-                 "ms": {**{k: round(v, 2) for k, v in col.timings.items() if k.endswith("_ms")}}}
+                 "landmarks_missing": int(np.isnan(noisy[:, 0]).sum())}
         return {"frame": frame, "truth": truth, "vertices": pose.apply(V_full).astype(np.float32), "mask":
                 mask.reshape(self.color_camera.shape), "stats": stats}
