@@ -4,7 +4,7 @@ They run in a fresh working directory holding ``out/``, a small synthetic build 
 ``make demo`` writes the same layout at full size), with the environment's ``femtools`` on PATH.
 Blocks fenced as ``python`` run as one script each; blocks fenced as ``sh`` run line by line
 (``make`` lines excepted: ``make test`` is this suite, ``make demo`` the full-size build). Blocks
-fenced as ``text`` are templates for the reader's own data and are not run.
+fenced as ``text`` are templates for the reader's own data, ``json`` and ``xml`` file formats: not run.
 """
 
 from __future__ import annotations
@@ -35,7 +35,7 @@ def _blocks(kind: str) -> list[tuple[str, int, str]]:
 def test_docs_have_runnable_blocks():
     assert _blocks("python") and _blocks("sh")
     fences = {m.group(1) for doc in DOCS for m in FENCE.finditer(doc.read_text(encoding="utf-8"))}
-    assert fences <= {"python", "sh", "text", "json"}, f"unknown fences {fences}: mark each block python, sh, text or json"
+    assert fences <= {"python", "sh", "text", "json", "xml"}, f"unknown fences {fences}: mark each block python, sh, text, json or xml"
 
 
 @pytest.fixture(scope="module")

@@ -173,6 +173,34 @@ def _level_warnings(quality: dict, full_loops: int) -> list[str]:
     return warnings
 
 
+def _write_level(ldir: Path, d, lmap, model, options, *, bundle_dir: Path, source: str, transfer, model_uv,
+                 semantics) -> list[str]:
+    """One level folder: its model bundle, maps and the carried data (each by its owner's writer)."""
+    from ..model.bundle import META as BUNDLE_META
+    from ..model.bundle import write_bundle_files
+    from ..semantics import carry_semantics, write_semantics
+    from ..semantics.artifacts import SEMANTICS_FILE
+    from .carry import carry_transfer, carry_uv, level_model
+    from .maps import save_level_map
+
+    ldir.mkdir()
+    info = {"target": d.target, "method": d.method, "chained": options.chained, "source": source}
+    write_bundle_files(ldir, level_model(model, d.source_index, d.F, info=info), options=options,
+                       inputs={"bundle": bundle_dir / BUNDLE_META}, stage="decimate")
+    save_level_map(ldir / LEVEL_MAP, lmap)
+    files = [LEVEL_MAP]
+    n = model.n_vertices
+    if transfer is not None:
+        files += carry_transfer(transfer, d.source_index, ldir, n_full=n)
+    if model_uv is not None:
+        files += carry_uv(model_uv, d.source_index, ldir, n_full=n)
+    if semantics is not None:
+        # the level's own positions let contours be re-snapped as smooth paths on the level mesh
+        write_semantics(ldir / SEMANTICS_FILE, carry_semantics(semantics, lmap, lmap.level_to_full, d.F, level_V=d.V))
+        files.append(SEMANTICS_FILE)
+    return files
+
+
 def decimate_stage(bundle_dir: str | os.PathLike, out_dir: str | os.PathLike, options: DecimateOptions | None = None,
                    *, transfer_dir: str | os.PathLike | None = None, uv_dir: str | os.PathLike | None = None,
                    semantics_dir: str | os.PathLike | None = None,
@@ -207,14 +235,10 @@ def decimate_stage(bundle_dir: str | os.PathLike, out_dir: str | os.PathLike, op
     """
     from ..geometry.topology import mesh_stats
     from ..model import load_bundle
-    from ..model.bundle import META as BUNDLE_META
-    from ..model.bundle import write_bundle_files
-    from ..semantics import carry_semantics, write_semantics
-    from ..semantics.artifacts import SEMANTICS_FILE, read_semantics_output
+    from ..semantics.artifacts import read_semantics_output
     from ..transfer.artifacts import read_transfer
     from ..uv.artifacts import read_model_uv
-    from .carry import carry_transfer, carry_uv, level_model
-    from .maps import save_between, save_level_map
+    from .maps import save_between
     from .quality import level_quality
 
     with run_stage("decimate", out_dir, options, DecimateOptions, marker=PYRAMID_JSON, what="decimate output",
@@ -240,26 +264,11 @@ def decimate_stage(bundle_dir: str | os.PathLike, out_dir: str | os.PathLike, op
         levels_out: dict = {}
         with run.step("carry"):
             for d in pyr.levels:
-                ldir = run.tmp / level_dirname(d.target)
-                ldir.mkdir()
-                info = {"target": d.target, "method": d.method, "chained": options.chained,
-                        "source": run.record(bundle_dir)}
-                write_bundle_files(ldir, level_model(model, d.source_index, d.F, info=info), options=options,
-                                   inputs={"bundle": bundle_dir / BUNDLE_META}, stage="decimate")
-                save_level_map(ldir / LEVEL_MAP, pyr.maps[d.target])
-                files = [LEVEL_MAP]
-                if transfer is not None:
-                    files += carry_transfer(transfer, d.source_index, ldir, n_full=n)
-                if model_uv is not None:
-                    files += carry_uv(model_uv, d.source_index, ldir, n_full=n)
-                if sem is not None:
-                    # the level's own positions let contours be re-snapped as smooth paths on the level mesh
-                    lmap = pyr.maps[d.target]
-                    write_semantics(ldir / SEMANTICS_FILE, carry_semantics(sem, lmap, lmap.level_to_full, d.F,
-                                                                           level_V=d.V))
-                    files.append(SEMANTICS_FILE)
+                files = _write_level(run.tmp / level_dirname(d.target), d, pyr.maps[d.target], model, options,
+                                     bundle_dir=bundle_dir, source=run.record(bundle_dir), transfer=transfer,
+                                     model_uv=model_uv, semantics=sem)
                 levels_out[d.target] = {"n_vertices": d.n_vertices, "n_faces": int(len(d.F)),
-                                        "dir": run.final(ldir.name), "files": files,
+                                        "dir": run.final(level_dirname(d.target)), "files": files,
                                         "quality": quality[d.target].to_dict(), "seconds": round(d.seconds, 4)}
             save_between(run.tmp / MAPS_BETWEEN, pyr.maps)
         with run.step("report"):

@@ -115,6 +115,46 @@ class TransferResult(StageResult):
                 "segments": list(self.segment_names), "warnings": list(self.warnings)}
 
 
+def _correspondence(V, donor, donor_path, mode: str, saved):
+    """The model -> donor map: computed, or a saved one checked against the model and the donor."""
+    from .correspondence import correspondence_map, load_map
+
+    if saved is None:
+        return correspondence_map(V, donor.shape_mean, donor.F, mode=mode, name=str(donor_path))
+    cmap = load_map(saved)
+    if cmap.n_vertices != len(V):
+        raise InputError(saved, f"map has {cmap.n_vertices} model vertices, the model {len(V)}")
+    if cmap.n_donor != donor.n_vertices:
+        raise InputError(saved, f"map refers to {cmap.n_donor} donor vertices but {donor_path} has {donor.n_vertices}")
+    return cmap.with_mode(mode)
+
+
+def _segments_meta(seg, options) -> dict:
+    counts = np.bincount(seg.labels.astype(np.int64) + 1, minlength=len(seg.names) + 1)
+    return {"names": list(seg.names), "label_rule": options.label_rule, "none_label": -1,
+            "label_counts": {"none": int(counts[0]), **{nm: int(c) for nm, c in zip(seg.names, counts[1:])}},
+            "smoothing_steps": options.smoothing_steps, "smoothing_time": options.smoothing_time}
+
+
+def _record(run, options, cmap, albedo, gram, donor, seg, *, bundle, donor_path) -> dict:
+    """``transfer.json``'s figures; the warnings they call for are added to ``run``."""
+    from ..geometry.stats import distance_stats
+
+    surface = cmap.surface_distance
+    far = float((surface > options.max_distance_mm).mean())
+    if far > options.max_far_fraction:
+        run.warnings.append(f"{far:.1%} of model vertices are more than {options.max_distance_mm} mm from the "
+                            f"donor surface (max {surface.max():.2f} mm): check the registration")
+    if options.segments == "auto" and donor.segments is None:
+        run.warnings.append("donor has no segmentation: segments not transferred")
+    return {"n_vertices": cmap.n_vertices, "n_donor_vertices": donor.n_vertices, "n_components": albedo.n_components,
+            "mode": cmap.mode, "distance_mm": distance_stats(cmap.distance), "surface_distance_mm": distance_stats(surface),
+            "vertex_distance_mm": distance_stats(cmap.vertex_distance), "max_distance_mm": options.max_distance_mm,
+            "far_fraction": far, "gram": gram, "orthonormalised": False, "albedo_units": albedo.units,
+            "bundle_dir": run.record(bundle), "donor": run.record(donor_path), "donor_source": donor.source,
+            "warnings": run.warnings, "segments": None if seg is None else list(seg.names)}
+
+
 def transfer_stage(register_dir: str | os.PathLike, donor_path: str | os.PathLike, out_dir: str | os.PathLike,
                    options: TransferOptions | None = None, *, bundle_dir: str | os.PathLike | None = None,
                    correspondence: str | os.PathLike | None = None,
@@ -146,11 +186,10 @@ def transfer_stage(register_dir: str | os.PathLike, donor_path: str | os.PathLik
         Nothing is written on failure.
     """
     from ..datasets.bfm import read_donor
-    from ..geometry.stats import distance_stats
     from ..model import load_bundle
     from ..registration.artifacts import read_register
     from .albedo import gram_deviation, transfer_albedo
-    from .correspondence import correspondence_map, load_map, save_map
+    from .correspondence import save_map
     from .segments import transfer_segments
 
     with run_stage("transfer", out_dir, options, TransferOptions, marker=TRANSFER_JSON, what="transfer output",
@@ -171,16 +210,7 @@ def transfer_stage(register_dir: str | os.PathLike, donor_path: str | os.PathLik
                                  f"{register_dir} was made against a donor with {reg.donor_vertices}")
             run.inputs.update(register_dir=reg.registered_path, donor=donor_path, bundle=bundle)
         with run.step("correspondence"):
-            if correspondence is not None:
-                cmap = load_map(correspondence)
-                if cmap.n_vertices != len(V):
-                    raise InputError(correspondence, f"map has {cmap.n_vertices} model vertices, the model {len(V)}")
-                if cmap.n_donor != donor.n_vertices:
-                    raise InputError(correspondence, f"map refers to {cmap.n_donor} donor vertices but "
-                                     f"{donor_path} has {donor.n_vertices}")
-                cmap = cmap.with_mode(options.mode)
-            else:
-                cmap = correspondence_map(V, donor.shape_mean, donor.F, mode=options.mode, name=str(donor_path))
+            cmap = _correspondence(V, donor, donor_path, options.mode, correspondence)
         with run.step("albedo"):
             albedo = transfer_albedo(cmap, donor)
             gram = gram_deviation(albedo.basis, np.sqrt(len(V) / donor.n_vertices))
@@ -190,35 +220,13 @@ def transfer_stage(register_dir: str | os.PathLike, donor_path: str | os.PathLik
                 seg = transfer_segments(cmap, donor, V, F, label_rule=options.label_rule,
                                         smoothing_steps=options.smoothing_steps,
                                         smoothing_time=options.smoothing_time)
-        stats = distance_stats(cmap.distance)
-        surface = cmap.surface_distance
-        far = float((surface > options.max_distance_mm).mean())
-        if far > options.max_far_fraction:
-            run.warnings.append(f"{far:.1%} of model vertices are more than {options.max_distance_mm} mm from the "
-                                f"donor surface (max {surface.max():.2f} mm): check the registration")
-        if options.segments == "auto" and donor.segments is None:
-            run.warnings.append("donor has no segmentation: segments not transferred")
-        summary = {
-            "n_vertices": len(V), "n_donor_vertices": donor.n_vertices, "n_components": albedo.n_components,
-            "mode": cmap.mode, "distance_mm": stats, "surface_distance_mm": distance_stats(surface),
-            "vertex_distance_mm": distance_stats(cmap.vertex_distance),
-            "max_distance_mm": options.max_distance_mm, "far_fraction": far, "gram": gram,
-            "orthonormalised": False, "albedo_units": albedo.units, "bundle_dir": run.record(bundle),
-            "donor": run.record(donor_path), "donor_source": donor.source, "warnings": run.warnings,
-            "segments": None if seg is None else list(seg.names),
-        }
+        summary = _record(run, options, cmap, albedo, gram, donor, seg, bundle=bundle, donor_path=donor_path)
         with run.step("write"):
             tmp = run.tmp
             save_map(tmp / TRANSFER_FILES["correspondence"], cmap)
-            seg_meta = None
-            if seg is not None:
-                counts = np.bincount(seg.labels.astype(np.int64) + 1, minlength=len(seg.names) + 1)
-                seg_meta = {"names": list(seg.names), "label_rule": options.label_rule, "none_label": -1,
-                            "label_counts": {"none": int(counts[0]),
-                                             **{nm: int(c) for nm, c in zip(seg.names, counts[1:])}},
-                            "smoothing_steps": options.smoothing_steps, "smoothing_time": options.smoothing_time}
             write_vertex_arrays(tmp, albedo=albedo, segment_labels=None if seg is None else seg.labels,
-                                segment_weights=None if seg is None else seg.weights, segments_meta=seg_meta)
+                                segment_weights=None if seg is None else seg.weights,
+                                segments_meta=None if seg is None else _segments_meta(seg, options))
             if options.qa:
                 from .qa_report import transfer_report
 
@@ -228,5 +236,5 @@ def transfer_stage(register_dir: str | os.PathLike, donor_path: str | os.PathLik
         paths = {key: run.final(f) for key, f in TRANSFER_FILES.items() if (tmp / f).is_file() or key == "options"}
     return TransferResult(out_dir=run.out_dir, seconds=run.seconds, warnings=tuple(run.warnings), paths=paths,
                           n_vertices=len(V), n_donor_vertices=donor.n_vertices, n_components=albedo.n_components,
-                          mode=cmap.mode, distance_mm=stats, far_fraction=far, gram=gram,
-                          segment_names=() if seg is None else seg.names)
+                          mode=cmap.mode, distance_mm=summary["distance_mm"], far_fraction=summary["far_fraction"],
+                          gram=gram, segment_names=() if seg is None else seg.names)
