@@ -101,7 +101,8 @@ def bench_case(name, model, V, args, *, rigid=False, vertices=None, truth=None):
     t, med, r = timed(lambda: project(model, V, rigid=rigid, vertices=vertices), args.repeat)
     extra = f"converged={r.converged} ({r.reason})"
     if truth is not None:
-        extra += f", R err {rot_deg(r.R, truth[0]):.1e} deg, t err {np.linalg.norm(r.t - truth[1]):.1e} mm"
+        extra += (f", vs the applied pose: R {rot_deg(r.R, truth[0]):.1e} deg, "
+                  f"t {np.linalg.norm(r.t - truth[1]):.1e} mm")
     row("femtools project (LM)", t, med, r.iterations, r.rms_mm, extra)
     if args.scipy:
         for method in ("trf", "lm"):
@@ -175,6 +176,7 @@ def main() -> None:
     bench_case("rigid=True, in-span face rotated 24 deg, shifted 56 mm", model, V @ R.T + tt, args,
                rigid=True, truth=(R, tt))
     if Vt is not None:
+        # off the span, the best pose need not be the applied one (the model's modes absorb some)
         bench_case("rigid=True, training mesh rotated and shifted", model, Vt @ R.T + tt, args, rigid=True,
                    truth=(R, tt))
 
