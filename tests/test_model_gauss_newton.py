@@ -6,14 +6,24 @@ import warnings
 
 import numpy as np
 import pytest
+from test_model_hosvd import small_tensor
 
 from femtools.model.bilinear import BuildOptions, build_bilinear
-from femtools.model.gauss_newton import (GramBlock, LMOptions, ResidualBlock, bilinear_jacobians,
-                                         inverse_pose_jacobian, irls_weights, levenberg_marquardt,
-                                         normal_equations, pose_jacobian, prior_block, rotate_update, skew)
+from femtools.model.gauss_newton import (
+    GramBlock,
+    LMOptions,
+    ResidualBlock,
+    bilinear_jacobians,
+    inverse_pose_jacobian,
+    irls_weights,
+    levenberg_marquardt,
+    normal_equations,
+    pose_jacobian,
+    prior_block,
+    rotate_update,
+    skew,
+)
 from femtools.model.projection import ProjectionProblem, ProjectionWarning, project
-
-from test_model_hosvd import small_tensor
 
 
 @pytest.fixture(scope="module")

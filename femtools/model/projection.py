@@ -37,8 +37,17 @@ import numpy as np
 
 from ..errors import InputError
 from .bilinear import BilinearModel
-from .gauss_newton import (GramBlock, LMOptions, ResidualBlock, bilinear_jacobians, inverse_pose_jacobian,
-                           levenberg_marquardt, normal_equations, prior_block, rotate_update)
+from .gauss_newton import (
+    GramBlock,
+    LMOptions,
+    ResidualBlock,
+    bilinear_jacobians,
+    inverse_pose_jacobian,
+    levenberg_marquardt,
+    normal_equations,
+    prior_block,
+    rotate_update,
+)
 
 __all__ = ["ProjectionResult", "ProjectionWarning", "ProjectionProblem", "project", "solve_tikhonov"]
 
