@@ -120,7 +120,7 @@ def test_uv_stage_laid_the_holes_out(open_donor_build):
     assert meta["roundtrip"]["p99"] < 0.02
     assert {"n_on_hole_rim", "n_over_hole", "n_flipped_over_hole"} <= set(meta["model"])
     html = (uv_dir / "qa" / "index.html").read_text()
-    assert "filled virtually" in html and (uv_dir / "qa" / "figures" / "uv_layout.png").is_file()
+    assert "dilation margin" in html and "Donor holes" in html and (uv_dir / "qa" / "figures" / "uv_layout.png").is_file()
 
 
 def _ict_donor(npz, lim: int = 9409, seed: int = 7):

@@ -186,7 +186,8 @@ def test_donor_with_a_hole_is_unwrapped_and_the_hole_stays_empty(holey):
     assert hp["empty"] > 0 and hp["margin"] > 0 and hp["empty"] + hp["margin"] == hp["total"]
     assert (mask == 128).sum() >= hp["margin"] and (mask == 0).sum() >= hp["empty"]
     html = (d / "uv" / "qa" / "index.html").read_text()
-    assert "holes" in html and "filled virtually" in html and (d / "uv" / "qa" / "figures" / "uv_layout.png").is_file()
+    assert "dilation margin" in html and "Donor holes" in html
+    assert (d / "uv" / "qa" / "figures" / "uv_layout.png").is_file()
 
 
 def test_model_vertices_over_the_hole_take_the_rim_uv_and_are_counted(holey):

@@ -215,48 +215,69 @@ def test_holes_are_empty_in_the_mask_but_for_the_margin():
     assert (~R.filled[in_hole]).sum() > 50
 
 
-def test_lscm_repair_when_the_layout_folds(monkeypatch):
-    """A folded LSCM layout (one vertex pushed across its neighbours) is re-solved from Tutte with SLIM."""
-    from femtools.uv import unwrap as unwrap_mod
+def _folding_lscm(real, n):
+    """An LSCM that folds the layout: one inner vertex pushed far across its neighbours."""
 
-    V, F, _ = holey_disc(cap_radius=110.0)
-    real = unwrap_mod.lscm
-
-    def folding_lscm(Vf, Ff, rim):
+    def lscm(Vf, Ff, rim):
         uv = real(Vf, Ff, rim).copy()
-        v = np.setdiff1d(np.arange(len(V)), rim)[len(V) // 2]
+        v = np.setdiff1d(np.arange(n), rim)[n // 2]
         nb = np.unique(Ff[(Ff == v).any(1)])
         uv[v] = uv[v] + 3.0 * (uv[nb].mean(0) - uv[v]) + 2.5 * (uv[nb].max(0) - uv[nb].min(0))
         return uv
 
-    monkeypatch.setattr(unwrap_mod, "lscm", folding_lscm)
+    return lscm
+
+
+def test_lscm_repair_when_the_layout_folds(monkeypatch):
+    """A folded LSCM layout is re-laid on a patch around the fold; the rest of the layout stays LSCM's."""
+    from femtools.uv import unwrap as unwrap_mod
+
+    V, F, _ = holey_disc(cap_radius=110.0)
+    good = unwrap_disc(V, F)
+    monkeypatch.setattr(unwrap_mod, "lscm", _folding_lscm(unwrap_mod.lscm, len(V)))
     broken = unwrap_disc(V, F, repair=False)
     assert not broken.bijective and broken.n_flipped > 0
     r = unwrap_disc(V, F)
-    assert r.solver == "tutte+slim" and "flipped" in r.repair_reason and r.bijective
+    assert r.solver == "lscm+patch" and "flipped" in r.repair_reason and "patch" in r.repair_reason and r.bijective
     assert (r.vertex_map == np.arange(len(V))).all() and r.n_holes == 3
+    # the patch comes back (nearly) where the unfolded LSCM layout has it, and the rest is LSCM's own
+    # up to the similarity that upright / normalise apply: residuals ~1e-6 away from the fold
+    assert similarity_residual(good.uv, r.uv) < 1e-4 < similarity_residual(good.uv, broken.uv)
+    assert r.distortion["conformal"]["median"] < 1.05
+
+
+def test_global_repair_when_no_patch_works(monkeypatch):
+    from femtools.uv import unwrap as unwrap_mod
+
+    V, F, _ = holey_disc(cap_radius=110.0)
+    monkeypatch.setattr(unwrap_mod, "lscm", _folding_lscm(unwrap_mod.lscm, len(V)))
+    monkeypatch.setattr(unwrap_mod, "repair_locally", lambda *a, **k: None)
+    r = unwrap_disc(V, F)
+    assert r.solver == "tutte+slim" and "Tutte embedding of the filled disc" in r.repair_reason and r.bijective
     assert r.distortion["conformal"]["median"] < 1.1
 
 
-def test_tutte_is_one_to_one_and_slim_keeps_it_so():
+def test_tutte_reproduces_a_planar_mesh_and_slim_keeps_it_one_to_one():
     from femtools.uv.solvers import slim_conformal, tutte
     from femtools.uv.topology import donor_topology, fill_holes
 
+    # mean-value weights reproduce linear functions: with the true rim, a planar mesh comes back exactly
+    V, F, _ = holey_disc(h=5.0)
+    topo = donor_topology(V, F)
+    filled = fill_holes(V, F, topo.holes)
+    uv = tutte(filled.V, filled.F, topo.outer, rim_uv=V[topo.outer, :2])
+    assert np.abs(uv - filled.V[:, :2]).max() < 1e-9
+    # on a cap with the rim on a circle: one-to-one, and SLIM keeps every triangle positive
     V, F, _ = holey_disc(cap_radius=90.0, h=5.0)
     topo = donor_topology(V, F)
     filled = fill_holes(V, F, topo.holes)
     uv0 = tutte(filled.V, filled.F, topo.outer)
     assert (signed_uv_areas(uv0, filled.F) > 0).all()
-    rim = uv0[topo.outer]
-    assert np.allclose(np.linalg.norm(rim, axis=1), 1.0)  # rim on the unit circle
-    uv = slim_conformal(filled.V, filled.F, uv0, 10)
+    assert np.allclose(np.linalg.norm(uv0[topo.outer], axis=1), 1.0)  # rim on the unit circle
+    uv = slim_conformal(filled.V, filled.F, uv0, 5)
     assert (signed_uv_areas(uv, filled.F) > 0).all()
-
-    def conf(u):
-        s = jacobian_singular_values(filled.V, u, filled.F)
-        return np.median(s[:, 0] / s[:, 1])
-
-    assert conf(uv) < conf(uv0) and conf(uv) < 1.1
+    s = jacobian_singular_values(filled.V, uv, filled.F)
+    assert np.median(s[:, 0] / s[:, 1]) < 1.05
 
 
 def test_fill_fans_are_wound_like_the_donor():

@@ -2,8 +2,8 @@
 principal components into dense texture maps, and give the bilinear model UV coordinates through
 the registration correspondence.
 
-Modules: :mod:`.unwrap` (the layout: LSCM of the disc with holes filled virtually, repaired by
-Tutte + SLIM when it folds, xatlas for non-discs), :mod:`.topology` (disc, holes, refusals,
+Modules: :mod:`.unwrap` (the layout: LSCM of the donor, holes kept; repaired by Tutte + SLIM
+on the virtually filled disc when it folds; xatlas for non-discs), :mod:`.topology` (disc, holes, refusals,
 virtual fill), :mod:`.solvers` (LSCM, Tutte, SLIM, xatlas), :mod:`.quality` (bijectivity
 certificate, distortion), :mod:`.bake`
 (rasterise once, bake many maps, dilate, sample), :mod:`.model_uv` (model UVs, flips, seams),

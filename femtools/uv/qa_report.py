@@ -131,10 +131,14 @@ def uv_report(summary: dict, layout, muv, model, art_dir: str | Path, n_pc: int,
     F = np.asarray(model.faces, dtype=np.int64)
     rep = Report("UV atlas and texture maps")
     lay = summary["layout"]
-    fill = (f" Its {lay['n_holes']} holes (open eyes, mouth) were filled virtually for the flattening "
-            f"({lay['n_fill_vertices']} centre vertices, {lay['n_fill_faces']} fan triangles) and dropped again: "
-            "the holes are empty in the layout and the texture but for the dilation margin."
-            if lay.get("n_holes") else "")
+    fill = (f" It has {lay['n_holes']} holes (open eyes, mouth): LSCM flattened it with their rims free; a repair "
+            f"works on the disc with the holes filled virtually ({lay['n_fill_vertices']} centre vertices, "
+            f"{lay['n_fill_faces']} fan triangles, dropped again). The holes are empty in the layout and the texture "
+            "but for the dilation margin." if lay.get("n_holes") else "")
+    if lay.get("repair_reason"):
+        fill += f" Repair: {lay['repair_reason']}."
+    if lay.get("fallback_reason"):
+        fill += f" The donor is {lay['fallback_reason']}: xatlas charts."
     rep.add_paragraph(f"Donor unwrapped with {lay['method']} (solver {lay.get('solver', lay['method'])}) into "
                       f"{lay['n_charts']} chart(s): {lay['n_flipped']} flipped triangles, "
                       f"{lay['n_boundary_intersections']} boundary crossings, max covering {lay.get('max_covering', 1)} "
@@ -153,9 +157,9 @@ def uv_report(summary: dict, layout, muv, model, art_dir: str | Path, n_pc: int,
 
     if summary.get("holes"):
         rows = [{k: v for k, v in h.items() if k != "uv_centre"} for h in summary["holes"]]
-        rep.add_table(rows, caption="Donor holes filled virtually: rim vertices, 3D perimeter (mm), UV area (fraction "
-                                    "of the square), and model vertices whose closest donor point is on the rim / over "
-                                    f"the hole. Policy: {summary.get('hole_policy', '')}")
+        rep.add_table(rows, caption="Donor holes: rim vertices, 3D perimeter (mm), UV area (fraction of the square), "
+                                    "and model vertices whose closest donor point is on the rim / over the hole. "
+                                    f"Policy: {summary.get('hole_policy', '')}")
         hp = summary["texture"].get("hole_pixels", {})
         if hp:
             rep.add_key_values(hp, caption="Texture pixels inside the donor holes: margin (dilated from the rim, "

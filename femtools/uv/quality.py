@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 __all__ = ["signed_uv_areas", "jacobian_singular_values", "distortion_stats", "boundary_self_intersections",
-           "boundary_half_edges", "max_covering"]
+           "boundary_half_edges", "max_covering", "certificate", "crossing_counts"]
 
 
 def signed_uv_areas(uv: np.ndarray, F: np.ndarray) -> np.ndarray:
@@ -104,26 +104,42 @@ def boundary_half_edges(F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     F = np.asarray(F, dtype=np.int64)
     half = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
     face = np.tile(np.arange(len(F), dtype=np.int64), 3)
-    key = np.sort(half, axis=1)
-    _, inv, counts = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+    n = int(F.max()) + 1 if F.size else 1
+    # one integer per undirected edge: a 1-D unique is ~10x faster than unique rows at 100K faces
+    code = np.minimum(half[:, 0], half[:, 1]) * n + np.maximum(half[:, 0], half[:, 1])
+    _, inv, counts = np.unique(code, return_inverse=True, return_counts=True)
     single = counts[inv.reshape(-1)] == 1
     return half[single], face[single]
 
 
-def boundary_self_intersections(uv: np.ndarray, F: np.ndarray) -> int:
+def certificate(uv: np.ndarray, F: np.ndarray) -> tuple[int, int, int]:
+    """``(flipped or collapsed triangles, boundary crossings, max covering)``: one-to-one is ``(0, 0, 1)``."""
+    E, face = boundary_half_edges(F)
+    n_flipped = int((signed_uv_areas(uv, F) <= 0).sum())
+    return n_flipped, boundary_self_intersections(uv, F, edges=E), max_covering(uv, F, edges=(E, face))
+
+
+def boundary_self_intersections(uv: np.ndarray, F: np.ndarray, *, edges: np.ndarray | None = None) -> int:
     """Number of pairs of non-adjacent boundary edges of a layout that cross.
 
     Every boundary loop counts: the outer rim, the rims of holes (eyes, mouth) and, for a
     multi-chart layout, every chart's rim, so a hole crossing the outer rim or another hole
-    is caught as well as a rim crossing itself.
+    is caught as well as a rim crossing itself. ``edges``: :func:`boundary_half_edges` of ``F``
+    when already known.
     """
+    E = boundary_half_edges(F)[0] if edges is None else edges
+    return int(crossing_counts(uv, E).sum()) // 2
+
+
+def crossing_counts(uv: np.ndarray, E: np.ndarray) -> np.ndarray:
+    """``(b,) int64``: for each boundary edge of ``E (b, 2)``, how many non-adjacent boundary edges cross it."""
     uv = np.asarray(uv, dtype=np.float64)
-    E, _ = boundary_half_edges(F)
+    E = np.asarray(E, dtype=np.int64)
+    out = np.zeros(len(E), dtype=np.int64)
     if not len(E):
-        return 0
+        return out
     p, r = uv[E[:, 0]], uv[E[:, 1]] - uv[E[:, 0]]
     chunk = max(16, int(2e6 // len(E)))  # bounds the (chunk, |E|) temporaries to ~16 MB each
-    count = 0
     for s0 in range(0, len(E), chunk):
         sl = slice(s0, s0 + chunk)
         # segment i: p_i + t r_i, segment j: p_j + u r_j; cross where 0 < t, u < 1
@@ -136,11 +152,11 @@ def boundary_self_intersections(uv: np.ndarray, F: np.ndarray) -> int:
         t, u = t / rxs, u / rxs
         shared = (E[sl, None, :, None] == E[None, :, None, :]).any((2, 3))
         hit = (~par) & (~shared) & (t > 0) & (t < 1) & (u > 0) & (u < 1)
-        count += int(hit.sum())
-    return count // 2
+        out[sl] = hit.sum(1)
+    return out
 
 
-def max_covering(uv: np.ndarray, F: np.ndarray) -> int:
+def max_covering(uv: np.ndarray, F: np.ndarray, *, edges: tuple | None = None) -> int:
     """Most layout triangles covering one point just inside any boundary loop.
 
     For a layout with no flipped triangle, the number of triangles covering a point is the
@@ -154,27 +170,26 @@ def max_covering(uv: np.ndarray, F: np.ndarray) -> int:
     ----------
     uv : (k, 2) float64
     F : (m, 3) int64
+    edges : ``(E, face)`` of :func:`boundary_half_edges`, optional
 
     Returns
     -------
     int
         0 without boundary (a closed layout), else >= 1.
     """
-    import igl
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
 
     uv = np.asarray(uv, dtype=np.float64)
-    F = np.ascontiguousarray(F, dtype=np.int64)
-    E, face = boundary_half_edges(F)
+    F = np.asarray(F, dtype=np.int64)
+    E, face = boundary_half_edges(F) if edges is None else edges
     if not len(E):
         return 0
-    # one boundary edge per loop, probed a hair inside its face
-    first = []
-    pos = {(int(a), int(b)): i for i, (a, b) in enumerate(E)}
-    for loop in igl.boundary_loop_all(F):
-        lp = np.asarray(loop)
-        a, b = int(lp[0]), int(lp[1 % len(lp)])
-        first.append(pos.get((a, b), pos.get((b, a), 0)))
-    idx = np.asarray(first, dtype=np.int64)
+    # one boundary edge per loop (a loop is a connected piece of the boundary-edge graph)
+    n = len(uv)
+    graph = coo_matrix((np.ones(len(E)), (E[:, 0], E[:, 1])), shape=(n, n))
+    _, label = connected_components(graph, directed=False)
+    _, idx = np.unique(label[E[:, 0]], return_index=True)
     mid = 0.5 * (uv[E[idx, 0]] + uv[E[idx, 1]])
     centroid = uv[F[face[idx]]].mean(1)
     probe = mid + 1e-4 * (centroid - mid)

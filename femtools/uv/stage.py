@@ -50,11 +50,11 @@ class UVOptions:
     """Options of the ``uv`` stage."""
 
     method: Literal["lscm", "xatlas"] = opt(
-        "lscm", "unwrapping: one least-squares conformal chart of the donor disc (libigl; holes such as open eyes "
-                "and mouth filled virtually and dropped again; vertex order kept; xatlas when the donor is no disc "
-                "even filled) or xatlas packed charts (splits vertices on seams)")
-    repair: bool = opt(True, "when the LSCM layout is not one-to-one, re-solve it from a Tutte embedding with SLIM "
-                             "(conformal energy, never flips a triangle)")
+        "lscm", "unwrapping: one least-squares conformal chart of the donor (libigl; holes such as open eyes and "
+                "mouth stay holes; vertex order kept; xatlas when the donor is no disc even with its holes filled) or "
+                "xatlas packed charts (splits vertices on seams)")
+    repair: bool = opt(True, "when the LSCM layout is not one-to-one, re-lay a patch around its folds (Tutte + SLIM on "
+                             "a conformal energy, which never flips a triangle), else the whole disc")
     hole_tolerance_mm: float = opt(
         1.0, "a model vertex whose closest donor point is on a hole's rim and farther than this (mm) counts as over "
              "the hole (it takes the rim's UV; counted in uv.json)")
@@ -132,15 +132,20 @@ def _mask_image(raster) -> np.ndarray:
 def hole_pixels(layout, raster) -> dict:
     """Texture pixels whose centre lies in a donor hole, split by what the mask gives them.
 
-    The holes are rasterised through their virtual fill (not baked): ``empty`` pixels have no
-    value, ``margin`` pixels were filled by the dilation from the rim.
+    A hole is the inside of its rim polygon in UV (the layout certifies the rims simple);
+    ``empty`` pixels have no value, ``margin`` pixels were filled by the dilation from the rim.
     """
-    from .bake import rasterize
+    from matplotlib.path import Path as Polygon
+
+    from .bake import pixel_centres
 
     if not layout.n_holes:
         return {"total": 0, "margin": 0, "empty": 0}
-    inside = rasterize(np.concatenate([layout.uv, layout.fill_uv]), layout.fill_faces,
-                       (raster.width, raster.height), dilation_px=0).covered & ~raster.covered
+    centres = pixel_centres(raster.width, raster.height).reshape(-1, 2)
+    inside = np.zeros(len(centres), dtype=bool)
+    for rim in layout.holes:
+        inside |= Polygon(layout.uv[rim]).contains_points(centres)
+    inside = inside.reshape(raster.height, raster.width) & ~raster.covered
     filled = raster.filled
     return {"total": int(inside.sum()), "margin": int((inside & filled).sum()), "empty": int((inside & ~filled).sum())}
 

@@ -1,22 +1,24 @@
 """What kind of surface a donor is, for unwrapping: a disc, a disc with holes, or neither.
 
 A real donor may have open eyes and mouth: its outer rim plus one boundary loop per hole. Such a
-mesh is unwrapped as a disc by filling each hole *virtually* (:func:`fill_holes`): one centre
-vertex per hole and a fan of triangles to its rim, appended after the donor's vertices and faces
-so the donor's own vertex order is untouched; the unwrapper drops them again afterwards.
+mesh is a disc once each hole is filled *virtually* (:func:`fill_holes`): one centre vertex per
+hole and a fan of triangles to its rim, appended after the donor's vertices and faces so the
+donor's own vertex order is untouched; the unwrapper drops them again afterwards.
 
-Why fill rather than cut (or leave the holes free):
+What the fill is for, and what it is not (measured, ``benchmarks/bench_uv_holes.py``):
 
-- cutting a seam from each hole to the rim splits the vertices along the seam, so the layout no
-  longer has the donor's vertex set, and a seam runs through the cheek: model triangles straddling
-  it would need split vertices of their own to texture cleanly;
-- a filled donor is a disc, so Tutte's theorem applies: a convex-boundary embedding with positive
-  weights is one-to-one, which gives :mod:`.solvers` a guaranteed bijective start when LSCM folds
-  triangles over (it does at the ICT mouth corners, with or without the fill);
-- the fill keeps each hole's rim an *interior* curve of the flattened disc, surrounded by the fill
-  triangles, so the rim cannot fold onto the face; with free hole rims (no fill) LSCM crossed rims
-  on the ICT face (BENCHMARKS.md). Measured cost of the fill on the synthetic donor with open eyes
-  and mouth: conformal distortion median 1.0154 filled vs 1.0132 with free rims.
+- LSCM itself runs on the donor *as it is*, hole rims free: libigl's LSCM has natural boundary
+  conditions on every boundary, so it needs no disc. With the fill, LSCM must also flatten the
+  fan's cone (its angles at the centre do not sum to 2 pi on a curved face), which pushes on
+  the rims: on the full-size synthetic donor with eyes and mouth cut, free rims gave conformal
+  median 1.0054 and a one-to-one layout, the filled disc 1.0162 with 1 flipped triangle and 2
+  crossing rim edges; on the ICT face 1.0264 against 1.0309 (both fold at the mouth corners).
+- The fill makes the donor a disc, which the *repair* needs: Tutte's theorem (a convex-rim
+  embedding with positive weights is one-to-one) holds for discs only, and a repair patch that
+  reaches a hole must cover it (its fan) rather than end at a free rim.
+- Cutting (a seam from each hole to the rim) was not chosen: it splits the vertices along the
+  seam, so the layout no longer has the donor's vertex set, and the seam runs through the
+  cheek, where model triangles straddling it would need split vertices to texture cleanly.
 
 A centre fan rather than a triangulation of the hole polygon: it needs no planar projection of a
 curved, possibly non-convex rim (a mouth slit), and adds one vertex per hole.

@@ -1,19 +1,21 @@
 """UV unwrapping of the donor (paper II-B, UV unwrapping [11]: Levy et al., LSCM, 2002).
 
 The donor (BFM) is a topological disc, so one least-squares conformal map lays it out in the
-plane without cuts. A real donor may have open eyes and mouth: :func:`unwrap_disc` then fills
-each hole virtually (:func:`~femtools.uv.topology.fill_holes`: a centre vertex and a fan per
-hole, appended after the donor's vertices), flattens the filled disc and drops the fill again,
-so the layout keeps the donor's vertices in their order and the holes stay empty in UV (see
-:mod:`femtools.uv.topology` for why fill rather than cut).
+plane without cuts. A real donor may have open eyes and mouth; the layout still keeps the
+donor's vertices in their order, one chart, and the holes stay empty in UV
+(:mod:`femtools.uv.topology` says why and what was measured).
 
 ``method="lscm"`` (default):
 
-1. LSCM of the (filled) disc, two rim vertices pinned far apart (:func:`~.solvers.lscm`);
-2. if that layout is not one-to-one (LSCM folds triangles over at sharp creases such as the
-   ICT mouth corners) and ``repair`` is on, a Tutte embedding of the filled disc (one-to-one by
-   construction) relaxed by SLIM on a conformal energy, which never flips a triangle
-   (:func:`~.solvers.tutte`, :func:`~.solvers.slim_conformal`);
+1. LSCM of the donor as it is, hole rims free, two outer-rim vertices pinned far apart
+   (:func:`~.solvers.lscm`);
+2. if that layout is not one-to-one (LSCM folds triangles over at sharp creases such as the ICT
+   mouth corners) and ``repair`` is on: the holes are filled virtually
+   (:func:`~femtools.uv.topology.fill_holes`) and a patch around the folds is re-laid
+   (mean-value Tutte with the patch rim held, then SLIM on a conformal energy, which never flips
+   a triangle; :func:`~.solvers.repair_locally`), the rest of the layout kept; when no patch
+   works, the whole filled disc is re-solved the same way from a circle rim (one-to-one by
+   Tutte's theorem); the fill is dropped again;
 3. a donor that is no disc even with its holes filled (several components, handles, closed) is
    laid out with xatlas charts instead, and :attr:`UVResult.fallback_reason` says why.
 
@@ -40,13 +42,16 @@ import numpy as np
 from ..arrays import readonly_copy
 from ..errors import InputError
 from .quality import (
+    boundary_half_edges,
     boundary_self_intersections,
+    certificate,
+    crossing_counts,
     distortion_stats,
     jacobian_singular_values,
     max_covering,
     signed_uv_areas,
 )
-from .solvers import UV_PAD, lscm, normalise, slim_conformal, tutte, upright, xatlas_charts
+from .solvers import UV_PAD, lscm, normalise, repair_locally, slim_conformal, tutte, upright, xatlas_charts
 from .topology import DonorTopology, donor_topology, fill_holes
 
 __all__ = ["UVResult", "unwrap_disc", "check_disc", "signed_uv_areas", "jacobian_singular_values",
@@ -82,12 +87,14 @@ class UVResult:
         :func:`distortion_stats` (conformal ratio ``s1 / s2`` and area ratio quantiles) over the
         donor's own faces (the virtual fill is not counted).
     solver : str
-        ``lscm``, ``tutte+slim`` (the repair) or ``xatlas``.
+        ``lscm``, ``lscm+patch`` (repaired around its folds), ``tutte+slim`` (the whole disc
+        re-solved) or ``xatlas``.
     holes : tuple of (h_i,) int64
-        The donor's hole rims (donor vertex indices, in rim order) that were filled virtually.
+        The donor's hole rims (donor vertex indices, in rim order; every loop but the outer rim).
     hole_perimeters_mm : tuple of float
     fill_uv : (h, 2) float64
-        UV of each hole's virtual centre vertex (inside the hole; dropped from ``uv``).
+        UV of each hole's virtual centre vertex: where a repair placed it, else its rim's UV
+        centroid (dropped from ``uv``).
     fill_faces : (f, 3) int64
         The virtual fan faces, indexing ``concatenate([uv, fill_uv])``.
     n_fill_flipped : int
@@ -220,28 +227,39 @@ def check_disc(F: np.ndarray, n_vertices: int, *, name: str = "donor") -> np.nda
     return np.asarray(loops[0], dtype=np.int64)
 
 
-def _certificate(uv, F) -> tuple[int, int, int]:
-    """``(flipped, boundary crossings, max covering)`` of a layout."""
-    n_flipped = int((signed_uv_areas(uv, F) <= 0).sum())
-    return n_flipped, boundary_self_intersections(uv, F), max_covering(uv, F)
+def _flatten(V, F, topo: DonorTopology, repair: bool, iterations: int):
+    """LSCM of the donor as it is (hole rims free), repaired on the virtually filled disc when not one-to-one.
 
-
-def _flatten_filled(V, F, topo: DonorTopology, repair: bool, iterations: int):
-    """LSCM of the virtually filled donor, repaired by Tutte + SLIM when not one-to-one."""
-    filled = fill_holes(V, F, topo.holes)
-    n, m = filled.n_vertices, filled.n_faces
-    raw = lscm(filled.V, filled.F, topo.outer)
+    Returns ``(uv (n, 2), fill_uv (h, 2), fill_faces, n_fill_flipped, solver, reason, certificate)``.
+    """
+    n = len(V)
+    raw = lscm(V, F, topo.outer)
     solver, reason = "lscm", ""
-    cert = _certificate(raw[:n], F)
+    cert = certificate(raw, F)
+    filled = fill_holes(V, F, topo.holes)
+    # until a repair places them, each hole's centre sits at its rim's UV centroid
+    centres = np.array([raw[h].mean(0) for h in topo.holes]).reshape(-1, 2)
+    raw = np.concatenate([raw, centres])
     if repair and (cert[0] or cert[1] or cert[2] > 1):
         reason = (f"LSCM layout not one-to-one ({cert[0]} flipped triangles, {cert[1]} boundary crossings, "
-                  f"max covering {cert[2]}): re-solved from a Tutte embedding with SLIM")
-        fixed = slim_conformal(filled.V, filled.F, tutte(filled.V, filled.F, topo.outer), iterations)
-        fixed_cert = _certificate(fixed[:n], F)
-        # keep LSCM's layout if the repair did no better (it should never happen: SLIM keeps Tutte's
-        # positive triangles), so the certificate below reports what was kept
+                  f"max covering {cert[2]})")
+        E, face = boundary_half_edges(F)
+        bad = np.union1d(np.flatnonzero(signed_uv_areas(raw, F) <= 0), face[crossing_counts(raw, E) > 0])
+        groups = np.concatenate([np.full(len(F), -1, dtype=np.int64), filled.hole_of_face])
+        fixed = repair_locally(filled.V, filled.F, raw, bad, groups=groups, held=topo.outer,
+                               iterations=iterations) if len(bad) else None
+        fixed_cert = certificate(fixed[:n], F) if fixed is not None else None
+        how = "re-laid around the folds (Tutte + SLIM on a patch, the rest kept)"
+        if fixed_cert is None or fixed_cert[0] or fixed_cert[1] or fixed_cert[2] > 1:
+            fixed = slim_conformal(filled.V, filled.F, tutte(filled.V, filled.F, topo.outer), iterations)
+            fixed_cert = certificate(fixed[:n], F)
+            how = "re-solved from a Tutte embedding of the filled disc with SLIM"
+        # keep LSCM's layout if the repair did no better (SLIM keeps Tutte's positive triangles, so it
+        # should not happen): the certificate reports what was kept
         if (fixed_cert[0], fixed_cert[1]) <= (cert[0], cert[1]):
-            raw, solver = fixed, "tutte+slim"
+            raw, cert = fixed, fixed_cert
+            solver = "lscm+patch" if how.startswith("re-laid") else "tutte+slim"
+            reason += ": " + how
     up = upright(raw, filled.V)
     # scale from the donor's own vertices; the hole centres lie inside and follow the same map
     lo, hi = up[:n].min(0), up[:n].max(0)
@@ -251,11 +269,12 @@ def _flatten_filled(V, F, topo: DonorTopology, repair: bool, iterations: int):
     uv_all = (up - (lo + hi) / 2) * ((1 - 2 * UV_PAD) / ext) + 0.5
     fill_faces = filled.fill_faces
     n_fill_flipped = int((signed_uv_areas(uv_all, fill_faces) <= 0).sum()) if len(fill_faces) else 0
-    return uv_all[:n], uv_all[n:], fill_faces, n_fill_flipped, solver, reason, m
+    # a rotation, a positive scale and a shift keep the certificate of the raw layout
+    return uv_all[:n], uv_all[n:], fill_faces, n_fill_flipped, solver, reason, cert
 
 
 def unwrap_disc(V, F, *, method: Literal["lscm", "xatlas"] = "lscm", name: str = "donor", repair: bool = True,
-                repair_iterations: int = 20) -> UVResult:
+                repair_iterations: int = 5) -> UVResult:
     """Lay out a donor mesh in the unit square (paper II-B, UV unwrapping); see the module docstring.
 
     Parameters
@@ -263,15 +282,17 @@ def unwrap_disc(V, F, *, method: Literal["lscm", "xatlas"] = "lscm", name: str =
     V : (n, 3) float64, mm
     F : (m, 3) int64, counter-clockwise
     method : {"lscm", "xatlas"}
-        ``lscm``: one conformal chart of the disc (holes filled virtually), vertex order kept;
+        ``lscm``: one conformal chart of the donor (holes kept), vertex order kept;
         falls back to xatlas for meshes that are no disc even filled. ``xatlas``: packed
         charts, vertices on chart seams split (see :attr:`UVResult.vertex_map`).
     name : str
         File or array named in errors.
     repair : bool
-        Re-solve a non-bijective LSCM layout from a Tutte embedding with SLIM.
+        Repair a non-bijective LSCM layout (a patch around the folds, else the whole filled disc:
+        Tutte + SLIM).
     repair_iterations : int
-        SLIM iterations of the repair.
+        SLIM iterations of the repair (from the mean-value Tutte start 5 bring the conformal
+        median within 1% of LSCM's on the donors measured).
 
     Returns
     -------
@@ -328,8 +349,8 @@ def _unwrap_used(V, F, method, name, repair, repair_iterations) -> UVResult:
         fallback = f"not a disc even with its holes filled: {topo.reason_not_disc}"
         method = "xatlas"
     if method == "lscm":
-        uv, fill_uv, fill_faces, n_fill_flipped, solver, reason, _ = _flatten_filled(V, F, topo, repair,
-                                                                                      repair_iterations)
+        uv, fill_uv, fill_faces, n_fill_flipped, solver, reason, cert = _flatten(V, F, topo, repair,
+                                                                                         repair_iterations)
         faces, vmap, chart = F, np.arange(len(V), dtype=np.int64), np.zeros(len(F), dtype=np.int64)
         holes, perims = topo.holes, topo.perimeters_mm[1:]
     else:
@@ -337,7 +358,8 @@ def _unwrap_used(V, F, method, name, repair, repair_iterations) -> UVResult:
         uv = normalise(uv)
         fill_uv, fill_faces, n_fill_flipped, solver, reason, holes, perims = (np.zeros((0, 2)), np.zeros((0, 3)), 0,
                                                                               "xatlas", "", (), ())
-    n_flipped, n_cross, cover = _certificate(uv, faces)
+        cert = certificate(uv, faces)
+    n_flipped, n_cross, cover = cert
     return UVResult(uv=uv, faces=faces, vertex_map=vmap, chart=chart, method=method, n_flipped=n_flipped,
                     n_boundary_intersections=n_cross, max_covering=cover, distortion=distortion_stats(V, uv, F, faces),
                     solver=solver, holes=holes, hole_perimeters_mm=perims, fill_uv=fill_uv, fill_faces=fill_faces,
