@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from registration_cases import synthetic_case
 
 from femtools.errors import InputError
 from femtools.registration.dense import DenseFitOptions
@@ -15,77 +16,31 @@ from femtools.registration.landmarks import LandmarkFitOptions
 from femtools.registration.laplacian import LaplacianOptions
 from femtools.registration.stage import RegisterOptions, register_stage
 
-ICT = Path(__file__).resolve().parents[1].parent / "shared/data/ict_facekit/ict_face_light.npz"
 
-
-def _remesh(V, F, target_mm):
-    """Another, denser topology of the same surface: pymeshlab isotropic explicit remeshing."""
-    pymeshlab = pytest.importorskip("pymeshlab")
-    ms = pymeshlab.MeshSet()
-    ms.add_mesh(pymeshlab.Mesh(np.ascontiguousarray(V, dtype=np.float64), np.ascontiguousarray(F)))
-    ms.meshing_isotropic_explicit_remeshing(targetlen=pymeshlab.PureValue(target_mm), iterations=5)
-    m = ms.current_mesh()
-    return np.asarray(m.vertex_matrix(), dtype=np.float64), np.asarray(m.face_matrix(), dtype=np.int64)
-
-
-def _write_case(root: Path, tensor, faces, landmark_vertices, train: int, truth_identity: int, target_mm: float):
-    """Bundle from ``train`` identities; donor = left-out neutral, remeshed and moved rigidly.
-
-    Returns the case's paths and the true surface (moved) as ``(V, F)``.
-    """
-    from femtools.datasets.bfm import DonorModel
-    from femtools.datasets.bfm2009 import write_bfm2009
-    from femtools.landmarks import Landmarks, write_landmarks
-    from femtools.model.bundle import save_bundle
-    from femtools.model.stage import BuildModelOptions, build_from_tensor
-
-    model, _, _ = build_from_tensor(np.ascontiguousarray(tensor[:train]), BuildModelOptions(qa=False), faces=faces)
-    save_bundle(root / "model", model)
-    V_true = np.asarray(tensor[truth_identity, 0], dtype=np.float64)
-    Vd, Fd = _remesh(V_true, faces, target_mm)
-    a = np.deg2rad(12.0)
-    R = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
-    t = np.array([4.0, -7.0, 10.0])
-    Vd, V_true = Vd @ R.T + t, V_true @ R.T + t
-    n = len(Vd)
-    rng = np.random.default_rng(0)
-    basis = np.linalg.qr(rng.standard_normal((3 * n, 2)))[0].astype(np.float32)
-    donor = DonorModel(shape_mean=Vd, shape_basis=basis, shape_std=np.ones(2), tex_mean=np.full((n, 3), 0.5),
-                       tex_basis=basis, tex_std=np.full(2, 0.1), F=Fd)
-    (root / "BFM").mkdir()
-    write_bfm2009(root / "BFM" / "01_MorphableModel.mat", donor)
-    names = tuple(f"lm{i}" for i in range(len(landmark_vertices)))
-    donor_lm = np.argmin(((Vd[None] - V_true[landmark_vertices][:, None]) ** 2).sum(-1), axis=1)
-    (root / "semantics").mkdir()
-    write_landmarks(root / "semantics" / "landmarks26_model.json",
-                    Landmarks(names=names, groups=("",) * len(names), vertices=landmark_vertices,
-                              n_vertices=model.n_vertices))
-    write_landmarks(root / "semantics" / "landmarks26_donor.json",
-                    Landmarks(names=names[::-1], groups=("",) * len(names), vertices=donor_lm[::-1], n_vertices=n))
-    return root, (V_true, faces)
+def _paths(root: Path) -> tuple[Path, Path]:
+    """The model bundle and the donor file of a synthetic case folder (or a copy of it)."""
+    return root / "model", root / "donor" / "BFM" / "01_MorphableModel.mat"
 
 
 def _lm(root: Path) -> dict:
     """The case's landmark files (a hand-made case is no synth output: they are named explicitly)."""
-    return {"landmarks_model": root / "semantics" / "landmarks26_model.json",
-            "landmarks_donor": root / "semantics" / "landmarks26_donor.json"}
+    return {"landmarks_model": root / "donor" / "semantics" / "landmarks_model.json",
+            "landmarks_donor": root / "donor" / "semantics" / "landmarks_donor.json"}
 
 
 @pytest.fixture(scope="module")
 def synth_case(tmp_path_factory):
-    from femtools.synth.stage import generate_tensor, preset_options
-
-    template, _, tensor = generate_tensor(preset_options("small"))
+    """(case folder, true surface): the small preset, donor a left-out identity (tests/registration_cases.py)."""
     root = tmp_path_factory.mktemp("reg_synth")
-    return _write_case(root, tensor, template.triangles(), template.landmarks, train=15, truth_identity=18,
-                       target_mm=3.0)
+    case = synthetic_case(root)
+    return root, (case.truth, case.faces)
 
 
 @pytest.fixture(scope="module")
 def synth_run(synth_case, tmp_path_factory):
     root, truth = synth_case
     out = tmp_path_factory.mktemp("reg_out") / "reg"
-    r = register_stage(root / "model", root / "BFM" / "01_MorphableModel.mat", out, RegisterOptions(), **_lm(root))
+    r = register_stage(*_paths(root), out, RegisterOptions(), **_lm(root))
     return r, truth
 
 
@@ -149,7 +104,7 @@ def _case_copy(root: Path, tmp_path: Path) -> Path:
 
 def test_failure_leaves_nothing_half_written(synth_case, tmp_path, monkeypatch):
     root = synth_case[0]
-    mat = root / "BFM" / "01_MorphableModel.mat"
+    mat = _paths(root)[1]
     out = tmp_path / "reg"
     # no overlap after rejection (more pairs required than the model has vertices): clear error
     with pytest.raises(InputError, match="empty overlap"):
@@ -176,7 +131,7 @@ def test_donor_in_metres_detected(synth_case, tmp_path):
     from femtools.datasets.bfm2009 import read_bfm2009, write_bfm2009
 
     case = _case_copy(synth_case[0], tmp_path)
-    mat = case / "BFM" / "01_MorphableModel.mat"
+    mat = _paths(case)[1]
     donor = read_bfm2009(mat)
     write_bfm2009(mat, dataclasses.replace(donor, shape_mean=donor.shape_mean / 1000.0))
     with pytest.raises(InputError, match=r"other units \(metres\?\).*--landmark-scale") as e:
@@ -189,24 +144,24 @@ def test_donor_without_landmarks_is_a_clear_error(synth_case, tmp_path):
     case = _case_copy(synth_case[0], tmp_path)
     # a donor that is no synth output's, without a donor landmark file: told which flag to pass
     with pytest.raises(InputError, match="--landmarks-donor"):
-        register_stage(case / "model", case / "BFM" / "01_MorphableModel.mat", tmp_path / "out",
+        register_stage(*_paths(case), tmp_path / "out",
                        landmarks_model=_lm(case)["landmarks_model"])
     # a landmark file that does not exist: named
-    (case / "semantics" / "landmarks26_donor.json").unlink()
-    with pytest.raises(InputError, match="landmarks26_donor.json"):
-        register_stage(case / "model", case / "BFM" / "01_MorphableModel.mat", tmp_path / "out", **_lm(case))
+    (case / "donor" / "semantics" / "landmarks_donor.json").unlink()
+    with pytest.raises(InputError, match="landmarks_donor.json"):
+        register_stage(*_paths(case), tmp_path / "out", **_lm(case))
     assert not (tmp_path / "out").exists()
 
 
 def test_landmark_index_out_of_range_names_the_file(synth_case, tmp_path):
     case = _case_copy(synth_case[0], tmp_path)
-    path = case / "semantics" / "landmarks26_model.json"
+    path = case / "donor" / "semantics" / "landmarks_model.json"
     doc = json.loads(path.read_text())
     doc["n_vertices"] = None
     doc["landmarks"][3]["vertex"] = 10 ** 7
     path.write_text(json.dumps(doc))
     with pytest.raises(InputError, match="out of range") as e:
-        register_stage(case / "model", case / "BFM" / "01_MorphableModel.mat", tmp_path / "out", **_lm(case))
+        register_stage(*_paths(case), tmp_path / "out", **_lm(case))
     assert str(path) in str(e.value)
 
 
@@ -215,7 +170,7 @@ def test_refuses_to_replace_unrelated_directory(synth_case, tmp_path):
     out.mkdir()
     (out / "precious.txt").write_text("keep")
     with pytest.raises(InputError, match="refusing"):
-        register_stage(synth_case[0] / "model", synth_case[0] / "BFM" / "01_MorphableModel.mat", out, **_lm(synth_case[0]))
+        register_stage(*_paths(synth_case[0]), out, **_lm(synth_case[0]))
     assert (out / "precious.txt").read_text() == "keep"
 
 
@@ -243,45 +198,12 @@ def test_cli_register(synth_case, tmp_path):
     from femtools_cli.main import main
 
     out = tmp_path / "out"
-    res = CliRunner().invoke(main, ["register", str(synth_case[0] / "model"),
-                                    str(synth_case[0] / "BFM" / "01_MorphableModel.mat"), str(out), "--no-render",
+    res = CliRunner().invoke(main, ["register", *map(str, _paths(synth_case[0])), str(out), "--no-render",
                                     "--laplacian-stiffness", "3,1,0.3",
                                     "--landmarks-model", str(_lm(synth_case[0])["landmarks_model"]),
                                     "--landmarks-donor", str(_lm(synth_case[0])["landmarks_donor"])])
     assert res.exit_code == 0, res.output
     assert "laplacian" in res.output and "report" in res.output
     assert json.loads((out / "options.json").read_text())["options"]["laplacian_stiffness"] == [3.0, 1.0, 0.3]
-    bad = CliRunner().invoke(main, ["register", str(synth_case[0] / "model"), str(tmp_path / "nope.mat"), str(out)])
+    bad = CliRunner().invoke(main, ["register", str(_paths(synth_case[0])[0]), str(tmp_path / "nope.mat"), str(out)])
     assert bad.exit_code == 2 and "donor file not found" in bad.output
-
-
-@pytest.mark.slow
-def test_known_truth_on_ict_geometry(tmp_path):
-    if not ICT.is_file():
-        pytest.skip(f"ICT-FaceKit light model absent: {ICT}")
-    from femtools.datasets.facewarehouse import read_facewarehouse
-    from femtools.datasets.ict import write_ict_as_facewarehouse
-
-    write_ict_as_facewarehouse(ICT, tmp_path / "fw", n_identities=40, n_expressions=2, objs="neutral")
-    data = read_facewarehouse(tmp_path / "fw")
-    tri = data.template.triangulated()
-    n = data.tensor.shape[2]
-    # landmarks: 26 vertices spread over the face, chosen by farthest-point sampling of the front
-    V0 = np.asarray(data.tensor[0, 0], dtype=np.float64)
-    front = np.flatnonzero(V0[:, 2] > np.percentile(V0[:, 2], 70))
-    pick = [front[np.argmax(V0[front, 2])]]
-    for _ in range(25):
-        dmin = np.min(np.linalg.norm(V0[front][:, None] - V0[pick][None], axis=2), axis=1)
-        pick.append(front[np.argmax(dmin)])
-    case = tmp_path / "case"
-    case.mkdir()
-    root, truth = _write_case(case, data.tensor, tri.F, np.array(pick), train=39, truth_identity=39, target_mm=2.0)
-    r = register_stage(root / "model", root / "BFM" / "01_MorphableModel.mat", tmp_path / "reg",
-                       RegisterOptions(render=False), **_lm(root))
-    assert n == r.step3.V.shape[0]
-    means = [_truth_distance(s.V, truth).mean() for s in (r.step1, r.step2, r.step3)]
-    assert means[0] >= means[1] >= means[2], means
-    # The issue's bound holds on real geometry too (0.028 mm measured; the remeshed donor itself
-    # chords the true surface by 0.037 mm on average, so this is near the floor).
-    assert means[2] <= 0.05, means
-    assert np.median(_truth_distance(r.step3.V, truth)) <= 0.02

@@ -21,7 +21,13 @@ looser threshold ``max(max_distance_mm, schedule_factor * median step-1 distance
 by ``schedule_shrink`` each round down to ``max_distance_mm``; convergence is only tested at
 the final threshold. Boundary vertices of the model (outer rim, eye and mouth holes) and
 ``boundary_rings`` rings around them never form pairs: the donor is a disc without holes, so
-they would pair with the closed lids and lips or the donor's rim.
+they would pair with the closed lids and lips or the donor's rim. Symmetrically, a model vertex
+whose closest donor point lies on the donor's boundary (beyond a donor that covers less than the
+model, or over a donor's hole) is rejected (``reject_boundary``), not pulled into the rim.
+
+Landmarks (``landmark_weight``): the step-1 landmark pairs stay in the objective as
+``w sum_i |s R x_i + t - v_i|^2`` beside the dense pairs, so the dense fit cannot slide the
+face off its features (the closest-point pairs only see the distance to the surface).
 """
 
 from __future__ import annotations
@@ -73,6 +79,10 @@ class DenseFitOptions:
         "help": "first-round threshold = max(max_distance_mm, factor x median step-1 distance)"})
     schedule_shrink: float = field(default=0.7, metadata={
         "help": "threshold multiplier per round until max_distance_mm is reached"})
+    landmark_weight: float = field(default=10.0, metadata={
+        "help": "weight of each landmark pair relative to one dense pair (0: dense pairs only, as in the paper)"})
+    reject_boundary: bool = field(default=True, metadata={
+        "help": "reject pairs whose closest donor point lies on the donor's boundary (rim, holes)"})
 
     def __post_init__(self):
         positive = ("max_distance_mm", "schedule_factor")
@@ -80,7 +90,7 @@ class DenseFitOptions:
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
                 raise OptionsError(f"{name} must be > 0, got {v}")
-        for name in ("lambda_id", "lambda_exp", "tol"):
+        for name in ("lambda_id", "lambda_exp", "tol", "landmark_weight"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v >= 0):
                 raise OptionsError(f"{name} must be >= 0, got {v}")
@@ -104,17 +114,52 @@ def _rotation_from_vector(w: np.ndarray) -> np.ndarray:
     return np.eye(3) + np.sin(theta) * K + (1 - np.cos(theta)) * (K @ K)
 
 
-def _plane_pose_step(T: RigidTransform, X: np.ndarray, Q: np.ndarray, N: np.ndarray) -> RigidTransform:
-    """One linearised point-to-plane step: minimise ``sum (n . (exp(w) y + dt - q))^2``, ``y = T(x)``."""
+def _plane_pose_step(T: RigidTransform, X: np.ndarray, Q: np.ndarray, N: np.ndarray,
+                     weights: np.ndarray | None = None) -> RigidTransform:
+    """One linearised point-to-plane step: minimise ``sum w (n . (exp(w) y + dt - q))^2``, ``y = T(x)``."""
     Y = T.apply(X)
     c = Y.mean(axis=0)  # rotate about the centroid: better conditioned than about the origin
     Yc = Y - c
     J = np.hstack([np.cross(Yc, N), N])  # d/dw (n . (w x y)) = (y x n) . w
     r = np.einsum("ij,ij->i", N, Y - Q)
-    delta, *_ = np.linalg.lstsq(J, -r, rcond=None)
+    if weights is not None:
+        sw = np.sqrt(weights)
+        J, r = J * sw[:, None], r * sw
+    delta = _least_squares(J, -r)
     dR = _rotation_from_vector(delta[:3])
     step = RigidTransform(dR, c - dR @ c + delta[3:], 1.0)
     return step.compose(T)
+
+
+def _least_squares(J: np.ndarray, r: np.ndarray, G_extra=None, r_extra=None) -> np.ndarray:
+    """``argmin |J x - r|^2`` (+ ``x^T G_extra x - 2 x^T r_extra``) by the normal equations.
+
+    A tall, thin system (10K pairs x 6 pose or 25 shape unknowns): LAPACK's SVD least squares
+    (``numpy.linalg.lstsq``) took 0.1 s per 10K x 25 solve on the 2-core VM, the Cholesky factor
+    of the small normal matrix 1.5 ms. Falls back to ``lstsq`` when that matrix is singular.
+    """
+    import scipy.linalg
+
+    G = J.T @ J
+    b = J.T @ r
+    if G_extra is not None:
+        G = G + G_extra
+        b = b + r_extra
+    try:
+        return scipy.linalg.cho_solve(scipy.linalg.cho_factor(G), b)
+    except np.linalg.LinAlgError:
+        if G_extra is not None:
+            return np.linalg.lstsq(G, b, rcond=None)[0]
+        return np.linalg.lstsq(J, r, rcond=None)[0]
+
+
+def _tikhonov(M: np.ndarray, y: np.ndarray, lam: float, sigma: np.ndarray, mu: np.ndarray) -> np.ndarray:
+    """``femtools.model.projection.solve_tikhonov`` (same objective) through :func:`_least_squares`."""
+    if lam <= 0:
+        return _least_squares(M, y)
+    s = np.maximum(sigma, 1e-12 * max(float(sigma.max()), 1e-300))
+    w = lam / s ** 2
+    return _least_squares(M, y, np.diag(w), w * mu)
 
 
 def _energy(T, X, Q, N, point_to_plane: bool) -> float:
@@ -124,7 +169,17 @@ def _energy(T, X, Q, N, point_to_plane: bool) -> float:
     return float(np.sum(r * r))
 
 
-def fit_dense(model, query: SurfaceQuery, init: StepResult, options: DenseFitOptions | None = None) -> StepResult:
+def _with_landmarks(XJ, Q, N, X_lm, P_lm, w: float):
+    """Dense pairs plus each landmark as three point-to-plane rows (the axes) of weight ``w``."""
+    k = len(X_lm)
+    axes = np.tile(np.eye(3), (k, 1))
+    weights = np.concatenate([np.ones(len(XJ)), np.full(3 * k, w)])
+    return (np.vstack([XJ, np.repeat(X_lm, 3, axis=0)]), np.vstack([Q, np.repeat(P_lm, 3, axis=0)]),
+            np.vstack([N, axes]), weights)
+
+
+def fit_dense(model, query: SurfaceQuery, init: StepResult, options: DenseFitOptions | None = None, *,
+              landmarks: tuple | None = None) -> StepResult:
     """Registration step 2: dense parametric fit of pose and identity (and expression).
 
     Parameters
@@ -135,6 +190,8 @@ def fit_dense(model, query: SurfaceQuery, init: StepResult, options: DenseFitOpt
     init : StepResult
         Step 1's result (``R, t, s, alpha, beta`` are used as the start).
     options : DenseFitOptions or None
+    landmarks : (model_idx (k,) int64, donor_points (k, 3) float64 mm) or None
+        The landmark pairs, kept in the objective with ``options.landmark_weight``.
 
     Returns
     -------
@@ -153,8 +210,6 @@ def fit_dense(model, query: SurfaceQuery, init: StepResult, options: DenseFitOpt
     t0 = time.perf_counter()
     if any(getattr(init, k) is None for k in ("R", "t", "alpha", "beta")):
         raise InputError("init", "step 2 needs a parametric start (R, t, alpha, beta), e.g. step 1's result")
-    from ..model.projection import solve_tikhonov
-
     F = model.faces
     n = model.n_vertices
     cand = eligible_vertices(F, n, boundary_rings=options.boundary_rings, stride=options.stride)
@@ -166,6 +221,16 @@ def fit_dense(model, query: SurfaceQuery, init: StepResult, options: DenseFitOpt
     beta = np.array(init.beta, dtype=np.float64)
     A_full = model.identity_basis(beta)  # (3n, K_id), reused while beta is fixed
     angle = options.max_normal_angle_deg if options.max_normal_angle_deg > 0 else None
+    w_lm = float(options.landmark_weight) if landmarks is not None else 0.0
+    if w_lm:
+        lm_idx = np.asarray(landmarks[0], dtype=np.int64)
+        lm_pts = np.asarray(landmarks[1], dtype=np.float64)
+        lm_rows = (3 * lm_idx[:, None] + np.arange(3)).ravel()
+    rim = None
+    if options.reject_boundary:
+        from ..geometry.boundary import BoundaryTest
+
+        rim = BoundaryTest(query.F, query.n_vertices)
 
     X = (A_full @ alpha).reshape(n, 3)
     d0 = query.closest_points(T.apply(X[cand])).distance
@@ -181,6 +246,8 @@ def fit_dense(model, query: SurfaceQuery, init: StepResult, options: DenseFitOpt
         n_model = vertex_normals(Vp, F)[cand]
         keep = reject_pairs(cp.distance, n_model, cp.normal, max_distance_mm=threshold,
                             max_normal_angle_deg=angle)
+        if rim is not None:
+            keep &= ~rim.on_boundary(cp.face, cp.bary)
         k = int(keep.sum())
         if k < options.min_pairs:
             raise InputError(query.name, f"empty overlap after rejection: {k} of {cand.size} model vertices "
@@ -195,25 +262,35 @@ def fit_dense(model, query: SurfaceQuery, init: StepResult, options: DenseFitOpt
             # pose at fixed shape
             XJ = X[J]
             if options.point_to_plane:
-                T = _plane_pose_step(T, XJ, Q, N)
+                T = _plane_pose_step(T, *(_with_landmarks(XJ, Q, N, X[lm_idx], lm_pts, w_lm) if w_lm
+                                          else (XJ, Q, N)))
             else:
-                Rt = umeyama(T.s * XJ, Q)
+                Xp, Qp = (np.vstack([XJ, X[lm_idx]]), np.vstack([Q, lm_pts])) if w_lm else (XJ, Q)
+                wp = np.concatenate([np.ones(len(XJ)), np.full(len(lm_idx), w_lm)]) if w_lm else None
+                Rt = umeyama(T.s * Xp, Qp, weights=wp)
                 T = RigidTransform(Rt.R, Rt.t, T.s)
             # shape at fixed pose, in the model frame
             Y = T.inverse().apply(Q)
             for block in (("alpha", "beta") if options.free_expression else ("alpha",)):
                 if block == "alpha":
-                    B = A_full[rows]
+                    basis = A_full
                     lam, sigma, mu = options.lambda_id, model.sigma_alpha, model.mu_alpha
                 else:
-                    B = model.expression_basis(alpha)[rows]
+                    basis = model.expression_basis(alpha)
                     lam, sigma, mu = options.lambda_exp, model.sigma_beta, model.mu_beta
+                B = basis[rows]
                 if options.point_to_plane:
                     Nm = T.inverse().apply_vectors(N)  # R^T n
                     M = np.einsum("kd,kdp->kp", Nm, B.reshape(len(J), 3, -1))
-                    p = solve_tikhonov(M, np.einsum("kd,kd->k", Nm, Y), lam, sigma, mu)
+                    y = np.einsum("kd,kd->k", Nm, Y)
                 else:
-                    p = solve_tikhonov(B, Y.ravel(), lam, sigma, mu)
+                    M, y = B, Y.ravel()
+                if w_lm:
+                    # landmark rows in the model frame: |x_i - R^T (v_i - t) / s|^2, weight w
+                    sw = np.sqrt(w_lm)
+                    M = np.vstack([M, sw * basis[lm_rows]])
+                    y = np.concatenate([y, sw * T.inverse().apply(lm_pts).ravel()])
+                p = _tikhonov(M, y, lam, sigma, mu)
                 if block == "alpha":
                     alpha = p
                 else:
@@ -221,6 +298,8 @@ def fit_dense(model, query: SurfaceQuery, init: StepResult, options: DenseFitOpt
                     A_full = model.identity_basis(beta)
             X = (A_full @ alpha).reshape(n, 3)
         e = _energy(T, X[J], Q, N, options.point_to_plane) / T.s ** 2 + prior_energy(model, alpha, options.lambda_id)
+        if w_lm:
+            e += w_lm * float(np.sum((T.apply(X[lm_idx]) - lm_pts) ** 2)) / T.s ** 2
         if options.free_expression and options.lambda_exp > 0:
             z = (beta - model.mu_beta) / np.maximum(model.sigma_beta, 1e-300)
             e += options.lambda_exp * float(z @ z)
@@ -245,6 +324,7 @@ def fit_dense(model, query: SurfaceQuery, init: StepResult, options: DenseFitOpt
     stats.update({"n_pairs": k, "n_candidates": int(cand.size), "threshold_mm": float(options.max_distance_mm),
                   "point_to_plane": bool(options.point_to_plane),
                   "free_expression": bool(options.free_expression),
+                  "landmark_weight": w_lm, "reject_boundary": bool(options.reject_boundary),
                   "eligible_mean": float(np.mean(d[cand])), "rounds": rounds,
                   "seconds": time.perf_counter() - t0})
     return StepResult(V=V, R=T.R, t=T.t, s=T.s, alpha=alpha, beta=beta, iterations=it,

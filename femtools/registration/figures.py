@@ -16,7 +16,7 @@ import numpy as np
 from ..geometry.stats import distance_stats
 from .results import StepResult
 
-__all__ = ["shared_clim", "stats_rows", "energy_plot", "step_figures", "registration_report"]
+__all__ = ["shared_clim", "stats_rows", "energy_plot", "step_figures", "registration_report", "correspondence_rows"]
 
 #: Views rendered for the overlays and heat maps.
 VIEWS = ("front", "three_quarter")
@@ -125,6 +125,51 @@ def step_figures(V, F, donor_V, donor_F, distance_mm, clim, *, title: str, withi
     return over, heat
 
 
+def correspondence_rows(correspondence: Mapping) -> list[dict]:
+    """Rows of the known-truth table: per step and region, the correspondence error (mm).
+
+    Parameters
+    ----------
+    correspondence : dict of step name -> CorrespondenceQuality
+    """
+    from .quality import REGIONS
+
+    rows = []
+    for name, q in correspondence.items():
+        for region in REGIONS:
+            s = q.region_stats(region)
+            rows.append({"step": STEP_TITLES.get(name, name), "region": region.replace("_", " "), "vertices": s["n"],
+                         "mean (mm)": s["mean"], "median (mm)": s["median"], "p95 (mm)": s["p95"],
+                         "tangential mean (mm)": s["tangential_mean"], "normal mean (mm)": s["normal_mean"]})
+    return rows
+
+
+def _correspondence_section(report, correspondence: Mapping, steps: Mapping, F, *, render: bool) -> None:
+    """Table and shared-scale heat maps of the error against the known truth (testing only)."""
+    from ..reporting.figures import heat_map
+
+    report.add_heading("Correspondence error against the known truth (known-truth test case)")
+    bnd = next(iter(correspondence.values())).boundary_mm
+    report.add_paragraph(
+        "This donor came with the true position of every model vertex, which only a test case built for "
+        "it has (femtools cannot know the truth on real data). The error |registered - true| measures "
+        "the correspondence itself: its tangential part is the mesh sliding along the donor surface, "
+        f"which the surface distance above cannot see. Near boundary: within {bnd:g} mm of the rim or a "
+        "hole of the region with a counterpart.")
+    report.add_table(correspondence_rows(correspondence), caption="Correspondence error per step and region (mm)")
+    if not render:
+        return
+    hi = max(max(float(np.nanpercentile(q.error, 99)), 0.5) for q in correspondence.values())
+    for name, q in correspondence.items():
+        title = STEP_TITLES.get(name, name)
+        png = heat_map(steps[name].V, F, q.error, clim=(0.0, hi), mask=q.regions["all"], views=VIEWS,
+                       size=(420, 420), title=f"{title}: correspondence error (colour cap p99 = {hi:.3g} mm)",
+                       bar_title="mm", cap_label=f"> {hi:.3g} mm (p99 cap)")
+        report.add_image(f"{name}_correspondence", png,
+                         caption=f"{title}: distance of each registered vertex to its true position, mm, "
+                                 f"shared scale 0-{hi:.2f} mm; grey: no true counterpart on the donor.")
+
+
 def registration_report(
     steps: Mapping[str, StepResult],
     distances: Mapping[str, np.ndarray],
@@ -135,6 +180,7 @@ def registration_report(
     info: Mapping[str, object] | None = None,
     render: bool = True,
     within_mm: float = 3.0,
+    correspondence: Mapping | None = None,
 ):
     """The ``register`` stage's QA report (a :class:`femtools.reporting.Report`, not yet written).
 
@@ -153,6 +199,8 @@ def registration_report(
         Render the overlays and heat maps (needs a pyvista off-screen backend).
     within_mm : float
         Threshold of the table's overlap column.
+    correspondence : dict of step name -> CorrespondenceQuality, optional
+        Error against a known truth (test cases only): a table by region and heat maps.
     """
     from ..reporting.render import rendering_available
     from ..reporting.report import Report
@@ -177,6 +225,8 @@ def registration_report(
     ok, why = rendering_available() if render else (False, "rendering disabled by option")
     within = {k: step_within_mm(d, within_mm) for k, d in distances.items()}
     clim = shared_clim([d for d in distances.values()], within_mm=max(within.values()))
+    if correspondence:
+        _correspondence_section(report, correspondence, steps, F, render=ok)
     if not ok:
         report.add_paragraph(f"Mesh figures skipped: {why}.")
         return report

@@ -29,6 +29,26 @@ a hole-free donor (BFM is a disc) does not close the holes (tested), while a don
 rims (a remeshed model) fixes them -- with weight 0 the rims only follow the Laplacian and
 keep step 2's rim error (about 0.7 mm in the known-truth test against 0.02 mm elsewhere).
 
+Sliding (issue 11): closest-point targets only see the distance to the surface, so the mesh
+can slide along the donor; on known-truth cases (``tests/registration_cases.py``) the error
+after step 3 was almost all tangential. Three measures hold it, all keeping the matrix fixed:
+
+* the schedule starts much stiffer (``stiffness`` from 1000): while the mesh is nearly rigid
+  locally, the shape features (nose, brows, chin, ears) pull it into tangential register, and the
+  loose levels only fit the remaining detail (coarse to fine in stiffness);
+* the landmarks stay as soft constraints (``landmark_weight``): a landmark vertex's weight is
+  ``1 + landmark_weight`` and its target the weighted mean of its closest point and its
+  landmark, fixed per run;
+* a pair whose closest donor point lies on the donor's boundary is rejected
+  (``reject_boundary``): beyond a donor that covers less than the model, or over a donor's
+  hole, the closest point is on the rim and would drag the mesh into it. The model's own
+  boundary vertices keep such pairs: on a donor with the same rim or holes the rim is their
+  counterpart (rejecting them left the synthetic rims 0.03 mm off the surface on average).
+
+Measured alternatives (ARAP-style rotation updates of the Laplacian coordinates, symmetric
+donor-to-model pairs, a free expression in step 2) did not lower the correspondence error
+enough to pay for themselves; the figures are in BENCHMARKS.md.
+
 Rotation invariance: plain Laplacian coordinates are not rotation invariant. They are expressed
 in the step-2 frame, and step 2 has already aligned the mesh rigidly and parametrically to the
 donor, so the remaining deformation is small and nearly translational; plain deltas are
@@ -58,7 +78,7 @@ class LaplacianOptions:
     """Options of step 3 (non-rigid Laplacian deformation)."""
 
     stiffness: tuple[float, ...] = opt(
-        (10.0, 3.0, 1.0, 0.3, 0.1, 0.03),
+        (1000.0, 100.0, 10.0, 1.0, 0.1, 0.03),
         "stiffness schedule, stiff to loose: weight of the Laplacian term relative to the donor "
         "pull, for a Laplacian normalised to unit mean diagonal")
     updates_per_stiffness: int = opt(6, "maximum correspondence updates (closest points + solve) per stiffness")
@@ -73,6 +93,9 @@ class LaplacianOptions:
     tol: float = opt(1e-3, "next stiffness once the energy falls by less than this fraction in one update")
     boundary_weight: float = opt(1.0, "donor-pull weight of boundary vertices (holes, outer rim) relative to interior ones, "
                                      "pairs rejected as for the others; 0: they only follow the Laplacian")
+    landmark_weight: float = opt(10.0, "weight of each landmark's pull to its donor landmark, relative to one closest-point "
+                                       "pair, at every stiffness (0: landmarks are used by step 1 only)")
+    reject_boundary: bool = opt(True, "reject pairs whose closest donor point lies on the donor's boundary (rim, holes)")
 
     def __post_init__(self):
         if not self.stiffness or any(not np.isfinite(s) or s <= 0 for s in self.stiffness):
@@ -85,6 +108,8 @@ class LaplacianOptions:
             raise OptionsError(f"initial_max_distance_mm must be >= 0, got {self.initial_max_distance_mm}")
         if not 0 < self.max_normal_angle_deg <= 180:
             raise OptionsError(f"max_normal_angle_deg must be in (0, 180], got {self.max_normal_angle_deg}")
+        if not (np.isfinite(self.landmark_weight) and self.landmark_weight >= 0):
+            raise OptionsError(f"landmark_weight must be a finite value >= 0, got {self.landmark_weight}")
         if not 0.0 <= self.boundary_weight <= 1.0:
             raise OptionsError(f"boundary_weight must be in [0, 1], got {self.boundary_weight}")
         if not self.tol >= 0:
@@ -114,6 +139,9 @@ class LaplacianDeformer:
     boundary_weight : float in [0, 1]
         Constraint weight of boundary vertices (0: not pulled onto the donor, see the module
         docstring); interior vertices have weight 1.
+    landmarks : (k,) int64 or None
+        Landmark vertices, whose weight grows by ``landmark_weight`` (soft landmark constraints).
+    landmark_weight : float >= 0
 
     Attributes
     ----------
@@ -123,12 +151,16 @@ class LaplacianDeformer:
     delta : (n, 3) float64
         Differential coordinates ``L V0``.
     weights : (n,) float64
-        Constraint weight per vertex (1 interior, ``boundary_weight`` on the boundary).
+        Constraint weight per vertex (1 interior, ``boundary_weight`` on the boundary, plus
+        ``landmark_weight`` per landmark).
+    pull_weights : (n,) float64
+        The closest-point part of ``weights`` (without the landmarks).
     factorizations : int
         How many matrices were factorised so far (one per distinct stiffness).
     """
 
-    def __init__(self, V0: np.ndarray, F: np.ndarray, *, boundary_weight: float = 1.0):
+    def __init__(self, V0: np.ndarray, F: np.ndarray, *, boundary_weight: float = 1.0, landmarks=None,
+                 landmark_weight: float = 0.0):
         import igl
 
         V0 = np.array(V0, dtype=np.float64)  # a copy: the solver never aliases the caller's mesh
@@ -145,8 +177,15 @@ class LaplacianDeformer:
         self.F = F
         self.delta = self.L @ V0
         self.boundary = boundary_vertices(F, len(V0))
-        self.weights = np.ones(len(V0))
-        self.weights[self.boundary] = float(boundary_weight)
+        self.pull_weights = np.ones(len(V0))
+        self.pull_weights[self.boundary] = float(boundary_weight)
+        self.weights = self.pull_weights.copy()
+        self.landmarks = None if landmarks is None or not landmark_weight else np.asarray(landmarks, dtype=np.int64)
+        self.landmark_weight = float(landmark_weight) if self.landmarks is not None else 0.0
+        if self.landmarks is not None:
+            if self.landmarks.size and (self.landmarks.min() < 0 or self.landmarks.max() >= len(V0)):
+                raise InputError("landmarks", f"landmark vertex indices must be in [0, {len(V0)})")
+            np.add.at(self.weights, self.landmarks, self.landmark_weight)
         self._LtL = (self.L.T @ self.L).tocsc()
         self._Ltd = self.L.T @ self.delta
         self._solvers: dict[float, Callable] = {}
@@ -163,8 +202,10 @@ class LaplacianDeformer:
         key = float(stiffness)
         if key not in self._solvers:
             A = (key * self._LtL + sp.diags(self.weights)).tocsc()
-            # A is SPD; SuperLU with a symmetric ordering keeps the fill of L^T L (2-ring) low.
-            lu = splu(A, permc_spec="MMD_AT_PLUS_A")
+            # A is SPD, so LU needs no pivoting: with partial pivoting SuperLU abandons the symmetric
+            # (minimum-degree on A^T + A) ordering and took 1.6 s per 11K-vertex factorisation
+            # (9.6 s of step 3 in issue 11); without it, 0.12 s and the same residual (1e-14).
+            lu = splu(A, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options={"SymmetricMode": True})
             self._solvers[key] = lu.solve
             self.factorizations += 1
         return self._solvers[key]
@@ -188,6 +229,19 @@ class LaplacianDeformer:
             raise InputError("targets", f"expected {self.V0.shape}, got {T.shape}")
         rhs = stiffness * self._Ltd + self.weights[:, None] * T
         return np.asarray(self._solver(stiffness)(rhs), dtype=np.float64)
+
+    def blend_landmarks(self, targets: np.ndarray, points: np.ndarray | None) -> np.ndarray:
+        """Per-vertex targets with the landmark pulls folded in (weighted means, weights :attr:`weights`).
+
+        ``sum_i w_i |V_i - T_i|^2`` with the blended targets equals the closest-point plus the
+        landmark terms up to a constant, so the fixed matrix still applies.
+        """
+        if self.landmarks is None or points is None:
+            return targets
+        num = self.pull_weights[:, None] * targets
+        np.add.at(num, self.landmarks, self.landmark_weight * np.asarray(points, dtype=np.float64))
+        return np.divide(num, self.weights[:, None], out=np.array(targets, dtype=np.float64),
+                         where=self.weights[:, None] > 0)
 
     def energy(self, stiffness: float, V: np.ndarray, targets: np.ndarray) -> tuple[float, float]:
         """``(total, data)`` energy of ``V`` (mm^2): the objective and its donor-pull part."""
@@ -217,16 +271,32 @@ def distance_schedule(options: LaplacianOptions, start_distances: np.ndarray) ->
     return [float(d0 * (final / d0) ** (k / (L - 1))) for k in range(L)]
 
 
-def _targets(V: np.ndarray, F: np.ndarray, query, options: LaplacianOptions, max_distance_mm: float):
-    """Closest donor points for ``V``, with rejected pairs targeting their own position."""
-    from ..geometry.surface import reject_pairs, vertex_normals
+class _Pairs:
+    """Closest donor points of one ``V`` (queried once, re-thresholded per stiffness level).
 
-    cp = query.closest_points(V)
-    keep = np.asarray(reject_pairs(cp.distance, vertex_normals(V, F), cp.normal,
-                                   max_distance_mm=max_distance_mm,
-                                   max_normal_angle_deg=options.max_normal_angle_deg), dtype=bool)
-    T = np.where(keep[:, None], cp.points, V)
-    return T, keep, cp.distance
+    ``rim`` (a :class:`~femtools.geometry.boundary.BoundaryTest` of the donor): pairs whose
+    closest point lies on the donor's boundary are always rejected, except for the model's own
+    boundary vertices (``own_rim``), whose counterpart on a donor with the same rim or holes is
+    that boundary.
+    """
+
+    def __init__(self, V: np.ndarray, F: np.ndarray, query, options: LaplacianOptions, rim=None, own_rim=None):
+        from ..geometry.surface import reject_pairs, vertex_normals
+
+        self.V = V
+        self.cp = query.closest_points(V)
+        self.distance = self.cp.distance
+        # the normal test does not depend on the threshold: done once, distances tested per level
+        self.ok = np.asarray(reject_pairs(self.cp.distance, vertex_normals(V, F), self.cp.normal, max_distance_mm=None,
+                                          max_normal_angle_deg=options.max_normal_angle_deg), dtype=bool)
+        if rim is not None:
+            on_rim = rim.on_boundary(self.cp.face, self.cp.bary)
+            self.ok &= ~(on_rim if own_rim is None else on_rim & ~own_rim)
+
+    def targets(self, max_distance_mm: float) -> tuple[np.ndarray, np.ndarray]:
+        """``(targets (n, 3), kept (n,) bool)``: rejected vertices target their own position."""
+        keep = self.ok & (self.distance <= max_distance_mm)
+        return np.where(keep[:, None], self.cp.points, self.V), keep
 
 
 def deform_nonrigid(
@@ -236,6 +306,7 @@ def deform_nonrigid(
     options: LaplacianOptions | None = None,
     *,
     deformer: LaplacianDeformer | None = None,
+    landmarks: tuple | None = None,
     progress: Callable[..., None] | None = None,
 ) -> StepResult:
     """Step 3: deform ``V0`` onto the donor surface by Laplacian editing (Sorkine et al. 2004).
@@ -250,7 +321,10 @@ def deform_nonrigid(
         Closest-point queries on the donor surface (built once by the caller).
     options : LaplacianOptions or None
     deformer : LaplacianDeformer or None
-        A solver already built for ``(V0, F)`` (its factorisations are reused).
+        A solver already built for ``(V0, F)`` (its factorisations are reused; its landmark
+        vertices and weight are used as built).
+    landmarks : (model_idx (k,) int64, donor_points (k, 3) float64 mm) or None
+        Landmark pairs, kept as soft constraints with ``options.landmark_weight``.
     progress : callable(done, total, label) or None
         Called after each correspondence update.
 
@@ -272,11 +346,28 @@ def deform_nonrigid(
     options = options or LaplacianOptions()
     t0 = time.perf_counter()
     V0 = np.asarray(V0, dtype=np.float64)
+    lm_points = None
+    if landmarks is not None:
+        lm_idx = np.asarray(landmarks[0], dtype=np.int64)
+        lm_points = np.asarray(landmarks[1], dtype=np.float64)
+        if lm_points.shape != (lm_idx.size, 3):
+            raise InputError("landmarks", f"expected ({lm_idx.size}, 3) donor points, got {lm_points.shape}")
     if deformer is None:
-        deformer = LaplacianDeformer(V0, F, boundary_weight=options.boundary_weight)
+        deformer = LaplacianDeformer(V0, F, boundary_weight=options.boundary_weight,
+                                     landmarks=None if landmarks is None else lm_idx,
+                                     landmark_weight=options.landmark_weight)
     elif deformer.V0.shape != V0.shape or not np.array_equal(deformer.V0, V0):
         raise InputError("deformer", "was built for another rest mesh than V0")
     F = deformer.F
+    rim = None
+    if options.reject_boundary:
+        from ..geometry.boundary import BoundaryTest
+
+        rim = BoundaryTest(query.F, query.n_vertices)
+
+    def targets(pairs_, level_):
+        T_, keep_ = pairs_.targets(thresholds[level_])
+        return deformer.blend_landmarks(T_, lm_points), keep_
     t_setup = time.perf_counter() - t0
     V = V0.copy()
     history: list[float] = []
@@ -286,34 +377,35 @@ def deform_nonrigid(
     iterations = 0
     converged = False
     total = len(options.stiffness) * options.updates_per_stiffness
-    d_start = query.closest_points(V).distance
-    thresholds = distance_schedule(options, d_start)
-    T, keep, _ = _targets(V, F, query, options, thresholds[0])
-    if not (keep & (deformer.weights > 0)).any():
+    pairs = _Pairs(V, F, query, options, rim, deformer.boundary)
+    thresholds = distance_schedule(options, pairs.distance)
+    T, keep = targets(pairs, 0)
+    if not (keep & (deformer.pull_weights > 0)).any():
         raise InputError("donor", f"no model vertex pairs with the donor survive the rejection "
                                   f"({thresholds[0]:.3g} mm, {options.max_normal_angle_deg} deg): "
                                   "the meshes do not overlap")
     for level, s in enumerate(options.stiffness):
         level_starts.append(len(history))
         if level:
-            T, keep, _ = _targets(V, F, query, options, thresholds[level])
+            T, keep = targets(pairs, level)
         prev = deformer.energy(s, V, T)[0]
         converged = False
         for _ in range(options.updates_per_stiffness):
             V = deformer.solve(s, T)
             iterations += 1
-            T, keep, _ = _targets(V, F, query, options, thresholds[level])
+            pairs = _Pairs(V, F, query, options, rim, deformer.boundary)
+            T, keep = targets(pairs, level)
             e, d = deformer.energy(s, V, T)
             history.append(e)
             data_history.append(d)
-            kept_counts.append(int((keep & (deformer.weights > 0)).sum()))
+            kept_counts.append(int((keep & (deformer.pull_weights > 0)).sum()))
             if progress is not None:
                 progress(iterations, total, f"stiffness {s:g}")
             if prev - e <= options.tol * max(prev, 1e-300):
                 converged = True
                 break
             prev = e
-    d = query.closest_points(V).distance
+    d = np.array(pairs.distance)  # the last update queried the final V
     stats = {
         **distance_stats(d),
         "pairs_kept_last": kept_counts[-1] if kept_counts else 0,
@@ -323,6 +415,9 @@ def deform_nonrigid(
         "stiffness": list(options.stiffness),
         "max_distance_schedule_mm": thresholds,
         "constrained_vertices": int((deformer.weights > 0).sum()),
+        "landmark_weight": deformer.landmark_weight,
+        "landmarks": 0 if deformer.landmarks is None else int(deformer.landmarks.size),
+        "reject_boundary": bool(options.reject_boundary),
         "boundary_vertices": int(deformer.boundary.sum()),
         "factorizations": deformer.factorizations,
         "seconds_setup": t_setup,

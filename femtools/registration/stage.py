@@ -8,7 +8,8 @@ the reader :func:`~femtools.registration.artifacts.read_register` in ``artifacts
     out_dir/step{1,2,3}.obj              the same on the model's topology (template polygons, uv)
     out_dir/step{1,2,3}_distance_mm.npy  (n,) float64, each vertex's distance to the donor surface
     out_dir/registration.json            per step: iterations, convergence, energies, statistics,
-                                         timings; rigid pose, alpha, beta; inputs
+                                         timings (with a known truth: correspondence error);
+                                         rigid pose, alpha, beta; inputs
     out_dir/options.json                 resolved options, femtools version, input checksums
     out_dir/qa/index.html                overlays, shared-scale heat maps, tables (Fig. 2)
 """
@@ -68,6 +69,8 @@ class RegisterResult(StageResult):
         mean / median / p95 / max / rms (mm) of the distance to the donor surface.
     donor_unit_scale : float
         Donor units per millimetre (1.0 unless the landmark fit estimated a scale).
+    correspondence : dict of step name -> CorrespondenceQuality, or None
+        Error against ``truth_vertices`` when they were given (known-truth testing only).
 
     The files are read back with :func:`~femtools.registration.artifacts.read_register`.
     """
@@ -76,6 +79,7 @@ class RegisterResult(StageResult):
     steps: dict
     distance_stats: dict
     donor_unit_scale: float
+    correspondence: dict | None = None
 
     @property
     def step1(self) -> StepResult:
@@ -168,6 +172,7 @@ def register_stage(
     *,
     landmarks_model: str | os.PathLike | None = None,
     landmarks_donor: str | os.PathLike | None = None,
+    truth_vertices: np.ndarray | None = None,
     progress: Callable[..., None] | None = None,
 ) -> RegisterResult:
     """Run ``register``: fit the bilinear model to the donor in three steps, write results + QA.
@@ -186,6 +191,11 @@ def register_stage(
     landmarks_model, landmarks_donor : path-like or None
         Landmark files (``docs/landmarks.md``) of the model and the donor; default: those of the
         synth output the donor is part of (:func:`default_landmark_paths`).
+    truth_vertices : (n, 3) float64, mm, or None
+        **Known-truth testing only** (femtools cannot know the truth on real data): the true
+        position of every model vertex on the donor, in the donor's frame as read (mm), NaN rows
+        for vertices without a counterpart. Adds the correspondence error per step
+        (:mod:`~femtools.registration.quality`) to ``registration.json`` and the QA report.
     progress : callable(done, total, label) or None
 
     Returns
@@ -209,6 +219,7 @@ def register_stage(
     from .figures import registration_report
     from .landmarks import fit_landmarks
     from .laplacian import deform_nonrigid
+    from .quality import check_truth, step_qualities
 
     with run_stage("register", out_dir, options, RegisterOptions, marker=REGISTRATION_JSON,
                    what="registration output", steps=STEPS, progress=progress) as run:
@@ -225,6 +236,7 @@ def register_stage(
             idx_model, idx_donor, pairing = _pair_landmarks(lm_model, lm_donor, path_lm_model, path_lm_donor)
             V_mean = model.synthesize(model.mu_alpha, model.mu_beta)
             unit_ratio = _check_units(V_mean, donor.shape_mean, donor_path, options)
+            truth = None if truth_vertices is None else check_truth(truth_vertices, model.n_vertices)
             run.inputs.update(bundle=bundle_dir, donor=donor_path, landmarks_model=path_lm_model,
                               landmarks_donor=path_lm_donor)
         with run.step("landmarks"):
@@ -237,13 +249,15 @@ def register_stage(
             if unit != 1.0:
                 query = SurfaceQuery(donor.shape_mean / unit, donor.F, name=str(donor_path))
                 step1 = _in_mm_frame(step1, unit)
+        landmarks = (idx_model, donor.shape_mean[idx_donor] / unit)  # kept as soft constraints in steps 2-3
         with run.step("dense"):
-            step2 = fit_dense(model, query, step1, options.dense)
+            step2 = fit_dense(model, query, step1, options.dense, landmarks=landmarks)
         with run.step("laplacian"):
-            step3 = deform_nonrigid(step2.V, model.faces, query, options.laplacian)
+            step3 = deform_nonrigid(step2.V, model.faces, query, options.laplacian, landmarks=landmarks)
         steps = {"landmarks": step1, "dense": step2, "laplacian": step3}
         distances = {k: np.asarray(query.closest_points(r.V).distance) for k, r in steps.items()}
         stats = {k: distance_stats(d) for k, d in distances.items()}
+        quality = None if truth is None else step_qualities(steps, truth, model.faces, landmarks=idx_model, unit=unit)
         faces = model.template_faces if model.template_faces is not None else model.faces
         has_uv = model.template_faces is not None and model.uv is not None and model.faces_uv is not None
         with run.step("write"):
@@ -265,7 +279,9 @@ def register_stage(
                 "landmarks": {"model": run.record(path_lm_model), "donor": run.record(path_lm_donor),
                               "n": int(len(idx_model)), "pairing": pairing},
                 "frame": "donor (vertices in donor units; distances in mm)",
-                "steps": {name: {**steps[name].summary(), "distance_to_donor_mm": stats[name]} for name in STEP_NAMES},
+                "steps": {name: {**steps[name].summary(), "distance_to_donor_mm": stats[name],
+                                 **({} if quality is None else {"correspondence_mm": quality[name].summary()})}
+                          for name in STEP_NAMES},
                 "rigid": {"R": pose.R, "t": None if pose.t is None else pose.t * unit,
                           "s": (pose.s if pose.s is not None else 1.0) * unit},
                 "alpha": pose.alpha, "beta": pose.beta,
@@ -276,9 +292,11 @@ def register_stage(
                     "donor vertices": int(len(donor.shape_mean)), "landmarks": f"{len(idx_model)} ({pairing})",
                     "donor units per mm": unit, "registration seconds (3 steps)": steps_total}
             rep = registration_report(steps, distances, model.faces, query.V, query.F, info=info,
-                                      render=options.render, within_mm=options.laplacian.max_distance_mm)
+                                      render=options.render, within_mm=options.laplacian.max_distance_mm,
+                                      correspondence=quality)
             rep.add_json("registration", doc)
             report_html = run.write_report(rep)
         run.seconds["steps_total"] = steps_total
     return RegisterResult(out_dir=run.out_dir, seconds=run.seconds, warnings=tuple(run.warnings),
-                          report_html=report_html, steps=steps, distance_stats=stats, donor_unit_scale=unit)
+                          report_html=report_html, steps=steps, distance_stats=stats, donor_unit_scale=unit,
+                          correspondence=quality)
