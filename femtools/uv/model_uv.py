@@ -64,6 +64,8 @@ class ModelUV:
     over_hole : (n,) bool
         On a hole's rim and farther than the tolerance from it: over the donor's hole.
     hole_tolerance_mm : float
+    faces_over_hole : (h,) int64
+        Model faces with a vertex over a donor hole (they collapse onto the rim in UV).
     """
 
     uv: np.ndarray
