@@ -320,3 +320,17 @@ def test_hole_rim_of_known_points():
     # float32 round-off in a stored map still counts as on the rim
     cmap.bary = np.array([[1.0 - 4e-9, 4e-9, 0]] * 5)
     assert hole_rim_of(cmap, [rim])[0] == 0
+
+
+def test_layout_warnings_say_why():
+    """The stage warns about a fallback to xatlas (with its reason) and about a layout that is not one-to-one."""
+    from femtools.uv.stage import layout_warnings
+
+    Vd, Fd = tf.donor_mesh()
+    V2 = np.concatenate([Vd, Vd + [400.0, 0, 0]])
+    lay = unwrap_disc(V2, np.concatenate([Fd, Fd + len(Vd)]))
+    w = layout_warnings(lay)
+    assert len(w) == 1 and "2 connected components" in w[0] and "xatlas charts" in w[0]
+    assert layout_warnings(unwrap_disc(Vd, Fd)) == []
+    folded = dataclasses.replace(unwrap_disc(Vd, Fd), n_flipped=3)
+    assert any("not bijective: 3 flipped" in x for x in layout_warnings(folded))
