@@ -144,7 +144,10 @@ def hole_pixels(layout, raster) -> dict:
     centres = pixel_centres(raster.width, raster.height).reshape(-1, 2)
     inside = np.zeros(len(centres), dtype=bool)
     for rim in layout.holes:
-        inside |= Polygon(layout.uv[rim]).contains_points(centres)
+        ring = layout.uv[rim]
+        # only the pixels in the rim's box: a hole is a small part of a 1024^2 texture
+        box = np.flatnonzero(((centres >= ring.min(0)) & (centres <= ring.max(0))).all(1))
+        inside[box] |= Polygon(ring).contains_points(centres[box])
     inside = inside.reshape(raster.height, raster.width) & ~raster.covered
     filled = raster.filled
     return {"total": int(inside.sum()), "margin": int((inside & filled).sum()), "empty": int((inside & ~filled).sum())}
