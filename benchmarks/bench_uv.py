@@ -25,7 +25,7 @@ DEFAULT = "/tmp/fresh/out/synthetic/BFM/01_MorphableModel.mat"
 
 def main() -> None:
     from femtools.atomic import save_npy
-    from femtools.transfer.stage import read_donor
+    from femtools.datasets.bfm import read_donor
     from femtools.uv.bake import bake_vertex_maps, rasterize, write_png
     from femtools.uv.unwrap import unwrap_disc
 
