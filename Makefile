@@ -29,6 +29,10 @@ bench: setup
 	$(BIN)/python -m pip install -q -e '.[bench]'
 	$(BIN)/python benchmarks/bench_build_model.py --dataset $(OUT)/synthetic/FaceWarehouse
 	$(BIN)/python benchmarks/bench_register.py --bundle $(OUT)/model --donor $(OUT)/synthetic/BFM/01_MorphableModel.mat
+	$(BIN)/python benchmarks/bench_project.py --bundle $(OUT)/model
+	$(BIN)/python benchmarks/bench_render.py $(OUT)
+	$(BIN)/python benchmarks/bench_synth_frames.py $(OUT)
+	$(BIN)/python benchmarks/bench_uv_holes.py
 
 clean:
 	rm -rf $(OUT) .pytest_cache
