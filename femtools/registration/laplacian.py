@@ -33,9 +33,11 @@ Sliding (issue 11): closest-point targets only see the distance to the surface, 
 can slide along the donor; on known-truth cases (``tests/registration_cases.py``) the error
 after step 3 was almost all tangential. Three measures hold it, all keeping the matrix fixed:
 
-* the schedule starts much stiffer (``stiffness`` from 1000): while the mesh is nearly rigid
-  locally, the shape features (nose, brows, chin, ears) pull it into tangential register, and the
-  loose levels only fit the remaining detail (coarse to fine in stiffness);
+* the schedule starts much stiffer (``stiffness`` 3000, 100, 3, 0.03; issue 11 had 10 .. 0.03 in
+  six levels): while the mesh is nearly rigid locally, the shape features (nose, brows, chin,
+  ears) pull it into tangential register, and the loose levels only fit the remaining detail
+  (coarse to fine in stiffness). Four levels were as good as six or eleven (within 0.02 mm on
+  the ICT cases) at two thirds of the factorisations;
 * the landmarks stay as soft constraints (``landmark_weight``): a landmark vertex's weight is
   ``1 + landmark_weight`` and its target the weighted mean of its closest point and its
   landmark, fixed per run;
@@ -78,7 +80,7 @@ class LaplacianOptions:
     """Options of step 3 (non-rigid Laplacian deformation)."""
 
     stiffness: tuple[float, ...] = opt(
-        (1000.0, 100.0, 10.0, 1.0, 0.1, 0.03),
+        (3000.0, 100.0, 3.0, 0.03),
         "stiffness schedule, stiff to loose: weight of the Laplacian term relative to the donor "
         "pull, for a Laplacian normalised to unit mean diagonal")
     updates_per_stiffness: int = opt(6, "maximum correspondence updates (closest points + solve) per stiffness")
@@ -90,7 +92,9 @@ class LaplacianOptions:
     max_normal_angle_deg: float = opt(
         70.0, "reject a pair whose normals differ by more than this angle, degrees (looser than step 2's 45: "
               "where the parametric fit left a region tilted, 45 rejected the pairs that would fix it)")
-    tol: float = opt(1e-3, "next stiffness once the energy falls by less than this fraction in one update")
+    tol: float = opt(1e-2, "next stiffness once the energy falls by less than this fraction in one update (at the "
+                           "loose levels the energy keeps creeping down by ~0.3 % per update as the mesh slides "
+                           "along the donor: stopping there keeps the correspondence, the surface is already met)")
     boundary_weight: float = opt(1.0, "donor-pull weight of boundary vertices (holes, outer rim) relative to interior ones, "
                                      "pairs rejected as for the others; 0: they only follow the Laplacian")
     landmark_weight: float = opt(10.0, "weight of each landmark's pull to its donor landmark, relative to one closest-point "
