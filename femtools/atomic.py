@@ -195,6 +195,25 @@ def check_replaceable(directory: str | os.PathLike, marker: str, what: str) -> P
     return directory
 
 
+def load_npy(path: str | os.PathLike, *, missing: str = "missing") -> np.ndarray:
+    """One ``.npy`` array (the reading counterpart of :func:`save_npy`; no pickles).
+
+    Raises
+    ------
+    InputError
+        Naming the file: ``missing`` (the message when it does not exist) or not a readable array.
+    """
+    from .errors import InputError
+
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(path, missing)
+    try:
+        return np.load(path, allow_pickle=False)
+    except (OSError, ValueError, EOFError) as exc:
+        raise InputError(path, f"not a readable .npy array ({exc})") from None
+
+
 def read_json(path: str | os.PathLike, *, error: type | None = None) -> Any:
     """Parse a JSON file (the reading counterpart of :func:`write_json`).
 

@@ -35,7 +35,7 @@ from typing import Any, Callable, Iterator, Mapping
 from .atomic import atomic_directory, check_replaceable
 from .errors import OptionsError
 
-__all__ = ["StageRun", "StageResult", "run_stage", "resolve_options", "record_path", "resolve_recorded"]
+__all__ = ["StageRun", "StageResult", "run_stage", "resolve_options", "record_path", "resolve_recorded", "open_output"]
 
 
 def resolve_options(options: Any, options_type: type) -> Any:
@@ -72,6 +72,50 @@ def resolve_recorded(artifact_dir: str | os.PathLike, recorded: str) -> Path:
         return p
     here = (Path(artifact_dir) / p).resolve()
     return here if here.exists() or not p.exists() else p
+
+
+def open_output(directory: str | os.PathLike, marker: str, stage: str, *, what: str | None = None,
+                json_record: bool = True) -> tuple[Path, dict | None]:
+    """The prologue of every ``read_<stage>``: the folder exists and holds the stage's marker.
+
+    Parameters
+    ----------
+    directory : path-like
+    marker : str
+        The file every output of the stage has.
+    stage : str
+        The stage's command (``transfer``), for the message's "run `femtools transfer` first".
+    what : str, optional
+        The output's name in messages (default ``"<stage> output"``).
+    json_record : bool
+        The marker is a JSON object, returned parsed (else None is returned).
+
+    Returns
+    -------
+    (Path, dict or None)
+
+    Raises
+    ------
+    InputError
+        Naming the folder when it does not exist or is not such an output, or the marker when
+        it is not a JSON object.
+    """
+    from .atomic import read_json
+    from .errors import InputError
+
+    d = Path(directory)
+    what = what or f"{stage} output"
+    if not d.is_dir():
+        raise InputError(d, f"{stage} directory does not exist: run `femtools {stage}` first")
+    p = d / marker
+    if not p.is_file():
+        raise InputError(d, f"not a {what} (no {marker}): run `femtools {stage}` first")
+    if not json_record:
+        return d, None
+    meta = read_json(p)
+    if not isinstance(meta, dict):
+        raise InputError(p, "is not a JSON object")
+    return d, meta
 
 
 @dataclass

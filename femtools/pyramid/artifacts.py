@@ -11,7 +11,6 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
-from ..atomic import read_json
 from ..errors import InputError
 
 __all__ = ["PYRAMID_JSON", "MAPS_BETWEEN", "LEVEL_MAP", "level_dirname", "PyramidLevel", "PyramidOutput",
@@ -130,14 +129,11 @@ def read_pyramid(directory: str | os.PathLike) -> PyramidOutput:
     InputError
         Naming the folder when it is not a decimate output, or the level folder that is missing.
     """
-    d = Path(directory)
-    if not d.is_dir():
-        raise InputError(d, "pyramid directory does not exist: run `femtools decimate` first")
+    from ..stage import open_output
+
+    d, meta = open_output(directory, PYRAMID_JSON, "decimate")
     p = d / PYRAMID_JSON
-    if not p.is_file():
-        raise InputError(d, f"not a decimate output (no {PYRAMID_JSON}): run `femtools decimate` first")
-    meta = read_json(p)
-    if not isinstance(meta, dict) or not isinstance(meta.get("levels"), dict):
+    if not isinstance(meta.get("levels"), dict):
         raise InputError(p, "does not list the levels")
     levels = {}
     for key, v in sorted(meta["levels"].items(), key=lambda kv: -int(kv[0])):

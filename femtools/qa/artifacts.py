@@ -10,7 +10,6 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
-from ..atomic import read_json
 from ..errors import InputError
 
 __all__ = ["QA_FILES", "QA_JSON", "QAOutput", "read_qa"]
@@ -64,14 +63,11 @@ def read_qa(directory: str | os.PathLike) -> QAOutput:
         Naming the folder when it is not a qa output, or ``qa.json`` when it is not the
         stage's record.
     """
-    d = Path(directory)
-    if not d.is_dir():
-        raise InputError(d, "qa directory does not exist: run `femtools qa` first")
+    from ..stage import open_output
+
+    d, meta = open_output(directory, QA_JSON, "qa")
     p = d / QA_JSON
-    if not p.is_file():
-        raise InputError(d, f"not a qa output (no {QA_JSON}): run `femtools qa` first")
-    meta = read_json(p)
-    if not isinstance(meta, dict) or meta.get("stage") != "qa" or not isinstance(meta.get("stats"), dict) \
+    if meta.get("stage") != "qa" or not isinstance(meta.get("stats"), dict) \
             or not isinstance(meta.get("warnings"), list):
         raise InputError(p, "not the record of a `femtools qa` run (stage, stats, warnings)")
     return QAOutput(directory=d, kind=str(meta.get("kind")), stats=meta["stats"],

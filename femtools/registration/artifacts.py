@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..atomic import read_json
+from ..atomic import load_npy
 from ..errors import InputError
 
 __all__ = ["STEP_NAMES", "REGISTRATION_JSON", "step_files", "RegisterOutput", "read_register"]
@@ -65,12 +65,7 @@ class RegisterOutput:
             Missing, unreadable, wrong shape or count, or non-finite.
         """
         p = self.step_path(step)
-        if not p.is_file():
-            raise InputError(p, f"missing: run `femtools register` first (the model mesh after step '{step}')")
-        try:
-            V = np.load(p, allow_pickle=False)
-        except (OSError, ValueError, EOFError) as exc:
-            raise InputError(p, f"not a readable .npy array ({exc})") from None
+        V = load_npy(p, missing=f"missing: run `femtools register` first (the model mesh after step '{step}')")
         if V.ndim != 2 or V.shape[1] != 3 or not np.issubdtype(V.dtype, np.number):
             raise InputError(p, f"expected (n, 3) vertices, got shape {V.shape} dtype {V.dtype}")
         if n_vertices is not None and len(V) != n_vertices:
@@ -93,17 +88,9 @@ def read_register(directory: str | os.PathLike) -> RegisterOutput:
         Naming the folder when it does not exist or holds no ``registration.json``, or the file
         when it is not the expected JSON object.
     """
-    from ..stage import resolve_recorded
+    from ..stage import open_output, resolve_recorded
 
-    d = Path(directory)
-    if not d.is_dir():
-        raise InputError(d, "registration directory does not exist: run `femtools register` first")
-    p = d / REGISTRATION_JSON
-    if not p.is_file():
-        raise InputError(d, f"not a registration output (no {REGISTRATION_JSON}): run `femtools register` first")
-    meta = read_json(p)
-    if not isinstance(meta, dict):
-        raise InputError(p, "is not a JSON object")
+    d, meta = open_output(directory, REGISTRATION_JSON, "register", what="registration output")
     model = meta.get("model")
     bundle = model.get("bundle") if isinstance(model, dict) else None
     donor = meta.get("donor")

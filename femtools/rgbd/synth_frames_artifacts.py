@@ -166,16 +166,11 @@ def read_synth_frames(directory: str | os.PathLike) -> SynthFramesOutput:
     InputError
         Naming the folder when it is not a synth-frames output, or the file that is missing.
     """
-    from ..stage import resolve_recorded
+    from ..stage import open_output, resolve_recorded
 
-    d = Path(directory)
-    if not d.is_dir():
-        raise InputError(d, "synth-frames directory does not exist: run `femtools synth-frames` first")
+    d, meta = open_output(directory, SYNTH_FRAMES_JSON, "synth-frames")
     p = d / SYNTH_FRAMES_JSON
-    if not p.is_file():
-        raise InputError(d, f"not a synth-frames output (no {SYNTH_FRAMES_JSON}): run `femtools synth-frames` first")
-    meta = read_json(p)
-    if not isinstance(meta, dict) or not isinstance(meta.get("sequences"), list):
+    if not isinstance(meta.get("sequences"), list):
         raise InputError(p, "does not list the sequences")
     seqs = []
     for s in meta["sequences"]:

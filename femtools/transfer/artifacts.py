@@ -12,11 +12,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ..atomic import read_json, save_npy, write_json
+from ..atomic import load_npy, read_json, save_npy, write_json
 from ..errors import InputError
 
-__all__ = ["TRANSFER_FILES", "TRANSFER_JSON", "TransferOutput", "read_transfer", "write_vertex_arrays",
-           "load_npy"]
+__all__ = ["TRANSFER_FILES", "TRANSFER_JSON", "TransferOutput", "read_transfer", "write_vertex_arrays"]
 
 #: artifact name -> file name inside a transfer directory
 TRANSFER_FILES = {
@@ -33,16 +32,6 @@ TRANSFER_FILES = {
 }
 #: the record every transfer output has (the stage's marker)
 TRANSFER_JSON = TRANSFER_FILES["transfer"]
-
-
-def load_npy(path: Path) -> np.ndarray:
-    """One ``.npy`` array, with an :class:`InputError` naming the file when it cannot be read."""
-    if not path.is_file():
-        raise InputError(path, "missing")
-    try:
-        return np.load(path, allow_pickle=False)
-    except (OSError, ValueError, EOFError) as exc:
-        raise InputError(path, f"not a readable .npy array ({exc})") from None
 
 
 @dataclass(frozen=True, eq=False)
@@ -130,18 +119,17 @@ def read_transfer(directory: str | os.PathLike, *, n_vertices: int | None = None
     InputError
         Naming the folder when it is not a transfer output, or the file that is missing or bad.
     """
-    from ..stage import resolve_recorded
+    from ..stage import open_output, resolve_recorded
     from .albedo import load_albedo
     from .correspondence import load_map
 
-    d = Path(directory)
-    if not d.is_dir():
-        raise InputError(d, "transfer directory does not exist: run `femtools transfer` first")
-    meta_p = d / TRANSFER_JSON
-    meta = read_json(meta_p) if meta_p.is_file() else None
     correspondence = correspondence and not carried
-    if not carried and not isinstance(meta, dict):
-        raise InputError(d, f"not a transfer output (no {TRANSFER_JSON}): run `femtools transfer` first")
+    if carried:  # a pyramid level's copy: no record of its own
+        d, meta = Path(directory), None
+        if not d.is_dir():
+            raise InputError(d, "level directory does not exist: run `femtools decimate` first")
+    else:
+        d, meta = open_output(directory, TRANSFER_JSON, "transfer")
     cmap = None
     if correspondence:
         map_p = d / TRANSFER_FILES["correspondence"]

@@ -151,12 +151,10 @@ def read_sample(directory: str | os.PathLike) -> SampleOutput:
     InputError
         Naming the folder when it is not a sample output, or the file that is missing or bad.
     """
-    d = Path(directory)
-    if not d.is_dir():
-        raise InputError(d, "sample directory does not exist: run `femtools sample` first")
+    from ..stage import open_output
+
+    d, _ = open_output(directory, SAMPLE_PARAMETERS, "sample", json_record=False)
     p = d / SAMPLE_PARAMETERS
-    if not p.is_file():
-        raise InputError(d, f"not a sample output (no {SAMPLE_PARAMETERS}): run `femtools sample` first")
     try:
         with np.load(p, allow_pickle=False) as z:
             params = {k: z[k] for k in z.files}

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..atomic import read_json, save_npy
+from ..atomic import load_npy, save_npy
 from ..errors import InputError
 
 __all__ = ["UV_FILES", "UV_JSON", "pc_file", "UVOutput", "read_uv", "write_model_uv", "read_model_uv"]
@@ -37,12 +37,7 @@ def pc_file(k: int) -> str:
 
 
 def _load(p: Path) -> np.ndarray:
-    if not p.is_file():
-        raise InputError(p, "missing (run `femtools uv` first)")
-    try:
-        return np.load(p, allow_pickle=False)
-    except (OSError, ValueError, EOFError) as exc:
-        raise InputError(p, f"not a readable .npy array ({exc})") from None
+    return load_npy(p, missing="missing (run `femtools uv` first)")
 
 
 def read_model_uv(directory: str | os.PathLike, n_vertices: int | None = None) -> np.ndarray:
@@ -108,14 +103,9 @@ def read_uv(directory: str | os.PathLike) -> UVOutput:
     InputError
         Naming the folder when it is not a uv output, or the file that is missing or bad.
     """
-    d = Path(directory)
-    if not d.is_dir():
-        raise InputError(d, "uv directory does not exist: run `femtools uv` first")
-    if not (d / UV_JSON).is_file():
-        raise InputError(d, f"not a uv output (no {UV_JSON}): run `femtools uv` first")
-    meta = read_json(d / UV_JSON)
-    if not isinstance(meta, dict):
-        raise InputError(d / UV_JSON, "is not a JSON object")
+    from ..stage import open_output
+
+    d, meta = open_output(directory, UV_JSON, "uv")
     std = _load(d / UV_FILES["texture_std"])
     n_pc = int(meta.get("texture", {}).get("n_components", len(std)))
     for k in (0, n_pc - 1) if n_pc else ():
