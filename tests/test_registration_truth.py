@@ -131,11 +131,12 @@ def test_ict_57k_donor_reaches_the_measured_correspondence(ict, tmp_path):
     r = _register(case, tmp_path / "reg")
     s = r.correspondence["laplacian"].summary()["regions"]
     # issue 11: 1.47 / 1.22 / 3.47 mm (mean / median / p95), 1.45 mm tangential, 1.08 mm at the
-    # landmarks; measured now 0.90 / 0.61 / 2.83, 0.90 tangential, 0.40 at the landmarks (the
-    # 0.5 / 1.5 mm target is not reached: the smooth scalp and shoulders carry the p95)
-    assert s["all"]["mean"] <= 1.0 and s["all"]["median"] <= 0.7 and s["all"]["p95"] <= 3.2, s["all"]
-    assert s["all"]["tangential_mean"] <= 1.0 and s["landmarks"]["mean"] <= 0.5
-    assert s["near_boundary"]["mean"] <= 0.7
+    # landmarks (1.36 / 1.22 / 2.94 on this case with the issue's options); measured now
+    # 0.89 / 0.58 / 2.88, 0.88 tangential, 0.40 at the landmarks, 0.49 near the boundary. The
+    # 0.5 / 1.5 mm target is not reached: the smooth scalp, neck and shoulders carry the p95.
+    assert s["all"]["mean"] <= 0.95 and s["all"]["median"] <= 0.65 and s["all"]["p95"] <= 3.1, s["all"]
+    assert s["all"]["tangential_mean"] <= 0.95 and s["landmarks"]["mean"] <= 0.45
+    assert s["near_boundary"]["mean"] <= 0.55
     assert r.distance_stats["laplacian"]["mean"] <= 0.02
     # on the true surface too (the remeshed donor chords it by a few hundredths of a mm)
     d = _truth_surface_distance(r, case)
@@ -150,7 +151,8 @@ def test_ict_donor_cropped_to_the_face(ict, tmp_path):
     case = ict_case(root, target_mm=2.0, crop=ICT_FACE_AREA, model=model)
     r = _register(case, tmp_path / "reg")
     s = r.correspondence["laplacian"].summary()["regions"]
-    # measured 0.73 / 0.59 / 1.82 mm (mean / median / p95); 1.21 / 0.64 / 4.92 without boundary rejection
-    assert s["all"]["mean"] <= 0.85 and s["all"]["p95"] <= 2.1, s["all"]
+    # measured 0.69 / 0.54 / 1.80 mm (mean / median / p95); 1.30 / 0.61 / 5.85 without the boundary
+    # rejection, 1.27 / 1.17 / 2.65 with issue 11's options, 4.87 / 2.40 / 14.4 with trimesh's nricp_amberg
+    assert s["all"]["mean"] <= 0.75 and s["all"]["median"] <= 0.6 and s["all"]["p95"] <= 2.0, s["all"]
     has = np.isfinite(case.truth[:, 0])
     assert r.step3.per_vertex_distance_mm[has].mean() <= 0.02

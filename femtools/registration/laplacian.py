@@ -36,8 +36,8 @@ after step 3 was almost all tangential. Three measures hold it, all keeping the 
 * the schedule starts much stiffer (``stiffness`` 3000, 100, 3, 0.03; issue 11 had 10 .. 0.03 in
   six levels): while the mesh is nearly rigid locally, the shape features (nose, brows, chin,
   ears) pull it into tangential register, and the loose levels only fit the remaining detail
-  (coarse to fine in stiffness). Four levels were as good as six or eleven (within 0.02 mm on
-  the ICT cases) at two thirds of the factorisations;
+  (coarse to fine in stiffness). Four levels from 3000 did better than six from 1000 on the ICT
+  cases (0.69 against 0.72 mm on the face-cropped donor) with two thirds of the factorisations;
 * the landmarks stay as soft constraints (``landmark_weight``): a landmark vertex's weight is
   ``1 + landmark_weight`` and its target the weighted mean of its closest point and its
   landmark, fixed per run;
