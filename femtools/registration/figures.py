@@ -159,15 +159,20 @@ def _correspondence_section(report, correspondence: Mapping, steps: Mapping, F, 
     report.add_table(correspondence_rows(correspondence), caption="Correspondence error per step and region (mm)")
     if not render:
         return
-    hi = max(max(float(np.nanpercentile(q.error, 99)), 0.5) for q in correspondence.values())
+    # One scale for all steps, set by the last step's p99: on the first steps' scale (several mm)
+    # the sliding left after step 3 would not show; their larger errors take the above-cap colour.
+    last = list(correspondence.values())[-1]
+    hi = max(float(np.nanpercentile(last.error[last.regions["all"]], 99)), 0.5)
     for name, q in correspondence.items():
         title = STEP_TITLES.get(name, name)
         png = heat_map(steps[name].V, F, q.error, clim=(0.0, hi), mask=q.regions["all"], views=VIEWS,
-                       size=(420, 420), title=f"{title}: correspondence error (colour cap p99 = {hi:.3g} mm)",
-                       bar_title="mm", cap_label=f"> {hi:.3g} mm (p99 cap)")
+                       size=(420, 420), title=f"{title}: correspondence error (colour cap: last step's p99 = "
+                                                 f"{hi:.3g} mm)",
+                       bar_title="mm", cap_label=f"> {hi:.3g} mm (cap)")
         report.add_image(f"{name}_correspondence", png,
                          caption=f"{title}: distance of each registered vertex to its true position, mm, "
-                                 f"shared scale 0-{hi:.2f} mm; grey: no true counterpart on the donor.")
+                                 f"shared scale 0-{hi:.2f} mm (the last step's 99th percentile); blue: above it; "
+                                 "grey: no true counterpart on the donor.")
 
 
 def registration_report(
