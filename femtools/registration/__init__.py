@@ -12,8 +12,12 @@ Three steps, each returning a :class:`StepResult`:
 :func:`register_stage` (``stage.py``) runs the three and writes the artifacts and QA report.
 
 Shared pieces: :func:`umeyama` / :class:`RigidTransform` (``rigid.py``), :class:`StepResult`
-(``results.py``); surface queries, normals, masks and distance statistics are in
+(``results.py``); surface queries, normals, masks, boundary tests and distance statistics are in
 :mod:`femtools.geometry`. Heavy libraries (open3d, igl) load on first use.
+
+Known-truth testing only: :func:`correspondence_quality` (``quality.py``) measures registered
+vertices against their true positions (mean / median / p95, tangential / normal, by region);
+``register_stage(..., truth_vertices=...)`` records it per step.
 """
 
 from __future__ import annotations
@@ -27,6 +31,7 @@ _EXPORTS = {
     "DenseFitOptions": "dense", "fit_dense": "dense",
     "LaplacianOptions": "laplacian", "LaplacianDeformer": "laplacian", "deform_nonrigid": "laplacian",
     "RegisterOptions": "stage", "RegisterResult": "stage", "register_stage": "stage",
+    "CorrespondenceQuality": "quality", "correspondence_quality": "quality",
 }
 
 __all__ = sorted(_EXPORTS)

@@ -28,7 +28,7 @@ import numpy as np
 from ..errors import InputError
 from ..geometry.stats import distance_stats
 
-__all__ = ["CorrespondenceQuality", "correspondence_quality", "check_truth", "REGIONS"]
+__all__ = ["CorrespondenceQuality", "correspondence_quality", "check_truth", "step_qualities", "REGIONS"]
 
 #: Region names in report order.
 REGIONS = ("all", "interior", "near_boundary", "landmarks")
