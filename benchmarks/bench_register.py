@@ -4,7 +4,8 @@ All three steps (landmark fit, dense parametric fit, Laplacian deformation) of t
 synthetic bilinear model onto the synthetic BFM-layout donor; target <= 15 s on this machine.
 Side by side: trimesh's ``registration.nricp_amberg`` (Amberg et al. 2007, optimal-step
 non-rigid ICP) from the same start (the step-1 landmark fit) with the same landmarks. Errors
-are distances to the donor surface (the synthetic donor's true surface is itself), in mm.
+are distances to the donor surface (the synthetic donor's true surface is itself), in mm. The
+correspondence against a known truth is measured by ``bench_register_truth.py``.
 
 Inputs: ``--bundle``, ``--donor`` and ``--landmarks-dir`` (``semantics/`` of ``femtools
 synth``); when not given they are created in ``--work`` with ``femtools synth`` (default preset)
@@ -69,12 +70,13 @@ def run_trimesh(r, donor: Path, lm_dir: Path) -> dict:
     import trimesh
     from trimesh.registration import nricp_amberg
 
+    from femtools.datasets.bfm import read_donor
     from femtools.geometry.surface import SurfaceQuery
     from femtools.landmarks import read_landmarks
     from femtools.model import load_bundle
-    from femtools.registration.stage import read_donor
+    from femtools.registration.artifacts import read_register
 
-    model = load_bundle(json.loads(r.registration_json.read_text())["model"]["bundle"])
+    model = load_bundle(read_register(r.out_dir).bundle_dir)
     d = read_donor(donor)
     lm_m = read_landmarks(lm_dir / "landmarks26_model.json")
     lm_d = read_landmarks(lm_dir / "landmarks26_donor.json")
@@ -84,8 +86,10 @@ def run_trimesh(r, donor: Path, lm_dir: Path) -> dict:
     t = time.perf_counter()
     V = nricp_amberg(src, tgt, source_landmarks=np.array(lm_m.vertices),
                      target_positions=d.shape_mean[lm_d.vertices[order]],
-                     # closest points on the faces need the optional rtree package (absent
-                     # here); the donor's 50K vertices (3 mm spacing) stand in, via cKDTree
+                     # its default 0.1 is in the mesh's units: femtools' 3 mm pair threshold instead
+                     distance_threshold=3.0,
+                     # closest points on the faces need the optional rtree package; without it
+                     # the donor's vertices stand in, via cKDTree
                      use_faces=importlib.util.find_spec("rtree") is not None)
     wall = time.perf_counter() - t
     from femtools.geometry.stats import distance_stats
