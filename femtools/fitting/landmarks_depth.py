@@ -1,0 +1,276 @@
+"""Stage 1 of the one-frame fit (paper III-A): pose, identity and expression from 2-D landmarks and
+depth, "by minimizing an objective function similar to (4)".
+
+One joint Levenberg-Marquardt on ``x = (pose, alpha, beta)`` (:mod:`.energies`: analytic
+Jacobians, landmarks in px, point-to-plane depth in mm with rejection and a robust loss, the
+Mahalanobis priors), inside a short outer loop that re-associates the depth pairs:
+
+1. Start (:mod:`.init`): the mean face rigidly aligned to the depth-lifted landmarks (Umeyama),
+   or by PnP without depth; ``alpha, beta`` at the prior means. Or a given start, e.g. the
+   result of a coarser pyramid level: a level's vertices are rows of the full model, so its
+   ``alpha, beta`` (and the pose) mean the same on every level and carry over unchanged.
+2. Each round: synthesize the model at the current parameters, find the vertices the depth
+   camera sees (:meth:`~femtools.geometry.raycast.Renderer.visible_vertices`), associate them
+   projectively with the depth map (:func:`.energies.associate`), then at most
+   ``iterations_per_round`` LM steps on all unknowns together. The first rounds reject pairs
+   beyond ``coarse_distance_mm`` (the rigid start of the mean face can be a centimetre off), the
+   later ones at ``terms.depth_max_distance_mm`` (3 mm).
+3. Stop when, at the final rejection distance, the round's LM converged and fewer than
+   ``association_tol`` of the pairs changed, or after ``rounds`` rounds (a handful, not the
+   hundreds of pose/shape alternations of registration step 1).
+
+Without depth (none measured, or ``use_depth=False``) it is one LM on landmarks and priors, and
+the result says which terms were active.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..errors import InputError, OptionsError
+from ..geometry.camera import Pose
+from ..options import opt
+from .energies import DepthMap, FitTermsOptions, FrameProblem, associate, associate_pixels, pack, unpack
+from .init import MIN_LANDMARKS, RigidInit, inner_landmarks, rigid_init
+
+__all__ = ["LandmarksDepthOptions", "StageFit", "fit_landmarks_depth", "face_region"]
+
+
+@dataclass(frozen=True, kw_only=True)
+class LandmarksDepthOptions:
+    """Options of stage 1 (landmarks + depth)."""
+
+    terms: FitTermsOptions = opt(FitTermsOptions(), "weights and robustness of the terms")
+    use_depth: bool = opt(True, "fit the depth term when the frame has depth (false: landmarks and priors only)")
+    rounds: int = opt(5, "most outer rounds (associate the depth pairs, then Levenberg-Marquardt steps)")
+    iterations_per_round: int = opt(6, "most Levenberg-Marquardt steps between two associations")
+    iterations_no_depth: int = opt(40, "most Levenberg-Marquardt steps of a fit without depth (one round)")
+    coarse_distance_mm: tuple[float, ...] = opt(
+        (15.0, 6.0), "rejection distance of the first rounds, mm, before terms.depth_max_distance_mm: the "
+                     "rigid start of the mean face is often 5-10 mm off")
+    association_tol: float = opt(0.02, "converged when fewer than this fraction of the depth pairs changed "
+                                       "between the last two rounds (and the round's LM converged)")
+    tol: float = opt(1e-9, "relative tolerance of the LM cost-decrease, step and gradient tests")
+
+    def __post_init__(self):
+        if self.rounds < 1 or self.iterations_per_round < 1 or self.iterations_no_depth < 1:
+            raise OptionsError("rounds, iterations_per_round and iterations_no_depth must be >= 1")
+        if any(not d > 0 for d in self.coarse_distance_mm):
+            raise OptionsError("coarse_distance_mm must hold positive distances")
+        if not (0 <= self.association_tol < 1 and self.tol > 0):
+            raise OptionsError("association_tol must be in [0, 1) and tol > 0")
+
+
+@dataclass(frozen=True, eq=False)
+class StageFit:
+    """Result of :func:`fit_landmarks_depth`.
+
+    Attributes
+    ----------
+    R : (3, 3) float64
+        Model-to-colour-camera rotation.
+    t : (3,) float64, mm
+    alpha : (K_id,) float64
+    beta : (K_exp,) float64
+    energy_history : tuple of dict
+        Each block's cost (chi^2 / 2, name -> float) at the start of each round and after each
+        accepted LM step; ``round_starts`` says where each round begins.
+    round_starts : tuple of int
+    iterations : int
+        LM steps tried, all rounds.
+    rounds : int
+    converged : bool
+    reason : str
+        ``"converged"`` (association stable, LM converged), ``"rounds"`` (out of rounds),
+        ``"lm:<reason>"`` (a fit without depth: the LM's own reason), ``"not_finite"``.
+    seconds : float
+    active_terms : tuple of str
+        ``landmarks``, ``depth``, ``prior_id``, ``prior_exp`` (those that held residuals).
+    n_depth_pairs : tuple of int
+        Depth pairs kept in each round (empty without depth).
+    landmark_rms_px : float
+        RMS reprojection error of the valid inner landmarks at the end.
+    depth_rms_mm : float
+        RMS point-to-plane distance of the last round's pairs at the end (NaN without depth).
+    init : RigidInit or None
+        The rigid start (None when ``init`` was a previous fit).
+    timings : dict
+        Seconds of ``init``, ``associate`` and ``solve``.
+    """
+
+    R: np.ndarray
+    t: np.ndarray
+    alpha: np.ndarray
+    beta: np.ndarray
+    energy_history: tuple
+    round_starts: tuple
+    iterations: int
+    rounds: int
+    converged: bool
+    reason: str
+    seconds: float
+    active_terms: tuple
+    n_depth_pairs: tuple = ()
+    landmark_rms_px: float = float("nan")
+    depth_rms_mm: float = float("nan")
+    init: RigidInit | None = None
+    timings: dict = field(default_factory=dict)
+
+    @property
+    def pose(self) -> Pose:
+        return Pose(self.R, self.t)
+
+    def vertices(self, model) -> np.ndarray:
+        """Posed vertices ``(n, 3)`` mm in the colour camera of any level of the model (or the full
+        model): the parameters carry over unchanged, as level vertices are rows of the full model."""
+        return model.synthesize(self.alpha, self.beta) @ self.R.T + self.t
+
+    def summary(self) -> dict:
+        """JSON-ready figures (no arrays)."""
+        last = self.energy_history[-1] if self.energy_history else {}
+        return {"iterations": self.iterations, "rounds": self.rounds, "converged": self.converged,
+                "reason": self.reason, "seconds": round(self.seconds, 4), "active_terms": list(self.active_terms),
+                "n_depth_pairs": list(self.n_depth_pairs), "landmark_rms_px": self.landmark_rms_px,
+                "depth_rms_mm": self.depth_rms_mm, "energy": {k: float(v) for k, v in last.items()},
+                "init": None if self.init is None else self.init.method}
+
+
+def face_region(model, semantics) -> np.ndarray:
+    """Vertices of the face proper, ``(n,) bool``: inside the outline of the 49 inner landmarks and
+    the front ends of the 17 contour lines (brows to chin, cheek to cheek), seen from the front on
+    the mean face, and facing forward (model +z). The region accuracy is reported on."""
+    from scipy.spatial import Delaunay
+
+    from ..geometry.surface import vertex_normals
+
+    V = model.synthesize(model.mu_alpha, model.mu_beta)
+    outline = np.concatenate([np.asarray(semantics.landmarks, np.int64),
+                              np.array([c[0] for c in semantics.contours], np.int64)])
+    inside = Delaunay(V[outline, :2]).find_simplex(V[:, :2]) >= 0
+    return inside & (vertex_normals(V, model.faces)[:, 2] > 0)
+
+
+def _start(model, init):
+    if isinstance(init, StageFit):
+        return init.R, init.t, init.alpha, init.beta
+    if isinstance(init, RigidInit):
+        return init.R, init.t, model.mu_alpha, model.mu_beta
+    raise InputError("init", f"expected a RigidInit or a StageFit, got {type(init).__name__}")
+
+
+def fit_landmarks_depth(model, frame, semantics, options: LandmarksDepthOptions | None = None, *,
+                        init: RigidInit | StageFit | None = None) -> StageFit:
+    """Fit pose, ``alpha`` and ``beta`` to a frame's inner landmarks and depth (module docstring).
+
+    Parameters
+    ----------
+    model : BilinearModel
+        The full model or a pyramid level's (``PyramidLevel.model()``).
+    frame : Frame
+        With inner landmarks (scheme ``inner49_contour17`` or ``ibug68``); depth may be in its own
+        camera (``depth_to_color``) or missing (all NaN).
+    semantics : Semantics
+        Of ``model``'s vertices (``.landmarks``: the 49 inner landmark vertices).
+    options : LandmarksDepthOptions or None
+    init : RigidInit or StageFit or None
+        Start; None: :func:`.init.rigid_init`.
+
+    Returns
+    -------
+    StageFit
+
+    Raises
+    ------
+    InputError
+        Fewer than 6 valid inner landmarks, semantics of another mesh, no landmarks.
+    """
+    from ..geometry.raycast import Renderer
+    from ..geometry.surface import vertex_normals
+    from ..model.gauss_newton import LMOptions, levenberg_marquardt
+
+    t_start = time.perf_counter()
+    o = options or LandmarksDepthOptions()
+    if not isinstance(o, LandmarksDepthOptions):
+        raise OptionsError(f"options must be LandmarksDepthOptions, got {type(o).__name__}")
+    if semantics.n_vertices != model.n_vertices:
+        raise InputError("semantics", f"refer to {semantics.n_vertices} vertices but the model has "
+                                      f"{model.n_vertices} (use the level's own semantics)")
+    L = inner_landmarks(frame)
+    if np.isfinite(L).all(axis=1).sum() < MIN_LANDMARKS:
+        raise InputError(frame.source, f"fewer than {MIN_LANDMARKS} valid inner landmarks")
+    lv = np.asarray(semantics.landmarks, np.int64)
+    has_depth = bool(o.use_depth and np.isfinite(frame.depth).any())
+    timings = {"init": 0.0, "associate": 0.0, "solve": 0.0}
+    rigid = None
+    if init is None:
+        rigid = init = rigid_init(model, frame, semantics, use_depth=has_depth)
+        timings["init"] = rigid.seconds
+    R, t, alpha, beta = _start(model, init)
+    x = pack(R, t, alpha, beta)
+    terms = o.terms
+    cam = frame.color_camera
+    if has_depth:
+        t0 = time.perf_counter()
+        dmap = DepthMap.from_frame(frame)
+        to_depth = dmap.color_to_depth
+        # visibility in the camera that measured the depth
+        renderer = Renderer(dmap.camera, model.faces)
+        timings["associate"] += time.perf_counter() - t0
+    history, starts, n_pairs, active = [], [], [], set()
+    iterations, prev, reason, converged = 0, None, "rounds", False
+    n_rounds = o.rounds if has_depth else 1
+    for k in range(n_rounds):
+        pairs = None
+        final = k >= len(o.coarse_distance_mm)
+        if has_depth:
+            t0 = time.perf_counter()
+            R, t, alpha, beta = unpack(x, model)
+            V = model.synthesize(alpha, beta)
+            pose_d = to_depth.compose(Pose(R, t))
+            thr = terms.depth_max_distance_mm if final else o.coarse_distance_mm[k]
+            rej = dict(max_distance_mm=thr, max_normal_angle_deg=terms.depth_max_normal_angle_deg,
+                       normals=terms.depth_normals)
+            if terms.depth_association == "pixel":
+                pairs = associate_pixels(dmap, renderer.cast(V, pose_d), model.faces, V @ R.T + t, **rej)
+            else:
+                vis = np.flatnonzero(renderer.visible_vertices(V, pose_d, front_facing=True))
+                N = vertex_normals(V, model.faces)[vis] @ R.T
+                pairs = associate(dmap, vis, V[vis] @ R.T + t, N, lookup=terms.depth_lookup, **rej)
+            n_pairs.append(len(pairs))
+            timings["associate"] += time.perf_counter() - t0
+        t0 = time.perf_counter()
+        problem = FrameProblem(model, cam, lv, L, pairs, terms)
+        active.update(problem.terms)
+        max_iter = o.iterations_per_round if has_depth else o.iterations_no_depth
+        lm = levenberg_marquardt(problem, x, retract=problem.retract,
+                                 options=LMOptions(max_iter=max_iter, ftol=o.tol, xtol=o.tol, gtol=o.tol))
+        timings["solve"] += time.perf_counter() - t0
+        x = lm.x
+        starts.append(len(history))
+        history.extend(lm.block_history)
+        iterations += lm.iterations
+        if lm.reason == "not_finite":
+            reason = "not_finite"
+            break
+        if not has_depth:
+            converged, reason = lm.converged, f"lm:{lm.reason}"
+            break
+        cur = set(pairs.pixel.tolist()) if terms.depth_association == "pixel" else set(pairs.vertex[:, 0].tolist())
+        if final and prev is not None and lm.converged:
+            changed = len(cur ^ prev) / max(len(cur | prev), 1)
+            if changed <= o.association_tol:
+                converged, reason = True, "converged"
+                break
+        prev = cur if final else None
+    R, t, alpha, beta = unpack(x, model)
+    last = problem.blocks(x, jacobian=False)
+    rms = {b.name: float(np.sqrt(np.mean(b.r ** 2))) for b in last if b.r.size}
+    return StageFit(R=R, t=np.array(t), alpha=np.array(alpha), beta=np.array(beta), energy_history=tuple(history),
+                    round_starts=tuple(starts), iterations=int(iterations), rounds=len(starts),
+                    converged=bool(converged), reason=reason, seconds=time.perf_counter() - t_start,
+                    active_terms=tuple(n for n in ("landmarks", "depth", "prior_id", "prior_exp") if n in active),
+                    n_depth_pairs=tuple(n_pairs), landmark_rms_px=rms.get("landmarks", float("nan")),
+                    depth_rms_mm=rms.get("depth", float("nan")), init=rigid, timings=timings)
