@@ -169,6 +169,60 @@ def layout_warnings(layout) -> list[str]:
     return out
 
 
+def _read_inputs(donor_path: Path, transfer_dir, bundle_dir):
+    """The transfer output, the donor and the model bundle, checked to belong together."""
+    from ..datasets.bfm import read_donor
+    from ..model import load_bundle
+    from ..transfer.artifacts import read_transfer
+
+    tr = read_transfer(transfer_dir)
+    donor = read_donor(donor_path)
+    if tr.cmap.n_donor != donor.n_vertices:
+        raise InputError(tr.path("correspondence"), f"map refers to {tr.cmap.n_donor} donor vertices but "
+                         f"{donor_path} has {donor.n_vertices}: made against a different donor")
+    bundle = Path(bundle_dir) if bundle_dir is not None else tr.bundle_dir
+    if bundle is None:
+        raise InputError(tr.directory, "the transfer does not record the model bundle; pass it with --bundle")
+    model = load_bundle(bundle, mmap=True)
+    if model.n_vertices != tr.cmap.n_vertices:
+        raise InputError(bundle, f"bundle has {model.n_vertices} vertices but {tr.path('correspondence')} "
+                                 f"maps {tr.cmap.n_vertices}")
+    return tr, donor, model, bundle
+
+
+def _model_warnings(muv, m: dict, n_faces: int) -> list[str]:
+    out = []
+    if muv.n_flipped:
+        over = f"; {m['n_flipped_over_hole']} of them over donor holes" if m["n_flipped_over_hole"] else ""
+        out.append(f"{muv.n_flipped} model triangles ({muv.n_flipped / max(n_faces, 1):.2%}) are flipped in UV "
+                   f"(model surface folding over the donor, e.g. beyond its border{over})")
+    if muv.n_seam_faces:
+        out.append(f"{muv.n_seam_faces} model triangles straddle a UV chart seam")
+    return out
+
+
+def _write_maps(tmp: Path, layout, muv, raster, tex_mean, basis, tex_std, n_pc: int) -> np.ndarray:
+    """The layout, the model UVs and every texture map into ``tmp``; returns the mean map."""
+    from .bake import bake_vertex_maps, write_png
+
+    save_npy(tmp / UV_FILES["donor_uv"], layout.uv)
+    if layout.splits_vertices:
+        save_npy(tmp / UV_FILES["donor_uv_faces"], layout.faces)
+        save_npy(tmp / UV_FILES["donor_uv_vertex_map"], layout.vertex_map)
+    save_npy(tmp / UV_FILES["model_uv"], muv.uv)
+    mean_map = None
+    for name, image in bake_vertex_maps(raster, tex_mean, basis, components=n_pc):
+        if name == "mean":
+            mean_map = image
+            save_npy(tmp / UV_FILES["texture_mean"], image)
+            write_png(tmp / UV_FILES["texture_mean_png"], image)
+        else:
+            save_npy(tmp / pc_file(int(name[3:])), image)
+    save_npy(tmp / UV_FILES["texture_std"], np.asarray(tex_std, dtype=np.float64)[:n_pc])
+    write_png(tmp / UV_FILES["texture_mask"], _mask_image(raster))
+    return mean_map
+
+
 def uv_stage(donor_path: str | os.PathLike, transfer_dir: str | os.PathLike, out_dir: str | os.PathLike,
              options: UVOptions | None = None, *, bundle_dir: str | os.PathLike | None = None,
              progress: Callable[..., None] | None = None) -> UVStageResult:
@@ -195,10 +249,7 @@ def uv_stage(donor_path: str | os.PathLike, transfer_dir: str | os.PathLike, out
         mismatched correspondence map, a missing bundle, a bad destination. Nothing is written
         on failure.
     """
-    from ..datasets.bfm import read_donor
-    from ..model import load_bundle
-    from ..transfer.artifacts import read_transfer
-    from .bake import bake_vertex_maps, rasterize, sample_texture, write_png
+    from .bake import rasterize, sample_texture
     from .model_uv import HOLE_POLICY, model_uv
     from .unwrap import unwrap_disc
 
@@ -207,20 +258,8 @@ def uv_stage(donor_path: str | os.PathLike, transfer_dir: str | os.PathLike, out
         options = run.options
         with run.step("read"):
             donor_path = Path(donor_path)
-            tr = read_transfer(transfer_dir)
-            cmap = tr.cmap
-            donor = read_donor(donor_path)
-            if cmap.n_donor != donor.n_vertices:
-                raise InputError(tr.path("correspondence"), f"map refers to {cmap.n_donor} donor vertices but "
-                                 f"{donor_path} has {donor.n_vertices}: made against a different donor")
-            bundle = Path(bundle_dir) if bundle_dir is not None else tr.bundle_dir
-            if bundle is None:
-                raise InputError(tr.directory, "the transfer does not record the model bundle; pass it with --bundle")
-            model = load_bundle(bundle, mmap=True)
-            if model.n_vertices != cmap.n_vertices:
-                raise InputError(bundle, f"bundle has {model.n_vertices} vertices but {tr.path('correspondence')} "
-                                         f"maps {cmap.n_vertices}")
-            F_model = np.asarray(model.faces, dtype=np.int64)
+            tr, donor, model, bundle = _read_inputs(donor_path, transfer_dir, bundle_dir)
+            cmap, F_model = tr.cmap, np.asarray(model.faces, dtype=np.int64)
             run.inputs.update(donor=donor_path, correspondence=tr.path("correspondence"), bundle=bundle)
         with run.step("unwrap"):
             layout = unwrap_disc(donor.shape_mean, donor.F, method=options.method, name=str(donor_path),
@@ -248,31 +287,10 @@ def uv_stage(donor_path: str | os.PathLike, transfer_dir: str | os.PathLike, out
                                                    "v = 1 - (i + 0.5) / h"},
                    "holes": [{**h, **c} for h, c in zip(layout.hole_summaries(), muv.hole_counts(layout.n_holes))],
                    "hole_policy": HOLE_POLICY}
-        run.warnings.extend(layout_warnings(layout))
-        if muv.n_flipped:
-            m = summary["model"]
-            over = f"; {m['n_flipped_over_hole']} of them over donor holes" if m["n_flipped_over_hole"] else ""
-            run.warnings.append(f"{muv.n_flipped} model triangles ({muv.n_flipped / max(len(F_model), 1):.2%}) are "
-                                f"flipped in UV (model surface folding over the donor, e.g. beyond its border{over})")
-        if muv.n_seam_faces:
-            run.warnings.append(f"{muv.n_seam_faces} model triangles straddle a UV chart seam")
+        run.warnings.extend(layout_warnings(layout) + _model_warnings(muv, summary["model"], len(F_model)))
         tmp = run.tmp
         with run.step("bake"):
-            save_npy(tmp / UV_FILES["donor_uv"], layout.uv)
-            if layout.splits_vertices:
-                save_npy(tmp / UV_FILES["donor_uv_faces"], layout.faces)
-                save_npy(tmp / UV_FILES["donor_uv_vertex_map"], layout.vertex_map)
-            save_npy(tmp / UV_FILES["model_uv"], muv.uv)
-            mean_map = None
-            for name, image in bake_vertex_maps(raster, tex_mean, basis, components=n_pc):
-                if name == "mean":
-                    mean_map = image
-                    save_npy(tmp / UV_FILES["texture_mean"], image)
-                    write_png(tmp / UV_FILES["texture_mean_png"], image)
-                else:
-                    save_npy(tmp / pc_file(int(name[3:])), image)
-            save_npy(tmp / UV_FILES["texture_std"], np.asarray(donor.tex_std, dtype=np.float64)[:n_pc])
-            write_png(tmp / UV_FILES["texture_mask"], _mask_image(raster))
+            mean_map = _write_maps(tmp, layout, muv, raster, tex_mean, basis, donor.tex_std, n_pc)
         with run.step("qa"):
             # the round trip the paper relies on: the map sampled at the model's UVs is its albedo
             per_vertex = cmap.with_mode("barycentric").apply(donor.tex_mean)
