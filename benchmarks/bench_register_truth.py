@@ -11,7 +11,7 @@ model).
 
 Per case it prints the time of each step, the distance to the donor surface and the
 correspondence error (|registered - true|: mean / median / p95, tangential / normal, interior /
-near the boundary / landmarks) of femtools' three steps, and of trimesh's
+near the boundary / landmarks, and over the kit's narrow face area) of femtools' three steps, and of trimesh's
 ``registration.nricp_amberg`` (Amberg et al. 2007) on the same pair from the same start (femtools'
 step-1 mesh) with the same landmarks, its distance threshold set to femtools' 3 mm (its default
 0.1 is in the mesh's units and would reject nearly every pair of a mm mesh). ``--variants``
@@ -65,11 +65,15 @@ def variants() -> dict:
 
 
 def _corr(q) -> dict:
+    from registration_cases import ICT_NARROW_FACE
+
     s = q.summary()["regions"]
     a = s["all"]
+    inner = q.error[:ICT_NARROW_FACE]  # the kit's narrow face area: eyes, nose, mouth, cheeks
     return {"mean": a["mean"], "median": a["median"], "p95": a["p95"], "tangential": a["tangential_mean"],
             "normal": a["normal_mean"], "interior": s["interior"]["mean"], "near_boundary": s["near_boundary"]["mean"],
-            "landmarks": s["landmarks"]["mean"]}
+            "landmarks": s["landmarks"]["mean"], "narrow_face_mean": float(np.nanmean(inner)),
+            "narrow_face_p95": float(np.nanpercentile(inner, 95))}
 
 
 def _round(d, k=3):

@@ -30,8 +30,10 @@ from pathlib import Path
 import numpy as np
 
 ICT = Path(__file__).resolve().parents[1].parent / "shared/data/ict_facekit/ict_face_light.npz"
-#: Last vertex of the ICT "face area" (the kit's README): the cropped donor keeps 0..9408.
+#: Vertex counts of the ICT "face area" and "narrow face area" (the kit's README: vertices
+#: 0..9408 and 0..6705); the cropped donor keeps the face area.
 ICT_FACE_AREA = 9409
+ICT_NARROW_FACE = 6706
 
 
 @dataclass(frozen=True, eq=False)

@@ -11,7 +11,7 @@ import json
 
 import numpy as np
 import pytest
-from registration_cases import ICT, ICT_FACE_AREA, ict_case, ict_model, synthetic_case
+from registration_cases import ICT, ICT_FACE_AREA, ICT_NARROW_FACE, ict_case, ict_model, synthetic_case
 
 from femtools.errors import InputError
 from femtools.registration.dense import DenseFitOptions
@@ -137,6 +137,9 @@ def test_ict_57k_donor_reaches_the_measured_correspondence(ict, tmp_path):
     assert s["all"]["mean"] <= 0.95 and s["all"]["median"] <= 0.65 and s["all"]["p95"] <= 3.1, s["all"]
     assert s["all"]["tangential_mean"] <= 0.95 and s["landmarks"]["mean"] <= 0.45
     assert s["near_boundary"]["mean"] <= 0.55
+    # over the kit's narrow face area (eyes, nose, mouth, cheeks) the target is met: 0.49 / 1.06 mm
+    inner = r.correspondence["laplacian"].error[:ICT_NARROW_FACE]
+    assert inner.mean() <= 0.52 and np.percentile(inner, 95) <= 1.15, (inner.mean(), np.percentile(inner, 95))
     assert r.distance_stats["laplacian"]["mean"] <= 0.02
     # on the true surface too (the remeshed donor chords it by a few hundredths of a mm)
     d = _truth_surface_distance(r, case)
