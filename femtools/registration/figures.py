@@ -3,8 +3,10 @@
 Per step: the registered mesh in red over the donor in white (Fig. 2a: a good fit shows as a
 fine red/white mottling), a heat map of each vertex's distance to the donor surface in mm on a
 colour scale shared by the three steps (Fig. 2b), and the mean / median / 95th percentile / max
-table; plus the energy history of every step. Rendering (pyvista, off-screen) is optional: where
-it is unavailable the report says why and keeps the tables and plots.
+table; plus the energy history of every step. With a known truth (test cases only) a table of the
+correspondence error by step and region and its heat maps follow. Rendering (pyvista,
+off-screen) is optional: where it is unavailable the report says why and keeps the tables and
+plots.
 """
 
 from __future__ import annotations
