@@ -99,7 +99,8 @@ class LaplacianOptions:
                                      "pairs rejected as for the others; 0: they only follow the Laplacian")
     landmark_weight: float = opt(10.0, "weight of each landmark's pull to its donor landmark, relative to one closest-point "
                                        "pair, at every stiffness (0: landmarks are used by step 1 only)")
-    reject_boundary: bool = opt(True, "reject pairs whose closest donor point lies on the donor's boundary (rim, holes)")
+    reject_boundary: bool = opt(True, "reject pairs whose closest donor point lies on the donor's boundary (rim, holes), "
+                                      "except those of the model's own boundary vertices")
 
     def __post_init__(self):
         if not self.stiffness or any(not np.isfinite(s) or s <= 0 for s in self.stiffness):
