@@ -111,3 +111,25 @@ def test_inputs_not_mutated():
     correspondence_quality(Vr, truth, F, landmarks=[1, 2])
     for a, b in zip((Vr, truth, F), copies):
         np.testing.assert_array_equal(a, b)
+
+
+def test_boundary_test_flags_closest_points_on_the_rim():
+    """The registration's boundary rejection (femtools.geometry.boundary), on a flat square with a hole."""
+    from femtools.geometry.boundary import BoundaryTest
+    from femtools.geometry.surface import SurfaceQuery
+
+    V, F = _grid(11, 11)  # 10 x 10 mm
+    c = V[F].mean(axis=1)
+    F = F[~((np.abs(c[:, 0] - 5) < 1) & (np.abs(c[:, 1] - 5) < 1))]  # a 2 x 2 mm hole in the middle
+    rim = BoundaryTest(F, len(V))
+    assert rim.vertex_on_boundary.sum() == 40 + 8  # the square's rim and the hole's
+    q = SurfaceQuery(V, F)
+    P = np.array([[5.0, 2.0, 1.0],    # above the interior: not on the rim
+                  [12.0, 5.0, 0.0],   # beyond the right edge: on the rim (an edge)
+                  [-1.0, -1.0, 0.5],  # beyond a corner: on the rim (a vertex)
+                  [5.0, 5.0, 0.3],    # over the hole: on the hole's rim
+                  [9.5, 5.2, 0.2]])   # inside, near the edge: not on the rim
+    cp = q.closest_points(P)
+    np.testing.assert_array_equal(rim.on_boundary(cp.face, cp.bary), [False, True, True, True, False])
+    closed = BoundaryTest(np.array([[0, 1, 2], [0, 2, 3], [0, 3, 1], [1, 3, 2]]), 4)  # a tetrahedron
+    assert not closed.has_boundary and not closed.on_boundary(np.array([0]), np.array([[1.0, 0, 0]])).any()
