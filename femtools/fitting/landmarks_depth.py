@@ -33,7 +33,7 @@ import numpy as np
 from ..errors import InputError, OptionsError
 from ..geometry.camera import Pose
 from ..options import opt
-from .energies import DepthMap, FitTermsOptions, FrameProblem, associate, associate_pixels, pack, unpack
+from .energies import DepthMap, DepthPairs, FitTermsOptions, FrameProblem, associate, associate_pixels, pack, unpack
 from .init import MIN_LANDMARKS, RigidInit, inner_landmarks, rigid_init
 
 __all__ = ["LandmarksDepthOptions", "StageFit", "fit_landmarks_depth", "face_region"]
@@ -97,6 +97,8 @@ class StageFit:
         RMS point-to-plane distance of the last round's pairs at the end (NaN without depth).
     init : RigidInit or None
         The rigid start (None when ``init`` was a previous fit).
+    depth_pairs : DepthPairs or None
+        The last round's depth correspondences (for residual maps; None without depth).
     timings : dict
         Seconds of ``init``, ``associate`` and ``solve``.
     """
@@ -117,6 +119,7 @@ class StageFit:
     landmark_rms_px: float = float("nan")
     depth_rms_mm: float = float("nan")
     init: RigidInit | None = None
+    depth_pairs: DepthPairs | None = None
     timings: dict = field(default_factory=dict)
 
     @property
@@ -273,4 +276,5 @@ def fit_landmarks_depth(model, frame, semantics, options: LandmarksDepthOptions 
                     converged=bool(converged), reason=reason, seconds=time.perf_counter() - t_start,
                     active_terms=tuple(n for n in ("landmarks", "depth", "prior_id", "prior_exp") if n in active),
                     n_depth_pairs=tuple(n_pairs), landmark_rms_px=rms.get("landmarks", float("nan")),
-                    depth_rms_mm=rms.get("depth", float("nan")), init=rigid, timings=timings)
+                    depth_rms_mm=rms.get("depth", float("nan")), init=rigid, depth_pairs=pairs,
+                    timings=timings)
