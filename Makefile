@@ -33,6 +33,7 @@ bench: setup
 	$(BIN)/python benchmarks/bench_render.py $(OUT)
 	$(BIN)/python benchmarks/bench_synth_frames.py $(OUT)
 	$(BIN)/python benchmarks/bench_uv_holes.py
+	$(BIN)/python benchmarks/bench_register_truth.py
 
 clean:
 	rm -rf $(OUT) .pytest_cache
