@@ -164,6 +164,81 @@ def _in_mm_frame(step: StepResult, unit: float) -> StepResult:
                                else step.per_vertex_distance_mm / unit)
 
 
+@dataclass(frozen=True, eq=False)
+class _Inputs:
+    model: object
+    donor: object
+    donor_path: Path
+    landmarks_model: Path
+    landmarks_donor: Path
+    idx_model: np.ndarray
+    idx_donor: np.ndarray
+    pairing: str
+    unit_ratio: float
+    truth: np.ndarray | None
+
+
+def _read_inputs(bundle_dir, donor_path, landmarks_model, landmarks_donor, options, truth_vertices) -> _Inputs:
+    """The bundle, the donor and the paired landmarks, checked (units, counts, the optional truth)."""
+    from ..datasets.bfm import read_donor
+    from ..landmarks import read_landmarks
+    from ..model import load_bundle
+    from .quality import check_truth
+
+    donor_path = Path(donor_path)
+    if not donor_path.is_file():
+        raise InputError(donor_path, "donor is not a file" if donor_path.exists() else "donor file not found")
+    path_lm_model, path_lm_donor = default_landmark_paths(donor_path, landmarks_model, landmarks_donor)
+    model = load_bundle(bundle_dir)
+    donor = read_donor(donor_path)
+    lm_model = read_landmarks(path_lm_model, n_vertices=model.n_vertices)
+    lm_donor = read_landmarks(path_lm_donor, n_vertices=donor.shape_mean.shape[0])
+    idx_model, idx_donor, pairing = _pair_landmarks(lm_model, lm_donor, path_lm_model, path_lm_donor)
+    unit_ratio = _check_units(model.synthesize(model.mu_alpha, model.mu_beta), donor.shape_mean, donor_path, options)
+    truth = None if truth_vertices is None else check_truth(truth_vertices, model.n_vertices)
+    return _Inputs(model, donor, donor_path, path_lm_model, path_lm_donor, idx_model, idx_donor, pairing, unit_ratio,
+                   truth)
+
+
+def _write_steps(tmp: Path, model, steps: dict, distances: dict, unit: float) -> None:
+    """Each step's vertices (donor units), distances and OBJ on the model's polygons."""
+    from ..atomic import save_npy
+    from ..mesh import write_obj
+
+    faces = model.template_faces if model.template_faces is not None else model.faces
+    has_uv = model.template_faces is not None and model.uv is not None and model.faces_uv is not None
+    for k, name in enumerate(STEP_NAMES, start=1):
+        files = step_files(k)
+        V_out = steps[name].V * unit
+        save_npy(tmp / files["vertices"], V_out)
+        save_npy(tmp / files["distance"], distances[name])
+        write_obj(tmp / files["obj"], V_out, faces, uv=model.uv if has_uv else None,
+                  faces_uv=model.faces_uv if has_uv else None)
+
+
+def _record(run, inp: _Inputs, steps: dict, stats: dict, quality, *, unit: float, bundle_dir, steps_total: float) -> dict:
+    """``registration.json``: per step its summary, distances (and correspondence), pose, inputs."""
+    step1, step2 = steps["landmarks"], steps["dense"]
+    pose = step2 if step2.R is not None else step1
+    return {
+        **_SCHEMA,
+        "model": {"bundle": run.record(bundle_dir), "n_vertices": inp.model.n_vertices,
+                  "n_faces": int(len(inp.model.faces))},
+        "donor": {"path": run.record(inp.donor_path), "n_vertices": int(len(inp.donor.shape_mean)),
+                  "n_faces": int(len(inp.donor.F)), "unit_scale": unit, "extent_ratio_to_model": inp.unit_ratio},
+        "landmarks": {"model": run.record(inp.landmarks_model), "donor": run.record(inp.landmarks_donor),
+                      "n": int(len(inp.idx_model)), "pairing": inp.pairing},
+        "frame": "donor (vertices in donor units; distances in mm)",
+        "steps": {name: {**steps[name].summary(), "distance_to_donor_mm": stats[name],
+                         **({} if quality is None else {"correspondence_mm": quality[name].summary()})}
+                  for name in STEP_NAMES},
+        "rigid": {"R": pose.R, "t": None if pose.t is None else pose.t * unit,
+                  "s": (pose.s if pose.s is not None else 1.0) * unit},
+        "alpha": pose.alpha, "beta": pose.beta,
+        "seconds": {**run.seconds, "steps_total": steps_total},
+    }
+
+
 def register_stage(
     bundle_dir: str | os.PathLike,
     donor_path: str | os.PathLike,
@@ -208,41 +283,28 @@ def register_stage(
         Naming the file: missing or bad bundle, donor or landmark files, landmark indices out
         of range, a donor in other units (without ``landmark_scale``), no overlap after rejection.
     """
-    from ..atomic import save_npy, write_json
-    from ..datasets.bfm import read_donor
+    from ..atomic import write_json
     from ..geometry.stats import distance_stats
     from ..geometry.surface import SurfaceQuery
-    from ..landmarks import read_landmarks
-    from ..mesh import write_obj
-    from ..model import load_bundle
     from .dense import fit_dense
     from .figures import registration_report
     from .landmarks import fit_landmarks
     from .laplacian import deform_nonrigid
-    from .quality import check_truth, step_qualities
+    from .quality import step_qualities
 
     with run_stage("register", out_dir, options, RegisterOptions, marker=REGISTRATION_JSON,
                    what="registration output", steps=STEPS, progress=progress) as run:
         options = run.options
         with run.step("read"):
-            donor_path = Path(donor_path)
-            if not donor_path.is_file():
-                raise InputError(donor_path, "donor is not a file" if donor_path.exists() else "donor file not found")
-            path_lm_model, path_lm_donor = default_landmark_paths(donor_path, landmarks_model, landmarks_donor)
-            model = load_bundle(bundle_dir)
-            donor = read_donor(donor_path)
-            lm_model = read_landmarks(path_lm_model, n_vertices=model.n_vertices)
-            lm_donor = read_landmarks(path_lm_donor, n_vertices=donor.shape_mean.shape[0])
-            idx_model, idx_donor, pairing = _pair_landmarks(lm_model, lm_donor, path_lm_model, path_lm_donor)
-            V_mean = model.synthesize(model.mu_alpha, model.mu_beta)
-            unit_ratio = _check_units(V_mean, donor.shape_mean, donor_path, options)
-            truth = None if truth_vertices is None else check_truth(truth_vertices, model.n_vertices)
-            run.inputs.update(bundle=bundle_dir, donor=donor_path, landmarks_model=path_lm_model,
-                              landmarks_donor=path_lm_donor)
+            inp = _read_inputs(bundle_dir, donor_path, landmarks_model, landmarks_donor, options, truth_vertices)
+            model, donor, idx_model, idx_donor = inp.model, inp.donor, inp.idx_model, inp.idx_donor
+            donor_path = inp.donor_path
+            run.inputs.update(bundle=bundle_dir, donor=donor_path, landmarks_model=inp.landmarks_model,
+                              landmarks_donor=inp.landmarks_donor)
         with run.step("landmarks"):
             query = SurfaceQuery(donor.shape_mean, donor.F, name=str(donor_path))
             step1 = fit_landmarks(model, idx_model, donor.shape_mean[idx_donor], options.landmark, query=query,
-                                  model_name=str(path_lm_model), donor_name=str(path_lm_donor))
+                                  model_name=str(inp.landmarks_model), donor_name=str(inp.landmarks_donor))
             # With scale estimation the donor is brought to mm (its size relative to the model) for the
             # dense steps, whose thresholds are in mm; results are written back in donor units.
             unit = float(step1.s) if options.landmark.scale and step1.s else 1.0
@@ -257,39 +319,15 @@ def register_stage(
         steps = {"landmarks": step1, "dense": step2, "laplacian": step3}
         distances = {k: np.asarray(query.closest_points(r.V).distance) for k, r in steps.items()}
         stats = {k: distance_stats(d) for k, d in distances.items()}
-        quality = None if truth is None else step_qualities(steps, truth, model.faces, landmarks=idx_model, unit=unit)
-        faces = model.template_faces if model.template_faces is not None else model.faces
-        has_uv = model.template_faces is not None and model.uv is not None and model.faces_uv is not None
+        quality = None if inp.truth is None else step_qualities(steps, inp.truth, model.faces, landmarks=idx_model,
+                                                                unit=unit)
         with run.step("write"):
-            for k, name in enumerate(STEP_NAMES, start=1):
-                files = step_files(k)
-                V_out = steps[name].V * unit
-                save_npy(run.tmp / files["vertices"], V_out)
-                save_npy(run.tmp / files["distance"], distances[name])
-                write_obj(run.tmp / files["obj"], V_out, faces, uv=model.uv if has_uv else None,
-                          faces_uv=model.faces_uv if has_uv else None)
-            pose = step2 if step2.R is not None else step1
+            _write_steps(run.tmp, model, steps, distances, unit)
             steps_total = run.seconds["landmarks"] + run.seconds["dense"] + run.seconds["laplacian"]
-            doc = {
-                **_SCHEMA,
-                "model": {"bundle": run.record(bundle_dir), "n_vertices": model.n_vertices,
-                          "n_faces": int(len(model.faces))},
-                "donor": {"path": run.record(donor_path), "n_vertices": int(len(donor.shape_mean)),
-                          "n_faces": int(len(donor.F)), "unit_scale": unit, "extent_ratio_to_model": unit_ratio},
-                "landmarks": {"model": run.record(path_lm_model), "donor": run.record(path_lm_donor),
-                              "n": int(len(idx_model)), "pairing": pairing},
-                "frame": "donor (vertices in donor units; distances in mm)",
-                "steps": {name: {**steps[name].summary(), "distance_to_donor_mm": stats[name],
-                                 **({} if quality is None else {"correspondence_mm": quality[name].summary()})}
-                          for name in STEP_NAMES},
-                "rigid": {"R": pose.R, "t": None if pose.t is None else pose.t * unit,
-                          "s": (pose.s if pose.s is not None else 1.0) * unit},
-                "alpha": pose.alpha, "beta": pose.beta,
-                "seconds": {**run.seconds, "steps_total": steps_total},
-            }
+            doc = _record(run, inp, steps, stats, quality, unit=unit, bundle_dir=bundle_dir, steps_total=steps_total)
             write_json(run.tmp / REGISTRATION_JSON, doc)
             info = {"model bundle": str(bundle_dir), "model vertices": model.n_vertices, "donor": str(donor_path),
-                    "donor vertices": int(len(donor.shape_mean)), "landmarks": f"{len(idx_model)} ({pairing})",
+                    "donor vertices": int(len(donor.shape_mean)), "landmarks": f"{len(idx_model)} ({inp.pairing})",
                     "donor units per mm": unit, "registration seconds (3 steps)": steps_total}
             rep = registration_report(steps, distances, model.faces, query.V, query.F, info=info,
                                       render=options.render, within_mm=options.laplacian.max_distance_mm,
