@@ -21,7 +21,8 @@ median over repeats, in ms, of
 - ``samples``: :func:`pixel_samples` (hit pixels, the barycentric map);
 - ``light``: :func:`fit_lighting` with the mean albedo (the first pass; robust, default options);
 - ``albedo``: :func:`fit_albedo` under that lighting;
-- ``alternation``: :func:`fit_appearance` with the default options (its passes in brackets);
+- ``alternation``: :func:`fit_appearance` with the default options (its fastest repeat and its
+  passes in brackets: the VM is shared, so the fastest repeat is a guide to the unloaded time);
 
 and the errors of the alternation against the truth: ``E err`` the RMS error of the irradiance
 ``E(n)`` over the pixels' vertex normals relative to its RMS (the lighting as it acts; the
@@ -29,8 +30,9 @@ coefficients of a face seen from one side are ill-conditioned at order 2, so the
 printed as ``l err``), ``a err`` the RMS albedo error over the visible vertices (colour units;
 the mean albedo's error in brackets) and ``c err`` the RMS error of the first 10 coefficients.
 
-``--sweep`` adds the albedo error against ``prior_weight`` (the ``sensor`` image, full model) and
-the ``pixel`` shading model's errors on the clean image.
+``--sweep`` adds the albedo error against ``prior_weight`` (the ``sensor`` image; full model at
+640x480, 2K level at 160x120), the alternation on every pixel against ``max_pixels`` 8000 and
+4000 (full model, 640x480), and the ``pixel`` shading model's errors on the clean image.
 """
 
 from __future__ import annotations
@@ -45,12 +47,14 @@ import numpy as np
 ORDERS = (1, 2)
 
 
-def _median_ms(fn, repeats: int):
+def _median_ms(fn, repeats: int, best: dict | None = None):
     times, out = [], None
     for _ in range(repeats):
         t0 = time.perf_counter()
         out = fn()
         times.append(time.perf_counter() - t0)
+    if best is not None:
+        best["ms"] = float(np.min(times) * 1e3)
     return float(np.median(times) * 1e3), out
 
 
@@ -152,7 +156,7 @@ def bench(levels, repeats: int, sweep: bool) -> None:
     albedo_true = model.synthesize(c_true)
     kinect = Camera.kinect_v1()
     header = (f"{'case':<16} {'order':>5} {'image':<12} {'pixels':>6} {'samples':>8} {'light':>7} "
-              f"{'albedo':>7} {'alternation':>15} {'E err':>7} {'l err':>7} {'a err':>15} {'c err':>6}")
+              f"{'albedo':>7} {'alternation':>19} {'E err':>7} {'l err':>7} {'a err':>15} {'c err':>6}")
     for order in ORDERS:
         big, small, mask = _images(V, F, albedo_true, order, rng)
         L = _light(order)
@@ -173,20 +177,32 @@ def bench(levels, repeats: int, sweep: bool) -> None:
                 t_l, lf = _median_ms(lambda: fit_lighting(s, order, albedo=mc.mean), repeats)
                 t_a, _ = _median_ms(lambda: fit_albedo(s, mc, lighting=lf.coeffs, prior_weight=o.prior_weight),
                                     repeats)
-                t_f, fit = _median_ms(lambda: fit_appearance(s, mc, o), repeats)
+                best = {}
+                t_f, fit = _median_ms(lambda: fit_appearance(s, mc, o), repeats, best)
                 e_err, l_err, a_err, a_mean, c_err = _errors(fit, s, mc, c_true, L, a_true)
                 print(f"{case:<16} {order:>5} {name:<12} {s.n_pixels:>6} {t_s:>8.1f} {t_l:>7.1f} {t_a:>7.1f} "
-                      f"{t_f:>9.1f} ({fit.passes}) {e_err:>7.4f} {l_err:>7.4f} {a_err:>7.4f} ({a_mean:.3f}) "
+                      f"{t_f:>7.1f} ({best['ms']:.0f}, {fit.passes}) {e_err:>7.4f} {l_err:>7.4f} {a_err:>7.4f} ({a_mean:.3f}) "
                       f"{c_err:>6.3f}")
         if not sweep:
             continue
+        print(f"\nprior_weight sweep (order {order}, sensor image): albedo RMS error, c err, passes")
+        sweeps = [("full @ 640x480", levels["full"], kinect, big["sensor"], None)]
+        if "2K" in levels:
+            sweeps.append(("2K @ 160x120", levels["2K"], kinect.scaled(0.25), small["sensor"], mask))
+        for case, (Vc, Fc, mc), cam, img, m in sweeps:
+            s = pixel_samples(Renderer(cam, Fc).cast(Vc, _pose()), Fc, img, mask=m)
+            for lam in (0.0, 1e-7, 1e-6, 1e-5, 1e-4):
+                fit = fit_appearance(s, mc, replace(o, prior_weight=lam, alternations=10))
+                _, _, a_err, _, c_err = _errors(fit, s, mc, c_true, L, mc.synthesize(c_true))
+                print(f"  {case:<16} {lam:>7.0e}  {a_err:.4f}  {c_err:.3f}  {fit.passes}")
         out = Renderer(kinect, F).cast(V, _pose())
-        s = pixel_samples(out, F, big["sensor"])
-        print(f"\nprior_weight sweep (order {order}, full @ 640x480, sensor image): albedo RMS error, c err, passes")
-        for lam in (0.0, 1e-7, 1e-6, 1e-5, 1e-4, 1e-3):
-            fit = fit_appearance(s, model, replace(o, prior_weight=lam, alternations=10))
-            _, _, a_err, _, c_err = _errors(fit, s, model, c_true, L, albedo_true)
-            print(f"  {lam:>7.0e}  {a_err:.4f}  {c_err:.3f}  {fit.passes}")
+        for max_pixels in (None, 8000, 4000):
+            s = pixel_samples(out, F, big["sensor"], max_pixels=max_pixels)
+            best = {}
+            t_f, fit = _median_ms(lambda: fit_appearance(s, model, o), repeats, best)
+            e_err, l_err, a_err, _, c_err = _errors(fit, s, model, c_true, L, albedo_true)
+            print(f"max_pixels {max_pixels} (full @ 640x480, sensor): {s.n_pixels} pixels, alternation "
+                  f"{t_f:.1f} ms (best {best['ms']:.1f}), E err {e_err:.4f}, a err {a_err:.4f}, c err {c_err:.3f}")
         sp = pixel_samples(out, F, big["clean"], shading="pixel")
         fit = fit_appearance(sp, model, replace(o, shading="pixel"))
         e_err, l_err, a_err, _, c_err = _errors(fit, sp, model, c_true, L, albedo_true)

@@ -323,3 +323,14 @@ def test_inputs_unchanged_and_results_read_only(scene):
     np.testing.assert_array_equal(albedo, before[1])
     for a in (s.colors, s.weights, light.coeffs, light.weights, fit.albedo_coeffs, fit.sh):
         assert not a.flags.writeable
+
+
+def test_max_pixels_keeps_an_even_subset(scene):
+    out = _render(scene, 1)
+    s = pixel_samples(out, scene["F"], out.color, max_pixels=1000)
+    assert s.n_pixels == 1000 and np.isin(s.pixels, out.pixels).all()
+    assert np.ptp(s.pixels) > 0.95 * np.ptp(out.pixels)  # spread over the whole face
+    np.testing.assert_allclose(fit_lighting(s, 1, albedo=scene["albedo"]).coeffs, _light(1), atol=1e-10)
+    assert pixel_samples(out, scene["F"], out.color, max_pixels=10 ** 6).n_pixels == len(out.pixels)
+    with pytest.raises(InputError, match="max_pixels"):
+        pixel_samples(out, scene["F"], out.color, max_pixels=0)

@@ -53,8 +53,9 @@ any ``prior_weight``, the data term being relative to the colour), and of severa
 (albedo, lighting) pairs that render the image, the fit returns the one with the smallest
 ``|c|``. Where the components *can* scale the albedo (a model whose span holds the mean), those
 pairs form a valley of equal data cost with the prior as its only slope; alternation moves along
-such a valley slowly (measured on a sphere with the mean as a component: ~1 % from the minimum
-after 200 passes at ``prior_weight = 1e-5``), so a model like that needs a larger prior weight.
+such a valley slowly and stops short of the prior's minimum (measured on a sphere whose model
+has the mean as a component: the lighting's scale ended 0.4-0.6 % from it at ``prior_weight``
+1e-7 to 1e-5, after 7 to 200 passes). The transferred BFM model is not like that (above).
 
 Levels
 ------
@@ -99,11 +100,11 @@ class AppearanceOptions:
         "cauchy", "robust loss on each pixel's RGB residual norm (IRLS), against highlights and shadows")
     robust_scale: float = opt(0.0, "inlier scale of the robust loss, colour units; 0: 2 x the median "
                                    "residual norm of the current fit, at least 1/255")
-    irls_iterations: int = opt(10, "most reweighted solves of each lighting step (cheap: 4 or 9 unknowns "
-                                   "per channel)")
-    albedo_irls_iterations: int = opt(2, "most reweighted solves of each albedo step (each one a (3 pixels) "
-                                         "x M normal matrix; every solve lowers the energy, and the passes "
-                                         "repeat them)")
+    irls_iterations: int = opt(10, "most reweighted solves of the first lighting step, which rejects the "
+                                   "outliers starting from the plain least-squares fit")
+    step_irls_iterations: int = opt(2, "most reweighted solves of every later lighting or albedo step: each "
+                                       "starts from the current fit and each solve lowers the energy, so the "
+                                       "passes need only a few")
     irls_tol: float = opt(1e-6, "a solve's reweighting stops when no coefficient moves by more than this, "
                                 "relative to the largest")
     prior_weight: float = opt(1e-6, "weight of the albedo prior |c|^2 (c in standard deviations) against "
@@ -124,8 +125,8 @@ class AppearanceOptions:
             raise OptionsError(f"shading must be one of {SHADINGS}, got {self.shading!r}")
         if not (self.robust_scale >= 0 and self.prior_weight >= 0 and self.irls_tol >= 0 and self.tol >= 0):
             raise OptionsError("robust_scale, prior_weight, irls_tol and tol must be >= 0")
-        if min(self.irls_iterations, self.albedo_irls_iterations, self.alternations) < 1:
-            raise OptionsError("irls_iterations, albedo_irls_iterations and alternations must be >= 1")
+        if min(self.irls_iterations, self.step_irls_iterations, self.alternations) < 1:
+            raise OptionsError("irls_iterations, step_irls_iterations and alternations must be >= 1")
 
 
 @dataclass(frozen=True, eq=False)
@@ -175,8 +176,11 @@ def fit_appearance(samples: PixelSamples, model, options: AppearanceOptions | No
     """Lighting and albedo of one frame: :func:`fit_lighting` and :func:`fit_albedo` alternated.
 
     Each pass fits the lighting with the current albedo (the mean in the first pass, as the
-    paper), then the albedo coefficients under that lighting, each solve starting from the
-    current values (so at a fixed robust scale no pass increases the energy). It stops after
+    paper), then the albedo coefficients under that lighting, each step starting from the
+    current values (so at a fixed robust scale no pass increases the energy). Only the first
+    lighting step starts from a plain least-squares fit and reweights up to
+    ``options.irls_iterations`` times; every other step does ``options.step_irls_iterations``
+    reweighted solves at most. It stops after
     ``options.alternations`` passes, or when a pass changes the model colour by less than
     ``options.tol`` (RMS, relative). The scale ambiguity is pinned as the module docstring says.
 
@@ -226,7 +230,9 @@ def fit_appearance(samples: PixelSamples, model, options: AppearanceOptions | No
         t0 = time.perf_counter()
         G = samples.lighting_design(mean_local + _matvec(B.reshape(-1, M), c).reshape(-1, 3), o.order,
                                      local=True)
-        lf = _lighting_from_design(y, G, w0, l, order=o.order, iterations=o.irls_iterations, t0=t0, **robust)
+        first = l is None
+        lf = _lighting_from_design(y, G, w0, l, order=o.order, t0=t0, **robust,
+                                   iterations=o.irls_iterations if first else o.step_irls_iterations)
         l = lf.coeffs
         energies.append(lf.energy + o.prior_weight * float(c @ c))
         t1 = time.perf_counter()
@@ -235,7 +241,7 @@ def fit_appearance(samples: PixelSamples, model, options: AppearanceOptions | No
         if previous is None:
             previous = offset + _matvec(A, c).reshape(-1, 3)
         af = _albedo_from_design(y, offset, A, w0, c, prior_weight=o.prior_weight,
-                                 iterations=o.albedo_irls_iterations, t0=t1, **robust)
+                                 iterations=o.step_irls_iterations, t0=t1, **robust)
         c = np.array(af.coeffs)
         energies.append(af.energy)
         t_albedo.append((time.perf_counter() - t1) * 1e3)

@@ -152,14 +152,17 @@ def _gram(X: np.ndarray, w: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.n
     One product of ~30K x 40 went through OpenBLAS's threaded path and took 10-550 ms on the
     busy 2-core VM (3.6 ms single-threaded); blocks of 256 rows stay single-threaded and took
     3.0 ms with or without ``OPENBLAS_NUM_THREADS=1`` (measured; see also ``raycast._mul``).
+    A symmetric ``syrk`` on ``sqrt(w) X`` and einsum were both slower here (measured).
     """
-    H = np.zeros((X.shape[1], X.shape[1]))
-    g = np.zeros(X.shape[1])
-    for s in range(0, X.shape[0], _GRAM_BLOCK):
-        Xb, wb = X[s:s + _GRAM_BLOCK], w[s:s + _GRAM_BLOCK]
+    p = X.shape[1]
+    H, g = np.zeros((p, p)), np.zeros(p)
+    # about 2^16 multiply-adds per block: 256 rows at M = 40, ~800 for the 9 SH bands
+    block = max(_GRAM_BLOCK, 65536 // (p * p))
+    for s in range(0, X.shape[0], block):
+        Xb, wb = X[s:s + block], w[s:s + block]
         WX = Xb * wb[:, None]
         H += WX.T @ Xb
-        g += WX.T @ y[s:s + _GRAM_BLOCK]
+        g += WX.T @ y[s:s + block]
     return 0.5 * (H + H.T), g
 
 

@@ -381,7 +381,7 @@ class PixelSamples:
 
 def pixel_samples(render, F: np.ndarray, image: np.ndarray, *, mask: np.ndarray | None = None,
                   weights: np.ndarray | None = None, min_view_cos: float = 0.0,
-                  shading: str = "vertex") -> PixelSamples:
+                  shading: str = "vertex", max_pixels: int | None = None) -> PixelSamples:
     """Pair the hit pixels of a render (the model's visible surface) with an observed image.
 
     Parameters
@@ -404,6 +404,11 @@ def pixel_samples(render, F: np.ndarray, image: np.ndarray, *, mask: np.ndarray 
         on a real camera.
     shading : {"vertex", "pixel"}
         Image-formation model of the fits that use these samples (module docstring).
+    max_pixels : int, optional
+        Keep at most this many pixels, evenly spread over the hit list (row-major), when there
+        are more: the albedo solve's cost grows with the pixel count, and at 640x480 the face has
+        about two pixels per visible vertex of the full model, whose colours a Gouraud-shaded
+        image interpolates (``benchmarks/bench_fit_appearance.py`` measures what it costs).
 
     Returns
     -------
@@ -440,6 +445,13 @@ def pixel_samples(render, F: np.ndarray, image: np.ndarray, *, mask: np.ndarray 
         if not np.isfinite(wts).all() or (wts < 0).any():
             raise InputError("weights", "must be finite and >= 0 at the hit pixels")
         keep &= wts > 0
+    if max_pixels is not None:
+        if int(max_pixels) < 1:
+            raise InputError("max_pixels", f"must be >= 1, got {max_pixels!r}")
+        idx = np.flatnonzero(keep)
+        if len(idx) > max_pixels:
+            keep = np.zeros_like(keep)
+            keep[idx[np.unique(np.linspace(0, len(idx) - 1, int(max_pixels)).round().astype(np.int64))]] = True
     colors = img.reshape(-1, 3)[pixels[keep]]
     if not np.isfinite(colors).all():
         raise InputError("image", "contains NaN or infinite values at the hit pixels")
