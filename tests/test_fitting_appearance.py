@@ -290,6 +290,8 @@ def test_bad_input(scene):
         fit_lighting((s.colors, s.normals[:-1], s.colors), 1)
     with pytest.raises(InputError, match="no visible pixels"):
         fit_lighting((np.zeros((0, 3)),) * 3, 1)
+    with pytest.raises(InputError, match="black"):
+        fit_lighting(pixel_samples(out, F, np.zeros_like(img)), 1, albedo=scene["albedo"])
     with pytest.raises(InputError, match="loss"):
         fit_lighting(s, 1, albedo=scene["albedo"], loss="tukey")
     with pytest.raises(InputError, match="lighting"):
