@@ -48,7 +48,7 @@ from ..model.gauss_newton import (
 from ..options import opt
 
 __all__ = ["FitTermsOptions", "POSE", "param_slices", "pack", "unpack", "so3_left_jacobian", "core_subset",
-           "DepthMap", "DepthPairs", "depth_normals", "associate", "associate_pixels", "FrameProblem"]
+           "DepthMap", "DepthPairs", "depth_normals", "associate", "associate_pixels", "subsample_pairs", "FrameProblem"]
 
 #: columns of the pose in ``x``: rotation vector (3), translation (3, mm)
 POSE = slice(0, 6)
@@ -86,6 +86,10 @@ class FitTermsOptions:
         "model", "normal of the point-to-plane residual: the posed model's vertex normal at association "
                  "(measured better on noisy Kinect depth, benchmarks/bench_fit_stage1.py) or the depth map's "
                  "finite-difference normal")
+    depth_max_pairs: int = opt(
+        3000, "at most this many depth pairs per association, an even subsample of the pixels with the weight "
+              "scaled by all / kept (0: all); a 640x480 face has ~11000, at ~8x the solve time for the same "
+              "accuracy (benchmarks/bench_fit_stage1.py)")
     lambda_id: float = opt(1.0, "weight of the identity prior (1: the Gaussian prior of the model against "
                                 "residuals whitened by their sigmas)")
     lambda_exp: float = opt(1.0, "weight of the expression prior (as lambda_id)")
@@ -103,6 +107,8 @@ class FitTermsOptions:
             raise OptionsError(f"depth_normals must be model or depth, got {self.depth_normals!r}")
         if not (self.depth_max_distance_mm > 0 and 0 < self.depth_max_normal_angle_deg <= 180):
             raise OptionsError("depth_max_distance_mm must be > 0 and depth_max_normal_angle_deg in (0, 180]")
+        if self.depth_max_pairs < 0:
+            raise OptionsError("depth_max_pairs must be >= 0")
         if min(self.lambda_id, self.lambda_exp) < 0:
             raise OptionsError("lambda_id and lambda_exp must be >= 0")
 
@@ -144,16 +150,19 @@ def so3_left_jacobian(phi: np.ndarray) -> np.ndarray:
     return np.eye(3) + (1.0 - np.cos(th)) / th ** 2 * K + (th - np.sin(th)) / th ** 3 * (K @ K)
 
 
-def core_subset(model, vertices: np.ndarray, *, widen_below: int = 1500) -> np.ndarray:
-    """The core's rows of ``vertices``, ``(K_id, K_exp, 3k)``.
+def core_subset(model, vertices: np.ndarray, *, widen_below: int = 200) -> np.ndarray:
+    """The core's rows of ``vertices``, ``(K_id, K_exp, 3k)``, C-contiguous.
 
-    Up to ``widen_below`` vertices the rows are widened to float64 (``model.core_rows``, exact
-    arithmetic); above, they stay in the core's float32 (~1e-7 relative, 1e-5 mm on a face), half
-    the memory and time of every contraction.
+    Up to ``widen_below`` vertices (a landmark set) the rows are widened to float64
+    (``model.core_rows``, exact arithmetic); above, they stay in the core's float32 (~1e-7
+    relative, 1e-5 mm on a face): a contraction streams the rows from memory, so float32 halves
+    its time (measured: 8.8 ms per evaluation in float64 for 1400 rows of a 50 x 25 core).
     """
     v = np.asarray(vertices, dtype=np.int64).ravel()
     if v.size <= widen_below:
-        return model.core_rows(v)
+        # C order: fancy indexing of the last axis may leave the copy strided, and every
+        # contraction would then copy it again (measured: 3 ms of 10 per evaluation at 2K x 75 dims)
+        return np.ascontiguousarray(model.core_rows(v))
     if v.min() < 0 or v.max() >= model.n_vertices:
         raise InputError("vertices", f"indices outside [0, {model.n_vertices})")
     return np.ascontiguousarray(model.core[:, :, (3 * v[:, None] + np.arange(3)).ravel()])
@@ -397,6 +406,21 @@ def associate_pixels(depth: DepthMap, hits, F: np.ndarray, X: np.ndarray, *, max
                       pixel=pix[keep], n_candidates=int(ok.sum()))
 
 
+def subsample_pairs(pairs: DepthPairs, k: int) -> tuple[DepthPairs, float]:
+    """At most ``k`` pairs, evenly spaced in their (row-major pixel) order, and ``n_all / n_kept``.
+
+    Neighbouring pixels of a 640x480 face carry nearly the same constraint; a regular subsample
+    keeps the spatial coverage at a fraction of the Jacobian's rows and core rows.
+    """
+    n = len(pairs)
+    if k <= 0 or n <= k:
+        return pairs, 1.0
+    i = np.unique(np.linspace(0, n - 1, k).round().astype(np.int64))
+    sub = DepthPairs(vertex=pairs.vertex[i], bary=pairs.bary[i], q=pairs.q[i], n=pairs.n[i], pixel=pairs.pixel[i],
+                     n_candidates=pairs.n_candidates)
+    return sub, n / len(i)
+
+
 # ---------------------------------------------------------------------------------------- problem
 class FrameProblem:
     """Stage-1 objective at a fixed depth association: landmarks, depth, priors.
@@ -417,10 +441,14 @@ class FrameProblem:
     options : FitTermsOptions
     widen_below : int
         Rows up to which the core is contracted in float64 (:func:`core_subset`).
+    depth_weight : float
+        Factor on the depth weight ``1 / depth_sigma_mm^2`` (``n_all / n_kept`` for a subsample of
+        the pairs, :func:`subsample_pairs`, so that the term keeps its weight).
     """
 
     def __init__(self, model, camera: Camera, landmark_vertices: np.ndarray, landmarks: np.ndarray,
-                 pairs: DepthPairs | None, options: FitTermsOptions, *, widen_below: int = 1500):
+                 pairs: DepthPairs | None, options: FitTermsOptions, *, widen_below: int = 200,
+                 depth_weight: float = 1.0):
         L = np.asarray(landmarks, dtype=np.float64)
         lv = np.asarray(landmark_vertices, dtype=np.int64).ravel()
         if L.shape != (lv.size, 2):
@@ -436,7 +464,16 @@ class FrameProblem:
         self.i_d = inv[int(ok.sum()):].reshape(-1, self.pairs.vertex.shape[1]) if self.pairs is not None else None
         self.core = core_subset(model, self.rows, widen_below=widen_below)
         self.w_lm = 1.0 / options.landmark_sigma_for(camera) ** 2
-        self.w_d = 1.0 / options.depth_sigma_mm ** 2
+        self.w_d = float(depth_weight) / options.depth_sigma_mm ** 2
+        # float32 rows round the shape at ~eps |S|: 4x that per residual is the cost below which
+        # LM cannot compare two points (LMOptions.cost_atol; 0 in float64)
+        self.cost_atol = 0.0
+        if self.core.dtype == np.float32 and self.rows.size:
+            S0 = self.shape(model.mu_alpha, model.mu_beta)
+            e = 4.0 * float(np.finfo(np.float32).eps) * float(np.sqrt(np.mean(S0 ** 2)))
+            n_d = 0 if self.pairs is None else len(self.pairs)
+            # landmarks: px per mm of a face at 500 mm or farther
+            self.cost_atol = 0.5 * (n_d * self.w_d * e ** 2 + self.uv.size * self.w_lm * (camera.fx * e / 500.0) ** 2)
         self.terms = tuple(n for n, on in (("landmarks", self.uv.size > 0), ("depth", self.pairs is not None),
                                            ("prior_id", options.lambda_id > 0), ("prior_exp", options.lambda_exp > 0))
                            if on)

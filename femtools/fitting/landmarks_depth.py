@@ -15,8 +15,9 @@ Mahalanobis priors), inside a short outer loop that re-associates the depth pair
    ``iterations_per_round`` LM steps on all unknowns together. The first rounds reject pairs
    beyond ``coarse_distance_mm`` (the rigid start of the mean face can be a centimetre off), the
    later ones at ``terms.depth_max_distance_mm`` (3 mm).
-3. Stop when, at the final rejection distance, the round's LM converged and fewer than
-   ``association_tol`` of the pairs changed, or after ``rounds`` rounds (a handful, not the
+3. Stop when a round at the final rejection distance moved no model point by more than
+   ``motion_tol_mm``, or its LM converged and fewer than ``association_tol`` of the pairs
+   changed; else after ``rounds`` rounds (a handful, not the
    hundreds of pose/shape alternations of registration step 1).
 
 Without depth (none measured, or ``use_depth=False``) it is one LM on landmarks and priors, and
@@ -33,7 +34,17 @@ import numpy as np
 from ..errors import InputError, OptionsError
 from ..geometry.camera import Pose
 from ..options import opt
-from .energies import DepthMap, DepthPairs, FitTermsOptions, FrameProblem, associate, associate_pixels, pack, unpack
+from .energies import (
+    DepthMap,
+    DepthPairs,
+    FitTermsOptions,
+    FrameProblem,
+    associate,
+    associate_pixels,
+    pack,
+    subsample_pairs,
+    unpack,
+)
 from .init import MIN_LANDMARKS, RigidInit, inner_landmarks, rigid_init
 
 __all__ = ["LandmarksDepthOptions", "StageFit", "fit_landmarks_depth", "face_region"]
@@ -53,6 +64,8 @@ class LandmarksDepthOptions:
                      "rigid start of the mean face is often 5-10 mm off")
     association_tol: float = opt(0.02, "converged when fewer than this fraction of the depth pairs changed "
                                        "between the last two rounds (and the round's LM converged)")
+    motion_tol_mm: float = opt(0.01, "or when a round at the final rejection distance moved no fitted model point "
+                                     "by more than this, mm (pairs at the gate may flip from round to round)")
     tol: float = opt(1e-9, "relative tolerance of the LM cost-decrease, step and gradient tests")
 
     def __post_init__(self):
@@ -60,8 +73,8 @@ class LandmarksDepthOptions:
             raise OptionsError("rounds, iterations_per_round and iterations_no_depth must be >= 1")
         if any(not d > 0 for d in self.coarse_distance_mm):
             raise OptionsError("coarse_distance_mm must hold positive distances")
-        if not (0 <= self.association_tol < 1 and self.tol > 0):
-            raise OptionsError("association_tol must be in [0, 1) and tol > 0")
+        if not (0 <= self.association_tol < 1 and self.tol > 0 and self.motion_tol_mm >= 0):
+            raise OptionsError("association_tol must be in [0, 1), tol > 0 and motion_tol_mm >= 0")
 
 
 @dataclass(frozen=True, eq=False)
@@ -90,7 +103,7 @@ class StageFit:
     active_terms : tuple of str
         ``landmarks``, ``depth``, ``prior_id``, ``prior_exp`` (those that held residuals).
     n_depth_pairs : tuple of int
-        Depth pairs kept in each round (empty without depth).
+        Depth pairs kept in each round (before ``depth_max_pairs`` subsampling; empty without depth).
     landmark_rms_px : float
         RMS reprojection error of the valid inner landmarks at the end.
     depth_rms_mm : float
@@ -245,12 +258,15 @@ def fit_landmarks_depth(model, frame, semantics, options: LandmarksDepthOptions 
             n_pairs.append(len(pairs))
             timings["associate"] += time.perf_counter() - t0
         t0 = time.perf_counter()
-        problem = FrameProblem(model, cam, lv, L, pairs, terms)
+        used, wd = (None, 1.0) if pairs is None else subsample_pairs(pairs, terms.depth_max_pairs)
+        problem = FrameProblem(model, cam, lv, L, used, terms, depth_weight=wd)
         active.update(problem.terms)
         max_iter = o.iterations_per_round if has_depth else o.iterations_no_depth
         lm = levenberg_marquardt(problem, x, retract=problem.retract,
-                                 options=LMOptions(max_iter=max_iter, ftol=o.tol, xtol=o.tol, gtol=o.tol))
+                                 options=LMOptions(max_iter=max_iter, ftol=o.tol, xtol=o.tol, gtol=o.tol,
+                                                   cost_atol=problem.cost_atol))
         timings["solve"] += time.perf_counter() - t0
+        moved = float(np.abs(problem.posed(lm.x) - problem.posed(x)).max()) if problem.rows.size else 0.0
         x = lm.x
         starts.append(len(history))
         history.extend(lm.block_history)
@@ -262,9 +278,9 @@ def fit_landmarks_depth(model, frame, semantics, options: LandmarksDepthOptions 
             converged, reason = lm.converged, f"lm:{lm.reason}"
             break
         cur = set(pairs.pixel.tolist()) if terms.depth_association == "pixel" else set(pairs.vertex[:, 0].tolist())
-        if final and prev is not None and lm.converged:
+        if final and prev is not None:
             changed = len(cur ^ prev) / max(len(cur | prev), 1)
-            if changed <= o.association_tol:
+            if moved <= o.motion_tol_mm or (lm.converged and changed <= o.association_tol):
                 converged, reason = True, "converged"
                 break
         prev = cur if final else None
