@@ -25,6 +25,7 @@ Tables:
 3. Variants of the depth term at the 2K level, smallest image scale: projective association by
    pixel (ray cast, default) or by vertex (bilinear or nearest depth), model or depth normals,
    Huber / linear / Cauchy, and no depth at all (PnP start, landmarks + priors).
+4. ``depth_max_pairs`` (1000, 3000 = default, all) at the largest image scale, both levels.
 
 BLAS: the fit's matrices are small (a few thousand rows, < 100 columns); multi-threaded OpenBLAS
 is ~8-12x slower on them on the 2-core VM when another process is busy, so the benchmark runs
@@ -188,6 +189,30 @@ def table3(full, levels, frames, region):
         print(f"{name:>44} {np.median(e):9.3f} {np.percentile(e, 95):7.3f} {1e3 * np.mean(ts):7.1f} {conv}/{len(frs)}")
 
 
+def table4(full, levels, frames, region):
+    from femtools.fitting.energies import FitTermsOptions
+    from femtools.fitting.landmarks_depth import LandmarksDepthOptions, fit_landmarks_depth
+
+    s = max(frames)
+    frs, truth, V = frames[s]
+    print(f"\n4. depth pairs per association (depth_max_pairs), {frs[0].color_camera.width}x"
+          f"{frs[0].color_camera.height}")
+    print(f"{'level':>6} {'max pairs':>9} {'median mm':>9} {'p95 mm':>7} {'ms/fit':>7} {'LM steps':>8} {'conv':>5}")
+    for name, (m, sem) in levels.items():
+        for k in (1000, 3000, 0):
+            o = LandmarksDepthOptions(terms=FitTermsOptions(depth_max_pairs=k))
+            E, ts, it, conv = [], [], [], 0
+            for i, fr in enumerate(frs):
+                t, fit = timed(lambda: fit_landmarks_depth(m, fr, sem, o), 1)
+                E.append(errors(fit, full, region, V[i]))
+                ts.append(t)
+                it.append(fit.iterations)
+                conv += fit.converged
+            e = np.concatenate(E)
+            print(f"{name:>6} {k or 'all':>9} {np.median(e):9.3f} {np.percentile(e, 95):7.3f} {1e3 * np.mean(ts):7.1f} "
+                  f"{np.mean(it):8.1f} {conv}/{len(frs)}")
+
+
 def main(args):
     from femtools.fitting.landmarks_depth import face_region
 
@@ -213,6 +238,7 @@ def main(args):
         table1(full, levels, frames, region, args.repeat)
         table2(full, levels, frames, region, args.repeat)
         table3(full, levels, frames, region)
+        table4(full, levels, frames, region)
 
 
 if __name__ == "__main__":

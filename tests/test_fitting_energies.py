@@ -1,4 +1,4 @@
-"""Stage-1 residual blocks (femtools.fitting.energies): every analytic Jacobian against central
+"""Stage-1 residual blocks (femtools.fitting.energies) and depth association (.association): every analytic Jacobian against central
 differences, the absolute-parameter Jacobian scipy sees, scipy least_squares agreeing with our LM
 at the optimum, depth normals and association on known geometry.
 
@@ -10,17 +10,8 @@ import numpy as np
 import pytest
 
 from femtools.errors import OptionsError
-from femtools.fitting.energies import (
-    DepthMap,
-    FitTermsOptions,
-    FrameProblem,
-    associate,
-    associate_pixels,
-    depth_normals,
-    pack,
-    so3_left_jacobian,
-    unpack,
-)
+from femtools.fitting.association import DepthMap, associate, associate_pixels, depth_normals, subsample_pairs
+from femtools.fitting.energies import FitTermsOptions, FrameProblem, pack, so3_left_jacobian, unpack
 from femtools.geometry.camera import Camera, Pose
 from femtools.geometry.raycast import Renderer
 from femtools.geometry.surface import vertex_normals
@@ -249,3 +240,11 @@ def test_options_validated():
     with pytest.raises(OptionsError):
         FitTermsOptions(depth_association="closest")
     assert FitTermsOptions().landmark_sigma_for(CAM) == pytest.approx(0.5)
+
+
+def test_subsample_keeps_the_weight(scene):
+    p = _pairs(scene)
+    sub, f = subsample_pairs(p, 100)
+    assert len(sub) == 100 and f == pytest.approx(len(p) / 100)
+    assert np.all(np.diff(sub.pixel) > 0) and sub.pixel[0] == p.pixel[0] and sub.pixel[-1] == p.pixel[-1]
+    assert subsample_pairs(p, 0)[0] is p and subsample_pairs(p, len(p))[1] == 1.0

@@ -11,7 +11,7 @@ Mahalanobis priors), inside a short outer loop that re-associates the depth pair
    ``alpha, beta`` (and the pose) mean the same on every level and carry over unchanged.
 2. Each round: synthesize the model at the current parameters, find the vertices the depth
    camera sees (:meth:`~femtools.geometry.raycast.Renderer.visible_vertices`), associate them
-   projectively with the depth map (:func:`.energies.associate`), then at most
+   projectively with the depth map (:mod:`.association`), then at most
    ``iterations_per_round`` LM steps on all unknowns together. The first rounds reject pairs
    beyond ``coarse_distance_mm`` (the rigid start of the mean face can be a centimetre off), the
    later ones at ``terms.depth_max_distance_mm`` (3 mm).
@@ -34,17 +34,8 @@ import numpy as np
 from ..errors import InputError, OptionsError
 from ..geometry.camera import Pose
 from ..options import opt
-from .energies import (
-    DepthMap,
-    DepthPairs,
-    FitTermsOptions,
-    FrameProblem,
-    associate,
-    associate_pixels,
-    pack,
-    subsample_pairs,
-    unpack,
-)
+from .association import DepthMap, DepthPairs, associate, associate_pixels, subsample_pairs
+from .energies import FitTermsOptions, FrameProblem, pack, unpack
 from .init import MIN_LANDMARKS, RigidInit, inner_landmarks, rigid_init
 
 __all__ = ["LandmarksDepthOptions", "StageFit", "fit_landmarks_depth", "face_region"]
