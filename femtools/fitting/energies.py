@@ -67,7 +67,9 @@ class FitTermsOptions:
         1.5, "standard deviation of a point-to-plane depth residual, mm: Kinect v1 axial noise at 1 m; the "
              "depth weight is 1 / sigma^2 per mm^2")
     depth_loss: Literal["huber", "cauchy", "soft_l1", "linear"] = opt(
-        "huber", "robust loss of the depth term (scipy's definitions, applied as IRLS weights)")
+        "huber", "robust loss of the depth term (scipy's definitions, applied as IRLS weights): huber is as "
+                 "accurate as linear on Kinect noise; cauchy (redescending) resists an occluder or outlier blob "
+                 "inside the gate (an 8 mm bump: 0.4 mm median error against 2.2 huber, 3.9 linear)")
     depth_loss_scale_mm: float = opt(
         2.0, "inlier scale of the robust loss, mm (Huber: residuals beyond it count linearly); ~1.35 sigma, "
              "Huber's 95%-efficiency constant")
@@ -78,19 +80,21 @@ class FitTermsOptions:
     depth_association: Literal["pixel", "vertex"] = opt(
         "pixel", "projective association: each depth pixel with the model point its ray hits (ray cast, "
                  "KinectFusion's), or each visible model vertex with the depth where it projects "
-                 "(depth_lookup); pixel is unbiased on a curved face at any image size (measured, "
-                 "benchmarks/bench_fit_stage1.py)")
+                 "(depth_lookup); pixel is exact at the truth on noise-free frames where vertex has a "
+                 "0.1-0.4 mm chord bias at 160x120, and converges more often on Kinect-noise frames "
+                 "(benchmarks/bench_fit_stage1.py)")
     depth_lookup: Literal["bilinear", "nearest"] = opt(
         "bilinear", "depth point of a vertex: the depth interpolated at its exact projection, on its own ray, or "
                     "the nearest pixel's centre (biased on a curved face by the pixel footprint)")
     depth_normals: Literal["model", "depth"] = opt(
-        "model", "normal of the point-to-plane residual: the posed model's vertex normal at association "
-                 "(measured better on noisy Kinect depth, benchmarks/bench_fit_stage1.py) or the depth map's "
-                 "finite-difference normal")
+        "model", "normal of the point-to-plane residual: the posed model's (interpolated) normal, or the depth "
+                 "map's finite-difference normal; measured on Kinect-noise frames at 160x120: about equal on "
+                 "the default model (median 1.40 vs 1.37 mm, p95 2.83 vs 2.95 mm), model better on the small "
+                 "one (median 0.79 vs 0.90 mm); the model's is noise-free and needs no measured neighbours")
     depth_max_pairs: int = opt(
-        3000, "at most this many depth pairs per association, an even subsample of the pixels with the weight "
-              "scaled by all / kept (0: all); a 640x480 face has ~11000, at ~8x the solve time for the same "
-              "accuracy (benchmarks/bench_fit_stage1.py)")
+        0, "at most this many depth pairs per association, an even subsample of the pixels with the weight "
+           "scaled by all / kept; 0: all (measured at 640x480, ~6400 pairs: 3000 cost 0.1 mm of median "
+           "vertex error for a 10-25% shorter fit, benchmarks/bench_fit_stage1.py)")
     lambda_id: float = opt(1.0, "weight of the identity prior (1: the Gaussian prior of the model against "
                                 "residuals whitened by their sigmas)")
     lambda_exp: float = opt(1.0, "weight of the expression prior (as lambda_id)")
