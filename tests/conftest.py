@@ -89,3 +89,21 @@ def small_registration_case():
     mesh, _, donor = build_donor(options)
     return SimpleNamespace(model=model, model_landmarks=np.asarray(template.landmarks, np.int64),
                            donor=donor, donor_landmarks=np.asarray(mesh.landmarks, np.int64))
+
+
+@pytest.fixture
+def no_dlib(monkeypatch):
+    """The optional detector extra made absent: importing dlib fails, the cached predictor is dropped."""
+    import builtins
+
+    from femtools.rgbd import detect
+
+    real_import = builtins.__import__
+
+    def fake_import(name, *args, **kwargs):
+        if name == "dlib":
+            raise ImportError("No module named 'dlib'")
+        return real_import(name, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "__import__", fake_import)
+    monkeypatch.setattr(detect, "_DEFAULT", None)

@@ -176,24 +176,13 @@ def test_export_mesh_and_import_pp_bad_input(built, tmp_path):
     assert r.exit_code == 0 and "model mean face" in r.output, r.output
 
 
-def test_landmarks_detect_without_the_extra_exits_2_with_the_hint(tmp_path, monkeypatch):
-    import builtins
+def test_landmarks_detect_without_the_extra_exits_2_with_the_hint(tmp_path, no_dlib):
 
     from PIL import Image
 
-    from femtools.rgbd import detect
 
     (tmp_path / "frames").mkdir()
     Image.fromarray(np.full((32, 32, 3), 128, np.uint8)).save(tmp_path / "frames" / "frame_0001.png")
-    real_import = builtins.__import__
-
-    def no_dlib(name, *args, **kwargs):
-        if name == "dlib":
-            raise ImportError("No module named 'dlib'")
-        return real_import(name, *args, **kwargs)
-
-    monkeypatch.setattr(builtins, "__import__", no_dlib)
-    monkeypatch.setattr(detect, "_DEFAULT", None)
     r = run("landmarks", "detect", tmp_path / "frames", tmp_path / "lm.csv")
     _one_line_error(r, "femtools[detect]", "dlib")
     assert not (tmp_path / "lm.csv").exists()

@@ -1,6 +1,5 @@
 """The optional dlib landmark detector: a clear error without the extra, and a real face when present."""
 
-import builtins
 import importlib.util
 
 import numpy as np
@@ -13,16 +12,7 @@ HAVE_EXTRA = importlib.util.find_spec("dlib") is not None and importlib.util.fin
 HAVE_SKIMAGE = importlib.util.find_spec("skimage") is not None
 
 
-def test_missing_extra_raises_a_femtools_import_error_with_the_install_hint(monkeypatch):
-    real_import = builtins.__import__
-
-    def no_dlib(name, *args, **kwargs):
-        if name == "dlib":
-            raise ImportError("No module named 'dlib'")
-        return real_import(name, *args, **kwargs)
-
-    monkeypatch.setattr(builtins, "__import__", no_dlib)
-    monkeypatch.setattr(detect, "_DEFAULT", None)
+def test_missing_extra_raises_a_femtools_import_error_with_the_install_hint(no_dlib, monkeypatch):
     with pytest.raises(detect.DetectorNotInstalledError, match=r"femtools\[detect\]") as err:
         detect.detect_landmarks(np.zeros((8, 8, 3)))
     assert isinstance(err.value, FemtoolsError) and isinstance(err.value, ImportError)
