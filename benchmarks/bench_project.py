@@ -152,6 +152,22 @@ def main() -> None:
         tmin.append(t)
     print(f"in-span faces x{args.faces}: iterations {min(its)}-{max(its)}, RMS max {max(rms):.2e} mm, "
           f"time min {min(tmin) * 1e3:.1f} / median {np.median(tmin) * 1e3:.1f} / max {max(tmin) * 1e3:.1f} ms")
+    # -- the same faces through a Projector (the core reduced to its span once, for many meshes)
+    from femtools.model.projector import Projector
+
+    t_setup = time.perf_counter()
+    proj = Projector(model)
+    t_setup = time.perf_counter() - t_setup
+    its_p, rms_p, tmin_p = [], [], []
+    for k in range(args.faces):
+        V = prior_face(model)
+        t, _, r = timed(lambda: proj.project(V), args.repeat)
+        its_p.append(r.iterations)
+        rms_p.append(r.rms_mm)
+        tmin_p.append(t)
+    print(f"Projector (set-up {t_setup:.2f} s, span rank {proj.rank}) x{args.faces}: iterations "
+          f"{min(its_p)}-{max(its_p)}, RMS max {max(rms_p):.2e} mm, time min {min(tmin_p) * 1e3:.1f} / median "
+          f"{np.median(tmin_p) * 1e3:.1f} / max {max(tmin_p) * 1e3:.1f} ms")
     V = prior_face(model)
     bench_case("in-span face (side by side)", model, V, args)
 

@@ -17,12 +17,13 @@ from .bilinear import BilinearModel, BuildOptions, build_bilinear, compute_prior
 from .bundle import load_bundle, save_bundle
 from .decomposition import HosvdResult, eigenbasis, hosvd, mode_grams
 from .projection import ProjectionResult, ProjectionWarning, project
+from .projector import Projector
 from .recon_qa import GridErrors, ReconQA, grid_errors
 from .stage import BuildModelOptions, BuildModelResult, build_model_stage
 
 __all__ = [
     "BilinearModel", "BuildOptions", "build_bilinear", "compute_priors", "model_from_hosvd",
     "load_bundle", "save_bundle", "HosvdResult", "eigenbasis", "hosvd", "mode_grams",
-    "ProjectionResult", "ProjectionWarning", "project", "GridErrors", "ReconQA", "grid_errors",
+    "ProjectionResult", "ProjectionWarning", "project", "Projector", "GridErrors", "ReconQA", "grid_errors",
     "BuildModelOptions", "BuildModelResult", "build_model_stage", "MODEL_FILES", "read_model",
 ]
