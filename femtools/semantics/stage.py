@@ -31,7 +31,7 @@ from .carry import carry_semantics
 from .schema import Semantics
 
 __all__ = ["SemanticsOptions", "SemanticsResult", "SemanticsInputs", "semantics_stage", "carry_semantics",
-           "SEMANTICS_FILE", "read_semantics_output", "load_synthetic_template"]
+           "SEMANTICS_FILE", "read_semantics_output"]
 
 STEPS = ("make", "check", "write")
 
@@ -130,13 +130,6 @@ class SemanticsResult(StageResult):
         s = self.semantics
         return {"source": s.source, "upper_face_vertices": int(len(s.upper_face)), "landmarks": int(len(s.landmarks)),
                 "contours": len(s.contours), "segments": list(s.segment_names)}
-
-
-def load_synthetic_template(synth_dir: str | os.PathLike):
-    """The synthetic template of a ``femtools synth`` output (regenerated from its options)."""
-    from ..synth.artifacts import read_synth
-
-    return read_synth(synth_dir).template()
 
 
 def _synthetic(model, synth_dir: Path) -> Semantics:
