@@ -33,8 +33,8 @@ def _args():
     p.add_argument("--work", type=Path, default=Path("/tmp/femtools_bench_fit"), help="frames and outputs")
     p.add_argument("--frames", type=int, default=8, help="number of frames")
     p.add_argument("--seed", type=int, default=5)
-    p.add_argument("--schedules", default="hierarchical,flat,four-level", help="comma list of: hierarchical, flat, "
-                   "two-level, four-level, each also with -no-photometric (hierarchical: the default auto schedule)")
+    p.add_argument("--schedules", default="hierarchical,to-full,flat", help="comma list of the names in "
+                   "schedules() (hierarchical: the default auto schedule)")
     p.add_argument("--occlusion", action="store_true", help="also fit a frame with the mouth covered")
     return p.parse_args()
 
@@ -56,21 +56,29 @@ def frames(build: Path, work: Path, n: int, seed: int, occluder: bool = False):
 
 
 def schedules():
+    from femtools.fitting.appearance import AppearanceOptions
     from femtools.fitting.fit import FitOptions
 
+    deep = dict(level_schedule=("2000", "4000", "full"), image_widths=(160, 320, 640), rounds=(5, 2, 2),
+                iterations_per_round=(6, 4, 3))
+    flat = dict(level_schedule=("full",), image_widths=(640,), rounds=(5,), iterations_per_round=(6,))
     return {
+        # the default: auto = 2K at 160x120, then 4K at 640x480
         "hierarchical": FitOptions(),
         "hierarchical-no-photometric": FitOptions(photometric_levels=()),
-        "flat": FitOptions(level_schedule=("full",), image_widths=(640,), rounds=(5,), iterations_per_round=(6,)),
-        "flat-no-photometric": FitOptions(level_schedule=("full",), image_widths=(640,), rounds=(5,),
-                                          iterations_per_round=(6,), photometric_levels=()),
-        "two-level": FitOptions(level_schedule=("2000", "full"), image_widths=(160, 640), rounds=(5, 2)),
-        "two-level-no-photometric": FitOptions(level_schedule=("2000", "full"), image_widths=(160, 640), rounds=(5, 2),
-                                               photometric_levels=()),
-        "full-at-320": FitOptions(image_widths=(160, 320, 320)),
-        "four-level": FitOptions(level_schedule=("2000", "4000", "8000", "full"), rounds=(5, 2, 1, 2)),
-        "four-level-no-photometric": FitOptions(level_schedule=("2000", "4000", "8000", "full"), rounds=(5, 2, 1, 2),
-                                                photometric_levels=()),
+        "hierarchical-order-1": FitOptions(appearance=AppearanceOptions(order=1)),
+        "hierarchical-alternation-only": FitOptions(appearance=AppearanceOptions(order=2, joint_iterations=0)),
+        # 2K, 4K and full at 160 / 320 / 640 (the previous default)
+        "to-full": FitOptions(**deep),
+        "to-full-no-photometric": FitOptions(**deep, photometric_levels=()),
+        "flat": FitOptions(**flat),
+        "flat-no-photometric": FitOptions(**flat, photometric_levels=()),
+        "two-level": FitOptions(level_schedule=("2000", "full"), image_widths=(160, 640), rounds=(5, 2),
+                                iterations_per_round=(6, 4)),
+        "to-8000": FitOptions(level_schedule=("2000", "4000", "8000"), image_widths=(160, 320, 640), rounds=(5, 2, 2),
+                              iterations_per_round=(6, 4, 3)),
+        "four-level": FitOptions(level_schedule=("2000", "4000", "8000", "full"), image_widths=(160, 320, 640),
+                                 rounds=(5, 2, 1, 2), iterations_per_round=(6, 4, 3)),
     }
 
 

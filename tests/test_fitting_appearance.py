@@ -336,3 +336,26 @@ def test_max_pixels_keeps_an_even_subset(scene):
     assert pixel_samples(out, scene["F"], out.color, max_pixels=10 ** 6).n_pixels == len(out.pixels)
     with pytest.raises(InputError, match="max_pixels"):
         pixel_samples(out, scene["F"], out.color, max_pixels=0)
+
+
+@pytest.mark.parametrize("order", [1, 2])
+def test_joint_steps_finish_what_the_alternation_starts(scene, order):
+    """Two alternations leave the shared directions of lighting and albedo unsettled; the joint
+    Gauss-Newton steps on both (appearance_joint) reach the truth of a noise-free render, never
+    raising the energy."""
+    out = _render(scene, order)
+    s = pixel_samples(out, scene["F"], out.color)
+    base = dict(order=order, prior_weight=1e-9, robust_scale=0.02, alternations=2, tol=0.0)
+    alone = fit_appearance(s, scene["model"], AppearanceOptions(**base, joint_iterations=0))
+    joint = fit_appearance(s, scene["model"], AppearanceOptions(**base, joint_iterations=10, joint_tol=1e-12))
+    err = lambda f: np.sqrt(np.mean((f.albedo_coeffs - scene["c"]) ** 2))  # noqa: E731
+    # measured: order 1 1e-5 against 5e-4, order 2 likewise or more
+    assert err(joint) < 1e-4 and err(joint) < 0.1 * err(alone)
+    np.testing.assert_allclose(joint.sh, _light(order), atol=1e-5)
+    e = np.asarray(joint.energy_history)
+    assert (np.diff(e) <= 1e-12 * e[0]).all() and len(e) > len(alone.energy_history)
+    assert joint.timings["joint_ms"] > 0 and alone.timings["joint_ms"] == 0
+    # the results carry the joint fit's coefficients and residuals
+    assert joint.lighting.residual_rms < alone.lighting.residual_rms
+    with pytest.raises(OptionsError):
+        AppearanceOptions(joint_iterations=-1)

@@ -245,8 +245,19 @@ def test_options_validated():
 def test_subsample_keeps_the_weight(scene):
     p = _pairs(scene)
     sub, f = subsample_pairs(p, 100)
-    assert len(sub) == 100 and f == pytest.approx(len(p) / 100)
-    assert np.all(np.diff(sub.pixel) > 0) and sub.pixel[0] == p.pixel[0] and sub.pixel[-1] == p.pixel[-1]
+    assert abs(len(sub) - 100) <= 30 and f == pytest.approx(len(p) / len(sub))
+    assert np.all(np.diff(sub.pixel) > 0) and np.isin(sub.pixel, p.pixel).all()
+    # the choice is by pixel: an association that gained or lost pairs keeps the same pixels
+    drop = np.arange(len(p)) % 7 != 3
+    from femtools.fitting.association import DepthPairs
+
+    fewer = DepthPairs(vertex=p.vertex[drop], bary=p.bary[drop], q=p.q[drop], n=p.n[drop], pixel=p.pixel[drop],
+                       n_candidates=p.n_candidates)
+    sub2 = subsample_pairs(fewer, int(round(100 * len(fewer) / len(p))))[0]
+    np.testing.assert_array_equal(sub2.pixel, sub.pixel[np.isin(sub.pixel, fewer.pixel)])
+    # spread over the face: no quarter of the pixel list is left without pairs
+    q = np.searchsorted(p.pixel, sub.pixel) * 4 // len(p)
+    assert set(q.tolist()) == {0, 1, 2, 3}
     assert subsample_pairs(p, 0)[0] is p and subsample_pairs(p, len(p))[1] == 1.0
 
 

@@ -54,7 +54,7 @@ def test_fit_recovers_truth_and_reports_every_level(fb, seq, fitted):
     assert [lv.level for lv in fitted.levels] == ["500", "2000", "full"]
     assert [lv.image_size for lv in fitted.levels] == [(80, 60), (160, 120), (160, 120)]
     assert {"landmarks", "contours", "depth", "prior_id", "prior_exp", "lighting", "albedo"} <= set(fitted.active_terms)
-    assert fitted.sh.shape == (4, 3) and np.isfinite(fitted.albedo_coeffs).all()
+    assert fitted.sh.shape == (9, 3) and np.isfinite(fitted.albedo_coeffs).all()  # order 2 by default
     for lv in fitted.levels:
         assert lv.timings["stage1"] > 0 and lv.stage1.energy_history
 
@@ -116,12 +116,16 @@ def test_options_are_checked():
 
 
 def test_auto_schedule_is_every_level_coarse_to_fine(fb):
-    # without a frame size every level; a level whose image is the next one's size is dropped (the
-    # small build's frames are 160 px wide: every level at scale 1), the first and full kept
+    # without a frame size every level; with one, only the coarsest level of each image size (the
+    # first always), and the second too when every level sees one image (a small frame)
     assert [n for n, _ in FitOptions().schedule(fb)] == ["500", "1000", "2000", "full"]
-    assert FitOptions().schedule(fb, 160) == [("500", 1.0), ("full", 1.0)]
-    assert FitOptions().schedule(fb, 640) == [("500", 0.25), ("1000", 0.5), ("full", 1.0)]
-    assert FitOptions(level_schedule=("1000", "full")).schedule(fb, 640) == [("1000", 0.25), ("full", 0.5)]
+    assert FitOptions().schedule(fb, 160) == [("500", 1.0), ("1000", 1.0)]
+    assert FitOptions().schedule(fb, 640) == [("500", 0.25), ("1000", 1.0)]
+    assert FitOptions(image_widths=(160, 320, 640)).schedule(fb, 640) == [("500", 0.25), ("1000", 0.5),
+                                                                          ("2000", 1.0)]
+    assert FitOptions(level_schedule=("1000", "full")).schedule(fb, 640) == [("1000", 0.25), ("full", 1.0)]
+    assert FitOptions(level_schedule=("1000", "full"), image_widths=(160, 320)).schedule(fb, 640) == \
+        [("1000", 0.25), ("full", 0.5)]
 
 
 def test_build_without_pyramid_names_what_to_run(small_build, tmp_path):
@@ -198,3 +202,28 @@ def test_photometric_refinement_ends_the_fit(fb, seq, fitted):
     med0, p950 = _err(fb, fitted, seq["V"][0])
     # measured on the four 160x120 frames: median 0.43/0.54/0.45/0.98 -> 0.40/0.47/0.39/0.70 mm
     assert med < med0 and p95 <= p950 + 0.2, (med, med0, p95, p950)
+
+
+def test_status_is_the_last_stage_of_the_last_level():
+    """A stage 1 that ends its rounds before the photometric refinement is only that stage's start:
+    the fit has converged when its last stage has."""
+    from types import SimpleNamespace
+
+    from femtools.fitting.fit import LevelFit, _status
+    from femtools.geometry.camera import Camera
+
+    cam = Camera(fx=500.0, fy=500.0, cx=319.5, cy=239.5, width=640, height=480)
+
+    def stage(converged):
+        return SimpleNamespace(R=np.eye(3), t=np.zeros(3), alpha=np.zeros(2), beta=np.zeros(2), converged=converged,
+                               reason="converged" if converged else "rounds", landmark_rms_px=1.0, depth_rms_mm=1.0)
+
+    o = FitOptions()
+    with_photo = LevelFit("4000", 4000, (640, 480), stage(False), None, stage(True))
+    assert _status([with_photo], o, cam)[0] == "converged"
+    stuck = LevelFit("4000", 4000, (640, 480), stage(True), None, stage(False))
+    assert _status([stuck], o, cam)[:2] == ("not_converged", "out of iterations in 4000:photometric")
+    alone = LevelFit("4000", 4000, (640, 480), stage(False))
+    assert _status([alone], o, cam)[:2] == ("not_converged", "out of iterations in 4000:stage1")
+    # the coarse levels' budgets do not count
+    assert _status([alone, with_photo], o, cam)[0] == "converged"

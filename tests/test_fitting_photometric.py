@@ -231,3 +231,77 @@ def test_bad_input_is_refused(scene):
             PhotometricOptions(**bad)
     with pytest.raises(InputError):
         ColorImage(np.zeros((1, 5, 3)))
+
+
+def _occluded(s, box=(130, 190, 100, 160), colour=(0.1, 0.8, 0.2), lift_mm=40.0):
+    """The scene's frame with a patch in front of the face: a flat colour over the colour pixels
+    ``box = (c0, c1, r0, r1)`` and the depth there ``lift_mm`` nearer (the depth pixels whose point
+    projects into the box)."""
+    from femtools.fitting.association import DepthMap
+
+    f = s.frame
+    rgb = np.array(f.rgb)
+    c0, c1, r0, r1 = box
+    rgb[r0:r1, c0:c1] = colour
+    dm = DepthMap.from_frame(f)
+    uv = CAM.project(dm.points)
+    inside = np.isfinite(uv).all(axis=1) & (uv[:, 0] >= c0) & (uv[:, 0] < c1) & (uv[:, 1] >= r0) & (uv[:, 1] < r1)
+    depth = np.array(f.depth, np.float64).reshape(-1)
+    depth[inside] -= lift_mm
+    assert inside.sum() > 100
+    return replace(f, rgb=rgb, depth=depth.reshape(f.depth.shape).astype(f.depth.dtype))
+
+
+def test_samples_behind_an_occluder_are_dropped_and_do_not_pull_the_shape(scene):
+    from femtools.fitting.association import DepthMap
+
+    s = scene
+    box = (130, 190, 100, 160)
+    fr = _occluded(s, box)
+    dm = DepthMap.from_frame(fr)
+    m = s.model
+    R, t, a, b = unpack(s.x, m)
+    V = m.synthesize(a, b)
+    r = Renderer(CAM, m.faces)
+    every = color_samples(r, V, Pose(R, t), s.level.face_region)
+    kept = color_samples(r, V, Pose(R, t), s.level.face_region, occluded=lambda X: dm.in_front(X, 10.0))
+    rows, cols = np.divmod(every.pixels, CAM.width)
+    under = (cols >= box[0]) & (cols < box[1]) & (rows >= box[2]) & (rows < box[3])
+    away = (cols < box[0] - 3) | (cols >= box[1] + 3) | (rows < box[2] - 3) | (rows >= box[3] + 3)
+    assert under.sum() > 200
+    # every sample away from the patch is kept (a depth pixel spans 2x2 colour pixels here, so its
+    # edge is blurred by a pixel or two), nearly all under it dropped
+    assert np.isin(every.pixels[away], kept.pixels).all()
+    assert np.isin(every.pixels[under], kept.pixels).mean() < 0.05
+    # the depth test itself: points behind the patch are covered, the same points without it not
+    P = Pose(R, t).apply(V)
+    uv = CAM.project(P)
+    behind = (uv[:, 0] >= box[0] + 3) & (uv[:, 0] < box[1] - 3) & (uv[:, 1] >= box[2] + 3) & (uv[:, 1] < box[3] - 3)
+    vis = r.visible_vertices(V, Pose(R, t))
+    assert dm.in_front(P[behind & vis], 10.0).mean() > 0.9  # measured 0.94: the rest unseen by the depth camera
+    # without the patch only the points the depth camera (25 mm aside) sees behind the face's own
+    # relief (the nose) are marked: dropped samples, not wrong ones
+    assert DepthMap.from_frame(s.frame).in_front(P[vis], 10.0).mean() < 0.03
+    # the refinement with the test on ends near the truth; without it the patch's colour pulls
+    start = _start(s, _perturbed(s))
+    on = refine_photometric(s.level, fr, start, s.albedo, s.light, terms=TERMS, widen_below=10 ** 6)
+    off = refine_photometric(s.level, fr, start, s.albedo, s.light, PhotometricOptions(occlusion_mm=0.0),
+                             terms=TERMS, widen_below=10 ** 6)
+    e_on, e_off = _vertex_error(s, on), _vertex_error(s, off)
+    assert e_on[0] < 0.05 and e_on[0] < 0.5 * e_off[0], (e_on, e_off)
+
+
+def test_depth_map_is_made_once_per_depth_array(scene):
+    from femtools.fitting.association import DepthMap
+
+    f = scene.frame
+    assert DepthMap.from_frame(f) is DepthMap.from_frame(f)
+    g = replace(f, depth=np.array(f.depth))
+    assert DepthMap.from_frame(g) is not DepthMap.from_frame(f)
+    # a writable depth changed in place is not the same depth any more (Frame's are read-only)
+    h = SimpleNamespace(depth=np.array(f.depth), depth_camera=f.depth_camera, depth_to_color=f.depth_to_color)
+    first = DepthMap.from_frame(h)
+    assert DepthMap.from_frame(h) is first
+    h.depth.reshape(-1)[np.flatnonzero(np.isfinite(h.depth))[:50]] = np.nan
+    again = DepthMap.from_frame(h)
+    assert again is not first and again.n_valid == first.n_valid - 50

@@ -78,7 +78,8 @@ def test_lm_iteration_cap_is_not_convergence():
     assert out.iterations == 1 and not out.converged and out.reason == "max_iter"
 
 
-def test_robust_loss_matches_scipy_least_squares():
+@pytest.mark.parametrize("loss", ["huber", "arctan"])
+def test_robust_loss_matches_scipy_least_squares(loss):
     from scipy.optimize import least_squares
 
     t, y, res, jac = _exp_fit()
@@ -88,14 +89,27 @@ def test_robust_loss_matches_scipy_least_squares():
     def r(x):
         return res(x) + y - y_out
 
-    ours = levenberg_marquardt(lambda x, j: [ResidualBlock("fit", r(x), jac(x) if j else None, loss="huber",
+    ours = levenberg_marquardt(lambda x, j: [ResidualBlock("fit", r(x), jac(x) if j else None, loss=loss,
                                                            scale=0.1)],
                                np.array([1.0, 0.1, 0.0]), options=LMOptions(ftol=1e-14, xtol=1e-14))
-    ref = least_squares(r, [1.0, 0.1, 0.0], jac=jac, loss="huber", f_scale=0.1, xtol=1e-14, ftol=1e-14, gtol=1e-14)
+    ref = least_squares(r, [1.0, 0.1, 0.0], jac=jac, loss=loss, f_scale=0.1, xtol=1e-14, ftol=1e-14, gtol=1e-14)
     np.testing.assert_allclose(ours.x, ref.x, atol=1e-6)
     np.testing.assert_allclose(ours.cost, ref.cost, rtol=1e-8)
-    w = irls_weights(r(ours.x), "huber", 0.1)
-    assert w[3] < 0.1 and w[17] < 0.1 and np.median(w) == 1.0
+    w = irls_weights(r(ours.x), loss, 0.1)
+    assert w[3] < 0.1 and w[17] < 0.1 and np.median(w) > 0.99
+
+
+def test_robust_rho_derivatives():
+    from femtools.model.gauss_newton import robust_rho
+
+    z = np.linspace(0.0, 30.0, 301)
+    for loss in ("linear", "huber", "soft_l1", "cauchy", "arctan"):
+        rho, d = robust_rho(z, loss)
+        h = 1e-6
+        num = (robust_rho(z + h, loss)[0] - robust_rho(np.maximum(z - h, 0.0), loss)[0]) / (z + h - np.maximum(z - h, 0.0))
+        keep = np.abs(z - 1.0) > 1e-3  # huber's kink
+        np.testing.assert_allclose(d[keep], num[keep], rtol=1e-5, atol=1e-9)
+        assert rho[0] == 0.0 and d[0] == 1.0
 
 
 def test_blocks_sum_with_columns_weights_and_gram_form():

@@ -72,6 +72,7 @@ from typing import Literal
 
 import numpy as np
 
+from ..arrays import readonly_copy
 from ..errors import InputError, OptionsError
 from ..options import opt
 from .appearance_linear import (
@@ -115,6 +116,13 @@ class AppearanceOptions:
     shading: Literal["vertex", "pixel"] = opt(
         "vertex", "image formation: vertex (shade the vertices, interpolate: the renderer's) or pixel "
                   "(shade the interpolated albedo with the hit normal)")
+    joint_iterations: int = opt(
+        8, "most joint Gauss-Newton steps on lighting and albedo together after the alternation (0: the "
+           "alternation alone). The colour is bilinear in the two, and alternating converges slowly along the "
+           "directions they share: on synth-frames frames 4 alternations left the albedo RMS error at 0.050 and "
+           "the joint steps at 0.008, and the photometric refinement that reads them ended at 0.35 against 0.28 "
+           "mm median vertex error (benchmarks/bench_fit.py, hierarchical-alternation-only)")
+    joint_tol: float = opt(1e-4, "the joint steps stop when the energy falls by less than this fraction")
 
     def __post_init__(self):
         if self.order not in (1, 2):
@@ -127,6 +135,8 @@ class AppearanceOptions:
             raise OptionsError("robust_scale, prior_weight, irls_tol and tol must be >= 0")
         if min(self.irls_iterations, self.step_irls_iterations, self.alternations) < 1:
             raise OptionsError("irls_iterations, step_irls_iterations and alternations must be >= 1")
+        if self.joint_iterations < 0 or not self.joint_tol >= 0:
+            raise OptionsError("joint_iterations and joint_tol must be >= 0")
 
 
 @dataclass(frozen=True, eq=False)
@@ -251,6 +261,22 @@ def fit_appearance(samples: PixelSamples, model, options: AppearanceOptions | No
         if changes[-1] <= o.tol:
             converged = True
             break
-    timings = {"lighting_ms": t_light, "albedo_ms": t_albedo, "total_ms": (time.perf_counter() - t_start) * 1e3}
+    t_joint = 0.0
+    if o.joint_iterations > 0:
+        from .appearance_joint import refine_joint
+
+        t0 = time.perf_counter()
+        l, c, info = refine_joint(samples, y, w0, mean, mean_local, B, np.array(l), c, order=o.order,
+                                  prior_weight=o.prior_weight, loss=o.loss, robust_scale=o.robust_scale,
+                                  iterations=o.joint_iterations, tol=o.joint_tol)
+        common = {k: info[k] for k in ("weights", "residual_rms", "inlier_rms", "scale")}
+        lf = replace(lf, coeffs=readonly_copy(l), energy=info["data_energy"], **common)
+        af = replace(af, coeffs=readonly_copy(c), energy=info["energy"],
+                     prior_energy=o.prior_weight * float(c @ c), **common)
+        energies.extend(info["energy_history"][1:])
+        converged = converged or info["converged"]
+        t_joint = (time.perf_counter() - t0) * 1e3
+    timings = {"lighting_ms": t_light, "albedo_ms": t_albedo, "joint_ms": t_joint,
+               "total_ms": (time.perf_counter() - t_start) * 1e3}
     return AppearanceFit(lighting=lf, albedo=af, energy_history=tuple(energies), color_change=tuple(changes),
                          passes=len(changes), converged=converged, options=o, timings=timings)

@@ -60,6 +60,10 @@ def depth_normals(points: np.ndarray, *, step: int = 1) -> np.ndarray:
     return N
 
 
+#: DepthMap.from_frame's cache: (id of the depth array, step) -> (weakref, cameras, map)
+_MAPS: dict = {}
+
+
 @dataclass(frozen=True, eq=False)
 class DepthMap:
     """A frame's depth prepared once for projective association.
@@ -93,7 +97,32 @@ class DepthMap:
 
     @classmethod
     def from_frame(cls, frame, *, normal_step: int = 1) -> "DepthMap":
-        """Normals by finite differences of the back-projected depth, moved into colour axes."""
+        """Normals by finite differences of the back-projected depth, moved into colour axes.
+
+        The last few maps are kept while their depth array lives: one fit makes the map of its
+        frame in every stage of a level (measured: 28 ms each at 640x480)."""
+        import weakref
+        import zlib
+
+        key = (id(frame.depth), int(normal_step))
+        hit = _MAPS.get(key)
+        # the array's checksum too (~1 ms at 640x480): an array changed in place is not the same depth
+        crc = zlib.crc32(np.ascontiguousarray(frame.depth).view(np.uint8))
+        if hit is not None and hit[0]() is frame.depth and hit[1][0] is frame.depth_camera \
+                and hit[1][1] is frame.depth_to_color and hit[1][2] == crc:
+            return hit[2]
+        dm = cls._make(frame, normal_step)
+        try:
+            ref = weakref.ref(frame.depth)
+        except TypeError:  # not weak-referenceable: not cached
+            return dm
+        if len(_MAPS) >= 4:
+            _MAPS.pop(next(iter(_MAPS)))
+        _MAPS[key] = (ref, (frame.depth_camera, frame.depth_to_color, crc), dm)
+        return dm
+
+    @classmethod
+    def _make(cls, frame, normal_step: int) -> "DepthMap":
         cam = frame.depth_camera
         P = cam.backproject_depth(frame.depth)
         N = depth_normals(P, step=normal_step).reshape(-1, 3)
@@ -144,6 +173,23 @@ class DepthMap:
             uvq = uv0
         q = self.color_to_depth.inverse().apply(cam.backproject(uvq, z))
         return q, n, pix
+
+    def in_front(self, X: np.ndarray, margin_mm: float) -> np.ndarray:
+        """Whether the measured depth lies more than ``margin_mm`` in front of colour-camera points
+        ``X (k, 3)`` mm, i.e. something the model does not hold (a hand, a cup, hair) covers them:
+        ``(k,) bool``, False where the depth is missing or the point projects off the depth image.
+        The nearest depth pixel is read (an occluder's edge need not be interpolated)."""
+        cam = self.camera
+        h, w = cam.shape
+        Xd = self.color_to_depth.apply(np.asarray(X, np.float64))
+        uv = cam.project(Xd)
+        inside = cam.inside(uv)
+        uv0 = np.where(inside[:, None], uv, 0.0)
+        r = np.clip(np.floor(uv0[:, 1] + 0.5).astype(np.int64), 0, h - 1)
+        c = np.clip(np.floor(uv0[:, 0] + 0.5).astype(np.int64), 0, w - 1)
+        z = self.depth[r, c]
+        with np.errstate(invalid="ignore"):
+            return inside & np.isfinite(z) & (z < Xd[:, 2] - float(margin_mm))
 
 
 @dataclass(frozen=True, eq=False)
@@ -263,15 +309,23 @@ def associate_pixels(depth: DepthMap, hits, F: np.ndarray, X: np.ndarray, *, max
 
 
 def subsample_pairs(pairs: DepthPairs, k: int) -> tuple[DepthPairs, float]:
-    """At most ``k`` pairs, evenly spaced in their (row-major pixel) order, and ``n_all / n_kept``.
+    """About ``k`` of the pairs, chosen by their depth pixel, and ``n_all / n_kept``.
 
-    Neighbouring pixels of a 640x480 face carry nearly the same constraint; a regular subsample
-    keeps the spatial coverage at a fraction of the Jacobian's rows and core rows.
+    Neighbouring pixels of a 640x480 face carry nearly the same constraint; a subsample keeps the
+    spatial coverage at a fraction of the Jacobian's rows and core rows. A pixel is kept when a
+    fixed hash of its index falls below ``k / n``: the same pixels are kept from one association
+    to the next (an even spacing over the pair list shifts whenever one pair comes or goes, and a
+    fit whose pairs change every round did not meet its motion test: measured, 5 photometric
+    rounds instead of 2-3).
     """
     n = len(pairs)
     if k <= 0 or n <= k:
         return pairs, 1.0
-    i = np.unique(np.linspace(0, n - 1, k).round().astype(np.int64))
+    # Knuth's multiplicative hash of the pixel index, as a fraction in [0, 1)
+    score = ((pairs.pixel.astype(np.uint64) * np.uint64(2654435761)) % np.uint64(2 ** 32)) / 2.0 ** 32
+    i = np.flatnonzero(score < k / n)
+    if i.size == 0:
+        i = np.array([int(np.argmin(score))])
     sub = DepthPairs(vertex=pairs.vertex[i], bary=pairs.bary[i], q=pairs.q[i], n=pairs.n[i], pixel=pairs.pixel[i],
                      n_candidates=pairs.n_candidates)
     return sub, n / len(i)

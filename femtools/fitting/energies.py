@@ -41,6 +41,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Literal
 
 import numpy as np
+from scipy.sparse import csr_matrix
 
 from ..errors import InputError, OptionsError
 from ..geometry.camera import Camera
@@ -241,6 +242,10 @@ class FrameProblem:
         self.i_lm = inv[:n_l]
         self.i_c = inv[n_l:n_l + n_c]
         self.i_d = inv[n_l + n_c:].reshape(-1, self.pairs.vertex.shape[1]) if self.pairs is not None else None
+        if self.i_d is not None:
+            nc = self.i_d.shape[1]
+            self._d_cols = (3 * self.i_d[:, :, None] + np.arange(3)).ravel()
+            self._d_ptr = np.arange(0, 3 * nc * len(self.i_d) + 1, 3 * nc)
         self._G = self._last_A = self._last_eval = None
         pos = core_rows.positions(self.rows) if core_rows is not None else None
         if pos is not None:
@@ -296,8 +301,9 @@ class FrameProblem:
         """``S`` of the problem's rows, ``(k, 3)`` mm, model frame."""
         return self._contract(alpha, beta, False)[0].reshape(-1, 3)
 
-    def _contract(self, alpha, beta, jacobian: bool):
-        """``S (3k,)`` and, with ``jacobian``, ``C x3 beta (K_id, k, 3)`` and ``C x2 alpha (K_exp, k, 3)``."""
+    def _contract(self, alpha, beta, jacobian: bool, flat: bool = False):
+        """``S (3k,)`` and, with ``jacobian``, ``C x3 beta (K_id, k, 3)`` and ``C x2 alpha (K_exp, k, 3)``
+        (with ``flat``, the same as ``(3k, K_id)`` and ``(3k, K_exp)``)."""
         K1, K2 = self.model.id_dims, self.model.exp_dims
         if self._G is None:
             a = np.asarray(alpha, dtype=np.float64)
@@ -305,11 +311,13 @@ class FrameProblem:
             if not jacobian:
                 A = bilinear_jacobians(self.core, None, b)[1]
                 return (A @ a.astype(A.dtype)).astype(np.float64), None, None
-            S, dA, dB = bilinear_jacobians(self.core, a, b)
-            return S, dA.T.reshape(K1, -1, 3), dB.T.reshape(K2, -1, 3)
-        S, At, Bt = self._contract_rows(alpha, beta, jacobian)
-        if not jacobian:
-            return S, None, None
+            S, At, Bt = bilinear_jacobians(self.core, a, b)
+        else:
+            S, At, Bt = self._contract_rows(alpha, beta, jacobian)
+            if not jacobian:
+                return S, None, None
+        if flat:
+            return S, At, Bt
         return S, At.T.reshape(K1, -1, 3), Bt.T.reshape(K2, -1, 3)
 
     def _contract_rows(self, alpha, beta, jacobian: bool):
@@ -349,8 +357,12 @@ class FrameProblem:
         """The residual blocks at ``x`` (Jacobians in the increment ``(w, dt, dalpha, dbeta)``)."""
         R, t, alpha, beta = self.unpack(x)
         o, m = self.options, self.model
-        # A3 (K_id, k, 3): C x3 beta per row; B3 (K_exp, k, 3): C x2 alpha per row
-        S, A3, B3 = self._contract(alpha, beta, jacobian)
+        # At (3k, K_id): C x3 beta per row; Bt (3k, K_exp): C x2 alpha per row; A3, B3 the same as
+        # (K, k, 3) views for the few rows of the landmark and contour terms
+        S, At, Bt = self._contract(alpha, beta, jacobian, flat=True)
+        K1, K2 = m.id_dims, m.exp_dims
+        A3 = None if At is None else At.T.reshape(K1, -1, 3)
+        B3 = None if Bt is None else Bt.T.reshape(K2, -1, 3)
         S = S.reshape(-1, 3)
         RS = S @ R.T
         X = RS + t
@@ -377,12 +389,13 @@ class FrameProblem:
                 J[:, :3] = np.cross(RSp, p.n)                             # n . (w x R s) = w . (R s x n)
                 J[:, 3:6] = p.n
                 mn = p.n @ R                                              # R^T n: the plane in the model frame
-                J[:, self.sl_a] = 0.0
-                J[:, self.sl_b] = 0.0
-                for c in range(idx.shape[1]):                             # sum_c bary_c dS(vertex_c)
-                    bn = mn * p.bary[:, c:c + 1]
-                    J[:, self.sl_a] += np.einsum("jd,kjd->jk", bn, A3[:, idx[:, c]])
-                    J[:, self.sl_b] += np.einsum("jd,kjd->jk", bn, B3[:, idx[:, c]])
+                # sum_c bary_c (R^T n)^T dS(vertex_c): one sparse (pairs, 3k) map of the Jacobian rows,
+                # bary_c (R^T n)_d at row 3 vertex_c + d (measured: 9 ms where a gather and einsum per
+                # corner took 35 ms for 21.7K pairs of the full model)
+                Pm = csr_matrix(((p.bary[:, :, None] * mn[:, None, :]).ravel(), self._d_cols, self._d_ptr),
+                                shape=(len(r), S.size))
+                J[:, self.sl_a] = Pm @ At
+                J[:, self.sl_b] = Pm @ Bt
             out.append(ResidualBlock("depth", r, J, None, np.full(r.size, self.w_d), o.depth_loss,
                                      o.depth_loss_scale_mm))
         if o.lambda_id > 0:

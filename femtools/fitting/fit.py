@@ -14,9 +14,11 @@ Stages, in the paper's order, at every level of the schedule:
 Hierarchy
 ---------
 The schedule pairs each mesh level with an image-pyramid level (:mod:`.frame_pyramid`), by
-default 2K at 160x120, 4K at 320x240 and the full model at 640x480 (8K, at 640x480 too, is left
-out by ``auto``: :meth:`FitOptions.schedule`). The levels' vertices are
-rows of the full model (the pyramid's ``level_to_full``), and the albedo levels hold rows of the
+default 2K at 160x120, then 4K at 640x480: 8K and the full model, at 640x480 too, are left out by
+``auto`` (:meth:`FitOptions.schedule`), as on the same image they cost 0.5-0.7 s more per fit for
+0.01-0.02 mm of median error; ``--level-schedule 2000,4000,full --image-widths 160,320,640``
+runs them. The fitted parameters are the full model's whichever level fitted them last: the
+levels' vertices are rows of the full model (the pyramid's ``level_to_full``), and the albedo levels hold rows of the
 full albedo model, so **every parameter carries from level to level unchanged**: the pose (camera
 axes), ``alpha`` and ``beta`` (weights of the same core), the albedo coefficients (of the same
 components) and the SH coefficients (camera axes). A level starts where the previous one ended,
@@ -56,19 +58,23 @@ class FitOptions:
 
     level_schedule: tuple[str, ...] = opt(
         ("auto",), "pyramid levels fitted in turn, coarse to fine: vertex counts of the pyramid (2000) or full; "
-                   "auto: every pyramid level of the build, coarsest first, then full, without a level whose image "
-                   "is the next one's size (2000,4000,full on the default build at 640x480: 1.9 s per fit against "
-                   "2.4 s with 8000 too, same error); the parameters carry from level to level unchanged")
+                   "auto: the pyramid levels coarsest first, then full, each with its image_widths image, keeping "
+                   "only the coarsest level of each image size (2000 at 160x120, 4000 at 640x480 on the default "
+                   "build: 1.0 s per fit at 0.28 mm median error, where 2000,4000,full at 160/320/640 took 1.7 s "
+                   "for 0.26 mm; benchmarks/bench_fit.py); the parameters carry from level to level unchanged, and "
+                   "the result is the full model's at them")
     image_widths: tuple[int, ...] = opt(
-        (160, 320, 640), "image-pyramid width of each level, px: the frame is halved while it stays at least this "
-                         "wide (a 640x480 frame: 160x120, 320x240, 640x480); the last value repeats for the "
-                         "remaining levels")
+        (160, 640), "image-pyramid width of each level, px: the frame is halved while it stays at least this "
+                    "wide (a 640x480 frame: 160x120, then 640x480); the last value repeats for the remaining "
+                    "levels")
     rounds: tuple[int, ...] = opt(
-        (5, 2, 2), "stage-1 association rounds per level, the last value repeating: the first level needs the "
-                      "coarse rejection rounds from the rigid start, later ones refine; the last level needs 2 to "
-                      "test convergence (the association must be stable between two rounds)")
+        (5, 2), "stage-1 association rounds per level, the last value repeating: the first level needs the "
+                   "coarse rejection rounds from the rigid start, later ones refine; the last level needs 2 to "
+                   "test convergence (the association must be stable between two rounds)")
     iterations_per_round: tuple[int, ...] = opt(
-        (6, 4, 3), "stage-1 Levenberg-Marquardt steps per round, per level (the last value repeating)")
+        (6, 2), "stage-1 Levenberg-Marquardt steps per round, per level (the last value repeating); the last "
+                "level's stage 1 is only the photometric refinement's start (2 and 4 steps ended at the same error, "
+                "2 in 5 % less time)")
     appearance_levels: tuple[str, ...] = opt(
         ("first", "last"), "levels after whose stage 1 the lighting and albedo are fitted (stages 3-4), each warm-"
                            "started from the previous fit: level names, or first / last of the schedule; empty: none")
@@ -83,12 +89,19 @@ class FitOptions:
         (15.0, 6.0), "depth rejection distance of the first level's first rounds, mm, before "
                      "terms.depth_max_distance_mm (the rigid start of the mean face is often 5-10 mm off)")
     iterations_no_depth: int = opt(40, "most Levenberg-Marquardt steps per level of a fit without depth")
-    appearance: AppearanceOptions = opt(AppearanceOptions(), "stages 3-4 (SH lighting, albedo)")
+    appearance: AppearanceOptions = opt(
+        AppearanceOptions(order=2), "stages 3-4 (SH lighting, albedo); order 2 by default here (beyond the paper's "
+                                    "1): the frames' light has the second band, and order 1 left 0.30 mm median "
+                                    "error against 0.26 (benchmarks/bench_fit.py)")
     photometric: PhotometricOptions = opt(PhotometricOptions(), "stage 5 (photometric refinement)")
     photometric_without_depth: bool = opt(
         False, "run stage 5 on a fit without depth too: with no depth term it trades the face's distance against "
                "its shading (measured on ICT frames: 30 mm point-to-surface median with it, 12.5 mm without; "
                "benchmarks/bench_fit_ict.py), so by default a fit without depth ends after stage 4")
+    occlusion_mm: float = opt(
+        10.0, "leave out of the lighting and albedo fit a face pixel where the measured depth lies more than this "
+              "in front of the model (an occluder); 0: keep them. The photometric stage has its own "
+              "photometric.occlusion_mm")
     appearance_max_pixels: int = opt(6000, "at most this many face pixels in the lighting and albedo solves "
                                            "(an even subset)")
     max_landmark_rms_px: float = opt(
@@ -115,6 +128,8 @@ class FitOptions:
                     raise OptionsError(f"{name} names {', '.join(sorted(extra))}, not in level_schedule")
         elif len(self.level_schedule) > 1:
             raise OptionsError("level_schedule: auto stands alone")
+        if self.occlusion_mm < 0:
+            raise OptionsError("occlusion_mm must be >= 0 (0: off)")
         if self.appearance_max_pixels < 100 or not (self.max_landmark_rms_px > 0 and self.max_depth_rms_mm > 0):
             raise OptionsError("appearance_max_pixels must be >= 100, max_landmark_rms_px and max_depth_rms_mm > 0")
 
@@ -127,12 +142,13 @@ class FitOptions:
         """The levels to fit on ``build`` coarse to fine, with each one's image scale for a frame
         ``frame_width`` px wide (``auto`` resolved; scale 1 without a width).
 
-        ``auto`` takes every pyramid level, coarsest first, then ``full``, and drops a level whose
-        image would be the size of the next one's: two mesh levels on the same image fit the same
-        data, and the coarser one's cheaper solve did not pay (measured on the default build at
-        640x480: 2K, 4K, 8K, full took 2.41 s per fit against 1.93 s for 2K, 4K, full, at the
-        same error; benchmarks/bench_fit.py). The first level is always kept: it takes the rigid
-        start.
+        ``auto`` takes every pyramid level, coarsest first, then ``full``, and keeps only the
+        coarsest level of each image size: two mesh levels on the same image fit the same data,
+        and on the default build at 640x480 a finer mesh than 4K bought little for its time
+        (measured, benchmarks/bench_fit.py: 2K@160 then 4K@640 took 1.0 s per fit at 0.28 mm
+        median error; 2K@160, 4K@320, full@640 1.7 s at 0.26 mm; 2K@160, 4K@320, 8K@640 1.5 s
+        at 0.27 mm). The first level is always kept: it takes the rigid start; when every level
+        would see the same image (a small frame), the second is kept too.
         """
         auto = tuple(self.level_schedule) == ("auto",)
         names = sorted((k for k in build.levels if k != FULL), key=int) + [FULL] if auto else \
@@ -141,7 +157,10 @@ class FitOptions:
                   for i in range(len(names))]
         plan = list(zip(names, scales))
         if auto and frame_width is not None:
-            plan = [p for i, p in enumerate(plan) if i == 0 or i == len(plan) - 1 or p[1] != plan[i + 1][1]]
+            keep = [i for i, p in enumerate(plan) if i == 0 or p[1] != plan[i - 1][1]]
+            if len(keep) == 1 and len(plan) > 1:
+                keep.append(1)  # a frame so small that every level sees one image: the next level too
+            plan = [plan[i] for i in keep]
         return plan
 
 
@@ -310,7 +329,13 @@ def _appearance(level, frame, fit, o: FitOptions, prev_sh, prev_c):
 
     V = level.model.synthesize(fit.alpha, fit.beta)
     render = Renderer(frame.color_camera, level.faces).cast(V, Pose(fit.R, fit.t))
-    samples = pixel_samples(render, level.faces, frame.rgb, mask=face_pixel_mask(level, render), min_view_cos=0.2,
+    mask = face_pixel_mask(level, render)
+    if o.occlusion_mm > 0 and np.isfinite(frame.depth).any():
+        from .association import DepthMap
+
+        covered = DepthMap.from_frame(frame).in_front(render.hit_points, o.occlusion_mm)
+        mask.reshape(-1)[np.asarray(render.pixels, np.int64)[covered]] = False
+    samples = pixel_samples(render, level.faces, frame.rgb, mask=mask, min_view_cos=0.2,
                             shading=o.appearance.shading, max_pixels=o.appearance_max_pixels)
     if prev_sh is not None and prev_sh.shape[0] != (o.appearance.order + 1) ** 2:
         prev_sh = None
@@ -332,10 +357,11 @@ def _status(levels, o: FitOptions, camera) -> tuple[str, str, float, float]:
     if np.isfinite(d) and d > o.max_depth_rms_mm:
         return "diverged", f"depth RMS {d:.2f} mm > {o.max_depth_rms_mm}", lm, d
     # the coarse levels stop at their budgets by design (each hands a start to the next): the
-    # fit has converged when the last level's stages have
+    # fit has converged when the last level's last stage has (a stage 1 followed by the
+    # photometric refinement is only its start, and that stage keeps its depth and landmark terms)
     lv = levels[-1]
-    stuck = [f"{lv.level}:{s}" for s, r in (("stage1", lv.stage1), ("photometric", lv.photometric))
-             if r is not None and not r.converged]
+    final = ("photometric", lv.photometric) if lv.photometric is not None else ("stage1", lv.stage1)
+    stuck = [f"{lv.level}:{final[0]}"] if not final[1].converged else []
     if stuck:
         return "not_converged", "out of iterations in " + ", ".join(stuck), lm, d
     return "converged", "every stage converged", lm, d

@@ -75,7 +75,7 @@ from .photometric_samples import SAMPLE_KINDS, ColorImage, ColorSamples, color_s
 __all__ = ["PhotometricOptions", "SAMPLE_KINDS", "ColorImage", "ColorSamples", "PhotometricProblem", "color_samples",
            "refine_photometric"]
 
-_LOSSES = ("linear", "huber", "soft_l1", "cauchy")
+_LOSSES = ("linear", "huber", "soft_l1", "cauchy", "arctan")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -83,16 +83,18 @@ class PhotometricOptions:
     """Options of the photometric refinement (stage 5); figures from ``benchmarks/bench_fit_photometric.py``."""
 
     color_sigma: float = opt(
-        0.05, "standard deviation of a colour residual per channel, [0, 1] units; the weight is 1 / sigma^2. It "
-              "must allow for the appearance fit's error, not only the sensor's 0.01 noise: full model at 640x480, "
-              "fitted appearance, 0.02 / 0.05 / 0.08 give a median vertex error of 0.44 / 0.36 / 0.40 mm (with the "
-              "true albedo and light 0.14 / 0.21 / 0.28 mm)")
-    loss: Literal["linear", "huber", "soft_l1", "cauchy"] = opt(
-        "cauchy", "robust loss on each sample's RGB residual norm (IRLS), against highlights, shadows, occluders and "
-                  "samples that cross an occluding edge (fitted appearance: cauchy 0.36 mm median, p95 1.09; huber "
-                  "0.39, p95 1.17; linear 0.51, p95 1.45)")
-    loss_scale: float = opt(0.05, "inlier scale of the robust loss, colour units (RGB norm); 0.025 and 0.1 were "
-                                  "within 0.03 mm of it")
+        0.03, "standard deviation of a colour residual per channel, [0, 1] units; the weight is 1 / sigma^2. It "
+              "must allow for the appearance fit's error, not only the sensor's 0.01 noise: default fit at "
+              "640x480 (joint appearance), 0.02 / 0.03 / 0.04 / 0.05 give a median vertex error of 0.285 / 0.252 "
+              "/ 0.266 / 0.281 mm (benchmarks/bench_fit.py); before the joint appearance steps 0.05 was best")
+    loss: Literal["linear", "huber", "soft_l1", "cauchy", "arctan"] = opt(
+        "arctan", "robust loss on each sample's RGB residual norm (IRLS), against highlights, shadows, occluders and "
+                  "samples that cross an occluding edge; arctan (scipy's: rho = arctan(z), weight 1 / (1 + z^2)) "
+                  "redescends fastest. Default fit, benchmarks/bench_fit.py: arctan 0.256 mm median, p95 0.63 "
+                  "(mouth covered: 0.32, p95 1.9); cauchy 0.253, p95 0.62 (mouth covered: 0.36, p95 2.8)")
+    loss_scale: float = opt(0.05, "inlier scale of the robust loss, colour units (RGB norm); with arctan, 0.03 "
+                                  "and 0.04 cost 0.02-0.05 mm of median error, 0.1 let a covered mouth pull the "
+                                  "shape (1.2 mm median)")
     smooth_px: float = opt(
         0.0, "standard deviation of a Gaussian blur of the colour image, px: smooths the image gradients of the point "
              "and vertex samples but biases the fit, as the model colours are not blurred (point samples, fitted "
@@ -117,14 +119,17 @@ class PhotometricOptions:
                                    "(colour alone leaves depth and scale loosely pinned); 0.5: 0.38 mm median")
     rounds: int = opt(5, "most rounds (samples and depth pairs anew, then LM steps); the full model at 640x480 "
                          "converges in 3")
-    iterations_per_round: int = opt(6, "most Levenberg-Marquardt steps per round (at 640x480 the float32 noise floor "
-                                       "stops most rounds after 1-4 accepted steps)")
+    iterations_per_round: int = opt(4, "most Levenberg-Marquardt steps per round (default fit: 4 and 6 ended at the "
+                                       "same error, 4 in 5-10 % less time; 3 the same again, by a smaller margin)")
     motion_tol_mm: float = opt(
         0.1, "converged when a round moved 95 % of the samples' surface points by at most this, mm (the few at the "
              "silhouette and at occluding edges change triangles from round to round and keep moving); below the "
              "0.2-0.4 mm median error of the refined face at 640x480")
     tol: float = opt(1e-9, "relative tolerance of the LM cost-decrease, step and gradient tests")
-
+    occlusion_mm: float = opt(
+        10.0, "drop a colour sample where the measured depth lies more than this in front of the model's surface "
+              "(an occluder the model does not hold; its colour would pull the shape); 0: keep them (mouth "
+              "covered, benchmarks/bench_fit.py --occlusion: ...)")
     def __post_init__(self):
         if not (self.color_sigma > 0 and self.loss_scale > 0):
             raise OptionsError("color_sigma and loss_scale must be > 0")
@@ -138,6 +143,8 @@ class PhotometricOptions:
             raise OptionsError("max_samples, landmark_weight and depth_weight must be >= 0")
         if self.rounds < 1 or self.iterations_per_round < 1:
             raise OptionsError("rounds and iterations_per_round must be >= 1")
+        if self.occlusion_mm < 0:
+            raise OptionsError("occlusion_mm must be >= 0 (0: off)")
         if not (self.motion_tol_mm >= 0 and self.tol > 0):
             raise OptionsError("motion_tol_mm must be >= 0 and tol > 0")
 
@@ -234,21 +241,25 @@ class PhotometricProblem:
 
     # -------------------------------------------------------------- the colour term
     def _shape(self, x: np.ndarray, jacobian: bool):
+        """``R, t``, the rows' shape ``S (r, 3)`` mm and, with ``jacobian``, ``dS / d(alpha, beta)`` vertex-major
+        ``(r, 3, K_id + K_exp)`` float64 (the layout every product below reads row by row)."""
         R, t, alpha, beta = self.unpack(x)
-        m = self.model
         if not jacobian:
             A = bilinear_jacobians(self.core, None, beta)[1]
-            return R, t, np.asarray(A @ np.asarray(alpha, A.dtype), np.float64).reshape(-1, 3), ()
+            return R, t, np.asarray(A @ np.asarray(alpha, A.dtype), np.float64).reshape(-1, 3), None
         S, dA, dB = bilinear_jacobians(self.core, alpha, beta)
-        D3 = ((self.sl_a, dA.T.reshape(m.id_dims, -1, 3)), (self.sl_b, dB.T.reshape(m.exp_dims, -1, 3)))
-        return R, t, np.asarray(S, np.float64).reshape(-1, 3), D3
+        K1 = dA.shape[1]
+        D = np.empty((S.size // 3, 3, K1 + dB.shape[1]))
+        D[:, :, :K1] = dA.reshape(-1, 3, K1)
+        D[:, :, K1:] = dB.reshape(-1, 3, dB.shape[1])
+        return R, t, np.asarray(S, np.float64).reshape(-1, 3), D
 
     def photometric(self, x: np.ndarray, jacobian: bool = True):
         """Residuals ``r (k, 3)`` (observed minus model colour) of the samples at ``x``, and their
         Jacobian ``J (k, 3, p)`` in the increment (None without ``jacobian``)."""
         from ..geometry.sh import sh_basis, sh_basis_jacobian
 
-        R, t, S, D3 = self._shape(x, jacobian)
+        R, t, S, D = self._shape(x, jacobian)
         cam = self.camera
         fl = self.f_local
         Mv = self.inc @ _cross(S[fl[:, 1]] - S[fl[:, 0]], S[fl[:, 2]] - S[fl[:, 0]])  # model frame, |.| ~ area
@@ -284,23 +295,24 @@ class PhotometricProblem:
         J = np.empty((k, 3, p))
         J[:, :, :3] = -M @ skew(X - t)
         J[:, :, 3:6] = M
-        MR = M @ R                                                            # per model-frame mm
-        for sl, D in D3:
-            Ds = (B @ D[:, self.i_u].transpose(1, 0, 2).reshape(u, -1)).reshape(k, -1, 3)
-            J[:, :, sl] = np.einsum("scj,skj->sck", MR, Ds)
+        sh_ = slice(6, p)                                                     # alpha, then beta (params.pack)
+        # the sample's motion: M R sum_c b_c dS_c, through its corners' rows (batched 3x3 products on
+        # vertex-major rows: 4x faster than an einsum over gathered (K, k, 3) slabs, measured)
+        Du = (B @ D[self.i_u].reshape(u, -1)).reshape(k, 3, -1)
+        J[:, :, sh_] = (M @ R) @ Du
         if self.options.normal_jacobian:
             # per vertex: d colour / d n (camera axes) = a_c l_c^T dY/dn, then the normal's own
             # derivative: it turns with R, and moves with its one-ring through m_v
             G = self.albedo[:, :, None] * np.einsum("bc,vbj->vcj", self.sh, sh_basis_jacobian(n, self.order))
-            Jv = np.zeros((u, 3, p))
+            Jv = np.empty((u, 3, p))
             Jv[:, :, :3] = -G @ skew(n)
+            Jv[:, :, 3:6] = 0.0
             Q = G @ R @ ((np.eye(3) - n_m[:, :, None] * n_m[:, None, :]) / norm[:, :, None])
             E_opp = S[fl[:, [2, 0, 1]]] - S[fl[:, [1, 2, 0]]]                 # (faces, corner, 3): opposite edges
-            for sl, D in D3:
-                K = D.shape[0]
-                dC = sum(_cross(E_opp[None, :, i], D[:, fl[:, i]]) for i in range(3))  # (K, faces, 3)
-                dm = (self.inc @ dC.transpose(1, 0, 2).reshape(len(fl), K * 3)).reshape(u, K, 3)
-                Jv[:, :, sl] = np.einsum("vcj,vkj->vck", Q, dm)
+            # d m_f = sum_i [E_i]x dS(corner i), summed over each vertex's faces by inc
+            dC = sum(skew(E_opp[:, i]) @ D[fl[:, i]] for i in range(3))       # (faces, 3, K)
+            dm = (self.inc @ dC.reshape(len(fl), -1)).reshape(u, 3, -1)
+            Jv[:, :, sh_] = Q @ dm
             J -= (B @ Jv.reshape(u, -1)).reshape(k, 3, p)
         return r, J
 
@@ -430,9 +442,10 @@ def refine_photometric(level, frame, start, albedo: np.ndarray, sh: np.ndarray,
     t0 = time.perf_counter()
     image = ColorImage(frame.rgb, o.smooth_px)
     renderer = Renderer(cam, model.faces)
-    has_depth = bool(o.depth_weight > 0 and np.isfinite(frame.depth).any())
+    depth_seen = bool(np.isfinite(frame.depth).any())
+    has_depth = bool(o.depth_weight > 0 and depth_seen)
+    dmap = DepthMap.from_frame(frame) if depth_seen else None
     if has_depth:
-        dmap = DepthMap.from_frame(frame)
         d_renderer = Renderer(dmap.camera, model.faces)
     timings["prepare"] = time.perf_counter() - t0
     x = pack(start.R, start.t, start.alpha, start.beta)
@@ -446,8 +459,9 @@ def refine_photometric(level, frame, start, albedo: np.ndarray, sh: np.ndarray,
         R, t, alpha, beta = unpack(x, model)
         V = model.synthesize(alpha, beta)
         t0 = time.perf_counter()
+        covered = (lambda X: dmap.in_front(X, o.occlusion_mm)) if dmap is not None and o.occlusion_mm > 0 else None
         samples = color_samples(renderer, V, Pose(R, t), region, kind=o.samples, min_view_cos=o.min_view_cos,
-                                max_samples=o.max_samples)
+                                max_samples=o.max_samples, occluded=covered)
         timings["visibility"] += time.perf_counter() - t0
         if has_depth:
             t0 = time.perf_counter()

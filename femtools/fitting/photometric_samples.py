@@ -94,7 +94,8 @@ class ColorSamples:
 
 
 def color_samples(renderer, V: np.ndarray, pose: Pose, region: np.ndarray, *, kind: str = "pixel",
-                  min_view_cos: float = 0.3, max_samples: int = 0, margin_px: float = 1.0) -> ColorSamples:
+                  min_view_cos: float = 0.3, max_samples: int = 0, margin_px: float = 1.0,
+                  occluded=None) -> ColorSamples:
     """The samples of the colour term at the current shape and pose (visibility by ray cast).
 
     Parameters
@@ -118,6 +119,9 @@ def color_samples(renderer, V: np.ndarray, pose: Pose, region: np.ndarray, *, ki
         all / kept; 0: all.
     margin_px : float
         Keep samples projecting at least this far inside the image.
+    occluded : callable ``(X (k, 3) mm) -> (k,) bool`` or None
+        Drops the samples whose surface point it marks as covered (e.g.
+        ``lambda X: depth_map.in_front(X, 10.0)``: the measured depth is in front of the model).
 
     Returns
     -------
@@ -144,6 +148,9 @@ def color_samples(renderer, V: np.ndarray, pose: Pose, region: np.ndarray, *, ki
     uv = cam.project(P)
     keep &= (cos >= min_view_cos) & (uv[:, 0] >= margin_px) & (uv[:, 0] <= w - 1 - margin_px) & \
         (uv[:, 1] >= margin_px) & (uv[:, 1] <= h - 1 - margin_px)
+    if occluded is not None and keep.any():
+        cand = np.flatnonzero(keep)
+        keep[cand[np.asarray(occluded(P[cand]), bool)]] = False
     idx = np.flatnonzero(keep)
     weight = 1.0
     if 0 < max_samples < idx.size:

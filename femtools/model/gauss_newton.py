@@ -35,7 +35,7 @@ __all__ = [
     "skew", "rotate_update", "pose_jacobian", "inverse_pose_jacobian",
 ]
 
-_LOSSES = ("linear", "huber", "soft_l1", "cauchy")
+_LOSSES = ("linear", "huber", "soft_l1", "cauchy", "arctan")
 Cols = Union[slice, np.ndarray, None]
 
 
@@ -54,6 +54,8 @@ def robust_rho(z: np.ndarray, loss: str) -> tuple[np.ndarray, np.ndarray]:
         return 2.0 * (s - 1.0), 1.0 / s
     if loss == "cauchy":
         return np.log1p(z), 1.0 / (1.0 + z)
+    if loss == "arctan":
+        return np.arctan(z), 1.0 / (1.0 + z * z)
     raise ValueError(f"unknown loss {loss!r}; expected one of {_LOSSES}")
 
 
