@@ -288,7 +288,8 @@ def test_samples_behind_an_occluder_are_dropped_and_do_not_pull_the_shape(scene)
     off = refine_photometric(s.level, fr, start, s.albedo, s.light, PhotometricOptions(occlusion_mm=0.0),
                              terms=TERMS, widen_below=10 ** 6)
     e_on, e_off = _vertex_error(s, on), _vertex_error(s, off)
-    assert e_on[0] < 0.05 and e_on[0] < 0.5 * e_off[0], (e_on, e_off)
+    # the pull is local (behind the patch): p95 measured 0.036 with the test, 0.16 mm without
+    assert e_on[0] < 0.05 and e_on[1] < 0.08 and e_on[1] < 0.5 * e_off[1], (e_on, e_off)
 
 
 def test_depth_map_is_made_once_per_depth_array(scene):

@@ -122,9 +122,10 @@ class PhotometricOptions:
     iterations_per_round: int = opt(4, "most Levenberg-Marquardt steps per round (default fit: 4 and 6 ended at the "
                                        "same error, 4 in 5-10 % less time; 3 the same again, by a smaller margin)")
     motion_tol_mm: float = opt(
-        0.1, "converged when a round moved 95 % of the samples' surface points by at most this, mm (the few at the "
-             "silhouette and at occluding edges change triangles from round to round and keep moving); below the "
-             "0.2-0.4 mm median error of the refined face at 640x480")
+        0.15, "converged when a round moved 95 % of the samples' surface points by at most this, mm (the few at "
+              "the silhouette and at occluding edges change triangles from round to round and keep moving); below "
+              "the ~0.25 mm median error of the refined face at 640x480 (default fit: 0.1 ended at 0.256 mm median "
+              "in 15 % more time than 0.15 at 0.263; benchmarks/bench_fit.py)")
     tol: float = opt(1e-9, "relative tolerance of the LM cost-decrease, step and gradient tests")
     occlusion_mm: float = opt(
         10.0, "drop a colour sample where the measured depth lies more than this in front of the model's surface "
