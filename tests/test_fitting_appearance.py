@@ -357,5 +357,7 @@ def test_joint_steps_finish_what_the_alternation_starts(scene, order):
     assert joint.timings["joint_ms"] > 0 and alone.timings["joint_ms"] == 0
     # the results carry the joint fit's coefficients and residuals
     assert joint.lighting.residual_rms < alone.lighting.residual_rms
-    with pytest.raises(OptionsError):
-        AppearanceOptions(joint_iterations=-1)
+    for bad in (-1, 2.5):
+        with pytest.raises(OptionsError):
+            AppearanceOptions(joint_iterations=bad)
+    assert not joint.lighting.weights.flags.writeable

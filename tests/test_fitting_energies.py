@@ -245,7 +245,7 @@ def test_options_validated():
 def test_subsample_keeps_the_weight(scene):
     p = _pairs(scene)
     sub, f = subsample_pairs(p, 100)
-    assert abs(len(sub) - 100) <= 30 and f == pytest.approx(len(p) / len(sub))
+    assert 70 <= len(sub) <= 100 and f == pytest.approx(len(p) / len(sub))
     assert np.all(np.diff(sub.pixel) > 0) and np.isin(sub.pixel, p.pixel).all()
     # the choice is by pixel: an association that gained or lost pairs keeps the same pixels
     drop = np.arange(len(p)) % 7 != 3

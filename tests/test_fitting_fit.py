@@ -111,6 +111,9 @@ def test_options_are_checked():
         FitOptions(level_schedule=("2000", "full"), appearance_levels=("8000",), photometric_levels=())
     with pytest.raises(OptionsError, match="twice"):
         FitOptions(level_schedule=("2000", "2k"))
+    for bad in (-1.0, float("nan")):
+        with pytest.raises(OptionsError, match="occlusion_mm"):
+            FitOptions(occlusion_mm=bad)
     assert [image_scale(640, w) for w in (160, 320, 640, 1000)] == [0.25, 0.5, 1.0, 1.0]
     assert image_scale(160, 160) == 1.0 and image_scale(170, 80) == 0.5
 
@@ -220,10 +223,29 @@ def test_status_is_the_last_stage_of_the_last_level():
 
     o = FitOptions()
     with_photo = LevelFit("4000", 4000, (640, 480), stage(False), None, stage(True))
-    assert _status([with_photo], o, cam)[0] == "converged"
+    assert _status([with_photo], o, cam)[:2] == ("converged", "4000:photometric converged")
     stuck = LevelFit("4000", 4000, (640, 480), stage(True), None, stage(False))
     assert _status([stuck], o, cam)[:2] == ("not_converged", "out of iterations in 4000:photometric")
     alone = LevelFit("4000", 4000, (640, 480), stage(False))
     assert _status([alone], o, cam)[:2] == ("not_converged", "out of iterations in 4000:stage1")
     # the coarse levels' budgets do not count
     assert _status([alone, with_photo], o, cam)[0] == "converged"
+
+
+def test_appearance_keeps_the_face_when_the_depth_covers_all_of_it(fb, seq, fitted):
+    """The occlusion test leaves out the face pixels whose depth lies in front of the model; when
+    that would leave too few for the lighting (here every pixel: the depth moved 60 mm nearer) the
+    appearance fit keeps them all rather than fail."""
+    from femtools.fitting.fit import _appearance
+
+    f = seq["frames"][0]
+    level = fb.full
+    near = replace(f, depth=np.asarray(f.depth) - 60.0)
+    last = fitted.levels[-1].stage1
+    o = _options()
+    app = _appearance(level, near, last, o, None, None)
+    ref = _appearance(level, f, last, o, None, None)
+    assert app.lighting.n_pixels == ref.lighting.n_pixels > 100
+    # and with the test off, the same pixels again
+    off = _appearance(level, near, last, replace(o, occlusion_mm=0.0), None, None)
+    assert off.lighting.n_pixels == ref.lighting.n_pixels

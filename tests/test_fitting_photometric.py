@@ -293,6 +293,9 @@ def test_samples_behind_an_occluder_are_dropped_and_do_not_pull_the_shape(scene)
 
 
 def test_depth_map_is_made_once_per_depth_array(scene):
+    import gc
+
+    from femtools.fitting import association
     from femtools.fitting.association import DepthMap
 
     f = scene.frame
@@ -300,9 +303,22 @@ def test_depth_map_is_made_once_per_depth_array(scene):
     g = replace(f, depth=np.array(f.depth))
     assert DepthMap.from_frame(g) is not DepthMap.from_frame(f)
     # a writable depth changed in place is not the same depth any more (Frame's are read-only)
-    h = SimpleNamespace(depth=np.array(f.depth), depth_camera=f.depth_camera, depth_to_color=f.depth_to_color)
+    class Writable:  # a frame-like object with a writable depth (weak-referenceable, as Frame is)
+        def __init__(self, depth, depth_camera, depth_to_color):
+            self.depth, self.depth_camera, self.depth_to_color = depth, depth_camera, depth_to_color
+
+    h = Writable(np.array(f.depth), f.depth_camera, f.depth_to_color)
     first = DepthMap.from_frame(h)
     assert DepthMap.from_frame(h) is first
     h.depth.reshape(-1)[np.flatnonzero(np.isfinite(h.depth))[:50]] = np.nan
     again = DepthMap.from_frame(h)
     assert again is not first and again.n_valid == first.n_valid - 50
+    # the map goes with its frame (it holds the frame's depth)
+    key = (id(h), 1)
+    assert key in association._MAPS
+    del h, first, again
+    gc.collect()
+    assert key not in association._MAPS
+    for bad in (-1.0, float("nan")):
+        with pytest.raises(OptionsError, match="occlusion_mm"):
+            PhotometricOptions(occlusion_mm=bad)

@@ -119,9 +119,9 @@ class AppearanceOptions:
     joint_iterations: int = opt(
         8, "most joint Gauss-Newton steps on lighting and albedo together after the alternation (0: the "
            "alternation alone). The colour is bilinear in the two, and alternating converges slowly along the "
-           "directions they share: on synth-frames frames 4 alternations left the albedo RMS error at 0.050 and "
-           "the joint steps at 0.008, and the photometric refinement that reads them ended at 0.35 against 0.28 "
-           "mm median vertex error (benchmarks/bench_fit.py, hierarchical-alternation-only)")
+           "directions they share: on synth-frames frames the default fit's albedo RMS error was 0.054 with the "
+           "alternation alone and 0.008 with these steps, and the photometric refinement that reads them ended at "
+           "0.347 against 0.263 mm median vertex error (benchmarks/bench_fit.py, hierarchical-alternation-only)")
     joint_tol: float = opt(1e-4, "the joint steps stop when the energy falls by less than this fraction")
 
     def __post_init__(self):
@@ -135,8 +135,9 @@ class AppearanceOptions:
             raise OptionsError("robust_scale, prior_weight, irls_tol and tol must be >= 0")
         if min(self.irls_iterations, self.step_irls_iterations, self.alternations) < 1:
             raise OptionsError("irls_iterations, step_irls_iterations and alternations must be >= 1")
-        if self.joint_iterations < 0 or not self.joint_tol >= 0:
-            raise OptionsError("joint_iterations and joint_tol must be >= 0")
+        if not isinstance(self.joint_iterations, (int, np.integer)) or self.joint_iterations < 0 \
+                or not self.joint_tol >= 0:
+            raise OptionsError("joint_iterations must be an integer >= 0 and joint_tol >= 0")
 
 
 @dataclass(frozen=True, eq=False)
@@ -147,17 +148,26 @@ class AppearanceFit:
     ----------
     lighting : LightingFit
     albedo : AlbedoFit
+        After joint steps (``options.joint_iterations > 0``) their ``coeffs``, ``energy``,
+        ``weights``, ``residual_rms``, ``inlier_rms`` and ``scale`` are the joint fit's; the
+        other fields (``iterations``, ``energy_history``, ``condition``, ``converged``) describe
+        the alternation's last solve.
     energy_history : tuple of float
         The module's energy (data + prior) after each solve, lighting and albedo alternately
-        (at each solve's robust scale; comparable from solve to solve when ``robust_scale > 0``).
+        (at each solve's robust scale; comparable from solve to solve when ``robust_scale > 0``),
+        then after each accepted joint step (at the robust scale of the joint steps' start).
     color_change : tuple of float
-        RMS change of the model colour over each pass, as a fraction of the RMS colour.
+        RMS change of the model colour over each pass of the alternation, as a fraction of the
+        RMS colour.
     passes : int
+        Passes of the alternation.
     converged : bool
-        The last pass changed the colour by less than ``options.tol``.
+        The last pass changed the colour by less than ``options.tol``, or a joint step lowered
+        the energy by less than ``options.joint_tol``.
     options : AppearanceOptions
     timings : dict
-        ``lighting_ms`` and ``albedo_ms`` (lists, one per pass), ``total_ms``.
+        ``lighting_ms`` and ``albedo_ms`` (lists, one per pass), ``joint_ms`` (0 without joint
+        steps), ``total_ms``.
     """
 
     lighting: LightingFit
@@ -269,7 +279,8 @@ def fit_appearance(samples: PixelSamples, model, options: AppearanceOptions | No
         l, c, info = refine_joint(samples, y, w0, mean, mean_local, B, np.array(l), c, order=o.order,
                                   prior_weight=o.prior_weight, loss=o.loss, robust_scale=o.robust_scale,
                                   iterations=o.joint_iterations, tol=o.joint_tol)
-        common = {k: info[k] for k in ("weights", "residual_rms", "inlier_rms", "scale")}
+        common = {k: info[k] for k in ("residual_rms", "inlier_rms", "scale")}
+        common["weights"] = readonly_copy(info["weights"])
         lf = replace(lf, coeffs=readonly_copy(l), energy=info["data_energy"], **common)
         af = replace(af, coeffs=readonly_copy(c), energy=info["energy"],
                      prior_energy=o.prior_weight * float(c @ c), **common)

@@ -6,7 +6,7 @@ alternates the two linear halves, which converges slowly along the directions th
 darker albedo under a brighter light, an albedo gradient against a light direction): measured at
 the true geometry of synth-frames frames (order 2), 4 alternations left the model colour 0.018 RMS
 from the truth, 40 left 0.003 and 4 plus these joint steps 0.0018, in 100 ms where the 40 took
-370 ms; in the whole fit the albedo RMS error fell from 0.050 to 0.008 (``benchmarks/bench_fit.py``,
+370 ms; in the whole fit the albedo RMS error fell from 0.054 to 0.008 (``benchmarks/bench_fit.py``,
 ``hierarchical-alternation-only`` against ``hierarchical``). A Gauss-Newton step on both at once
 follows those directions, since the Jacobian of a bilinear map is exact in each half:
 

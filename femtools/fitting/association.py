@@ -16,6 +16,7 @@ The point-to-plane term of :mod:`.energies` compares model points with measured 
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
 
 import numpy as np
@@ -60,8 +61,10 @@ def depth_normals(points: np.ndarray, *, step: int = 1) -> np.ndarray:
     return N
 
 
-#: DepthMap.from_frame's cache: (id of the depth array, step) -> (weakref, cameras, map)
+#: DepthMap.from_frame's cache: (id of the frame, step) -> (weakref to the frame, (depth, depth camera,
+#: transform), checksum, map); an entry goes when its frame does
 _MAPS: dict = {}
+_MAPS_LOCK = threading.Lock()
 
 
 @dataclass(frozen=True, eq=False)
@@ -99,26 +102,35 @@ class DepthMap:
     def from_frame(cls, frame, *, normal_step: int = 1) -> "DepthMap":
         """Normals by finite differences of the back-projected depth, moved into colour axes.
 
-        The last few maps are kept while their depth array lives: one fit makes the map of its
-        frame in every stage of a level (measured: 28 ms each at 640x480)."""
+        The map is kept while its frame lives (at most 8 frames): one fit makes the map of its
+        frame in every stage of a level (measured: 28 ms each at 640x480). It is made anew when
+        the frame's depth, depth camera or transform is another object, or the depth's checksum
+        changed (an array written in place; a :class:`~femtools.rgbd.frame.Frame`'s is read-only)."""
         import weakref
         import zlib
 
-        key = (id(frame.depth), int(normal_step))
-        hit = _MAPS.get(key)
-        # the array's checksum too (~1 ms at 640x480): an array changed in place is not the same depth
+        key = (id(frame), int(normal_step))
+        # ~1 ms at 640x480
         crc = zlib.crc32(np.ascontiguousarray(frame.depth).view(np.uint8))
-        if hit is not None and hit[0]() is frame.depth and hit[1][0] is frame.depth_camera \
-                and hit[1][1] is frame.depth_to_color and hit[1][2] == crc:
-            return hit[2]
+        state = (frame.depth, frame.depth_camera, frame.depth_to_color)
+        with _MAPS_LOCK:
+            hit = _MAPS.get(key)
+        if hit is not None and hit[0]() is frame and all(a is b for a, b in zip(hit[1], state)) and hit[2] == crc:
+            return hit[3]
         dm = cls._make(frame, normal_step)
+
+        def forget(_ref, key=key):
+            with _MAPS_LOCK:
+                _MAPS.pop(key, None)
+
         try:
-            ref = weakref.ref(frame.depth)
-        except TypeError:  # not weak-referenceable: not cached
+            ref = weakref.ref(frame, forget)
+        except TypeError:  # not weak-referenceable: not kept
             return dm
-        if len(_MAPS) >= 4:
-            _MAPS.pop(next(iter(_MAPS)))
-        _MAPS[key] = (ref, (frame.depth_camera, frame.depth_to_color, crc), dm)
+        with _MAPS_LOCK:
+            if key not in _MAPS and len(_MAPS) >= 8:
+                _MAPS.pop(next(iter(_MAPS)))
+            _MAPS[key] = (ref, state, crc, dm)
         return dm
 
     @classmethod
@@ -309,7 +321,7 @@ def associate_pixels(depth: DepthMap, hits, F: np.ndarray, X: np.ndarray, *, max
 
 
 def subsample_pairs(pairs: DepthPairs, k: int) -> tuple[DepthPairs, float]:
-    """About ``k`` of the pairs, chosen by their depth pixel, and ``n_all / n_kept``.
+    """At most (and about) ``k`` of the pairs, chosen by their depth pixel, and ``n_all / n_kept``.
 
     Neighbouring pixels of a 640x480 face carry nearly the same constraint; a subsample keeps the
     spatial coverage at a fraction of the Jacobian's rows and core rows. A pixel is kept when a
@@ -324,6 +336,8 @@ def subsample_pairs(pairs: DepthPairs, k: int) -> tuple[DepthPairs, float]:
     # Knuth's multiplicative hash of the pixel index, as a fraction in [0, 1)
     score = ((pairs.pixel.astype(np.uint64) * np.uint64(2654435761)) % np.uint64(2 ** 32)) / 2.0 ** 32
     i = np.flatnonzero(score < k / n)
+    if i.size > k:  # at most k: drop the highest scores
+        i = np.sort(i[np.argsort(score[i], kind="stable")[:k]])
     if i.size == 0:
         i = np.array([int(np.argmin(score))])
     sub = DepthPairs(vertex=pairs.vertex[i], bary=pairs.bary[i], q=pairs.q[i], n=pairs.n[i], pixel=pairs.pixel[i],

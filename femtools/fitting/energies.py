@@ -120,9 +120,10 @@ class FitTermsOptions:
                  "the default model (median 1.40 vs 1.37 mm, p95 2.83 vs 2.95 mm), model better on the small "
                  "one (median 0.79 vs 0.90 mm); the model's is noise-free and needs no measured neighbours")
     depth_max_pairs: int = opt(
-        0, "at most this many depth pairs per association, an even subsample of the pixels with the weight "
-           "scaled by all / kept; 0: all (measured at 640x480, ~6400 pairs: 3000 cost 0.1 mm of median "
-           "vertex error for a 10-25% shorter fit, benchmarks/bench_fit_stage1.py)")
+        0, "at most (about) this many depth pairs per association, chosen by a fixed hash of the depth pixel (the "
+           "same pixels every association), the weight scaled by all / kept; 0: all (measured at 640x480, 21.7K "
+           "pairs, schedule 2000,4000,full at 160/320/640: 8000 raised the median vertex error from 0.257 to "
+           "0.292 mm)")
     lambda_id: float = opt(1.0, "weight of the identity prior (1: the Gaussian prior of the model against "
                                 "residuals whitened by their sigmas)")
     lambda_exp: float = opt(1.0, "weight of the expression prior (as lambda_id)")

@@ -15,8 +15,8 @@ Hierarchy
 ---------
 The schedule pairs each mesh level with an image-pyramid level (:mod:`.frame_pyramid`), by
 default 2K at 160x120, then 4K at 640x480: 8K and the full model, at 640x480 too, are left out by
-``auto`` (:meth:`FitOptions.schedule`), as on the same image they cost 0.5-0.7 s more per fit for
-0.01-0.02 mm of median error; ``--level-schedule 2000,4000,full --image-widths 160,320,640``
+``auto`` (:meth:`FitOptions.schedule`), as on the same image they cost 0.35-0.85 s more per fit for
+0.015-0.025 mm of median error; ``--level-schedule 2000,4000,full --image-widths 160,320,640``
 runs them. The fitted parameters are the full model's whichever level fitted them last: the
 levels' vertices are rows of the full model (the pyramid's ``level_to_full``), and the albedo levels hold rows of the
 full albedo model, so **every parameter carries from level to level unchanged**: the pose (camera
@@ -60,8 +60,8 @@ class FitOptions:
         ("auto",), "pyramid levels fitted in turn, coarse to fine: vertex counts of the pyramid (2000) or full; "
                    "auto: the pyramid levels coarsest first, then full, each with its image_widths image, keeping "
                    "only the coarsest level of each image size (2000 at 160x120, 4000 at 640x480 on the default "
-                   "build: 1.0 s per fit at 0.28 mm median error, where 2000,4000,full at 160/320/640 took 1.7 s "
-                   "for 0.26 mm; benchmarks/bench_fit.py); the parameters carry from level to level unchanged, and "
+                   "build: 0.84 s per fit at 0.263 mm median error, where 2000,4000,full at 160/320/640 took 1.70 s "
+                   "for 0.240 mm; benchmarks/bench_fit.py); the parameters carry from level to level unchanged, and "
                    "the result is the full model's at them")
     image_widths: tuple[int, ...] = opt(
         (160, 640), "image-pyramid width of each level, px: the frame is halved while it stays at least this "
@@ -91,8 +91,8 @@ class FitOptions:
     iterations_no_depth: int = opt(40, "most Levenberg-Marquardt steps per level of a fit without depth")
     appearance: AppearanceOptions = opt(
         AppearanceOptions(order=2), "stages 3-4 (SH lighting, albedo); order 2 by default here (beyond the paper's "
-                                    "1): the frames' light has the second band, and order 1 left 0.30 mm median "
-                                    "error against 0.26 (benchmarks/bench_fit.py)")
+                                    "1): the frames' light has the second band, and order 1 left 0.365 mm median "
+                                    "error against 0.263 (benchmarks/bench_fit.py)")
     photometric: PhotometricOptions = opt(PhotometricOptions(), "stage 5 (photometric refinement)")
     photometric_without_depth: bool = opt(
         False, "run stage 5 on a fit without depth too: with no depth term it trades the face's distance against "
@@ -128,7 +128,7 @@ class FitOptions:
                     raise OptionsError(f"{name} names {', '.join(sorted(extra))}, not in level_schedule")
         elif len(self.level_schedule) > 1:
             raise OptionsError("level_schedule: auto stands alone")
-        if self.occlusion_mm < 0:
+        if not self.occlusion_mm >= 0:
             raise OptionsError("occlusion_mm must be >= 0 (0: off)")
         if self.appearance_max_pixels < 100 or not (self.max_landmark_rms_px > 0 and self.max_depth_rms_mm > 0):
             raise OptionsError("appearance_max_pixels must be >= 100, max_landmark_rms_px and max_depth_rms_mm > 0")
@@ -145,9 +145,9 @@ class FitOptions:
         ``auto`` takes every pyramid level, coarsest first, then ``full``, and keeps only the
         coarsest level of each image size: two mesh levels on the same image fit the same data,
         and on the default build at 640x480 a finer mesh than 4K bought little for its time
-        (measured, benchmarks/bench_fit.py: 2K@160 then 4K@640 took 1.0 s per fit at 0.28 mm
-        median error; 2K@160, 4K@320, full@640 1.7 s at 0.26 mm; 2K@160, 4K@320, 8K@640 1.5 s
-        at 0.27 mm). The first level is always kept: it takes the rigid start; when every level
+        (measured, benchmarks/bench_fit.py: 2K@160 then 4K@640 took 0.84 s per fit at 0.263 mm
+        median error; 2K@160, 4K@320, full@640 1.70 s at 0.240 mm; 2K@160, 4K@320, 8K@640 1.19 s
+        at 0.248 mm). The first level is always kept: it takes the rigid start; when every level
         would see the same image (a small frame), the second is kept too.
         """
         auto = tuple(self.level_schedule) == ("auto",)
@@ -239,7 +239,8 @@ class FitResult:
     levels : tuple of LevelFit
         In schedule order.
     status : str
-        ``converged`` (every level's stages converged), ``not_converged`` (a budget ran out), or
+        ``converged`` (the last stage of the last level converged: the coarser levels hand on
+        their starts at their budgets), ``not_converged`` (that stage's budget ran out), or
         ``diverged`` (module docstring).
     reason : str
         Why, in words.
@@ -331,10 +332,16 @@ def _appearance(level, frame, fit, o: FitOptions, prev_sh, prev_c):
     render = Renderer(frame.color_camera, level.faces).cast(V, Pose(fit.R, fit.t))
     mask = face_pixel_mask(level, render)
     if o.occlusion_mm > 0 and np.isfinite(frame.depth).any():
+        from ..geometry.sh import n_bands
         from .association import DepthMap
 
         covered = DepthMap.from_frame(frame).in_front(render.hit_points, o.occlusion_mm)
+        unmasked = mask.copy()
         mask.reshape(-1)[np.asarray(render.pixels, np.int64)[covered]] = False
+        if mask.sum() < max(100, 10 * n_bands(o.appearance.order)):
+            # nearly the whole face covered (or the fit still far behind the depth): the test would
+            # leave too few pixels for the lighting, so the robust loss alone deals with them
+            mask = unmasked
     samples = pixel_samples(render, level.faces, frame.rgb, mask=mask, min_view_cos=0.2,
                             shading=o.appearance.shading, max_pixels=o.appearance_max_pixels)
     if prev_sh is not None and prev_sh.shape[0] != (o.appearance.order + 1) ** 2:
@@ -364,7 +371,7 @@ def _status(levels, o: FitOptions, camera) -> tuple[str, str, float, float]:
     stuck = [f"{lv.level}:{final[0]}"] if not final[1].converged else []
     if stuck:
         return "not_converged", "out of iterations in " + ", ".join(stuck), lm, d
-    return "converged", "every stage converged", lm, d
+    return "converged", f"{lv.level}:{final[0]} converged", lm, d
 
 
 def fit_frame(build: FitBuild, frame, options: FitOptions | None = None, *, progress=None) -> FitResult:

@@ -145,7 +145,7 @@ class PhotometricOptions:
             raise OptionsError("max_samples, landmark_weight and depth_weight must be >= 0")
         if self.rounds < 1 or self.iterations_per_round < 1:
             raise OptionsError("rounds and iterations_per_round must be >= 1")
-        if self.occlusion_mm < 0:
+        if not self.occlusion_mm >= 0:
             raise OptionsError("occlusion_mm must be >= 0 (0: off)")
         if not (self.motion_tol_mm >= 0 and self.tol > 0):
             raise OptionsError("motion_tol_mm must be >= 0 and tol > 0")
@@ -446,7 +446,7 @@ def refine_photometric(level, frame, start, albedo: np.ndarray, sh: np.ndarray,
     renderer = Renderer(cam, model.faces)
     depth_seen = bool(np.isfinite(frame.depth).any())
     has_depth = bool(o.depth_weight > 0 and depth_seen)
-    dmap = DepthMap.from_frame(frame) if depth_seen else None
+    dmap = DepthMap.from_frame(frame) if depth_seen and (has_depth or o.occlusion_mm > 0) else None
     if has_depth:
         d_renderer = Renderer(dmap.camera, model.faces)
     timings["prepare"] = time.perf_counter() - t0
