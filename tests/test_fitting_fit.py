@@ -129,6 +129,11 @@ def test_auto_schedule_is_every_level_coarse_to_fine(fb):
     assert FitOptions(level_schedule=("1000", "full")).schedule(fb, 640) == [("1000", 0.25), ("full", 1.0)]
     assert FitOptions(level_schedule=("1000", "full"), image_widths=(160, 320)).schedule(fb, 640) == \
         [("1000", 0.25), ("full", 0.5)]
+    # a schedule shorter than the widths takes the last ones: a one-level (flat) fit sees the whole frame
+    assert FitOptions(level_schedule=("full",)).schedule(fb, 640) == [("full", 1.0)]
+    assert FitOptions(level_schedule=("full",), image_widths=(160,)).schedule(fb, 640) == [("full", 0.25)]
+    assert FitOptions(level_schedule=("1000", "full"), image_widths=(80, 160, 320)).schedule(fb, 640) == \
+        [("1000", 0.25), ("full", 0.5)]
 
 
 def test_build_without_pyramid_names_what_to_run(small_build, tmp_path):

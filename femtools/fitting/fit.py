@@ -66,7 +66,7 @@ class FitOptions:
     image_widths: tuple[int, ...] = opt(
         (160, 640), "image-pyramid width of each level, px: the frame is halved while it stays at least this "
                     "wide (a 640x480 frame: 160x120, then 640x480); the last value repeats for the remaining "
-                    "levels")
+                    "levels, and a schedule with fewer levels takes the last values (one level: 640)")
     rounds: tuple[int, ...] = opt(
         (5, 2), "stage-1 association rounds per level, the last value repeating: the first level needs the "
                    "coarse rejection rounds from the rigid start, later ones refine; the last level needs 2 to "
@@ -153,7 +153,12 @@ class FitOptions:
         auto = tuple(self.level_schedule) == ("auto",)
         names = sorted((k for k in build.levels if k != FULL), key=int) + [FULL] if auto else \
             [level_key(x) for x in self.level_schedule]
-        scales = [1.0 if frame_width is None else image_scale(frame_width, int(self.per_level("image_widths", i)))
+        # Widths align at the end when the schedule is shorter than them: its finest level takes the
+        # finest image (``--level-schedule full`` is a flat fit on the whole frame, not at 160 px).
+        # rounds and iterations_per_round align at the start: the first level takes the rigid start.
+        off = max(0, len(self.image_widths) - len(names))
+        scales = [1.0 if frame_width is None else
+                  image_scale(frame_width, int(self.per_level("image_widths", i + off)))
                   for i in range(len(names))]
         plan = list(zip(names, scales))
         if auto and frame_width is not None:
