@@ -238,22 +238,66 @@ def test_dask_workers_loading_the_build_themselves_give_the_same_bits(cluster, b
     _same_bits(_arrays(tmp_path / "out"), _arrays(serial_run[0]))
 
 
+def _hop(payload):
+    """One transfer as Dask makes it: pickle protocol 5 with the buffers out of band, unpickled
+    onto views at an odd offset (what Dask's frames can hand out)."""
+    import pickle
+
+    buffers = []
+    data = pickle.dumps(payload, protocol=5, buffer_callback=buffers.append)
+    frames = []
+    for b in buffers:
+        raw = b.raw()
+        odd = memoryview(bytearray(raw.nbytes + 1))[1:]
+        odd[:] = raw
+        frames.append(odd)
+    return pickle.loads(data, buffers=frames)
+
+
 def test_the_scattered_build_gets_aligned_read_only_arrays(build):
     pytest.importorskip("distributed", reason="the dask engine needs femtools[batch]")
-    from femtools.batch.dask_engine import BuildPayload, load_payload
+    from femtools.batch.dask_engine import BuildPayload
     from femtools.fitting.build import load_fit_build
 
-    odd = np.frombuffer(bytearray(4 * 1000 + 1), dtype=np.float32, offset=1)  # what Dask's frames can hand out
+    odd = np.frombuffer(bytearray(4 * 1000 + 1), dtype=np.float32, offset=1)
     assert not odd.flags.aligned
-    back = load_payload(BuildPayload({"a": odd, "b": [odd[:10]]}).blob)
-    assert back["a"].flags.aligned and not back["a"].flags.writeable and back["a"].tobytes() == odd.tobytes()
-    assert back["b"][0].flags.aligned and not back["b"][0].flags.writeable
+    assert not _hop({"a": np.arange(1001, dtype=np.float32)})["a"].flags.aligned  # the hazard, without the wrapper
+    # client -> worker, then worker -> worker (broadcast copies from the first worker)
+    first = _hop(BuildPayload({"a": odd, "b": [odd[:10]]}))
+    for back in (first(), _hop(first)()):
+        assert back["a"].flags.aligned and not back["a"].flags.writeable and back["a"].tobytes() == odd.tobytes()
+        assert back["b"][0].flags.aligned and not back["b"][0].flags.writeable
     b = load_fit_build(build)
-    got = load_payload(BuildPayload(b).blob)
-    for name, lvl in b.levels.items():
-        core = got.levels[name].model.core
-        assert core.flags.aligned and not core.flags.writeable and core.tobytes() == lvl.model.core.tobytes()
-        assert not got.levels[name].level_to_full.flags.writeable
+    once = _hop(BuildPayload(b))
+    for got in (once(), _hop(once)()):
+        for name, lvl in b.levels.items():
+            core = got.levels[name].model.core
+            assert core.flags.aligned and not core.flags.writeable and core.tobytes() == lvl.model.core.tobytes()
+            assert not got.levels[name].level_to_full.flags.writeable
+
+
+def _probe_alignment(payload) -> list:
+    arrays = payload() if callable(payload) else payload  # as run_job takes it
+    return [(k, bool(a.flags.aligned), bool(a.flags.writeable)) for k, a in sorted(arrays.items())]
+
+
+def test_every_worker_of_a_broadcast_holds_aligned_arrays(cluster):
+    # scatter(broadcast=True) sends to one worker and the others copy from it: probe each worker
+    from distributed import Client
+
+    from femtools.batch.dask_engine import BuildPayload
+
+    # sizes as a build's (a small level's map, a core): the replica's small array came out at 61 mod 64
+    arrays = {f"a{n}": np.arange(n, dtype=np.float32) for n in (5000, 123_456, 1_000_002)}
+    with Client(cluster, set_as_default=False) as client:
+        ref = client.scatter(BuildPayload(arrays), broadcast=True, hash=False)
+        workers = sorted(client.scheduler_info()["workers"])
+        assert len(workers) == 2
+        got = client.gather([client.submit(_probe_alignment, ref, workers=[w], allow_other_workers=False, pure=False)
+                             for w in workers])
+        assert set(client.who_has(ref)[ref.key]) == set(workers)
+    want = [(k, True, False) for k in sorted(arrays)]
+    assert got == [want, want]
 
 
 @pytest.fixture

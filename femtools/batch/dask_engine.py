@@ -4,7 +4,7 @@ Without a scheduler address it starts a ``LocalCluster`` of worker *processes* w
 each, :data:`~.worker.BLAS_ENV` in their environment before they import numpy. With one, it
 connects within ``connect_timeout_s`` or fails with an :class:`~femtools.errors.InputError`
 naming the address, and registers :class:`BlasLimit` so workers started without those
-variables still run BLAS on one thread. The build is broadcast once (``client.scatter(build,
+variables still run BLAS on one thread. The build is broadcast once (``client.scatter(BuildPayload(build),
 broadcast=True)``) and every task gets the resulting future, so no task carries the build.
 """
 
@@ -77,23 +77,34 @@ class BlasLimit(WorkerPlugin):
 
 
 class BuildPayload:
-    """The build as one plain pickle, for ``client.scatter``: unpickled on each worker into arrays
-    of its own (a FitBuild, not this wrapper, is what the tasks receive).
+    """The build for ``client.scatter``, serialised as one plain pickle wherever it travels: from
+    the client to a worker, and from a worker to another. On a worker it is this wrapper; the
+    tasks call it for the FitBuild (``run_job`` takes a callable).
 
-    Scattered as it is, the build's arrays arrive as zero-copy views into Dask's message frames,
-    at whatever offset they land: the full model's float32 core came out at an odd address
-    (``flags.aligned`` False), where numpy and BLAS take slow paths (``synthesize`` 64 ms instead
-    of 12 ms on the default build, measured). Protocol 4 stores each array's bytes in the
-    stream, and unpickling gives every array an aligned buffer of its own. The arrays are then
-    made read-only, as those of a build loaded from disk (memory-mapped) are: a job cannot change
-    the build the next job on the same worker sees.
+    Serialised as Dask serialises objects (pickle protocol 5, the arrays out of band), the
+    build's arrays arrive as zero-copy views into the message frames, at whatever offset they
+    land: the full model's float32 core came out at an odd address (``flags.aligned`` False),
+    where numpy and BLAS take slow paths (``synthesize`` 64 ms instead of 12 ms on the default
+    build, measured). Protocol 4 stores each array's bytes in the stream, and unpickling gives
+    every array an aligned buffer of its own. The arrays are then made read-only, as those of a
+    build loaded from disk (memory-mapped) are: a job cannot change the build the next job on
+    the same worker sees.
+
+    The wrapper stays a wrapper on the worker because ``scatter(..., broadcast=True)`` sends the
+    data to one worker and the others copy it from there (distributed 2026.11, seen: a worker
+    holding a bare FitBuild handed the next worker views at odd addresses, half the workers'
+    small arrays unaligned). ``__reduce__`` pickles the build again at every hop; the blob is
+    transient, so a worker holds the build once.
     """
 
     def __init__(self, build):
-        self.blob = pickle.dumps(build, protocol=4)
+        self.build = build
+
+    def __call__(self):
+        return self.build
 
     def __reduce__(self):
-        return (load_payload, (self.blob,))
+        return (load_payload, (pickle.dumps(self.build, protocol=4),))
 
 
 def _read_only(obj, seen: set) -> None:
@@ -119,11 +130,12 @@ def _read_only(obj, seen: set) -> None:
             _read_only(getattr(obj, name, None), seen)
 
 
-def load_payload(blob: bytes):
-    """Unpickle a :class:`BuildPayload` on a worker: the FitBuild, its arrays read-only."""
+def load_payload(blob: bytes) -> BuildPayload:
+    """Unpickle a :class:`BuildPayload` on a worker: the wrapper of the FitBuild, its arrays
+    aligned and read-only."""
     build = pickle.loads(blob)
     _read_only(build, set())
-    return build
+    return BuildPayload(build)
 
 
 class DaskEngine:
