@@ -70,6 +70,8 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+import _blas  # benchmarks/_blas.py, beside this script
+
 
 def _args():
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
@@ -83,14 +85,12 @@ def _args():
     p.add_argument("--level", default="full", help="model level for every method: full, 8000, 4000, 2000")
     p.add_argument("--repeat", type=int, default=3)
     p.add_argument("--eos-iterations", type=int, default=5, help="eos num_iterations (its default: 5)")
-    p.add_argument("--blas-threads", default="1")
+    _blas.add_option(p)
     return p.parse_args()
 
 
 ARGS = _args() if __name__ == "__main__" else None
-if ARGS is not None:
-    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-        os.environ.setdefault(var, ARGS.blas_threads)
+_blas.limit(ARGS)
 
 import numpy as np  # noqa: E402
 

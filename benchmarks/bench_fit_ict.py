@@ -50,6 +50,8 @@ import sys
 import time
 from pathlib import Path
 
+import _blas  # benchmarks/_blas.py, beside this script
+
 VARIANTS = {
     "default": {},
     "no_photometric": {"photometric_levels": ()},
@@ -66,14 +68,12 @@ def _args():
     p.add_argument("--variants", default="default,no_photometric,no_depth,no_depth_no_photometric", help=f"of {', '.join(VARIANTS)}")
     p.add_argument("--identities", type=int, default=60, help="ICT identities of the model (id_dims 50 needs > 50)")
     p.add_argument("--expressions", type=int, default=29, help="neutral + combined ICT expressions (1..29)")
-    p.add_argument("--blas-threads", default="1")
+    _blas.add_option(p)
     return p.parse_args()
 
 
 ARGS = _args() if __name__ == "__main__" else None
-if ARGS is not None:
-    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-        os.environ.setdefault(var, ARGS.blas_threads)
+_blas.limit(ARGS)
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import numpy as np  # noqa: E402

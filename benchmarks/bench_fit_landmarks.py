@@ -38,6 +38,8 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
+import _blas  # benchmarks/_blas.py, beside this script
+
 
 def _args():
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
@@ -48,14 +50,12 @@ def _args():
     p.add_argument("--noise", type=float, default=1.5, help="landmark noise, px at 640x480")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--tables", default="1,2,3,4", help="which tables to print")
-    p.add_argument("--blas-threads", default="1")
+    _blas.add_option(p)
     return p.parse_args()
 
 
 ARGS = _args() if __name__ == "__main__" else None
-if ARGS is not None:
-    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-        os.environ.setdefault(var, ARGS.blas_threads)
+_blas.limit(ARGS)
 
 import numpy as np  # noqa: E402
 

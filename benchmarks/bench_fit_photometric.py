@@ -37,10 +37,11 @@ kept terms' weights and a sample budget.
 from __future__ import annotations
 
 import argparse
-import os
 import tempfile
 import time
 from pathlib import Path
+
+import _blas  # benchmarks/_blas.py, beside this script
 
 
 def _args():
@@ -50,14 +51,12 @@ def _args():
     p.add_argument("--n", type=int, default=4, help="frames used")
     p.add_argument("--repeat", type=int, default=1)
     p.add_argument("--sweep", action="store_true")
-    p.add_argument("--blas-threads", default="1")
+    _blas.add_option(p)
     return p.parse_args()
 
 
 ARGS = _args() if __name__ == "__main__" else None
-if ARGS is not None:
-    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-        os.environ.setdefault(var, ARGS.blas_threads)
+_blas.limit(ARGS)
 
 import numpy as np  # noqa: E402
 

@@ -41,6 +41,8 @@ import tempfile
 import time
 from pathlib import Path
 
+import _blas  # benchmarks/_blas.py, beside this script
+
 
 def _args():
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
@@ -49,14 +51,12 @@ def _args():
     p.add_argument("--repeat", type=int, default=3)
     p.add_argument("--seed", type=int, default=3, help="synth-frames seed (3: yaw +47, -38, -14, +12 deg)")
     p.add_argument("--scales", default="0.25,1.0", help="image scales of Kinect's 640x480")
-    p.add_argument("--blas-threads", default="1")
+    _blas.add_option(p)
     return p.parse_args()
 
 
 ARGS = _args() if __name__ == "__main__" else None
-if ARGS is not None:
-    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-        os.environ.setdefault(var, ARGS.blas_threads)
+_blas.limit(ARGS)
 
 import numpy as np  # noqa: E402
 

@@ -38,11 +38,12 @@ Tables:
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 import tempfile
 import time
 from pathlib import Path
+
+import _blas  # benchmarks/_blas.py, beside this script
 
 
 def _args():
@@ -55,14 +56,12 @@ def _args():
     p.add_argument("--levels", default="2000,4000,8000,full")
     p.add_argument("--keyframes", type=int, default=5)
     p.add_argument("--smooth", type=float, default=10.0)
-    p.add_argument("--blas-threads", default="1")
+    _blas.add_option(p)
     return p.parse_args()
 
 
 ARGS = _args() if __name__ == "__main__" else None
-if ARGS is not None:
-    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-        os.environ.setdefault(var, ARGS.blas_threads)
+_blas.limit(ARGS)
 
 import numpy as np  # noqa: E402
 
