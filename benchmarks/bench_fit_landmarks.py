@@ -88,6 +88,7 @@ def render(full, alpha, beta, pose, cam, noise, rng):
     from femtools.geometry.camera import Pose
     from femtools.geometry.raycast import Renderer
     from femtools.rgbd.frame import Frame
+    from femtools.rgbd.synth_frames_render import project_landmarks
 
     m, sem = full.model, full.semantics
     V = m.synthesize(alpha, beta)
@@ -95,12 +96,7 @@ def render(full, alpha, beta, pose, cam, noise, rng):
     visible = r.visible_vertices(V, pose)
     Vc = pose.apply(V)
     picks = silhouette_vertices(Vc, r.cast(V, pose).vertex_normals, visible, sem.contours)
-    idx = np.concatenate([np.where(visible[sem.landmarks], sem.landmarks, -1), picks])
-    uv = np.full((66, 2), np.nan)
-    ok = idx >= 0
-    uv[ok] = cam.project(Vc[idx[ok]])
-    ok &= cam.inside(uv)
-    uv[~ok] = np.nan
+    uv, _ = project_landmarks(cam, Vc, np.concatenate([np.where(visible[sem.landmarks], sem.landmarks, -1), picks]))
     uv = uv + rng.normal(0.0, noise, uv.shape)
     frame = Frame(rgb=np.zeros(cam.shape + (3,)), depth=np.full(cam.shape, np.nan), color_camera=cam,
                   depth_camera=cam, depth_to_color=Pose(np.eye(3), np.zeros(3)), landmarks=uv,

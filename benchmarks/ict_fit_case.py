@@ -357,8 +357,9 @@ class IctFrameRenderer:
         camera, ``(n, 3)`` mm), ``faces``, ``landmark_vertices`` (68, -1 missing), ``sh``, ``albedo``."""
         from femtools.fitting.contours import silhouette_vertices
         from femtools.rgbd.frame import Frame
+        from femtools.rgbd.synth_frames_render import project_landmarks
         from femtools.rgbd.synth_frames_sample import head_pose, sample_light
-        from femtools.rgbd.synth_frames_sensor import color_sensor, depth_holes, kinect_depth
+        from femtools.rgbd.synth_frames_sensor import color_sensor, sensed_depth
 
         o = self.options
         rng = np.random.SeedSequence([seed, spec.index, 3]).spawn(4)
@@ -372,17 +373,7 @@ class IctFrameRenderer:
         col = self._color.render(V, pose, albedo=A, coeffs=sh, background=o.color.background)
         rgb = color_sensor(col.color, r_color, noise=o.color.noise)
         dep = self._depth.cast(V, self.depth_to_color.inverse().compose(pose))
-        cam = self.depth_camera
-        rows, cols = np.divmod(dep.pixels, cam.width)
-        rays = np.column_stack([(cols - cam.cx) / cam.fx, (rows - cam.cy) / cam.fy, np.ones(len(rows))])
-        cos_view = np.full(cam.height * cam.width, np.nan)
-        cos_view[dep.pixels] = np.abs(np.einsum("ij,ij->i", dep.hit_normal, rays)) / np.linalg.norm(rays, axis=1)
-        d = o.depth
-        holes = depth_holes(dep.depth, cos_view.reshape(cam.shape), r_depth, grazing_deg=d.grazing_deg,
-                            edge_px=d.edge_px, edge_jump_mm=d.edge_jump_mm, dropout=d.dropout)
-        depth = kinect_depth(dep.depth, r_depth, baseline_mm=d.baseline_mm, focal_px=d.focal_px,
-                             noise_at_1m_mm=d.noise_at_1m_mm, subpixel=d.subpixel)
-        depth[holes] = np.nan
+        depth = sensed_depth(dep, r_depth, o.depth, edge_px=o.depth.edge_px)
         Vc = pose.apply(V)
         visible = self._color.visible_vertices(V, pose)
         jaw = silhouette_vertices(Vc, col.vertex_normals, visible, self.semantics.contours,
@@ -390,12 +381,7 @@ class IctFrameRenderer:
         idx = self.landmarks68.copy()
         idx[:17] = jaw
         idx[17:] = np.where(visible[idx[17:]], idx[17:], -1)
-        uv = np.full((68, 2), np.nan)
-        ok = idx >= 0
-        uv[ok] = self.color_camera.project(Vc[idx[ok]])
-        ok &= self.color_camera.inside(uv)
-        uv[~ok] = np.nan
-        idx[~ok] = -1
+        uv, idx = project_landmarks(self.color_camera, Vc, idx)
         noisy = uv + r_lm.normal(0.0, o.landmarks.noise_px * o.scale, uv.shape)
         noisy[~self.color_camera.inside(noisy)] = np.nan
         frame = Frame(rgb=rgb, depth=depth, color_camera=self.color_camera, depth_camera=self.depth_camera,

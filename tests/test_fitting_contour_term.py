@@ -22,6 +22,7 @@ from femtools.geometry.camera import Camera, Pose
 from femtools.geometry.raycast import Renderer
 from femtools.model.gauss_newton import normal_equations
 from femtools.rgbd.frame import Frame
+from femtools.rgbd.synth_frames_render import project_landmarks
 
 CAM = Camera.kinect_v1()
 YAWS = (-60.0, -30.0, 0.0, 30.0, 60.0)
@@ -59,17 +60,13 @@ def render(face, alpha, beta, pose, cam=CAM, *, depth=False, noise_px=0.0, rng=N
     Vc = pose.apply(V)
     picks = silhouette_vertices(Vc, hits.vertex_normals, visible, sem.contours)
     idx = np.concatenate([np.where(visible[sem.landmarks], sem.landmarks, -1), picks])
-    uv = np.full((66, 2), np.nan)
-    ok = idx >= 0
-    uv[ok] = cam.project(Vc[idx[ok]])
-    ok &= cam.inside(uv)
-    uv[~ok] = np.nan
+    uv, kept = project_landmarks(cam, Vc, idx)
     if noise_px:
         uv = uv + rng.normal(0.0, noise_px, uv.shape)
     frame = Frame(rgb=np.zeros(cam.shape + (3,)), depth=hits.depth if depth else np.full(cam.shape, np.nan),
                   color_camera=cam, depth_camera=cam, depth_to_color=Pose(np.eye(3), np.zeros(3)), landmarks=uv,
                   landmark_scheme="inner49_contour17", max_missing_landmarks=1.0)
-    return frame, np.where(ok[49:], picks, -1), Vc
+    return frame, kept[49:], Vc
 
 
 def person(face, rng, exp=0.5):

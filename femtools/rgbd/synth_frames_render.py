@@ -10,7 +10,7 @@ import numpy as np
 
 from .synth_frames_options import SynthFramesOptions
 
-__all__ = ["SCHEME", "cameras", "sequence_parameters", "FrameSynthesizer"]
+__all__ = ["SCHEME", "cameras", "sequence_parameters", "project_landmarks", "FrameSynthesizer"]
 
 #: landmark scheme of the frames: 49 inner landmarks, then the 17 contour points
 SCHEME = "inner49_contour17"
@@ -80,6 +80,34 @@ def _inside_convex(uv: np.ndarray, quad: np.ndarray) -> np.ndarray:
         inside_pos &= c > 0
         inside_neg &= c < 0
     return inside_pos | inside_neg
+
+
+def project_landmarks(camera, Vc: np.ndarray, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The image positions of landmark vertices, missing where not visible or outside the image.
+
+    Parameters
+    ----------
+    camera : femtools.geometry.camera.Camera
+    Vc : (n, 3) float64, mm
+        Vertices in the camera's frame.
+    idx : (k,) int64
+        A vertex per landmark, -1 where it is not visible (hidden, or no silhouette vertex).
+
+    Returns
+    -------
+    uv : (k, 2) float64, px
+        NaN where missing.
+    idx : (k,) int64
+        ``idx`` with -1 also where the projection falls outside the image (a copy).
+    """
+    idx = np.array(idx, dtype=np.int64)
+    uv = np.full((len(idx), 2), np.nan)
+    ok = idx >= 0
+    uv[ok] = camera.project(Vc[idx[ok]])
+    ok &= camera.inside(uv)
+    uv[~ok] = np.nan
+    idx[~ok] = -1
+    return uv, idx
 
 
 class FrameSynthesizer:
@@ -163,7 +191,7 @@ class FrameSynthesizer:
         from ..fitting.contours import silhouette_vertices
         from ..geometry.camera import Pose
         from .frame import Frame
-        from .synth_frames_sensor import color_sensor, depth_holes, kinect_depth
+        from .synth_frames_sensor import color_sensor, sensed_depth
 
         o, inp = self.options, self.inputs
         pose: Pose = p["pose"]
@@ -183,32 +211,17 @@ class FrameSynthesizer:
         mask[col.pixels[col.hit_face < len(inp.F)]] = True
         # depth: cast in the depth camera, holes, disparity noise and quantisation
         dep = self._depth.cast(V_all, self._to_depth.compose(pose))
-        cam = self.depth_camera
-        rows, cols = np.divmod(dep.pixels, cam.width)
-        rays = np.column_stack([(cols - cam.cx) / cam.fx, (rows - cam.cy) / cam.fy, np.ones(len(rows))])
-        cos_view = np.full(cam.height * cam.width, np.nan)
-        cos_view[dep.pixels] = np.abs(np.einsum("ij,ij->i", dep.hit_normal, rays)) / np.linalg.norm(rays, axis=1)
-        z_clean = dep.depth
-        d = o.depth
-        holes = depth_holes(z_clean, cos_view.reshape(cam.shape), rngs["depth"], grazing_deg=d.grazing_deg,
-                            edge_px=self.edge_px, edge_jump_mm=d.edge_jump_mm, dropout=d.dropout)
-        depth = kinect_depth(z_clean, rngs["depth"], baseline_mm=d.baseline_mm, focal_px=d.focal_px,
-                             noise_at_1m_mm=d.noise_at_1m_mm, subpixel=d.subpixel)
-        depth[holes] = np.nan
+        depth = sensed_depth(dep, rngs["depth"], o.depth, edge_px=self.edge_px)
         # landmarks: 49 inner vertices + 17 silhouette vertices, projected, visible only
         visible = self._vis.visible_vertices(V, pose)
         contour = silhouette_vertices(Vc, col.vertex_normals[: self.n], visible, inp.semantics.contours,
                                       grazing_cos=o.landmarks.grazing_cos)
         inner = np.where(visible[self._landmark_idx], self._landmark_idx, -1)
-        idx = np.concatenate([inner, contour])
-        uv = np.full((len(idx), 2), np.nan)
-        ok = idx >= 0
-        uv[ok] = self.color_camera.project(Vc[idx[ok]])
-        ok &= self.color_camera.inside(uv)
+        uv, idx = project_landmarks(self.color_camera, Vc, np.concatenate([inner, contour]))
         if o.occluder.enabled and o.occluder.hides_landmarks:
-            ok &= ~_inside_convex(np.nan_to_num(uv, nan=-1e9), self.color_camera.project(occ))
-        uv[~ok] = np.nan
-        idx[~ok] = -1
+            hidden = _inside_convex(np.nan_to_num(uv, nan=-1e9), self.color_camera.project(occ))
+            uv[hidden] = np.nan
+            idx[hidden] = -1
         noisy = uv + rngs["landmarks"].normal(0.0, o.landmarks.noise_px * o.scale, uv.shape)
         noisy[~self.color_camera.inside(noisy)] = np.nan
         frame = Frame(rgb=rgb, depth=depth, color_camera=self.color_camera, depth_camera=self.depth_camera,
@@ -218,7 +231,7 @@ class FrameSynthesizer:
         truth = {"alpha": p["alpha"], "beta": p["beta"], "albedo_coeffs": p["albedo_coeffs"], "sh": p["sh"],
                  "R": pose.R, "t": pose.t, "angles_deg": p["angles_deg"], "head_centre_cam": p["head_centre_cam"],
                  "landmark_vertices": full_idx, "landmarks_true": uv, "landmarks": noisy, "occluder_cam": occ}
-        n_hit = int(np.isfinite(z_clean).sum())
+        n_hit = len(dep.pixels)
         stats = {"depth_kept": float(np.isfinite(depth).sum() / max(n_hit, 1)),
                  "landmarks_missing": int(np.isnan(noisy[:, 0]).sum())}
         return {"frame": frame, "truth": truth, "vertices": pose.apply(V_full).astype(np.float32), "mask":

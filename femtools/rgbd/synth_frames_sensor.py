@@ -27,7 +27,8 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["disparity_noise_sigma", "quantisation_step_mm", "kinect_depth", "depth_holes", "color_sensor"]
+__all__ = ["disparity_noise_sigma", "quantisation_step_mm", "kinect_depth", "depth_holes", "view_cosines",
+           "sensed_depth", "color_sensor"]
 
 
 def disparity_noise_sigma(noise_at_1m_mm: float, baseline_mm: float, focal_px: float) -> float:
@@ -132,6 +133,54 @@ def depth_holes(depth: np.ndarray, cos_view: np.ndarray, rng: np.random.Generato
     if dropout > 0:
         holes |= valid & (rng.random(depth.shape) < dropout)
     return holes
+
+
+def view_cosines(cast) -> np.ndarray:
+    """``|n . r|`` of each hit's interpolated normal and its unit pixel ray, as ``depth_holes`` takes it.
+
+    Parameters
+    ----------
+    cast : femtools.geometry.raycast.RenderResult
+        A ray cast (its ``camera``, ``pixels`` and ``hit_normal``).
+
+    Returns
+    -------
+    (h, w) float64
+        1 facing the camera, 0 grazing; NaN where nothing was hit.
+    """
+    cam = cast.camera
+    rows, cols = np.divmod(cast.pixels, cam.width)
+    rays = np.column_stack([(cols - cam.cx) / cam.fx, (rows - cam.cy) / cam.fy, np.ones(len(rows))])
+    cos_view = np.full(cam.height * cam.width, np.nan)
+    cos_view[cast.pixels] = np.abs(np.einsum("ij,ij->i", cast.hit_normal, rays)) / np.linalg.norm(rays, axis=1)
+    return cos_view.reshape(cam.shape)
+
+
+def sensed_depth(cast, rng: np.random.Generator, options, *, edge_px: int) -> np.ndarray:
+    """The Kinect depth image of a ray cast in the depth camera: holes (``depth_holes``), then
+    disparity noise and quantisation (``kinect_depth``), drawn from ``rng`` in that order.
+
+    Parameters
+    ----------
+    cast : femtools.geometry.raycast.RenderResult
+        The noise-free cast in the depth camera.
+    rng : numpy Generator
+    options : femtools.rgbd.synth_frames_options.DepthOptions
+    edge_px : int
+        Width of the edge band at this image size (``options.edge_px`` is at 640x480).
+
+    Returns
+    -------
+    (h, w) float64, mm
+        NaN where there is no depth (nothing hit, or a hole).
+    """
+    z = cast.depth
+    holes = depth_holes(z, view_cosines(cast), rng, grazing_deg=options.grazing_deg, edge_px=edge_px,
+                        edge_jump_mm=options.edge_jump_mm, dropout=options.dropout)
+    depth = kinect_depth(z, rng, baseline_mm=options.baseline_mm, focal_px=options.focal_px,
+                         noise_at_1m_mm=options.noise_at_1m_mm, subpixel=options.subpixel)
+    depth[holes] = np.nan
+    return depth
 
 
 def color_sensor(rgb: np.ndarray, rng: np.random.Generator, *, noise: float) -> np.ndarray:
