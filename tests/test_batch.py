@@ -443,3 +443,12 @@ def test_real_fit_and_track_kinds_on_dask_match_the_serial_run(build, frames, cl
     _same_bits(*tracks)
     html = (tmp_path / "dask" / "report" / "index.html").read_text()
     assert "../jobs/f2/qa/index.html" in html  # the fits' own reports are linked
+
+
+def test_job_summaries_are_strict_json():
+    from femtools.batch.job import _summary_json
+
+    got = _summary_json({"depth_rms_mm": float("nan"), "n": np.int64(3), "x": np.arange(2.0), "out": Path("a/b")})
+    assert got == {"depth_rms_mm": None, "n": 3, "x": [0.0, 1.0], "out": "a/b"}
+    with pytest.raises(TypeError):
+        _summary_json({"f": object()})

@@ -82,6 +82,12 @@ def test_without_depth_says_so(fb, seq):
     r = fit_frame(fb, nodepth, _options(appearance_levels=()))
     assert "depth" not in r.active_terms and "landmarks" in r.active_terms
     assert np.isnan(r.depth_rms_mm)
+    # fit.json is strict JSON: the missing figure is null, not NaN
+    from femtools.fitting.fit_stage import fit_record
+
+    rec = fit_record(r, nodepth, "build")
+    assert rec["depth_rms_mm"] is None and rec["frame"]["has_depth"] is False
+    json.dumps(rec, allow_nan=False)
     # off by option: no stage fits the depth, the photometric refinement neither; without depth the
     # refinement runs only when asked for (it trades distance against shading)
     r2 = fit_frame(fb, f, _options(use_depth=False, photometric_levels=("last",)))

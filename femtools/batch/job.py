@@ -119,11 +119,12 @@ def error_record(task: JobTask, exc: BaseException, tb_text: str | None = None) 
 
 
 def _summary_json(summary) -> dict:
-    from ..atomic import json_default
+    from ..atomic import json_default, json_ready
 
     if not isinstance(summary, dict):
         raise TypeError(f"a job function returns its summary as a dict, got {type(summary).__name__}")
-    return json.loads(json.dumps(summary, default=json_default))
+    # strict JSON in job.json and batch.json (NaN as null); what JSON cannot hold fails the job here
+    return json.loads(json.dumps(json_ready(summary), default=json_default, allow_nan=False))
 
 
 def _run(build, task: JobTask, record: dict) -> dict:

@@ -60,10 +60,13 @@ def _vec(a) -> list | None:
 
 
 def fit_record(r: FitResult, frame, build_dir: str) -> dict:
-    """``fit.json`` of a fit (JSON-ready)."""
+    """``fit.json`` of a fit, strict JSON (a figure without its term, as ``depth_rms_mm`` of a fit
+    without depth, is null, not NaN)."""
     from scipy.spatial.transform import Rotation
 
-    return {
+    from ..atomic import json_ready
+
+    return json_ready({
         "status": r.status, "reason": r.reason, "active_terms": list(r.active_terms),
         "frame": {"source": frame.source, "index": frame.index, "landmark_scheme": frame.landmark_scheme,
                   "has_depth": bool(np.isfinite(frame.depth).any())},
@@ -80,7 +83,7 @@ def fit_record(r: FitResult, frame, build_dir: str) -> dict:
                       "appearance": None if lv.appearance is None else [float(e) for e in lv.appearance.energy_history],
                       "photometric": None if lv.photometric is None else [dict(h) for h in lv.photometric.energy_history]}
                      for lv in r.levels],
-    }
+    })
 
 
 def _open_inputs(build, frame, frame_index, landmarks):
