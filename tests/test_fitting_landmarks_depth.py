@@ -212,3 +212,15 @@ def test_bad_input_is_refused(data):
                             data["sem"])
     with pytest.raises(InputError, match="landmarks"):
         fit_landmarks_depth(data["model"], replace(fr, landmarks=None, landmark_scheme=None), data["sem"])
+
+
+def test_set_up_caches_keep_each_other(data):
+    # one model's caches: new contours replace the old contours only, not the vertex-major core rows
+    from femtools.fitting.landmarks_depth import contour_selector, landmark_rows, model_rows
+
+    m, sem = data["level"], data["level_sem"]
+    rows, lm = model_rows(m), landmark_rows(m, sem)
+    a = contour_selector(m, sem, grazing_cos=0.2)
+    b = contour_selector(m, sem, grazing_cos=0.3)
+    assert a is not b and contour_selector(m, sem, grazing_cos=0.3) is b
+    assert model_rows(m) is rows and landmark_rows(m, sem) is lm

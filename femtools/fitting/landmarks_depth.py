@@ -262,8 +262,8 @@ def contour_selector(model, semantics, grazing_cos: float = GRAZING_COS) -> Cont
     key = ("contours", tuple(len(c) for c in lines), hash(np.concatenate(lines + [lm]).tobytes()), float(grazing_cos))
     per_model = _SELECTORS.setdefault(model, {})
     if key not in per_model:
-        for k in [k for k in per_model if k[0] != "landmarks"]:
-            del per_model[k]  # one set of contours per model in practice; do not grow
+        for k in [k for k in per_model if k[0] == "contours"]:
+            del per_model[k]  # one set of contours per model in practice; do not grow (model_rows' "all" stays)
         per_model[key] = ContourSelector(model, lines, grazing_cos=grazing_cos, extra_vertices=lm)
     return per_model[key]
 
