@@ -46,7 +46,7 @@ import numpy as np
 from ..arrays import readonly_copy, readonly_view
 from ..errors import InputError
 
-__all__ = ["SHADINGS", "Barycentric", "PixelSamples", "pixel_samples", "interpolate_at_hits",
+__all__ = ["SHADINGS", "Barycentric", "PixelSamples", "pixel_samples", "face_pixel_mask", "interpolate_at_hits",
            "albedo_at_hits", "albedo_model_arrays"]
 
 #: Image-formation models of the appearance fit (module docstring).
@@ -377,6 +377,29 @@ class PixelSamples:
             raise InputError("albedo basis", f"{basis.shape[0]} rows but the render's mesh has "
                                              f"{self.n_vertices} vertices (3n = {3 * self.n_vertices})")
         return _local_basis(self.barycentric, basis, std)
+
+
+def face_pixel_mask(level, render) -> np.ndarray:
+    """Pixels whose visible triangle lies in the face region (all its corners): skin, not hair or
+    neck. The appearance stages' pixels (the fit's and the tracker's), and those of the fit
+    report's depth residual.
+
+    Parameters
+    ----------
+    level : femtools.fitting.build.FitLevel
+        Its ``model.faces`` and ``face_region`` ``(n,) bool``.
+    render : femtools.geometry.raycast.RenderResult
+
+    Returns
+    -------
+    (h, w) bool
+    """
+    F = np.asarray(level.model.faces)
+    tri_in = np.asarray(level.face_region)[F].all(axis=1)
+    h, w = render.camera.shape
+    m = np.zeros(h * w, bool)
+    m[render.pixels] = tri_in[np.asarray(render.hit_face, np.int64)]
+    return m.reshape(h, w)
 
 
 def pixel_samples(render, F: np.ndarray, image: np.ndarray, *, mask: np.ndarray | None = None,

@@ -42,6 +42,7 @@ import numpy as np
 from ..errors import InputError, OptionsError
 from ..options import opt
 from .appearance import AppearanceOptions
+from .appearance_pixels import face_pixel_mask  # noqa: F401  (public here since issue 9)
 from .build import FULL, FitBuild, level_key
 from .energies import FitTermsOptions
 from .landmarks_depth import LandmarksDepthOptions, StageFit
@@ -314,17 +315,6 @@ def check_frame(frame, *, min_landmarks: int = 6) -> None:
     if inside.sum() < min_landmarks:
         raise InputError(frame.source, f"the face is outside the image: {int((~inside).sum())} of {int(ok.sum())} "
                                        f"landmarks lie off the {frame.color_camera.width}x{frame.color_camera.height} image")
-
-
-def face_pixel_mask(level, render) -> np.ndarray:
-    """Pixels whose visible triangle lies in the face region: the appearance stages' pixels, and
-    those of the report's depth residual."""
-    F = level.faces
-    tri_in = level.face_region[F].all(axis=1)
-    h, w = render.camera.shape
-    m = np.zeros(h * w, bool)
-    m[render.pixels] = tri_in[np.asarray(render.hit_face, np.int64)]
-    return m.reshape(h, w)
 
 
 def _appearance(level, frame, fit, o: FitOptions, prev_sh, prev_c):

@@ -48,7 +48,7 @@ def depth_residual_image(level, frame, fit) -> tuple[np.ndarray, np.ndarray]:
     V = level.model.synthesize(fit.alpha, fit.beta)
     pose_d = frame.depth_to_color.inverse().compose(Pose(fit.R, fit.t))
     out = Renderer(frame.depth_camera, level.faces).cast(V, pose_d)
-    from .fit import face_pixel_mask
+    from .appearance_pixels import face_pixel_mask
 
     h, w = frame.depth_camera.shape
     model_z = np.full(h * w, np.nan)

@@ -160,16 +160,6 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
 
 
-def _core_rows(model, rows: np.ndarray, widen_below: int) -> np.ndarray:
-    """The core's rows of vertices ``rows``, as :func:`~.energies.core_subset`; above ``widen_below``
-    gathered with ``np.take`` (measured: 0.04 s for 4000 vertices of the 50 x 25 core, where fancy
-    indexing and a contiguous copy take 0.37 s)."""
-    if rows.size <= widen_below:
-        return core_subset(model, rows, widen_below=widen_below)
-    return np.take(model.core, (3 * rows[:, None] + np.arange(3)).ravel(), axis=2)
-
-
-
 class PhotometricProblem:
     """Stage-5 objective at fixed samples and depth pairs: a :class:`FrameProblem` plus the colour term.
 
@@ -221,7 +211,7 @@ class PhotometricProblem:
         self.i_u = inv[: self.U.size]
         self.f_local = inv[self.U.size:].reshape(-1, 3)
         self.inc = inc[self.U][:, faces].tocsr()  # (u, faces): sums face normals into vertex normals
-        self.core = _core_rows(m, self.rows, widen_below)
+        self.core = core_subset(m, self.rows, widen_below=widen_below)
         self.albedo = np.asarray(albedo, dtype=np.float64)[self.U]
         self.sh = np.asarray(sh, dtype=np.float64)
         self.order = order_of(self.sh.shape[0])

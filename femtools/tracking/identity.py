@@ -64,22 +64,14 @@ def fit_frame_appearance(level, frame, R, t, alpha, beta, options, *, albedo_coe
     AppearanceFit
     """
     from ..fitting.appearance import fit_appearance, pixel_samples
+    from ..fitting.appearance_pixels import face_pixel_mask
     from ..geometry.camera import Pose
     from ..geometry.raycast import Renderer
 
     V = level.model.synthesize(alpha, beta)
     cast = Renderer(frame.color_camera, level.model.faces).cast(V, Pose(R, t))
-    samples = pixel_samples(cast, level.model.faces, frame.rgb, mask=_face_pixels(cast, level), shading="vertex")
+    samples = pixel_samples(cast, level.model.faces, frame.rgb, mask=face_pixel_mask(level, cast), shading="vertex")
     return fit_appearance(samples, level.albedo, options, albedo_coeffs=albedo_coeffs, lighting=lighting)
-
-
-def _face_pixels(cast, level):
-    """Pixels whose hit triangle is in the face region (all its corners): skin, not hair or neck."""
-    F = np.asarray(level.model.faces)
-    ok = np.asarray(level.face_region)[F[np.asarray(cast.hit_face)]].all(axis=1)
-    mask = np.zeros(cast.camera.shape[0] * cast.camera.shape[1], bool)
-    mask[np.asarray(cast.pixels)[ok]] = True
-    return mask.reshape(cast.camera.shape)
 
 
 def fit_identity_first(level, frame, options, *, build=None) -> Identity:

@@ -25,7 +25,7 @@ import time
 import numpy as np
 
 from ..errors import InputError
-from .identity import Identity, _face_pixels
+from .identity import Identity
 from .schur import BlockArrow, solve_block_arrow
 
 __all__ = ["fit_identity_keyframes", "select_keyframes"]
@@ -172,7 +172,7 @@ def _joint_albedo(kfs, alpha, level, options):
 
     from ..fitting.appearance import fit_lighting, pixel_samples
     from ..fitting.appearance_linear import albedo_vertices
-    from ..fitting.appearance_pixels import albedo_model_arrays
+    from ..fitting.appearance_pixels import albedo_model_arrays, face_pixel_mask
     from ..geometry.camera import Pose
     from ..geometry.raycast import Renderer
 
@@ -183,7 +183,7 @@ def _joint_albedo(kfs, alpha, level, options):
     for k in kfs:
         V = level.model.synthesize(alpha, k.beta)
         cast = Renderer(k.frame.color_camera, F).cast(V, Pose(k.R, k.t))
-        samples.append(pixel_samples(cast, F, k.frame.rgb, mask=_face_pixels(cast, level), shading="vertex"))
+        samples.append(pixel_samples(cast, F, k.frame.rgb, mask=face_pixel_mask(level, cast), shading="vertex"))
     locals_ = [s.local_basis(basis, std) for s in samples]
     M = basis.shape[1]
     c = np.zeros(M)
