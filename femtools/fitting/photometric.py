@@ -64,6 +64,7 @@ import numpy as np
 
 from ..errors import InputError, OptionsError
 from ..geometry.camera import Pose
+from ..geometry.points import cross
 from ..model.gauss_newton import GramBlock, bilinear_jacobians, normal_equations, robust_rho, skew
 from ..options import opt
 from .association import DepthMap, DepthPairs, associate, associate_pixels, subsample_pairs
@@ -153,13 +154,6 @@ class PhotometricOptions:
 
 
 # ---------------------------------------------------------------------------------------- problem
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """``a x b`` over the last axis (broadcast), by components (measured 1.7x faster than ``np.cross`` here)."""
-    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
-    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
-    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
-
-
 class PhotometricProblem:
     """Stage-5 objective at fixed samples and depth pairs: a :class:`FrameProblem` plus the colour term.
 
@@ -254,7 +248,7 @@ class PhotometricProblem:
         R, t, S, D = self._shape(x, jacobian)
         cam = self.camera
         fl = self.f_local
-        Mv = self.inc @ _cross(S[fl[:, 1]] - S[fl[:, 0]], S[fl[:, 2]] - S[fl[:, 0]])  # model frame, |.| ~ area
+        Mv = self.inc @ cross(S[fl[:, 1]] - S[fl[:, 0]], S[fl[:, 2]] - S[fl[:, 0]])  # model frame, |.| ~ area
         norm = np.linalg.norm(Mv, axis=1, keepdims=True)
         n_m = Mv / norm
         n = n_m @ R.T

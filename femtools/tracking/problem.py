@@ -30,44 +30,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..fitting.params import matrix_rotvec as rotvec
+from ..fitting.params import rotvec_matrix as rotmat
+from ..geometry.points import cross
 from ..model.gauss_newton import ResidualBlock, normal_equations, prior_block
 
 __all__ = ["Prediction", "TrackProblem", "rotvec", "rotmat", "cross"]
-
-
-def rotmat(phi: np.ndarray) -> np.ndarray:
-    """Rodrigues: ``expm([phi]x)`` ``(3, 3)``."""
-    phi = np.asarray(phi, dtype=np.float64)
-    th = float(np.sqrt(phi @ phi))
-    if th < 1e-12:
-        return np.eye(3)
-    k = phi / th
-    K = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
-    return np.eye(3) + np.sin(th) * K + (1.0 - np.cos(th)) * (K @ K)
-
-
-def rotvec(R: np.ndarray) -> np.ndarray:
-    """The rotation vector of ``R`` (radians): the SO(3) log, by its closed form away from pi
-    (scipy's ``Rotation.from_matrix`` costs ~0.2 ms a call, more than a whole LM step here)."""
-    R = np.asarray(R, dtype=np.float64)
-    c = 0.5 * (R[0, 0] + R[1, 1] + R[2, 2] - 1.0)
-    w = 0.5 * np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
-    if c > 1.0 - 1e-12:
-        return w  # sin(th) ~ th
-    if c < -0.99:  # near pi the antisymmetric part vanishes: scipy's quaternion route
-        from scipy.spatial.transform import Rotation
-
-        return Rotation.from_matrix(R).as_rotvec()
-    th = np.arccos(c)
-    return w * (th / np.sin(th))
-
-
-def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """``a x b`` over the last axis (broadcast), without ``np.cross``'s axis shuffling (3x faster on
-    the small arrays of one frame)."""
-    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
-    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
-    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
 
 
 @dataclass(frozen=True, eq=False)
