@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import json
 import os
 import platform
 from pathlib import Path
@@ -19,6 +20,12 @@ from .atomic import write_json
 
 #: Files larger than this are fingerprinted by size and mtime instead of hashed in full.
 HASH_LIMIT_BYTES = 64 * 1024 * 1024
+
+
+def digest(parts: dict) -> str:
+    """SHA-256 of canonical JSON (sorted keys, other objects by ``str``): the resumability key of a
+    build stage (:mod:`femtools.pipeline.runner`) and of a batch job (:mod:`femtools.batch.fingerprint`)."""
+    return hashlib.sha256(json.dumps(parts, sort_keys=True, default=str).encode()).hexdigest()
 
 
 def options_dict(options: Any) -> dict:

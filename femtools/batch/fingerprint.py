@@ -14,14 +14,13 @@ results do not depend on them (``tests/test_batch.py`` checks that they are bit-
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 from pathlib import Path
 
 from .. import __version__
 from ..errors import InputError
-from ..provenance import input_fingerprint
+from ..provenance import digest, input_fingerprint
 from .kinds import JobKind
 from .manifest import Job
 
@@ -58,11 +57,6 @@ def build_fingerprint(build_dir: str | os.PathLike) -> dict:
     return out
 
 
-def digest(parts: dict) -> str:
-    """SHA-256 of canonical JSON."""
-    return hashlib.sha256(json.dumps(parts, sort_keys=True, default=str).encode()).hexdigest()
-
-
 def job_key_parts(job: Job, kind: JobKind, build_fp: dict) -> dict:
     """What a job's key is made of (recorded in its ``job.json``)."""
     return {
@@ -77,6 +71,8 @@ def job_key_parts(job: Job, kind: JobKind, build_fp: dict) -> dict:
 
 
 def _short(v) -> str:
+    # every value as JSON (strings quoted, as a manifest spells them), where the build's reasons
+    # (pipeline.runner) print scalars bare, as the command line does
     text = json.dumps(v, sort_keys=True, default=str)
     return text if len(text) <= 40 else text[:37] + "..."
 

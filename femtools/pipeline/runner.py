@@ -10,7 +10,6 @@ failed build keeps everything finished before it and resumes from the failed sta
 
 from __future__ import annotations
 
-import hashlib
 import json
 import time
 from dataclasses import dataclass
@@ -20,7 +19,7 @@ from typing import Any, Callable, Iterable
 from .. import __version__
 from ..atomic import write_json
 from ..errors import FemtoolsError, InputError
-from ..provenance import input_fingerprint, options_dict
+from ..provenance import digest, input_fingerprint, options_dict
 from .options import PipelineOptions, apply_overrides, check_inputs
 from .stages import STAGES, Context
 
@@ -75,11 +74,7 @@ def key_parts(name: str, stage_options: Any, upstream_keys: dict, external: dict
 
 def stage_key(name: str, stage_options: Any, upstream_keys: dict, external: dict) -> str:
     """The resumability key of one stage run (see the module docstring)."""
-    return _digest(key_parts(name, stage_options, upstream_keys, external))
-
-
-def _digest(parts: dict) -> str:
-    return hashlib.sha256(json.dumps(parts, sort_keys=True, default=str).encode()).hexdigest()
+    return digest(key_parts(name, stage_options, upstream_keys, external))
 
 
 def _short(v: Any) -> str:
@@ -184,7 +179,7 @@ def run_pipeline(
         opts = chosen[name]
         up = {u: keys[u] for u in spec.upstream if u in keys}
         parts = key_parts(name, opts, up, spec.external(ctx))
-        key = _digest(parts)
+        key = digest(parts)
         keys[name] = key
         stage_dir = ctx.dir(name)
         previous = state.get(name, {})
