@@ -88,14 +88,19 @@ def open_sequence(path: str | os.PathLike, *, landmarks: str | os.PathLike | Non
     p = Path(path)
     if not p.exists():
         raise InputError(p, "sequence not found")
-    track = read_landmarks2d(landmarks, max_missing=1.0) if landmarks is not None else None
+    # the folder and synth-frames readers take the landmark file themselves: read it here only for
+    # the others
+    def given():
+        return read_landmarks2d(landmarks, max_missing=1.0) if landmarks is not None else None
+
     if p.is_file():
         if p.suffix.lower() != ".poses":
             raise InputError(p, "is a file but not a FaceWarehouse .poses sequence; give a frame folder, a Biwi "
                                 "sequence folder, a .poses file or a synth-frames output")
         from .facewarehouse_poses import read_poses
 
-        seq = read_poses(p, max_missing=1.0)
+        seq = read_poses(p, max_missing=1.0)  # its own .land too: frames a given track omits keep theirs
+        track = given()
         return with_landmarks(seq, track) if track is not None else seq
     if (p / "intrinsics.json").is_file():
         from .folder import read_folder
@@ -111,6 +116,7 @@ def open_sequence(path: str | os.PathLike, *, landmarks: str | os.PathLike | Non
         from .biwi import read_biwi
 
         seq = read_biwi(p)
+        track = given()
         if track is None:
             own = _landmark_file(p)
             track = read_landmarks2d(own, max_missing=1.0) if own is not None else _pts_track(p)
