@@ -29,7 +29,21 @@ def _umask() -> int:
 def _tmp_prefix(path: Path) -> str:
     # The writer's pid is part of the name, so a later write can tell a stale temporary (its
     # process is gone: killed, power cut) from one a live process is still filling.
-    return f".{path.name}.femtools-tmp-{os.getpid()}-"
+    return f"{_any_writer_prefix(path)}{os.getpid()}-"
+
+
+def _any_writer_prefix(path: Path) -> str:
+    return f".{path.name}.femtools-tmp-"
+
+
+def temporaries(path: str | os.PathLike) -> list[Path]:
+    """The temporaries of ``path`` in its folder (an atomic write of it under way, or left by a
+    writer that died), whichever process made them."""
+    path = Path(path)
+    if not path.parent.is_dir():
+        return []
+    prefix = _any_writer_prefix(path)
+    return [p for p in path.parent.iterdir() if p.name.startswith(prefix)]
 
 
 def _pid_alive(pid: int) -> bool:
@@ -49,12 +63,8 @@ def remove_stale_temporaries(path: str | os.PathLike) -> list[Path]:
     """
     path = Path(path)
     removed = []
-    if not path.parent.is_dir():
-        return removed
-    prefix = f".{path.name}.femtools-tmp-"
-    for p in path.parent.iterdir():
-        if not p.name.startswith(prefix):
-            continue
+    prefix = _any_writer_prefix(path)
+    for p in temporaries(path):
         pid_text = p.name[len(prefix):].split("-", 1)[0]
         if not pid_text.isdigit() or _pid_alive(int(pid_text)):
             continue

@@ -90,9 +90,9 @@ def _format(exc: BaseException) -> str:
 def _started(task: JobTask) -> bool:
     """Whether ``task`` had started when its pool broke: its job folder's temporary exists
     (:func:`femtools.stage.run_stage` creates it first; the dead worker left it behind)."""
-    jobs = Path(task.out_dir) / JOBS_DIR
-    prefix = f".{task.id}.femtools-tmp-"
-    return jobs.is_dir() and any(p.name.startswith(prefix) for p in jobs.iterdir())
+    from ..atomic import temporaries
+
+    return bool(temporaries(Path(task.out_dir) / JOBS_DIR / task.id))
 
 
 class ProcessEngine:

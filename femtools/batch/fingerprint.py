@@ -20,15 +20,13 @@ from pathlib import Path
 
 from .. import __version__
 from ..errors import InputError
+from ..fitting.build import BUILD_FOLDERS
 from ..provenance import digest, input_fingerprint
 from .kinds import JobKind
 from .manifest import Job
 
 __all__ = ["BUILD_FOLDERS", "build_fingerprint", "job_key_parts", "digest", "rerun_reasons"]
 
-#: The build's folders a fit reads (:func:`femtools.fitting.build.load_fit_build`), with whether
-#: each is required.
-BUILD_FOLDERS = {"model": True, "semantics": True, "pyramid": True, "transfer": True, "uv": False}
 
 
 def _content(fp: dict) -> dict:

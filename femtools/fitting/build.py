@@ -17,10 +17,14 @@ import numpy as np
 
 from ..errors import InputError
 
-__all__ = ["FitLevel", "FitBuild", "load_fit_build", "level_key", "FULL"]
+__all__ = ["FitLevel", "FitBuild", "load_fit_build", "level_key", "FULL", "BUILD_FOLDERS"]
 
 #: Name of the full-resolution level in a level schedule.
 FULL = "full"
+
+#: The build's folders :func:`load_fit_build` reads, with whether each is required (the uv
+#: stage's textures are optional); what a fit or track job's key and a stage's inputs record.
+BUILD_FOLDERS = {"model": True, "semantics": True, "pyramid": True, "transfer": True, "uv": False}
 
 
 def level_key(name) -> str:

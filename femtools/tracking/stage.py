@@ -21,6 +21,7 @@ from typing import Callable
 import numpy as np
 
 from ..atomic import json_ready, write_bytes, write_json, write_text
+from ..fitting.build import BUILD_FOLDERS
 from ..stage import StageResult, run_stage
 from .artifacts import TRACK_FILES, TRACK_JSON, mesh_name
 from .options import TrackOptions
@@ -28,8 +29,6 @@ from .options import TrackOptions
 __all__ = ["TrackStageResult", "track_stage", "track_job", "STEPS"]
 
 STEPS = ("read", "identity", "track", "write", "report")
-#: build folders whose listings are fingerprinted into options.json
-_BUILD_PARTS = ("model", "semantics", "pyramid", "transfer", "uv")
 
 
 @dataclass(frozen=True)
@@ -103,7 +102,7 @@ def track_stage(build, sequence: str | os.PathLike, out_dir: str | os.PathLike, 
                 ([o.keyframe_level] if o.identity == "keyframes" and o.keyframe_level else [])
             fb = build if hasattr(build, "levels") else load_fit_build(build, levels=levels)
             seq = open_sequence(sequence, landmarks=landmarks)
-            run.inputs.update({f"build_{p}": fb.directory / p for p in _BUILD_PARTS if (fb.directory / p).is_dir()})
+            run.inputs.update({f"build_{p}": fb.directory / p for p in BUILD_FOLDERS if (fb.directory / p).is_dir()})
             run.inputs["sequence"] = sequence
             if landmarks is not None:
                 run.inputs["landmarks"] = landmarks
