@@ -20,7 +20,7 @@ from femtools.transfer import (
     transfer_albedo,
     transfer_stage,
 )
-from femtools.transfer.sample import read_sample
+from femtools.transfer.sample import read_sample, sample_parameters
 from tests import transfer_fixtures as tf
 
 
@@ -147,8 +147,15 @@ def test_sample_faces_deterministic(inputs, transferred):
         np.testing.assert_array_equal(Ca, Cb)
     assert not np.allclose(a[0][1], c[0][1]) and not np.allclose(a[0][0], c[0][0])
     assert not np.allclose(a[0][1], a[1][1])  # the albedo varies between faces
-    # face k does not depend on how many are drawn; zero scales give the mean
-    np.testing.assert_array_equal(sample_faces(m, alb, 1, seed=7)[0][0], a[0][0])
+    # face k does not depend on how many are drawn (its draw is the same, and it is synthesised
+    # alone: a batched product may round differently by CPU and batch shape); zero scales give
+    # the mean
+    (V1, C1), = sample_faces(m, alb, 1, seed=7)
+    np.testing.assert_array_equal(V1, a[0][0])
+    np.testing.assert_array_equal(C1, a[0][1])
+    p1, p3 = sample_parameters(m, alb, 1, seed=7), sample_parameters(m, alb, 3, seed=7)
+    for key in p1:
+        np.testing.assert_array_equal(p1[key][0], p3[key][0])
     V0, C0 = sample_faces(m, alb, 1, seed=7, id_scale=0, exp_scale=0, tex_scale=0)[0]
     np.testing.assert_allclose(V0, m.synthesize(m.mu_alpha, m.mu_beta))
     np.testing.assert_allclose(C0, np.clip(alb.mean, 0, 1))

@@ -40,7 +40,7 @@ from ..options import opt
 from ..stage import StageResult, run_stage
 from .albedo import AlbedoModel
 
-__all__ = ["SampleOptions", "SampleResult", "sample_faces", "sample_parameters", "sample_stage", "albedo_textures",
+__all__ = ["SampleOptions", "SampleResult", "sample_faces", "sample_parameters", "synthesize_faces", "sample_stage", "albedo_textures",
            "SAMPLE_FILES", "SAMPLE_GRID", "SAMPLE_PARAMETERS", "FACE_FILES", "TEXTURED_FILES", "face_files",
            "SampleOutput", "read_sample"]
 
@@ -248,9 +248,15 @@ def sample_faces(model, albedo: AlbedoModel, n: int, *, seed: int, id_scale: flo
         raise InputError("albedo", f"albedo model has {albedo.n_vertices} vertices, the shape model "
                          f"{model.n_vertices}: was it transferred for another model?")
     p = sample_parameters(model, albedo, n, seed=seed, id_scale=id_scale, exp_scale=exp_scale, tex_scale=tex_scale)
-    V = model.synthesize(p["alpha"], p["beta"])
-    C = albedo.synthesize(p["albedo_coeffs"])
-    return [(V[k], C[k]) for k in range(n)]
+    return synthesize_faces(model, albedo, p)
+
+
+def synthesize_faces(model, albedo: AlbedoModel, params: dict) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The faces of drawn parameters (:func:`sample_parameters`): ``[(V (n_v, 3) mm, colors (n_v, 3))]``."""
+    # One product per face, not one batched product: BLAS picks its kernel (and so its float32
+    # rounding, ~3e-5 mm here) by CPU and batch shape, and face k must not depend on n.
+    return [(model.synthesize(a, b), albedo.synthesize(c))
+            for a, b, c in zip(params["alpha"], params["beta"], params["albedo_coeffs"])]
 
 
 def sample_stage(bundle_dir: str | os.PathLike, transfer_dir: str | os.PathLike, out_dir: str | os.PathLike,
@@ -305,9 +311,7 @@ def sample_stage(bundle_dir: str | os.PathLike, transfer_dir: str | os.PathLike,
         with run.step("sample"):
             params = sample_parameters(model, albedo, options.n, seed=options.seed, id_scale=options.id_scale,
                                        exp_scale=options.exp_scale, tex_scale=options.tex_scale)
-            # what sample_faces returns, with the parameters kept
-            faces = list(zip(model.synthesize(params["alpha"], params["beta"]),
-                             albedo.synthesize(params["albedo_coeffs"])))
+            faces = synthesize_faces(model, albedo, params)
         with run.step("render"):
             png = None
             if options.figure:
