@@ -60,12 +60,16 @@ def test_fit_recovers_truth_and_reports_every_level(fb, seq, fitted):
 
 
 def test_parameters_carry_from_level_to_level_unchanged(fb, fitted):
-    # a level's vertices are rows of the full model: the same (alpha, beta) give the same points
+    # a level's vertices are rows of the full model: the same (alpha, beta) give the same points,
+    # up to the float32 rounding of a product summed in another order (bound: tests/tolerances.py)
+    from tolerances import synthesis_atol
+
     for lv in fitted.levels[:-1]:
         level = fb.level(lv.level)
         p = lv.last
         np.testing.assert_allclose(level.model.synthesize(p.alpha, p.beta),
-                                   fb.full.model.synthesize(p.alpha, p.beta)[level.level_to_full], atol=1e-4)
+                                   fb.full.model.synthesize(p.alpha, p.beta)[level.level_to_full],
+                                   atol=synthesis_atol(fb.full.model, p.alpha, p.beta))
     # and each level starts exactly where the previous one ended: no rigid re-initialisation, and the
     # first energy of level k+1 is evaluated at level k's last parameters (the priors, functions of
     # alpha and beta alone, have the same value there)

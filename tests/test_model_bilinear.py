@@ -48,10 +48,15 @@ def test_batched_synthesis_and_vertex_subsets(model):
     B = rng.normal(size=(3, 4))
     S = model.synthesize(A, B)
     assert S.shape == (3, 25, 3)
+    # a batch is one GEMM, a face alone a GEMV, a subset gathered rows: the same products summed in
+    # other orders, equal within the float32 bound for any kernel (tests/tolerances.py)
+    from tolerances import synthesis_atol
+
     for k in range(3):
-        np.testing.assert_allclose(S[k], model.synthesize(A[k], B[k]), rtol=1e-6, atol=1e-5)
+        np.testing.assert_allclose(S[k], model.synthesize(A[k], B[k]), rtol=0, atol=synthesis_atol(model, A[k], B[k]))
     idx = np.array([3, 0, 17])
-    np.testing.assert_allclose(model.synthesize(A[0], B[0], vertices=idx), S[0][idx], rtol=1e-6, atol=1e-5)
+    np.testing.assert_allclose(model.synthesize(A[0], B[0], vertices=idx), S[0][idx], rtol=0,
+                               atol=synthesis_atol(model, A[0], B[0]))
     assert model.synthesize(A, B[0]).shape == (3, 25, 3)  # one expression broadcast over a batch
 
 

@@ -37,6 +37,8 @@ def pyramid(small_model):
 
 
 def test_level_model_synthesis_equals_full_at_kept_vertices(small_model, pyramid):
+    from tolerances import synthesis_atol
+
     rng = np.random.default_rng(3)
     m = small_model
     for d in pyramid.levels:
@@ -48,9 +50,12 @@ def test_level_model_synthesis_equals_full_at_kept_vertices(small_model, pyramid
             a = m.mu_alpha + m.sigma_alpha * rng.standard_normal(m.id_dims)
             b = m.mu_beta + m.sigma_beta * rng.standard_normal(m.exp_dims)
             full = m.synthesize(a, b)
-            # identical products; only float32 GEMM blocking may differ (~1e-7 relative)
-            np.testing.assert_allclose(lm.synthesize(a, b), full[pyramid.maps[d.target].level_to_full], atol=1e-4)
-            np.testing.assert_allclose(lm.synthesize(a, b), m.synthesize(a, b, vertices=d.source_index), atol=1e-4)
+            # the same products, summed in another order by the float32 GEMV of fewer rows or of
+            # gathered rows: equal within the bound for any kernel (tests/tolerances.py, 4e-3 mm
+            # here); measured 7.5e-5 mm on one CPU, 1.5e-4 mm in a plain sequential order
+            tol = synthesis_atol(m, a, b)
+            np.testing.assert_allclose(lm.synthesize(a, b), full[pyramid.maps[d.target].level_to_full], atol=tol)
+            np.testing.assert_allclose(lm.synthesize(a, b), m.synthesize(a, b, vertices=d.source_index), atol=tol)
 
 
 def test_full_to_level_barycentrics_reproduce_full_vertices(small_model, pyramid):

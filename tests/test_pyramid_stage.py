@@ -63,7 +63,10 @@ def test_stage_writes_levels_maps_and_carried_arrays(bundle, transfer_dir, run):
         idx = lmap.level_to_full
         assert abs(lm.n_vertices - k) <= 0.02 * k and len(idx) == lm.n_vertices
         a, b = model.U_id[3], model.U_exp[2]
-        np.testing.assert_allclose(lm.synthesize(a, b), model.synthesize(a, b)[idx], atol=1e-4)
+        # float32 products of fewer rows: rounding only, within the bound for any kernel
+        from tolerances import synthesis_atol
+
+        np.testing.assert_allclose(lm.synthesize(a, b), model.synthesize(a, b)[idx], atol=synthesis_atol(model, a, b))
         np.testing.assert_array_equal(lm.mu_alpha, model.mu_alpha)
         np.testing.assert_array_equal(np.load(ldir / "albedo_mean.npy"), np.load(transfer_dir / "albedo_mean.npy")[idx])
         basis = np.load(transfer_dir / "albedo_basis.npy")
