@@ -48,14 +48,29 @@ def _square(half, z=0.0):
 CAM = Camera(fx=500.0, fy=500.0, cx=79.5, cy=59.5, width=160, height=120)
 
 
-def test_plane_facing_camera_exact():
+@pytest.mark.parametrize("ulps", [0, -1, 1])
+def test_plane_facing_camera_exact(ulps, monkeypatch):
+    if ulps:
+        # Embree's float32 t_hit on another CPU: its reciprocal is an rcpps estimate plus a Newton
+        # step, whose tables differ between Intel and AMD and between SSE, AVX2 and AVX-512
+        cast = Renderer._cast
+
+        def other_cpu(self, rays):
+            hit = cast(self, rays)
+            t = hit["t_hit"]
+            hit["t_hit"] = np.where(np.isfinite(t), np.nextafter(t, np.float32(ulps * np.inf)), t).astype(np.float32)
+            return hit
+
+        monkeypatch.setattr(Renderer, "_cast", other_cpu)
     V, F = _square(100.0)
     out = Renderer(CAM, F).cast(V, Pose.facing_camera(1000.0))
     # the square spans u, v in cx +- 50 px: edges at half-integers, so exactly 100 columns
     mask = np.zeros(CAM.shape, bool)
     mask[10:110, 30:130] = True
     np.testing.assert_array_equal(out.mask, mask)
-    np.testing.assert_array_equal(out.depth[mask], 1000.0)
+    # the rays start 1 mm in front of the plane: t_hit ~1 mm in float32 is good to a few ulps
+    # (1.2e-7 mm each); 1e-5 mm states that, 100 times below the renderer's 1e-3 mm needs
+    np.testing.assert_allclose(out.depth[mask], 1000.0, rtol=0, atol=1e-5)
     assert np.isnan(out.depth[~mask]).all()
     assert (out.face[~mask] == -1).all() and set(np.unique(out.face[mask])) == {0, 1}
     # model +z (towards the viewer) is camera -z: the plane faces the camera
