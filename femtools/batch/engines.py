@@ -10,7 +10,8 @@ Each worker holds **one** copy of the build for all its jobs:
 - ``process``: ``concurrent.futures.ProcessPoolExecutor`` (``spawn``) whose initializer sets one
   BLAS thread and loads the build once per worker process; no extra dependency;
 - ``serial``: one job after the other in the calling process, BLAS limited to one thread with
-  ``threadpoolctl`` (the reference the others are compared against: same results, bit for bit).
+  ``threadpoolctl`` (the reference the others are compared against: same results, bit for bit,
+  on one machine).
 
 An error inside a job is caught on the worker (:func:`.job.run_job`); an error of the engine
 around a job (a worker process killed, a task that cannot be unpickled there) is recorded

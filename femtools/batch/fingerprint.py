@@ -9,7 +9,8 @@ Fingerprints are :func:`femtools.provenance.input_fingerprint` (a file's SHA-256
 listing of names, sizes and modification times) without the path itself, so moving a build or a
 manifest together with its data keeps the keys, while regenerating a frame or rebuilding a stage
 changes them. The engine (Dask, process pool, serial) and its options are not part of the key:
-results do not depend on them (``tests/test_batch.py`` checks that they are bit-identical).
+results do not depend on them (on one machine ``tests/test_batch.py`` checks that they are
+bit-identical; another CPU rounds differently, docs/batch.md).
 """
 
 from __future__ import annotations

@@ -10,7 +10,7 @@ also sets the limit at run time through ``threadpoolctl`` when it is installed.
 Why one thread: a batch runs one job per core; a threaded BLAS inside each job would put
 ``cores x cores`` threads on the machine (threaded OpenBLAS stalls when oversubscribed), and
 results would depend on the thread count: with one thread everywhere, every engine gives the
-same bits.
+same bits on one machine (another CPU's BLAS kernels round differently: docs/batch.md).
 """
 
 from __future__ import annotations

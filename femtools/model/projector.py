@@ -78,7 +78,8 @@ class Projector:
 
     def project(self, V: np.ndarray, *, lambda_id: float = 0.0, lambda_exp: float = 0.0, beta=None, alpha0=None,
                 beta0=None, max_iter: int = 50, tol: float = 1e-10):
-        """Best ``alpha, beta`` for ``V (n, 3)`` mm; the same result as ``project(model, V, ...)``.
+        """Best ``alpha, beta`` for ``V (n, 3)`` mm; the optimum of ``project(model, V, ...)``, up to
+        rounding and the solvers' tolerance (the reduced core sums its products in another order).
 
         Returns
         -------
