@@ -144,6 +144,19 @@ def _same_bits(a: dict, b: dict) -> None:
         assert a[k].dtype == b[k].dtype and a[k].shape == b[k].shape and a[k].tobytes() == b[k].tobytes(), k
 
 
+def _same_to_rounding(a: dict, b: dict) -> None:
+    """:func:`synth_job`'s arrays of runs with different BLAS threads: vertices within the float32
+    synthesis bound of these weights (tests/tolerances.py: 3.6e-3 mm), singular values within the
+    Frobenius norm of the vertices' difference (Weyl) and float64 rounding."""
+    assert a.keys() == b.keys()
+    for job, name in a:
+        if name == "vertices":
+            np.testing.assert_allclose(a[job, name], b[job, name], rtol=0, atol=5e-3)
+        else:
+            dV = np.linalg.norm(a[job, "vertices"] - b[job, "vertices"])
+            np.testing.assert_allclose(a[job, name], b[job, name], rtol=1e-12, atol=dV + 1e-9)
+
+
 def test_local_cluster_runs_three_jobs_and_records_the_broken_one(dask_run, manifest):
     out, r = dask_run
     assert r.summary()["done"] == 3 and r.summary()["failed"] == 1 and r.n_workers == 2
@@ -211,9 +224,14 @@ def test_process_pool_and_serial_results_are_bit_identical_to_dask(serial_run, b
             assert set(x.blas_threads.values()) == {1}, x.blas_threads  # set by the initializer before numpy
         assert not x.worker.startswith("tcp://")
     ref = _arrays(serial_run[0])
-    _same_bits(_arrays(out), ref)
+    # the same bits need one BLAS thread in the serial run too, which only threadpoolctl sets in a
+    # process that has loaded numpy (without it the engine warns that the last bits may differ)
+    same = _same_bits if HAVE_THREADPOOLCTL else _same_to_rounding
+    for x in serial_run[1].records[:3]:
+        assert not HAVE_THREADPOOLCTL or set(x.blas_threads.values()) == {1}, x.blas_threads
+    same(_arrays(out), ref)
     if HAVE_DASK:  # the process pool is the fallback without Dask: this test runs without it too
-        _same_bits(_arrays(request.getfixturevalue("dask_run")[0]), ref)
+        same(_arrays(request.getfixturevalue("dask_run")[0]), ref)
     assert serial_run[1].records[3].status == "failed"
 
 
