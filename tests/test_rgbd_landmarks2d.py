@@ -41,8 +41,10 @@ def test_pts_is_one_based_on_disk(tmp_path):
     lines = out.read_text().splitlines()
     assert lines[:3] == ["version: 1", "n_points:  68", "{"] and lines[-1] == "}"
     assert [float(v) for v in lines[3].split()] == [1.0, 1.0]
+    # one image's landmarks: not frame 7 by the digits of the name (issue 17, item 6), any frame's
     track = read_landmarks2d(path)
-    assert track.frames.tolist() == [7] and track.scheme == "ibug68"
+    assert track.single and track.frames.tolist() == [0] and track.scheme == "ibug68"
+    np.testing.assert_allclose(track.for_frame(3), P)
 
 
 def test_csv_and_json_round_trips_keep_nan_and_frame_numbers(tmp_path):

@@ -32,7 +32,7 @@ import numpy as np
 from ..errors import InputError
 from ..geometry.camera import Camera, Pose
 from .frame import Frame, FrameSequence
-from .landmarks2d import MAX_MISSING_FRACTION, LandmarkTrack, read_landmarks2d, write_landmarks2d
+from .landmarks2d import MAX_MISSING_FRACTION, LandmarkTrack, read_landmarks2d, single_image_problem, write_landmarks2d
 
 __all__ = ["read_folder", "write_folder", "read_pose_json", "pose_json", "FOLDER_MARKER"]
 
@@ -101,8 +101,9 @@ def read_folder(root: str | os.PathLike, *, landmarks: str | os.PathLike | None 
     ----------
     root : path-like
         The folder (layout in the module docstring).
-    landmarks : path-like, optional
-        A landmark file to use instead of ``root/landmarks.csv|json``.
+    landmarks : path-like or LandmarkTrack, optional
+        A landmark file (or one already read) to use instead of ``root/landmarks.csv|json``. One
+        image's landmarks (a ``.pts`` file) are refused for a folder of more than one frame.
     scheme : str, optional
         Landmark scheme; by default from the file or its point count.
     max_missing : float
@@ -136,13 +137,17 @@ def read_folder(root: str | os.PathLike, *, landmarks: str | os.PathLike | None 
     ts_path = root / "timestamps.csv"
     timestamps = _read_timestamps(ts_path) if ts_path.is_file() else {}
     track = None
-    if landmarks is not None:
+    if isinstance(landmarks, LandmarkTrack):
+        track = landmarks
+    elif landmarks is not None:
         track = read_landmarks2d(landmarks, scheme=scheme, max_missing=max_missing)
     else:
         for name in ("landmarks.csv", "landmarks.json"):
             if (root / name).is_file():
                 track = read_landmarks2d(root / name, scheme=scheme, max_missing=max_missing)
                 break
+    if track is not None and track.single and len(numbers) > 1:
+        raise InputError(track.source, single_image_problem(root, len(numbers)))
 
     from .images import image_size, read_color, read_depth_png
 

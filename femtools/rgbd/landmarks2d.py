@@ -70,6 +70,7 @@ __all__ = [
     "SCHEMES", "MAX_MISSING_FRACTION", "JSON_SCHEMA", "JSON_VERSION", "LandmarkTrack", "scheme_for_count",
     "validate_landmarks", "ibug68_to_inner49_contour17", "read_pts", "write_pts", "read_landmarks_csv",
     "write_landmarks_csv", "read_landmarks_json", "write_landmarks_json", "read_landmarks2d", "write_landmarks2d",
+    "PTS_FRAME_NAME", "pts_frame_number", "single_image_problem",
 ]
 
 SCHEMES: dict[str, int] = {"ibug68": 68, "inner49_contour17": 66, "facewarehouse74": 74}
@@ -77,6 +78,10 @@ SCHEMES: dict[str, int] = {"ibug68": 68, "inner49_contour17": 66, "facewarehouse
 MAX_MISSING_FRACTION = 0.25
 JSON_SCHEMA = "femtools.landmarks2d"
 JSON_VERSION = 1
+#: The names a per-frame ``.pts`` file is matched to its frame by (docs/tracking.md): the colour
+#: image's stem, ``000012.pts`` (frame folder) or ``frame_00012_rgb.pts`` / ``frame_00012.pts``
+#: (Biwi). Any other name carries no frame number: ``subject02.pts`` is not frame 2.
+PTS_FRAME_NAME = re.compile(r"^(?:(\d+)|frame_(\d+)(?:_rgb)?)\.pts$", re.IGNORECASE)
 
 
 def scheme_for_count(n: int, *, source: str | os.PathLike = "landmarks") -> str:
@@ -160,12 +165,16 @@ class LandmarkTrack:
     scheme : str
     source : str
         The file they were read from (for messages).
+    single : bool
+        One image's landmarks, not tied to a frame number (a ``.pts`` file): :meth:`for_frame`
+        gives them for any frame, and a sequence reader refuses them for more than one frame.
     """
 
     frames: np.ndarray
     points: np.ndarray
     scheme: str
     source: str = "landmarks"
+    single: bool = False
 
     def __post_init__(self):
         f = readonly_copy(np.asarray(self.frames).reshape(-1), dtype=np.int64)
@@ -175,6 +184,8 @@ class LandmarkTrack:
         if len(np.unique(f)) != len(f):
             dup = int(f[np.flatnonzero(np.diff(np.sort(f)) == 0)[0]])
             raise InputError(self.source, f"frame {dup} has landmarks twice")
+        if self.single and f.shape[0] != 1:
+            raise InputError(self.source, f"a single image's landmarks hold one frame, got {f.shape[0]}")
         object.__setattr__(self, "frames", f)
         object.__setattr__(self, "points", readonly_copy(P))
 
@@ -182,9 +193,19 @@ class LandmarkTrack:
         return int(self.frames.shape[0])
 
     def for_frame(self, number: int) -> np.ndarray | None:
-        """The ``(k, 2)`` landmarks of frame ``number``, or None when the file has none for it."""
+        """The ``(k, 2)`` landmarks of frame ``number``, or None when the file has none for it
+        (a :attr:`single` image's landmarks are every frame's)."""
+        if self.single:
+            return self.points[0]
         hit = np.flatnonzero(self.frames == int(number))
         return self.points[hit[0]] if hit.size else None
+
+
+def single_image_problem(sequence: str | os.PathLike, n_frames: int) -> str:
+    """The message refusing one image's landmarks (a ``.pts`` file) for a sequence of ``n_frames``."""
+    return (f"holds the landmarks of one image (a .pts file), but {sequence} has {n_frames} frames: give a .csv "
+            "or .json landmark file with a row per frame, or one .pts per frame named by its frame number "
+            "(000012.pts, frame_00012.pts)")
 
 
 def _track(frames, points, scheme, source, max_missing) -> LandmarkTrack:
@@ -208,9 +229,10 @@ def _read_text(path: Path) -> str:
         raise InputError(path, f"cannot be read as text ({exc})") from None
 
 
-def _frame_number_from_name(path: Path) -> int:
-    digits = re.findall(r"\d+", path.stem)
-    return int(digits[-1]) if digits else 0
+def pts_frame_number(path: str | os.PathLike) -> int | None:
+    """The frame number of a per-frame ``.pts`` file's name (:data:`PTS_FRAME_NAME`), or None."""
+    m = PTS_FRAME_NAME.match(Path(path).name)
+    return None if m is None else int(m.group(1) or m.group(2))
 
 
 # ----------------------------------------------------------------------------- .pts
@@ -378,15 +400,17 @@ def read_landmarks2d(path: str | os.PathLike, *, scheme: str | None = None,
                      max_missing: float = MAX_MISSING_FRACTION) -> LandmarkTrack:
     """Read any of the three formats by suffix (``.pts``, ``.csv``, ``.json``).
 
-    A ``.pts`` file holds one image; its frame number is the last group of digits in its name
-    (``frame_00012.pts`` -> 12; 0 when there is none).
+    A ``.pts`` file holds one image's landmarks and no frame number: the track is
+    :attr:`~LandmarkTrack.single` (the frame being fitted takes them, whatever the file's name).
+    Its ``frames`` holds the number of a per-frame name (:func:`pts_frame_number`), else 0, for
+    information only.
     """
     path = Path(path)
     suffix = path.suffix.lower()
     if suffix == ".pts":
         P = read_pts(path, scheme=scheme or "ibug68", max_missing=max_missing)
-        return LandmarkTrack(frames=np.array([_frame_number_from_name(path)]), points=P[None],
-                             scheme=scheme or "ibug68", source=str(path))
+        return LandmarkTrack(frames=np.array([pts_frame_number(path) or 0]), points=P[None],
+                             scheme=scheme or "ibug68", source=str(path), single=True)
     if suffix == ".csv":
         return read_landmarks_csv(path, scheme=scheme, max_missing=max_missing)
     if suffix == ".json":

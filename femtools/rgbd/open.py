@@ -6,10 +6,19 @@ landmarks, by what the path holds. The fit, track and batch stages all open thei
   (``000012.pts``), or the file given;
 - a Biwi sequence folder (``depth.cal``; :func:`femtools.rgbd.biwi.read_biwi`), which has no
   landmarks of its own: the file given, a ``landmarks.csv|json`` beside the frames, or one
-  ``.pts`` per frame (``frame_00012.pts``, iBUG 1-based, converted on read);
+  ``.pts`` per frame (``frame_00012_rgb.pts`` or ``frame_00012.pts``, iBUG 1-based, converted on
+  read);
 - a FaceWarehouse TrainingPose ``.poses`` file (:func:`femtools.rgbd.facewarehouse_poses.read_poses`,
   with its ``pose_<j>.land`` when present);
 - a ``femtools synth-frames`` output holding one sequence (its ``seq_000`` folder).
+
+Per-frame ``.pts`` files are matched to frames only by those names
+(:data:`~femtools.rgbd.landmarks2d.PTS_FRAME_NAME`); another ``.pts`` there is refused, naming it.
+A ``.pts`` given as the landmark file holds one image's landmarks, whatever its name: the frame
+:func:`open_frame` opens takes them, and :func:`open_sequence` refuses them for a sequence of more
+than one frame. Landmark frame numbers that match none of the sequence's, a frame the landmark file
+lacks (:func:`open_frame`) or landmarks all missing are refused naming the landmark file, not an
+image.
 
 Any fraction of missing landmarks is accepted when opening (the readers' 25 % limit would refuse
 a whole sequence for one poor frame): the fitter checks its own frame (at least 6 valid inner
@@ -20,7 +29,7 @@ frame-number gaps (:attr:`FrameSequence.gaps`).
 from __future__ import annotations
 
 import os
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -33,32 +42,67 @@ __all__ = ["open_sequence", "open_frame", "with_landmarks"]
 def with_landmarks(sequence, track):
     """``sequence`` with the landmarks of ``track`` (a LandmarkTrack) attached by frame number.
 
-    Frames the track does not list keep their own landmarks (or none). Any fraction of
-    missing points is accepted: a frame with too few is the tracker's to flag.
+    Frames the track does not list keep their own landmarks (or none); one image's landmarks
+    (``track.single``) go to every frame. Any fraction of missing points is accepted: a frame
+    with too few is the tracker's to flag.
     """
     from .frame import FrameSequence
 
-    pos = {int(f): i for i, f in enumerate(track.frames)}
-
     def load(n: int):
         fr = sequence.frame(n)
-        if n not in pos:
+        L = track.for_frame(n)
+        if L is None:
             return fr
-        return replace(fr, landmarks=track.points[pos[n]], landmark_scheme=track.scheme, max_missing_landmarks=1.0)
+        return replace(fr, landmarks=L, landmark_scheme=track.scheme, max_missing_landmarks=1.0)
 
     return FrameSequence(sequence.numbers, load, source=sequence.source)
 
 
-def _pts_track(folder: Path):
-    from .landmarks2d import LandmarkTrack, read_landmarks2d
+@dataclass(frozen=True)
+class _Marks:
+    """A sequence's landmarks and the files they came from (for messages that name the file)."""
 
-    files = sorted(folder.glob("*.pts"))
+    track: object  # LandmarkTrack
+    files: dict | None = None  # per-frame .pts: frame number -> file
+
+    def name(self, n: int) -> str:
+        """The file holding frame ``n``'s landmarks, as messages name it."""
+        if self.files is not None:
+            return str(self.files.get(n, self.track.source))
+        return self.track.source if self.track.single else f"{self.track.source} (frame {n})"
+
+
+def _span(numbers) -> str:
+    """``frame 2``, ``frames 5..8`` or ``3 frames in 0..9``, for messages."""
+    n = sorted(int(x) for x in numbers)
+    if len(n) == 1:
+        return f"frame {n[0]}"
+    if n[-1] - n[0] + 1 == len(n):
+        return f"frames {n[0]}..{n[-1]}"
+    return f"{len(n)} frames in {n[0]}..{n[-1]}"
+
+
+def _pts_marks(folder: Path) -> _Marks | None:
+    """One .pts per frame in ``folder``, matched by the documented names only."""
+    from .landmarks2d import LandmarkTrack, pts_frame_number, read_pts
+
+    files = sorted(p for p in folder.glob("*") if p.suffix.lower() == ".pts" and p.is_file())
     if not files:
         return None
-    tracks = [read_landmarks2d(p, max_missing=1.0) for p in files]
-    frames = np.concatenate([t.frames for t in tracks])
-    return LandmarkTrack(frames=frames, points=np.concatenate([t.points for t in tracks]), scheme=tracks[0].scheme,
-                         source=str(folder))
+    by_frame: dict[int, Path] = {}
+    for p in files:
+        n = pts_frame_number(p)
+        if n is None:
+            raise InputError(p, "is not named by its frame number, as a per-frame landmark file must be "
+                                "(000012.pts, frame_00012_rgb.pts or frame_00012.pts): rename it, or give one "
+                                "landmark file for the sequence with --landmarks")
+        if n in by_frame:
+            raise InputError(p, f"frame {n} has a second landmark file ({by_frame[n].name})")
+        by_frame[n] = p
+    points = [read_pts(p, scheme="ibug68", max_missing=1.0) for p in by_frame.values()]
+    track = LandmarkTrack(frames=np.array(list(by_frame)), points=np.stack(points), scheme="ibug68",
+                          source=str(folder))
+    return _Marks(track, files=by_frame)
 
 
 def _landmark_file(folder: Path):
@@ -68,31 +112,32 @@ def _landmark_file(folder: Path):
     return None
 
 
-def open_sequence(path: str | os.PathLike, *, landmarks: str | os.PathLike | None = None):
-    """A lazy :class:`~femtools.rgbd.frame.FrameSequence` of any supported sequence (module docstring).
-
-    Parameters
-    ----------
-    path : path-like
-    landmarks : path-like, optional
-        A landmark file (``.csv``, ``.json``) to use instead of the sequence's own.
-
-    Raises
-    ------
-    InputError
-        Naming the path when it is none of the supported layouts, or (through the readers) the
-        bad file.
-    """
+def _own_marks(folder: Path, *pts_folders: Path) -> _Marks | None:
+    """A folder's own landmarks: ``landmarks.csv|json``, else one .pts per frame."""
     from .landmarks2d import read_landmarks2d
 
-    p = Path(path)
-    if not p.exists():
-        raise InputError(p, "sequence not found")
-    # the folder and synth-frames readers take the landmark file themselves: read it here only for
-    # the others
-    def given():
-        return read_landmarks2d(landmarks, max_missing=1.0) if landmarks is not None else None
+    own = _landmark_file(folder)
+    if own is not None:
+        return _Marks(read_landmarks2d(own, max_missing=1.0))
+    for d in pts_folders:
+        if d.is_dir():
+            m = _pts_marks(d)
+            if m is not None:
+                return m
+    return None
 
+
+def _no_marks(track):
+    """An empty track of ``track``'s scheme: a reader then attaches no landmarks of its own."""
+    from .landmarks2d import LandmarkTrack
+
+    return LandmarkTrack(frames=np.zeros(0, np.int64), points=np.zeros((0,) + track.points.shape[1:]),
+                         scheme=track.scheme, source=track.source)
+
+
+def _open(p: Path, given):
+    """``(sequence, _Marks or None)`` of any layout; ``given``: the LandmarkTrack given, or None."""
+    marks = _Marks(given) if given is not None else None
     if p.is_file():
         if p.suffix.lower() != ".poses":
             raise InputError(p, "is a file but not a FaceWarehouse .poses sequence; give a frame folder, a Biwi "
@@ -100,31 +145,30 @@ def open_sequence(path: str | os.PathLike, *, landmarks: str | os.PathLike | Non
         from .facewarehouse_poses import read_poses
 
         seq = read_poses(p, max_missing=1.0)  # its own .land too: frames a given track omits keep theirs
-        track = given()
-        return with_landmarks(seq, track) if track is not None else seq
+        return (with_landmarks(seq, given) if given is not None else seq), marks
     if (p / "intrinsics.json").is_file():
         from .folder import read_folder
 
-        if landmarks is None and _landmark_file(p) is None:
-            # a landmark file per frame (iBUG .pts, e.g. from another detector) beside the images
-            # or in landmarks/, matched by the frame number in the file name
-            per_frame = _pts_track(p) or (_pts_track(p / "landmarks") if (p / "landmarks").is_dir() else None)
-            if per_frame is not None:
-                return with_landmarks(read_folder(p, max_missing=1.0), per_frame)
-        return read_folder(p, landmarks=landmarks, max_missing=1.0)
+        if marks is None:
+            # landmarks.csv|json, else a .pts per frame (e.g. from another detector) beside the
+            # images or in landmarks/
+            marks = _own_marks(p, p, p / "landmarks")
+        if marks is not None and marks.track.single:
+            # one image's landmarks: open_sequence refuses them for more than one frame, open_frame
+            # gives them to the frame it opens
+            return with_landmarks(read_folder(p, landmarks=_no_marks(given), max_missing=1.0), given), marks
+        return read_folder(p, landmarks=marks.track if marks is not None else None, max_missing=1.0), marks
     if (p / "depth.cal").is_file():
         from .biwi import read_biwi
 
         seq = read_biwi(p)
-        track = given()
-        if track is None:
-            own = _landmark_file(p)
-            track = read_landmarks2d(own, max_missing=1.0) if own is not None else _pts_track(p)
-        if track is None:
+        if marks is None:
+            marks = _own_marks(p, p)
+        if marks is None:
             raise InputError(p, "Biwi sequence without landmarks: give a landmark file (--landmarks), put "
                                 "landmarks.csv or one .pts per frame beside the frames, or run "
                                 "`femtools landmarks detect`")
-        return with_landmarks(seq, track)
+        return with_landmarks(seq, marks.track), marks
     if (p / "synth_frames.json").is_file():
         from .synth_frames_artifacts import read_synth_frames
 
@@ -132,26 +176,82 @@ def open_sequence(path: str | os.PathLike, *, landmarks: str | os.PathLike | Non
         if len(out.sequences) != 1:
             names = ", ".join(str(s.frames_dir) for s in out.sequences)
             raise InputError(p, f"holds {len(out.sequences)} sequences; track one of them: {names}")
-        s = out.sequences[0]
-        return s.frames(landmarks=landmarks) if landmarks is not None else s.frames()
+        return _open(Path(out.sequences[0].frames_dir), given)
     raise InputError(p, "is not a sequence femtools reads: no intrinsics.json (frame folder), depth.cal (Biwi), "
                         "synth_frames.json (synth-frames output), nor a .poses file")
+
+
+def _read(path, landmarks):
+    from .landmarks2d import read_landmarks2d
+
+    p = Path(path)
+    if not p.exists():
+        raise InputError(p, "sequence not found")
+    given = read_landmarks2d(landmarks, max_missing=1.0) if landmarks is not None else None
+    return p, _open(p, given)
+
+
+def open_sequence(path: str | os.PathLike, *, landmarks: str | os.PathLike | None = None):
+    """A lazy :class:`~femtools.rgbd.frame.FrameSequence` of any supported sequence (module docstring).
+
+    Parameters
+    ----------
+    path : path-like
+    landmarks : path-like, optional
+        A landmark file (``.csv``, ``.json``; a ``.pts`` for a one-frame sequence) to use instead
+        of the sequence's own.
+
+    Raises
+    ------
+    InputError
+        Naming the path when it is none of the supported layouts, or (through the readers) the
+        bad file; naming the landmark file when it holds one image's landmarks for a sequence of
+        several frames, when its frame numbers match none of the sequence's, or when every
+        landmark of the sequence's frames is missing.
+    """
+    from .landmarks2d import single_image_problem
+
+    p, (seq, marks) = _read(path, landmarks)
+    if marks is None:
+        return seq
+    track = marks.track
+    if track.single:
+        if len(seq) > 1:
+            raise InputError(track.source, single_image_problem(p, len(seq)))
+        return seq
+    listed = np.isin(track.frames, np.asarray(seq.numbers, dtype=np.int64))
+    if len(seq) and not listed.any():
+        raise InputError(track.source, f"has the landmarks of {_span(track.frames)}, none of the frame numbers of "
+                                       f"{p} ({_span(seq.numbers)})")
+    if len(seq) and np.isnan(track.points[listed]).all():
+        raise InputError(track.source, f"every landmark of the {int(listed.sum())} frames of {p} it lists is "
+                                       "missing (NaN)")
+    return seq
 
 
 def open_frame(path: str | os.PathLike, *, index: int | None = None, landmarks: str | os.PathLike | None = None):
     """One frame of a source: frame number ``index``, or the first frame when None.
 
+    A ``.pts`` file given as ``landmarks`` (one image's landmarks) applies to that frame.
+
     Raises
     ------
     InputError
-        Naming the source when it has no frame ``index`` (listing the range it has).
+        Naming the source when it has no frame ``index`` (listing the range it has); naming the
+        landmark file when it has no landmarks for the frame, or all of them missing.
     """
-    seq = open_sequence(path, landmarks=landmarks)
+    p, (seq, marks) = _read(path, landmarks)
     if len(seq) == 0:
         raise InputError(path, "holds no frames")
-    if index is None:
-        return seq[0]
-    if int(index) not in seq.numbers:
+    n = seq.numbers[0] if index is None else int(index)
+    if n not in seq.numbers:
         raise InputError(path, f"has no frame {index}; frames {seq.numbers[0]}..{seq.numbers[-1]} "
                                f"({len(seq)} frames)")
-    return seq.frame(int(index))
+    if marks is not None:
+        L = marks.track.for_frame(n)
+        if L is None:
+            what = "no .pts file" if marks.files is not None else "no landmarks"
+            raise InputError(marks.track.source, f"has {what} for frame {n} (it lists {_span(marks.track.frames)})")
+        if np.isnan(L).all():
+            raise InputError(marks.name(n), f"all {len(L)} landmarks are missing (NaN)")
+    return seq.frame(n)
