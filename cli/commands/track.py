@@ -7,7 +7,7 @@ from pathlib import Path
 import click
 
 from femtools.tracking.options import TrackOptions
-from femtools.tracking.stage import track_stage
+from femtools.tracking.stage import EXIT_STATUS, track_stage
 from femtools_cli.errors import handle_errors
 from femtools_cli.options import dataclass_options, make_options
 from femtools_cli.progress import progress_bar
@@ -19,7 +19,8 @@ from femtools_cli.summary import echo_result
 @click.argument("sequence", type=click.Path(path_type=Path))
 @click.argument("out_dir", type=click.Path(path_type=Path, file_okay=False))
 @click.option("--landmarks", type=click.Path(path_type=Path, dir_okay=False), default=None,
-              help="2-D landmark file (.csv or .json) to use instead of the sequence's own.")
+              help="2-D landmark file (.csv or .json, a row per frame; a .pts only for a one-frame sequence) "
+                   "to use instead of the sequence's own.")
 @dataclass_options(TrackOptions)
 @handle_errors
 def command(build_dir: Path, sequence: Path, out_dir: Path, landmarks: Path | None, **kwargs) -> None:
@@ -30,8 +31,14 @@ def command(build_dir: Path, sequence: Path, out_dir: Path, landmarks: Path | No
     from the first frame (or --identity keyframes); pose, expression and lighting are fitted
     per frame. Writes OUT_DIR/tracks.npz, frames.jsonl, track.json, options.json, the overlay
     video (overlay.mp4 or .gif), meshes/ (with --meshes) and the report OUT_DIR/qa/index.html.
+    An unreadable frame is skipped as a gap (--bad-frames stop: the track ends there, the frames
+    before it kept, exit 2). Fewer than --min-tracked-fraction of the frames fitted: the output is
+    written with status "failed" in track.json and the command exits with status 4.
     """
     options = make_options(TrackOptions, kwargs)
     with progress_bar("track") as update:
         r = track_stage(build_dir, sequence, out_dir, options, landmarks=landmarks, progress=update)
     echo_result("track", r, report=r.paths.get("report"))
+    if EXIT_STATUS[r.status]:
+        click.echo(f"track: error: track {r.status}: {r.reason}; see {r.paths['record']}", err=True)
+        raise SystemExit(EXIT_STATUS[r.status])

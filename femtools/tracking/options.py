@@ -118,6 +118,12 @@ class TrackOptions:
     video: bool = opt(True, "write the overlay video of the fit on the RGB (MP4 with imageio-ffmpeg, else GIF)")
     video_max_frames: int = opt(150, "most frames in the overlay video (evenly spaced; a GIF holds them all until "
                                           "it is written, ~80 KB each at 480 px wide)")
+    min_tracked_fraction: float = opt(
+        0.5, "fewest share of the sequence's frames that must be fitted (tracked or reinit); fewer, or none: the "
+             "track is written with status failed in track.json and the CLI exits 4")
+    bad_frames: Literal["skip", "stop"] = opt(
+        "skip", "an unreadable frame (corrupt or truncated file): skip it as a gap, with a warning, listed in "
+                "track.json; or stop there, keeping the frames before it (status stopped, exit 2)")
     terms: TrackTermsOptions = opt(TrackTermsOptions(), "per-frame terms")
     lost: LostOptions = opt(LostOptions(), "lost-frame detection")
     identity_source: Literal["fit", "level"] = opt(
@@ -157,3 +163,7 @@ class TrackOptions:
             raise OptionsError(f"meshes must be none, level or full, got {self.meshes!r}")
         if self.video_max_frames < 1:
             raise OptionsError("video_max_frames must be >= 1")
+        if not 0.0 <= self.min_tracked_fraction <= 1.0:
+            raise OptionsError(f"min_tracked_fraction must be in [0, 1], got {self.min_tracked_fraction!r}")
+        if self.bad_frames not in ("skip", "stop"):
+            raise OptionsError(f"bad_frames must be skip or stop, got {self.bad_frames!r}")

@@ -204,7 +204,7 @@ class OverlayVideo:
 
 
 def track_report(summary: dict, arrays: dict, identity: dict, snapshots: list, *, video: str | None = None,
-                 gaps=()):
+                 gaps=(), bad_frames=()):
     """The ``femtools track`` report (:class:`femtools.reporting.Report`)."""
     from ..reporting.report import Report
 
@@ -218,6 +218,8 @@ def track_report(summary: dict, arrays: dict, identity: dict, snapshots: list, *
     if gaps:
         rep.add_table([{"first missing": a, "last missing": b, "frames": b - a + 1} for a, b in gaps],
                       caption="gaps in the frame numbers (tracked across)")
+    if bad_frames:
+        rep.add_table([dict(b) for b in bad_frames], caption="frames that could not be read (left out: gaps)")
     rep.add_image("trajectories", trajectory_figure(arrays), "pose and expression trajectories")
     rep.add_image("residuals", residual_figure(arrays), "landmark and depth RMS, time per frame")
     tm = arrays["timings_ms"]

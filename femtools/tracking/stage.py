@@ -6,6 +6,10 @@ when asked; the first-frame identity is fitted by the tracker on the first track
 ``write`` (``tracks.npz``, ``frames.jsonl``, ``track.json``) and ``report``. Files and reader:
 :mod:`.artifacts`. The output folder is swapped in whole when the stage finishes.
 
+A track whose status is not ``ok`` (:data:`~.track.TRACK_STATUSES`: ``failed``, too few frames
+fitted; ``stopped`` at an unreadable frame with ``bad_frames="stop"``) is written all the same,
+with its status and reason in ``track.json``; the CLI then exits with :data:`EXIT_STATUS`.
+
 :func:`track_job` is the entry point of ``femtools batch``: one manifest job, a loaded build.
 """
 
@@ -26,9 +30,15 @@ from ..stage import StageResult, run_stage
 from .artifacts import TRACK_FILES, TRACK_JSON, mesh_name
 from .options import TrackOptions
 
-__all__ = ["TrackStageResult", "track_stage", "track_job", "STEPS"]
+__all__ = ["TrackStageResult", "track_stage", "track_job", "STEPS", "EXIT_STATUS", "MAX_WARNED_BAD_FRAMES"]
 
 STEPS = ("read", "identity", "track", "write", "report")
+#: exit status of ``femtools track`` by the track's status: as ``femtools fit``'s, 4 when the output
+#: was written but is not a usable result (a diverged fit), 2 when bad input stopped it (a frame
+#: that cannot be read), 0 for a track
+EXIT_STATUS = {"ok": 0, "failed": 4, "stopped": 2}
+#: bad frames warned one by one; the rest in one line (all are listed in track.json)
+MAX_WARNED_BAD_FRAMES = 5
 
 
 @dataclass(frozen=True)
@@ -49,6 +59,16 @@ class TrackStageResult(StageResult):
 
     def summary(self) -> dict:
         return {**self.track, "warnings": list(self.warnings)}
+
+    @property
+    def status(self) -> str:
+        """The track's status (``ok``, ``failed``, ``stopped``)."""
+        return self.track["status"]
+
+    @property
+    def reason(self) -> str:
+        """Why the status is not ``ok`` (``""`` when it is)."""
+        return self.track.get("reason", "")
 
 
 def _fps(sequence) -> float:
@@ -140,33 +160,53 @@ def track_stage(build, sequence: str | os.PathLike, out_dir: str | os.PathLike, 
             result = track(fb, seq, o, identity=identity, on_frame=on_frame, progress=progress)
             video_path = video.close() if video is not None else None
         with run.step("write"):
-            arrays = result.arrays()
-            buf = io.BytesIO()
-            np.savez_compressed(buf, **arrays)
-            write_bytes(run.tmp / TRACK_FILES["arrays"], buf.getvalue())
-            write_text(run.tmp / TRACK_FILES["frames"],
-                       "".join(json.dumps(json_ready(f.record()), allow_nan=False) + "\n" for f in result.frames))
-            summary = result.summary()
-            c = result.counts()
-            if c["lost"]:
-                run.warnings.append(f"{c['lost']} of {len(result.frames)} frames lost (flagged in frames.jsonl)")
-            if result.gaps:
-                run.warnings.append(f"{len(result.gaps)} gaps in the frame numbers "
-                                    f"({summary['missing_frames']} frames missing), tracked across")
-            write_json(run.tmp / TRACK_JSON, json_ready({
-                "summary": summary, "identity": result.identity.summary(), "level": result.level,
-                "n_vertices": result.n_vertices, "gaps": [list(g) for g in result.gaps],
-                "build_dir": run.record(fb.directory), "sequence": run.record(sequence),
-                "video": video_path.name if video_path else None, "meshes": o.meshes,
-                "warnings": run.warnings, "seconds": {**run.seconds, "elapsed": run.elapsed()}}))
+            summary, arrays = _write(run, result, fb.directory, sequence, video_path.name if video_path else None)
         with run.step("report"):
             run.write_report(track_report(summary, arrays, result.identity.summary(), snapshots,
-                                          video=video_path.name if video_path else None, gaps=result.gaps))
+                                          video=video_path.name if video_path else None, gaps=result.gaps,
+                                          bad_frames=result.bad_frames))
     paths = {k: run.final(TRACK_FILES[k]) for k in ("record", "arrays", "frames", "options", "report")}
     paths["video"] = run.final(video_path.name) if video_path else None
     paths["meshes"] = run.final(TRACK_FILES["meshes"]) if o.meshes != "none" else None
     return TrackStageResult(out_dir=run.out_dir, seconds=run.seconds, warnings=tuple(run.warnings), paths=paths,
                             track=summary)
+
+
+def _write(run, result, build_dir, sequence, video: str | None):
+    """``tracks.npz``, ``frames.jsonl`` and ``track.json`` into ``run.tmp``; the warnings into
+    ``run.warnings``. Returns ``(summary, arrays)``."""
+    o = run.options
+    arrays = result.arrays()
+    buf = io.BytesIO()
+    np.savez_compressed(buf, **arrays)
+    write_bytes(run.tmp / TRACK_FILES["arrays"], buf.getvalue())
+    write_text(run.tmp / TRACK_FILES["frames"],
+               "".join(json.dumps(json_ready(f.record()), allow_nan=False) + "\n" for f in result.frames))
+    summary = result.summary()
+    c = result.counts()
+    if c["lost"]:
+        run.warnings.append(f"{c['lost']} of {len(result.frames)} frames lost (flagged in frames.jsonl)")
+    run.warnings.extend(_bad_frame_warnings(result.bad_frames, o.bad_frames))
+    if result.gaps:
+        run.warnings.append(f"{len(result.gaps)} gaps in the frame numbers "
+                            f"({summary['missing_frames']} frames missing), tracked across")
+    write_json(run.tmp / TRACK_JSON, json_ready({
+        "status": result.status, "reason": result.reason, "summary": summary,
+        "bad_frames": [{**b, "file": run.record(b["file"]) if b["file"] else None} for b in result.bad_frames],
+        "identity": result.identity.summary(), "level": result.level,
+        "n_vertices": result.n_vertices, "gaps": [list(g) for g in result.gaps],
+        "build_dir": run.record(build_dir), "sequence": run.record(sequence), "video": video, "meshes": o.meshes,
+        "warnings": run.warnings, "seconds": {**run.seconds, "elapsed": run.elapsed()}}))
+    return summary, arrays
+
+
+def _bad_frame_warnings(bad, policy: str) -> list[str]:
+    """One warning per unreadable frame (the first :data:`MAX_WARNED_BAD_FRAMES`), then a count."""
+    what = "skipped (a gap)" if policy == "skip" else "the track stopped there"
+    out = [f"frame {b['frame']} unreadable, {what}: {b['file']}: {b['problem']}" for b in bad[:MAX_WARNED_BAD_FRAMES]]
+    if len(bad) > MAX_WARNED_BAD_FRAMES:
+        out.append(f"{len(bad) - MAX_WARNED_BAD_FRAMES} more unreadable frames skipped (all listed in track.json)")
+    return out
 
 
 def track_job(build, job: dict, out_dir: Path) -> dict:

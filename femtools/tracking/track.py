@@ -4,12 +4,19 @@ The identity is fitted first (on the first trackable frame, or on K keyframes sp
 sequence, :mod:`.keyframes`), then every frame goes through one :class:`~.tracker.Tracker`.
 :class:`TrackResult` keeps every :class:`~.tracker.FrameTrack` and stacks them into arrays
 (:meth:`TrackResult.arrays`, what ``tracks.npz`` holds).
+
+A frame that cannot be read (``InputError`` from its reader: a corrupt PNG, a truncated depth
+file) is skipped as a gap and listed in :attr:`TrackResult.bad_frames` (``bad_frames="skip"``),
+or ends the track there with the frames before it kept (``"stop"``). :attr:`TrackResult.status`
+says whether the track is usable: ``ok``; ``failed`` when no frame, or fewer than
+``min_tracked_fraction`` of the sequence's frames, was fitted; ``stopped`` at a bad frame.
 """
 
 from __future__ import annotations
 
 import time
 from concurrent.futures import ThreadPoolExecutor
+from contextlib import closing
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -21,12 +28,14 @@ from .options import TrackOptions
 from .problem import rotvec
 from .tracker import STATUSES, Tracker
 
-__all__ = ["TrackResult", "track", "ENERGY_TERMS", "TIMING_KEYS"]
+__all__ = ["TrackResult", "track", "ENERGY_TERMS", "TIMING_KEYS", "TRACK_STATUSES"]
 
 #: energy blocks recorded per frame (NaN when a frame had none of a term)
 ENERGY_TERMS = ("landmarks", "depth", "color", "prior_exp", "smooth_beta", "smooth_pose")
 #: per-frame timings recorded, ms (``read``: waiting for the frame's decoding, not part of tracking)
 TIMING_KEYS = ("read", "associate", "rigid", "solve", "lighting", "color", "total")
+#: status of a whole track (module docstring)
+TRACK_STATUSES = ("ok", "failed", "stopped")
 
 
 @dataclass(frozen=True, eq=False)
@@ -47,6 +56,15 @@ class TrackResult:
         Decoding time of each frame (not part of the tracking time).
     identity_seconds : float
     source : str
+    bad_frames : tuple of dict
+        Frames that could not be read: ``frame`` (number), ``file``, ``problem``; not in
+        :attr:`frames` (the next frame's ``gap`` counts them).
+    n_source : int
+        Frames the source lists (bad ones included, frames after a stop too).
+    status : str
+        One of :data:`TRACK_STATUSES`.
+    reason : str
+        Why the status is not ``ok`` (``""`` when it is).
     """
 
     frames: tuple
@@ -58,6 +76,10 @@ class TrackResult:
     identity_seconds: float = 0.0
     source: str = ""
     extra: dict = field(default_factory=dict)
+    bad_frames: tuple = ()
+    n_source: int = 0
+    status: str = "ok"
+    reason: str = ""
 
     def counts(self) -> dict:
         """Frames per status."""
@@ -112,7 +134,9 @@ class TrackResult:
         def med(xs):
             return float(np.nanmedian(xs)) if len(xs) and np.isfinite(xs).any() else None
         total = [f.timings.get("total", 0.0) for f in self.frames]
-        return {"frames": len(self.frames), "tracked": c["tracked"], "reinit": c["reinit"], "lost": c["lost"],
+        return {"status": self.status, **({"reason": self.reason} if self.reason else {}),
+                "frames": len(self.frames), "tracked": c["tracked"], "reinit": c["reinit"], "lost": c["lost"],
+                "bad_frames": len(self.bad_frames), "source_frames": self.n_source,
                 "gaps": len(self.gaps), "missing_frames": int(sum(b - a + 1 for a, b in self.gaps)),
                 "level": self.level, "vertices": self.n_vertices, "identity": self.identity.method,
                 "identity_frames": [int(x) for x in self.identity.frames],
@@ -124,10 +148,18 @@ class TrackResult:
                 "depth_rms_mm_median": med(np.array([f.depth_rms_mm for f in fitted]))}
 
 
+def _read_or_none(sequence, q: int):
+    """Frame ``q``, or None when it cannot be read (the tracking loop deals with it by ``bad_frames``)."""
+    try:
+        return sequence[q]
+    except InputError:
+        return None
+
+
 def _trackable(frame, min_landmarks: int) -> bool:
     from ..fitting.init import inner_landmarks
 
-    if frame.landmarks is None:
+    if frame is None or frame.landmarks is None:
         return False
     try:
         return int(np.isfinite(inner_landmarks(frame)).all(axis=1).sum()) >= min_landmarks
@@ -144,7 +176,7 @@ def keyframe_frames(sequence, k: int, min_landmarks: int = 6) -> list:
     chosen, used = [], set()
     for p in select_keyframes(n, k):
         q = p
-        while q < n and (q in used or not _trackable(sequence[q], min_landmarks)):
+        while q < n and (q in used or not _trackable(_read_or_none(sequence, q), min_landmarks)):
             q += 1
         if q < n:
             used.add(q)
@@ -188,6 +220,13 @@ def track(build, sequence, options: TrackOptions | None = None, *, identity: Ide
     Returns
     -------
     TrackResult
+        With its ``status``: ``failed`` or ``stopped`` are results too (the frames tracked are kept).
+
+    Raises
+    ------
+    InputError
+        No frame could be fitted (none has enough landmarks, or every one before a stop was
+        unreadable), or frames of changing size or out of order.
     """
     from ..stage import resolve_options
     from .sequence import open_sequence
@@ -198,32 +237,80 @@ def track(build, sequence, options: TrackOptions | None = None, *, identity: Ide
     if identity is None:
         identity = _identity(build, sequence, o)
     tracker = Tracker(build, o, identity=identity)
-    tracks, read_ms = [], []
+    tracks, read_ms, bad = [], [], []
+    stop = None
     n = len(sequence)
-    # the next frame is decoded in a second thread while this one is tracked (PNG decoding
-    # releases the GIL): on 2 cores the sequence then costs about max(decode, track) per frame
-    pool = ThreadPoolExecutor(max_workers=1) if prefetch and n > 1 else None
-    try:
-        pending = pool.submit(sequence.__getitem__, 0) if pool is not None else None
-        for i in range(n):
-            t1 = time.perf_counter()
-            frame = pending.result() if pool is not None else sequence[i]
-            read_ms.append((time.perf_counter() - t1) * 1e3)
-            if pool is not None and i + 1 < n:
-                pending = pool.submit(sequence.__getitem__, i + 1)
+    numbers = getattr(sequence, "numbers", range(n))
+    with closing(_frames(sequence, prefetch)) as frames:
+        for i, frame, ms in frames:
+            if isinstance(frame, InputError):
+                bad.append({"frame": int(numbers[i]), "file": frame.path, "problem": frame.problem})
+                if o.bad_frames == "stop":
+                    stop = frame
+                    break
+                if progress is not None:
+                    progress(i + 1, n, f"frame {numbers[i]} unreadable, skipped")
+                continue
+            read_ms.append(ms)
             ft = tracker.push(frame)
             tracks.append(ft)
             if on_frame is not None:
                 on_frame(i, frame, ft, tracker)
             if progress is not None:
                 progress(i + 1, n, f"frame {frame.index}")
-    finally:
-        if pool is not None:
-            pool.shutdown(wait=True, cancel_futures=True)
+    source = getattr(sequence, "source", "sequence")
     if tracker.identity is None:
-        raise InputError(getattr(sequence, "source", "sequence"),
-                         f"no frame has {o.lost.min_landmarks} valid inner landmarks: nothing was tracked")
+        if stop is not None:
+            raise stop  # nothing was tracked before it: nothing to keep
+        if bad:
+            first = f"the first {bad[0]['file']}: {bad[0]['problem']}"
+            raise InputError(source, f"nothing was tracked: every frame is unreadable ({first})" if len(bad) == n
+                             else f"nothing was tracked: {len(bad)} of {n} frames are unreadable ({first}) and no "
+                                  f"other has {o.lost.min_landmarks} valid inner landmarks")
+        raise InputError(source, f"no frame has {o.lost.min_landmarks} valid inner landmarks: nothing was tracked")
+    status, reason = _status(tracks, n, bad, stop, o)
     return TrackResult(frames=tuple(tracks), identity=tracker.identity, level=tracker.level.name,
                        n_vertices=tracker.level.n_vertices, gaps=tuple(getattr(sequence, "gaps", ())),
                        read_ms=tuple(read_ms), identity_seconds=float(tracker.identity.seconds),
-                       source=str(getattr(sequence, "source", "")))
+                       source=str(source), bad_frames=tuple(bad), n_source=n, status=status, reason=reason)
+
+
+def _frames(sequence, prefetch: bool):
+    """Yield ``(position, frame or its reader's InputError, read ms)`` for every position.
+
+    The next frame is decoded in a second thread while this one is tracked (PNG decoding
+    releases the GIL): on 2 cores the sequence then costs about max(decode, track) per frame.
+    """
+    n = len(sequence)
+
+    def get(i):
+        try:
+            return sequence[i]
+        except InputError as exc:  # a bad frame is the caller's to skip or stop at
+            return exc
+
+    pool = ThreadPoolExecutor(max_workers=1) if prefetch and n > 1 else None
+    try:
+        pending = pool.submit(get, 0) if pool is not None else None
+        for i in range(n):
+            t1 = time.perf_counter()
+            frame = pending.result() if pool is not None else get(i)
+            ms = (time.perf_counter() - t1) * 1e3
+            if pool is not None and i + 1 < n:
+                pending = pool.submit(get, i + 1)
+            yield i, frame, ms
+    finally:
+        if pool is not None:
+            pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _status(tracks, n: int, bad: list, stop, o: TrackOptions) -> tuple[str, str]:
+    """The track's status and reason (module docstring)."""
+    if stop is not None:
+        return "stopped", (f"unreadable frame {bad[-1]['frame']} ({stop}): the {len(tracks)} frames "
+                           "before it are kept (--bad-frames skip would track on)")
+    fitted = sum(f.status != "lost" for f in tracks)
+    if fitted == 0 or fitted < o.min_tracked_fraction * n:
+        return "failed", (f"only {fitted} of {n} frames tracked or re-initialised ({fitted / max(n, 1):.0%}); at "
+                          f"least {o.min_tracked_fraction:.0%} needed (--min-tracked-fraction)")
+    return "ok", ""
