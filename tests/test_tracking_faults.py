@@ -73,7 +73,7 @@ def test_no_frame_fitted_fails_whatever_the_share(small_build, small_frames):
     s = read_synth_frames(small_frames).sequences[0]
     o = TrackOptions(identity_source="level", lost=LostOptions(landmark_rms_px=1e-6), min_tracked_fraction=0.0)
     r = track(load_fit_build(small_build), s.frames(), o)
-    assert r.counts()["lost"] == 4 and r.status == "failed" and "only 0 of 4" in r.reason
+    assert r.counts()["lost"] == 4 and r.status == "failed" and "no frame was tracked or re-initialised" in r.reason
     assert r.summary()["status"] == "failed"
     with pytest.raises(Exception, match="min_tracked_fraction"):
         TrackOptions(min_tracked_fraction=float("nan"))

@@ -310,7 +310,10 @@ def _status(tracks, n: int, bad: list, stop, o: TrackOptions) -> tuple[str, str]
         return "stopped", (f"unreadable frame {bad[-1]['frame']} ({stop}): the {len(tracks)} frames "
                            "before it are kept (--bad-frames skip would track on)")
     fitted = sum(f.status != "lost" for f in tracks)
-    if fitted == 0 or fitted < o.min_tracked_fraction * n:
+    if fitted == 0:
+        return "failed", f"no frame was tracked or re-initialised: all {len(tracks)} frames tracked are lost" + \
+            (f", {len(bad)} unreadable" if bad else "")
+    if fitted < o.min_tracked_fraction * n:
         return "failed", (f"only {fitted} of {n} frames tracked or re-initialised ({fitted / max(n, 1):.0%}); at "
                           f"least {o.min_tracked_fraction:.0%} needed (--min-tracked-fraction)")
     return "ok", ""
