@@ -10,11 +10,19 @@ register.dense_max_distance_mm=2.5``, and both turn text into values through :fu
 Value syntax (the same everywhere): numbers as Python writes them (``2.5``, ``1e-3``); booleans
 ``true/false``, ``yes/no``, ``on/off``, ``1/0``; lists comma-separated without brackets
 (``levels=8000,4000,2000``; an empty list is the empty string); choices by their name.
+
+Value ranges: a numeric field declares the values it accepts (``opt(0, "seed", min=0)``, a
+:class:`Range` in its metadata; for a list, each item). :func:`check_value` enforces it, with
+the rule that a float option is never NaN or infinite, where text becomes a value
+(:func:`build_options`, :func:`replace_flat`: the CLI, ``--set`` and batch jobs), so a value out
+of range is one :class:`~femtools.errors.OptionsError` naming the option, before any work.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
+import math
 import types
 import typing
 from dataclasses import dataclass, field
@@ -22,20 +30,59 @@ from typing import Any, Callable, Literal, get_args, get_origin, get_type_hints
 
 from .errors import OptionsError
 
-__all__ = ["opt", "FlatField", "flat_fields", "coerce", "build_options", "replace_flat", "type_name",
-           "options_summary"]
+__all__ = ["opt", "Range", "FlatField", "flat_fields", "coerce", "check_value", "check_fields", "build_options",
+           "replace_flat", "type_name", "options_summary"]
 
 
-def opt(default: Any, help_text: str) -> Any:
-    """A dataclass field with ``default`` and the CLI help ``help_text``.
+@dataclass(frozen=True)
+class Range:
+    """The values a numeric option accepts: bounds inclusive (``min``, ``max``) or not (``gt``, ``lt``).
 
-    A nested options dataclass as ``default`` becomes a ``default_factory`` of that value (dataclass
-    defaults must not be shared mutable objects; frozen ones are safe but dataclasses refuses them
-    by type, so the factory returns the same frozen value).
+    Floats must also be finite, whatever the bounds (NaN passes every ``<`` test, so it is named).
     """
+
+    min: float | None = None
+    max: float | None = None
+    gt: float | None = None
+    lt: float | None = None
+
+    def __str__(self) -> str:
+        lo = (f"[{self.min:g}" if self.min is not None else f"({self.gt:g}" if self.gt is not None else None)
+        hi = (f"{self.max:g}]" if self.max is not None else f"{self.lt:g})" if self.lt is not None else None)
+        if lo and hi:
+            return f"in {lo}, {hi}"
+        if lo:
+            return (">= " if lo[0] == "[" else "> ") + lo[1:]
+        if hi:
+            return ("<= " if hi[-1] == "]" else "< ") + hi[:-1]
+        return "any number"
+
+    def problem(self, x: Any) -> str | None:
+        """Why ``x`` is refused (``"must be >= 0"``), or None."""
+        if isinstance(x, float) and not math.isfinite(x):
+            return "must be a finite number" + ("" if str(self) == "any number" else f" {self}")
+        if ((self.min is not None and not x >= self.min) or (self.max is not None and not x <= self.max)
+                or (self.gt is not None and not x > self.gt) or (self.lt is not None and not x < self.lt)):
+            return f"must be {self}"
+        return None
+
+
+def opt(default: Any, help_text: str, *, min: float | None = None, max: float | None = None,
+        gt: float | None = None, lt: float | None = None) -> Any:
+    """A dataclass field with ``default``, the CLI help ``help_text`` and its valid range.
+
+    ``min`` / ``max`` are inclusive bounds, ``gt`` / ``lt`` exclusive ones (of each item of a
+    list); they are stored as a :class:`Range` under ``metadata["range"]`` and checked by
+    :func:`check_value`. A nested options dataclass as ``default`` becomes a ``default_factory`` of
+    that value (dataclass defaults must not be shared mutable objects; frozen ones are safe but
+    dataclasses refuses them by type, so the factory returns the same frozen value).
+    """
+    meta: dict = {"help": help_text}
+    if (min, max, gt, lt) != (None, None, None, None):
+        meta["range"] = Range(min=min, max=max, gt=gt, lt=lt)
     if dataclasses.is_dataclass(default) and not isinstance(default, type):
-        return field(default_factory=lambda d=default: d, metadata={"help": help_text})
-    return field(default=default, metadata={"help": help_text})
+        return field(default_factory=lambda d=default: d, metadata=meta)
+    return field(default=default, metadata=meta)
 
 
 @dataclass(frozen=True)
@@ -51,6 +98,8 @@ class FlatField:
     type : type annotation
     default : Any
     help : str
+    range : Range or None
+        The declared range of a numeric option (``opt(..., min=0)``).
     """
 
     name: str
@@ -58,6 +107,7 @@ class FlatField:
     type: Any
     default: Any
     help: str
+    range: Range | None = None
 
 
 def _default(f: dataclasses.Field) -> Any:
@@ -85,7 +135,7 @@ def flat_fields(cls: type, *, _prefix: tuple = ()) -> list[FlatField]:
                 out.append(dataclasses.replace(s, default=value))
             continue
         out.append(FlatField("_".join(_prefix + (f.name,)), _prefix + (f.name,), tp, _default(f),
-                             f.metadata.get("help", "")))
+                             f.metadata.get("help", ""), f.metadata.get("range")))
     return out
 
 
@@ -168,6 +218,58 @@ def coerce(tp: Any, text: Any, where: str) -> Any:
     raise OptionsError(f"{where}: options of type {tp!r} cannot be set from text")
 
 
+def _show(value: Any) -> str:
+    if isinstance(value, tuple):
+        return ",".join(_show(x) for x in value)
+    return f"{value:g}" if isinstance(value, float) else str(value)
+
+
+def check_value(tp: Any, value: Any, rng: Range | None, name: str, where: str | None = None) -> None:
+    """Refuse a numeric option value outside its declared range, or a float that is not finite.
+
+    Parameters
+    ----------
+    tp : type annotation
+        The field's (``float``, ``tuple[int, ...]``; other types are not checked).
+    value : the parsed value
+    rng : Range or None
+        The field's declared range (None: any finite number).
+    name : str
+        The option's (flat) name.
+    where : str, optional
+        The user's spelling of it (``--seed``, ``--set synth.seed=-1``), for the message.
+
+    Raises
+    ------
+    OptionsError
+        ``"--seed: seed must be >= 0, got -1"``.
+    """
+    items = value if isinstance(value, tuple) else (value,)
+    for x in items:
+        if isinstance(x, bool) or not isinstance(x, (int, float)):
+            continue
+        why = (rng or Range()).problem(x)
+        if why:
+            what = f"each value of {name}" if isinstance(value, tuple) else name
+            prefix = f"{where}: " if where and where != name else ""
+            raise OptionsError(f"{prefix}{what} {why}, got {_show(value)}")
+
+
+@functools.lru_cache(maxsize=None)
+def _own_fields(cls: type) -> tuple:
+    hints = get_type_hints(cls)
+    return tuple((f.name, hints[f.name], f.metadata.get("range")) for f in dataclasses.fields(cls))
+
+
+def check_fields(options: Any) -> None:
+    """:func:`check_value` on each numeric field of one options dataclass (not the nested ones).
+
+    For ``__post_init__``, so that constructing the options in Python checks them as the CLI does.
+    """
+    for name, tp, rng in _own_fields(type(options)):
+        check_value(tp, getattr(options, name), rng, name)
+
+
 def _set_path(obj: Any, path: tuple, value: Any) -> Any:
     if len(path) == 1:
         return dataclasses.replace(obj, **{path[0]: value})
@@ -200,6 +302,7 @@ def replace_flat(options: Any, flat_name: str, text: Any, *, where: str) -> Any:
         raise OptionsError(f"{where}: {type(options).__name__} has no option {flat_name!r}; options: "
                            f"{', '.join(fields)}")
     value = coerce(f.type, text, where)
+    check_value(f.type, value, f.range, f.name, where)
     try:
         return _set_path(options, f.path, value)
     except (TypeError, ValueError) as exc:  # OptionsError is a ValueError
@@ -228,6 +331,7 @@ def build_options(cls: type, values: dict[str, Any], *, where: Callable[[str], s
         if f is None:
             raise OptionsError(f"{where(name)}: {cls.__name__} has no option {name!r}; options: {', '.join(fields)}")
         parsed[f.path] = (coerce(f.type, value, where(name)), f)
+        check_value(f.type, parsed[f.path][0], f.range, name, where(name))
 
     def construct(tp: type, prefix: tuple, default: Any) -> Any:
         kwargs = {}

@@ -22,6 +22,7 @@ import numpy as np
 
 from ..arrays import readonly_view
 from ..errors import InputError, OptionsError
+from ..options import Range
 from .decomposition import HosvdResult, hosvd
 
 __all__ = ["BuildOptions", "BilinearModel", "compute_priors", "model_from_hosvd", "build_bilinear"]
@@ -31,9 +32,12 @@ __all__ = ["BuildOptions", "BilinearModel", "compute_priors", "model_from_hosvd"
 class BuildOptions:
     """Options of :func:`build_bilinear` (defaults from the paper)."""
 
-    id_dims: int = field(default=50, metadata={"help": "identity dimensions kept (paper: 50); clipped to the number of identities"})
-    exp_dims: int = field(default=25, metadata={"help": "expression dimensions kept (paper: 25); clipped to the number of expressions"})
-    chunk_mib: int = field(default=64, metadata={"help": "size of one float64 vertex slab in MiB (memory / speed trade-off)"})
+    id_dims: int = field(default=50, metadata={"help": "identity dimensions kept (paper: 50); clipped to the number of identities",
+                                                   "range": Range(min=1)})
+    exp_dims: int = field(default=25, metadata={"help": "expression dimensions kept (paper: 25); clipped to the number of expressions",
+                                                   "range": Range(min=1)})
+    chunk_mib: int = field(default=64, metadata={"help": "size of one float64 vertex slab in MiB (memory / speed trade-off)",
+                                                   "range": Range(min=1)})
 
     def __post_init__(self):
         for name in ("id_dims", "exp_dims", "chunk_mib"):

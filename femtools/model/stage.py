@@ -41,24 +41,24 @@ STEPS = ("read", "gram_eigen", "core", "qa_grid", "write")
 class BuildModelOptions:
     """Options of the ``build-model`` stage (defaults from the paper: 50 / 25 dims)."""
 
-    id_dims: int = opt(50, "identity dimensions kept (paper: 50); clipped to the number of identities")
-    exp_dims: int = opt(25, "expression dimensions kept (paper: 25); clipped to the number of expressions")
-    n_identities: int = opt(0, "use the first N testers (0: all)")
-    n_expressions: int = opt(0, "use the first N expressions, neutral first (0: all the first tester has)")
+    id_dims: int = opt(50, "identity dimensions kept (paper: 50); clipped to the number of identities", min=1)
+    exp_dims: int = opt(25, "expression dimensions kept (paper: 25); clipped to the number of expressions", min=1)
+    n_identities: int = opt(0, "use the first N testers (0: all)", min=0)
+    n_expressions: int = opt(0, "use the first N expressions, neutral first (0: all the first tester has)", min=0)
     source: Literal["auto", "bs", "obj"] = opt("auto", "read shape.bs or the OBJs (auto: shape.bs where present)")
     units: Literal["auto", "mm", "cm", "dm", "m", "um"] = opt(
         "auto", "unit of the dataset files (auto: inferred from head size)")
     qa: bool = opt(True, "write the reconstruction QA (exact error at the chosen dims, error grid, spectra)")
     qa_id_dims: tuple[int, ...] = opt(
         (5, 10, 20, 30, 40, 50, 100), "identity dims of the QA error grid (values above the identity count are "
-                                      "dropped; full rank and the model's dims are always added)")
+                                      "dropped; full rank and the model's dims are always added)", min=1)
     qa_exp_dims: tuple[int, ...] = opt(
         (5, 10, 15, 20, 25, 35), "expression dims of the QA error grid (full rank and the model's dims are always "
-                                 "added)")
+                                 "added)", min=1)
     qa_vertices: int = opt(200, "vertices in the seeded sample the QA grid is evaluated on (0: all; the chosen dims "
-                                "always use all)")
-    qa_seed: int = opt(0, "seed of the QA vertex sample")
-    chunk_mib: int = opt(64, "size of one float64 vertex slab in MiB (memory / speed trade-off)")
+                                "always use all)", min=0)
+    qa_seed: int = opt(0, "seed of the QA vertex sample", min=0)
+    chunk_mib: int = opt(64, "size of one float64 vertex slab in MiB (memory / speed trade-off)", min=1)
 
     def __post_init__(self):
         for name in ("id_dims", "exp_dims", "chunk_mib"):

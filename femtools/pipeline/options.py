@@ -26,7 +26,7 @@ class PipelineOptions:
     semantics: str = opt("", "user-marked semantics file to import for real data (docs/semantics.md); "
                              "synthetic: generated")
     preset: Literal["default", "small"] = opt("default", "size of the synthetic default (small: 20 x 10, for tests)")
-    seed: int = opt(0, "seed of the synthetic default")
+    seed: int = opt(0, "seed of the synthetic default", min=0)
     force: bool = opt(False, "rerun every stage even when its inputs and options are unchanged")
 
     def __post_init__(self):

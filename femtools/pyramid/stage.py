@@ -45,16 +45,16 @@ STEPS = ("read", "decimate", "quality", "carry", "report")
 class DecimateOptions:
     """Options of the ``decimate`` stage (levels from the paper: 8K, 4K, 2K)."""
 
-    levels: tuple[int, ...] = opt((8000, 4000, 2000), "target vertex counts, strictly decreasing (paper: 8K, 4K, 2K)")
+    levels: tuple[int, ...] = opt((8000, 4000, 2000), "target vertex counts, strictly decreasing (paper: 8K, 4K, 2K)", min=4)
     method: Method = opt(
         DEFAULT_METHOD, "QSlim back end: MeshLab's quadric edge collapse without optimal placement (vertex subset, "
         "no flips) or fast-simplification (faster; vertices snapped back, may flip a few faces)")
     chained: bool = opt(True, "decimate each level from the previous one (nested levels: coarse vertices are "
                               "vertices of every finer level) instead of each from full resolution")
-    quality_pairs: int = opt(10, "seeded training (identity, expression) pairs measured besides the mean face")
-    seed: int = opt(0, "seed of the quality sample")
+    quality_pairs: int = opt(10, "seeded training (identity, expression) pairs measured besides the mean face", min=0, max=10_000)
+    seed: int = opt(0, "seed of the quality sample", min=0)
     render: bool = opt(True, "write the QA report with renders (needs off-screen OpenGL)")
-    image_size: tuple[int, ...] = opt((360, 420), "width,height of one render panel in pixels")
+    image_size: tuple[int, ...] = opt((360, 420), "width,height of one render panel in pixels", min=16, max=8192)
 
     def __post_init__(self):
         levels = tuple(int(k) for k in self.levels)

@@ -58,9 +58,9 @@ class QAOptions:
     render: bool = opt(True, "Render figures off-screen (needs EGL or OSMesa); --no-render writes stats only.")
     views: Literal["front", "three_quarter", "side", "all"] = opt(
         "all", "Views of the mesh figure: one view or all three side by side.")
-    image_size: tuple[int, ...] = opt((480, 480), "Width,height of each figure panel in pixels.")
+    image_size: tuple[int, ...] = opt((480, 480), "Width,height of each figure panel in pixels.", min=64, max=4096)
     show_edges: bool = opt(False, "Draw the wireframe on the figure.")
-    zero_area_mm2: float = opt(ZERO_AREA_MM2, "Faces with at most this area (mm^2) count as degenerate.")
+    zero_area_mm2: float = opt(ZERO_AREA_MM2, "Faces with at most this area (mm^2) count as degenerate.", min=0)
 
     def __post_init__(self):
         if len(self.image_size) != 2 or not all(64 <= int(s) <= 4096 for s in self.image_size):

@@ -41,6 +41,7 @@ from ..errors import InputError, OptionsError
 from ..geometry.masks import eligible_vertices
 from ..geometry.stats import distance_stats
 from ..geometry.surface import SurfaceQuery, reject_pairs, vertex_normals
+from ..options import Range
 from .landmarks import prior_energy
 from .results import StepResult
 from .rigid import RigidTransform, umeyama
@@ -53,34 +54,34 @@ class DenseFitOptions:
     """Options of :func:`fit_dense` (registration step 2)."""
 
     max_distance_mm: float = field(default=3.0, metadata={
-        "help": "final pair rejection distance in mm (paper: 3 mm)"})
+        "help": "final pair rejection distance in mm (paper: 3 mm)", "range": Range(gt=0)})
     max_normal_angle_deg: float = field(default=45.0, metadata={
-        "help": "reject pairs whose normals differ by more than this angle in degrees (<= 0: no test)"})
+        "help": "reject pairs whose normals differ by more than this angle in degrees (<= 0: no test)", "range": Range(max=180)})
     lambda_id: float = field(default=1.0, metadata={
-        "help": "identity prior weight lambda of eq. (4), mm^2 per squared standard deviation"})
+        "help": "identity prior weight lambda of eq. (4), mm^2 per squared standard deviation", "range": Range(min=0)})
     lambda_exp: float = field(default=1.0, metadata={
-        "help": "expression prior weight (used with free_expression)"})
+        "help": "expression prior weight (used with free_expression)", "range": Range(min=0)})
     point_to_plane: bool = field(default=True, metadata={
         "help": "minimise point-to-plane instead of point-to-point distances"})
     free_expression: bool = field(default=False, metadata={
         "help": "also fit the expression weights beta (else fixed at mu_beta as in eq. 4)"})
-    max_iter: int = field(default=30, metadata={"help": "maximum correspondence rounds"})
+    max_iter: int = field(default=30, metadata={"help": "maximum correspondence rounds", "range": Range(min=1)})
     inner_iter: int = field(default=2, metadata={
-        "help": "pose / shape sweeps per correspondence round"})
+        "help": "pose / shape sweeps per correspondence round", "range": Range(min=1)})
     tol: float = field(default=1e-3, metadata={
-        "help": "stop when the energy falls by less than this fraction in one round"})
+        "help": "stop when the energy falls by less than this fraction in one round", "range": Range(min=0)})
     min_pairs: int = field(default=100, metadata={
-        "help": "fail when fewer pairs survive rejection (no overlap with the donor)"})
+        "help": "fail when fewer pairs survive rejection (no overlap with the donor)", "range": Range(min=3)})
     stride: int = field(default=1, metadata={
-        "help": "use every stride-th eligible model vertex (1: all)"})
+        "help": "use every stride-th eligible model vertex (1: all)", "range": Range(min=1)})
     boundary_rings: int = field(default=1, metadata={
-        "help": "also exclude this many vertex rings around the model's boundary loops"})
+        "help": "also exclude this many vertex rings around the model's boundary loops", "range": Range(min=0)})
     schedule_factor: float = field(default=3.0, metadata={
-        "help": "first-round threshold = max(max_distance_mm, factor x median step-1 distance)"})
+        "help": "first-round threshold = max(max_distance_mm, factor x median step-1 distance)", "range": Range(gt=0)})
     schedule_shrink: float = field(default=0.7, metadata={
-        "help": "threshold multiplier per round until max_distance_mm is reached"})
+        "help": "threshold multiplier per round until max_distance_mm is reached", "range": Range(gt=0, lt=1)})
     landmark_weight: float = field(default=10.0, metadata={
-        "help": "weight of each landmark pair relative to one dense pair (0: dense pairs only, as in the paper)"})
+        "help": "weight of each landmark pair relative to one dense pair (0: dense pairs only, as in the paper)", "range": Range(min=0)})
     reject_boundary: bool = field(default=True, metadata={
         "help": "reject pairs whose closest donor point lies on the donor's boundary (rim, holes)"})
 

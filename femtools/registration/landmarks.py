@@ -29,6 +29,7 @@ import numpy as np
 
 from ..errors import InputError, OptionsError
 from ..geometry.stats import distance_stats
+from ..options import Range
 from .results import StepResult
 from .rigid import umeyama
 
@@ -41,17 +42,17 @@ class LandmarkFitOptions:
 
     lambda_id: float = field(default=1.0, metadata={
         "help": "prior weight lambda of eq. (4), mm^2 per squared standard deviation of alpha "
-                "(the paper gives no value; 1.0 keeps 26 landmarks from over-fitting 50 identity weights)"})
-    max_iter: int = field(default=1000, metadata={"help": "maximum alternating (pose, identity) rounds"})
+                "(the paper gives no value; 1.0 keeps 26 landmarks from over-fitting 50 identity weights)", "range": Range(min=0)})
+    max_iter: int = field(default=1000, metadata={"help": "maximum alternating (pose, identity) rounds", "range": Range(min=1)})
     tol: float = field(default=1e-8, metadata={
-        "help": "stop when the energy falls by less than this fraction in one round"})
+        "help": "stop when the energy falls by less than this fraction in one round", "range": Range(min=0)})
     scale: bool = field(default=False, metadata={
         "help": "also estimate a uniform scale (donor in other units, e.g. metres); the model's "
                 "shape is linear in alpha, so scale and identity size trade off and the prior "
                 "settles the split: use it to bring units in, not to measure head size"})
     max_unit_ratio: float = field(default=3.0, metadata={
         "help": "without --scale, fail when the landmark sets differ in size by more than this "
-                "factor (a donor in other units)"})
+                "factor (a donor in other units)", "range": Range(gt=1)})
 
     def __post_init__(self):
         if not (np.isfinite(self.lambda_id) and self.lambda_id >= 0):

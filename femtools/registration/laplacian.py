@@ -82,23 +82,23 @@ class LaplacianOptions:
     stiffness: tuple[float, ...] = opt(
         (3000.0, 100.0, 3.0, 0.03),
         "stiffness schedule, stiff to loose: weight of the Laplacian term relative to the donor "
-        "pull, for a Laplacian normalised to unit mean diagonal")
-    updates_per_stiffness: int = opt(6, "maximum correspondence updates (closest points + solve) per stiffness")
+        "pull, for a Laplacian normalised to unit mean diagonal", gt=0)
+    updates_per_stiffness: int = opt(6, "maximum correspondence updates (closest points + solve) per stiffness", min=1)
     max_distance_mm: float = opt(3.0, "reject a vertex-donor pair farther apart than this at the loosest "
-                                     "stiffness (paper: 3 mm)")
+                                     "stiffness (paper: 3 mm)", gt=0)
     initial_max_distance_mm: float = opt(
         0.0, "rejection distance at the stiffest level, shrinking geometrically to max_distance_mm "
-             "over the schedule; 0: the largest step-2 distance, capped at 10 x max_distance_mm")
+             "over the schedule; 0: the largest step-2 distance, capped at 10 x max_distance_mm", min=0)
     max_normal_angle_deg: float = opt(
         70.0, "reject a pair whose normals differ by more than this angle, degrees (looser than step 2's 45: "
-              "where the parametric fit left a region tilted, 45 rejected the pairs that would fix it)")
+              "where the parametric fit left a region tilted, 45 rejected the pairs that would fix it)", gt=0, max=180)
     tol: float = opt(1e-2, "next stiffness once the energy falls by less than this fraction in one update (at the "
                            "loose levels the energy keeps creeping down by ~0.3 % per update as the mesh slides "
-                           "along the donor: stopping there keeps the correspondence, the surface is already met)")
+                           "along the donor: stopping there keeps the correspondence, the surface is already met)", min=0)
     boundary_weight: float = opt(1.0, "donor-pull weight of boundary vertices (holes, outer rim) relative to interior ones, "
-                                     "pairs rejected as for the others; 0: they only follow the Laplacian")
+                                     "pairs rejected as for the others; 0: they only follow the Laplacian", min=0, max=1)
     landmark_weight: float = opt(10.0, "weight of each landmark's pull to its donor landmark, relative to one closest-point "
-                                       "pair, at every stiffness (0: landmarks are used by step 1 only)")
+                                       "pair, at every stiffness (0: landmarks are used by step 1 only)", min=0)
     reject_boundary: bool = opt(True, "reject pairs whose closest donor point lies on the donor's boundary (rim, holes), "
                                       "except those of the model's own boundary vertices")
 

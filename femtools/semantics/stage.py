@@ -45,7 +45,7 @@ class SemanticsOptions:
         "files, transferred from a reference mesh, or auto (import, else transfer, else synthetic)")
     segments: Literal["auto", "skip"] = opt("auto", "attach the transfer stage's segments when available, or skip")
     render: bool = opt(True, "write the QA report with figures (needs off-screen OpenGL)")
-    image_size: tuple[int, ...] = opt((400, 400), "width,height of one figure panel in pixels")
+    image_size: tuple[int, ...] = opt((400, 400), "width,height of one figure panel in pixels", min=16, max=8192)
 
     def __post_init__(self):
         if self.source not in ("auto", "synthetic", "import", "transfer"):

@@ -40,13 +40,13 @@ STEPS = ("template", "identities", "expressions", "write_facewarehouse", "donor"
 class SynthOptions:
     """Options of the synthetic-data stage (``femtools synth``)."""
 
-    seed: int = opt(0, "Random seed; the same seed writes the same data.")
-    n_identities: int = opt(150, "Number of synthetic testers (FaceWarehouse has 150).")
-    n_expressions: int = opt(47, "Expressions per tester, 1..47 (0 is neutral; FaceWarehouse has 47).")
-    template_vertices: int = opt(11_510, "Approximate vertex count of the FaceWarehouse-layout template.")
-    donor_vertices: int = opt(50_000, "Approximate vertex count of the BFM-layout donor mesh.")
-    n_shape_components: int = opt(15, "Shape principal components of the donor model.")
-    n_albedo_components: int = opt(40, "Albedo principal components of the donor model (at least 20).")
+    seed: int = opt(0, "Random seed; the same seed writes the same data.", min=0)
+    n_identities: int = opt(150, "Number of synthetic testers (FaceWarehouse has 150).", min=2, max=5000)
+    n_expressions: int = opt(47, "Expressions per tester, 1..47 (0 is neutral; FaceWarehouse has 47).", min=1, max=47)
+    template_vertices: int = opt(11_510, "Approximate vertex count of the FaceWarehouse-layout template.", min=1000, max=1_000_000)
+    donor_vertices: int = opt(50_000, "Approximate vertex count of the BFM-layout donor mesh.", min=2000, max=1_000_000)
+    n_shape_components: int = opt(15, "Shape principal components of the donor model.", min=1, max=40)
+    n_albedo_components: int = opt(40, "Albedo principal components of the donor model (at least 20).", min=20, max=199)
     objs: Literal["neutral", "all", "none"] = opt(
         "neutral", "Which OBJ files to write next to shape.bs: neutral only, all expressions, or none.")
 

@@ -72,13 +72,13 @@ def face_files(k: int) -> dict:
 class SampleOptions:
     """Options of ``femtools sample``."""
 
-    n: int = opt(8, "number of random faces (the paper's Fig. 3b shows 8)")
-    seed: int = opt(0, "random seed; the same seed gives the same faces")
-    id_scale: float = opt(1.0, "multiplier of the identity prior's standard deviations (0: mean identity)")
-    exp_scale: float = opt(1.0, "multiplier of the expression prior's standard deviations (0: mean expression)")
-    tex_scale: float = opt(1.0, "multiplier of the albedo standard deviations (0: mean albedo)")
-    ncols: int = opt(4, "faces per row of the grid image")
-    image_size: tuple[int, ...] = opt((300, 300), "width,height of one grid panel in pixels")
+    n: int = opt(8, "number of random faces (the paper's Fig. 3b shows 8)", min=1, max=10_000)
+    seed: int = opt(0, "random seed; the same seed gives the same faces", min=0)
+    id_scale: float = opt(1.0, "multiplier of the identity prior's standard deviations (0: mean identity)", min=0, max=10)
+    exp_scale: float = opt(1.0, "multiplier of the expression prior's standard deviations (0: mean expression)", min=0, max=10)
+    tex_scale: float = opt(1.0, "multiplier of the albedo standard deviations (0: mean albedo)", min=0, max=10)
+    ncols: int = opt(4, "faces per row of the grid image", min=1)
+    image_size: tuple[int, ...] = opt((300, 300), "width,height of one grid panel in pixels", min=16, max=8192)
     figure: bool = opt(True, "render the grid image (needs off-screen OpenGL)")
 
     def __post_init__(self):

@@ -47,8 +47,8 @@ class TransferOptions:
         "barycentric", "correspondence: closest donor surface point with barycentric interpolation (better) or "
         "nearest donor vertex (the paper's way)")
     max_distance_mm: float = opt(3.0, "warn when registered vertices lie farther than this from the donor surface "
-                                     "(the paper's 3 mm outlier threshold)")
-    max_far_fraction: float = opt(0.05, "warn when more than this fraction of vertices is beyond max_distance_mm")
+                                     "(the paper's 3 mm outlier threshold)", gt=0)
+    max_far_fraction: float = opt(0.05, "warn when more than this fraction of vertices is beyond max_distance_mm", min=0, max=1)
     segments: Literal["auto", "require", "skip"] = opt(
         "auto", "transfer the donor's segments when it has them (auto), fail if it has none (require), or skip")
     donor_segment_names: tuple[str, ...] = opt(
@@ -57,11 +57,11 @@ class TransferOptions:
     label_rule: Literal["face", "nearest"] = opt(
         "face", "binary segment label: largest barycentric weight among the closest triangle's corners, or the "
         "nearest donor vertex's label")
-    smoothing_steps: int = opt(3, "heat-diffusion steps for the smooth segment weights (0: none)")
+    smoothing_steps: int = opt(3, "heat-diffusion steps for the smooth segment weights (0: none)", min=0, max=1000)
     smoothing_time: float = opt(2.0, "diffusion time per step in squared mean edge lengths (blur ~ "
-                                    "sqrt(2 * steps * time) edges)")
+                                    "sqrt(2 * steps * time) edges)", min=0)
     qa: bool = opt(True, "write the QA report with figures (needs off-screen OpenGL)")
-    image_size: tuple[int, ...] = opt((400, 400), "width,height of one figure panel in pixels")
+    image_size: tuple[int, ...] = opt((400, 400), "width,height of one figure panel in pixels", min=16, max=8192)
 
     def __post_init__(self):
         if self.mode not in ("barycentric", "nearest"):

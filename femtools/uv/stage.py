@@ -57,15 +57,15 @@ class UVOptions:
                              "a conformal energy, which never flips a triangle), else the whole disc")
     hole_tolerance_mm: float = opt(
         1.0, "a model vertex whose closest donor point is on a hole's rim and farther than this (mm) counts as over "
-             "the hole (it takes the rim's UV; counted in uv.json)")
-    texture_size: int = opt(1024, "texture width = height in pixels")
-    dilation_px: int = opt(8, "margin in pixels filled around the charts from the nearest covered pixel")
+             "the hole (it takes the rim's UV; counted in uv.json)", min=0)
+    texture_size: int = opt(1024, "texture width = height in pixels", min=16, max=16384)
+    dilation_px: int = opt(8, "margin in pixels filled around the charts from the nearest covered pixel", min=0, max=256)
     components: str = opt("all", "principal components to bake: 'all' or a count (the first N)")
     render: bool = opt(True, "write the QA report with figures (needs off-screen OpenGL)")
-    image_size: tuple[int, ...] = opt((400, 400), "width,height of one rendered panel in pixels")
+    image_size: tuple[int, ...] = opt((400, 400), "width,height of one rendered panel in pixels", min=16, max=8192)
     roundtrip_tolerance: float = opt(
         0.02, "warn when the mean texture sampled at the model's UVs differs from the per-vertex transferred "
-              "albedo by more than this (RGB in [0, 1], 99th percentile)")
+              "albedo by more than this (RGB in [0, 1], 99th percentile)", gt=0)
 
     def __post_init__(self):
         if self.method not in METHODS:
