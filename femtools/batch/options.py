@@ -25,9 +25,9 @@ class BatchOptions:
         "", "address of a running Dask scheduler (tcp://host:8786, from `dask scheduler`); empty: start a local "
             "cluster. The build, the manifest's inputs and OUT must be reachable by these paths on every worker")
     n_workers: int = opt(0, "local workers (LocalCluster or process pool), one thread each; 0: one per core "
-                            "(ignored with --scheduler)")
+                            "(ignored with --scheduler)", min=0, max=1024)
     connect_timeout_s: float = opt(5.0, "give up connecting to --scheduler after this many seconds, with an error "
-                                        "(an unreachable address never hangs the batch)")
+                                        "(an unreachable address never hangs the batch)", gt=0, max=86400)
     build_transfer: Literal["scatter", "load"] = opt(
         "scatter", "how Dask workers get the build: scatter (loaded here once, sent to every worker once: 399 MB "
                    "for the default build, 2-3 s to 2 local workers) or load (each worker reads BUILD once, 0.1 s "

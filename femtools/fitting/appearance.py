@@ -96,23 +96,23 @@ __all__ = ["LOSSES", "AppearanceOptions", "LightingFit", "AlbedoFit", "Appearanc
 class AppearanceOptions:
     """Lighting and albedo fit (stages 3 and 4 of ``femtools fit``)."""
 
-    order: int = opt(1, "SH order of the lighting: 1 (the paper's, 4 coefficients per channel) or 2 (9)")
+    order: int = opt(1, "SH order of the lighting: 1 (the paper's, 4 coefficients per channel) or 2 (9)", min=1, max=2)
     loss: Literal["linear", "huber", "soft_l1", "cauchy"] = opt(
         "cauchy", "robust loss on each pixel's RGB residual norm (IRLS), against highlights and shadows")
     robust_scale: float = opt(0.0, "inlier scale of the robust loss, colour units; 0: 2 x the median "
-                                   "residual norm of the current fit, at least 1/255")
+                                   "residual norm of the current fit, at least 1/255", min=0)
     irls_iterations: int = opt(10, "most reweighted solves of the first lighting step, which rejects the "
-                                   "outliers starting from the plain least-squares fit")
+                                   "outliers starting from the plain least-squares fit", min=1)
     step_irls_iterations: int = opt(2, "most reweighted solves of every later lighting or albedo step: each "
                                        "starts from the current fit and each solve lowers the energy, so the "
-                                       "passes need only a few")
+                                       "passes need only a few", min=1)
     irls_tol: float = opt(1e-6, "a solve's reweighting stops when no coefficient moves by more than this, "
-                                "relative to the largest")
+                                "relative to the largest", min=0)
     prior_weight: float = opt(1e-6, "weight of the albedo prior |c|^2 (c in standard deviations) against "
-                                    "the squared RGB residual relative to the squared colour")
-    alternations: int = opt(4, "most lighting-then-albedo passes")
+                                    "the squared RGB residual relative to the squared colour", min=0)
+    alternations: int = opt(4, "most lighting-then-albedo passes", min=1)
     tol: float = opt(5e-4, "the passes stop when the model colour changes by less than this RMS "
-                           "fraction of the colour")
+                           "fraction of the colour", min=0)
     shading: Literal["vertex", "pixel"] = opt(
         "vertex", "image formation: vertex (shade the vertices, interpolate: the renderer's) or pixel "
                   "(shade the interpolated albedo with the hit normal)")
@@ -121,8 +121,8 @@ class AppearanceOptions:
            "alternation alone). The colour is bilinear in the two, and alternating converges slowly along the "
            "directions they share: on synth-frames frames the default fit's albedo RMS error was 0.054 with the "
            "alternation alone and 0.008 with these steps, and the photometric refinement that reads them ended at "
-           "0.347 against 0.263 mm median vertex error (benchmarks/bench_fit.py, hierarchical-alternation-only)")
-    joint_tol: float = opt(1e-4, "the joint steps stop when the energy falls by less than this fraction")
+           "0.347 against 0.263 mm median vertex error (benchmarks/bench_fit.py, hierarchical-alternation-only)", min=0)
+    joint_tol: float = opt(1e-4, "the joint steps stop when the energy falls by less than this fraction", min=0)
 
     def __post_init__(self):
         if self.order not in (1, 2):

@@ -82,7 +82,7 @@ class FitTermsOptions:
 
     landmark_sigma_px: float = opt(
         2.0, "standard deviation of a 2-D landmark, px of a 640-px-wide image (scaled by width / 640): a "
-             "detector's error on a face at ~1 m; the landmark weight is 1 / sigma^2 per px^2")
+             "detector's error on a face at ~1 m; the landmark weight is 1 / sigma^2 per px^2", gt=0)
     use_contours: bool = opt(
         True, "fit the 17 face-contour landmarks (point-to-line, on the silhouette vertex of each contour line) "
               "when the frame has them")
@@ -90,21 +90,21 @@ class FitTermsOptions:
         2.0, "standard deviation of a contour landmark across the image contour, px of a 640-px-wide image "
              "(scaled by width / 640 like landmark_sigma_px); weight 1 / sigma^2 per px^2. Measured on landmark "
              "fits at the 2K level (1.5 px noise, yaw 0-60): 1, 2, 3, 4 px gave 1.64, 1.61, 1.62, 1.65 mm of "
-             "shape error and 2.55, 2.50, 2.60, 2.60 deg of rotation error; without contours 1.73 mm, 3.71 deg")
+             "shape error and 2.55, 2.50, 2.60, 2.60 deg of rotation error; without contours 1.73 mm, 3.71 deg", gt=0)
     depth_sigma_mm: float = opt(
         1.5, "standard deviation of a point-to-plane depth residual, mm: Kinect v1 axial noise at 1 m; the "
-             "depth weight is 1 / sigma^2 per mm^2")
+             "depth weight is 1 / sigma^2 per mm^2", gt=0)
     depth_loss: Literal["huber", "cauchy", "soft_l1", "linear"] = opt(
         "huber", "robust loss of the depth term (scipy's definitions, applied as IRLS weights): huber is as "
                  "accurate as linear on Kinect noise; cauchy (redescending) resists an occluder or outlier blob "
                  "inside the gate (an 8 mm bump: 0.4 mm median error against 2.2 huber, 3.9 linear)")
     depth_loss_scale_mm: float = opt(
         2.0, "inlier scale of the robust loss, mm (Huber: residuals beyond it count linearly); ~1.35 sigma, "
-             "Huber's 95%-efficiency constant")
+             "Huber's 95%-efficiency constant", gt=0)
     depth_max_distance_mm: float = opt(
-        3.0, "reject a depth pair whose point-to-plane distance exceeds this, mm (paper II-B: 3 mm)")
+        3.0, "reject a depth pair whose point-to-plane distance exceeds this, mm (paper II-B: 3 mm)", gt=0)
     depth_max_normal_angle_deg: float = opt(
-        45.0, "reject a depth pair whose model and depth normals differ by more than this, degrees")
+        45.0, "reject a depth pair whose model and depth normals differ by more than this, degrees", gt=0, max=180)
     depth_association: Literal["pixel", "vertex"] = opt(
         "pixel", "projective association: each depth pixel with the model point its ray hits (ray cast, "
                  "KinectFusion's), or each visible model vertex with the depth where it projects "
@@ -123,10 +123,10 @@ class FitTermsOptions:
         0, "at most (about) this many depth pairs per association, chosen by a fixed hash of the depth pixel (the "
            "same pixels every association), the weight scaled by all / kept; 0: all (measured at 640x480, 21.7K "
            "pairs, schedule 2000,4000,full at 160/320/640: 8000 raised the median vertex error from 0.257 to "
-           "0.292 mm)")
+           "0.292 mm)", min=0)
     lambda_id: float = opt(1.0, "weight of the identity prior (1: the Gaussian prior of the model against "
-                                "residuals whitened by their sigmas)")
-    lambda_exp: float = opt(1.0, "weight of the expression prior (as lambda_id)")
+                                "residuals whitened by their sigmas)", min=0)
+    lambda_exp: float = opt(1.0, "weight of the expression prior (as lambda_id)", min=0)
 
     def __post_init__(self):
         if not (self.landmark_sigma_px > 0 and self.contour_sigma_px > 0 and self.depth_sigma_mm > 0

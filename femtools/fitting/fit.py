@@ -67,15 +67,15 @@ class FitOptions:
     image_widths: tuple[int, ...] = opt(
         (160, 640), "image-pyramid width of each level, px: the frame is halved while it stays at least this "
                     "wide (a 640x480 frame: 160x120, then 640x480); the last value repeats for the remaining "
-                    "levels, and a schedule with fewer levels takes the last values (one level: 640)")
+                    "levels, and a schedule with fewer levels takes the last values (one level: 640)", min=16)
     rounds: tuple[int, ...] = opt(
         (5, 2), "stage-1 association rounds per level, the last value repeating: the first level needs the "
                    "coarse rejection rounds from the rigid start, later ones refine; the last level needs 2 to "
-                   "test convergence (the association must be stable between two rounds)")
+                   "test convergence (the association must be stable between two rounds)", min=1)
     iterations_per_round: tuple[int, ...] = opt(
         (6, 2), "stage-1 Levenberg-Marquardt steps per round, per level (the last value repeating); the last "
                 "level's stage 1 is only the photometric refinement's start (2 and 4 steps ended at the same error, "
-                "2 in 5 % less time)")
+                "2 in 5 % less time)", min=1)
     appearance_levels: tuple[str, ...] = opt(
         ("first", "last"), "levels after whose stage 1 the lighting and albedo are fitted (stages 3-4), each warm-"
                            "started from the previous fit: level names, or first / last of the schedule; empty: none")
@@ -88,8 +88,8 @@ class FitOptions:
                                                     "prior terms (stages 1 and 5)")
     coarse_distance_mm: tuple[float, ...] = opt(
         (15.0, 6.0), "depth rejection distance of the first level's first rounds, mm, before "
-                     "terms.depth_max_distance_mm (the rigid start of the mean face is often 5-10 mm off)")
-    iterations_no_depth: int = opt(40, "most Levenberg-Marquardt steps per level of a fit without depth")
+                     "terms.depth_max_distance_mm (the rigid start of the mean face is often 5-10 mm off)", gt=0)
+    iterations_no_depth: int = opt(40, "most Levenberg-Marquardt steps per level of a fit without depth", min=1)
     appearance: AppearanceOptions = opt(
         AppearanceOptions(order=2), "stages 3-4 (SH lighting, albedo); order 2 by default here (beyond the paper's "
                                     "1): the frames' light has the second band, and order 1 left 0.365 mm median "
@@ -102,12 +102,12 @@ class FitOptions:
     occlusion_mm: float = opt(
         10.0, "leave out of the lighting and albedo fit a face pixel where the measured depth lies more than this "
               "in front of the model (an occluder); 0: keep them. The photometric stage has its own "
-              "photometric.occlusion_mm")
+              "photometric.occlusion_mm", min=0)
     appearance_max_pixels: int = opt(6000, "at most this many face pixels in the lighting and albedo solves "
-                                           "(an even subset)")
+                                           "(an even subset)", min=100)
     max_landmark_rms_px: float = opt(
-        12.0, "a fit whose final inner-landmark RMS exceeds this (px of a 640-wide image) is diverged")
-    max_depth_rms_mm: float = opt(3.0, "a fit whose final depth RMS exceeds this (mm) is diverged")
+        12.0, "a fit whose final inner-landmark RMS exceeds this (px of a 640-wide image) is diverged", gt=0)
+    max_depth_rms_mm: float = opt(3.0, "a fit whose final depth RMS exceeds this (mm) is diverged", gt=0)
 
     def __post_init__(self):
         if not self.level_schedule:

@@ -60,18 +60,18 @@ class LandmarksDepthOptions:
 
     terms: FitTermsOptions = opt(FitTermsOptions(), "weights and robustness of the terms")
     use_depth: bool = opt(True, "fit the depth term when the frame has depth (false: landmarks and priors only)")
-    rounds: int = opt(5, "most outer rounds (associate the depth pairs, then Levenberg-Marquardt steps)")
-    iterations_per_round: int = opt(6, "most Levenberg-Marquardt steps between two associations")
-    iterations_no_depth: int = opt(40, "most Levenberg-Marquardt steps of each round of a fit without depth")
+    rounds: int = opt(5, "most outer rounds (associate the depth pairs, then Levenberg-Marquardt steps)", min=1)
+    iterations_per_round: int = opt(6, "most Levenberg-Marquardt steps between two associations", min=1)
+    iterations_no_depth: int = opt(40, "most Levenberg-Marquardt steps of each round of a fit without depth", min=1)
     contour_rounds_no_depth: int = opt(
         2, "most rounds of a fit without depth: Levenberg-Marquardt on the current contour picks, then picking "
            "again at the result; it stops when the picks stay (or return to earlier ones). Measured at the 2K "
-           "level (benchmarks/bench_fit_landmarks.py, PnP start): 3 rounds gave the same errors")
+           "level (benchmarks/bench_fit_landmarks.py, PnP start): 3 rounds gave the same errors", min=1)
     contour_rounds_warm: int = opt(
         1, "the same for a fit started from a previous fit's picks (tracking: the picks made at the end of the "
            "last frame's fit start this one, and this one's end picks for the next). Measured at the 2K level, "
            "2 degrees of yaw between frames: 1 round 1.95 ms, 1.35 mm shape and 2.1 deg rotation error; 2 rounds "
-           "3.6 ms, 1.35 mm, 1.9 deg")
+           "3.6 ms, 1.35 mm, 1.9 deg", min=1)
     contour_visibility: Literal["auto", "raycast", "backface"] = opt(
         "auto", "which contour-line vertices count as seen when picking the silhouette vertex: raycast (the "
                 "renderer, the rule of femtools synth-frames exactly; 2.4 ms per pick at the 2K level, plus 1.1 ms "
@@ -83,19 +83,19 @@ class LandmarksDepthOptions:
                 "round 1.35 vs 1.27 mm, 2.0 vs 2.0 deg, at 2.1 vs 7.1 ms; with depth (8 Kinect-noise frames at "
                 "160x120) 1.080 vs 1.080 mm median, 1 vs 33 ms of picking per fit")
     contour_grazing_cos: float = opt(GRAZING_COS, "silhouette rule: |n . view| below which a contour vertex counts "
-                                                  "as grazing (as synth-frames' landmarks_grazing_cos)")
+                                                  "as grazing (as synth-frames' landmarks_grazing_cos)", gt=0, lt=1)
     coarse_distance_mm: tuple[float, ...] = opt(
         (15.0, 6.0), "rejection distance of the first rounds, mm, before terms.depth_max_distance_mm: the "
-                     "rigid start of the mean face is often 5-10 mm off")
+                     "rigid start of the mean face is often 5-10 mm off", gt=0)
     association_tol: float = opt(0.02, "converged when fewer than this fraction of the depth pairs changed "
-                                       "between the last two rounds (and the round's LM converged)")
+                                       "between the last two rounds (and the round's LM converged)", min=0, lt=1)
     motion_tol_mm: float = opt(0.01, "or when a round at the final rejection distance moved no fitted model point "
-                                     "by more than this, mm (pairs at the gate may flip from round to round)")
-    tol: float = opt(1e-9, "relative tolerance of the LM cost-decrease, step and gradient tests")
+                                     "by more than this, mm (pairs at the gate may flip from round to round)", min=0)
+    tol: float = opt(1e-9, "relative tolerance of the LM cost-decrease, step and gradient tests", gt=0)
     tol_no_depth: float = opt(
         1e-3, "the relative cost-decrease tolerance without depth: the landmarks' noise (1-2 px) leaves the cost at chi^2 / 2 ~ 20-100, "
               "where a decrease of 1e-3 of it moves the fit by a fraction of its uncertainty; measured at the 2K "
-              "level: one LM step fewer per round than 1e-9 (2.3 vs 3.1), the same errors (1.43 mm, 2.2 deg)")
+              "level: one LM step fewer per round than 1e-9 (2.3 vs 3.1), the same errors (1.43 mm, 2.2 deg)", gt=0)
 
     def __post_init__(self):
         if min(self.rounds, self.iterations_per_round, self.iterations_no_depth, self.contour_rounds_no_depth,

@@ -25,15 +25,15 @@ class TrackTermsOptions:
     """Weights of the per-frame terms (units in each help text)."""
 
     landmark_sigma_px: float = opt(2.0, "standard deviation of a 2-D landmark, px of a 640-px-wide image "
-                                        "(scaled by width / 640), as the one-frame fit")
-    depth_sigma_mm: float = opt(1.5, "standard deviation of a point-to-plane depth residual, mm (Kinect v1 at 1 m)")
+                                        "(scaled by width / 640), as the one-frame fit", gt=0)
+    depth_sigma_mm: float = opt(1.5, "standard deviation of a point-to-plane depth residual, mm (Kinect v1 at 1 m)", gt=0)
     depth_loss: Literal["huber", "cauchy", "soft_l1", "linear"] = opt("huber", "robust loss of the depth term")
-    depth_loss_scale_mm: float = opt(2.0, "inlier scale of the depth loss, mm")
+    depth_loss_scale_mm: float = opt(2.0, "inlier scale of the depth loss, mm", gt=0)
     depth_max_distance_mm: float = opt(3.0, "reject a depth pair farther than this from the model's tangent "
-                                            "plane, mm (paper II-B: 3 mm)")
+                                            "plane, mm (paper II-B: 3 mm)", gt=0)
     reinit_distance_mm: tuple[float, ...] = opt(
         (15.0, 6.0), "rejection distances of the first rounds after a (re-)initialisation from landmarks, mm, "
-                     "before depth_max_distance_mm (the rigid start of the mean face can be 5-10 mm off)")
+                     "before depth_max_distance_mm (the rigid start of the mean face can be 5-10 mm off)", gt=0)
     depth_region: Literal["all", "face"] = opt(
         "all", "vertices that pair with depth: every visible one (as the one-frame fit) or the face region "
                "only (inside the landmark outline)")
@@ -45,13 +45,13 @@ class TrackTermsOptions:
         1.5, "also reject a depth pair whose depth differs from the vertex's by more than this times the gate: "
              "a sample on an occluder (the nose before a turned cheek) passes the point-to-plane gate at grazing "
              "incidence; measured at 640x480, 2K, yaw to 60 deg: posed error 0.90 -> 0.75 mm, expression 0.98 "
-             "-> 0.82 mm against no ray gate, as good as ray-cast visibility (0.73, 0.80) at no cost")
-    lambda_exp: float = opt(1.0, "weight of the expression prior (1: the model's Gaussian prior)")
+             "-> 0.82 mm against no ray gate, as good as ray-cast visibility (0.73, 0.80) at no cost", gt=0)
+    lambda_exp: float = opt(1.0, "weight of the expression prior (1: the model's Gaussian prior)", min=0)
     color_weight: float = opt(0.0, "weight of the per-vertex colour term on pose and beta (paper III-B's colour "
-                                   "fit), against residuals whitened by color_sigma; 0: lighting only")
-    color_sigma: float = opt(0.02, "standard deviation of a colour residual, [0, 1] units")
+                                   "fit), against residuals whitened by color_sigma; 0: lighting only", min=0)
+    color_sigma: float = opt(0.02, "standard deviation of a colour residual, [0, 1] units", gt=0)
     color_loss: Literal["huber", "cauchy", "soft_l1", "linear"] = opt("cauchy", "robust loss of the colour term")
-    edge_jump_mm: float = opt(10.0, "a depth sample whose four pixels span more than this is dropped (an edge), mm")
+    edge_jump_mm: float = opt(10.0, "a depth sample whose four pixels span more than this is dropped (an edge), mm", gt=0)
 
     def __post_init__(self):
         if min(self.landmark_sigma_px, self.depth_sigma_mm, self.depth_loss_scale_mm, self.color_sigma,
@@ -72,14 +72,14 @@ class TrackTermsOptions:
 class LostOptions:
     """When a frame counts as lost (then it is re-initialised from its landmarks)."""
 
-    min_landmarks: int = opt(6, "fewest valid inner landmarks a frame needs (fewer: lost, not fitted)")
-    landmark_rms_px: float = opt(8.0, "lost when the landmark RMS exceeds this, px of a 640-px-wide image")
+    min_landmarks: int = opt(6, "fewest valid inner landmarks a frame needs (fewer: lost, not fitted)", min=4, max=49)
+    landmark_rms_px: float = opt(8.0, "lost when the landmark RMS exceeds this, px of a 640-px-wide image", gt=0)
     depth_rms_mm: float = opt(4.0, "lost when the RMS point-to-plane distance of the visible vertices within "
-                                   "the first re-initialisation gate exceeds this, mm")
+                                   "the first re-initialisation gate exceeds this, mm", gt=0)
     min_depth_fraction: float = opt(0.3, "lost when fewer than this fraction of the visible vertices with a depth "
-                                         "sample pass the final rejection gate")
+                                         "sample pass the final rejection gate", min=0, lt=1)
     max_gap: int = opt(10, "a gap of more frame numbers than this ends the motion history: the next frame "
-                           "starts from its landmarks instead of the constant-velocity prediction")
+                           "starts from its landmarks instead of the constant-velocity prediction", min=0)
 
     def __post_init__(self):
         if self.min_landmarks < 4 or self.max_gap < 0:
@@ -95,29 +95,29 @@ class TrackOptions:
     level: str = opt("2000", "pyramid level tracked: a vertex count (2000, 4000, 8000) or full")
     identity: Literal["first", "keyframes"] = opt(
         "first", "identity and albedo from the first trackable frame (the paper) or from K keyframes jointly")
-    keyframes: int = opt(5, "K, keyframes of the joint identity fit, spread evenly over the sequence")
-    identity_rounds: int = opt(4, "association rounds of the joint keyframe fit")
-    identity_iterations: int = opt(8, "most Levenberg-Marquardt steps per round of the joint keyframe fit")
+    keyframes: int = opt(5, "K, keyframes of the joint identity fit, spread evenly over the sequence", min=1)
+    identity_rounds: int = opt(4, "association rounds of the joint keyframe fit", min=1)
+    identity_iterations: int = opt(8, "most Levenberg-Marquardt steps per round of the joint keyframe fit", min=1)
     smooth_beta: float = opt(0.0, "weight of the temporal prior on beta towards the constant-velocity "
-                                  "prediction, residual (beta - prediction) / sigma_beta; 0: none (the paper)")
+                                  "prediction, residual (beta - prediction) / sigma_beta; 0: none (the paper)", min=0)
     smooth_pose: float = opt(0.0, "weight of the temporal prior on the pose, residuals in smooth_sigma_deg "
-                                  "and smooth_sigma_mm; 0: none (the paper)")
-    smooth_sigma_deg: float = opt(1.0, "rotation scale of the pose prior, degrees")
-    smooth_sigma_mm: float = opt(2.0, "translation scale of the pose prior, mm")
-    rigid_iterations: int = opt(3, "most LM steps of the rigid step (pose from the upper face) per frame")
-    iterations: int = opt(4, "most LM steps on pose and beta per association round")
+                                  "and smooth_sigma_mm; 0: none (the paper)", min=0)
+    smooth_sigma_deg: float = opt(1.0, "rotation scale of the pose prior, degrees", gt=0)
+    smooth_sigma_mm: float = opt(2.0, "translation scale of the pose prior, mm", gt=0)
+    rigid_iterations: int = opt(3, "most LM steps of the rigid step (pose from the upper face) per frame", min=0)
+    iterations: int = opt(4, "most LM steps on pose and beta per association round", min=1)
     rounds: int = opt(1, "association rounds per tracked frame (the rigid step runs in the first); measured "
                          "at 2K on three synth-frames sequences: 2 rounds gave the same errors (0.82 mm expression "
-                         "at 640x480) for 35% more time; a prediction off by more than the gate adds rounds")
-    reinit_rounds: int = opt(4, "association rounds of a frame re-initialised from landmarks")
+                         "at 640x480) for 35% more time; a prediction off by more than the gate adds rounds", min=1)
+    reinit_rounds: int = opt(4, "association rounds of a frame re-initialised from landmarks", min=1)
     lighting_iterations: int = opt(2, "reweighted solves of the per-frame SH lighting (started from the "
-                                      "previous frame's)")
+                                      "previous frame's)", min=0)
     meshes: Literal["none", "level", "full"] = opt(
         "none", "write one posed mesh per frame (PLY, colour camera frame): none, the tracked level, or the "
                 "full-resolution model (same parameters)")
     video: bool = opt(True, "write the overlay video of the fit on the RGB (MP4 with imageio-ffmpeg, else GIF)")
     video_max_frames: int = opt(150, "most frames in the overlay video (evenly spaced; a GIF holds them all until "
-                                          "it is written, ~80 KB each at 480 px wide)")
+                                          "it is written, ~80 KB each at 480 px wide)", min=1)
     terms: TrackTermsOptions = opt(TrackTermsOptions(), "per-frame terms")
     lost: LostOptions = opt(LostOptions(), "lost-frame detection")
     identity_source: Literal["fit", "level"] = opt(
