@@ -74,3 +74,93 @@ def test_detect_errors(tmp_path):
         detect_dataset(tmp_path / "a.txt")
     np.savez(tmp_path / "x.npz", neutral=np.zeros((2, 3)))
     assert not check_dataset(tmp_path / "x.npz").ok
+
+
+# ------------------------------------------------------------------ Biwi: every frame (issue 17, item 14)
+
+
+def _biwi_sequence(folder, n_frames=6, seed=0):
+    """A Biwi sequence written by the library: 32x24 frames with holes, so the .bin files hold many runs."""
+    from femtools.geometry.camera import Camera, Pose
+    from femtools.rgbd.biwi import write_biwi
+    from femtools.rgbd.frame import Frame
+
+    cam = Camera(fx=60.0, fy=60.0, cx=15.5, cy=11.5, width=32, height=24)
+    rng = np.random.default_rng(seed)
+    frames = []
+    for n in range(n_frames):
+        depth = rng.integers(600, 900, cam.shape).astype(float)
+        depth[rng.random(cam.shape) < 0.3] = np.nan
+        frames.append(Frame(rgb=rng.random((24, 32, 3)), depth=depth, color_camera=cam, depth_camera=cam,
+                            depth_to_color=Pose(np.eye(3), [-25.0, 0.0, 0.0]), index=n))
+    return write_biwi(folder, frames, head_poses={n: (np.eye(3), np.array([0.0, 0.0, 800.0]))
+                                                   for n in range(n_frames)})
+
+
+def test_biwi_check_walks_every_frame_and_finds_a_bin_truncated_in_frame_3(tmp_path):
+    seq = _biwi_sequence(tmp_path / "hpdb" / "01")
+    calls = []
+    rep = check_dataset(tmp_path / "hpdb", progress=lambda done, total, label=None: calls.append((done, total)))
+    assert rep.name == "biwi" and rep.ok, rep.to_dict()
+    rows = {c: (ok, d) for c, ok, d in rep.checks}
+    assert rows["every frame"] == (True, "6 frames: depth runs whole, colour sizes as the first frame's")
+    assert calls[-1] == (6, 6)
+    # before issue 17 only frame 0 was decoded: this copy passed with "all checks passed"
+    bad = seq / "frame_00003_depth.bin"
+    bad.write_bytes(bad.read_bytes()[:-7])
+    rep = check_dataset(tmp_path / "hpdb")
+    ok, detail = {c: (ok, d) for c, ok, d in rep.checks}["every frame"]
+    assert not rep.ok and not ok
+    assert detail.startswith(f"{bad}: truncated depth file") and "frame_00000" not in detail
+
+
+def test_biwi_frame_size_and_corrupt_runs_are_named(tmp_path):
+    import struct
+
+    from femtools.rgbd.biwi import write_depth_bin
+
+    seq = _biwi_sequence(tmp_path / "01", n_frames=5)
+    write_depth_bin(seq / "frame_00002_depth.bin", np.full((12, 16), 700.0))  # another size
+    p = seq / "frame_00004_depth.bin"
+    data = bytearray(p.read_bytes())
+    data[8:16] = struct.pack("<ii", 10, 10 ** 6)  # a run longer than the image
+    p.write_bytes(bytes(data))
+    rep = check_dataset(tmp_path / "01", "biwi")
+    detail = {c: d for c, _, d in rep.checks}["every frame"]
+    assert "frame_00002_depth.bin: depth is 16x12, the sequence's first frame is 32x24" in detail
+    assert "frame_00004_depth.bin: corrupt run at byte 8" in detail
+
+
+def test_scan_depth_bin_agrees_with_the_decoder_on_every_cut(tmp_path):
+    from femtools.errors import InputError
+    from femtools.rgbd.biwi import encode_depth_bin, read_depth_bin
+    from femtools.rgbd.manifest_checks import scan_depth_bin
+
+    rng = np.random.default_rng(3)
+    depth = rng.integers(500, 1500, (6, 8)).astype(float)
+    depth[rng.random(depth.shape) < 0.4] = np.nan
+    data = encode_depth_bin(depth)
+    p = tmp_path / "d.bin"
+    for cut in list(range(len(data))) + [len(data), len(data) + 2]:
+        p.write_bytes(data[:cut] if cut <= len(data) else data + b"\0\0")
+        try:
+            read_depth_bin(p)
+            decoded = True
+        except InputError:
+            decoded = False
+        problem = scan_depth_bin(p, (8, 6))
+        assert (problem is None) == decoded, (cut, problem)
+        assert problem is None or problem.startswith(str(p))
+
+
+def test_datasets_check_cli_fails_on_the_truncated_frame(tmp_path):
+    from click.testing import CliRunner
+    from femtools_cli.main import main
+
+    seq = _biwi_sequence(tmp_path / "hpdb" / "01")
+    bad = seq / "frame_00003_depth.bin"
+    bad.write_bytes(bad.read_bytes()[:-7])
+    r = CliRunner().invoke(main, ["datasets", "check", str(tmp_path / "hpdb")])
+    assert r.exit_code == 1, r.output
+    assert f"[FAIL] every frame: {bad}: truncated depth file" in r.output
+    assert r.output.strip().endswith("datasets check: FAILED")

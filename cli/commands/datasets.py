@@ -10,6 +10,7 @@ import click
 from femtools.datasets.manifest import DATASETS, CheckOptions, check_dataset, load_manifest
 from femtools_cli.errors import handle_errors
 from femtools_cli.options import dataclass_options, make_options
+from femtools_cli.progress import progress_bar
 
 
 @click.group("datasets")
@@ -24,14 +25,17 @@ def command() -> None:
               help="Also write the check report as JSON to this file.")
 @handle_errors
 def check(path: Path, json_out: Path | None, **kwargs) -> None:
-    """Check PATH (a FaceWarehouse root, a BFM .mat/.h5, the ICT npz) against its manifest.
+    """Check PATH (a FaceWarehouse root, a BFM .mat/.h5, the ICT npz, a Biwi folder) against its manifest.
 
+    Reads headers and sizes (every frame's depth run lengths for Biwi, with a progress bar).
     Exits 1 when any check fails.
     """
     from femtools.atomic import write_json
 
     options = make_options(CheckOptions, kwargs)
-    report = check_dataset(path, None if options.name == "auto" else options.name, strict=options.strict)
+    with progress_bar("datasets check") as update:
+        report = check_dataset(path, None if options.name == "auto" else options.name, strict=options.strict,
+                               progress=update)
     click.echo(f"datasets check: {report.name} at {report.path}")
     for name, ok, detail in report.checks:
         click.echo(f"  [{'ok' if ok else 'FAIL'}] {name}: {detail}")

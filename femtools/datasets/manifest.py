@@ -3,7 +3,8 @@
 
 :func:`check_dataset` reads headers and array shapes only (``shape.bs`` headers, MAT/HDF5/npz
 array headers), never whole models, so checking a 1 GB FaceWarehouse copy takes well under a
-second per hundred testers.
+second per hundred testers. A Biwi copy gets every frame's depth run lengths walked
+(:func:`femtools.rgbd.manifest_checks.scan_depth_bin`), with progress.
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ import os
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
+from typing import Callable, Literal
 
 import numpy as np
 
@@ -108,9 +109,11 @@ def detect_dataset(path: str | os.PathLike) -> tuple[str, Path]:
 
 
 class _Checks:
-    def __init__(self, strict: bool):
+    def __init__(self, strict: bool, progress: Callable[..., None] | None = None):
         self.rows: list[tuple[str, bool, str]] = []
         self.strict = strict
+        # checkers that walk every frame report progress(done, total, label)
+        self.progress = progress or (lambda done, total, label=None: None)
 
     def add(self, check: str, ok: bool, detail: str) -> bool:
         self.rows.append((check, bool(ok), detail))
@@ -275,7 +278,8 @@ def _checker(name: str):
     return CHECKERS[name]
 
 
-def check_dataset(path: str | os.PathLike, name: str | None = None, *, strict: bool = False) -> CheckReport:
+def check_dataset(path: str | os.PathLike, name: str | None = None, *, strict: bool = False,
+                  progress: Callable[..., None] | None = None) -> CheckReport:
     """Check a dataset copy against its manifest (cheaply: headers and shapes).
 
     Parameters
@@ -287,6 +291,8 @@ def check_dataset(path: str | os.PathLike, name: str | None = None, *, strict: b
     strict : bool
         If True, counts must equal the public release's; otherwise a smaller dataset in the
         same layout passes with the difference noted.
+    progress : callable(done, total, label), optional
+        Called as the checks that visit every frame (Biwi) go.
 
     Returns
     -------
@@ -304,7 +310,7 @@ def check_dataset(path: str | os.PathLike, name: str | None = None, *, strict: b
     man = load_manifest(name)
     if not target.exists():
         raise DatasetError(target, "not found")
-    c = _Checks(strict)
+    c = _Checks(strict, progress)
     try:
         _checker(name)(target, man, c)
     except DatasetError as exc:
