@@ -155,6 +155,7 @@ def test_scan_depth_bin_agrees_with_the_decoder_on_every_cut(tmp_path):
 
 def test_datasets_check_cli_fails_on_the_truncated_frame(tmp_path):
     from click.testing import CliRunner
+
     from femtools_cli.main import main
 
     seq = _biwi_sequence(tmp_path / "hpdb" / "01")
