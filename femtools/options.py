@@ -30,7 +30,7 @@ from typing import Any, Callable, Literal, get_args, get_origin, get_type_hints
 
 from .errors import OptionsError
 
-__all__ = ["opt", "Range", "FlatField", "flat_fields", "coerce", "check_value", "check_fields", "build_options",
+__all__ = ["opt", "Range", "FLOAT_LIMIT", "FlatField", "flat_fields", "coerce", "check_value", "check_fields", "build_options",
            "replace_flat", "type_name", "options_summary"]
 
 
@@ -38,7 +38,9 @@ __all__ = ["opt", "Range", "FlatField", "flat_fields", "coerce", "check_value", 
 class Range:
     """The values a numeric option accepts: bounds inclusive (``min``, ``max``) or not (``gt``, ``lt``).
 
-    Floats must also be finite, whatever the bounds (NaN passes every ``<`` test, so it is named).
+    Floats must also be finite, whatever the bounds (NaN passes every ``<`` test, so it is named),
+    and a float bound left open is :data:`FLOAT_LIMIT`: a sigma of 1e308 overflows when squared
+    (``femtools fit --terms-depth-sigma-mm 1e308`` was an OverflowError traceback).
     """
 
     min: float | None = None
@@ -57,14 +59,26 @@ class Range:
             return ("<= " if hi[-1] == "]" else "< ") + hi[:-1]
         return "any number"
 
+    def for_floats(self) -> Range:
+        """This range with the open ends of a float option closed at -/+ :data:`FLOAT_LIMIT`."""
+        lo = {} if self.min is not None or self.gt is not None else {"min": -FLOAT_LIMIT}
+        hi = {} if self.max is not None or self.lt is not None else {"max": FLOAT_LIMIT}
+        return dataclasses.replace(self, **lo, **hi)
+
     def problem(self, x: Any) -> str | None:
         """Why ``x`` is refused (``"must be >= 0"``), or None."""
+        r = self.for_floats() if isinstance(x, float) else self
         if isinstance(x, float) and not math.isfinite(x):
-            return "must be a finite number" + ("" if str(self) == "any number" else f" {self}")
-        if ((self.min is not None and not x >= self.min) or (self.max is not None and not x <= self.max)
-                or (self.gt is not None and not x > self.gt) or (self.lt is not None and not x < self.lt)):
-            return f"must be {self}"
+            return f"must be a finite number {r}"
+        if ((r.min is not None and not x >= r.min) or (r.max is not None and not x <= r.max)
+                or (r.gt is not None and not x > r.gt) or (r.lt is not None and not x < r.lt)):
+            return f"must be {r}"
         return None
+
+
+#: The magnitude a float option may not exceed unless its range says otherwise (no option needs more,
+#: and squares and reciprocals of it stay far from float overflow).
+FLOAT_LIMIT = 1e12
 
 
 def opt(default: Any, help_text: str, *, min: float | None = None, max: float | None = None,

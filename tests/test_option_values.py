@@ -104,8 +104,11 @@ def test_negative_zero_nan_and_huge_values_are_refused_or_in_range(case):
 def test_nan_is_refused_even_without_a_declared_range():
     from femtools.options import check_value
 
-    with pytest.raises(OptionsError, match="^--x: x must be a finite number, got nan$"):
+    with pytest.raises(OptionsError, match=r"^--x: x must be a finite number in \[-1e\+12, 1e\+12\], got nan$"):
         check_value(float, float("nan"), None, "x", "--x")
+    with pytest.raises(OptionsError, match=r"^x must be > 0 and|^x must be in \(0, 1e\+12\], got 1e\+308$"):
+        # an open upper bound of a float is FLOAT_LIMIT: 1e308 overflowed when squared (fit's sigmas)
+        check_value(float, 1e308, Range(gt=0), "x")
     with pytest.raises(OptionsError, match="^each value of x must be >= 0, got 1,-1$"):
         check_value(tuple[int, ...], (1, -1), Range(min=0), "x")
     check_value(int, 10 ** 30, None, "x")  # unbounded ints stay unbounded
