@@ -15,6 +15,15 @@ snaps each to its nearest mesh vertex and reports the distance: a large snap mea
 was picked on another mesh, or the mesh moved. Points left unticked in MeshLab
 (``active="0"``) are skipped with a warning.
 
+The names are checked against the paper's 26 (:func:`check_landmark_names`), because the
+registration pairs the model's and the donor's landmarks by name (by order only when the names
+differ entirely): names missing from the 26, and names that are not among them, are warnings
+naming the file and the names (with the closest of the 26 for a misspelling); a file that the
+registration cannot use is refused: fewer than 3 points, points on fewer than 3 vertices or on
+one line (the rigid fit needs 3 not on a line), and paper names mixed with other names (a typo:
+such a file would be paired with one of the paper's names by order, not by name) unless
+``other_names=True`` says the other mesh's file uses the same names.
+
 :func:`write_pickpoints_template` writes a PickPoints template (``.pptpl``, the dialog's
 *Load Template*) listing the paper's 26 landmark names, so the names in the ``.pp`` files of
 the model and of the donor are spelt the same (the registration pairs them by name).
@@ -30,15 +39,18 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import InputError
+from .errors import InputError, OptionsError
 from .landmarks import Landmarks
 
 __all__ = ["PickPointsWarning", "PickedPoints", "read_pickpoints", "import_pickpoints", "write_pickpoints_template",
-           "paper_landmark_names", "DEFAULT_MAX_SNAP_MM"]
+           "paper_landmark_names", "check_landmark_names", "DEFAULT_MAX_SNAP_MM", "MIN_LANDMARKS"]
 
 #: Snap distance (mm) above which :func:`import_pickpoints` warns: a click lands within a
 #: triangle, so on a mesh with ~1-2 mm edges an honest pick snaps well under this.
 DEFAULT_MAX_SNAP_MM = 2.0
+
+#: The registration's landmark fit is a rigid (Umeyama) fit: it needs 3 points not on one line.
+MIN_LANDMARKS = 3
 
 
 class PickPointsWarning(UserWarning):
@@ -131,6 +143,84 @@ def paper_landmark_names() -> tuple:
     return tuple(_paper_groups())
 
 
+def _listed(names, limit: int = 8) -> str:
+    return ", ".join(names[:limit]) + (f", ... ({len(names)} in all)" if len(names) > limit else "")
+
+
+def check_landmark_names(path, names, points, *, other_names: bool = False) -> list[str]:
+    """Check picked landmarks for the registration; the warnings to give (each naming ``path``).
+
+    Parameters
+    ----------
+    path : path-like
+        The file, named in every message.
+    names : sequence of str
+        The landmark names, in file order.
+    points : (k, 3) float
+        Their positions (the snapped vertices' positions), mm.
+    other_names : bool
+        Let names other than the paper's 26 stand beside them (a warning, not a refusal).
+
+    Returns
+    -------
+    list of str
+        Warnings: names not among the paper's 26 (with the closest of them), the paper's names
+        missing when the file uses them.
+
+    Raises
+    ------
+    InputError
+        Naming the file: fewer than :data:`MIN_LANDMARKS` landmarks, fewer than 3 distinct
+        positions or all on one line, or the paper's names mixed with others (a misspelling)
+        without ``other_names``.
+    """
+    import difflib
+
+    names = list(names)
+    P = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    if len(names) < MIN_LANDMARKS:
+        raise InputError(path, f"{len(names)} landmark(s) ({', '.join(names)}): the registration's rigid fit needs at "
+                               f"least {MIN_LANDMARKS}, not on one line (the paper marks 26, docs/landmarks.md)")
+    distinct = np.unique(P, axis=0)
+    extent = float(np.ptp(distinct, axis=0).max())
+    sv = np.linalg.svd(distinct - distinct.mean(0), compute_uv=False) if len(distinct) >= 3 else np.zeros(2)
+    # the second singular value is the spread off the best line through the points
+    if len(distinct) < MIN_LANDMARKS:
+        raise InputError(path, f"the {len(names)} landmarks snap to only {len(distinct)} distinct vertex(es): the "
+                               f"registration's rigid fit needs at least {MIN_LANDMARKS}, not on one line")
+    if sv[1] <= 1e-6 * max(extent, 1e-12) * np.sqrt(len(distinct)):
+        raise InputError(path, f"the {len(names)} landmarks lie on one line: the registration's rigid fit needs at "
+                               f"least {MIN_LANDMARKS} not on one line")
+    paper = paper_landmark_names()
+    other = [n for n in names if n not in paper]
+    out = []
+    if other:
+        hints = []
+        for n in other:
+            close = difflib.get_close_matches(n, paper, n=1, cutoff=0.6)
+            hints.append(f"{n} (did you mean {close[0]}?)" if close and close[0] not in names else n)
+        if len(other) == len(names):
+            out.append(f"{path}: none of the {len(names)} names is one of the paper's 26 landmarks (docs/landmarks.md): "
+                       f"{_listed(hints)}; the registration pairs this file with the other mesh's by name (by order "
+                       "if no name matches), so that one must use the same names")
+        elif not other_names:
+            raise InputError(path, f"{len(other)} landmark name(s) not among the paper's 26 (docs/landmarks.md) beside "
+                                   f"{len(names) - len(other)} that are: {_listed(hints)}. The registration pairs the "
+                                   "model's and the donor's landmarks by name, and would pair this file with one of the "
+                                   "paper's names by order only: rename them in MeshLab, or pass --other-names "
+                                   "(other_names=True) if the other mesh's file uses the same names")
+        else:
+            out.append(f"{path}: {len(other)} name(s) not among the paper's 26 landmarks (docs/landmarks.md): "
+                       f"{_listed(hints)}; the other mesh's landmark file must use the same names")
+    used = [n for n in paper if n in names]
+    if used and len(used) < len(paper):
+        missing = [n for n in paper if n not in names]
+        out.append(f"{path}: only {len(used)} of the paper's 26 landmarks; missing: {_listed(missing)}; the "
+                   "registration pairs the model's and the donor's files by name, so the other mesh's file must list "
+                   f"the same {len(names)}")
+    return out
+
+
 def write_pickpoints_template(path: str | os.PathLike, names=None) -> Path:
     """Write a MeshLab PickPoints template (``.pptpl``) of landmark names, atomically.
 
@@ -160,7 +250,8 @@ def write_pickpoints_template(path: str | os.PathLike, names=None) -> Path:
 
 
 def import_pickpoints(pp_path: str | os.PathLike, V, *, n_vertices: int | None = None, mesh: str = "",
-                      max_snap_mm: float = DEFAULT_MAX_SNAP_MM) -> tuple[Landmarks, np.ndarray]:
+                      max_snap_mm: float = DEFAULT_MAX_SNAP_MM,
+                      other_names: bool = False) -> tuple[Landmarks, np.ndarray]:
     """A PickPoints file as femtools landmarks: each point snapped to its nearest vertex of ``V``.
 
     Parameters
@@ -177,6 +268,9 @@ def import_pickpoints(pp_path: str | os.PathLike, V, *, n_vertices: int | None =
         What mesh the indices refer to (recorded); default: the ``.pp`` file's DataFileName.
     max_snap_mm : float
         Warn (:class:`PickPointsWarning`) for points farther than this from their vertex.
+    other_names : bool
+        Accept names other than the paper's 26 beside them (with a warning): the other mesh's
+        landmark file uses the same names. Without it such a mix is refused (a misspelling).
 
     Returns
     -------
@@ -189,19 +283,23 @@ def import_pickpoints(pp_path: str | os.PathLike, V, *, n_vertices: int | None =
     Warns
     -----
     PickPointsWarning
-        Inactive points skipped; snaps above ``max_snap_mm``; two landmarks on one vertex.
+        Inactive points skipped; snaps above ``max_snap_mm``; two landmarks on one vertex; names
+        not among the paper's 26, or some of the 26 missing (:func:`check_landmark_names`).
 
     Raises
     ------
     InputError
-        Naming the file (see :func:`read_pickpoints`), or ``V`` when it is not ``(n, 3)``
-        finite or has another vertex count than ``n_vertices``.
+        Naming the file (see :func:`read_pickpoints`; fewer than 3 landmarks, on one line, or
+        the paper's names mixed with others without ``other_names``), or ``V`` when it is not
+        ``(n, 3)`` finite or has another vertex count than ``n_vertices``.
     """
     from scipy.spatial import cKDTree
 
     from .mesh.validate import validate_vertices
 
     path = Path(pp_path)
+    if not (math.isfinite(max_snap_mm) and max_snap_mm >= 0):
+        raise OptionsError(f"max_snap_mm must be a finite number >= 0, got {max_snap_mm}")
     Va = validate_vertices(V, name=mesh or "V")
     if n_vertices is not None and len(Va) != int(n_vertices):
         raise InputError(mesh or "V", f"has {len(Va)} vertices, the landmarks are for {int(n_vertices)}")
@@ -222,7 +320,10 @@ def import_pickpoints(pp_path: str | os.PathLike, V, *, n_vertices: int | None =
         shared = [n for n, i in zip(picked.names, idx) if i == v]
         warnings.warn(PickPointsWarning(f"{path}: {', '.join(shared)} snap to the same vertex {int(v)}"),
                       stacklevel=2)
+    for w in check_landmark_names(path, picked.names, Va[idx], other_names=other_names):
+        warnings.warn(PickPointsWarning(w), stacklevel=2)
     groups = _paper_groups()
     lm = Landmarks(names=picked.names, groups=tuple(groups.get(n, "") for n in picked.names), vertices=idx,
                    positions=Va[idx], mesh=mesh or picked.data_file or path.name, n_vertices=len(Va))
     return lm, np.asarray(snap, dtype=np.float64)
+

@@ -11,6 +11,13 @@ from femtools_cli.errors import handle_errors
 from femtools_cli.progress import progress_bar
 
 
+def _finite(param, value: float) -> float:
+    # click's FloatRange lets NaN through (every comparison with it is false)
+    if value != value:
+        raise click.BadParameter("must be a number, got nan", param=param)
+    return value
+
+
 @click.group("landmarks")
 def command() -> None:
     """Landmark files: import points picked in MeshLab; detect 2-D landmarks in RGB frames."""
@@ -20,15 +27,21 @@ def command() -> None:
 @click.argument("pp", type=click.Path(path_type=Path, dir_okay=False))
 @click.argument("mesh", type=click.Path(path_type=Path))
 @click.argument("out", type=click.Path(path_type=Path, dir_okay=False))
-@click.option("--max-snap-mm", type=click.FloatRange(min=0.0), default=DEFAULT_MAX_SNAP_MM, show_default=True,
+@click.option("--max-snap-mm", type=click.FloatRange(min=0.0, max=1e6), default=DEFAULT_MAX_SNAP_MM,
+              show_default=True, callback=lambda ctx, param, v: _finite(param, v),
               help="Warn about points farther than this from the vertex they snap to.")
+@click.option("--other-names", is_flag=True, default=False,
+              help="Accept names other than the paper's 26 beside them (the other mesh's file uses the same names); "
+                   "without it such a mix is refused as a misspelling.")
 @handle_errors
-def import_pp(pp: Path, mesh: Path, out: Path, max_snap_mm: float) -> None:
+def import_pp(pp: Path, mesh: Path, out: Path, max_snap_mm: float, other_names: bool) -> None:
     """Turn the MeshLab PickPoints file PP into the landmark file OUT (.json, docs/landmarks.md).
 
     MESH is the mesh the points were picked on: the .ply / .obj `femtools export-mesh` wrote, or
     its source (a donor .mat / .h5, a FaceWarehouse root, a model bundle). Each point is snapped
-    to its nearest vertex; the snap distances are printed.
+    to its nearest vertex; the snap distances are printed. The names are checked against the
+    paper's 26: unknown or missing names are warnings; fewer than 3 points, points on one line,
+    or the paper's names mixed with others are refused.
     """
     import warnings
 
@@ -42,7 +55,8 @@ def import_pp(pp: Path, mesh: Path, out: Path, max_snap_mm: float) -> None:
     src = read_source_mesh(mesh, mesh_files=True)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", PickPointsWarning)
-        lm, snap = import_pickpoints(pp, src.V, mesh=src.description, max_snap_mm=max_snap_mm)
+        lm, snap = import_pickpoints(pp, src.V, mesh=src.description, max_snap_mm=max_snap_mm,
+                                     other_names=other_names)
     write_landmarks(out, lm)
     width = max(len(n) for n in lm.names)
     for name, v, d in zip(lm.names, lm.vertices, snap):
@@ -73,7 +87,7 @@ def template(out: Path) -> None:
 @command.command("detect")
 @click.argument("frames", type=click.Path(path_type=Path, file_okay=False))
 @click.argument("out", type=click.Path(path_type=Path, dir_okay=False))
-@click.option("--upsample", type=click.IntRange(min=0), default=1, show_default=True,
+@click.option("--upsample", type=click.IntRange(min=0, max=4), default=1, show_default=True,
               help="Times each image is upsampled before face detection (finds smaller faces; slower).")
 @handle_errors
 def detect(frames: Path, out: Path, upsample: int) -> None:
