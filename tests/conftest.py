@@ -45,7 +45,8 @@ def donor():
     V = rng.uniform(-80, 80, size=(n, 3))
     Qs, _ = np.linalg.qr(rng.normal(size=(3 * n, 4)))
     Qt, _ = np.linalg.qr(rng.normal(size=(3 * n, 3)))
-    F = np.array([[0, 1, 2], [0, 2, 3], [3, 4, 5], [1, 4, 2]])
+    # wound outward (mean normal towards +z), as the readers return every donor
+    F = np.array([[0, 2, 1], [0, 3, 2], [3, 5, 4], [1, 2, 4]])
     return DonorModel(
         shape_mean=V,
         shape_basis=Qs.astype(np.float32),

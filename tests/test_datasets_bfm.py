@@ -223,3 +223,47 @@ def test_segment_column_names_can_be_given_on_read(tmp_path):
     assert _where_segments_are(swapped)["eyes"][2] > 90  # what the user asked for: column 0 called eyes
     with pytest.raises(DatasetError, match="4 segment columns but 3"):
         read_donor(p, segment_names=("a", "b", "c"))
+
+
+def _cap_donor() -> DonorModel:
+    """A face-sized dome about +z (a face mask, 12 x 24 triangles), wound outward like femtools' donors."""
+    lat = np.linspace(0.0, np.pi / 3, 13)[1:]
+    lon = np.linspace(0.0, 2 * np.pi, 24, endpoint=False)
+    ring = np.stack([np.sin(lat)[:, None] * np.cos(lon), np.sin(lat)[:, None] * np.sin(lon),
+                     0.6 * np.cos(lat)[:, None] * np.ones_like(lon)], axis=-1).reshape(-1, 3)
+    V = np.vstack([[0.0, 0.0, 0.6], ring]) * 90.0
+    idx = 1 + np.arange(len(lat) * len(lon)).reshape(len(lat), len(lon))
+    nxt = np.roll(idx, -1, axis=1)
+    F = [np.stack([np.zeros(len(lon), int), idx[0], nxt[0]], axis=1)]
+    for i in range(len(lat) - 1):
+        F += [np.stack([idx[i], idx[i + 1], nxt[i + 1]], axis=1), np.stack([idx[i], nxt[i + 1], nxt[i]], axis=1)]
+    n = len(V)
+    Q, _ = np.linalg.qr(np.random.default_rng(5).normal(size=(3 * n, 2)))
+    return DonorModel(shape_mean=V, shape_basis=Q.astype(np.float32), shape_std=np.array([2.0, 1.0]),
+                      tex_mean=np.full((n, 3), 0.5), tex_basis=Q.astype(np.float32), tex_std=np.array([0.1, 0.05]),
+                      F=np.concatenate(F))
+
+
+@pytest.mark.parametrize("suffix", [".mat", ".h5"])
+@pytest.mark.parametrize("inward", [False, True], ids=["file's own winding", "other winding"])
+def test_both_windings_read_outward_and_the_other_one_warns(tmp_path, recwarn, suffix, inward):
+    """Issue 17 item 17: a .mat whose tl is CCW (not BFM 2009's clockwise), or an .h5 whose cells
+    run clockwise, was read inward, silently; it registered badly."""
+    import dataclasses
+
+    from femtools.datasets.bfm import read_donor
+    from femtools.geometry.orientation import OrientationWarning, face_orientation, reverse_faces
+
+    donor = _cap_donor()
+    assert face_orientation(donor.shape_mean, donor.F).outward is True
+    on_disk = dataclasses.replace(donor, F=reverse_faces(donor.F)) if inward else donor
+    p = tmp_path / f"donor{suffix}"
+    (write_bfm2009 if suffix == ".mat" else write_bfm2017)(p, on_disk)
+    back = read_donor(p)
+    np.testing.assert_array_equal(back.F, donor.F)  # outward whichever way the file winds them
+    got = [str(w.message) for w in recwarn if issubclass(w.category, OrientationWarning)]
+    assert back.source["orientation"]["flipped"] is inward
+    if inward:
+        assert len(got) == 1 and got[0].startswith(f"{p}: the triangles of ") and "face inward" in got[0], got
+    else:
+        assert got == []

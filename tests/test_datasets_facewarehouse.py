@@ -154,3 +154,36 @@ def test_writer_objs_modes_and_atomic(tmp_path, grid, fw_tensor):
         write_facewarehouse(tmp_path / "FW3", fw_tensor[0], Q)
     with pytest.raises(DatasetError, match="tester_names"):
         write_facewarehouse(tmp_path / "FW3", fw_tensor, Q, tester_names=["a", "b", "c"])
+
+
+@pytest.mark.parametrize("inward", [False, True], ids=["CCW", "CW"])
+def test_inward_polygons_are_reversed_with_their_uv_and_a_warning(tmp_path, recwarn, grid, fw_tensor, inward):
+    """Issue 17 item 17: the FaceWarehouse reader checks the template's winding like the BFM readers."""
+    from femtools.geometry.orientation import OrientationWarning, reverse_faces
+
+    V, Q, uv, Quv = grid  # a flat grid facing +z, CCW
+    faces, faces_uv = (reverse_faces(Q), reverse_faces(Quv)) if inward else (Q, Quv)
+    root = write_facewarehouse(tmp_path / "FW", fw_tensor, faces, uv, faces_uv)
+    d = read_facewarehouse(root)
+    np.testing.assert_array_equal(d.template.faces, Q)
+    np.testing.assert_array_equal(d.template.faces_uv, Quv)  # each corner keeps its uv
+    assert d.source["orientation"]["flipped"] is inward
+    tri = d.template.triangulated()
+    a, b, c = (tri.V[tri.F[:, k]] for k in range(3))
+    assert (np.cross(b - a, c - a)[:, 2] > 0).all()  # the model's triangles face +z
+    got = [str(w.message) for w in recwarn if issubclass(w.category, OrientationWarning)]
+    obj = root / "Tester_1" / "Blendshape" / "shape_0.obj"
+    assert got == ([f"{obj}: the polygons face inward (mean normal . +z -1.00): reversed to face outward "
+                    "(counter-clockwise seen from outside, femtools' convention)"] if inward else [])
+
+
+def test_build_model_reports_a_reversed_template_among_its_warnings(tmp_path, recwarn, grid, fw_tensor):
+    from femtools.geometry.orientation import OrientationWarning, reverse_faces
+    from femtools.model.stage import BuildModelOptions, build_model_stage
+
+    V, Q, uv, Quv = grid
+    root = write_facewarehouse(tmp_path / "FW", fw_tensor, reverse_faces(Q), uv, reverse_faces(Quv))
+    r = build_model_stage(root, tmp_path / "model", BuildModelOptions(qa=False))
+    obj = root / "Tester_1" / "Blendshape" / "shape_0.obj"
+    assert [w for w in r.warnings if w.startswith(f"{obj}: the polygons face inward")], r.warnings
+    assert not [w for w in recwarn if issubclass(w.category, OrientationWarning)]  # told once, as the stage's

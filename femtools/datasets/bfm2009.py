@@ -14,8 +14,11 @@ segbin      (N, 4)           optional binary 4-segment mask (nose, eyes, mouth, 
 ==========  ===============  ==============================================================
 
 On load: micrometres -> mm (x 1e-3), 0..255 -> [0, 1], 1-based -> 0-based, winding flipped to
-CCW (columns 1 and 2 swapped), recorded in ``DonorModel.source``. The release is a MATLAB v5
-file read by :func:`scipy.io.loadmat`; a v7.3 (HDF5) re-save is read with h5py instead.
+CCW (columns 1 and 2 swapped), recorded in ``DonorModel.source``. The winding is then checked
+on the mean shape (:func:`femtools.geometry.orientation.orient_outward`): a file written by
+another tool with counter-clockwise ``tl`` (so inward after the flip) is turned back outward,
+with an :class:`~femtools.geometry.orientation.OrientationWarning` naming the file. The
+release is a MATLAB v5 file read by :func:`scipy.io.loadmat`; a v7.3 (HDF5) re-save is read with h5py instead.
 """
 
 from __future__ import annotations
@@ -27,6 +30,7 @@ import numpy as np
 
 from ..atomic import atomic_path
 from ..errors import DatasetError
+from ..geometry.orientation import orient_outward
 from .bfm import DonorModel, mask_from_segments, name_segments, order_segments, segments_from_mask
 
 __all__ = ["read_bfm2009", "write_bfm2009", "BFM2009_SEGMENT_NAMES", "REQUIRED_FIELDS"]
@@ -86,6 +90,11 @@ def read_bfm2009(path: str | os.PathLike, *, segment_names: tuple | None = None)
     DatasetError
         Naming the file and field: a missing field, a wrong shape, non-unit components,
         triangle indices out of 1..N, NaN values.
+
+    Warns
+    -----
+    OrientationWarning
+        When ``tl`` is counter-clockwise (inward once read as BFM's clockwise): reversed.
     """
     path = Path(path)
     if not path.is_file():
@@ -119,6 +128,9 @@ def read_bfm2009(path: str | os.PathLike, *, segment_names: tuple | None = None)
         if not np.isfinite(arr).all():
             raise DatasetError(path, f"field {key} contains NaN or infinite values")
     dev = {k: _check_unit_columns(pcs[k], k, path) for k in ("shapePC", "texPC")}
+    shape_mean = mu.astype(np.float64).reshape(n, 3) * UM_TO_MM
+    oriented = orient_outward(shape_mean, (tl - 1)[:, [0, 2, 1]], name=str(path),
+                              what="triangles of field tl (read as BFM 2009's clockwise)")
     segments, names, overlap = None, (), 0
     if "segbin" in fields:
         sb = np.asarray(fields["segbin"])
@@ -129,13 +141,13 @@ def read_bfm2009(path: str | os.PathLike, *, segment_names: tuple | None = None)
         segments, overlap = segments_from_mask(sb)
         names = name_segments(sb.shape[1], segment_names, BFM2009_SEGMENT_NAMES, path)
     return DonorModel(
-        shape_mean=mu.astype(np.float64).reshape(n, 3) * UM_TO_MM,
+        shape_mean=shape_mean,
         shape_basis=pcs["shapePC"].astype(np.float32, copy=False),
         shape_std=pcs["shapeEV"].astype(np.float64) * UM_TO_MM,
         tex_mean=tex_mu.astype(np.float64).reshape(n, 3) / 255.0,
         tex_basis=pcs["texPC"].astype(np.float32, copy=False),
         tex_std=pcs["texEV"].astype(np.float64) / 255.0,
-        F=(tl - 1)[:, [0, 2, 1]],
+        F=oriented.faces,
         segments=segments,
         segment_names=names,
         source={
@@ -144,7 +156,9 @@ def read_bfm2009(path: str | os.PathLike, *, segment_names: tuple | None = None)
             "shape_unit_factor": UM_TO_MM,
             "shape_unit": "um",
             "tex_scale": 1 / 255.0,
-            "faces": "1-based -> 0-based, winding flipped to CCW",
+            "faces": "1-based -> 0-based, " + ("kept: the file's tl is already CCW (not BFM's clockwise)"
+                                               if oriented.flipped else "winding flipped to CCW"),
+            "orientation": {**oriented.orientation.to_dict(), "flipped": oriented.flipped},
             "basis_norm_deviation": dev,
             "segment_overlap_vertices": overlap,
         },

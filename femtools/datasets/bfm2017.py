@@ -12,7 +12,10 @@ release)::
     expression/model/...      expression PCA in mm (optional for our reader)
 
 BFM 2017 is in millimetres and [0, 1] colour (unlike 2009's µm and 0..255), so no scaling is
-applied. The release has no segmentation; femtools stores a donor's segments in an extra group
+applied. The winding of ``cells`` is checked on the mean shape
+(:func:`femtools.geometry.orientation.orient_outward`): clockwise cells (facing inward) are
+reversed, with an :class:`~femtools.geometry.orientation.OrientationWarning` naming the file.
+The release has no segmentation; femtools stores a donor's segments in an extra group
 ``segmentation/labels`` (N,) int8 (-1 = none) with the names in its ``names`` attribute, read
 back by name (absent in the real files: ``segments`` is None).
 """
@@ -26,6 +29,7 @@ import numpy as np
 
 from ..atomic import atomic_path
 from ..errors import DatasetError
+from ..geometry.orientation import orient_outward
 from .bfm import DonorModel, name_segments
 
 __all__ = ["read_bfm2017", "write_bfm2017"]
@@ -68,6 +72,11 @@ def read_bfm2017(path: str | os.PathLike, *, segment_names: tuple | None = None)
     DatasetError
         Missing file or dataset, or a dataset of the wrong shape, naming the file and the
         HDF5 path.
+
+    Warns
+    -----
+    OrientationWarning
+        When the cells run clockwise seen from outside (face inward): reversed.
     """
     import h5py
 
@@ -101,14 +110,16 @@ def read_bfm2017(path: str | os.PathLike, *, segment_names: tuple | None = None)
                            for x in f["segmentation/labels"].attrs.get("names", ()))
             k = int(segments.max(initial=-1)) + 1
             seg_names = name_segments(max(k, len(stored)), segment_names, stored, path)
+    shape_mean = shape[0].reshape(n, 3)
+    oriented = orient_outward(shape_mean, F, name=str(path), what="triangles of /shape/representer/cells")
     return DonorModel(
-        shape_mean=shape[0].reshape(n, 3),
+        shape_mean=shape_mean,
         shape_basis=shape[1],
         shape_std=shape[2],
         tex_mean=color[0].reshape(n, 3),
         tex_basis=color[1],
         tex_std=color[2],
-        F=F,
+        F=oriented.faces,
         segments=segments,
         segment_names=seg_names,
         source={
@@ -119,6 +130,7 @@ def read_bfm2017(path: str | os.PathLike, *, segment_names: tuple | None = None)
             "tex_scale": 1.0,
             "std": "sqrt(pcaVariance)",
             "has_expression": expr is not None,
+            "orientation": {**oriented.orientation.to_dict(), "flipped": oriented.flipped},
         },
         exp_basis=None if expr is None else expr[1],
         exp_std=None if expr is None else expr[2],

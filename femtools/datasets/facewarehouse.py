@@ -8,7 +8,10 @@ vertices; any counts are accepted here)::
 
 Testers are sorted numerically (Tester_2 before Tester_10). FaceWarehouse does not document
 its unit reliably, so ``units="auto"`` infers it from the size of the first neutral head and
-records the factor in :attr:`FaceWarehouseData.source`.
+records the factor in :attr:`FaceWarehouseData.source`. The template's winding is checked on
+the first neutral (:func:`femtools.geometry.orientation.orient_outward`): polygons facing inward
+are reversed (with their uv corners), with an
+:class:`~femtools.geometry.orientation.OrientationWarning` naming ``shape_0.obj``.
 """
 
 from __future__ import annotations
@@ -24,6 +27,7 @@ import numpy as np
 from ..atomic import atomic_directory
 from ..conventions import TO_MM
 from ..errors import DatasetError
+from ..geometry.orientation import orient_outward
 from ..mesh import PolyMesh, read_obj, read_obj_vertices
 from ..mesh.obj import ObjWriter
 from ..mesh.types import polygon_sizes
@@ -219,6 +223,11 @@ def read_facewarehouse(
         with the OBJ, NaN vertices, a truncated ``shape.bs``, too few expressions.
     MeshFormatError
         A malformed OBJ (with its line number).
+
+    Warns
+    -----
+    OrientationWarning
+        When the template's polygons face inward: reversed, with their uv corners.
     """
     root = Path(root)
     if source not in ("auto", "bs", "obj"):
@@ -306,9 +315,9 @@ def read_facewarehouse(
             for i in range(len(plans)):  # in place, one tester at a time: no second 1 GB array
                 tensor[i] *= np.float32(factor)
         tensor.setflags(write=False)
-    template = PolyMesh(
-        tensor[0, 0].astype(np.float64), tmpl.faces, tmpl.uv, tmpl.faces_uv, name=str(first_obj)
-    )
+    V0 = tensor[0, 0].astype(np.float64)
+    oriented = orient_outward(V0, tmpl.faces, faces_uv=tmpl.faces_uv, name=str(first_obj), what="polygons")
+    template = PolyMesh(V0, oriented.faces, tmpl.uv, oriented.faces_uv, name=str(first_obj))
     info = {
         "root": str(root),
         "source": {name: kind for name, _, kind, _ in plans},
@@ -319,6 +328,7 @@ def read_facewarehouse(
         "n_expressions": E,
         "n_vertices": n,
         "template_file": str(first_obj),
+        "orientation": {**oriented.orientation.to_dict(), "flipped": oriented.flipped},
     }
     return FaceWarehouseData(tensor, template, tuple(p[0] for p in plans), info)
 

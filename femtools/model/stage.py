@@ -285,17 +285,19 @@ def build_model_stage(
         Bad destination or tensor. Nothing is written on failure.
     """
     from ..datasets.facewarehouse import read_facewarehouse
+    from ..geometry.orientation import orientation_warnings
 
     with run_stage("build-model", out_dir, options, BuildModelOptions, marker=MODEL_JSON, what="model bundle",
                    steps=STEPS, progress=progress, write_provenance=False) as run:
         options = run.options  # the bundle writer records them (and run.inputs) in options.json
-        with run.step("read"):
+        with run.step("read"), orientation_warnings() as flipped:  # a template wound inward: the user is told
             data = read_facewarehouse(dataset_root, testers=options.n_identities or None,
                                       n_expressions=options.n_expressions or None, source=options.source,
                                       units=options.units, lazy=True,
                                       progress=None if progress is None else
                                       (lambda d, n: progress(d, n, "reading testers")))
             run.inputs.update(dataset=dataset_root)
+        run.warnings.extend(flipped)
         tmpl = data.template
         uniform, with_uv = tmpl.is_uniform, tmpl.is_uniform and tmpl.uv is not None
         model, qa, _ = build_from_tensor(
