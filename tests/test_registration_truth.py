@@ -159,3 +159,33 @@ def test_ict_donor_cropped_to_the_face(ict, tmp_path):
     assert s["all"]["mean"] <= 0.75 and s["all"]["median"] <= 0.6 and s["all"]["p95"] <= 2.0, s["all"]
     has = np.isfinite(case.truth[:, 0])
     assert r.step3.per_vertex_distance_mm[has].mean() <= 0.02
+
+
+def test_summary_is_over_the_vertices_with_a_counterpart(cases, tmp_path):
+    """Issue 17 item 16: onto a donor covering less than the model, the summary printed the mean
+    over all vertices (20 mm here, the uncovered half far away by design) for a 0.0006 mm median."""
+    from click.testing import CliRunner
+
+    from femtools.registration.figures import counterpart_mask, step_within_mm
+    from femtools_cli.main import main
+
+    c = cases["front"]
+    out = tmp_path / "reg"
+    res = CliRunner().invoke(main, ["register", str(c.bundle), str(c.donor), str(out), "--no-render",
+                                    "--landmarks-model", str(c.landmarks_model),
+                                    "--landmarks-donor", str(c.landmarks_donor)])
+    assert res.exit_code == 0, res.output
+    line = next(ln for ln in res.output.splitlines() if ln.startswith("register: laplacian: "))
+    figures = dict(kv.rsplit(" ", 1) for kv in line.removeprefix("register: laplacian: ").split(", "))
+    n = len(c.truth)
+    d = np.load(out / "step3_distance_mm.npy")
+    assert d.mean() > 5.0  # what was printed before
+    mask = counterpart_mask(d, step_within_mm(d, 3.0))  # the heat maps' grey / coloured split
+    assert int(figures["vertices"]) == mask.sum() and int(figures["no counterpart"]) == n - mask.sum()
+    assert 0.3 * n < n - mask.sum() < 0.7 * n
+    assert float(figures["mean"]) == pytest.approx(d[mask].mean(), rel=1e-3) and float(figures["mean"]) < 0.1
+    assert float(figures["median"]) < 0.01
+    assert "over the model vertices with a counterpart" in res.output
+    doc = json.loads((out / "registration.json").read_text())["steps"]["laplacian"]
+    assert doc["distance_to_donor_mm"]["mean"] == pytest.approx(d.mean())  # all vertices, as before
+    assert doc["distance_to_donor_with_counterpart_mm"]["no_counterpart"] == n - mask.sum()

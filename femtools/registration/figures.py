@@ -18,7 +18,8 @@ import numpy as np
 from ..geometry.stats import distance_stats
 from .results import StepResult
 
-__all__ = ["shared_clim", "stats_rows", "energy_plot", "step_figures", "registration_report", "correspondence_rows"]
+__all__ = ["shared_clim", "stats_rows", "energy_plot", "step_figures", "registration_report", "correspondence_rows",
+           "counterpart_mask", "step_within_mm", "counterpart_stats"]
 
 #: Views rendered for the overlays and heat maps.
 VIEWS = ("front", "three_quarter")
@@ -46,6 +47,32 @@ def step_within_mm(distance_mm: np.ndarray, within_mm: float = 3.0) -> float:
     return float(max(within_mm, 3.0 * np.median(d))) if d.size else float(within_mm)
 
 
+def counterpart_stats(distance_mm: np.ndarray, within_mm: float = 3.0) -> dict:
+    """Distance statistics over the vertices the heat maps colour: those with a counterpart.
+
+    A model covering more than the donor (neck, ears beyond a face-only donor) keeps large
+    distances where it has no counterpart; a mean over all vertices then says nothing of the
+    fit. The mask is the heat maps' (:func:`counterpart_mask` at :func:`step_within_mm`).
+
+    Parameters
+    ----------
+    distance_mm : (n,) float64, mm
+        Each model vertex's distance to the donor surface after one step.
+    within_mm : float
+        The final rejection distance (``laplacian_max_distance_mm``).
+
+    Returns
+    -------
+    dict
+        :func:`~femtools.geometry.stats.distance_stats` of those vertices (``n``: how many),
+        ``no_counterpart`` (int, the others) and ``within_mm`` (float, the step's threshold).
+    """
+    d = np.asarray(distance_mm, dtype=np.float64)
+    within = step_within_mm(d, within_mm)
+    mask = counterpart_mask(d, within)
+    return {**distance_stats(d[mask]), "no_counterpart": int(mask.size - mask.sum()), "within_mm": within}
+
+
 def shared_clim(distances: Sequence[np.ndarray], *, within_mm: float = 3.0, percentile: float = 99.0,
                 floor_mm: float = 0.5) -> tuple[float, float]:
     """One colour range ``(0, hi)`` mm for the heat maps of all steps.
@@ -63,7 +90,9 @@ def shared_clim(distances: Sequence[np.ndarray], *, within_mm: float = 3.0, perc
 
 
 def stats_rows(distances: Mapping[str, np.ndarray], *, within_mm: float = 3.0) -> list[dict]:
-    """Rows of the per-step table: mean / median / p95 / max distance (mm) and overlap share.
+    """Rows of the per-step table: mean / median / p95 / max distance (mm) over the vertices
+    with a counterpart (:func:`counterpart_stats`, as the heat maps), how many have none, the
+    mean over all vertices and the overlap share.
 
     Parameters
     ----------
@@ -71,14 +100,16 @@ def stats_rows(distances: Mapping[str, np.ndarray], *, within_mm: float = 3.0) -
         Per-vertex distance to the donor surface after each step.
     within_mm : float
         Threshold of the ``within`` column (the share of vertices closer than it), the paper's
-        3 mm outlier threshold by default.
+        3 mm outlier threshold by default, and the final rejection distance of the mask.
     """
     rows = []
     for name, d in distances.items():
-        s = distance_stats(d)
+        s = counterpart_stats(d, within_mm)
         finite = np.asarray(d)[np.isfinite(d)]
         rows.append({"step": STEP_TITLES.get(name, name), "mean (mm)": s["mean"], "median (mm)": s["median"],
                      "p95 (mm)": s["p95"], "max (mm)": s["max"], "rms (mm)": s["rms"],
+                     "no counterpart (vertices)": s["no_counterpart"],
+                     "mean, all vertices (mm)": distance_stats(d)["mean"],
                      f"within {within_mm:g} mm": float((finite <= within_mm).mean()) if finite.size else float("nan")})
     return rows
 
@@ -221,7 +252,9 @@ def registration_report(
     if info:
         report.add_key_values(dict(info), caption="Inputs and run")
     report.add_heading("Distance to the donor surface per step")
-    report.add_table(stats_rows(distances, within_mm=within_mm), caption="Per-vertex distance to the donor (mm)")
+    report.add_table(stats_rows(distances, within_mm=within_mm),
+                     caption="Per-vertex distance to the donor (mm), over the vertices with a counterpart (those "
+                             "the heat maps colour); the vertices without one and the mean over all vertices follow")
     summary = []
     for name, r in steps.items():
         summary.append({"step": STEP_TITLES.get(name, name), "iterations": r.iterations, "converged": r.converged,

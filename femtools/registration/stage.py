@@ -66,7 +66,11 @@ class RegisterResult(StageResult):
         ``landmarks``, ``dense``, ``laplacian`` (vertices in the frame the steps ran in: the
         donor's, rescaled to mm when ``donor_unit_scale != 1``).
     distance_stats : dict of step name -> dict
-        mean / median / p95 / max / rms (mm) of the distance to the donor surface.
+        mean / median / p95 / max / rms (mm) of the distance to the donor surface, all vertices.
+    counterpart_stats : dict of step name -> dict
+        The same over the vertices with a counterpart on the donor (those the heat maps colour),
+        with ``no_counterpart`` (how many have none) and ``within_mm``
+        (:func:`~femtools.registration.figures.counterpart_stats`): what :meth:`summary` prints.
     donor_unit_scale : float
         Donor units per millimetre (1.0 unless the landmark fit estimated a scale).
     correspondence : dict of step name -> CorrespondenceQuality, or None
@@ -80,6 +84,7 @@ class RegisterResult(StageResult):
     distance_stats: dict
     donor_unit_scale: float
     correspondence: dict | None = None
+    counterpart_stats: dict | None = None
 
     @property
     def step1(self) -> StepResult:
@@ -94,7 +99,14 @@ class RegisterResult(StageResult):
         return self.steps["laplacian"]
 
     def summary(self) -> dict:
-        return {step: {k: s[k] for k in ("mean", "median", "p95", "max")} for step, s in self.distance_stats.items()}
+        # Over the vertices with a counterpart, as the heat maps: a donor covering less than the
+        # model leaves the rest far away by design, and a mean over all of them hides the fit.
+        stats = self.counterpart_stats or self.distance_stats
+        out = {"distances": "mm to the donor surface, over the model vertices with a counterpart on it"}
+        for step, s in stats.items():
+            out[step] = {**{k: s[k] for k in ("mean", "median", "p95", "max")},
+                         "vertices": s.get("n"), "no counterpart": s.get("no_counterpart", 0)}
+        return out
 
 
 def default_landmark_paths(donor_path: str | os.PathLike, landmarks_model=None, landmarks_donor=None) -> tuple[Path, Path]:
@@ -216,7 +228,8 @@ def _write_steps(tmp: Path, model, steps: dict, distances: dict, unit: float) ->
                   faces_uv=model.faces_uv if has_uv else None)
 
 
-def _record(run, inp: _Inputs, steps: dict, stats: dict, quality, *, unit: float, bundle_dir, steps_total: float) -> dict:
+def _record(run, inp: _Inputs, steps: dict, stats: dict, quality, *, unit: float, bundle_dir, steps_total: float,
+            counterpart: dict) -> dict:
     """``registration.json``: per step its summary, distances (and correspondence), pose, inputs."""
     step1, step2 = steps["landmarks"], steps["dense"]
     pose = step2 if step2.R is not None else step1
@@ -230,6 +243,7 @@ def _record(run, inp: _Inputs, steps: dict, stats: dict, quality, *, unit: float
                       "n": int(len(inp.idx_model)), "pairing": inp.pairing},
         "frame": "donor (vertices in donor units; distances in mm)",
         "steps": {name: {**steps[name].summary(), "distance_to_donor_mm": stats[name],
+                         "distance_to_donor_with_counterpart_mm": counterpart[name],
                          **({} if quality is None else {"correspondence_mm": quality[name].summary()})}
                   for name in STEP_NAMES},
         "rigid": {"R": pose.R, "t": None if pose.t is None else pose.t * unit,
@@ -287,7 +301,7 @@ def register_stage(
     from ..geometry.stats import distance_stats
     from ..geometry.surface import SurfaceQuery
     from .dense import fit_dense
-    from .figures import registration_report
+    from .figures import counterpart_stats, registration_report
     from .landmarks import fit_landmarks
     from .laplacian import deform_nonrigid
     from .quality import step_qualities
@@ -319,12 +333,14 @@ def register_stage(
         steps = {"landmarks": step1, "dense": step2, "laplacian": step3}
         distances = {k: np.asarray(query.closest_points(r.V).distance) for k, r in steps.items()}
         stats = {k: distance_stats(d) for k, d in distances.items()}
+        counterpart = {k: counterpart_stats(d, options.laplacian.max_distance_mm) for k, d in distances.items()}
         quality = None if inp.truth is None else step_qualities(steps, inp.truth, model.faces, landmarks=idx_model,
                                                                 unit=unit)
         with run.step("write"):
             _write_steps(run.tmp, model, steps, distances, unit)
             steps_total = run.seconds["landmarks"] + run.seconds["dense"] + run.seconds["laplacian"]
-            doc = _record(run, inp, steps, stats, quality, unit=unit, bundle_dir=bundle_dir, steps_total=steps_total)
+            doc = _record(run, inp, steps, stats, quality, unit=unit, bundle_dir=bundle_dir, steps_total=steps_total,
+                          counterpart=counterpart)
             write_json(run.tmp / REGISTRATION_JSON, doc)
             info = {"model bundle": str(bundle_dir), "model vertices": model.n_vertices, "donor": str(donor_path),
                     "donor vertices": int(len(donor.shape_mean)), "landmarks": f"{len(idx_model)} ({inp.pairing})",
@@ -337,4 +353,4 @@ def register_stage(
         run.seconds["steps_total"] = steps_total
     return RegisterResult(out_dir=run.out_dir, seconds=run.seconds, warnings=tuple(run.warnings),
                           report_html=report_html, steps=steps, distance_stats=stats, donor_unit_scale=unit,
-                          correspondence=quality)
+                          correspondence=quality, counterpart_stats=counterpart)
