@@ -207,3 +207,31 @@ def test_cli_register(synth_case, tmp_path):
     assert json.loads((out / "options.json").read_text())["options"]["laplacian_stiffness"] == [3.0, 1.0, 0.3]
     bad = CliRunner().invoke(main, ["register", str(_paths(synth_case[0])[0]), str(tmp_path / "nope.mat"), str(out)])
     assert bad.exit_code == 2 and "donor file not found" in bad.output
+
+
+def test_clockwise_h5_donor_is_turned_outward_and_the_user_is_told(synth_case, synth_run, tmp_path):
+    """Issue 17 item 17: a BFM 2017 .h5 whose cells run clockwise registered badly and silently
+    (here, on the small preset, it failed with a misleading "empty overlap after rejection")."""
+    from click.testing import CliRunner
+
+    from femtools.datasets.bfm2009 import read_bfm2009
+    from femtools.datasets.bfm2017 import write_bfm2017
+    from femtools.geometry.orientation import reverse_faces
+    from femtools_cli.main import main
+
+    root = synth_case[0]
+    donor = read_bfm2009(_paths(root)[1])
+    h5 = write_bfm2017(tmp_path / "cw.h5", dataclasses.replace(donor, F=reverse_faces(donor.F)))
+    out = tmp_path / "reg"
+    res = CliRunner().invoke(main, ["register", str(root / "model"), str(h5), str(out), "--no-render",
+                                    "--landmarks-model", str(_lm(root)["landmarks_model"]),
+                                    "--landmarks-donor", str(_lm(root)["landmarks_donor"])])
+    assert res.exit_code == 0, res.output
+    warned = [ln for ln in res.output.splitlines() if ln.startswith("register: warning: ")]
+    assert len(warned) == 1 and f"{h5}: the triangles of /shape/representer/cells face inward" in warned[0], res.output
+    doc = json.loads((out / "registration.json").read_text())
+    assert doc["warnings"] == [warned[0].removeprefix("register: warning: ")]
+    # the same figures as the donor read the right way round (synth_run: the .mat, BFM's winding)
+    ref = synth_run[0].distance_stats["laplacian"]
+    got = doc["steps"]["laplacian"]["distance_to_donor_mm"]
+    assert got["median"] < 0.01 and got["mean"] == pytest.approx(ref["mean"], abs=0.01), (got, ref)

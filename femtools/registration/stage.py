@@ -106,6 +106,8 @@ class RegisterResult(StageResult):
         for step, s in stats.items():
             out[step] = {**{k: s[k] for k in ("mean", "median", "p95", "max")},
                          "vertices": s.get("n"), "no counterpart": s.get("no_counterpart", 0)}
+        if self.warnings:
+            out["warnings"] = list(self.warnings)
         return out
 
 
@@ -188,11 +190,13 @@ class _Inputs:
     pairing: str
     unit_ratio: float
     truth: np.ndarray | None
+    warnings: tuple = ()
 
 
 def _read_inputs(bundle_dir, donor_path, landmarks_model, landmarks_donor, options, truth_vertices) -> _Inputs:
     """The bundle, the donor and the paired landmarks, checked (units, counts, the optional truth)."""
     from ..datasets.bfm import read_donor
+    from ..geometry.orientation import orientation_warnings
     from ..landmarks import read_landmarks
     from ..model import load_bundle
     from .quality import check_truth
@@ -202,14 +206,15 @@ def _read_inputs(bundle_dir, donor_path, landmarks_model, landmarks_donor, optio
         raise InputError(donor_path, "donor is not a file" if donor_path.exists() else "donor file not found")
     path_lm_model, path_lm_donor = default_landmark_paths(donor_path, landmarks_model, landmarks_donor)
     model = load_bundle(bundle_dir)
-    donor = read_donor(donor_path)
+    with orientation_warnings() as donor_warnings:  # a donor wound inward, reversed: the user is told
+        donor = read_donor(donor_path)
     lm_model = read_landmarks(path_lm_model, n_vertices=model.n_vertices)
     lm_donor = read_landmarks(path_lm_donor, n_vertices=donor.shape_mean.shape[0])
     idx_model, idx_donor, pairing = _pair_landmarks(lm_model, lm_donor, path_lm_model, path_lm_donor)
     unit_ratio = _check_units(model.synthesize(model.mu_alpha, model.mu_beta), donor.shape_mean, donor_path, options)
     truth = None if truth_vertices is None else check_truth(truth_vertices, model.n_vertices)
     return _Inputs(model, donor, donor_path, path_lm_model, path_lm_donor, idx_model, idx_donor, pairing, unit_ratio,
-                   truth)
+                   truth, tuple(donor_warnings))
 
 
 def _write_steps(tmp: Path, model, steps: dict, distances: dict, unit: float) -> None:
@@ -250,6 +255,7 @@ def _record(run, inp: _Inputs, steps: dict, stats: dict, quality, *, unit: float
                   "s": (pose.s if pose.s is not None else 1.0) * unit},
         "alpha": pose.alpha, "beta": pose.beta,
         "seconds": {**run.seconds, "steps_total": steps_total},
+        "warnings": list(run.warnings),
     }
 
 
@@ -315,6 +321,7 @@ def register_stage(
             donor_path = inp.donor_path
             run.inputs.update(bundle=bundle_dir, donor=donor_path, landmarks_model=inp.landmarks_model,
                               landmarks_donor=inp.landmarks_donor)
+            run.warnings.extend(inp.warnings)
         with run.step("landmarks"):
             query = SurfaceQuery(donor.shape_mean, donor.F, name=str(donor_path))
             step1 = fit_landmarks(model, idx_model, donor.shape_mean[idx_donor], options.landmark, query=query,
@@ -344,7 +351,8 @@ def register_stage(
             write_json(run.tmp / REGISTRATION_JSON, doc)
             info = {"model bundle": str(bundle_dir), "model vertices": model.n_vertices, "donor": str(donor_path),
                     "donor vertices": int(len(donor.shape_mean)), "landmarks": f"{len(idx_model)} ({inp.pairing})",
-                    "donor units per mm": unit, "registration seconds (3 steps)": steps_total}
+                    "donor units per mm": unit, "registration seconds (3 steps)": steps_total,
+                    **({"warnings": "; ".join(run.warnings)} if run.warnings else {})}
             rep = registration_report(steps, distances, model.faces, query.V, query.F, info=info,
                                       render=options.render, within_mm=options.laplacian.max_distance_mm,
                                       correspondence=quality)
