@@ -180,7 +180,7 @@ def _face_donor(names):
         labels += [k] * 5
     V = np.vstack(V)
     n = len(V)
-    F = np.array([[i, i + 1, i + 2] for i in range(n - 2)])
+    F = np.array([[i, i + 1, i + 2] if i % 2 == 0 else [i + 1, i, i + 2] for i in range(n - 2)])  # a coherent strip
     Q, _ = np.linalg.qr(rng.normal(size=(3 * n, 2)))
     return DonorModel(shape_mean=V, shape_basis=Q.astype(np.float32), shape_std=np.array([2.0, 1.0]),
                       tex_mean=np.full((n, 3), 0.5), tex_basis=Q.astype(np.float32), tex_std=np.array([0.1, 0.05]),
@@ -267,3 +267,24 @@ def test_both_windings_read_outward_and_the_other_one_warns(tmp_path, recwarn, s
         assert len(got) == 1 and got[0].startswith(f"{p}: the triangles of ") and "face inward" in got[0], got
     else:
         assert got == []
+
+
+@pytest.mark.parametrize("suffix", [".mat", ".h5"])
+def test_faces_wound_against_their_neighbours_are_read_coherent(tmp_path, suffix):
+    """A donor with 30% of its triangles reversed (an inconsistent winding) registered worse,
+    silently (laplacian mean 0.074 against 0.0013 mm on the small synthetic donor)."""
+    import dataclasses
+
+    from femtools.datasets.bfm import read_donor
+    from femtools.geometry.orientation import OrientationWarning, reverse_faces
+
+    donor = _cap_donor()
+    odd = np.random.default_rng(2).random(len(donor.F)) < 0.3
+    F = donor.F.copy()
+    F[odd] = reverse_faces(F[odd])
+    p = tmp_path / f"mixed{suffix}"
+    (write_bfm2009 if suffix == ".mat" else write_bfm2017)(p, dataclasses.replace(donor, F=F))
+    with pytest.warns(OrientationWarning, match=rf"^{p}: {odd.sum()} of {len(F)} triangles .* are wound against"):
+        back = read_donor(p)
+    np.testing.assert_array_equal(back.F, donor.F)
+    assert back.source["orientation"]["reoriented_faces"] == odd.sum()

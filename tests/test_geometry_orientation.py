@@ -119,3 +119,42 @@ def test_orientation_warnings_collects_only_its_own(grid):
             orient_outward(grid[0], reverse_faces(grid[1]), name="a.h5")
             warnings.warn("something else", UserWarning)
     assert len(found) == 1 and found[0].startswith("a.h5: the polygons face inward")
+
+
+def test_faces_wound_against_their_neighbours_are_turned_back(recwarn):
+    V, F = uv_sphere(lat_max=np.pi / 3, z_scale=0.6)  # a face cap, outward
+    odd = np.random.default_rng(3).random(len(F)) < 0.3
+    mixed = F.copy()
+    mixed[odd] = reverse_faces(F[odd])
+    from femtools.geometry.orientation import incoherent_faces
+
+    assert not incoherent_faces(F, len(V)).any()
+    np.testing.assert_array_equal(incoherent_faces(mixed, len(V)), odd)  # the minority side
+    o = orient_outward(V, mixed, name="mixed.h5", what="triangles")
+    np.testing.assert_array_equal(o.faces, F)
+    assert o.reoriented == odd.sum() and not o.flipped
+    msgs = [str(w.message) for w in recwarn if issubclass(w.category, OrientationWarning)]
+    assert msgs == [f"mixed.h5: {odd.sum()} of {len(F)} triangles are wound against their neighbours (an "
+                    "inconsistent winding): reversed to agree with them"]
+    # mostly inward and partly mixed: made coherent, then reversed as a whole
+    inward = reverse_faces(mixed)
+    with pytest.warns(OrientationWarning) as got:
+        o = orient_outward(V, inward, name="x.mat")
+    np.testing.assert_array_equal(o.faces, F)
+    assert o.flipped and len(got) == 2 and "face inward" in str(got[1].message)
+
+
+def test_a_moebius_strip_is_said_to_be_non_orientable():
+    t = np.linspace(0, 2 * np.pi, 24, endpoint=False)
+    ring = np.stack([np.cos(t), np.sin(t), np.zeros_like(t)], axis=1) * 80
+    half = np.stack([np.cos(t / 2) * np.cos(t), np.cos(t / 2) * np.sin(t), np.sin(t / 2)], axis=1) * 10
+    V = np.vstack([ring + half, ring - half])
+    i = np.arange(24)
+    j = (i + 1) % 24
+    top, bot = i, i + 24
+    # the last band joins top to bottom: the half twist
+    nt, nb = np.where(j == 0, j + 24, j), np.where(j == 0, j, j + 24)
+    F = np.concatenate([np.stack([top, bot, nb], 1), np.stack([top, nb, nt], 1)])
+    with pytest.warns(OrientationWarning) as got:
+        orient_outward(V, F, name="strip.h5")
+    assert any("edges still join faces wound opposite ways (a non-orientable patch)" in str(w.message) for w in got)

@@ -158,7 +158,7 @@ def read_bfm2009(path: str | os.PathLike, *, segment_names: tuple | None = None)
             "tex_scale": 1 / 255.0,
             "faces": "1-based -> 0-based, " + ("kept: the file's tl is already CCW (not BFM's clockwise)"
                                                if oriented.flipped else "winding flipped to CCW"),
-            "orientation": {**oriented.orientation.to_dict(), "flipped": oriented.flipped},
+            "orientation": oriented.to_dict(),
             "basis_norm_deviation": dev,
             "segment_overlap_vertices": overlap,
         },

@@ -130,7 +130,7 @@ def read_bfm2017(path: str | os.PathLike, *, segment_names: tuple | None = None)
             "tex_scale": 1.0,
             "std": "sqrt(pcaVariance)",
             "has_expression": expr is not None,
-            "orientation": {**oriented.orientation.to_dict(), "flipped": oriented.flipped},
+            "orientation": oriented.to_dict(),
         },
         exp_basis=None if expr is None else expr[1],
         exp_std=None if expr is None else expr[2],

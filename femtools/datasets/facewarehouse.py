@@ -328,7 +328,7 @@ def read_facewarehouse(
         "n_expressions": E,
         "n_vertices": n,
         "template_file": str(first_obj),
-        "orientation": {**oriented.orientation.to_dict(), "flipped": oriented.flipped},
+        "orientation": oriented.to_dict(),
     }
     return FaceWarehouseData(tensor, template, tuple(p[0] for p in plans), info)
 

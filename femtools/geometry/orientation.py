@@ -19,7 +19,9 @@ Two measures, each in [-1, 1] and changing sign with the winding:
 
 A face is convex towards the front, so the two agree in sign there; the more decisive one
 (larger magnitude) decides, and below :data:`UNDECIDED` both are taken as undetermined and the
-winding is kept.
+winding is kept. Both assume a coherent winding (neighbours run their shared edge in opposite
+directions); a mesh with some faces wound against the others, which no global reversal can
+mend, is made coherent first (:func:`incoherent_faces`).
 """
 
 from __future__ import annotations
@@ -32,7 +34,7 @@ from typing import Iterator
 import numpy as np
 
 __all__ = ["OrientationWarning", "Orientation", "Oriented", "face_orientation", "reverse_faces", "orient_outward",
-           "orientation_warnings", "UNDECIDED"]
+           "incoherent_faces", "orientation_warnings", "UNDECIDED"]
 
 #: Below this magnitude of both measures the winding is undetermined (kept as it is).
 UNDECIDED = 0.02
@@ -90,18 +92,98 @@ class Oriented:
     Attributes
     ----------
     faces : polygons
-        The faces, reversed when they were inward (same layout as given).
+        The faces, wound coherently and outward (same layout as given).
     faces_uv : polygons or None
         The uv faces, reversed with them (corner ``k`` still matches corner ``k``).
     flipped : bool
+        Whether the whole mesh was reversed (it faced inward).
     orientation : Orientation
-        As judged on the faces given (before any reversal).
+        As judged on the coherently wound faces, before the whole mesh was reversed.
+    reoriented : int
+        Faces reversed first to agree with their neighbours (0 when the winding was coherent).
     """
 
     faces: object
     faces_uv: object
     flipped: bool
     orientation: Orientation
+    reoriented: int = 0
+
+    def to_dict(self) -> dict:
+        """JSON-ready record for a loader's ``source["orientation"]``."""
+        return {**self.orientation.to_dict(), "flipped": self.flipped, "reoriented_faces": self.reoriented}
+
+
+def _directed_edges(faces) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(face, u, v)`` of every polygon edge, running ``u -> v`` in the polygon's corner order."""
+    if isinstance(faces, np.ndarray) and faces.ndim == 2:
+        F = np.asarray(faces, dtype=np.int64)
+        return (np.repeat(np.arange(len(F)), F.shape[1]), F.ravel(), np.roll(F, -1, axis=1).ravel())
+    polys = [np.asarray(f, dtype=np.int64).ravel() for f in faces]
+    if not polys:
+        return (np.zeros(0, np.int64),) * 3
+    return (np.repeat(np.arange(len(polys)), [len(q) for q in polys]), np.concatenate(polys),
+            np.concatenate([np.roll(q, -1) for q in polys]))
+
+
+def _face_pairs(faces, n_vertices: int):
+    """Faces meeting at a manifold edge (two faces), and whether they run it the same way
+    (``same``: they disagree, one of them is wound against the other)."""
+    fid, u, v = _directed_edges(faces)
+    key = np.minimum(u, v) * np.int64(n_vertices) + np.maximum(u, v)
+    order = np.argsort(key, kind="stable")
+    _, start, counts = np.unique(key[order], return_index=True, return_counts=True)
+    two = start[counts == 2]
+    a, b = order[two], order[two + 1]
+    keep = fid[a] != fid[b]
+    a, b = a[keep], b[keep]
+    return fid[a], fid[b], u[a] == u[b]
+
+
+def incoherent_faces(faces, n_vertices: int) -> np.ndarray:
+    """Which faces to reverse so that every face agrees with its neighbours, ``(m,) bool``.
+
+    Two faces agree when they run their shared edge in opposite directions. In each connected
+    piece (across manifold edges) the faces are brought to one winding by a breadth-first walk,
+    and the smaller of its two sides is the one reversed. All False when the winding is coherent
+    (the usual case, found without building any graph).
+    """
+    fa, fb, same = _face_pairs(faces, n_vertices)
+    m = len(faces)
+    flip = np.zeros(m, dtype=bool)
+    if not same.any():
+        return flip
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import breadth_first_order, connected_components
+
+    G = coo_matrix((np.ones(len(fa)), (fa, fb)), shape=(m, m)).tocsr()
+    pair = np.minimum(fa, fb) * np.int64(m) + np.maximum(fa, fb)
+    by_pair = np.argsort(pair)
+    n_comp, label = connected_components(G, directed=False)
+    for c in range(n_comp):
+        seed = int(np.flatnonzero(label == c)[0])
+        walk, pred = breadth_first_order(G, seed, directed=False, return_predecessors=True)
+        child = walk[1:]
+        parent = pred[child]
+        k = np.minimum(parent, child) * np.int64(m) + np.maximum(parent, child)
+        disagree = same[by_pair[np.searchsorted(pair, k, sorter=by_pair)]].tolist()
+        state = {seed: False}
+        for node, up, d in zip(child.tolist(), parent.tolist(), disagree):
+            state[node] = state[up] ^ d
+        flip[walk] = [state[f] for f in walk.tolist()]
+        if 2 * int(flip[walk].sum()) > len(walk):
+            flip[walk] = ~flip[walk]
+    return flip
+
+
+def _reverse_some(faces, which: np.ndarray):
+    """``faces`` with the polygons where ``which`` holds reversed (:func:`reverse_faces`)."""
+    if isinstance(faces, np.ndarray) and faces.ndim == 2:
+        out = np.array(faces, copy=True)
+        out[which] = reverse_faces(out[which])
+        return out
+    out = [reverse_faces([f])[0] if w else f for f, w in zip(faces, which)]
+    return tuple(out) if isinstance(faces, tuple) else out
 
 
 def _fan(faces) -> np.ndarray:
@@ -164,10 +246,12 @@ def reverse_faces(faces):
 
 
 def orient_outward(V: np.ndarray, faces, *, name: str, faces_uv=None, what: str = "polygons") -> Oriented:
-    """Faces wound outward (femtools' CCW): reversed, with a warning naming ``name``, when inward.
+    """Faces wound coherently and outward (femtools' CCW), with a warning naming ``name`` for each fix.
 
     The one check of every mesh reader (BFM 2009 ``.mat``, BFM 2017 ``.h5``, FaceWarehouse).
-    Vertex order is never touched; an undetermined winding is kept as it is.
+    First the faces wound against their neighbours, if any, are reversed
+    (:func:`incoherent_faces`); then the whole mesh is reversed when it faces inward
+    (:func:`face_orientation`). Vertex order is never touched; an undetermined winding is kept.
 
     Parameters
     ----------
@@ -187,15 +271,27 @@ def orient_outward(V: np.ndarray, faces, *, name: str, faces_uv=None, what: str 
     Warns
     -----
     OrientationWarning
-        When the faces were inward and have been reversed.
+        When some faces were wound against their neighbours, and when the faces were inward:
+        each is reversed.
     """
+    n = len(V)
+    odd = incoherent_faces(faces, n)
+    k = int(odd.sum())
+    if k:
+        faces = _reverse_some(faces, odd)
+        faces_uv = None if faces_uv is None else _reverse_some(faces_uv, odd)
+        left = int(_face_pairs(faces, n)[2].sum())
+        warnings.warn(OrientationWarning(
+            f"{name}: {k} of {len(odd)} {what} are wound against their neighbours (an inconsistent winding): "
+            "reversed to agree with them" + (f"; {left} edges still join faces wound opposite ways (a non-orientable "
+                                             "patch)" if left else "")), stacklevel=2)
     o = face_orientation(V, faces)
     if o.outward is not False:
-        return Oriented(faces, faces_uv, False, o)
+        return Oriented(faces, faces_uv, False, o, k)
     warnings.warn(OrientationWarning(
         f"{name}: the {what} face inward ({o.describe()}): reversed to face outward (counter-clockwise seen "
         "from outside, femtools' convention)"), stacklevel=2)
-    return Oriented(reverse_faces(faces), None if faces_uv is None else reverse_faces(faces_uv), True, o)
+    return Oriented(reverse_faces(faces), None if faces_uv is None else reverse_faces(faces_uv), True, o, k)
 
 
 @contextlib.contextmanager
