@@ -7,6 +7,7 @@ that subcommand runs, so ``femtools --help`` and ``femtools --version`` stay ins
 from __future__ import annotations
 
 import importlib
+import warnings
 
 import click
 
@@ -65,6 +66,19 @@ def main() -> None:
     # SIGTERM (a batch scheduler's kill, a closed terminal) unwinds like Ctrl-C: the stage's
     # temporary output is removed and the earlier artifact stays as it was.
     signal.signal(signal.SIGTERM, _terminate)
+    warnings.showwarning = _show_warning
+
+
+def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    # femtools' own warnings (a donor wound inward, ...) already name the file and the problem:
+    # one line, like the errors; anyone else's keep Python's form with the source line.
+    if category.__module__.split(".")[0] == "femtools":
+        click.echo(f"femtools: warning: {message}", err=True)
+    else:
+        _python_showwarning(message, category, filename, lineno, file, line)
+
+
+_python_showwarning = warnings.showwarning
 
 
 def _terminate(signum, frame) -> None:

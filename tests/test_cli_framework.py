@@ -109,3 +109,19 @@ def test_nested_options_are_flattened_with_the_parent_default():
     # the step's own message names its field; the user is told the flag they typed
     with pytest.raises(OptionsError, match=r"^--dense-max-distance-mm: dense_max_distance_mm must be > 0"):
         make_options(_Nested, {"dense_max_distance_mm": "-1"})
+
+
+def test_femtools_warnings_are_one_line(donor, tmp_path):
+    """A femtools warning (here: a donor wound inward, turned outward on read) prints as one
+    ``femtools: warning:`` line naming the file, not as Python's warning with file, line and
+    source (issue 17: `export-mesh` and `qa` printed the raw form)."""
+    from femtools.datasets.bfm2017 import write_bfm2017
+    from femtools.geometry.orientation import reverse_faces
+
+    h5 = write_bfm2017(tmp_path / "cw.h5", dataclasses.replace(donor, F=reverse_faces(donor.F)))
+    res = subprocess.run([sys.executable, "-m", "femtools_cli.main", "export-mesh", str(h5), str(tmp_path / "m.ply")],
+                         capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"femtools: warning: {h5}: "), res.stderr
+    assert "face inward" in lines[0] and "Warning" not in lines[0], res.stderr
