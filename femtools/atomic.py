@@ -103,9 +103,13 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     try:
         yield tmp
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as exc:
         with contextlib.suppress(FileNotFoundError):
             tmp.unlink()
+        if isinstance(exc, OSError) and exc.errno is not None and exc.filename in (None, str(tmp), tmp):
+            # a failed write() (disk full) names no file, and the temporary means nothing to a
+            # user: name the file being written
+            raise OSError(exc.errno, exc.strerror or os.strerror(exc.errno), str(path)) from None
         raise
 
 
@@ -159,18 +163,58 @@ def json_ready(x: Any) -> Any:
     return x
 
 
+#: The file of a stage's output that records, under :data:`OUTPUT_KEY`, that femtools wrote the
+#: folder, for which stage, and every top-level entry it wrote (the provenance's own file).
+OPTIONS_RECORD = "options.json"
+#: The same record for folders without an ``options.json`` of their own (reports, datasets).
+HIDDEN_RECORD = ".femtools-output.json"
+OUTPUT_KEY = "output"
+
+
+def _swap_target(path: Path) -> Path:
+    # OUT given as a symbolic link (``latest -> fit_0412``) is followed: the folder it points to
+    # is replaced and the link kept, as a user who made the link expects
+    return Path(os.path.realpath(path)) if path.is_symlink() else path
+
+
 @contextlib.contextmanager
-def atomic_directory(path: str | os.PathLike) -> Iterator[Path]:
+def atomic_directory(path: str | os.PathLike, *, kind: str | None = None, what: str | None = None,
+                     record: str = OPTIONS_RECORD) -> Iterator[Path]:
     """Build a directory artifact in a temporary sibling and swap it in on success.
 
     Yields the temporary directory to fill. On success an existing ``path`` is replaced (the
     old one is moved aside first and deleted only after the new one is in place); on any
     exception the temporary directory is deleted and ``path`` is left exactly as it was.
+
+    Parameters
+    ----------
+    path : path-like
+        The folder; a symbolic link to a folder is followed (its target is replaced, the link
+        kept).
+    kind : str, optional
+        The writer (a stage's name, ``report``, ``facewarehouse``). The finished folder is stamped
+        (:func:`stamp_output`) and an existing one is replaced only when its record says ``kind``
+        wrote it and it holds nothing else (:func:`check_replaceable`), checked again at the swap
+        so that files added during the run are never deleted. Without ``kind`` only an absent or
+        empty folder is replaced.
+    what : str, optional
+        The output's name for messages (default ``"<kind> output"``).
+    record : str
+        The JSON file inside the folder holding the record (created when the writer made none).
+
+    Raises
+    ------
+    InputError
+        At the swap, when ``path`` has become something this writer may not replace; the new
+        output is then deleted and ``path`` left as it is.
     """
-    path = Path(path)
+    path = _swap_target(Path(path))
     tmp = _tmp_sibling(path, "dir")
     try:
         yield tmp
+        if kind is not None:
+            stamp_output(tmp, kind, record=record)
+        check_replaceable(path, record, what or f"{kind} output", kind=kind or "", record=record)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
@@ -190,34 +234,114 @@ def atomic_directory(path: str | os.PathLike) -> Iterator[Path]:
         shutil.rmtree(old, ignore_errors=True)
 
 
-def check_replaceable(directory: str | os.PathLike, marker: str, what: str) -> Path:
-    """Refuse to let a stage replace ``directory`` unless it is absent, empty or its own output.
+def stamp_output(directory: str | os.PathLike, kind: str, *, record: str = OPTIONS_RECORD) -> Path:
+    """Record in ``directory/record`` that femtools wrote ``directory`` as a ``kind`` output.
 
-    A stage swaps its whole output directory in (:func:`atomic_directory`), so a non-empty
-    directory that is not an earlier output of the same stage (someone's data) would be deleted.
+    The record (key :data:`OUTPUT_KEY`: ``{"writer": "femtools", "stage": kind, "entries": [...]}``)
+    lists every top-level entry, so a later run replaces the folder only while it holds nothing
+    else (:func:`check_replaceable`). Other keys of an existing record file are kept.
+
+    Returns
+    -------
+    Path
+        The record file.
+    """
+    directory = Path(directory)
+    p = directory / record
+    entries = sorted({e.name for e in directory.iterdir()} | {record})
+    meta = read_json(p) if p.is_file() else {}
+    if not isinstance(meta, dict):
+        raise TypeError(f"{p} is not a JSON object: cannot record the output in it")
+    meta[OUTPUT_KEY] = {"writer": "femtools", "stage": kind, "entries": entries}
+    return write_json(p, meta)
+
+
+def check_replaceable(directory: str | os.PathLike, marker: str, what: str, *, kind: str | None = None,
+                      record: str = OPTIONS_RECORD) -> Path:
+    """Refuse a destination femtools may not write: the up-front check of every output folder.
+
+    Cheap (a listing and one small JSON file), so stages call it before any work. A symbolic
+    link is followed to an existing folder; a dangling one, or a link to a file, is refused.
 
     Parameters
     ----------
     directory : path-like
     marker : str
-        A file every output of the stage has (``bilinear.json``, ``registration.json``, ...).
+        A file every output of the writer has (``fit.json``).
     what : str
-        The stage's output, for the message (``"model bundle"``).
+        The output's name, for the message (``"fit output"``).
+    kind : str, optional
+        The writer that will replace ``directory`` whole (a stage's name): a non-empty folder is
+        accepted only when its ``record`` says femtools wrote it as a ``kind`` output and every
+        entry in it is one that run wrote (:func:`stamp_output`). ``""``: only an absent or
+        empty folder. None: a folder that is written into, never replaced (``femtools batch``'s
+        OUT): it must be empty or hold ``marker``.
+    record : str
+        The file holding the record (:data:`OPTIONS_RECORD` or :data:`HIDDEN_RECORD`).
+
+    Returns
+    -------
+    Path
+        ``directory`` (a link as given).
 
     Raises
     ------
     InputError
-        If ``directory`` is a file, or a non-empty directory without ``marker``.
+        Naming ``directory``: a file, a dangling link, someone else's folder (naming its first
+        entry), another stage's output, an output holding an entry its run did not write
+        (naming it), or an output from before femtools recorded its entries.
     """
     from .errors import InputError
 
     directory = Path(directory)
-    if directory.exists():
-        if not directory.is_dir():
-            raise InputError(directory, "output exists and is not a directory")
-        if any(directory.iterdir()) and not (directory / marker).is_file():
-            raise InputError(directory, f"refusing to replace a non-empty directory that is not a {what} (no {marker})")
+    if directory.is_symlink() and not directory.exists():
+        raise InputError(directory, f"is a symbolic link to {os.readlink(directory)}, which does not exist: "
+                                    "create that folder or remove the link")
+    if not directory.exists():
+        return directory
+    if not directory.is_dir():
+        raise InputError(directory, "output exists and is not a directory")
+    names = sorted(p.name for p in directory.iterdir())
+    if not names:
+        return directory
+    if kind is None:
+        if not (directory / marker).is_file():
+            raise InputError(directory, f"refusing to write into a non-empty directory that is not a {what} "
+                                        f"(no {marker}; first entry: {names[0]})")
+        return directory
+    problem = _not_replaceable(directory, names, marker, what, kind, record)
+    if problem:
+        raise InputError(directory, f"refusing to replace it: {problem}")
     return directory
+
+
+def _not_replaceable(directory: Path, names: list, marker: str, what: str, kind: str, record: str) -> str:
+    """Why ``directory`` (non-empty, listing ``names``) may not be replaced by ``kind``; "" if it may."""
+    n_more = f" and {len(names) - 1} more" if len(names) > 1 else ""
+    loses = f"replacing it would delete {names[0]}{n_more}; move {'them' if n_more else 'it'} or choose another OUT"
+    meta = None
+    if kind and (directory / record).is_file():
+        with contextlib.suppress(OSError, UnicodeDecodeError, ValueError):
+            meta = json.loads((directory / record).read_text(encoding="utf-8"))
+    out = meta.get(OUTPUT_KEY) if isinstance(meta, dict) else None
+    if not kind:
+        return f"not empty: {loses}"
+    if not (isinstance(out, dict) and out.get("writer") == "femtools" and isinstance(out.get("entries"), list)):
+        if isinstance(meta, dict) and "femtools_version" in meta and meta.get("stage") == kind:
+            return (f"a {what} written before femtools recorded the entries of its outputs ({record} has no "
+                    f"'{OUTPUT_KEY}'), so it may hold files of yours; delete it yourself or choose another OUT")
+        if not (directory / marker).is_file():
+            return f"not a {what} (no {marker}): {loses}"
+        return f"not a {what} written by femtools (it has {marker} but {record} records no femtools {kind} output): {loses}"
+    if out.get("stage") != kind:
+        return f"a femtools {out.get('stage')} output, not a {what}; choose another OUT"
+    wrote = set(out["entries"])
+    extra = [n for n in names if n not in wrote]
+    if extra:
+        more = f" (and {len(extra) - 1} more)" if len(extra) > 1 else ""
+        return (f"{extra[0]}{more} was not written by femtools {kind}, and replacing the {what} would delete it; "
+                "move it out or choose another OUT")
+    return ""
 
 
 def load_npy(path: str | os.PathLike, *, missing: str = "missing") -> np.ndarray:

@@ -26,6 +26,7 @@ of the headline figures the CLI prints, ``pipeline.json`` records and the build 
 from __future__ import annotations
 
 import contextlib
+import errno
 import os
 import time
 from dataclasses import dataclass, field
@@ -35,7 +36,8 @@ from typing import Any, Callable, Iterator, Mapping
 from .atomic import atomic_directory, check_replaceable
 from .errors import OptionsError
 
-__all__ = ["StageRun", "StageResult", "run_stage", "resolve_options", "record_path", "resolve_recorded", "open_output"]
+__all__ = ["StageRun", "StageResult", "run_stage", "resolve_options", "record_path", "resolve_recorded", "open_output",
+           "check_output"]
 
 
 def resolve_options(options: Any, options_type: type) -> Any:
@@ -229,16 +231,55 @@ def run_stage(
         propagates, and then ``out_dir`` is left exactly as it was.
     """
     options = resolve_options(options, options_type)
-    out = check_replaceable(Path(out_dir), marker, what)
-    with atomic_directory(out) as tmp:
-        run = StageRun(name=name, out_dir=out, tmp=tmp, options=options, steps=tuple(steps), progress=progress,
-                       inputs=dict(inputs or {}))
-        yield run
-        run.seconds["total"] = run.elapsed()
-        if write_provenance:
-            from .provenance import write_options
+    out = check_output(out_dir, name, marker=marker, what=what)
+    tmp = None
+    try:
+        with atomic_directory(out, kind=name, what=what) as tmp:
+            run = StageRun(name=name, out_dir=out, tmp=tmp, options=options, steps=tuple(steps), progress=progress,
+                           inputs=dict(inputs or {}))
+            yield run
+            run.seconds["total"] = run.elapsed()
+            if write_provenance:
+                from .provenance import write_options
 
-            write_options(tmp, name, options, run.inputs)
+                write_options(tmp, name, options, run.inputs)
+    except OSError as exc:
+        if exc.errno not in _NO_SPACE:
+            raise
+        raise _no_space(exc, tmp, out) from None
+
+
+#: A full disk or quota: reported naming the output being written (not the internal temporary).
+_NO_SPACE = (errno.ENOSPC, errno.EDQUOT)
+
+
+def _no_space(exc: OSError, tmp: Path | None, out: Path) -> OSError:
+    """``exc`` naming the file of ``out`` being written (``out`` itself when the write named none)."""
+    where = out
+    if exc.filename is not None and tmp is not None:
+        with contextlib.suppress(ValueError):
+            where = out / Path(os.path.abspath(exc.filename)).relative_to(os.path.abspath(tmp))
+    return OSError(exc.errno, f"{os.strerror(exc.errno).lower()} while writing it ({out} was left as it was)",
+                   str(where))
+
+
+def check_output(out_dir: str | os.PathLike, stage: str, *, marker: str, what: str) -> Path:
+    """The up-front check of a stage's output folder, before any expensive work.
+
+    :func:`run_stage` calls it first; a stage command that computes before entering
+    :func:`run_stage` calls it at its very start. ``out_dir`` may be absent, empty, or an earlier
+    output of ``stage`` written by femtools and holding only the entries that run wrote (its
+    ``options.json`` records them; :func:`femtools.atomic.stamp_output`). A symbolic link to such
+    a folder is followed: its target is replaced, the link kept.
+
+    Raises
+    ------
+    InputError
+        Naming ``out_dir``: a file, a dangling symbolic link, someone else's folder, another
+        stage's output, an output holding a file its run did not write (named), an output from
+        before femtools recorded its entries. Nothing is deleted or written.
+    """
+    return check_replaceable(Path(out_dir), marker, what, kind=stage)
 
 
 @dataclass(frozen=True)

@@ -35,17 +35,17 @@ def test_failed_file_write_keeps_old(tmp_path):
 
 def test_directory_swap_and_failure(tmp_path):
     out = tmp_path / "bundle"
-    with atomic.atomic_directory(out) as d:
+    with atomic.atomic_directory(out, kind="test") as d:
         (d / "x.txt").write_text("v1")
     assert (out / "x.txt").read_text() == "v1"
     with pytest.raises(ValueError):
-        with atomic.atomic_directory(out) as d:
+        with atomic.atomic_directory(out, kind="test") as d:
             (d / "x.txt").write_text("v2-partial")
             raise ValueError("stage failed")
     assert (out / "x.txt").read_text() == "v1"
-    with atomic.atomic_directory(out) as d:
+    with atomic.atomic_directory(out, kind="test") as d:
         (d / "y.txt").write_text("v2")
-    assert sorted(p.name for p in out.iterdir()) == ["y.txt"]
+    assert sorted(p.name for p in out.iterdir()) == ["options.json", "y.txt"]
     assert _leftovers(tmp_path) == []
 
 

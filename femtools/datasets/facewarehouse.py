@@ -21,7 +21,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from ..atomic import atomic_directory
+from ..atomic import HIDDEN_RECORD, atomic_directory, check_replaceable
 from ..conventions import TO_MM
 from ..errors import DatasetError
 from ..mesh import PolyMesh, read_obj, read_obj_vertices
@@ -368,7 +368,8 @@ def write_facewarehouse(
     # Validates faces against n (and uv) once, before anything is written.
     topo = PolyMesh(np.zeros((n, 3)), template_faces, uv, faces_uv, name=f"{root} (template)")
     writer = ObjWriter(topo.faces, topo.uv, topo.faces_uv, n_vertices=n, name=f"{root} (template)")
-    with atomic_directory(root) as tmp:
+    check_replaceable(root, HIDDEN_RECORD, "FaceWarehouse folder", kind="facewarehouse", record=HIDDEN_RECORD)
+    with atomic_directory(root, kind="facewarehouse", what="FaceWarehouse folder", record=HIDDEN_RECORD) as tmp:
         for i, name in enumerate(names):
             blend = tmp / name / "Blendshape"
             blend.mkdir(parents=True)

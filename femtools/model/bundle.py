@@ -21,7 +21,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from .. import __version__
-from ..atomic import atomic_directory, read_json, write_json
+from ..atomic import atomic_directory, check_replaceable, read_json, write_json
 from ..errors import BundleError
 from ..provenance import write_options
 from .bilinear import BilinearModel, BuildOptions
@@ -130,7 +130,9 @@ def save_bundle(
         ``path``.
     """
     path = Path(path)
-    with atomic_directory(path) as tmp:
+    # recorded as a build-model output (its options.json), so either writer may replace the other's
+    check_replaceable(path, META, "model bundle", kind="build-model")
+    with atomic_directory(path, kind="build-model", what="model bundle") as tmp:
         write_bundle_files(tmp, model, options=options, inputs=inputs)
     return path
 

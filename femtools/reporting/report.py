@@ -342,8 +342,9 @@ class Report:
         InputError
             If ``directory`` is a file or a non-empty directory that is not a report.
         """
-        directory = check_replaceable(directory, "report.json", "femtools report")
-        with atomic_directory(directory) as tmp:
+        # report.json holds the record of what was written (femtools.atomic.stamp_output)
+        directory = check_replaceable(directory, "report.json", "femtools report", kind="report", record="report.json")
+        with atomic_directory(directory, kind="report", what="femtools report", record="report.json") as tmp:
             self.write_contents(tmp)
         return directory / "index.html"
 

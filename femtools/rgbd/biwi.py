@@ -382,13 +382,13 @@ def write_biwi(sequence: str | os.PathLike, frames: Iterable[Frame], *,
     ``depth.cal`` gets the depth intrinsics with ``R = I, t = 0``; ``rgb.cal`` the colour
     intrinsics with ``(R, t) = depth_to_color``; distortion is written as four zeros.
     """
-    from ..atomic import atomic_directory, check_replaceable
+    from ..atomic import HIDDEN_RECORD, atomic_directory, check_replaceable
     from .images import write_color
 
-    seq = check_replaceable(sequence, "depth.cal", "Biwi sequence")
+    seq = check_replaceable(sequence, "depth.cal", "Biwi sequence", kind="biwi", record=HIDDEN_RECORD)
     first = None
     seen: set[int] = set()
-    with atomic_directory(seq) as tmp:
+    with atomic_directory(seq, kind="biwi", what="Biwi sequence", record=HIDDEN_RECORD) as tmp:
         for fr in frames:
             if first is None:
                 first = fr

@@ -211,12 +211,12 @@ def write_folder(root: str | os.PathLike, frames: Iterable[Frame], *, color_form
         raise InputError(root, f"color_format must be png or jpg, got {color_format!r}")
     if landmarks_format not in ("csv", "json"):
         raise InputError(root, f"landmarks_format must be csv or json, got {landmarks_format!r}")
-    root = check_replaceable(root, FOLDER_MARKER, "frame folder")
+    root = check_replaceable(root, FOLDER_MARKER, "frame folder", kind="frame-folder", record=FOLDER_MARKER)
     first = None
     seen: set[int] = set()
     lm_frames, lm_points, stamps = [], [], []
     scheme = None
-    with atomic_directory(root) as tmp:
+    with atomic_directory(root, kind="frame-folder", what="frame folder", record=FOLDER_MARKER) as tmp:
         (tmp / "color").mkdir()
         (tmp / "depth").mkdir()
         for fr in frames:
