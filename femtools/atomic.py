@@ -293,10 +293,7 @@ def check_replaceable(directory: str | os.PathLike, marker: str, what: str, *, k
     """
     from .errors import InputError
 
-    directory = Path(directory)
-    if directory.is_symlink() and not directory.exists():
-        raise InputError(directory, f"is a symbolic link to {os.readlink(directory)}, which does not exist: "
-                                    "create that folder or remove the link")
+    directory = check_link(directory)
     if not directory.exists():
         return directory
     if not directory.is_dir():
@@ -305,7 +302,8 @@ def check_replaceable(directory: str | os.PathLike, marker: str, what: str, *, k
     if not names:
         return directory
     if kind is None:
-        if not (directory / marker).is_file():
+        names = [n for n in names if not is_temporary(n)]  # a writer killed in it left them: no one's data
+        if names and not (directory / marker).is_file():
             raise InputError(directory, f"refusing to write into a non-empty directory that is not a {what} "
                                         f"(no {marker}; first entry: {names[0]})")
         return directory
@@ -313,6 +311,25 @@ def check_replaceable(directory: str | os.PathLike, marker: str, what: str, *, k
     if problem:
         raise InputError(directory, f"refusing to replace it: {problem}")
     return directory
+
+
+def check_link(path: str | os.PathLike) -> Path:
+    """``path``, unless it is a dangling symbolic link: InputError naming the link and its target.
+
+    Writing through such a link would fail only at the end, naming an internal temporary.
+    """
+    from .errors import InputError
+
+    path = Path(path)
+    if path.is_symlink() and not path.exists():
+        raise InputError(path, f"is a symbolic link to {os.readlink(path)}, which does not exist: "
+                               "create that folder or remove the link")
+    return path
+
+
+def is_temporary(name: str) -> bool:
+    """Whether ``name`` is an atomic writer's temporary (of a live or a killed writer)."""
+    return name.startswith(".") and ".femtools-tmp-" in name
 
 
 def _not_replaceable(directory: Path, names: list, marker: str, what: str, kind: str, record: str) -> str:

@@ -13,8 +13,9 @@ A stage body reads as its steps; :func:`run_stage` owns the rest::
         run.write_report(report)                 # qa/index.html
     # here out_dir has been swapped in whole, with options.json beside the artifacts
 
-It checks the options' type (``None`` gives the defaults), refuses a destination that is a
-file or someone else's non-empty folder, builds the output in a temporary sibling that is
+It checks the options' type (``None`` gives the defaults), refuses a destination it may not
+replace (:func:`check_output`: only an absent or empty folder, or an earlier output of the same
+stage that femtools wrote and that holds nothing else, is replaced), builds the output in a temporary sibling that is
 swapped in only when the body finished (:func:`femtools.atomic.atomic_directory`), times each
 declared step and reports ``progress(done, total, label)``, and writes ``options.json``
 (:func:`femtools.provenance.write_options`) with the resolved options and input fingerprints.
@@ -207,7 +208,7 @@ def run_stage(
     options : options dataclass or None
         Checked to be an ``options_type`` (None: its defaults).
     marker : str
-        A file every output of this stage has: a non-empty directory without it is refused.
+        A file every output of this stage has (named when a folder without it is refused).
     what : str
         The output's name for messages (``"uv output"``).
     steps : tuple of str
@@ -227,8 +228,10 @@ def run_stage(
     OptionsError
         Options of the wrong type.
     InputError
-        A destination that is a file or a foreign non-empty directory; anything the body raises
+        A destination it may not replace (:func:`check_output`); anything the body raises
         propagates, and then ``out_dir`` is left exactly as it was.
+    OSError
+        A full disk (ENOSPC, EDQUOT), naming the file of ``out_dir`` being written.
     """
     options = resolve_options(options, options_type)
     out = check_output(out_dir, name, marker=marker, what=what)

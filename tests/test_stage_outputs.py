@@ -233,3 +233,18 @@ def test_a_full_disk_through_the_cli_is_one_line_naming_the_path(tmp_path, monke
     assert len(line.splitlines()) == 1 and f"{tmp_path / 'qa'}{os.sep}" in line, line
     assert "no space left on device" in line and "femtools-tmp" not in line
     assert sorted(p.name for p in tmp_path.iterdir()) == ["g.obj"]
+
+
+def test_a_build_folder_holding_only_a_killed_first_stage_temporary_resumes(tmp_path):
+    """SIGKILL during the first stage leaves ``out/.synth.femtools-tmp-<pid>-x`` and no pipeline.json."""
+    from femtools.pipeline.runner import _load_state
+
+    out = tmp_path / "out"
+    (out / ".synth.femtools-tmp-999999999-abc").mkdir(parents=True)
+    assert _load_state(out) == {}
+    (out / "notes.txt").write_text("x")
+    with pytest.raises(InputError, match="not a femtools build"):
+        _load_state(out)
+    (tmp_path / "gone").symlink_to("nowhere")
+    with pytest.raises(InputError, match="symbolic link to nowhere, which does not exist"):
+        _load_state(tmp_path / "gone")

@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any, Callable, Iterable
 
 from .. import __version__
-from ..atomic import write_json
+from ..atomic import check_link, is_temporary, write_json
 from ..errors import FemtoolsError, InputError
 from ..provenance import digest, input_fingerprint, options_dict
 from .options import PipelineOptions, apply_overrides, check_inputs
@@ -110,9 +110,10 @@ def rerun_reasons(previous: dict, parts: dict, *, force: bool) -> list[str]:
 
 
 def _load_state(out: Path) -> dict:
-    path = out / PIPELINE_JSON
+    path = check_link(out) / PIPELINE_JSON
     if not path.is_file():
-        if out.exists() and any(out.iterdir()):
+        # a first stage killed before pipeline.json was written leaves only its temporary
+        if out.exists() and any(not is_temporary(p.name) for p in out.iterdir()):
             raise InputError(out, "refusing to build into a non-empty folder that is not a femtools build "
                                   f"(no {PIPELINE_JSON})")
         return {}
