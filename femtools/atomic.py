@@ -327,6 +327,20 @@ def check_link(path: str | os.PathLike) -> Path:
     return path
 
 
+def final_path(path: str | os.PathLike) -> Path:
+    """Where ``path``, inside (nested) temporary folders of atomic writes, will be once swapped in.
+
+    ``.out.femtools-tmp-12-ab/.seq_000.femtools-tmp-12-cd/x.csv`` -> ``out/seq_000/x.csv``: the
+    path a message should name (the temporaries mean nothing to a user).
+    """
+    parts = []
+    for part in Path(path).parts:
+        if is_temporary(part):
+            part = part[1:part.index(".femtools-tmp-")]
+        parts.append(part)
+    return Path(*parts) if parts else Path(path)
+
+
 def is_temporary(name: str) -> bool:
     """Whether ``name`` is an atomic writer's temporary (of a live or a killed writer)."""
     return name.startswith(".") and ".femtools-tmp-" in name
@@ -344,7 +358,7 @@ def _not_replaceable(directory: Path, names: list, marker: str, what: str, kind:
     if not kind:
         return f"not empty: {loses}"
     if not (isinstance(out, dict) and out.get("writer") == "femtools" and isinstance(out.get("entries"), list)):
-        if isinstance(meta, dict) and "femtools_version" in meta and meta.get("stage") == kind:
+        if isinstance(meta, dict) and "femtools_version" in meta and meta.get("stage", kind) == kind:
             return (f"a {what} written before femtools recorded the entries of its outputs ({record} has no "
                     f"'{OUTPUT_KEY}'), so it may hold files of yours; delete it yourself or choose another OUT")
         if not (directory / marker).is_file():

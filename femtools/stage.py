@@ -235,7 +235,6 @@ def run_stage(
     """
     options = resolve_options(options, options_type)
     out = check_output(out_dir, name, marker=marker, what=what)
-    tmp = None
     try:
         with atomic_directory(out, kind=name, what=what) as tmp:
             run = StageRun(name=name, out_dir=out, tmp=tmp, options=options, steps=tuple(steps), progress=progress,
@@ -249,19 +248,18 @@ def run_stage(
     except OSError as exc:
         if exc.errno not in _NO_SPACE:
             raise
-        raise _no_space(exc, tmp, out) from None
+        raise _no_space(exc, out) from None
 
 
 #: A full disk or quota: reported naming the output being written (not the internal temporary).
 _NO_SPACE = (errno.ENOSPC, errno.EDQUOT)
 
 
-def _no_space(exc: OSError, tmp: Path | None, out: Path) -> OSError:
+def _no_space(exc: OSError, out: Path) -> OSError:
     """``exc`` naming the file of ``out`` being written (``out`` itself when the write named none)."""
-    where = out
-    if exc.filename is not None and tmp is not None:
-        with contextlib.suppress(ValueError):
-            where = out / Path(os.path.abspath(exc.filename)).relative_to(os.path.abspath(tmp))
+    from .atomic import final_path
+
+    where = out if exc.filename is None else final_path(exc.filename)
     return OSError(exc.errno, f"{os.strerror(exc.errno).lower()} while writing it ({out} was left as it was)",
                    str(where))
 

@@ -248,3 +248,36 @@ def test_a_build_folder_holding_only_a_killed_first_stage_temporary_resumes(tmp_
     (tmp_path / "gone").symlink_to("nowhere")
     with pytest.raises(InputError, match="symbolic link to nowhere, which does not exist"):
         _load_state(tmp_path / "gone")
+
+
+def test_report_folders_of_a_build_and_a_batch_are_checked_before_any_work(tmp_path):
+    from femtools.batch.stage import batch_stage
+    from femtools.pipeline import PipelineOptions, run_pipeline
+
+    build = tmp_path / "build"
+    (build / "report").mkdir(parents=True)
+    (build / "pipeline.json").write_text("{}")
+    (build / "report" / "notes.txt").write_text("mine")
+    with pytest.raises(InputError, match=r"report: refusing to replace it: not a femtools report \(no report.json\)"):
+        run_pipeline(build, PipelineOptions(preset="small"))
+    assert sorted(p.name for p in build.iterdir()) == ["pipeline.json", "report"]  # no stage ran
+    out = tmp_path / "batch"
+    (out / "report").mkdir(parents=True)
+    (out / "batch.json").write_text("{}")
+    (out / "report" / "notes.txt").write_text("mine")
+    with pytest.raises(InputError, match="would delete notes.txt"):
+        batch_stage(tmp_path / "no-build", tmp_path / "no-manifest.json", out)
+    assert (out / "report" / "notes.txt").read_text() == "mine"
+
+
+def test_a_full_disk_inside_a_nested_folder_names_its_final_path(tmp_path, monkeypatch):
+    """synth-frames writes each sequence with its own atomic folder inside the stage's temporary."""
+    def body(run):
+        with atomic.atomic_directory(run.tmp / "seq_000", kind="frame-folder") as seq:
+            atomic.write_text(seq / "landmarks.csv", "x")
+
+    _full_disk(monkeypatch, after=2)
+    with pytest.raises(OSError) as e:
+        toy_stage(tmp_path / "out", body=body)
+    assert e.value.filename == str(tmp_path / "out" / "seq_000" / "landmarks.csv")
+    assert sorted(p.name for p in tmp_path.iterdir()) == []

@@ -188,6 +188,7 @@ def batch_stage(build_dir: str | os.PathLike, manifest: str | os.PathLike, out_d
 
     options = resolve_options(options, BatchOptions)
     out = check_replaceable(Path(out_dir), BATCH_JSON, "batch output")
+    check_replaceable(out / REPORT_DIR, "report.json", "femtools report", kind="report", record="report.json")
     t0 = time.perf_counter()
     seconds: dict = {}
     warnings: list = []

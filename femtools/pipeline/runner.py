@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any, Callable, Iterable
 
 from .. import __version__
-from ..atomic import check_link, is_temporary, write_json
+from ..atomic import check_link, check_replaceable, is_temporary, write_json
 from ..errors import FemtoolsError, InputError
 from ..provenance import digest, input_fingerprint, options_dict
 from .options import PipelineOptions, apply_overrides, check_inputs
@@ -169,6 +169,8 @@ def run_pipeline(
     chosen = resolve_stage_options(options, overrides=overrides, stage_options=stage_options)
     check_inputs(options)
     state = _load_state(out)
+    # the build report is written last: refuse a folder it may not replace before any stage runs
+    check_replaceable(out / REPORT_DIR, "report.json", "femtools report", kind="report", record="report.json")
     out.mkdir(parents=True, exist_ok=True)
     ctx = Context(out, options)
     t0 = time.perf_counter()
