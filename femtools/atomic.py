@@ -335,8 +335,8 @@ def final_path(path: str | os.PathLike) -> Path:
     """
     parts = []
     for part in Path(path).parts:
-        if is_temporary(part):
-            part = part[1:part.index(".femtools-tmp-")]
+        while is_temporary(part):  # a temporary of a temporary (a stage run inside a batch job's)
+            part = part[1:part.rindex(".femtools-tmp-")]
         parts.append(part)
     return Path(*parts) if parts else Path(path)
 

@@ -281,3 +281,9 @@ def test_a_full_disk_inside_a_nested_folder_names_its_final_path(tmp_path, monke
         toy_stage(tmp_path / "out", body=body)
     assert e.value.filename == str(tmp_path / "out" / "seq_000" / "landmarks.csv")
     assert sorted(p.name for p in tmp_path.iterdir()) == []
+
+
+def test_final_path_strips_nested_temporaries():
+    p = "/b/jobs/..f0.femtools-tmp-12-ab.femtools-tmp-12-cd/qa/.x.json.femtools-tmp-12-ef"
+    assert atomic.final_path(p) == pathlib.Path("/b/jobs/f0/qa/x.json")
+    assert atomic.final_path("out/.seq_000.femtools-tmp-9-z/a.csv") == pathlib.Path("out/seq_000/a.csv")
