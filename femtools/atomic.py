@@ -208,6 +208,8 @@ def atomic_directory(path: str | os.PathLike, *, kind: str | None = None, what: 
         At the swap, when ``path`` has become something this writer may not replace; the new
         output is then deleted and ``path`` left as it is.
     """
+    if Path(path).is_symlink():
+        remove_stale_temporaries(path)  # the hidden links earlier versions left beside such a link
     path = _swap_target(Path(path))
     tmp = _tmp_sibling(path, "dir")
     try:

@@ -174,6 +174,8 @@ def _toy_job(build, job, out_dir):
 def test_a_symlink_as_out_is_followed_and_the_link_kept(tmp_path):
     toy_stage(tmp_path / "fit_0412", files=("toy.json", "old.npy"))
     (tmp_path / "latest").symlink_to("fit_0412")
+    # what an earlier version left: the link moved aside by a writer that is gone
+    (tmp_path / ".latest.femtools-tmp-999999999-x").symlink_to("fit_0412")
     toy_stage(tmp_path / "latest", files=("toy.json", "new.npy"))
     assert (tmp_path / "latest").is_symlink() and os.readlink(tmp_path / "latest") == "fit_0412"
     assert sorted(p.name for p in (tmp_path / "fit_0412").iterdir()) == ["new.npy", "options.json", "toy.json"]
