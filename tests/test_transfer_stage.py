@@ -192,7 +192,7 @@ def test_sample_stage_and_cli(inputs, transferred, tmp_path):
     (tmp_path / "s" / "face_001.ply").unlink()
     with pytest.raises(InputError, match="face_001.ply: missing"):
         read_sample(tmp_path / "s")
-    with pytest.raises(InputError, match=r"not a sample output \(no parameters.npz\)"):
+    with pytest.raises(InputError, match=r"a femtools transfer output, not a sample output"):
         sample_stage(root / "bundle", out, out, SampleOptions(n=1, figure=False))  # would replace the transfer
     with pytest.raises(InputError, match="not a model bundle"):
         sample_stage(out, out, tmp_path / "s2", SampleOptions(n=1, figure=False))
