@@ -15,8 +15,8 @@ A stage body reads as its steps; :func:`run_stage` owns the rest::
 
 It checks the options' type (``None`` gives the defaults), refuses a destination it may not
 replace (:func:`check_output`: only an absent or empty folder, or an earlier output of the same
-stage that femtools wrote and that holds nothing else, is replaced), builds the output in a temporary sibling that is
-swapped in only when the body finished (:func:`femtools.atomic.atomic_directory`), times each
+stage that femtools wrote and that holds nothing else, is replaced), builds the output in a
+temporary sibling that is swapped in only when the body finished (:func:`femtools.atomic.atomic_directory`), times each
 declared step and reports ``progress(done, total, label)``, and writes ``options.json``
 (:func:`femtools.provenance.write_options`) with the resolved options and input fingerprints.
 
