@@ -30,8 +30,8 @@ from typing import Any, Callable, Literal, get_args, get_origin, get_type_hints
 
 from .errors import OptionsError
 
-__all__ = ["opt", "Range", "FLOAT_LIMIT", "FlatField", "flat_fields", "coerce", "check_value", "check_fields", "build_options",
-           "replace_flat", "type_name", "options_summary"]
+__all__ = ["opt", "Range", "FLOAT_LIMIT", "FlatField", "flat_fields", "coerce", "check_value", "check_fields", "check_options",
+           "build_options", "replace_flat", "type_name", "options_summary"]
 
 
 @dataclass(frozen=True)
@@ -282,6 +282,19 @@ def check_fields(options: Any) -> None:
     """
     for name, tp, rng in _own_fields(type(options)):
         check_value(tp, getattr(options, name), rng, name)
+
+
+def check_options(options: Any) -> None:
+    """:func:`check_value` on every numeric leaf of an options dataclass, nested steps included.
+
+    The stage skeleton calls it on the options a Python caller passes, so a library call refuses
+    what the CLI and ``--set`` refuse (a NaN sigma, a negative seed) before any work.
+    """
+    for f in flat_fields(type(options)):
+        value = options
+        for part in f.path:
+            value = getattr(value, part)
+        check_value(f.type, value, f.range, f.name)
 
 
 def _set_path(obj: Any, path: tuple, value: Any) -> Any:

@@ -42,11 +42,15 @@ __all__ = ["StageRun", "StageResult", "run_stage", "resolve_options", "record_pa
 
 
 def resolve_options(options: Any, options_type: type) -> Any:
-    """``options``, or the defaults of ``options_type`` when None; any other type is an error."""
+    """``options``, or the defaults of ``options_type`` when None; any other type, or a numeric
+    value outside its declared range (:func:`femtools.options.check_options`), is an error."""
     if options is None:
         return options_type()
     if not isinstance(options, options_type):
         raise OptionsError(f"options must be {options_type.__name__}, got {type(options).__name__}")
+    from .options import check_options
+
+    check_options(options)
     return options
 
 

@@ -164,3 +164,20 @@ def test_accepted_edge_values_run(small_build, tmp_path, values):
     r = _cli("synth-frames", small_build, tmp_path / "f", "--preset", "small", "--no-qa", *args)
     assert r.exit_code == 0, r.output
     assert (tmp_path / "f" / "synth_frames.json").is_file()
+
+
+def test_a_library_call_checks_the_ranges_before_any_work(tmp_path):
+    """The stage skeleton checks the options a Python caller passes as the CLI does: a nested
+    step's NaN (registration's dense fit) or an out-of-range value is an OptionsError, and nothing
+    is read or written."""
+    from femtools.registration.stage import RegisterOptions, register_stage
+    from femtools.transfer.sample import SampleOptions, sample_stage
+
+    bad_nested = RegisterOptions()
+    bad_nested = dataclasses.replace(bad_nested, dense=dataclasses.replace(bad_nested.dense, max_normal_angle_deg=math.nan))
+    with pytest.raises(OptionsError, match="max_normal_angle_deg"):
+        register_stage(tmp_path / "no-model", tmp_path / "no-donor.mat", tmp_path / "reg", bad_nested)
+    with pytest.raises(OptionsError, match="seed must be >= 0"):
+        sample_stage(tmp_path / "no-bundle", tmp_path / "no-transfer", tmp_path / "s",
+                     dataclasses.replace(SampleOptions(), seed=-1))
+    assert not (tmp_path / "reg").exists() and not (tmp_path / "s").exists()
