@@ -122,6 +122,19 @@ def test_intrinsics_bad_input_names_the_source(tmp_path):
         Camera.read(tmp_path / "absent.json")
 
 
+@pytest.mark.parametrize("index, name", [(0, "fx"), (4, "fy"), (6, "cx"), (7, "cy")])
+def test_intrinsics_with_nan_name_the_value_and_the_file(tmp_path, index, name):
+    # issue 17 item 11: fx=NaN said "must be a finite 3x3, got shape (3, 3)"
+    K = [525, 0, 0, 0, 525, 0, 319.5, 239.5, 1]
+    K[index] = float("nan")
+    bad = tmp_path / "intrinsics.json"
+    bad.write_text(json.dumps({"width": 640, "height": 480, "intrinsic_matrix": K}))
+    with pytest.raises(InputError, match=rf"intrinsics\.json: intrinsic matrix: {name} = nan is not finite$"):
+        Camera.read(bad)
+    with pytest.raises(InputError, match=r"K: intrinsic matrix must be 3x3, got shape \(2, 2\)"):
+        Camera.from_K(np.eye(2), 640, 480)
+
+
 def test_pose_apply_inverse_compose_matrix():
     rng = np.random.default_rng(2)
     A = Pose(_random_rotation(rng), rng.normal(size=3) * 100)

@@ -37,6 +37,11 @@ def _points(P: np.ndarray, name: str = "P") -> np.ndarray:
     return P
 
 
+#: the names of the intrinsic matrix's entries (row, column), for messages
+_K_NAMES = {(0, 0): "fx", (1, 1): "fy", (0, 2): "cx", (1, 2): "cy", (0, 1): "skew", (1, 0): "K[1][0]",
+            (2, 0): "K[2][0]", (2, 1): "K[2][1]", (2, 2): "K[2][2]"}
+
+
 @dataclass(frozen=True)
 class Camera:
     """A perspective pinhole camera without distortion.
@@ -95,8 +100,15 @@ class Camera:
     def from_K(cls, K: np.ndarray, width: int, height: int, *, source: str = "K") -> "Camera":
         """Build from a (3, 3) intrinsic matrix; skew and a non-``[0, 0, 1]`` last row are refused."""
         K = np.asarray(K, dtype=np.float64)
-        if K.shape != (3, 3) or not np.all(np.isfinite(K)):
-            raise InputError(source, f"intrinsic matrix must be a finite 3x3, got shape {K.shape}")
+        if K.shape != (3, 3):
+            raise InputError(source, f"intrinsic matrix must be 3x3, got shape {K.shape}")
+        bad = np.argwhere(~np.isfinite(K))
+        if bad.size:
+            # name the entry: "fx = nan" says what to fix where "not finite" alone did not
+            i, j = (int(v) for v in bad[0])
+            what = _K_NAMES.get((i, j), f"K[{i}][{j}]")
+            more = f" (and {len(bad) - 1} more entries)" if len(bad) > 1 else ""
+            raise InputError(source, f"intrinsic matrix: {what} = {K[i, j]} is not finite{more}")
         if abs(K[0, 1]) > 1e-9 * max(1.0, abs(K[0, 0])) or K[1, 0] != 0:
             raise InputError(source, "intrinsic matrix has skew; femtools cameras have none")
         if not np.allclose(K[2], [0.0, 0.0, 1.0]):
