@@ -7,7 +7,7 @@ from pathlib import Path
 import click
 
 from femtools.fitting.fit import FitOptions
-from femtools.fitting.fit_stage import EXIT_DIVERGED, fit_stage
+from femtools.fitting.fit_stage import EXIT_DIVERGED, EXIT_UNRELIABLE, fit_stage
 from femtools_cli.errors import handle_errors
 from femtools_cli.options import dataclass_options, make_options
 from femtools_cli.progress import progress_bar
@@ -32,7 +32,9 @@ def command(build_dir: Path, frame: Path, out_dir: Path, landmarks: Path | None,
     a FaceWarehouse .poses file. Without depth (or with --no-use-depth) the fit uses landmarks,
     contours, priors and colour only. Writes OUT_DIR/fit.json, parameters.npz, the textured mesh
     fit.obj (+ .mtl, .png), shaded.png, options.json and the report OUT_DIR/qa/index.html. A
-    diverged fit is written, marked "diverged", and the command exits with status 4.
+    diverged fit is written, marked "diverged", and the command exits with status 4; an unreliable
+    one (a term asked for dropped out, or the data disagree) is marked "unreliable", with its
+    warnings, and the command exits with status 5.
     """
     options = make_options(FitOptions, kwargs)
     with progress_bar("fit") as update:
@@ -42,3 +44,7 @@ def command(build_dir: Path, frame: Path, out_dir: Path, landmarks: Path | None,
     if r.fit.diverged:
         click.echo(f"fit: error: the fit diverged ({r.fit.reason}); see {r.paths['record']}", err=True)
         raise SystemExit(EXIT_DIVERGED)
+    if r.fit.unreliable:
+        click.echo(f"fit: error: the fit is unreliable ({len(r.fit.warnings)} warning"
+                   f"{'s' if len(r.fit.warnings) != 1 else ''} above); see {r.paths['record']}", err=True)
+        raise SystemExit(EXIT_UNRELIABLE)

@@ -30,6 +30,15 @@ Divergence
 A fit whose parameters are not finite, or whose final landmark RMS (in px of a 640-wide image)
 or depth RMS exceeds ``max_landmark_rms_px`` / ``max_depth_rms_mm``, has ``status="diverged"``:
 ``femtools fit`` still writes its record (for inspection), marks it so, and exits with status 4.
+
+Reliability
+-----------
+A fit whose data disagree (the depth far from where the landmarks put the face, few of the
+face's pixels paired with the depth, colour without face texture) or that lost a term it was
+asked for (no valid depth, no depth pair left, no contour landmarks, no lighting) has
+``status="unreliable"`` and says why in ``warnings`` (:mod:`.checks`); ``femtools fit`` writes
+it, marks it so, and exits with status 5. Depth evidently in 1/10 mm or centimetres is refused
+before the fit.
 """
 
 from __future__ import annotations
@@ -44,13 +53,14 @@ from ..options import opt
 from .appearance import AppearanceOptions
 from .appearance_pixels import face_pixel_mask  # noqa: F401  (public here since issue 9)
 from .build import FULL, FitBuild, level_key
+from .checks import FitChecksOptions
 from .energies import FitTermsOptions
 from .landmarks_depth import LandmarksDepthOptions, StageFit
 from .photometric import PhotometricOptions
 
 __all__ = ["FitOptions", "LevelFit", "FitResult", "fit_frame", "check_frame", "face_pixel_mask"]
 
-STATUSES = ("converged", "not_converged", "diverged")
+STATUSES = ("converged", "not_converged", "unreliable", "diverged")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -108,6 +118,8 @@ class FitOptions:
     max_landmark_rms_px: float = opt(
         12.0, "a fit whose final inner-landmark RMS exceeds this (px of a 640-wide image) is diverged")
     max_depth_rms_mm: float = opt(3.0, "a fit whose final depth RMS exceeds this (mm) is diverged")
+    checks: FitChecksOptions = opt(FitChecksOptions(), "when the data disagree (the depth with the landmarks, "
+                                                       "the colour without face texture): the fit is unreliable")
 
     def __post_init__(self):
         if not self.level_schedule:
@@ -246,10 +258,11 @@ class FitResult:
         In schedule order.
     status : str
         ``converged`` (the last stage of the last level converged: the coarser levels hand on
-        their starts at their budgets), ``not_converged`` (that stage's budget ran out), or
+        their starts at their budgets), ``not_converged`` (that stage's budget ran out),
+        ``unreliable`` (a term asked for dropped out, or the data disagree: ``warnings``) or
         ``diverged`` (module docstring).
     reason : str
-        Why, in words.
+        Why, in words (an unreliable fit's: its warnings).
     active_terms : tuple of str
         Every term that held residuals in some stage (``landmarks``, ``contours``, ``depth``,
         ``prior_id``, ``prior_exp``, ``lighting``, ``albedo``, ``photometric``).
@@ -258,6 +271,11 @@ class FitResult:
     seconds : float
     landmark_rms_px, depth_rms_mm : float
         At the end (landmarks in px of the full-size image).
+    warnings : tuple of str
+        Terms asked for that dropped out, data that disagree (:mod:`.checks`); each makes the
+        status ``unreliable`` (unless ``diverged``).
+    checks : dict
+        The figures the checks measured (``depth_ratio``, ``depth_face_share``, ``color_std``, ...).
     """
 
     R: np.ndarray
@@ -274,10 +292,16 @@ class FitResult:
     seconds: float
     landmark_rms_px: float = float("nan")
     depth_rms_mm: float = float("nan")
+    warnings: tuple = ()
+    checks: dict = field(default_factory=dict)
 
     @property
     def diverged(self) -> bool:
         return self.status == "diverged"
+
+    @property
+    def unreliable(self) -> bool:
+        return self.status == "unreliable"
 
     def vertices(self, model) -> np.ndarray:
         """Posed vertices ``(n, 3)`` mm in the colour camera, of any level (or the full model)."""
@@ -296,7 +320,8 @@ class FitResult:
         return {"status": self.status, "reason": self.reason, "active_terms": list(self.active_terms),
                 "levels": [lv.level for lv in self.levels], "seconds": round(self.seconds, 4),
                 "landmark_rms_px": self.landmark_rms_px, "depth_rms_mm": self.depth_rms_mm,
-                "sh_order": None if self.sh is None else int(round(np.sqrt(len(self.sh)))) - 1}
+                "sh_order": None if self.sh is None else int(round(np.sqrt(len(self.sh)))) - 1,
+                "checks": dict(self.checks)}
 
 
 def check_frame(frame, *, min_landmarks: int = 6) -> None:
@@ -379,7 +404,8 @@ def fit_frame(build: FitBuild, frame, options: FitOptions | None = None, *, prog
     frame : Frame
         With landmarks (``inner49_contour17`` or ``ibug68``); depth may be missing (all NaN):
         the fit then uses landmarks, contours, priors and colour only, and says so in
-        ``active_terms``.
+        ``active_terms`` (and, unless ``use_depth`` is off, in a warning: the fit is
+        ``unreliable``).
     options : FitOptions, optional
     progress : callable(done, total, label), optional
 
@@ -390,10 +416,11 @@ def fit_frame(build: FitBuild, frame, options: FitOptions | None = None, *, prog
     Raises
     ------
     InputError
-        No landmarks, fewer than 6 valid ones, a face outside the image, a level the build lacks.
+        No landmarks, fewer than 6 valid ones, a face outside the image, a level the build lacks,
+        depth evidently in another unit than mm (:func:`.checks.depth_scale`, naming the frame's
+        source: the depth file of a folder frame).
     """
-    from .appearance_linear import albedo_vertices
-    from .frame_pyramid import downsample_frame
+    from .checks import depth_scale, fit_warnings
 
     t_start = time.perf_counter()
     o = options if options is not None else FitOptions()
@@ -421,56 +448,91 @@ def fit_frame(build: FitBuild, frame, options: FitOptions | None = None, *, prog
     bad = [n for n in photo_at if names.index(n) < first_app]
     if bad:
         raise OptionsError(f"photometric_levels {', '.join(bad)} come before any appearance level")
-    images, out, active = {}, [], set()
-    prev: StageFit | None = None
-    sh = c = None
+    # before any work: depth in another unit is refused, depth far from the landmarks' face warned of
+    checks, warnings = depth_scale(levels[0].model, levels[0].semantics, frame, o.checks)
+    images, out, active, dropped = {}, [], set(), []
+    state = {"prev": None, "sh": None, "c": None}
     for i, (name, level) in enumerate(zip(names, levels)):
-        timings = {}
-        t0 = time.perf_counter()
         scale = plan[i][1]
-        if scale not in images:
-            images[scale] = downsample_frame(frame, scale)
-        fr = images[scale]
-        timings["pyramid"] = time.perf_counter() - t0
-        s1 = LandmarksDepthOptions(terms=o.terms, use_depth=o.use_depth, rounds=int(o.per_level("rounds", i)),
-                                   iterations_per_round=int(o.per_level("iterations_per_round", i)),
-                                   iterations_no_depth=o.iterations_no_depth,
-                                   # a warm start is within a millimetre or two: no coarse rejection rounds
-                                   coarse_distance_mm=o.coarse_distance_mm if prev is None else ())
         t0 = time.perf_counter()
-        st1 = _stage1(level, fr, s1, prev)
-        timings["stage1"] = time.perf_counter() - t0
-        active.update(st1.active_terms)
-        app = photo = None
-        if name in app_at:
-            t0 = time.perf_counter()
-            app = _appearance(level, fr, st1, o, sh, c)
-            sh, c = np.array(app.sh), np.array(app.albedo_coeffs)
-            active.update(("lighting", "albedo"))
-            timings["appearance"] = time.perf_counter() - t0
-        if name in photo_at and (o.photometric_without_depth or not no_depth):
-            from .photometric import refine_photometric
+        if scale not in images:
+            from .frame_pyramid import downsample_frame
 
-            t0 = time.perf_counter()
-            photo = refine_photometric(level, fr, st1, albedo_vertices(level.albedo, c), sh, o.photometric,
-                                       terms=s1.terms)
-            active.update(photo.active_terms)
-            timings["photometric"] = time.perf_counter() - t0
-        lf = LevelFit(level=name, n_vertices=level.n_vertices, image_size=(fr.color_camera.width, fr.color_camera.height),
-                      stage1=st1, appearance=app, photometric=photo, timings=timings)
+            images[scale] = downsample_frame(frame, scale)
+        lf = _fit_level(i, name, level, images[scale], o, state, appearance=name in app_at,
+                        photometric=name in photo_at and (o.photometric_without_depth or not no_depth),
+                        active=active, dropped=dropped, t_pyramid=time.perf_counter() - t0)
         out.append(lf)
-        prev = lf.last
         if progress is not None:
             progress(i + 1, len(names), f"level {name}")
-        if not np.isfinite(np.concatenate([prev.t, prev.alpha, prev.beta])).all():
+        if not np.isfinite(np.concatenate([lf.last.t, lf.last.alpha, lf.last.beta])).all():
             break
     status, reason, lm, d = _status(out, o, frame.color_camera)
+    asked = {"depth": o.use_depth, "appearance": bool(app_at), "photometric": bool(photo_at) and not no_depth}
+    figures, more = fit_warnings(levels[len(out) - 1], images[plan[len(out) - 1][1]], out, o, asked=asked,
+                                 dropped=dropped)
+    checks.update(figures)
+    warnings += more
+    if warnings and status != "diverged":
+        status, reason = "unreliable", "; ".join(warnings)
     last = out[-1].last
     order = ("landmarks", "contours", "depth", "prior_id", "prior_exp", "lighting", "albedo", "photometric")
     return FitResult(R=np.array(last.R), t=np.array(last.t), alpha=np.array(last.alpha), beta=np.array(last.beta),
-                     sh=sh, albedo_coeffs=c, levels=tuple(out), status=status, reason=reason,
+                     sh=state["sh"], albedo_coeffs=state["c"], levels=tuple(out), status=status, reason=reason,
                      active_terms=tuple(n for n in order if n in active), camera=frame.color_camera,
-                     seconds=time.perf_counter() - t_start, landmark_rms_px=lm, depth_rms_mm=d)
+                     seconds=time.perf_counter() - t_start, landmark_rms_px=lm, depth_rms_mm=d,
+                     warnings=tuple(warnings), checks=checks)
+
+
+#: where a lighting or albedo solve refuses its data (too few pixels, normals, a black image):
+#: the term drops out with a warning rather than end the fit with an error no input caused
+_APPEARANCE_DATA = ("pixels", "normals", "image", "weights")
+
+
+def _fit_level(i, name, level, fr, o: FitOptions, state: dict, *, appearance: bool, photometric: bool,
+               active: set, dropped: list, t_pyramid: float) -> LevelFit:
+    """One level of the schedule: stage 1, then the appearance and photometric stages it has.
+    ``state`` carries ``prev`` (the last StageFit), ``sh`` and ``c`` from level to level."""
+    from .appearance_linear import albedo_vertices
+
+    timings = {"pyramid": t_pyramid}
+    prev = state["prev"]
+    s1 = LandmarksDepthOptions(terms=o.terms, use_depth=o.use_depth, rounds=int(o.per_level("rounds", i)),
+                               iterations_per_round=int(o.per_level("iterations_per_round", i)),
+                               iterations_no_depth=o.iterations_no_depth,
+                               # a warm start is within a millimetre or two: no coarse rejection rounds
+                               coarse_distance_mm=o.coarse_distance_mm if prev is None else ())
+    t0 = time.perf_counter()
+    st1 = _stage1(level, fr, s1, prev)
+    timings["stage1"] = time.perf_counter() - t0
+    active.update(st1.active_terms)
+    app = photo = None
+    if appearance:
+        t0 = time.perf_counter()
+        try:
+            app = _appearance(level, fr, st1, o, state["sh"], state["c"])
+        except InputError as exc:
+            if exc.path not in _APPEARANCE_DATA:
+                raise
+            dropped.append(f"the lighting and albedo dropped out at level {name}: {exc.problem}")
+        if app is not None:
+            state["sh"], state["c"] = np.array(app.sh), np.array(app.albedo_coeffs)
+            active.update(("lighting", "albedo"))
+        timings["appearance"] = time.perf_counter() - t0
+    if photometric and state["sh"] is not None:
+        from .photometric import refine_photometric
+
+        t0 = time.perf_counter()
+        photo = refine_photometric(level, fr, st1, albedo_vertices(level.albedo, state["c"]), state["sh"],
+                                   o.photometric, terms=s1.terms)
+        active.update(photo.active_terms)
+        timings["photometric"] = time.perf_counter() - t0
+    elif photometric:
+        dropped.append(f"the photometric refinement dropped out at level {name}: no lighting to refine against")
+    lf = LevelFit(level=name, n_vertices=level.n_vertices, image_size=(fr.color_camera.width, fr.color_camera.height),
+                  stage1=st1, appearance=app, photometric=photo, timings=timings)
+    state["prev"] = lf.last
+    return lf
 
 
 def _stage1(level, frame, options: LandmarksDepthOptions, prev: StageFit | None) -> StageFit:

@@ -13,7 +13,9 @@ Output layout (names in :data:`FIT_FILES`)::
                           lighting, energies; OUT/options.json the resolved options
 
 A diverged fit is written all the same (for inspection) with ``"status": "diverged"`` in
-``fit.json`` and the result; the CLI then exits with status 4.
+``fit.json`` and the result; the CLI then exits with status 4. An unreliable one (a term asked
+for dropped out, or the data disagree: :mod:`.checks`) likewise with ``"status": "unreliable"``
+and its warnings, and exit status 5.
 """
 
 from __future__ import annotations
@@ -30,7 +32,8 @@ from ..errors import InputError
 from ..stage import StageResult, open_output, run_stage
 from .fit import FitOptions, FitResult, fit_frame
 
-__all__ = ["FIT_FILES", "FitStageResult", "fit_stage", "fit_job", "read_fit", "FitOutput", "EXIT_DIVERGED"]
+__all__ = ["FIT_FILES", "FitStageResult", "fit_stage", "fit_job", "read_fit", "FitOutput", "EXIT_DIVERGED",
+           "EXIT_UNRELIABLE"]
 
 FIT_JSON = "fit.json"
 FIT_FILES = {"record": FIT_JSON, "parameters": "parameters.npz", "mesh": "fit.obj", "mesh_ply": "fit.ply",
@@ -38,6 +41,8 @@ FIT_FILES = {"record": FIT_JSON, "parameters": "parameters.npz", "mesh": "fit.ob
 STEPS = ("read", "fit", "mesh", "report")
 #: Exit status of ``femtools fit`` for a diverged fit (the record is written, marked diverged).
 EXIT_DIVERGED = 4
+#: Exit status of ``femtools fit`` for an unreliable fit (written, marked unreliable, with its warnings).
+EXIT_UNRELIABLE = 5
 
 
 @dataclass(frozen=True)
@@ -76,6 +81,7 @@ def fit_record(r: FitResult, frame, build_dir: str) -> dict:
                        "alpha": _vec(r.alpha), "beta": _vec(r.beta), "sh": _vec(r.sh),
                        "albedo_coeffs": _vec(r.albedo_coeffs)},
         "landmark_rms_px": r.landmark_rms_px, "depth_rms_mm": r.depth_rms_mm,
+        "checks": dict(r.checks), "warnings": list(r.warnings),
         "seconds": r.seconds,
         "levels": [lv.summary() for lv in r.levels],
         "energies": [{"level": lv.level,
@@ -148,6 +154,7 @@ def fit_stage(build, frame, out_dir: str | os.PathLike, options: FitOptions | No
             r = fit_frame(b, f, o)
         if r.diverged:
             run.warnings.append(f"the fit diverged: {r.reason}")
+        run.warnings.extend(r.warnings)
         with run.step("mesh"):
             paths = _write_mesh(run.tmp, b, r, f)
         with run.step("report"):
