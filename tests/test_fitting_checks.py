@@ -38,8 +38,8 @@ def _fit(fb, frame, **kw):
 
 
 def test_good_frames_fit_without_a_warning(fb, frames):
-    # measured on these four frames: depth ratio 0.985-1.000, 79-81 % of the face's pixels paired with
-    # the depth, colour standard deviation 0.108-0.110 (640x480 frames: 0.987-1.017, 76-85 %, 0.108-0.125)
+    # measured on these four frames: depth ratio 0.984-1.000, 79-81 % of the face's pixels paired with
+    # the depth, colour standard deviation 0.108-0.110 (640x480 frames: 0.988-1.014, 76-85 %, 0.108-0.125)
     for f in frames[::3]:
         r = _fit(fb, f)
         assert r.status in ("converged", "not_converged") and r.warnings == (), (r.status, r.warnings)

@@ -38,18 +38,17 @@ class FitChecksOptions:
     """When a fit's data disagree (the fit is then ``unreliable``, with a warning)."""
 
     depth_scale_tolerance: float = opt(
-        1.3, "the measured depth at the landmarks may differ from where their spread puts the mean face by this "
-             "factor either way (measured on 12 synth-frames frames: 0.94-1.07, the spread of identities' size; a "
-             "wall at 500 mm over a face at 830 mm: 0.60); beyond, the fit is unreliable")
+        1.3, "the depth at the landmarks may differ from where their spread puts the mean face by this factor "
+             "either way (measured, 12 synth-frames frames: 0.984-1.014; a wall at 500 mm before the face: 0.66)")
     unit_tolerance: float = opt(
         1.5, "a depth-to-landmark ratio within this factor of 10 (1/10 mm) or 0.1 (cm) is refused as a depth "
              "image in that unit")
     min_depth_face_share: float = opt(
-        0.5, "least share of the fitted face's pixels with a measured depth that must pair with it at the end "
-             "(measured: 0.83-0.98 on good frames, 0.02-0.29 with the face covered)")
+        0.5, "least share of the fitted face's pixels with a measured depth that pair with it at the end "
+             "(measured, 12 synth-frames frames: 0.76-0.85; landmarks 70 px off: 0)")
     min_color_std: float = opt(
         0.01, "least standard deviation of the colour (0-1) over the fitted face's pixels when the lighting and "
-              "albedo are fitted (measured: 0.07-0.15 on good frames; a flat grey image 0)")
+              "albedo are fitted (measured, 12 synth-frames frames: 0.108-0.125; flat grey: 0)")
 
     def __post_init__(self):
         if not (self.depth_scale_tolerance > 1 and self.unit_tolerance > 1):

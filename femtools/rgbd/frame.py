@@ -16,7 +16,10 @@ pixels: faces at 0.3-3 m (with some background) give medians of roughly 300-5000
   more reads above 15000).
 
 1/10-mm depth of a face nearer than 1.5 m falls inside the plausible millimetre range and
-cannot be told apart from millimetres by its values alone.
+cannot be told apart from millimetres by its values alone, nor centimetres of a face beyond
+1 m: the fit tells them by the landmarks' scale (:func:`femtools.fitting.checks.depth_scale`
+compares the depth at the landmarks with where their spread puts the face) and refuses them
+with the same kind of message, naming the depth file.
 """
 
 from __future__ import annotations
