@@ -134,7 +134,8 @@ def test_cli_exit_status_and_fit_json_of_an_unreliable_fit(small_build, frames, 
 
 def test_check_options_are_validated():
     for bad in (dict(depth_scale_tolerance=1.0), dict(depth_scale_tolerance=float("nan")), dict(unit_tolerance=5.0),
-                dict(min_depth_face_share=1.5), dict(min_color_std=float("nan")), dict(depth_scale_tolerance=8.0)):
+                dict(min_depth_face_share=1.5), dict(min_color_std=float("nan")), dict(depth_scale_tolerance=8.0),
+                dict(unit_tolerance=1e300), dict(depth_scale_tolerance=float("inf"))):
         with pytest.raises(OptionsError):
             FitChecksOptions(**bad)
     assert FitOptions().checks == FitChecksOptions()

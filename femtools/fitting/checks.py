@@ -51,12 +51,18 @@ class FitChecksOptions:
               "albedo are fitted (measured, 12 synth-frames frames: 0.108-0.125; flat grey: 0)")
 
     def __post_init__(self):
-        if not (self.depth_scale_tolerance > 1 and self.unit_tolerance > 1):
-            raise OptionsError("checks: depth_scale_tolerance and unit_tolerance must be > 1")
-        if not (0 <= self.min_depth_face_share <= 1 and 0 <= self.min_color_std < 1):
-            raise OptionsError("checks: min_depth_face_share must be in [0, 1] and min_color_std in [0, 1)")
-        if self.unit_tolerance ** 2 >= 10 or self.depth_scale_tolerance * self.unit_tolerance >= 10:
-            raise OptionsError("checks: unit_tolerance and depth_scale_tolerance overlap the 1/10 mm band")
+        # one message per field, naming it (the CLI shows it under the flag's name)
+        for name in ("depth_scale_tolerance", "unit_tolerance"):
+            if not getattr(self, name) > 1:
+                raise OptionsError(f"{name} must be a factor > 1, got {getattr(self, name)}")
+        if not 0 <= self.min_depth_face_share <= 1:
+            raise OptionsError(f"min_depth_face_share must be in [0, 1], got {self.min_depth_face_share}")
+        if not 0 <= self.min_color_std < 1:
+            raise OptionsError(f"min_color_std must be in [0, 1), got {self.min_color_std}")
+        # no products: a huge tolerance must fail here, not overflow
+        if self.unit_tolerance >= 10 ** 0.5 or self.depth_scale_tolerance >= 10 / self.unit_tolerance:
+            raise OptionsError(f"depth_scale_tolerance x unit_tolerance must stay below 10 (the 1/10 mm band), got "
+                               f"{self.depth_scale_tolerance} x {self.unit_tolerance}")
 
 
 def depth_scale(model, semantics, frame, options: FitChecksOptions) -> tuple[dict, list[str]]:
