@@ -131,6 +131,10 @@ def test_intrinsics_with_nan_name_the_value_and_the_file(tmp_path, index, name):
     bad.write_text(json.dumps({"width": 640, "height": 480, "intrinsic_matrix": K}))
     with pytest.raises(InputError, match=rf"intrinsics\.json: intrinsic matrix: {name} = nan is not finite$"):
         Camera.read(bad)
+    K[index] = None
+    bad.write_text(json.dumps({"width": 640, "height": 480, "intrinsic_matrix": K}))
+    with pytest.raises(InputError, match=rf"intrinsics\.json: intrinsic matrix: {name} = null is not a number$"):
+        Camera.read(bad)
     with pytest.raises(InputError, match=r"K: intrinsic matrix must be 3x3, got shape \(2, 2\)"):
         Camera.from_K(np.eye(2), 640, 480)
 

@@ -106,13 +106,13 @@ def depth_scale(model, semantics, frame, options: FitChecksOptions) -> tuple[dic
     dcam = frame.depth_camera
     z_d = landmark_points_3d(frame.depth, dcam, dcam.project(Xd))[:, 2]
     good = np.isfinite(z_d)
-    fig = {"n_landmarks_with_depth": int(good.sum()), "landmark_scale_mm": float(np.median(z_lm))}
+    fig = {"n_landmarks_with_depth": int(good.sum()), "landmark_scale_mm": round(float(np.median(z_lm)), 1)}
     if good.sum() < MIN_LANDMARKS:
         # the fit starts by PnP then (rigid_init); the depth term's share below says the rest
         return fig, [f"only {int(good.sum())} of {int(ok.sum())} landmarks have a measured depth: the depth does "
                      "not cover the face the landmarks mark"]
     ratio = float(np.median(z_d[good] / z_lm[good]))
-    fig.update(landmark_depth_mm=float(np.median(z_d[good])), depth_ratio=ratio)
+    fig.update(landmark_depth_mm=round(float(np.median(z_d[good])), 1), depth_ratio=round(ratio, 4))
     for unit, factor, fix in UNIT_FACTORS:
         if abs(np.log(ratio / factor)) < np.log(options.unit_tolerance):
             raise InputError(frame.source, f"depth is evidently in {unit}: at the landmarks it reads "

@@ -247,8 +247,13 @@ class Camera:
         missing = [k for k in ("width", "height", "intrinsic_matrix") if k not in obj]
         if missing:
             raise InputError(source, f"intrinsics lack {', '.join(missing)}")
+        raw = obj["intrinsic_matrix"]
+        if isinstance(raw, list) and len(raw) == 9 and None in raw:
+            # NumPy would read null as NaN; say what the file holds (column-major: entry i is K[i % 3][i // 3])
+            i = raw.index(None)
+            raise InputError(source, f"intrinsic matrix: {_K_NAMES[(i % 3, i // 3)]} = null is not a number")
         try:
-            M = np.asarray(obj["intrinsic_matrix"], dtype=np.float64)
+            M = np.asarray(raw, dtype=np.float64)
         except (TypeError, ValueError):
             raise InputError(source, "intrinsic_matrix is not a list of numbers") from None
         if M.shape != (9,):
