@@ -47,6 +47,22 @@ def test_good_frames_fit_without_a_warning(fb, frames):
         assert 0.9 < c["depth_ratio"] < 1.1 and c["depth_face_share"] > 0.7 and c["color_std"] > 0.05, c
 
 
+def test_depth_scale_holds_for_turned_and_far_faces(fb, small_build, tmp_path):
+    """No false alarm before the fit: 16 frames, each a new face, pose (yaw up to 60 degrees) and
+    light at 0.6-1.2 m (measured: ratio 0.88-1.07, 29-47 landmarks with depth)."""
+    from femtools.fitting.checks import depth_scale
+    from femtools.rgbd.synth_frames import synth_frames_stage
+    from femtools.rgbd.synth_frames_artifacts import read_synth_frames
+    from femtools.rgbd.synth_frames_options import preset_options
+
+    out = tmp_path / "frames"
+    synth_frames_stage(small_build, out, preset_options("small", qa=False, motion="independent", n_frames=16))
+    level = fb.level("500")
+    for f in read_synth_frames(out).sequences[0].frames():
+        fig, warnings = depth_scale(level.model, level.semantics, f, FitChecksOptions())
+        assert warnings == [] and 0.8 < fig["depth_ratio"] < 1.2, (f.index, fig, warnings)
+
+
 def test_a_covered_face_is_unreliable(fb, frames):
     """Flat grey colour and a flat wall at 500 mm in front of a face at ~830 mm, the true landmarks:
     was ``converged`` (or ``not_converged``) with the face put on the wall, and no warning."""

@@ -39,16 +39,16 @@ class FitChecksOptions:
 
     depth_scale_tolerance: float = opt(
         1.3, "the depth at the landmarks may differ from where their spread puts the mean face by this factor "
-             "either way (measured, 12 synth-frames frames: 0.984-1.014; a wall at 500 mm before the face: 0.66)")
+             "either way (measured, 28 synth-frames frames: 0.88-1.07; a wall at 500 mm before the face: 0.66)")
     unit_tolerance: float = opt(
         1.5, "a depth-to-landmark ratio within this factor of 10 (1/10 mm) or 0.1 (cm) is refused as a depth "
              "image in that unit")
     min_depth_face_share: float = opt(
-        0.5, "least share of the fitted face's pixels with a measured depth that pair with it at the end "
-             "(measured, 12 synth-frames frames: 0.76-0.85; landmarks 70 px off: 0)")
+        0.25, "least share of the fitted face's pixels with a measured depth that pair with it at the end "
+              "(measured, 28 synth-frames frames: 0.53-0.85; landmarks 70 px off: 0)")
     min_color_std: float = opt(
         0.01, "least standard deviation of the colour (0-1) over the fitted face's pixels when the lighting and "
-              "albedo are fitted (measured, 12 synth-frames frames: 0.108-0.125; flat grey: 0)")
+              "albedo are fitted (measured, 28 synth-frames frames: 0.10-0.17; flat grey: 0)")
 
     def __post_init__(self):
         # one message per field, naming it (the CLI shows it under the flag's name)
@@ -97,7 +97,10 @@ def depth_scale(model, semantics, frame, options: FitChecksOptions) -> tuple[dic
     L = inner_landmarks(frame)
     ok = np.isfinite(L).all(axis=1) & cam.inside(np.nan_to_num(L, nan=-1e9))
     M = model.synthesize(model.mu_alpha, model.mu_beta, vertices=np.asarray(semantics.landmarks, np.int64))
-    R, t, _ = pnp(M[ok], L[ok], cam)
+    # facing the camera first (5-15 ms): the turned starts (3x the time) only when that one does not fit
+    R, t, rms = pnp(M[ok], L[ok], cam, yaw_starts_deg=(0.0,))
+    if not rms < 5.0 * cam.width / 640:
+        R, t, rms = pnp(M[ok], L[ok], cam)
     # read the depth where the landmarks' points project in the depth camera, not through the depth
     # registered to colour: depth in another unit is registered to the wrong pixels (a 25 mm baseline
     # at a tenth of the distance moves them off the face), where its pixel layout is still right
