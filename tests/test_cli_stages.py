@@ -172,8 +172,18 @@ def test_export_mesh_and_import_pp_bad_input(built, tmp_path):
     _one_line_error(run("landmarks", "import-pp", tmp_path / "bad.pp", tmp_path / "mean.obj", tmp_path / "a.json"),
                     "bad.pp", "bad XML")
     assert not (tmp_path / "a.json").exists() and not (tmp_path / "m.ply").exists()
-    r = run("landmarks", "import-pp", pp, bundle, tmp_path / "a.json")  # a bundle: its mean face
+    # a bundle: its mean face (three of the paper's landmarks on three vertices of it: one point
+    # alone is refused, the rigid fit needs three off one line)
+    from femtools.landmarks_pp import paper_landmark_names
+    from femtools.model import load_bundle
+
+    m = load_bundle(bundle)
+    V = m.synthesize(m.mu_alpha, m.mu_beta)
+    picks = [int(np.argmin(V[:, 0])), int(np.argmax(V[:, 0])), int(np.argmax(V[:, 1]))]
+    pp3 = _write_pp(tmp_path / "a3.pp", list(paper_landmark_names()[:3]), V[picks])
+    r = run("landmarks", "import-pp", pp3, bundle, tmp_path / "a.json")
     assert r.exit_code == 0 and "model mean face" in r.output, r.output
+    _one_line_error(run("landmarks", "import-pp", pp, bundle, tmp_path / "a1.json"), "a.pp", "at least 3")
 
 
 def test_landmarks_detect_without_the_extra_exits_2_with_the_hint(tmp_path, no_dlib):

@@ -76,7 +76,8 @@ class SampleOptions:
     seed: int = opt(0, "random seed; the same seed gives the same faces", min=0)
     id_scale: float = opt(1.0, "multiplier of the identity prior's standard deviations (0: mean identity)", min=0, max=10)
     exp_scale: float = opt(1.0, "multiplier of the expression prior's standard deviations (0: mean expression)", min=0, max=10)
-    tex_scale: float = opt(1.0, "multiplier of the albedo standard deviations (0: mean albedo)", min=0, max=10)
+    # a faint albedo basis (an analytic donor's) needs a large multiplier to be seen; the colours are clipped
+    tex_scale: float = opt(1.0, "multiplier of the albedo standard deviations (0: mean albedo)", min=0, max=1000)
     ncols: int = opt(4, "faces per row of the grid image", min=1)
     image_size: tuple[int, ...] = opt((300, 300), "width,height of one grid panel in pixels", min=16, max=8192)
     figure: bool = opt(True, "render the grid image (needs off-screen OpenGL)")
