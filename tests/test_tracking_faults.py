@@ -157,3 +157,28 @@ def test_a_truncated_biwi_depth_file_is_skipped(small_build, folder, tmp_path):
     assert [f.frame for f in r.frames] == [0, 2, 3] and r.frames[1].gap == 1
     with pytest.raises(InputError, match="truncated"):
         list(seq)  # the reader itself still refuses the frame
+
+
+def test_an_unreliable_or_diverged_identity_fit_is_not_an_ok_track(small_build, small_frames):
+    """The identity of --identity-source fit is the whole fit of the first frame: when that fit is
+    unreliable (its checks warned) the track says so (status unreliable, exit 5 as fit's), and a
+    diverged one fails the track, instead of an 'ok' track of someone else's face."""
+    import dataclasses
+
+    from femtools.fitting.build import load_fit_build
+    from femtools.rgbd.synth_frames_artifacts import read_synth_frames
+    from femtools.tracking.stage import EXIT_STATUS
+    from femtools.tracking.track import track
+
+    build = load_fit_build(small_build)
+    frames = read_synth_frames(small_frames).sequences[0].frames()
+    o = TrackOptions(identity_source="level")
+    ok = track(build, frames, o)
+    assert ok.status == "ok"
+    warned = {"status": "unreliable", "reason": "the depth at the landmarks is 0.66 of where they put the face",
+              "warnings": ["the depth at the landmarks is 0.66 of where they put the face"]}
+    r = track(build, frames, o, identity=dataclasses.replace(ok.identity, info={**ok.identity.info, **warned}))
+    assert r.status == "unreliable" and "0.66" in r.reason and EXIT_STATUS[r.status] == 5
+    assert r.summary()["status"] == "unreliable"
+    r = track(build, frames, o, identity=dataclasses.replace(ok.identity, info={"status": "diverged", "reason": "x"}))
+    assert r.status == "failed" and "diverged" in r.reason

@@ -33,7 +33,8 @@ def command(build_dir: Path, sequence: Path, out_dir: Path, landmarks: Path | No
     video (overlay.mp4 or .gif), meshes/ (with --meshes) and the report OUT_DIR/qa/index.html.
     An unreadable frame is skipped as a gap (--bad-frames stop: the track ends there, the frames
     before it kept, exit 2). Fewer than --min-tracked-fraction of the frames fitted: the output is
-    written with status "failed" in track.json and the command exits with status 4.
+    written with status "failed" in track.json and the command exits with status 4 (also when the
+    identity's fit diverged); an identity whose fit is unreliable gives status "unreliable", exit 5.
     """
     options = make_options(TrackOptions, kwargs)
     with progress_bar("track") as update:

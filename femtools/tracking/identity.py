@@ -106,7 +106,7 @@ def fit_identity_first(level, frame, options, *, build=None) -> Identity:
         fo = FitOptions(appearance=_replace(FitOptions().appearance, order=options.appearance.order))
         r = fit_frame(build, frame, fo)
         info = {"landmark_rms_px": r.landmark_rms_px, "depth_rms_mm": r.depth_rms_mm, "status": r.status,
-                "levels": [lv.level for lv in r.levels]}
+                "reason": r.reason, "warnings": list(r.warnings), "levels": [lv.level for lv in r.levels]}
         return Identity(alpha=np.array(r.alpha), albedo_coeffs=None if r.albedo_coeffs is None else np.array(r.albedo_coeffs),
                         method="first", frames=(frame.index,), R=(np.array(r.R),), t=(np.array(r.t),),
                         beta=(np.array(r.beta),), sh=(None if r.sh is None else np.array(r.sh),),

@@ -35,8 +35,8 @@ __all__ = ["TrackStageResult", "track_stage", "track_job", "STEPS", "EXIT_STATUS
 STEPS = ("read", "identity", "track", "write", "report")
 #: exit status of ``femtools track`` by the track's status: as ``femtools fit``'s, 4 when the output
 #: was written but is not a usable result (a diverged fit), 2 when bad input stopped it (a frame
-#: that cannot be read), 0 for a track
-EXIT_STATUS = {"ok": 0, "failed": 4, "stopped": 2}
+#: that cannot be read), 5 when the identity's whole fit was unreliable (as fit's), 0 for a track
+EXIT_STATUS = {"ok": 0, "failed": 4, "stopped": 2, "unreliable": 5}
 #: bad frames warned one by one; the rest in one line (all are listed in track.json)
 MAX_WARNED_BAD_FRAMES = 5
 

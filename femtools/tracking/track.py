@@ -9,7 +9,10 @@ A frame that cannot be read (``InputError`` from its reader: a corrupt PNG, a tr
 file) is skipped as a gap and listed in :attr:`TrackResult.bad_frames` (``bad_frames="skip"``),
 or ends the track there with the frames before it kept (``"stop"``). :attr:`TrackResult.status`
 says whether the track is usable: ``ok``; ``failed`` when no frame, or fewer than
-``min_tracked_fraction`` of the sequence's frames, was fitted; ``stopped`` at a bad frame.
+``min_tracked_fraction`` of the sequence's frames, was fitted, or the identity's whole fit
+(``identity_source="fit"``) diverged; ``stopped`` at a bad frame; ``unreliable`` when that fit was
+(:mod:`femtools.fitting.checks`: a term dropped out, or the data disagree), every frame then
+tracking an identity that may not be the person's.
 """
 
 from __future__ import annotations
@@ -35,7 +38,7 @@ ENERGY_TERMS = ("landmarks", "depth", "color", "prior_exp", "smooth_beta", "smoo
 #: per-frame timings recorded, ms (``read``: waiting for the frame's decoding, not part of tracking)
 TIMING_KEYS = ("read", "associate", "rigid", "solve", "lighting", "color", "total")
 #: status of a whole track (module docstring)
-TRACK_STATUSES = ("ok", "failed", "stopped")
+TRACK_STATUSES = ("ok", "failed", "stopped", "unreliable")
 
 
 @dataclass(frozen=True, eq=False)
@@ -268,7 +271,7 @@ def track(build, sequence, options: TrackOptions | None = None, *, identity: Ide
                              else f"nothing was tracked: {len(bad)} of {n} frames are unreadable ({first}) and no "
                                   f"other has {o.lost.min_landmarks} valid inner landmarks")
         raise InputError(source, f"no frame has {o.lost.min_landmarks} valid inner landmarks: nothing was tracked")
-    status, reason = _status(tracks, n, bad, stop, o)
+    status, reason = _status(tracks, n, bad, stop, o, tracker.identity)
     return TrackResult(frames=tuple(tracks), identity=tracker.identity, level=tracker.level.name,
                        n_vertices=tracker.level.n_vertices, gaps=tuple(getattr(sequence, "gaps", ())),
                        read_ms=tuple(read_ms), identity_seconds=float(tracker.identity.seconds),
@@ -304,8 +307,11 @@ def _frames(sequence, prefetch: bool):
             pool.shutdown(wait=True, cancel_futures=True)
 
 
-def _status(tracks, n: int, bad: list, stop, o: TrackOptions) -> tuple[str, str]:
+def _status(tracks, n: int, bad: list, stop, o: TrackOptions, identity: Identity) -> tuple[str, str]:
     """The track's status and reason (module docstring)."""
+    fit = identity.info.get("status")  # only an identity from the whole fit has one
+    if fit == "diverged":
+        return "failed", f"the identity's fit of frame {identity.frames[0]} diverged: {identity.info.get('reason', '')}"
     if stop is not None:
         return "stopped", (f"unreadable frame {bad[-1]['frame']} ({stop}): the {len(tracks)} frames "
                            "before it are kept (--bad-frames skip would track on)")
@@ -316,4 +322,6 @@ def _status(tracks, n: int, bad: list, stop, o: TrackOptions) -> tuple[str, str]
     if fitted < o.min_tracked_fraction * n:
         return "failed", (f"only {fitted} of {n} frames tracked or re-initialised ({fitted / max(n, 1):.0%}); at "
                           f"least {o.min_tracked_fraction:.0%} needed (--min-tracked-fraction)")
+    if fit == "unreliable":
+        return "unreliable", f"the identity's fit of frame {identity.frames[0]} is unreliable: {identity.info.get('reason', '')}"
     return "ok", ""
