@@ -27,16 +27,79 @@ def _write(tmp_path: Path, doc, name="m.json") -> Path:
 def test_paths_resolve_against_the_manifest_folder_and_defaults_merge(tmp_path):
     sub = tmp_path / "batches"
     sub.mkdir()
-    p = _write(sub, {"format": "femtools.batch.v1", "defaults": {"fit": {"level": "2000", "x": 1}},
-                     "jobs": [{"id": "f01", "kind": "fit", "frame": "../frames/seq_000", "options": {"x": 2}},
-                              {"id": "s01", "kind": "track", "sequence": str(tmp_path / "abs")}]})
-    m = read_manifest(p, DEFAULT_KINDS)
-    f, s = m.jobs
+    p = _write(sub, {"format": "femtools.batch.v1",
+                     "defaults": {"fit": {"level_schedule": "2000", "max_depth_rms_mm": 1}, "echo": {"x": 1}},
+                     "jobs": [{"id": "f01", "kind": "fit", "frame": "../frames/seq_000",
+                               "options": {"max_depth_rms_mm": 2}},
+                              {"id": "s01", "kind": "track", "sequence": str(tmp_path / "abs")},
+                              {"id": "e01", "kind": "echo", "frame": "x", "options": {"y": 2}}]})
+    m = read_manifest(p, KINDS)
+    f, s, e = m.jobs
     assert f.paths["frame"] == str((tmp_path / "frames/seq_000").resolve())
     assert f.raw == {"frame": "../frames/seq_000"}  # as written: the key survives moving the folder
-    assert f.options == {"level": "2000", "x": 2}  # the job's own options over the kind's defaults
+    # the job's own options over the kind's defaults (as written: the kind's function builds them)
+    assert f.options == {"level_schedule": "2000", "max_depth_rms_mm": 2}
+    assert e.options == {"x": 1, "y": 2}  # a kind without an options dataclass: not checked
     assert s.paths["sequence"] == str(tmp_path / "abs") and s.options == {}
-    assert f.spec() == {"id": "f01", "kind": "fit", "frame": f.paths["frame"], "options": {"level": "2000", "x": 2}}
+    assert f.spec() == {"id": "f01", "kind": "fit", "frame": f.paths["frame"], "options": f.options}
+
+
+@pytest.mark.parametrize("doc,expected", [
+    ({"defaults": {"fit": {"level_schedul": "auto"}}, "jobs": [{"id": "f0", "kind": "fit", "frame": "x"}]},
+     "1 problem: defaults: fit has no option 'level_schedul'; did you mean 'level_schedule'?"),
+    ({"jobs": [{"id": "f0", "kind": "fit", "frame": "x", "options": {"level_schedul": "auto"}}]},
+     "1 problem: job 1 ('f0'): fit has no option 'level_schedul'; did you mean 'level_schedule'?"),
+    ({"jobs": [{"id": "t0", "kind": "track", "sequence": "x", "options": {"zzz": 1}}]},
+     "job 1 ('t0'): track has no option 'zzz'"),
+    ({"jobs": [{"id": "f0", "kind": "fit", "frame": "x", "index": "abc"}]},
+     "job 1 ('f0'): 'index' must be a frame number (a whole number >= 0), got 'abc'"),
+    ({"jobs": [{"id": "f0", "kind": "fit", "frame": "x", "index": 1.5}]}, "got 1.5"),
+    ({"jobs": [{"id": "f0", "kind": "fit", "frame": "x", "index": -1}]}, "got -1"),
+    ({"jobs": [{"id": "f0", "kind": "fit", "frame": "x", "options": {"iterations_no_depth": "abc"}}]},
+     "job 1 ('f0'): option 'iterations_no_depth': 'abc' is not a whole number"),
+    ({"jobs": [{"id": "f0", "kind": "fit", "frame": "x", "options": {"terms_depth_loss": "hubber"}}]},
+     "option 'terms_depth_loss': 'hubber' is not one of huber, cauchy"),
+    ({"jobs": [{"id": "t0", "kind": "track", "sequence": "x", "options": {"lost_min_landmarks": 2}}]},
+     "job 1 ('t0'): option 'lost_min_landmarks': lost_min_landmarks must be >= 4"),
+    ({"defaults": {"track": {"smooth_bet": 1}},  # listed once, under defaults, not again in every job
+      "jobs": [{"id": "t0", "kind": "track", "sequence": "x", "options": {"iterations": "x"}},
+               {"id": "t1", "kind": "track", "sequence": "y"},
+               {"id": "f0", "kind": "fit", "frame": "x", "options": {"use_depth": "maybe"}}]},
+     "3 problems: defaults: track has no option 'smooth_bet'; did you mean 'smooth_beta'?; job 1 ('t0'): option "
+     "'iterations': 'x' is not a whole number; job 3 ('f0'): option 'use_depth': 'maybe' is not true or false"),
+])
+def test_job_options_are_checked_before_any_job_starts(tmp_path, doc, expected):
+    p = _write(tmp_path, doc)
+    with pytest.raises(InputError) as e:
+        read_manifest(p, DEFAULT_KINDS)
+    assert str(e.value).startswith(f"{p}: invalid batch manifest") and expected in str(e.value), str(e.value)
+
+
+def test_a_kind_declares_its_options_by_class_or_path(tmp_path):
+    from femtools.fitting.fit import FitOptions
+
+    p = _write(tmp_path, {"jobs": [{"id": "a", "kind": "mine", "options": {"use_dept": True}}]})
+    for options in (FitOptions, "femtools.fitting.fit:FitOptions"):
+        with pytest.raises(InputError, match="mine has no option 'use_dept'; did you mean 'use_depth'"):
+            read_manifest(p, resolve_kinds({"mine": JobKind("mine", "json:dumps", options=options)}))
+    # not importable here (a module only the workers have): the jobs run and fail there with the reason
+    (job,) = read_manifest(p, resolve_kinds({"mine": JobKind("mine", "json:dumps", options="nowhere.x:Y")})).jobs
+    assert job.options == {"use_dept": True}
+
+
+def test_cli_refuses_a_misspelt_job_option_with_exit_2_and_starts_nothing(tmp_path):
+    from click.testing import CliRunner
+
+    from femtools_cli.main import main
+
+    p = _write(tmp_path, {"jobs": [{"id": "f0", "kind": "fit", "frame": "x", "options": {"level_schedul": "auto"}}]})
+    (tmp_path / "build").mkdir()  # the manifest is checked first: no build needed to be told
+    res = CliRunner().invoke(main, ["batch", str(tmp_path / "build"), str(p), str(tmp_path / "out")])
+    assert res.exit_code == 2, res.output
+    assert res.output.strip().splitlines() == [f"femtools: input error: {p}: invalid batch manifest, 1 problem: job 1 "
+                                               "('f0'): fit has no option 'level_schedul'; did you mean "
+                                               "'level_schedule'?"]
+    assert not (tmp_path / "out").exists()
 
 
 def test_json_lines_numbers_jobs_by_line(tmp_path):

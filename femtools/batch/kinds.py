@@ -16,7 +16,7 @@ of name to :class:`JobKind`, to an import path ``"package.module:function"`` or 
 from __future__ import annotations
 
 import importlib
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, is_dataclass, replace
 from typing import Callable, Mapping
 
 from ..errors import FemtoolsError, OptionsError
@@ -47,8 +47,16 @@ class JobKind:
         Path fields a job may give.
     fields : tuple of str
         Other fields a job may give (passed through as written).
+    index_fields : tuple of str
+        Those of ``fields`` that are frame numbers: whole numbers >= 0, checked with the manifest
+        (whether the frame exists is known only when the job opens its input).
     help : str
         One line for docs and messages.
+    options : str or type, optional
+        The options dataclass the function builds a job's ``options`` into (flat names, as
+        :func:`femtools.options.build_options`), as ``"package.module:Class"`` or the class: the
+        manifest check then refuses unknown names and bad values before any job starts. None:
+        the options are the function's own business.
     """
 
     name: str
@@ -57,6 +65,8 @@ class JobKind:
     optional_paths: tuple = ()
     fields: tuple = ()
     help: str = ""
+    options: str | type | None = None
+    index_fields: tuple = ()
 
     @property
     def target(self) -> str:
@@ -93,13 +103,28 @@ class JobKind:
             raise JobKindError(f"job kind {self.name!r}: {self.target} is not callable")
         return fn
 
+    def options_type(self) -> type | None:
+        """The options dataclass (imported now if given by path), or None when there is none or
+        its module cannot be imported here (the kind's jobs then fail with the reason when they
+        run, as a missing function does)."""
+        cls = self.options
+        if isinstance(cls, str):
+            module, _, attr = cls.partition(":")
+            try:
+                cls = getattr(importlib.import_module(module), attr)
+            except (ImportError, AttributeError):
+                return None
+        return cls if isinstance(cls, type) and is_dataclass(cls) else None
+
 
 #: The kinds every batch knows (issue 10): one-frame fits and sequence tracking.
 DEFAULT_KINDS: dict[str, JobKind] = {
     "fit": JobKind("fit", "femtools.fitting.fit_stage:fit_job", paths=("frame",), optional_paths=("landmarks",),
-                   fields=("index",), help="fit the model to one RGB-D frame (femtools fit): frame, the frame "
-                                           "number index within it, a landmarks file"),
+                   fields=("index",), index_fields=("index",), options="femtools.fitting.fit:FitOptions",
+                   help="fit the model to one RGB-D frame (femtools fit): frame, the frame number index within it, "
+                        "a landmarks file"),
     "track": JobKind("track", "femtools.tracking.stage:track_job", paths=("sequence",), optional_paths=("landmarks",),
+                     options="femtools.tracking.options:TrackOptions",
                      help="track expressions over an RGB-D sequence (femtools track): sequence, a landmarks file"),
 }
 

@@ -24,6 +24,10 @@ naming the manifest, the job's number and its id):
   folder, ``~`` is expanded. A path that does not exist is **not** a manifest error: that job
   fails with the reason when it runs, and the others run.
 - ``options``: an object (JSON values), given to the job function over the kind's defaults.
+  A kind that declares its options dataclass (``fit``, ``track``: :attr:`.kinds.JobKind.options`)
+  has them checked here, in ``defaults`` and in every job: an unknown name (with the nearest
+  one, ``did you mean 'level_schedule'?``) or a value the options refuse is a manifest error.
+- a kind's frame-number fields (``index`` of ``fit``): whole numbers >= 0.
 - no other fields (a misspelt ``"sequnce"`` would otherwise be silently ignored).
 """
 
@@ -39,7 +43,7 @@ from typing import Mapping
 from ..errors import InputError
 from .kinds import JobKind
 
-__all__ = ["MANIFEST_FORMAT", "Job", "Manifest", "read_manifest", "parse_manifest"]
+__all__ = ["MANIFEST_FORMAT", "Job", "Manifest", "read_manifest", "parse_manifest", "option_problems"]
 
 MANIFEST_FORMAT = "femtools.batch.v1"
 ID_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,99}$")
@@ -106,7 +110,7 @@ def _resolve(base: Path, text: str) -> str:
 
 
 def _check_job(entry, number: int, kinds: Mapping[str, JobKind], defaults: dict, base: Path,
-               problems: list) -> Job | None:
+               problems: list, bad_defaults: set = frozenset()) -> Job | None:
     where = f"job {number}"
     if not isinstance(entry, dict):
         problems.append(f"{where}: is a {type(entry).__name__}, expected an object")
@@ -143,31 +147,70 @@ def _check_job(entry, number: int, kinds: Mapping[str, JobKind], defaults: dict,
     for n, v in fields.items():
         if not _json_value(v):
             problems.append(f"{where}: {n!r} is not a JSON value")
+        elif n in k.index_fields and (not isinstance(v, int) or isinstance(v, bool) or v < 0):
+            problems.append(f"{where}: {n!r} must be a frame number (a whole number >= 0), got {v!r}")
     own = entry.get("options", {})
     if not isinstance(own, dict):
         problems.append(f"{where}: options must be an object, got {type(own).__name__}")
         own = {}
     elif not _json_value(own):
         problems.append(f"{where}: options hold a value that is not JSON (NaN or infinity)")
+    else:  # the defaults' own problems are listed once, under defaults
+        merged = own if kind in bad_defaults else {**defaults.get(kind, {}), **own}
+        problems += [f"{where}: {p}" for p in option_problems(k, merged)]
     if len(problems) > n0:
         return None
     return Job(id=job_id, kind=kind, paths=paths, raw={**raw, **fields}, fields=fields,
                options={**defaults.get(kind, {}), **own}, number=number)
 
 
-def _check_defaults(defaults, kinds: Mapping[str, JobKind], problems: list) -> dict:
+def _check_defaults(defaults, kinds: Mapping[str, JobKind], problems: list) -> tuple[dict, set]:
+    """The valid defaults per kind, and the kinds whose defaults hold bad options."""
     if not isinstance(defaults, dict):
         problems.append(f"defaults: must be an object of kind -> options, got {type(defaults).__name__}")
-        return {}
-    out = {}
+        return {}, set()
+    out, bad = {}, set()
     for kind, opts in defaults.items():
         if kind not in kinds:
             problems.append(f"defaults: kind {kind!r} is not one of {', '.join(sorted(kinds))}")
         elif not isinstance(opts, dict) or not _json_value(opts):
             problems.append(f"defaults: options of {kind!r} must be an object of JSON values")
         else:
+            found = option_problems(kinds[kind], opts)
+            problems += [f"defaults: {p}" for p in found]
+            if found:
+                bad.add(kind)
             out[kind] = opts
-    return out
+    return out, bad
+
+
+def option_problems(kind: JobKind, options: dict) -> list[str]:
+    """What is wrong with ``options`` for ``kind`` (empty when it declares no options dataclass).
+
+    Unknown names first, each with the nearest known one; then, if every name is known, what
+    building the dataclass refused (a value that does not parse, or that its checks reject).
+    """
+    cls = kind.options_type() if options else None
+    if cls is None:
+        return []
+    import difflib
+
+    from ..errors import OptionsError
+    from ..options import build_options, flat_fields
+
+    names = [f.name for f in flat_fields(cls)]
+    unknown = []
+    for n in options:
+        if n not in names:
+            near = difflib.get_close_matches(n, names, n=1, cutoff=0.75)
+            unknown.append(f"{kind.name} has no option {n!r}" + (f"; did you mean {near[0]!r}?" if near else ""))
+    if unknown:
+        return unknown
+    try:
+        build_options(cls, options, where=lambda n: f"option {n!r}")
+    except OptionsError as exc:
+        return [str(exc)]
+    return []
 
 
 def parse_manifest(doc, path: str | os.PathLike, kinds: Mapping[str, JobKind], *,
@@ -191,6 +234,7 @@ def parse_manifest(doc, path: str | os.PathLike, kinds: Mapping[str, JobKind], *
     path = Path(path)
     problems: list[str] = []
     defaults: dict = {}
+    bad_defaults: set = set()
     if isinstance(doc, dict):
         unknown = sorted(set(doc) - {"format", "defaults", "jobs"})
         if unknown:
@@ -198,7 +242,7 @@ def parse_manifest(doc, path: str | os.PathLike, kinds: Mapping[str, JobKind], *
                             "(a manifest has format, defaults, jobs)")
         if "format" in doc and doc["format"] != MANIFEST_FORMAT:
             problems.append(f"format {doc['format']!r} is not {MANIFEST_FORMAT!r}")
-        defaults = _check_defaults(doc.get("defaults", {}), kinds, problems)
+        defaults, bad_defaults = _check_defaults(doc.get("defaults", {}), kinds, problems)
         if "jobs" not in doc:
             raise InputError(path, "; ".join(["has no 'jobs' list", *problems]))
         entries = doc["jobs"]
@@ -212,7 +256,7 @@ def parse_manifest(doc, path: str | os.PathLike, kinds: Mapping[str, JobKind], *
     jobs, seen = [], {}
     base = path.resolve().parent
     for number, entry in zip(numbers, entries):
-        job = _check_job(entry, number, kinds, defaults, base, problems)
+        job = _check_job(entry, number, kinds, defaults, base, problems, bad_defaults)
         if job is None:
             continue
         other = seen.get(job.id.lower())
