@@ -31,11 +31,17 @@ def command(build_dir: Path, manifest: Path, out_dir: Path, **kwargs) -> None:
     A rerun skips the jobs finished with the same spec, options, inputs and build. Exits 1 when
     a job failed (the others still ran), 2 for a bad manifest, build, option or scheduler.
     """
-    from femtools.batch.stage import batch_stage
+    from femtools.batch.stage import batch_stage, interruption_note
 
     options = make_options(BatchOptions, kwargs)
-    with progress_bar("batch") as update:
-        r = batch_stage(build_dir, manifest, out_dir, options, progress=update)
+    try:
+        with progress_bar("batch") as update:
+            r = batch_stage(build_dir, manifest, out_dir, options, progress=update)
+    except (KeyboardInterrupt, SystemExit):  # Ctrl-C, SIGTERM: say what was kept
+        note = interruption_note(out_dir)
+        if note:
+            click.echo(f"batch: {note}", err=True)
+        raise
     echo_result("batch", r, report=r.paths.get("report"))
     for rec in r.failed:
         tb = f" (traceback {r.out_dir / rec.error['traceback']})" if rec.error.get("traceback") else ""

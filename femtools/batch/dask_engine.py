@@ -10,6 +10,7 @@ broadcast=True)``) and every task gets the resulting future, so no task carries 
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import pickle
 import traceback
@@ -22,6 +23,7 @@ from distributed import Client, LocalCluster, WorkerPlugin, as_completed
 from ..errors import InputError
 from .engines import engine_failure, local_workers
 from .job import JobRecord, JobTask, run_job
+from .signals import deferred_signals
 from .worker import BLAS_ENV, dask_load_job, import_modules, limit_blas_threads
 
 __all__ = ["DaskEngine", "BlasLimit", "BuildPayload", "probe_scheduler"]
@@ -142,37 +144,14 @@ class DaskEngine:
     """Jobs as Dask tasks on a local or remote cluster (module docstring)."""
 
     def __init__(self, options, build_dir: str, build_key: str, load_build: Callable, warnings: list, modules=()):
-        self.cluster = None
+        self.cluster = self.client = None
+        self.futures: list = []
         self.build_dir, self.build_key = build_dir, build_key
-        timeout = float(options.connect_timeout_s)
         if options.scheduler:
-            try:
-                probe_scheduler(options.scheduler, timeout)
-                self.client = Client(options.scheduler, timeout=timeout, set_as_default=False)
-            except Exception as exc:  # refused, timed out, a bad address, or a peer that is not a scheduler
-                other = "" if isinstance(exc, (OSError, TimeoutError, ValueError)) else "what answers is not Dask: "
-                raise InputError(options.scheduler, f"no Dask scheduler reachable there within {timeout:g} s "
-                                                    f"({other}{type(exc).__name__}: {exc}); "
-                                                    "start one with `dask scheduler` and workers with `dask worker "
-                                                    "ADDRESS --nthreads 1`, or leave --scheduler out for a local "
-                                                    "cluster") from None
-            try:
-                self.client.wait_for_workers(1, timeout=timeout)
-            except TimeoutError:
-                self.client.close()
-                raise InputError(options.scheduler, f"the scheduler has no workers (none joined within {timeout:g} s): "
-                                                    "start some with `dask worker ADDRESS --nthreads 1`") from None
+            self._connect(options.scheduler, float(options.connect_timeout_s))
             where = options.scheduler
         else:
-            n = local_workers(options.n_workers)
-            # Dask starts workers with MALLOC_TRIM_THRESHOLD_=65536, which also fixes glibc's mmap
-            # threshold at 128 KiB: every larger temporary is a fresh mmap, page-faulted in again.
-            # Fits ran 20-25 % slower so (1.1 s instead of 0.9 s per fit, measured): unset it.
-            # The scheduler's HTTP server goes on a free port: 8787 clashes between concurrent batches.
-            with dask.config.set({"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}):
-                self.cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, env=dict(BLAS_ENV),
-                                            dashboard_address=":0", silence_logs=logging.ERROR)
-            self.client = Client(self.cluster, set_as_default=False)
+            self._start_local(local_workers(options.n_workers))
             where = "LocalCluster"
         try:
             self.client.register_plugin(BlasLimit())
@@ -188,6 +167,40 @@ class DaskEngine:
         self.description = (f"dask {where}, {self.n_workers} worker{'s' if self.n_workers != 1 else ''}, "
                             f"build {'scattered' if self.build_ref is not None else 'loaded by each worker'}")
 
+    def _connect(self, address: str, timeout: float) -> None:
+        try:
+            probe_scheduler(address, timeout)
+            self.client = Client(address, timeout=timeout, set_as_default=False)
+        except Exception as exc:  # refused, timed out, a bad address, or a peer that is not a scheduler
+            other = "" if isinstance(exc, (OSError, TimeoutError, ValueError)) else "what answers is not Dask: "
+            raise InputError(address, f"no Dask scheduler reachable there within {timeout:g} s "
+                                      f"({other}{type(exc).__name__}: {exc}); "
+                                      "start one with `dask scheduler` and workers with `dask worker "
+                                      "ADDRESS --nthreads 1`, or leave --scheduler out for a local "
+                                      "cluster") from None
+        try:
+            self.client.wait_for_workers(1, timeout=timeout)
+        except TimeoutError:
+            self.client.close()
+            raise InputError(address, f"the scheduler has no workers (none joined within {timeout:g} s): "
+                                      "start some with `dask worker ADDRESS --nthreads 1`") from None
+
+    def _start_local(self, n: int) -> None:
+        # Dask starts workers with MALLOC_TRIM_THRESHOLD_=65536, which also fixes glibc's mmap
+        # threshold at 128 KiB: every larger temporary is a fresh mmap, page-faulted in again.
+        # Fits ran 20-25 % slower so (1.1 s instead of 0.9 s per fit, measured): unset it.
+        # The scheduler's HTTP server goes on a free port: 8787 clashes between concurrent batches.
+        # Ctrl-C / SIGTERM wait until the cluster is up (a few seconds) and then close it: cut in
+        # the middle, the half-started cluster was left to Dask's finalizers (signals module).
+        try:
+            with deferred_signals(), dask.config.set({"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}):
+                self.cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, env=dict(BLAS_ENV),
+                                            dashboard_address=":0", silence_logs=logging.ERROR)
+                self.client = Client(self.cluster, set_as_default=False)
+        except BaseException:
+            self.close()
+            raise
+
     def run(self, tasks: Iterable[JobTask]) -> Iterator[JobRecord]:
         futures = {}
         for t in tasks:
@@ -197,6 +210,7 @@ class DaskEngine:
             else:
                 f = self.client.submit(dask_load_job, self.build_dir, self.build_key, t, key=key, pure=False)
             futures[f] = t
+        self.futures = list(futures)
         for f in as_completed(list(futures), loop=self.client.loop):
             t = futures[f]
             if f.status == "finished":
@@ -209,7 +223,16 @@ class DaskEngine:
                 text = "".join(traceback.format_exception(type(exc), exc, tb)) if tb is not None else None
                 yield engine_failure(t, exc, text)
 
+    def stop(self) -> None:
+        """Cancel every job not finished; the local cluster's workers end when it closes. On a
+        cluster of one's own, a job already running finishes there (Dask cannot stop a running
+        task); queued ones see the stop file and do not start."""
+        if self.client is not None and self.futures:
+            with contextlib.suppress(Exception):
+                self.client.cancel(self.futures, force=True)
+
     def close(self) -> None:
-        self.client.close()
+        if self.client is not None:
+            self.client.close()
         if self.cluster is not None:
             self.cluster.close()

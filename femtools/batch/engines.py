@@ -15,6 +15,13 @@ Each worker holds **one** copy of the build for all its jobs:
 An error inside a job is caught on the worker (:func:`.job.run_job`); an error of the engine
 around a job (a worker process killed, a task that cannot be unpickled there) is recorded
 against that job here, so neither stops the other jobs.
+
+An interrupted batch (Ctrl-C, SIGTERM, or any error of the batch itself) leaves
+:func:`open_engine` through ``engine.stop()`` before ``close()``: no job starts after it (the
+stop file every task carries, :func:`.temporaries.stop_file`), and the workers of a local pool
+or cluster are ended at once, their running jobs with them (a killed job's temporaries are
+removed by the next run). Pool workers also end when the batch process itself dies, SIGKILL
+included (:func:`.worker.die_with_parent`); Dask's worker processes already do.
 """
 
 from __future__ import annotations
@@ -75,6 +82,9 @@ class SerialEngine:
         for t in tasks:
             yield run_job(self.build, t)
 
+    def stop(self) -> None:
+        """Nothing to end: the interrupt unwound the running job in this process."""
+
     def close(self) -> None:
         self._limit.__exit__(None, None, None)
 
@@ -106,7 +116,8 @@ class ProcessEngine:
 
     def __init__(self, n_workers: int, build_dir: str, build_key: str, modules=()):
         self.n_workers = local_workers(n_workers)
-        self._initargs = (str(build_dir), build_key, tuple(modules))
+        # the workers end with this process, however it ends (worker.die_with_parent)
+        self._initargs = (str(build_dir), build_key, tuple(modules), os.getpid())
         self.restarts = 0
         self._start()
         self.description = f"process pool, {self.n_workers} worker{'s' if self.n_workers > 1 else ''}"
@@ -123,10 +134,13 @@ class ProcessEngine:
 
     def _restart(self, broken: list) -> None:
         from ..atomic import remove_stale_temporaries
+        from .temporaries import remove_stale
 
         self.pool.shutdown(wait=True, cancel_futures=True)
         for t in broken:  # the dead workers' temporaries (and so the next break reads afresh)
             remove_stale_temporaries(Path(t.out_dir) / JOBS_DIR / t.id)
+        if broken:
+            remove_stale(broken[0].out_dir, JOBS_DIR)
         self.restarts += 1
         self._start()
 
@@ -163,6 +177,22 @@ class ProcessEngine:
                                      "beside other jobs (killed, out of memory, or a crash in native code)")
                 yield engine_failure(t, exc, _format(exc))
 
+    def stop(self) -> None:
+        """End the workers now, their running jobs with them; queued jobs never start.
+
+        ``shutdown(cancel_futures=True)`` alone cancels only the jobs not yet handed to the
+        pool's call queue, and waits for the running ones: the worker that finished next took the
+        queued job (a job started after the signal).
+        """
+        processes = list((getattr(self.pool, "_processes", None) or {}).values())  # no public API before 3.14
+        self.pool.shutdown(wait=False, cancel_futures=True)  # (which forgets the processes)
+        for p in processes:
+            with contextlib.suppress(Exception):
+                p.kill()
+        for p in processes:
+            with contextlib.suppress(Exception):
+                p.join(5)
+
     def close(self) -> None:
         self.pool.shutdown(wait=True, cancel_futures=True)
 
@@ -186,7 +216,7 @@ def choose_engine(options) -> str:
 
 @contextlib.contextmanager
 def open_engine(options, build_dir, build_key: str, load_build: Callable, warnings: list, *,
-                modules: tuple = ()) -> Iterator:
+                modules: tuple = (), stop: str | os.PathLike | None = None) -> Iterator:
     """The engine ``options`` ask for, started, and shut down on exit (module docstring).
 
     Parameters
@@ -202,6 +232,9 @@ def open_engine(options, build_dir, build_key: str, load_build: Callable, warnin
         Engine warnings are appended here.
     modules : tuple of str
         The job kinds' modules, imported on every worker while the engine starts.
+    stop : path-like, optional
+        The tasks' stop file (:func:`.temporaries.stop_file`), made when the body raises (an
+        interrupt): then ``engine.stop()`` ends the workers before ``close()``.
 
     Raises
     ------
@@ -223,5 +256,14 @@ def open_engine(options, build_dir, build_key: str, load_build: Callable, warnin
         raise OptionsError(f"unknown engine {kind!r}")
     try:
         yield engine
-    finally:
-        engine.close()
+    except BaseException:
+        from .signals import deferred_signals
+
+        with deferred_signals():  # a second Ctrl-C must not cut the clean-up short
+            if stop is not None:
+                with contextlib.suppress(OSError):
+                    Path(stop).touch()
+            engine.stop()
+            engine.close()
+        raise
+    engine.close()

@@ -7,12 +7,16 @@ built in a temporary sibling, swapped in whole when the kind's function returned
 fingerprints of the job's inputs and of the build; summary, timings, worker, batch options)
 beside the function's artifacts. A job that raises leaves its earlier folder as it was, and its
 traceback in ``OUT/errors/<id>.txt``; it never raises out of :func:`run_job`, so it cannot stop
-the other jobs.
+the other jobs. The kind writes into a staging folder of its worker (:mod:`.temporaries`), not
+into the job's temporary, whose own temporary would otherwise be a temporary of a temporary.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
+import os
+import shutil
 import time
 import traceback
 from dataclasses import dataclass, field
@@ -41,6 +45,9 @@ class JobTask:
         The batch's output folder (``jobs/<id>/`` and ``errors/`` inside).
     options : BatchOptions
         Recorded in the job's ``job.json``.
+    stop : str
+        A file whose existence means the batch was interrupted: the job then does not start
+        (:func:`.temporaries.stop_file`; empty: none).
     """
 
     job: object
@@ -49,6 +56,7 @@ class JobTask:
     key_parts: dict
     out_dir: str
     options: object
+    stop: str = ""
 
     @property
     def id(self) -> str:
@@ -63,7 +71,8 @@ class JobRecord:
     ----------
     id, kind : str
     status : str
-        ``done`` (ran now), ``skipped`` (finished earlier with the same key) or ``failed``.
+        ``done`` (ran now), ``skipped`` (finished earlier with the same key), ``failed``, or
+        ``pending`` (not started, or stopped, because the batch was interrupted).
     seconds : float or None
         Wall time of the job on its worker (of the earlier run, for a skipped job).
     worker : str or None
@@ -127,6 +136,26 @@ def _summary_json(summary) -> dict:
     return json.loads(json.dumps(json_ready(summary), default=json_default, allow_nan=False))
 
 
+def _run_kind(fn, build, task: JobTask, into: Path):
+    """``fn`` run into a staging folder that is then moved to ``into`` (the job's temporary, empty);
+    its summary. The staging folder is at the depth of ``OUT/jobs/<id>``, so paths the kind records
+    relative to its output resolve the same from the job folder."""
+    from .temporaries import staging_dir
+
+    where = staging_dir(task.out_dir, task.id)
+    if where.exists():  # a job of this process that was interrupted: nothing of it is wanted
+        shutil.rmtree(where)
+    where.mkdir(parents=True)
+    try:
+        summary = fn(build, task.job.spec(), where)
+        os.replace(where, into)  # rename(2) replaces an empty folder
+    finally:
+        shutil.rmtree(where, ignore_errors=True)
+        with contextlib.suppress(OSError):  # other jobs of this process may use it later
+            where.parent.rmdir()
+    return summary
+
+
 def _run(build, task: JobTask, record: dict) -> dict:
     from ..errors import InputError
     from ..stage import run_stage
@@ -144,7 +173,7 @@ def _run(build, task: JobTask, record: dict) -> dict:
                     raise InputError(p, f"does not exist (the {name!r} of job {job.id!r})")
             fn = kind.load()
         with run.step("run"):
-            summary = _summary_json(fn(build, job.spec(), run.tmp))
+            summary = _summary_json(_run_kind(fn, build, task, run.tmp))
         record.update(summary=summary, steps=dict(run.seconds))
         from ..atomic import write_json
         from ..provenance import options_dict
@@ -174,6 +203,8 @@ def run_job(build, task: JobTask) -> JobRecord:
     """
     from .worker import blas_threads, worker_name
 
+    if task.stop and os.path.exists(task.stop):  # interrupted while this job was queued
+        return JobRecord(task.id, task.job.kind, "pending", reasons=("not started: the batch was interrupted",))
     t0 = time.perf_counter()
     record = {"worker": worker_name(), "started": round(time.time(), 3), "blas_threads": blas_threads()}
     # the old traceback of a job that failed earlier goes once the job ran through

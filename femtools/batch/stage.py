@@ -21,6 +21,7 @@ what concerns every job (an invalid manifest, an incomplete build, an unreachabl
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import os
 import time
@@ -37,8 +38,10 @@ from .job import ERRORS_DIR, JOB_JSON, JOBS_DIR, JobRecord, JobTask
 from .kinds import resolve_kinds
 from .manifest import read_manifest
 from .options import BatchOptions
+from .signals import deferred_signals
+from .temporaries import remove_stale, stop_file
 
-__all__ = ["BATCH_JSON", "REPORT_DIR", "BatchResult", "batch_stage", "read_batch"]
+__all__ = ["BATCH_JSON", "REPORT_DIR", "BatchResult", "batch_stage", "read_batch", "interruption_note"]
 
 BATCH_JSON = "batch.json"
 REPORT_DIR = "report"
@@ -123,6 +126,8 @@ def _reasons(done: dict | None, previous: dict, parts: dict, force: bool) -> tup
         return tuple(rerun_reasons(done.get("key_parts"), parts))
     if previous.get("status") == "failed":
         return ("it failed last time",)
+    if previous.get("status") == "pending":
+        return ("it did not finish last time (the batch was interrupted)",)
     return ("first run",)
 
 
@@ -149,6 +154,19 @@ def read_batch(out_dir: str | os.PathLike) -> dict:
     from ..stage import open_output
 
     return open_output(out_dir, BATCH_JSON, "batch")[1]
+
+
+def interruption_note(out_dir: str | os.PathLike) -> str | None:
+    """One line on what an interrupted batch kept (``batch.json`` says ``interrupted``), else None."""
+    try:
+        rec = read_json(Path(out_dir) / BATCH_JSON)
+        if rec.get("state") != "interrupted":
+            return None
+        c = rec["counts"]
+        kept = ", ".join(f"{c[s]} {s}" for s in ("done", "skipped", "failed", "pending"))
+    except (InputError, AttributeError, KeyError, TypeError):
+        return None
+    return (f"interrupted: {kept} (recorded in {Path(out_dir) / BATCH_JSON}); the same command goes on from there")
 
 
 def batch_stage(build_dir: str | os.PathLike, manifest: str | os.PathLike, out_dir: str | os.PathLike,
@@ -184,8 +202,6 @@ def batch_stage(build_dir: str | os.PathLike, manifest: str | os.PathLike, out_d
     OptionsError
         Options of the wrong type or inconsistent; Dask asked for but not installed.
     """
-    from .engines import open_engine
-
     options = resolve_options(options, BatchOptions)
     out = check_replaceable(Path(out_dir), BATCH_JSON, "batch output")
     t0 = time.perf_counter()
@@ -194,13 +210,53 @@ def batch_stage(build_dir: str | os.PathLike, manifest: str | os.PathLike, out_d
     kinds = resolve_kinds(kinds)
     m = read_manifest(manifest, kinds)
     build_fp = build_fingerprint(build_dir)
-    build_key = digest(build_fp)
     build_inputs = {f"build_{n}": str(Path(build_dir) / n) for n in BUILD_FOLDERS if n in build_fp}
-    previous = _previous(out)
     (out / JOBS_DIR).mkdir(parents=True, exist_ok=True)
     (out / ERRORS_DIR).mkdir(exist_ok=True)
-    records: dict = {}
-    tasks, reasons = [], {}
+    remove_stale(out, JOBS_DIR)  # what killed batches left (their pids are gone), whatever --force says
+    records, tasks, reasons = _plan(m, kinds, build_fp, out, options)
+    warnings += _strangers(out, m)
+    order = [j.id for j in m.jobs]
+    seconds["read"] = round(time.perf_counter() - t0, 3)
+    run = {"engine": "none (every job finished earlier)", "n_workers": 0, "jpm": None}
+
+    def record(state: str) -> None:
+        _write_record(out, build_dir, manifest, options, run["engine"], records, order, seconds, warnings, state)
+
+    record("running")
+    try:
+        if tasks:
+            _run_tasks(build_dir, digest(build_fp), options, tasks, reasons, records, seconds, warnings, run,
+                       record, progress)
+        t = time.perf_counter()
+        from ..provenance import write_options
+
+        write_options(out, "batch", options, {"manifest": manifest, **build_inputs})
+        result = BatchResult(out_dir=out, seconds=seconds, warnings=tuple(warnings), paths={}, engine=run["engine"],
+                             n_workers=run["n_workers"], records=tuple(records[i] for i in order),
+                             jobs_per_minute=run["jpm"])
+        paths = {"record": out / BATCH_JSON, "options": out / "options.json", "jobs": out / JOBS_DIR}
+        if options.report:
+            from .report import batch_report
+
+            paths["report"] = batch_report(result).write(out / REPORT_DIR)
+        seconds["report"] = round(time.perf_counter() - t, 3)
+        seconds["total"] = round(time.perf_counter() - t0, 3)
+    except BaseException:  # Ctrl-C, SIGTERM, a lost cluster: what finished is recorded, the rest pending
+        with deferred_signals():
+            _collect_finished(out, tasks, reasons, records)
+            remove_stale(out, JOBS_DIR)  # the jobs the interrupt ended (their workers have ended)
+            record("interrupted")
+        raise
+    record("finished")
+    return dataclasses.replace(result, paths=paths, seconds=seconds)
+
+
+def _plan(m, kinds: dict, build_fp: dict, out: Path, options) -> tuple[dict, list, dict]:
+    """The skipped jobs' records, the tasks to run and why each runs."""
+    previous = _previous(out)
+    stop = str(stop_file(out.resolve()))  # workers may run elsewhere (a Dask worker's folder)
+    records, tasks, reasons = {}, [], {}
     for job in m.jobs:
         parts = job_key_parts(job, kinds[job.kind], build_fp)
         key = digest(parts)
@@ -210,56 +266,59 @@ def batch_stage(build_dir: str | os.PathLike, manifest: str | os.PathLike, out_d
             continue
         reasons[job.id] = _reasons(done, previous.get(job.id, {}), parts, options.force)
         tasks.append(JobTask(job=job, kind=kinds[job.kind], key=key, key_parts=parts, out_dir=str(out.resolve()),
-                             options=options))
+                             options=options, stop=stop))
+    return records, tasks, reasons
+
+
+def _strangers(out: Path, m) -> list:
     known = {j.id for j in m.jobs}
     others = sorted(p.name for p in (out / JOBS_DIR).iterdir() if p.is_dir() and not p.name.startswith(".")
                     and p.name not in known)
-    if others:
-        warnings.append(f"{len(others)} job folder(s) in {out / JOBS_DIR} are not in the manifest (kept): "
-                        + ", ".join(others[:5]) + (" ..." if len(others) > 5 else ""))
-    order = [j.id for j in m.jobs]
-    seconds["read"] = round(time.perf_counter() - t0, 3)
-    engine, n_workers, jpm = "none (every job finished earlier)", 0, None
+    if not others:
+        return []
+    return [f"{len(others)} job folder(s) in {out / JOBS_DIR} are not in the manifest (kept): "
+            + ", ".join(others[:5]) + (" ..." if len(others) > 5 else "")]
 
-    def record(state: str) -> None:
-        _write_record(out, build_dir, manifest, options, engine, records, order, seconds, warnings, state)
 
-    record("running")
-    if tasks:
-        from ..fitting.build import load_fit_build
+def _run_tasks(build_dir, build_key: str, options, tasks: list, reasons: dict, records: dict, seconds: dict,
+               warnings: list, run: dict, record: Callable, progress) -> None:
+    """Start the engine, run ``tasks`` into ``records`` (``run``: engine, workers, jobs per minute)."""
+    from ..fitting.build import load_fit_build
+    from .engines import open_engine
 
-        t = time.perf_counter()
-        modules = tuple(sorted({t.kind.function.partition(":")[0] for t in tasks if isinstance(t.kind.function, str)}))
-        with open_engine(options, build_dir, build_key, lambda: load_fit_build(build_dir), warnings,
-                         modules=modules) as eng:
-            engine, n_workers = eng.description, eng.n_workers
-            seconds["start"] = round(time.perf_counter() - t, 3)
-            t, last = time.perf_counter(), time.perf_counter()
-            try:
-                for n, rec in enumerate(eng.run(tasks), 1):
-                    records[rec.id] = dataclasses.replace(rec, reasons=reasons[rec.id])
-                    if progress is not None:
-                        progress(n, len(tasks), f"{rec.id} {rec.status}")
-                    if time.perf_counter() - last > RECORD_EVERY_S:
-                        record("running")
-                        last = time.perf_counter()
-            except BaseException:  # Ctrl-C, SIGTERM, a lost cluster: what finished is recorded
-                record("interrupted")
-                raise
-            seconds["run"] = round(time.perf_counter() - t, 3)
-        jpm = 60.0 * len(tasks) / max(seconds["run"], 1e-9)
     t = time.perf_counter()
-    from ..provenance import write_options
+    modules = tuple(sorted({t.kind.function.partition(":")[0] for t in tasks if isinstance(t.kind.function, str)}))
+    stop = tasks[0].stop
+    try:
+        with open_engine(options, build_dir, build_key, lambda: load_fit_build(build_dir), warnings,
+                         modules=modules, stop=stop) as eng:
+            run.update(engine=eng.description, n_workers=eng.n_workers)
+            seconds["start"] = round(time.perf_counter() - t, 3)
+            t = last = time.perf_counter()
+            n = 0
+            for rec in eng.run(tasks):
+                if rec.status == "pending":  # not started: the stop file of an earlier interrupt (cannot be)
+                    continue
+                n += 1
+                records[rec.id] = dataclasses.replace(rec, reasons=reasons[rec.id])
+                if progress is not None:
+                    progress(n, len(tasks), f"{rec.id} {rec.status}")
+                if time.perf_counter() - last > RECORD_EVERY_S:
+                    record("running")
+                    last = time.perf_counter()
+            seconds["run"] = round(time.perf_counter() - t, 3)
+    finally:
+        with contextlib.suppress(OSError):
+            os.unlink(stop)
+    run["jpm"] = 60.0 * len(tasks) / max(seconds["run"], 1e-9)
 
-    write_options(out, "batch", options, {"manifest": manifest, **build_inputs})
-    result = BatchResult(out_dir=out, seconds=seconds, warnings=tuple(warnings), paths={}, engine=engine,
-                         n_workers=n_workers, records=tuple(records[i] for i in order), jobs_per_minute=jpm)
-    paths = {"record": out / BATCH_JSON, "options": out / "options.json", "jobs": out / JOBS_DIR}
-    if options.report:
-        from .report import batch_report
 
-        paths["report"] = batch_report(result).write(out / REPORT_DIR)
-    seconds["report"] = round(time.perf_counter() - t, 3)
-    seconds["total"] = round(time.perf_counter() - t0, 3)
-    record("finished")
-    return dataclasses.replace(result, paths=paths, seconds=seconds)
+def _collect_finished(out: Path, tasks: list, reasons: dict, records: dict) -> None:
+    """Record as done the jobs that finished on a worker whose result had not come back when the
+    batch was interrupted: their folder holds the job's key (the engine's workers have ended)."""
+    for t in tasks:
+        if t.id in records:
+            continue
+        done = _finished(out, t.id)
+        if done is not None and done.get("key") == t.key:
+            records[t.id] = dataclasses.replace(_skipped(t.job, done), status="done", reasons=reasons[t.id])

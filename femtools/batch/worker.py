@@ -16,11 +16,14 @@ same bits.
 from __future__ import annotations
 
 import os
+import signal
 import socket
 import sys
+import threading
 
 __all__ = ["BLAS_ENV", "limit_blas_threads", "blas_threads", "worker_name", "worker_build", "init_process_worker",
-           "process_build", "process_job", "ready", "dask_load_job", "import_modules"]
+           "process_build", "process_job", "ready", "dask_load_job", "import_modules", "die_with_parent",
+           "PARENT_POLL_S"]
 
 #: Set in every worker's environment (LocalCluster ``env=``, the process pool's initializer).
 BLAS_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
@@ -29,6 +32,9 @@ BLAS_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREAD
 # loading raised (every job of this process then fails with it, instead of the pool breaking).
 _BUILDS: dict = {}
 _PROCESS_BUILD: dict = {}
+#: How often a pool worker's watchdog checks that the batch process is still its parent (s).
+PARENT_POLL_S = 0.5
+_PR_SET_PDEATHSIG = 1  # linux/prctl.h
 
 
 def limit_blas_threads() -> bool:
@@ -104,13 +110,55 @@ def import_modules(modules) -> list[str]:
     return failed
 
 
-def init_process_worker(build_dir: str, fingerprint: str, modules=()) -> None:
-    """``ProcessPoolExecutor`` initializer: one BLAS thread, then the build, loaded once, and the
-    job kinds' modules imported.
+def _parent_death_signal() -> None:
+    # Linux only: the kernel sends SIGKILL to this process when its parent ends, however it ends
+    # (SIGKILL included), before any Python code of the parent could run.
+    if not sys.platform.startswith("linux"):
+        return
+    try:
+        import ctypes
+
+        ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
+    except (OSError, AttributeError):  # no libc prctl (another libc): the watchdog below still works
+        pass
+
+
+def _watch_parent(parent: int) -> None:
+    import time
+
+    while os.getppid() == parent:
+        time.sleep(PARENT_POLL_S)
+    os._exit(1)  # no clean-up: the batch is gone, and its next run removes this worker's temporaries
+
+
+def die_with_parent(parent: int) -> None:
+    """End this process when the process ``parent`` (the batch) ends, however it ends.
+
+    A pool worker otherwise outlives a SIGKILLed batch, with the build in memory, blocked for
+    ever on the task queue (whose write end it holds itself), and so does multiprocessing's
+    resource tracker, which waits for every holder of its pipe. ``PR_SET_PDEATHSIG`` (Linux) ends
+    it at once; a daemon thread that polls ``os.getppid()`` every :data:`PARENT_POLL_S` s covers
+    other systems. ``parent`` is the pid the batch had when it started the pool, so a parent that
+    died before this ran is noticed too.
+    """
+    _parent_death_signal()
+    if os.getppid() != parent:
+        os._exit(1)
+    threading.Thread(target=_watch_parent, args=(parent,), name="femtools-parent-watchdog", daemon=True).start()
+
+
+def init_process_worker(build_dir: str, fingerprint: str, modules=(), parent: int | None = None) -> None:
+    """``ProcessPoolExecutor`` initializer: end with the batch process, one BLAS thread, then the
+    build, loaded once, and the job kinds' modules imported.
 
     A build that fails to load is kept as the error, and every job of this worker fails with it
-    (an initializer that raises would break the whole pool instead).
+    (an initializer that raises would break the whole pool instead). Ctrl-C (SIGINT, sent to the
+    whole terminal's process group) is ignored here: the batch process decides what stops and
+    ends the workers itself; a worker that took it would fail its job and start the next one.
     """
+    if parent is not None:
+        die_with_parent(parent)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     limit_blas_threads()
     try:
         _PROCESS_BUILD["build"] = worker_build(build_dir, fingerprint)
