@@ -54,6 +54,8 @@ def test_paths_resolve_against_the_manifest_folder_and_defaults_merge(tmp_path):
     ({"jobs": [{"id": "f0", "kind": "fit", "frame": "x", "index": "abc"}]},
      "job 1 ('f0'): 'index' must be a frame number (a whole number >= 0), got 'abc'"),
     ({"jobs": [{"id": "f0", "kind": "fit", "frame": "x", "index": 1.5}]}, "got 1.5"),
+    ({"jobs": [{"id": "f0", "kind": "fit", "frame": "x", "options": {"max_depth_rms_mm": None}}]},
+     "job 1 ('f0'): option 'max_depth_rms_mm': null is not a value (leave the option out for its default)"),
     ({"jobs": [{"id": "f0", "kind": "fit", "frame": "x", "index": -1}]}, "got -1"),
     ({"jobs": [{"id": "f0", "kind": "fit", "frame": "x", "options": {"iterations_no_depth": "abc"}}]},
      "job 1 ('f0'): option 'iterations_no_depth': 'abc' is not a whole number"),

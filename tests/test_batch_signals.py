@@ -31,7 +31,7 @@ SLOW_KIND = textwrap.dedent('''
         with open(Path(job["frame"]).with_name("starts.log"), "a") as f:
             f.write(f"{job['id']} {time.time()!r} {os.getpid()}\\n")
         (Path(out_dir) / "partial.txt").write_text("a job's artifact")
-        time.sleep(float(job["options"].get("seconds", 1.0)))
+        time.sleep(float(Path(job["frame"]).with_name("seconds.txt").read_text()))  # not part of the key
         return {"pid": os.getpid()}
 ''')
 
@@ -88,12 +88,15 @@ class Batch:
         (tmp_path / "slowkind.py").write_text(SLOW_KIND)
         (tmp_path / "run.py").write_text(RUN)
         (tmp_path / "in.txt").write_text("input")
-        jobs = [{"id": f"j{i}", "kind": "slow", "frame": "in.txt", "options": {"seconds": seconds}} for i in range(n)]
+        (tmp_path / "seconds.txt").write_text(str(seconds))
+        jobs = [{"id": f"j{i}", "kind": "slow", "frame": "in.txt"} for i in range(n)]
         (tmp_path / "m.json").write_text(json.dumps({"jobs": jobs}))
         self.out = tmp_path / "out"
         env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(tmp_path), os.environ.get("PYTHONPATH", "")])}
-        self.proc = subprocess.Popen([sys.executable, "run.py", str(build), "m.json", "out", engine], cwd=tmp_path,
-                                     env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        # output to files, not pipes: orphaned workers would hold a pipe open (and communicate() wait)
+        with open(tmp_path / "stdout.txt", "w") as o, open(tmp_path / "stderr.txt", "w") as e:
+            self.proc = subprocess.Popen([sys.executable, "run.py", str(build), "m.json", "out", engine],
+                                         cwd=tmp_path, env=env, stdout=o, stderr=e)
 
     def starts(self) -> list[tuple[str, float]]:
         p = self.dir / "starts.log"
@@ -103,7 +106,7 @@ class Batch:
     def wait_for_starts(self, n: int, timeout: float = 120.0) -> None:
         t = time.monotonic()
         while len(self.starts()) < n:
-            assert self.proc.poll() is None, self.proc.communicate()
+            assert self.proc.poll() is None, (self.dir / "stderr.txt").read_text()
             assert time.monotonic() - t < timeout, f"{len(self.starts())} of {n} jobs started in {timeout} s"
             time.sleep(0.05)
 
@@ -113,11 +116,12 @@ class Batch:
         return t
 
     def finish(self, timeout: float = 60.0) -> tuple[int, str]:
-        _, err = self.proc.communicate(timeout=timeout)
-        return self.proc.returncode, err
+        self.proc.wait(timeout=timeout)
+        return self.proc.returncode, (self.dir / "stderr.txt").read_text()
 
 
 def _rerun(b: Batch) -> dict:
+    (b.dir / "seconds.txt").write_text("0.05")
     sys.path.insert(0, str(b.dir))
     try:
         kinds = {"slow": JobKind("slow", "slowkind:slow", paths=("frame",))}

@@ -7,7 +7,10 @@ Modules:
 - :mod:`.fingerprint` a job's key (spec, options, inputs, build): finished jobs are skipped;
 - :mod:`.job` one job on a worker, its folder through the stage skeleton, its error kept;
 - :mod:`.engines` serial and process-pool engines; :mod:`.dask_engine` the Dask one;
-- :mod:`.worker` what a worker process sets up (one BLAS thread, one build), stdlib-only;
+- :mod:`.worker` what a worker process sets up (one BLAS thread, one build, ending with the
+  batch), stdlib-only;
+- :mod:`.temporaries` where a job is staged and what killed jobs left; :mod:`.signals` Ctrl-C
+  and SIGTERM held back where the batch must not be cut in two;
 - :mod:`.stage` :func:`batch_stage` and ``batch.json``; :mod:`.report` the HTML report.
 
 The names below are imported on first use, so a process-pool worker that unpickles

@@ -206,6 +206,10 @@ def option_problems(kind: JobKind, options: dict) -> list[str]:
             unknown.append(f"{kind.name} has no option {n!r}" + (f"; did you mean {near[0]!r}?" if near else ""))
     if unknown:
         return unknown
+    nulls = [f"option {n!r}: null is not a value (leave the option out for its default)"
+             for n, v in options.items() if v is None]
+    if nulls:  # coerce would read it as the text 'None'
+        return nulls
     try:
         build_options(cls, options, where=lambda n: f"option {n!r}")
     except OptionsError as exc:
