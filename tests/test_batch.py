@@ -470,3 +470,38 @@ def test_job_summaries_are_strict_json():
     assert got == {"depth_rms_mm": None, "n": 3, "x": [0.0, 1.0], "out": "a/b"}
     with pytest.raises(TypeError):
         _summary_json({"f": object()})
+
+
+def verdict_job(build, job, out_dir: Path) -> dict:
+    """A job kind for tests whose result carries the verdict its options name, as fit's and track's do."""
+    from femtools.atomic import write_json
+
+    write_json(out_dir / "verdict.json", {"status": job["options"]["verdict"]})
+    return {"status": job["options"]["verdict"], "reason": f"told to be {job['options']['verdict']}"}
+
+
+def test_a_diverged_or_unreliable_result_is_not_reported_as_a_success(build, tmp_path, monkeypatch):
+    """A fit job whose fit is unreliable or diverged (a track failed) ran without an error, so the
+    job is done and a rerun skips it; but the batch says which results are not usable, counts them
+    in batch.json and exits 4 (1 when a job also failed), instead of exit 0."""
+    from click.testing import CliRunner
+
+    from femtools.batch import kinds as kinds_module
+    from femtools_cli.main import main
+
+    monkeypatch.setitem(kinds_module.DEFAULT_KINDS, "verdict", JobKind("verdict", verdict_job, paths=()))
+    jobs = [{"id": f"j{k}", "kind": "verdict", "options": {"verdict": v}}
+            for k, v in enumerate(["converged", "unreliable", "diverged", "ok", "failed"])]
+    manifest = tmp_path / "m.json"
+    manifest.write_text(json.dumps({"format": "femtools.batch.v1", "jobs": jobs}))
+    out = tmp_path / "out"
+    r = CliRunner().invoke(main, ["batch", str(build), str(manifest), str(out), "--engine", "serial", "--no-report"])
+    assert r.exit_code == 4, r.output
+    said = [ln for ln in r.output.splitlines() if ln.startswith("batch: job ")]
+    assert [ln.split(":")[1].strip() for ln in said] == ["job j1", "job j2", "job j4"], r.output
+    assert "result unreliable: told to be unreliable" in said[0]
+    rec = read_batch(out)
+    assert rec["counts"]["done"] == 5 and rec["counts"]["unusable"] == 3
+    # a rerun skips them (same result) and says the same
+    r = CliRunner().invoke(main, ["batch", str(build), str(manifest), str(out), "--engine", "serial", "--no-report"])
+    assert r.exit_code == 4 and read_batch(out)["counts"]["skipped"] == 5, r.output

@@ -80,14 +80,32 @@ class BatchResult(StageResult):
     def failed(self) -> tuple:
         return tuple(r for r in self.records if r.status == "failed")
 
+    @property
+    def unusable(self) -> tuple:
+        """Jobs that ran (or were skipped as finished) whose result says it is not usable: a fit
+        ``diverged`` or ``unreliable``, a track ``failed``, ``stopped`` or ``unreliable``."""
+        return tuple(r for r in self.records if r.status in ("done", "skipped") and unusable_result(r.summary))
+
     def summary(self) -> dict:
         out = {"jobs": len(self.records), "done": self.count("done"), "skipped": self.count("skipped"),
                "failed": self.count("failed"), "engine": self.engine, "workers": self.n_workers}
         if self.jobs_per_minute is not None:  # None: nothing ran
             out["jobs_per_minute"] = round(self.jobs_per_minute, 2)
         out["failed_jobs"] = [f"{r.id}: {r.error['type']}: {r.error['message']}"[:200] for r in self.failed[:10]]
+        out["unusable"] = len(self.unusable)
+        out["unusable_jobs"] = [f"{r.id}: {r.summary['status']}: {r.summary.get('reason', '')}"[:200]
+                                for r in self.unusable[:10]]
         out["warnings"] = list(self.warnings)
         return out
+
+
+#: the result statuses of fit and track (their summaries' ``status``) that are not a usable result
+UNUSABLE_RESULTS = ("diverged", "unreliable", "failed", "stopped")
+
+
+def unusable_result(summary: dict | None) -> bool:
+    """Whether a job's summary says its result is not usable (:data:`UNUSABLE_RESULTS`)."""
+    return isinstance(summary, dict) and summary.get("status") in UNUSABLE_RESULTS
 
 
 def _finished(out: Path, job_id: str) -> dict | None:
@@ -137,6 +155,7 @@ def _write_record(out: Path, build_dir, manifest, options, engine: str, records:
 
     jobs = [(records[i].to_json() if i in records else {"id": i, "status": "pending"}) for i in order]
     counts = {s: sum(j["status"] == s for j in jobs) for s in ("done", "skipped", "failed", "pending")}
+    counts["unusable"] = sum(j["status"] in ("done", "skipped") and unusable_result(j.get("summary")) for j in jobs)
     write_json(out / BATCH_JSON, {"femtools_version": __version__, "state": state, "build": record_path(build_dir, out),
                                   "manifest": record_path(manifest, out), "engine": engine,
                                   "options": options_dict(options), "counts": counts, "seconds": seconds,
