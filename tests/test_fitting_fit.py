@@ -264,3 +264,22 @@ def test_appearance_keeps_the_face_when_the_depth_covers_all_of_it(fb, seq, fitt
     # and with the test off, the same pixels again
     off = _appearance(level, near, last, replace(o, occlusion_mm=0.0), None, None)
     assert off.lighting.n_pixels == ref.lighting.n_pixels
+
+
+def test_non_finite_parameters_are_a_diverged_fit_not_an_input_error(fb, seq, monkeypatch):
+    """A fit whose parameters went non-finite is diverged (written, exit 4); the checks of an
+    unreliable fit must not turn it into an InputError ('pose: t must be 3 finite numbers')."""
+    import dataclasses
+
+    from femtools.fitting import fit as fit_module
+
+    real = fit_module._fit_level
+
+    def blown_up(*args, **kwargs):
+        lf = real(*args, **kwargs)
+        s1 = dataclasses.replace(lf.stage1, t=np.full(3, np.nan))
+        return dataclasses.replace(lf, stage1=s1, appearance=None, photometric=None)
+
+    monkeypatch.setattr(fit_module, "_fit_level", blown_up)
+    r = fit_frame(fb, seq["frames"][0], _options(level_schedule=("500",), appearance_levels=()))
+    assert r.status == "diverged" and "not finite" in r.reason

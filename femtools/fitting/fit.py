@@ -469,13 +469,15 @@ def fit_frame(build: FitBuild, frame, options: FitOptions | None = None, *, prog
             break
     status, reason, lm, d = _status(out, o, frame.color_camera)
     asked = {"depth": o.use_depth, "appearance": bool(app_at), "photometric": bool(photo_at) and not no_depth}
-    figures, more = fit_warnings(levels[len(out) - 1], images[plan[len(out) - 1][1]], out, o, asked=asked,
-                                 dropped=dropped)
-    checks.update(figures)
-    warnings += more
+    last = out[-1].last
+    if np.isfinite(np.concatenate([last.R.ravel(), last.t, last.alpha, last.beta])).all():
+        # (non-finite parameters pose no face to check: the fit is diverged, and written as such)
+        figures, more = fit_warnings(levels[len(out) - 1], images[plan[len(out) - 1][1]], out, o, asked=asked,
+                                     dropped=dropped)
+        checks.update(figures)
+        warnings += more
     if warnings and status != "diverged":
         status, reason = "unreliable", "; ".join(warnings)
-    last = out[-1].last
     order = ("landmarks", "contours", "depth", "prior_id", "prior_exp", "lighting", "albedo", "photometric")
     return FitResult(R=np.array(last.R), t=np.array(last.t), alpha=np.array(last.alpha), beta=np.array(last.beta),
                      sh=state["sh"], albedo_coeffs=state["c"], levels=tuple(out), status=status, reason=reason,
