@@ -28,9 +28,9 @@ from ..options import opt
 
 __all__ = ["FitChecksOptions", "depth_scale", "fit_warnings", "UNIT_FACTORS"]
 
-#: other units a depth image is found in, as (name, factor of the file's values over mm, what to do)
-UNIT_FACTORS = (("1/10 mm", 10.0, "divide it by 10"), ("centimetres", 0.1, "multiply it by 10"),
-                ("metres", 0.001, "multiply it by 1000"))
+#: other units a depth image is found in, as (name, factor of the file's values over mm, what to do);
+#: metres need no landmarks and are refused by the frame itself (rgbd.frame.check_depth_units)
+UNIT_FACTORS = (("1/10 mm", 10.0, "divide it by 10"), ("centimetres", 0.1, "multiply it by 10"))
 
 
 @dataclass(frozen=True, kw_only=True)
