@@ -505,3 +505,24 @@ def test_a_diverged_or_unreliable_result_is_not_reported_as_a_success(build, tmp
     # a rerun skips them (same result) and says the same
     r = CliRunner().invoke(main, ["batch", str(build), str(manifest), str(out), "--engine", "serial", "--no-report"])
     assert r.exit_code == 4 and read_batch(out)["counts"]["skipped"] == 5, r.output
+
+
+def test_an_interrupt_records_as_done_only_the_jobs_this_batch_ran(serial_run, build, manifest):
+    """After SIGTERM the jobs whose folders hold their key are recorded done; under --force an
+    earlier result (the same key) did not run this time, and must stay pending (review of item 8)."""
+    import time
+
+    from femtools.batch.fingerprint import build_fingerprint
+    from femtools.batch.kinds import resolve_kinds
+    from femtools.batch.manifest import read_manifest
+    from femtools.batch.stage import _collect_finished, _plan
+
+    out, _ = serial_run
+    kinds = resolve_kinds(KINDS)
+    m = read_manifest(manifest, kinds)
+    _, tasks, reasons = _plan(m, kinds, build_fingerprint(build), out, BatchOptions(engine="serial", force=True))
+    assert len(tasks) == 4
+    now, earlier = {}, {}
+    _collect_finished(out, tasks, reasons, now, since=time.time() + 5)
+    _collect_finished(out, tasks, reasons, earlier, since=0.0)
+    assert now == {} and sorted(earlier) == sorted(JOB_IDS[:3])

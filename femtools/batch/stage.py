@@ -233,7 +233,12 @@ def batch_stage(build_dir: str | os.PathLike, manifest: str | os.PathLike, out_d
     build_inputs = {f"build_{n}": str(Path(build_dir) / n) for n in BUILD_FOLDERS if n in build_fp}
     (out / JOBS_DIR).mkdir(parents=True, exist_ok=True)
     (out / ERRORS_DIR).mkdir(exist_ok=True)
-    remove_stale(out, JOBS_DIR)  # what killed batches left (their pids are gone), whatever --force says
+    # what killed batches left (their pids are gone), whatever --force says; not with a cluster
+    # of the user's: its workers' pids are not this host's, and their jobs may still be running
+    local = not options.scheduler
+    if local:
+        remove_stale(out, JOBS_DIR)
+    started = time.time()
     records, tasks, reasons = _plan(m, kinds, build_fp, out, options)
     warnings += _strangers(out, m)
     order = [j.id for j in m.jobs]
@@ -264,8 +269,9 @@ def batch_stage(build_dir: str | os.PathLike, manifest: str | os.PathLike, out_d
         seconds["total"] = round(time.perf_counter() - t0, 3)
     except BaseException:  # Ctrl-C, SIGTERM, a lost cluster: what finished is recorded, the rest pending
         with deferred_signals():
-            _collect_finished(out, tasks, reasons, records)
-            remove_stale(out, JOBS_DIR)  # the jobs the interrupt ended (their workers have ended)
+            _collect_finished(out, tasks, reasons, records, since=started)
+            if local:
+                remove_stale(out, JOBS_DIR)  # the jobs the interrupt ended (their workers have ended)
             record("interrupted")
         raise
     record("finished")
@@ -333,12 +339,14 @@ def _run_tasks(build_dir, build_key: str, options, tasks: list, reasons: dict, r
     run["jpm"] = 60.0 * len(tasks) / max(seconds["run"], 1e-9)
 
 
-def _collect_finished(out: Path, tasks: list, reasons: dict, records: dict) -> None:
+def _collect_finished(out: Path, tasks: list, reasons: dict, records: dict, *, since: float) -> None:
     """Record as done the jobs that finished on a worker whose result had not come back when the
-    batch was interrupted: their folder holds the job's key (the engine's workers have ended)."""
+    batch was interrupted: their folder holds the job's key and was started by this batch (at or
+    after ``since``, Unix time: an earlier result kept under ``--force``, or by a job that failed
+    now, did not run this time)."""
     for t in tasks:
         if t.id in records:
             continue
         done = _finished(out, t.id)
-        if done is not None and done.get("key") == t.key:
+        if done is not None and done.get("key") == t.key and (done.get("started") or 0) >= since - 1.0:
             records[t.id] = dataclasses.replace(_skipped(t.job, done), status="done", reasons=reasons[t.id])
