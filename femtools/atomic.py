@@ -19,6 +19,8 @@ from typing import Any, Iterator
 
 import numpy as np
 
+from .writers import TMP_MARK, is_temporary, stale
+
 
 def _umask() -> int:
     mask = os.umask(0)
@@ -33,7 +35,7 @@ def _tmp_prefix(path: Path) -> str:
 
 
 def _any_writer_prefix(path: Path) -> str:
-    return f".{path.name}.femtools-tmp-"
+    return f".{path.name}{TMP_MARK}"
 
 
 def temporaries(path: str | os.PathLike) -> list[Path]:
@@ -46,27 +48,14 @@ def temporaries(path: str | os.PathLike) -> list[Path]:
     return [p for p in path.parent.iterdir() if p.name.startswith(prefix)]
 
 
-def _pid_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:  # someone else's live process
-        return True
-    return True
-
-
 def remove_stale_temporaries(path: str | os.PathLike) -> list[Path]:
     """Delete temporaries of ``path`` left by writers that no longer run (a SIGKILLed stage).
 
     Returns the paths removed. Temporaries of live processes (this one included) are kept.
     """
-    path = Path(path)
     removed = []
-    prefix = _any_writer_prefix(path)
     for p in temporaries(path):
-        pid_text = p.name[len(prefix):].split("-", 1)[0]
-        if not pid_text.isdigit() or _pid_alive(int(pid_text)):
+        if not stale(p.name):
             continue
         if p.is_dir() and not p.is_symlink():
             shutil.rmtree(p, ignore_errors=True)
@@ -338,14 +327,9 @@ def final_path(path: str | os.PathLike) -> Path:
     parts = []
     for part in Path(path).parts:
         while is_temporary(part):  # a temporary of a temporary (a stage run inside a batch job's)
-            part = part[1:part.rindex(".femtools-tmp-")]
+            part = part[1:part.rindex(TMP_MARK)]
         parts.append(part)
     return Path(*parts) if parts else Path(path)
-
-
-def is_temporary(name: str) -> bool:
-    """Whether ``name`` is an atomic writer's temporary (of a live or a killed writer)."""
-    return name.startswith(".") and ".femtools-tmp-" in name
 
 
 def _not_replaceable(directory: Path, names: list, marker: str, what: str, kind: str, record: str) -> str:

@@ -152,3 +152,29 @@ def test_sigterm_during_a_stage_leaves_the_earlier_output_and_no_temporary(tmp_p
     time.sleep(0.1)
     assert _leftovers(tmp_path) == []
     assert {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()} == before
+
+
+def test_one_rule_for_stale_temporaries_of_atomic_and_batch(tmp_path):
+    """atomic and the batch's clean-up judge a temporary by the same pids (femtools.writers): a
+    nested temporary is stale when any of its writers is gone; a live writer's is kept."""
+    import subprocess
+    import sys
+
+    from femtools.atomic import remove_stale_temporaries
+    from femtools.batch.temporaries import remove_stale
+    from femtools.writers import stale, temporary_pids
+
+    gone = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True,
+                          text=True, check=True)
+    dead, me = int(gone.stdout), os.getpid()
+    nested = f"..f0.femtools-tmp-{me}-ab.femtools-tmp-{dead}-cd"
+    assert temporary_pids(nested) == [me, dead] and stale(nested)
+    assert not stale(f".f0.femtools-tmp-{me}-ab") and not stale("f0") and temporary_pids("f0") == []
+    (tmp_path / "jobs").mkdir()
+    for name in (nested, f".f0.femtools-tmp-{me}-ab", f".f0.femtools-tmp-{dead}-ef"):
+        (tmp_path / "jobs" / name).mkdir()
+    removed = {p.name for p in remove_stale(tmp_path, "jobs")}
+    assert removed == {nested, f".f0.femtools-tmp-{dead}-ef"}
+    (tmp_path / "jobs" / f".f0.femtools-tmp-{dead}-gh").mkdir()
+    assert [p.name for p in remove_stale_temporaries(tmp_path / "jobs" / "f0")] == [f".f0.femtools-tmp-{dead}-gh"]
+    assert (tmp_path / "jobs" / f".f0.femtools-tmp-{me}-ab").is_dir()

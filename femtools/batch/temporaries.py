@@ -12,7 +12,8 @@ relative to its output stay right), moved into the job's temporary when the kind
 :func:`remove_stale` removes, at the start of every batch, what processes that no longer run
 left: staging folders, stop files (:func:`stop_file`), and the temporaries in ``OUT/jobs/``,
 nested ones of earlier versions included. Like :func:`femtools.atomic.remove_stale_temporaries`
-it goes by the pid in the name: what a live process (this one included) writes is kept.
+it goes by the pids in the name (:mod:`femtools.writers`): what a live process (this one
+included) writes is kept.
 
 Standard library only (imported by pool workers before numpy).
 """
@@ -25,29 +26,13 @@ import re
 import shutil
 from pathlib import Path
 
-__all__ = ["STAGING_PREFIX", "STOP_PREFIX", "staging_dir", "stop_file", "pid_alive", "remove_stale"]
+from ..writers import pid_alive, stale
+
+__all__ = ["STAGING_PREFIX", "STOP_PREFIX", "staging_dir", "stop_file", "remove_stale"]
 
 STAGING_PREFIX = ".femtools-staging-"
 STOP_PREFIX = ".femtools-stop-"
-#: The pid in a name femtools.atomic gives its temporaries (``.<name>.femtools-tmp-<pid>-<random>``);
-#: tests/test_batch_temporaries.py makes real ones through femtools.atomic, so a renaming shows there.
-_ATOMIC_PID = re.compile(r"\.femtools-tmp-(\d+)-")
 _OWN_PID = re.compile(rf"^(?:{re.escape(STAGING_PREFIX)}|{re.escape(STOP_PREFIX)})(\d+)$")
-
-
-def pid_alive(pid: int) -> bool:
-    """Whether process ``pid`` runs (a process of another user counts as running; a zombie, dead
-    but not yet reaped by whoever inherited it, does not)."""
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    try:  # Linux: the state after the command name in /proc/<pid>/stat
-        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
-    except (OSError, IndexError):
-        return True
 
 
 def staging_dir(out_dir: str | os.PathLike, job_id: str) -> Path:
@@ -86,8 +71,7 @@ def remove_stale(out_dir: str | os.PathLike, jobs_dir: str = "jobs") -> list[Pat
     jobs = out / jobs_dir
     if jobs.is_dir():
         for p in jobs.iterdir():
-            pids = [int(x) for x in _ATOMIC_PID.findall(p.name)]
-            if p.name.startswith(".") and pids and not all(pid_alive(x) for x in pids):
+            if stale(p.name):
                 _remove(p)
                 removed.append(p)
     return removed
