@@ -134,13 +134,10 @@ class ProcessEngine:
         list(self.pool.map(ready, range(self.n_workers)))
 
     def _restart(self, broken: list) -> None:
-        from ..atomic import remove_stale_temporaries
         from .temporaries import remove_stale
 
         self.pool.shutdown(wait=True, cancel_futures=True)
-        for t in broken:  # the dead workers' temporaries (and so the next break reads afresh)
-            remove_stale_temporaries(Path(t.out_dir) / JOBS_DIR / t.id)
-        if broken:
+        if broken:  # the dead workers' temporaries (and so the next break reads afresh)
             remove_stale(broken[0].out_dir, JOBS_DIR)
         self.restarts += 1
         self._start()
