@@ -49,3 +49,9 @@ class DatasetError(InputError):
 
 class BundleError(InputError):
     """A femtools model bundle is missing, incomplete or of an unknown format version."""
+
+
+class NoDataError(InputError):
+    """A solve has nothing to fit in the data it was given: no visible pixels, all black or all
+    weighted 0, too few pixels for its unknowns. A fit lets such a term drop out, with a warning,
+    where a wrong array (shape, NaN) is an error."""

@@ -115,15 +115,24 @@ def test_lighting_that_drops_out_is_said(fb, frames, monkeypatch):
     """A lighting solve that refuses its pixels ends the fit with a warning, not with an input
     error naming "pixels" (which no input caused), and the photometric stage says it dropped out."""
     import femtools.fitting.fit as fit_module
+    from femtools.errors import NoDataError
 
     def refuse(*args, **kwargs):
-        raise InputError("pixels", "3 pixels cannot determine 9 SH bands per channel")
+        raise NoDataError("pixels", "3 pixels cannot determine 9 SH bands per channel")
 
     monkeypatch.setattr(fit_module, "_appearance", refuse)
     r = _fit(fb, frames[0])
     assert r.status == "unreliable" and r.sh is None and "lighting" not in r.active_terms
     assert any("lighting and albedo dropped out at level full: 3 pixels" in w for w in r.warnings), r.warnings
     assert any("photometric refinement dropped out" in w for w in r.warnings), r.warnings
+
+    # a wrong array is a bug, not missing data: it is not hidden as a dropped term
+    def wrong(*args, **kwargs):
+        raise InputError("pixels", "expected (k, 2) pixels, got (k, 3)")
+
+    monkeypatch.setattr(fit_module, "_appearance", wrong)
+    with pytest.raises(InputError, match="expected"):
+        _fit(fb, frames[0])
 
 
 def test_cli_exit_status_and_fit_json_of_an_unreliable_fit(small_build, frames, tmp_path):

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..arrays import readonly_copy
-from ..errors import InputError
+from ..errors import InputError, NoDataError
 from ..model.gauss_newton import irls_weights, robust_rho
 from .appearance_pixels import PixelSamples, albedo_model_arrays
 
@@ -193,7 +193,7 @@ def _colour_power(y: np.ndarray, w0: np.ndarray) -> float:
     """``sum w0 |y|^2``: the data term's normaliser (so a gain on the image changes no ``c``)."""
     p = float(np.einsum("i,ij,ij->", w0, y, y))
     if not p > 0:
-        raise InputError("image", "the pixels to fit are black (or all weighted 0): nothing to fit")
+        raise NoDataError("image", "the pixels to fit are black (or all weighted 0): nothing to fit")
     return p
 
 
@@ -213,7 +213,7 @@ def _fixed_weights(weights, k: int) -> np.ndarray:
     if w.shape != (k,) or not np.isfinite(w).all() or (w < 0).any():
         raise InputError("weights", f"expected ({k},) finite weights >= 0, got shape {w.shape}")
     if not (w > 0).any():
-        raise InputError("weights", "every pixel has weight 0: no visible pixels to fit")
+        raise NoDataError("weights", "every pixel has weight 0: no visible pixels to fit")
     return w
 
 
@@ -263,7 +263,7 @@ def _irls(solve, predict, y: np.ndarray, w0: np.ndarray, x0, *, loss: str, robus
 def _lighting_from_design(y, G, w0, x0, *, order, loss, robust_scale, iterations, tol, t0) -> LightingFit:
     nb = G.shape[2]
     if (w0 > 0).sum() < nb:
-        raise InputError("pixels", f"{int((w0 > 0).sum())} pixels cannot determine {nb} SH bands per channel")
+        raise NoDataError("pixels", f"{int((w0 > 0).sum())} pixels cannot determine {nb} SH bands per channel")
     Gc = [np.ascontiguousarray(G[:, c]) for c in range(3)]
     cond = [0.0]
 
@@ -363,7 +363,7 @@ def _pixel_triple(data, what: str):
         if not np.isfinite(a).all():
             raise InputError(name, "contains NaN or infinite values")
     if k == 0:
-        raise InputError("pixels", "no visible pixels to fit")
+        raise NoDataError("pixels", "no visible pixels to fit")
     return arrays
 
 

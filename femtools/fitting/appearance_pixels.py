@@ -44,7 +44,7 @@ from functools import cached_property
 import numpy as np
 
 from ..arrays import readonly_copy, readonly_view
-from ..errors import InputError
+from ..errors import InputError, NoDataError
 
 __all__ = ["SHADINGS", "Barycentric", "PixelSamples", "pixel_samples", "face_pixel_mask", "interpolate_at_hits",
            "albedo_at_hits", "albedo_model_arrays"]
@@ -263,7 +263,7 @@ class PixelSamples:
             raise InputError("shading", f"{self.shading!r} is not one of {SHADINGS}")
         k = len(np.asarray(self.pixels))
         if k == 0:
-            raise InputError("pixels", "no visible pixels: the mesh is outside the image, or every hit "
+            raise NoDataError("pixels", "no visible pixels: the mesh is outside the image, or every hit "
                                        "was masked out")
         for name, tail in (("colors", (3,)), ("corners", (3,)), ("bary", (3,)), ("normals", (3,)),
                            ("weights", ())):

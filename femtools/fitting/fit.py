@@ -48,7 +48,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..errors import InputError, OptionsError
+from ..errors import InputError, NoDataError, OptionsError
 from ..options import opt
 from .appearance import AppearanceOptions
 from .appearance_pixels import face_pixel_mask  # noqa: F401  (public here since issue 9)
@@ -486,11 +486,6 @@ def fit_frame(build: FitBuild, frame, options: FitOptions | None = None, *, prog
                      warnings=tuple(warnings), checks=checks)
 
 
-#: where a lighting or albedo solve refuses its data (too few pixels, normals, a black image):
-#: the term drops out with a warning rather than end the fit with an error no input caused
-_APPEARANCE_DATA = ("pixels", "normals", "image", "weights")
-
-
 def _fit_level(i, name, level, fr, o: FitOptions, state: dict, *, appearance: bool, photometric: bool,
                active: set, dropped: list, t_pyramid: float) -> LevelFit:
     """One level of the schedule: stage 1, then the appearance and photometric stages it has.
@@ -513,9 +508,7 @@ def _fit_level(i, name, level, fr, o: FitOptions, state: dict, *, appearance: bo
         t0 = time.perf_counter()
         try:
             app = _appearance(level, fr, st1, o, state["sh"], state["c"])
-        except InputError as exc:
-            if exc.path not in _APPEARANCE_DATA:
-                raise
+        except NoDataError as exc:  # too few pixels, a black image: the term drops out, with a warning
             dropped.append(f"the lighting and albedo dropped out at level {name}: {exc.problem}")
         if app is not None:
             state["sh"], state["c"] = np.array(app.sh), np.array(app.albedo_coeffs)
