@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import InputError, OptionsError
-from ..options import opt
+from ..options import check_fields, opt
 
 __all__ = ["FitChecksOptions", "depth_scale", "fit_warnings", "UNIT_FACTORS"]
 
@@ -51,14 +51,7 @@ class FitChecksOptions:
               "albedo are fitted", min=0, lt=1)
 
     def __post_init__(self):
-        # one message per field, naming it (the CLI shows it under the flag's name)
-        for name in ("depth_scale_tolerance", "unit_tolerance"):
-            if not getattr(self, name) > 1:
-                raise OptionsError(f"{name} must be a factor > 1, got {getattr(self, name)}")
-        if not 0 <= self.min_depth_face_share <= 1:
-            raise OptionsError(f"min_depth_face_share must be in [0, 1], got {self.min_depth_face_share}")
-        if not 0 <= self.min_color_std < 1:
-            raise OptionsError(f"min_color_std must be in [0, 1), got {self.min_color_std}")
+        check_fields(self)  # the declared ranges, one message per field naming it
         # no products: a huge tolerance must fail here, not overflow
         if self.unit_tolerance >= 10 ** 0.5 or self.depth_scale_tolerance >= 10 / self.unit_tolerance:
             raise OptionsError(f"depth_scale_tolerance x unit_tolerance must stay below 10 (the 1/10 mm band), got "

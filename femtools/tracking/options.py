@@ -13,7 +13,7 @@ from typing import Literal
 from ..errors import OptionsError
 from ..fitting.appearance import AppearanceOptions
 from ..fitting.landmarks_depth import LandmarksDepthOptions
-from ..options import opt
+from ..options import check_fields, opt
 
 __all__ = ["TrackTermsOptions", "LostOptions", "TrackOptions", "LOSSES"]
 
@@ -163,7 +163,6 @@ class TrackOptions:
             raise OptionsError(f"meshes must be none, level or full, got {self.meshes!r}")
         if self.video_max_frames < 1:
             raise OptionsError("video_max_frames must be >= 1")
-        if not 0.0 <= self.min_tracked_fraction <= 1.0:
-            raise OptionsError(f"min_tracked_fraction must be in [0, 1], got {self.min_tracked_fraction!r}")
+        check_fields(self)  # the declared ranges (min_tracked_fraction, ...), as the CLI checks them
         if self.bad_frames not in ("skip", "stop"):
             raise OptionsError(f"bad_frames must be skip or stop, got {self.bad_frames!r}")
