@@ -8,7 +8,7 @@ Usage::
 
 Frames: rendered here from the build's full model, as ``femtools synth-frames`` places landmarks
 (the 49 inner landmark vertices, then the silhouette vertex of each of the 17 contour lines by
-:func:`femtools.fitting.contours.silhouette_vertices` with the renderer's visibility and
+:func:`femtools.geometry.silhouette.silhouette_vertices` with the renderer's visibility and
 normals), Kinect v1 colour camera 640x480, Gaussian landmark noise ``--noise`` px, ``--frames``
 people per yaw of -60, -30, 0, 30, 60 degrees (pitch within +-10, 0.7-1.0 m). Each frame has a
 "previous frame" of the same person 2 degrees of yaw, 1 of pitch and 3 mm earlier, with a slightly
@@ -84,9 +84,9 @@ def head_pose(centre, yaw, pitch, distance):
 
 def render(full, alpha, beta, pose, cam, noise, rng):
     """A landmark frame as synth-frames makes it (full model), and the true posed full mesh."""
-    from femtools.fitting.contours import silhouette_vertices
     from femtools.geometry.camera import Pose
     from femtools.geometry.raycast import Renderer
+    from femtools.geometry.silhouette import silhouette_vertices
     from femtools.rgbd.frame import Frame
     from femtools.rgbd.synth_frames_render import project_landmarks
 

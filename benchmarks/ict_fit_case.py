@@ -39,7 +39,7 @@ The frames (:func:`render_frame`)
     noise 1.5 mm at 1 m growing with z^2, 1/8 px disparity quantisation, whole mm, grazing and
     edge holes, dropout; colour noise and 8 bits). Landmarks (scheme ``ibug68``): the kit's 68
     vertices projected, the 17 jaw points replaced by the silhouette vertex of each contour line
-    (``fitting.contours.silhouette_vertices`` on the true mesh, so they follow the outline as a
+    (``geometry.silhouette.silhouette_vertices`` on the true mesh, so they follow the outline as a
     detector's do), Gaussian noise 1.5 px, missing where hidden (``Renderer.visible_vertices``, as
     ``synth-frames`` does).
 """
@@ -355,7 +355,7 @@ class IctFrameRenderer:
     def render(self, spec: FrameSpec, *, seed: int = 0) -> dict:
         """One frame: ``frame`` (Frame, ibug68 landmarks), ``vertices`` (the true posed mesh, colour
         camera, ``(n, 3)`` mm), ``faces``, ``landmark_vertices`` (68, -1 missing), ``sh``, ``albedo``."""
-        from femtools.fitting.contours import silhouette_vertices
+        from femtools.geometry.silhouette import silhouette_vertices
         from femtools.rgbd.frame import Frame
         from femtools.rgbd.synth_frames_render import project_landmarks
         from femtools.rgbd.synth_frames_sample import head_pose, sample_light

@@ -38,7 +38,13 @@ from .atomic import atomic_directory, check_replaceable
 from .errors import OptionsError
 
 __all__ = ["StageRun", "StageResult", "run_stage", "resolve_options", "record_path", "resolve_recorded", "open_output",
-           "check_output"]
+           "check_output", "BUILD_DIRS"]
+
+#: The folder of each stage's output inside a ``femtools build`` folder: the build's layout, which
+#: the pipeline writes (``femtools.pipeline.stages``) and synth-frames and the fitter read. Here,
+#: below all of them, so that none imports the pipeline for it.
+BUILD_DIRS = {"synth": "synthetic", "build-model": "model", "register": "register", "transfer": "transfer", "uv": "uv",
+              "sample": "sample", "semantics": "semantics", "decimate": "pyramid"}
 
 
 def resolve_options(options: Any, options_type: type) -> Any:

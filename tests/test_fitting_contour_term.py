@@ -14,12 +14,13 @@ import numpy as np
 import pytest
 
 from femtools.errors import InputError, OptionsError
-from femtools.fitting.contours import ContourSelector, contour_landmarks, image_contour_normals, silhouette_vertices
+from femtools.fitting.contours import ContourSelector, contour_landmarks, image_contour_normals
 from femtools.fitting.energies import FitTermsOptions, FrameProblem, pack
 from femtools.fitting.init import inner_landmarks
 from femtools.fitting.landmarks_depth import LandmarksDepthOptions, face_region, fit_landmarks_depth
 from femtools.geometry.camera import Camera, Pose
 from femtools.geometry.raycast import Renderer
+from femtools.geometry.silhouette import silhouette_vertices
 from femtools.model.gauss_newton import normal_equations
 from femtools.rgbd.frame import Frame
 from femtools.rgbd.synth_frames_render import project_landmarks

@@ -11,8 +11,9 @@ import numpy as np
 import pytest
 
 from femtools.errors import InputError
-from femtools.fitting.contours import ContourSelector, grazing_cosines, silhouette_vertices
+from femtools.fitting.contours import ContourSelector
 from femtools.geometry.camera import Camera, Pose
+from femtools.geometry.silhouette import grazing_cosines, silhouette_vertices
 
 R_SPHERE = 80.0
 DIST = 600.0

@@ -134,7 +134,7 @@ def test_noise_free_depth_is_the_truth_vertices_depth(clean, inputs):
 
 
 def test_noise_free_landmarks_are_the_projected_truth_vertices(clean, inputs):
-    from femtools.fitting.contours import silhouette_vertices
+    from femtools.geometry.silhouette import silhouette_vertices
 
     _, out = clean
     seq = out.sequences[0]

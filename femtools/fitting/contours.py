@@ -1,35 +1,8 @@
-"""The silhouette vertex on each of the 17 face-contour lines (paper II-C, III-A).
+"""The contour term's picks: the silhouette vertex on each of the 17 face-contour lines, from
+the model's parameters (paper II-C, III-A).
 
-The 17 jaw-contour landmarks of a 2-D detector (iBUG 1-17) do not sit on fixed model vertices:
-they follow the face's outline in the image, which moves over the surface as the head turns.
-The semantics give, for each contour landmark, an ordered vertex polyline running from the face
-front towards the back of the head (the ear, or the neck for the chin); fitting and
-``femtools synth-frames`` take the landmark's 3-D point on that line by one rule,
-:func:`silhouette_vertices`, so synthetic landmarks and the fitter's contour term agree.
-
-The rule, for one line, with the vertex positions ``X`` and unit normals ``n`` in camera
-coordinates (OpenCV axes, the camera centre at the origin)::
-
-    view_i = X_i / |X_i|                 unit vector from the camera centre to vertex i
-    d_i    = n_i . view_i                < 0 facing the camera, 0 grazing, > 0 facing away
-    C      = {i on the line : visible_i and d_i <= grazing_cos}
-    G      = {i in C : |d_i| <= grazing_cos}                       near-grazing candidates
-    pick   = argmin_{i in G} |d_i|                   if G is not empty (the silhouette)
-             the candidate of C farthest along the line           otherwise ("outermost")
-             -1                                                   if C is empty
-
-"Outermost" is defined along the line, not in the image: the candidate with the largest
-position in the line's vertex order (front to back). It is the fallback for a line whose
-visible part ends before the surface turns away, as on the side of the face turned towards the
-camera, where the mesh (or the visible part of it) stops before the silhouette would be; the
-last visible vertex is then the point nearest to where the outline would be. Because ``view``
-is the ray to each vertex (not the optical axis), the rule is exact under perspective and for
-any yaw: a line on the subject's right can only give a vertex of its own polyline, so left and
-right are never exchanged.
-
-Visibility should come from the renderer (:meth:`femtools.geometry.raycast.Renderer.visible_vertices`);
-``d_i <= grazing_cos`` additionally drops vertices seen from behind through the open edge of a
-face mesh (a ray that reaches the inside of the mask sees a vertex "visible" but facing away).
+The rule itself, and :func:`~femtools.geometry.silhouette.silhouette_vertices` on a posed mesh,
+are in :mod:`femtools.geometry.silhouette`.
 
 For fitting, :class:`ContourSelector` applies the same rule from the model's parameters alone:
 it keeps the core rows of the contour-line vertices and of their one-ring (the corners of the
@@ -52,129 +25,12 @@ from __future__ import annotations
 import numpy as np
 
 from ..errors import InputError
+from ..geometry.silhouette import GRAZING_COS, grazing_cosines, pad_lines, pick, pick_rows
 
-__all__ = ["GRAZING_COS", "VISIBILITY", "grazing_cosines", "silhouette_vertices", "contour_landmarks",
-           "image_contour_normals", "CoreRows", "ContourSelector"]
+__all__ = ["VISIBILITY", "contour_landmarks", "image_contour_normals", "CoreRows", "ContourSelector"]
 
 #: visibility tests of :meth:`ContourSelector.select`
 VISIBILITY = ("raycast", "backface")
-
-#: Default ``|n . view|`` below which a vertex counts as near-grazing (about 14.5 degrees from
-#: the silhouette): wider than the angular step between neighbouring contour vertices of the
-#: model meshes (5-10 degrees), so a line that crosses the silhouette always has a candidate.
-GRAZING_COS = 0.25
-
-
-def grazing_cosines(V_cam: np.ndarray, normals_cam: np.ndarray) -> np.ndarray:
-    """``d_i = n_i . X_i / |X_i|`` per vertex (see the module docstring).
-
-    Parameters
-    ----------
-    V_cam : (n, 3) float64, mm
-        Vertices in camera coordinates (OpenCV axes).
-    normals_cam : (n, 3) float64
-        Unit vertex normals in the same axes.
-
-    Returns
-    -------
-    (n,) float64
-        In [-1, 1]; negative where the vertex faces the camera, 0 at the camera centre.
-    """
-    V = np.asarray(V_cam, dtype=np.float64)
-    N = np.asarray(normals_cam, dtype=np.float64)
-    length = np.sqrt(np.einsum("ij,ij->i", V, V))
-    dots = np.einsum("ij,ij->i", N, V)
-    return np.divide(dots, length, out=np.zeros_like(dots), where=length > 0)
-
-
-def _check(V_cam, normals_cam, visible) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    V = np.asarray(V_cam, dtype=np.float64)
-    N = np.asarray(normals_cam, dtype=np.float64)
-    vis = np.asarray(visible)
-    if V.ndim != 2 or V.shape[1] != 3:
-        raise InputError("V_cam", f"expected (n, 3) vertices, got shape {V.shape}")
-    if N.shape != V.shape:
-        raise InputError("normals_cam", f"expected {V.shape} like the vertices, got {N.shape}")
-    if vis.shape != (V.shape[0],) or vis.dtype != bool:
-        raise InputError("visible", f"expected ({V.shape[0]},) bool, got shape {vis.shape} dtype {vis.dtype}")
-    if not (np.isfinite(V).all() and np.isfinite(N).all()):
-        raise InputError("V_cam", "vertices or normals contain NaN or infinite values")
-    return V, N, vis
-
-
-def silhouette_vertices(V_cam: np.ndarray, normals_cam: np.ndarray, visible: np.ndarray, contours,
-                        *, grazing_cos: float = GRAZING_COS) -> np.ndarray:
-    """The vertex each contour line contributes as its 2-D contour landmark.
-
-    Parameters
-    ----------
-    V_cam : (n, 3) float64, mm
-        Posed vertices in camera coordinates (OpenCV axes, camera centre at the origin).
-    normals_cam : (n, 3) float64
-        Unit vertex normals in camera axes (outward: ``n_z < 0`` facing the camera).
-    visible : (n,) bool
-        Per-vertex visibility (from the renderer).
-    contours : sequence of (k_i,) int arrays
-        The contour polylines (17 for the semantics' ``contours``), each ordered from the face
-        front towards the back of the head.
-    grazing_cos : float
-        ``|n . view|`` up to which a vertex counts as near-grazing (0 < grazing_cos < 1).
-
-    Returns
-    -------
-    (len(contours),) int64
-        The picked vertex of each line (module docstring), -1 where the line has no visible
-        candidate.
-
-    Raises
-    ------
-    InputError
-        Shapes that disagree, non-finite input, a contour index out of range.
-    """
-    V, N, vis = _check(V_cam, normals_cam, visible)
-    if not 0.0 < float(grazing_cos) < 1.0:
-        raise InputError("grazing_cos", f"must be in (0, 1), got {grazing_cos}")
-    lines = []
-    for k, line in enumerate(contours):
-        idx = np.asarray(line)
-        if idx.ndim != 1 or not np.issubdtype(idx.dtype, np.integer):
-            raise InputError(f"contours[{k}]", f"expected a 1-d integer vertex array, got {idx.dtype} {idx.shape}")
-        idx = idx.astype(np.int64)
-        if idx.size and (idx.min() < 0 or idx.max() >= V.shape[0]):
-            raise InputError(f"contours[{k}]", f"vertex index out of range for {V.shape[0]} vertices")
-        lines.append(idx)
-    return _pick(grazing_cosines(V, N), vis, _padded(lines), float(grazing_cos))
-
-
-def _padded(lines) -> np.ndarray:
-    """``(len(lines), longest)`` int64 of the lines' indices, -1 after each line's end."""
-    width = max((len(x) for x in lines), default=0)
-    pad = np.full((len(lines), max(width, 1)), -1, dtype=np.int64)
-    for k, idx in enumerate(lines):
-        pad[k, :len(idx)] = idx
-    return pad
-
-
-def _pick(d: np.ndarray, vis: np.ndarray, pad: np.ndarray, grazing_cos: float) -> np.ndarray:
-    """The rule of the module docstring on checked input: ``d`` and ``vis`` per vertex, ``pad`` the
-    lines as :func:`_padded` indices into them; the one implementation :func:`silhouette_vertices`
-    and :class:`ContourSelector` share (all lines at once)."""
-    valid = pad >= 0
-    idx = np.where(valid, pad, 0)
-    return _pick_rows(d[idx], valid & vis[idx], pad, grazing_cos)
-
-
-def _pick_rows(dk: np.ndarray, visk: np.ndarray, pad: np.ndarray, grazing_cos: float) -> np.ndarray:
-    """:func:`_pick` on the lines' gathered ``d`` and visibility, ``pad``-shaped."""
-    cand = visk & (dk <= grazing_cos)
-    near = cand & (np.abs(dk) <= grazing_cos)
-    w = pad.shape[1]
-    # ties go to the vertex farther along the line: the reversed argmin takes the last minimum
-    last_min = w - 1 - np.argmin(np.where(near, np.abs(dk), np.inf)[:, ::-1], axis=1)
-    outermost = w - 1 - np.argmax(cand[:, ::-1], axis=1)  # the last candidate along the line
-    pos = np.where(near.any(axis=1), last_min, outermost)
-    return np.where(cand.any(axis=1), pad[np.arange(len(pad)), pos], -1)
-
 
 # ---------------------------------------------------------------------------------------- fitting
 def contour_landmarks(frame) -> np.ndarray:
@@ -343,7 +199,7 @@ class ContourSelector:
         self.ring = np.unique(np.concatenate([around.ravel(), self.line_vertices]))
         self._F = np.searchsorted(self.ring, around)                     # triangles in ring indices
         self._line_in_ring = np.searchsorted(self.ring, self.line_vertices)
-        self._lines = _padded([np.searchsorted(self.line_vertices, ln) for ln in lines])  # into line_vertices
+        self._lines = pad_lines([np.searchsorted(self.line_vertices, ln) for ln in lines])  # into line_vertices
         # incidence of the line vertices in their triangles: the area-weighted normal is inc @ C
         q, m = self.line_vertices.size, len(around)
         pos = np.searchsorted(self.line_vertices, around.ravel())
@@ -426,7 +282,7 @@ class ContourSelector:
             if visible is None or vis.shape != (self.n_vertices,) or vis.dtype != bool:
                 raise InputError("visible", f"raycast visibility needs ({self.n_vertices},) bool per vertex")
             vis = vis[self.line_vertices]
-            local = _pick(d, vis, self._lines, self.grazing_cos)
+            local = pick(d, vis, self._lines, self.grazing_cos)
         else:
             # seen from the camera: a triangle around the vertex faces it, and so does every vertex
             # before it along the line (a line runs from the face front backwards: past its first
@@ -435,5 +291,5 @@ class ContourSelector:
             valid = self._lines >= 0
             idx = np.where(valid, self._lines, 0)
             run = np.cumprod(facing[idx] | ~valid, axis=1).astype(bool) & valid
-            local = _pick_rows(d[idx], run, self._lines, self.grazing_cos)
+            local = pick_rows(d[idx], run, self._lines, self.grazing_cos)
         return np.where(local >= 0, self.line_vertices[np.maximum(local, 0)], -1)

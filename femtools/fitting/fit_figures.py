@@ -35,7 +35,7 @@ def _png(fig) -> bytes:
 
 def crop_to(mask: np.ndarray, margin: float = 0.25) -> tuple[int, int, int, int]:
     """``(x0, x1, y0, y1)`` around ``mask`` grown by ``margin`` (the whole image if empty)."""
-    from ..rgbd.synth_frames_report import crop_box
+    from ..reporting.plots import crop_box
 
     return crop_box(mask, margin)
 

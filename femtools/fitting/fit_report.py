@@ -23,8 +23,8 @@ def fitted_landmarks(level, frame, fit) -> tuple[np.ndarray, np.ndarray]:
     silhouette vertex of each line (``(17,)``, -1: none)."""
     from ..geometry.camera import Pose
     from ..geometry.raycast import Renderer
+    from ..geometry.silhouette import silhouette_vertices
     from ..geometry.surface import vertex_normals
-    from .contours import silhouette_vertices
 
     V = level.model.synthesize(fit.alpha, fit.beta)
     X = V @ fit.R.T + fit.t

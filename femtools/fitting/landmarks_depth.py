@@ -45,9 +45,10 @@ import numpy as np
 
 from ..errors import InputError, OptionsError
 from ..geometry.camera import Pose
+from ..geometry.silhouette import GRAZING_COS
 from ..options import opt
 from .association import DepthMap, DepthPairs, associate, associate_pixels, subsample_pairs
-from .contours import GRAZING_COS, ContourSelector, CoreRows, contour_landmarks, image_contour_normals
+from .contours import ContourSelector, CoreRows, contour_landmarks, image_contour_normals
 from .energies import FitTermsOptions, FrameProblem, pack, unpack
 from .init import MIN_LANDMARKS, RigidInit, inner_landmarks, rigid_init
 

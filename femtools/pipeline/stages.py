@@ -11,6 +11,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
+from ..stage import BUILD_DIRS
 from .options import PipelineOptions
 
 
@@ -217,19 +218,19 @@ def register_spec(spec: StageSpec) -> StageSpec:
     return spec
 
 
-register_spec(StageSpec("synth", "synthetic", (), _none, _synth_options, _synth, report="",
+register_spec(StageSpec("synth", BUILD_DIRS["synth"], (), _none, _synth_options, _synth, report="",
                         applies=lambda o: o.synthetic))
-register_spec(StageSpec("build-model", "model", ("synth",), _real("facewarehouse"), _build_model_options,
+register_spec(StageSpec("build-model", BUILD_DIRS["build-model"], ("synth",), _real("facewarehouse"), _build_model_options,
                         _build_model))
-register_spec(StageSpec("register", "register", ("build-model", "synth"),
+register_spec(StageSpec("register", BUILD_DIRS["register"], ("build-model", "synth"),
                         _real("donor", "landmarks_model", "landmarks_donor"), _register_options, _register))
-register_spec(StageSpec("transfer", "transfer", ("register",), _real("donor"), _transfer_options, _transfer))
-register_spec(StageSpec("uv", "uv", ("transfer",), _real("donor"), _uv_options, _uv))
+register_spec(StageSpec("transfer", BUILD_DIRS["transfer"], ("register",), _real("donor"), _transfer_options, _transfer))
+register_spec(StageSpec("uv", BUILD_DIRS["uv"], ("transfer",), _real("donor"), _uv_options, _uv))
 # after uv: each random face is also written as a textured OBJ baked from the uv stage's maps
-register_spec(StageSpec("sample", "sample", ("transfer", "uv"), _none, _sample_options, _sample, report=""))
-register_spec(StageSpec("semantics", "semantics", ("build-model", "transfer", "synth"),
+register_spec(StageSpec("sample", BUILD_DIRS["sample"], ("transfer", "uv"), _none, _sample_options, _sample, report=""))
+register_spec(StageSpec("semantics", BUILD_DIRS["semantics"], ("build-model", "transfer", "synth"),
                         lambda ctx: {"semantics": Path(ctx.options.semantics)} if ctx.options.semantics else {},
                         _semantics_options, _semantics,
                         applies=lambda o: o.synthetic or bool(o.semantics)))
-register_spec(StageSpec("decimate", "pyramid", ("build-model", "transfer", "uv", "semantics"), _none,
+register_spec(StageSpec("decimate", BUILD_DIRS["decimate"], ("build-model", "transfer", "uv", "semantics"), _none,
                         _decimate_options, _decimate))

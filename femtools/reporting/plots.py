@@ -224,3 +224,16 @@ def plot_grid(
                     ax.text(j, i, fmt.format(A[i, j]), ha="center", va="center", fontsize=8, color=color,
                             in_layout=False)
     return _png(fig)
+
+
+def crop_box(mask: np.ndarray, margin: float = 0.3) -> tuple[int, int, int, int]:
+    """``(x0, x1, y0, y1)`` (half-open pixel ranges) of the mask's bounding box grown by ``margin``,
+    at least 8 px and inside the image; the whole image when the mask is empty."""
+    h, w = mask.shape
+    rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
+    if rows.size == 0:
+        return 0, w, 0, h
+    size = max(rows[-1] - rows[0], cols[-1] - cols[0], 8) * (1 + 2 * margin)
+    cy, cx = 0.5 * (rows[0] + rows[-1]), 0.5 * (cols[0] + cols[-1])
+    x0, y0 = int(max(0, np.floor(cx - size / 2))), int(max(0, np.floor(cy - size / 2)))
+    return x0, int(min(w, np.ceil(cx + size / 2))), y0, int(min(h, np.ceil(cy + size / 2)))

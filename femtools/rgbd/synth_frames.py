@@ -18,7 +18,7 @@ Cameras
     the colour camera. Truth poses and vertices are in the **colour camera** frame.
 Landmarks
     Scheme ``inner49_contour17``: the semantics' 49 inner landmark vertices, then the 17
-    contour points picked by :func:`femtools.fitting.contours.silhouette_vertices` on the
+    contour points picked by :func:`femtools.geometry.silhouette.silhouette_vertices` on the
     rendered mesh, projected into the colour image, plus Gaussian pixel noise. Points whose
     vertex the colour camera does not see, that fall outside the image, or (with
     ``occluder.hides_landmarks``) that lie behind the occluder are NaN.
@@ -99,15 +99,15 @@ def read_build(build_dir: str | os.PathLike, level: int = 0) -> BuildInputs:
         Naming the missing folder and what to run, or (through the stage readers) the bad file.
     """
     from ..model.artifacts import read_model
-    from ..pipeline.stages import STAGES
     from ..pyramid.artifacts import read_pyramid
     from ..semantics.artifacts import read_semantics_output
+    from ..stage import BUILD_DIRS
     from ..transfer.artifacts import read_transfer
 
     d = Path(build_dir)
     if not d.is_dir():
         raise InputError(d, "build folder does not exist: run `femtools build BUILD` first")
-    folders = {name: d / STAGES[name].directory for name in ("build-model", "transfer", "semantics", "decimate")}
+    folders = {name: d / BUILD_DIRS[name] for name in ("build-model", "transfer", "semantics", "decimate")}
     for name, f in folders.items():
         if not f.is_dir():
             raise InputError(f, f"missing: synth-frames renders from a finished build; run `femtools build {d}` "
@@ -128,7 +128,7 @@ def read_build(build_dir: str | os.PathLike, level: int = 0) -> BuildInputs:
         to_full = np.asarray(lvl.level_map().level_to_full, dtype=np.int64)
     return BuildInputs(directory=d, model=model, F=F, albedo=albedo, semantics=sem, level_to_full=to_full,
                        level=int(level), pyramid_levels=tuple(pyramid.levels),
-                       folders={STAGES[k].directory: f for k, f in folders.items()})
+                       folders={BUILD_DIRS[k]: f for k, f in folders.items()})
 
 
 @dataclass(frozen=True)

@@ -188,8 +188,8 @@ class FrameSynthesizer:
             ``(n_full, 3) float32`` colour camera frame, ``mask`` (h, w) bool (face pixels of
             the colour image), ``stats``.
         """
-        from ..fitting.contours import silhouette_vertices
         from ..geometry.camera import Pose
+        from ..geometry.silhouette import silhouette_vertices
         from .frame import Frame
         from .synth_frames_sensor import color_sensor, sensed_depth
 

@@ -6,24 +6,13 @@ import io
 
 import numpy as np
 
-__all__ = ["crop_box", "frame_figure", "synth_frames_report"]
+from ..reporting.plots import crop_box
+
+__all__ = ["frame_figure", "synth_frames_report"]
 
 #: marker colours of the two landmark groups (inner 49, contour 17)
 INNER_COLOR = "#39ff14"
 CONTOUR_COLOR = "#ff2bd6"
-
-
-def crop_box(mask: np.ndarray, margin: float = 0.3) -> tuple[int, int, int, int]:
-    """``(x0, x1, y0, y1)`` (half-open pixel ranges) of the mask's bounding box grown by ``margin``,
-    at least 8 px and inside the image; the whole image when the mask is empty."""
-    h, w = mask.shape
-    rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
-    if rows.size == 0:
-        return 0, w, 0, h
-    size = max(rows[-1] - rows[0], cols[-1] - cols[0], 8) * (1 + 2 * margin)
-    cy, cx = 0.5 * (rows[0] + rows[-1]), 0.5 * (cols[0] + cols[-1])
-    x0, y0 = int(max(0, np.floor(cx - size / 2))), int(max(0, np.floor(cy - size / 2)))
-    return x0, int(min(w, np.ceil(cx + size / 2))), y0, int(min(h, np.ceil(cy + size / 2)))
 
 
 def frame_figure(frame, mask: np.ndarray, title: str = "", *, panel_in: float = 3.2, crop: bool = True) -> bytes:
