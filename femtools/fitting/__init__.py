@@ -1,10 +1,22 @@
-"""Fitting the model to RGB-D frames (paper section III-A): one frame at a time.
+"""Fitting the model to RGB-D frames (paper section III-A): one frame at a time, ``femtools fit``.
 
-- :mod:`.contours`: the silhouette vertex on each of the 17 face-contour lines (the rule the
-  fitter's contour term and ``femtools synth-frames``' contour landmarks share).
-- :mod:`.energies`, :mod:`.init`, :mod:`.landmarks_depth`: stage 1, pose + identity + expression
-  from the inner landmarks and the depth (residual blocks with analytic Jacobians, the rigid
-  start, ``fit_landmarks_depth -> StageFit``).
+The path of one frame, top down (docs/fitting.md tells it in words):
+
+- :mod:`.fit_stage`: the stage (``fit.json``, the textured OBJ, ``read_fit``, ``fit_job`` for
+  batch); :mod:`.fit_report` and :mod:`.fit_figures`: its report.
+- :mod:`.fit`: ``FitOptions``, ``fit_frame -> FitResult``, the level schedule coarse to fine;
+  :mod:`.checks`: when the data disagree or a term drops out (status ``unreliable``).
+- :mod:`.build`: ``load_fit_build``, every level's model, semantics, albedo and UVs, opened once;
+  :mod:`.frame_pyramid`: the image of each level.
+- Stage 1, pose + identity + expression from landmarks, contours and depth:
+  :mod:`.landmarks_depth` (``fit_landmarks_depth -> StageFit``), :mod:`.init` (the rigid start),
+  :mod:`.energies` (residual blocks with analytic Jacobians), :mod:`.params` (the parameter
+  layout, rotations), :mod:`.association` (depth pairs), :mod:`.contours` (the contour picks
+  from the parameters, by :mod:`femtools.geometry.silhouette`'s rule).
+- Stages 3-4, SH lighting and albedo: :mod:`.appearance` (alternation), :mod:`.appearance_linear`
+  (the linear solves), :mod:`.appearance_joint` (joint Gauss-Newton), :mod:`.appearance_pixels`
+  (the face's pixels and their samples).
+- Stage 5, photometric refinement: :mod:`.photometric`, :mod:`.photometric_samples`.
 
 Submodules are imported on use; this package imports nothing heavy.
 """
