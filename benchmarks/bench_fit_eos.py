@@ -213,7 +213,7 @@ def fit_eos(setup: EosSetup, frame, *, contour: str, lam: float, iterations: int
 
 def similarity_errors(V: np.ndarray, V_true: np.ndarray, region: np.ndarray) -> tuple[np.ndarray, float]:
     """Distances (mm) over ``region`` after the least-squares similarity of ``V`` onto ``V_true``, and its scale."""
-    from femtools.registration.rigid import umeyama
+    from femtools.solvers.rigid import umeyama
 
     T = umeyama(V[region], V_true[region], scale=True)
     return np.linalg.norm(T.apply(V[region]) - V_true[region], axis=1), T.s

@@ -128,7 +128,7 @@ def make_cases(full, n, noise, seed):
 
 def errors(fit, full, Vc):
     """(absolute median mm, median mm after a rigid alignment) over the face region."""
-    from femtools.registration.rigid import umeyama
+    from femtools.solvers.rigid import umeyama
 
     region = full.face_region
     P = fit.vertices(full.model)[region]
@@ -148,9 +148,10 @@ def scipy_fit(level, frame, options, init):
     from scipy.optimize import least_squares
 
     from femtools.fitting.contours import contour_landmarks
-    from femtools.fitting.energies import FrameProblem, pack, unpack
+    from femtools.fitting.energies import FrameProblem
     from femtools.fitting.init import inner_landmarks
     from femtools.fitting.landmarks_depth import contour_selector
+    from femtools.fitting.params import pack, unpack
 
     m, sem = level.model, level.semantics
     sel = contour_selector(m, sem, options.contour_grazing_cos)

@@ -125,10 +125,11 @@ def table2(full, levels, frames, region, repeat):
 
     from scipy.optimize import least_squares
 
-    from femtools.fitting.energies import FitTermsOptions, FrameProblem, pack, unpack
+    from femtools.fitting.energies import FitTermsOptions, FrameProblem
     from femtools.fitting.init import inner_landmarks
     from femtools.fitting.landmarks_depth import LandmarksDepthOptions, fit_landmarks_depth
-    from femtools.model.gauss_newton import LMOptions, levenberg_marquardt
+    from femtools.fitting.params import pack, unpack
+    from femtools.solvers.lm import LMOptions, levenberg_marquardt
 
     terms = FitTermsOptions(depth_loss="linear")
     print("\n2. one fixed association (the fit's last), linear depth loss, from the rigid start: femtools LM vs "

@@ -16,7 +16,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1] / "femtools"
 STAGES = ("synth", "model", "registration", "transfer", "uv", "semantics", "pyramid", "qa")
 BASE = ("geometry", "reporting", "mesh", "datasets", "atomic", "errors", "options", "stage", "writers",
-        "conventions", "provenance", "arrays")
+        "conventions", "provenance", "arrays", "solvers")
 #: what each package must never import
 ABOVE = {
     **{p: ("rgbd", "fitting", "tracking", "batch", "pipeline") for p in BASE + STAGES},

@@ -15,15 +15,16 @@ import pytest
 
 from femtools.errors import InputError, OptionsError
 from femtools.fitting.contours import ContourSelector, contour_landmarks, image_contour_normals
-from femtools.fitting.energies import FitTermsOptions, FrameProblem, pack
+from femtools.fitting.energies import FitTermsOptions, FrameProblem
 from femtools.fitting.init import inner_landmarks
 from femtools.fitting.landmarks_depth import LandmarksDepthOptions, face_region, fit_landmarks_depth
+from femtools.fitting.params import pack
 from femtools.geometry.camera import Camera, Pose
 from femtools.geometry.raycast import Renderer
 from femtools.geometry.silhouette import silhouette_vertices
-from femtools.model.gauss_newton import normal_equations
 from femtools.rgbd.frame import Frame
 from femtools.rgbd.synth_frames_render import project_landmarks
+from femtools.solvers.lm import normal_equations
 
 CAM = Camera.kinect_v1()
 YAWS = (-60.0, -30.0, 0.0, 30.0, 60.0)
@@ -183,7 +184,7 @@ def test_contour_jacobians_match_central_differences(face, scene):
 def test_scipy_least_squares_agrees_with_lm_on_the_contour_problem(face, scene):
     from scipy.optimize import least_squares
 
-    from femtools.model.gauss_newton import LMOptions, levenberg_marquardt
+    from femtools.solvers.lm import LMOptions, levenberg_marquardt
 
     P = _problem(face, scene, options=FitTermsOptions(lambda_id=0.1, lambda_exp=0.1), widen_below=10 ** 6)
     x0 = scene["x"].copy()
@@ -261,7 +262,7 @@ def test_selector_on_lines_rejects_foreign_picks(face):
 
 # ---------------------------------------------------------------------------------------- the fits
 def _fit_errors(face, fit, Vc):
-    from femtools.registration.rigid import umeyama
+    from femtools.solvers.rigid import umeyama
 
     P = fit.vertices(face["model"])[face["region"]]
     T = Vc[face["region"]]

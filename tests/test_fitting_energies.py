@@ -11,11 +11,12 @@ import pytest
 
 from femtools.errors import OptionsError
 from femtools.fitting.association import DepthMap, associate, associate_pixels, depth_normals, subsample_pairs
-from femtools.fitting.energies import FitTermsOptions, FrameProblem, pack, so3_left_jacobian, unpack
+from femtools.fitting.energies import FitTermsOptions, FrameProblem
+from femtools.fitting.params import pack, unpack
 from femtools.geometry.camera import Camera, Pose
 from femtools.geometry.raycast import Renderer
+from femtools.geometry.rotations import skew, so3_left_jacobian
 from femtools.geometry.surface import vertex_normals
-from femtools.model.gauss_newton import skew
 from femtools.rgbd.frame import Frame
 
 CAM = Camera.kinect_v1().scaled(0.25)
@@ -141,7 +142,7 @@ def test_scipy_least_squares_agrees_with_lm_at_the_optimum(scene):
     """Same residuals, linear losses, fixed association: both reach the same minimum."""
     from scipy.optimize import least_squares
 
-    from femtools.model.gauss_newton import LMOptions, levenberg_marquardt
+    from femtools.solvers.lm import LMOptions, levenberg_marquardt
 
     s = scene
     opts = FitTermsOptions(depth_loss="linear", lambda_id=0.1, lambda_exp=0.1)
@@ -265,7 +266,7 @@ def test_fast_rotations_match_scipy():
     """The scalar Rodrigues, quaternion composition and matrix logarithm the LM evaluations use."""
     from scipy.spatial.transform import Rotation
 
-    from femtools.fitting.energies import compose_rotvec, matrix_rotvec, rotvec_matrix
+    from femtools.geometry.rotations import compose_rotvec, matrix_rotvec, rotvec_matrix
 
     rng = np.random.default_rng(4)
     for angle in (0.0, 1e-10, 1e-6, 0.3, 2.0, 3.1, np.pi - 1e-9):

@@ -16,7 +16,7 @@ from femtools.errors import InputError
 from femtools.fitting.energies import FitTermsOptions
 from femtools.fitting.init import pnp, rigid_init
 from femtools.fitting.landmarks_depth import LandmarksDepthOptions, face_region, fit_landmarks_depth
-from femtools.model.gauss_newton import irls_weights
+from femtools.solvers.losses import irls_weights
 
 #: every sensor effect off (the depth PNG still rounds to whole mm)
 CLEAN = dict(depth_noise_at_1m_mm=0.0, depth_subpixel=0, depth_dropout=0.0, depth_grazing_deg=90.0, depth_edge_px=0,
@@ -120,7 +120,7 @@ def test_without_depth_it_converges_on_landmarks_and_priors(data):
         assert _rot_deg(fit.R, truth["R"][i]) < 8.0
         z = truth["t"][i][2]
         assert abs(fit.t[2] - z) < 0.12 * z
-        from femtools.registration.rigid import umeyama
+        from femtools.solvers.rigid import umeyama
 
         P = fit.vertices(data["model"])[data["region"]]
         T = V[i][data["region"]]

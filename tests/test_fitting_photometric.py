@@ -14,7 +14,8 @@ import pytest
 
 from femtools.errors import InputError, OptionsError
 from femtools.fitting.build import FitLevel
-from femtools.fitting.energies import FitTermsOptions, FrameProblem, pack, unpack
+from femtools.fitting.energies import FitTermsOptions, FrameProblem
+from femtools.fitting.params import pack, unpack
 from femtools.fitting.photometric import (
     SAMPLE_KINDS,
     ColorImage,
@@ -27,8 +28,8 @@ from femtools.geometry import sh
 from femtools.geometry.camera import Camera, Pose
 from femtools.geometry.raycast import Renderer
 from femtools.geometry.surface import vertex_normals
-from femtools.model.gauss_newton import LMOptions, levenberg_marquardt
 from femtools.rgbd.frame import Frame
+from femtools.solvers.lm import LMOptions, levenberg_marquardt
 
 CAM = Camera(fx=290.0, fy=290.0, cx=159.5, cy=119.5, width=320, height=240)
 #: priors nearly off: they bias an exact fit

@@ -44,7 +44,7 @@ def _cases():
     rng = np.random.default_rng(1)
     A = rng.normal(size=(30, 4))
     from femtools.geometry.surface import SurfaceQuery, reject_pairs, vertex_normals
-    from femtools.registration.rigid import umeyama
+    from femtools.solvers.rigid import umeyama
     from femtools.transfer.correspondence import correspondence_map
 
     P = V + np.array([0.3, -0.2, 1.5])

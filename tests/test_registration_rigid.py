@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from femtools.errors import InputError
-from femtools.registration.rigid import RigidTransform, umeyama
+from femtools.solvers.rigid import RigidTransform, umeyama
 
 
 def _rotation(rng):

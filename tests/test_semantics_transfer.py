@@ -25,7 +25,7 @@ def _assert_same(a, b):
 
 
 def test_rigidly_moved_self_comes_back_identical():
-    from femtools.registration.rigid import umeyama
+    from femtools.solvers.rigid import umeyama
 
     t, sem = template(), synthetic()
     V = t.canonical

@@ -67,7 +67,8 @@ def _errors(fit_build, seq, i, ft, alpha):
 def test_track_problem_jacobians_match_finite_differences(fit_build, seq):
     """Every block's analytic Jacobian (landmarks, depth, colour, priors, temporal prior) in the
     increment (w, dt, dbeta) against central differences of the residuals along retract."""
-    from femtools.tracking.problem import Prediction, TrackProblem, rotmat
+    from femtools.geometry.rotations import rotvec_matrix
+    from femtools.tracking.problem import Prediction, TrackProblem
     from femtools.tracking.rig import ExpressionRig, FrameData
 
     tr = seq["truth"]
@@ -86,7 +87,7 @@ def test_track_problem_jacobians_match_finite_differences(fit_build, seq):
     uv = fr.color_camera.project(X[lv]) + rng.normal(size=(20, 2))
     color = {"vertices": v, "shading": rng.uniform(0.2, 0.8, (len(v), 3)), "weight": 100.0, "loss": "linear",
              "scale": 1.0}
-    pred = Prediction(R=rotmat(np.array([0.01, -0.02, 0.005])) @ R0, t=t0 + 1.0, beta=b0 + 0.01, w_beta=2.0,
+    pred = Prediction(R=rotvec_matrix(np.array([0.01, -0.02, 0.005])) @ R0, t=t0 + 1.0, beta=b0 + 0.01, w_beta=2.0,
                       w_pose=3.0, sigma_rad=0.02, sigma_mm=2.0)
     for beta_fixed in (None, b0):
         p = TrackProblem(rig, fr.color_camera, lv, uv, v, q, N[v], w_landmark=1.0, w_depth=1.0, depth_loss="linear",

@@ -17,7 +17,7 @@ RGB residual ``r_i = y_i - model_i``::
 
     E(l, c) = s^2 sum_i w0_i rho(|r_i|^2 / s^2) / sum_i w0_i |y_i|^2  +  prior_weight |c|^2
 
-``rho`` is a robust loss of :mod:`femtools.model.gauss_newton` (scipy's ``huber``, ``soft_l1``,
+``rho`` is a robust loss of :mod:`femtools.solvers.lm` (scipy's ``huber``, ``soft_l1``,
 ``cauchy``, or ``linear`` for plain least squares) on the *RGB norm* of the residual: a specular
 highlight or a cast shadow spoils all three channels of a pixel at once. It is minimised by
 iteratively reweighted least squares (IRLS): weights ``w0_i rho'(|r_i|^2 / s^2)``, then the

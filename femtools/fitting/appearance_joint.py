@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..model.gauss_newton import irls_weights
+from ..solvers.losses import irls_weights
 from .appearance_linear import _colour_power, _data_energy, _gram, _matvec, _rms, _scale
 
 __all__ = ["refine_joint"]

@@ -13,7 +13,7 @@ Terms (units of the residuals; each block weighted by ``1 / sigma^2``, so costs 
 - ``landmarks``: perspective reprojection ``pi(R S_l + t) - u_l`` of the 49 inner landmarks, px;
   ``d pi / dX`` from :meth:`~femtools.geometry.camera.Camera.project_jacobian`, chained with the
   pose Jacobian ``[-[R s]x, I]`` and ``R dS/dalpha``, ``R dS/dbeta``
-  (:func:`~femtools.model.gauss_newton.bilinear_jacobians`). Missing (NaN) landmarks are skipped.
+  (:func:`~femtools.solvers.lm.bilinear_jacobians`). Missing (NaN) landmarks are skipped.
 - ``contours``: point-to-line ``nhat_i . (pi(R S_v + t) - u_i)``, px, of the 17 face-contour
   landmarks ``u_i``: ``v_i`` is the silhouette vertex of contour line ``i`` (chosen by the caller,
   :class:`~femtools.fitting.contours.ContourSelector`, fixed during LM) and ``nhat_i`` the unit
@@ -28,7 +28,7 @@ Terms (units of the residuals; each block weighted by ``1 / sigma^2``, so costs 
   associations. Pairs whose plane distance exceeds
   ``depth_max_distance_mm`` (the paper's 3 mm) or whose normals differ by more than
   ``depth_max_normal_angle_deg`` are rejected; the rest carry a robust loss (Huber by default,
-  as IRLS weights, :mod:`femtools.model.gauss_newton`).
+  as IRLS weights, :mod:`femtools.solvers.lm`).
 - ``prior_id``, ``prior_exp``: Mahalanobis priors ``sqrt(lambda) (p - mu) / sigma`` (paper eq. 4).
 
 The model is restricted to the vertex rows the terms touch (:func:`core_subset`), so one
@@ -45,32 +45,17 @@ from scipy.sparse import csr_matrix
 
 from ..errors import InputError, OptionsError
 from ..geometry.camera import Camera
-from ..model.gauss_newton import (
-    NormalEquations,
-    ResidualBlock,
-    bilinear_jacobians,
-    normal_equations,
-    prior_block,
-    skew,
-)
+from ..geometry.rotations import compose_rotvec, skew, so3_left_jacobian
+from ..model.bilinear import bilinear_jacobians
 from ..options import opt
+from ..solvers.lm import NormalEquations, ResidualBlock, normal_equations, prior_block
 from .association import DepthPairs
-from .params import (  # the layout of x, re-exported
-    POSE,
-    compose_rotvec,
-    matrix_rotvec,
-    pack,
-    param_slices,
-    rotvec_matrix,
-    so3_left_jacobian,
-    unpack,
-)
+from .params import pack, param_slices, unpack
 
 if TYPE_CHECKING:
     from .contours import CoreRows
 
-__all__ = ["FitTermsOptions", "POSE", "param_slices", "pack", "unpack", "rotvec_matrix", "matrix_rotvec", "compose_rotvec",
-           "so3_left_jacobian", "core_subset", "FrameProblem"]
+__all__ = ["FitTermsOptions", "core_subset", "FrameProblem"]
 
 _EPS32 = float(np.finfo(np.float32).eps)
 _LOSSES = ("huber", "cauchy", "soft_l1", "linear")

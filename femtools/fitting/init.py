@@ -4,10 +4,10 @@
   lifted to 3-D through the depth registered to the colour camera (the median of the valid depths
   in a small window around its pixel, so a hole or a noisy pixel does not spoil it), then the
   model's landmark vertices are aligned to these points by Umeyama's least squares
-  (:func:`femtools.registration.rigid.umeyama`), once more without the pairs farther than
+  (:func:`femtools.solvers.rigid.umeyama`), once more without the pairs farther than
   ``max(3 x median, 10 mm)`` (a landmark lifted onto the background).
 - **Without depth** (:func:`pnp`): perspective-n-point by Levenberg-Marquardt on the
-  reprojection error (:mod:`femtools.model.gauss_newton`), started facing the camera at the
+  reprojection error (:mod:`femtools.solvers.lm`), started facing the camera at the
   distance where the model's landmark spread has the image's (``z = f spread_mm / spread_px``),
   and also turned by +-40 degrees of yaw; the start with the lowest final cost wins. OpenCV's
   ``solvePnP`` would do the same but is not a dependency of femtools.
@@ -23,7 +23,8 @@ import numpy as np
 from ..conventions import MODEL_TO_CAMERA_FACING
 from ..errors import InputError
 from ..geometry.camera import Camera
-from ..model.gauss_newton import LMOptions, ResidualBlock, levenberg_marquardt, rotate_update, skew
+from ..geometry.rotations import rotate_update, skew
+from ..solvers.lm import LMOptions, ResidualBlock, levenberg_marquardt
 
 __all__ = ["MIN_LANDMARKS", "RigidInit", "inner_landmarks", "landmark_points_3d", "pnp", "rigid_init"]
 
@@ -208,8 +209,8 @@ def rigid_init(model, frame, semantics, *, use_depth: bool = True, alpha=None, b
     InputError
         Fewer than :data:`MIN_LANDMARKS` valid inner landmarks.
     """
-    from ..registration.rigid import umeyama
     from ..rgbd.frame import register_depth_to_color
+    from ..solvers.rigid import umeyama
 
     t0 = time.perf_counter()
     L = inner_landmarks(frame)

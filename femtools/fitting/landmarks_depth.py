@@ -49,8 +49,9 @@ from ..geometry.silhouette import GRAZING_COS
 from ..options import opt
 from .association import DepthMap, DepthPairs, associate, associate_pixels, subsample_pairs
 from .contours import ContourSelector, CoreRows, contour_landmarks, image_contour_normals
-from .energies import FitTermsOptions, FrameProblem, pack, unpack
+from .energies import FitTermsOptions, FrameProblem
 from .init import MIN_LANDMARKS, RigidInit, inner_landmarks, rigid_init
+from .params import pack, unpack
 
 __all__ = ["LandmarksDepthOptions", "StageFit", "fit_landmarks_depth", "face_region", "contour_selector"]
 
@@ -299,7 +300,7 @@ def fit_landmarks_depth(model, frame, semantics, options: LandmarksDepthOptions 
     """
     from ..geometry.raycast import Renderer
     from ..geometry.surface import vertex_normals
-    from ..model.gauss_newton import LMOptions, levenberg_marquardt
+    from ..solvers.lm import LMOptions, levenberg_marquardt
 
     t_start = time.perf_counter()
     o = options or LandmarksDepthOptions()

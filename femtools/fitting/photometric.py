@@ -38,14 +38,14 @@ Jacobian (analytic, in the increment ``(w, dt, dalpha, dbeta)`` of :meth:`FrameP
 
 ``M (3, 3)`` the change of ``r`` per camera-frame mm of the sample's motion at fixed vertex colours
 (``dI/du dpi/dX`` for point and vertex samples, ``-(c_1 - c_0, c_2 - c_0) inv(A)[1:]`` for pixels),
-``dS`` from the core (:func:`~femtools.model.gauss_newton.bilinear_jacobians`), ``dY/dn`` from
+``dS`` from the core (:func:`~femtools.solvers.lm.bilinear_jacobians`), ``dY/dn`` from
 :func:`~femtools.geometry.sh.sh_basis_jacobian`, and ``dm_v = sum_f sum_i (S_{i+2} - S_{i+1}) x dS_i``
 over each triangle's corners ``i``: a normal moves with its whole one-ring, whose core rows are
 contracted with the samples'.
 
 The robust loss acts on the RGB norm ``|r|`` (a highlight or a shadow spoils the three channels
 together, as in the appearance fit) by IRLS: the term is a
-:class:`~femtools.model.gauss_newton.GramBlock` with per-sample weights ``rho'(|r|^2 / s^2)``, so
+:class:`~femtools.solvers.lm.GramBlock` with per-sample weights ``rho'(|r|^2 / s^2)``, so
 its gradient is exact and LM never increases the cost.
 
 Each round makes anew what LM keeps fixed, the samples and the depth pairs (stage 1's projective
@@ -65,12 +65,16 @@ import numpy as np
 from ..errors import InputError, OptionsError
 from ..geometry.camera import Pose
 from ..geometry.points import cross
-from ..model.gauss_newton import GramBlock, bilinear_jacobians, normal_equations, robust_rho, skew
+from ..geometry.rotations import skew, so3_left_jacobian
+from ..model.bilinear import bilinear_jacobians
 from ..options import opt
+from ..solvers.lm import GramBlock, normal_equations
+from ..solvers.losses import robust_rho
 from .association import DepthMap, DepthPairs, associate, associate_pixels, subsample_pairs
 from .contours import contour_landmarks
-from .energies import FitTermsOptions, FrameProblem, core_subset, pack, so3_left_jacobian, unpack
+from .energies import FitTermsOptions, FrameProblem, core_subset
 from .landmarks_depth import StageFit, model_rows
+from .params import pack, unpack
 from .photometric_samples import SAMPLE_KINDS, ColorImage, ColorSamples, color_samples
 
 __all__ = ["PhotometricOptions", "SAMPLE_KINDS", "ColorImage", "ColorSamples", "PhotometricProblem", "color_samples",
@@ -397,7 +401,7 @@ def refine_photometric(level, frame, start, albedo: np.ndarray, sh: np.ndarray,
     """
     from ..geometry.raycast import Renderer
     from ..geometry.sh import order_of
-    from ..model.gauss_newton import LMOptions, levenberg_marquardt
+    from ..solvers.lm import LMOptions, levenberg_marquardt
     from .init import inner_landmarks
 
     t_start = time.perf_counter()

@@ -2,7 +2,7 @@
 
 Modules: :mod:`.decomposition` (Gram-matrix HOSVD over vertex slabs), :mod:`.bilinear` (the model,
 priors, synthesis and the linear bases used by registration), :mod:`.projection` (joint
-Levenberg-Marquardt on :mod:`.gauss_newton`), :mod:`.bundle` (on-disk format,
+Levenberg-Marquardt on :mod:`femtools.solvers.lm`), :mod:`.bundle` (on-disk format,
 ``docs/bundle.md``), :mod:`.recon_qa` (reconstruction error vs dims), :mod:`.stage` (the
 ``build-model`` stage) and :mod:`.artifacts` (its file names and :func:`read_model`, through
 which other stages read a bundle). Only numpy is imported at module level.

@@ -25,7 +25,7 @@ from ..errors import InputError, OptionsError
 from ..options import Range
 from .decomposition import HosvdResult, hosvd
 
-__all__ = ["BuildOptions", "BilinearModel", "compute_priors", "model_from_hosvd", "build_bilinear"]
+__all__ = ["BuildOptions", "BilinearModel", "compute_priors", "model_from_hosvd", "build_bilinear", "bilinear_jacobians"]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -327,3 +327,44 @@ def build_bilinear(
     return model_from_hosvd(h, np.zeros((0, 3), np.int64) if faces is None else faces,
                             template_faces=template_faces, uv=uv, faces_uv=faces_uv,
                             tester_names=tester_names, build_info=info)
+
+
+def bilinear_jacobians(core: np.ndarray, alpha: np.ndarray | None, beta: np.ndarray | None):
+    """Contract a (row-restricted) bilinear core with the weights: shape and its two Jacobians.
+
+    Parameters
+    ----------
+    core : (K_id, K_exp, 3k) float32 or float64, mm
+        ``BilinearModel.core`` (float32; contracted in float32 so the full core is never
+        widened, ~1e-7 relative rounding) or ``BilinearModel.core_rows`` (float64).
+    alpha : (K_id,) float or None
+        When None, ``dS/dbeta`` and ``S`` are not computed.
+    beta : (K_exp,) float or None
+        When None, ``dS/dalpha`` and ``S`` are not computed (``S = dS/dalpha @ alpha``).
+
+    Returns
+    -------
+    S : (3k,) float64 or None
+        ``C x2 alpha x3 beta`` (needs both weights).
+    dS_dalpha : (3k, K_id) or None
+        ``C x3 beta``; the transpose of a C-contiguous ``(K_id, 3k)`` array (core dtype).
+    dS_dbeta : (3k, K_exp) or None
+        ``C x2 alpha``; likewise the transpose of a ``(K_exp, 3k)`` array.
+    """
+    K1, K2, m = core.shape
+    dt = core.dtype
+    A = B = S = None
+    if beta is not None:
+        b = np.asarray(beta, dtype=dt).reshape(K2)
+        A = np.empty((K1, m), dtype=dt)
+        # one GEMV per identity slab (each (K_exp, 3k), contiguous): ~one pass over the core,
+        # where numpy's batched matmul of a vector with the 3-D core is ~20x slower
+        for i in range(K1):
+            np.dot(b, core[i], out=A[i])
+    if alpha is not None:
+        a = np.asarray(alpha, dtype=dt).reshape(K1)
+        B = (a @ core.reshape(K1, K2 * m)).reshape(K2, m)
+        if beta is not None:
+            S = np.asarray(alpha, dtype=np.float64) @ A if dt == np.float64 else \
+                (np.asarray(alpha, dtype=np.float64) @ A.astype(np.float64))
+    return S, (None if A is None else A.T), (None if B is None else B.T)

@@ -1,5 +1,5 @@
 """Projection of a mesh onto the bilinear model: best ``alpha, beta`` (optionally a rigid pose) by a
-joint Levenberg-Marquardt with analytic Jacobians (:mod:`.gauss_newton`).
+joint Levenberg-Marquardt with analytic Jacobians (:mod:`femtools.solvers.lm`).
 
 Objective (the data and prior terms of paper eq. 4)::
 
@@ -36,18 +36,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import InputError
+from ..geometry.rotations import inverse_pose_jacobian, rotate_update
+from ..model.bilinear import bilinear_jacobians
+from ..solvers.lm import GramBlock, LMOptions, ResidualBlock, levenberg_marquardt, normal_equations, prior_block
 from .bilinear import BilinearModel
-from .gauss_newton import (
-    GramBlock,
-    LMOptions,
-    ResidualBlock,
-    bilinear_jacobians,
-    inverse_pose_jacobian,
-    levenberg_marquardt,
-    normal_equations,
-    prior_block,
-    rotate_update,
-)
 
 __all__ = ["ProjectionResult", "ProjectionWarning", "ProjectionProblem", "project", "solve_tikhonov"]
 
@@ -78,7 +70,7 @@ class ProjectionResult:
     objective_history : tuple of float
         Objective (mm^2, prior and gauge terms included) at the start and after each accepted step.
     reason : str
-        Why the solver stopped (see :class:`~femtools.model.gauss_newton.LMResult`; ``"linear"``
+        Why the solver stopped (see :class:`~femtools.solvers.lm.LMResult`; ``"linear"``
         for the one-step fixed-``beta`` solve).
     seconds : float
         Wall time of the call.
@@ -170,8 +162,8 @@ class ProjectionProblem:
     t (3, mm)]`` (the last two with ``rigid=True``). Steps are applied by :meth:`retract`
     (``R <- expm([w]x) R``), so :meth:`jacobian` is the derivative in the step ``dx`` at ``x``.
     Calling the problem, ``problem(x, jacobian)``, gives the
-    :class:`~femtools.model.gauss_newton.NormalEquations` that
-    :func:`~femtools.model.gauss_newton.levenberg_marquardt` expects; the data term's
+    :class:`~femtools.solvers.lm.NormalEquations` that
+    :func:`~femtools.solvers.lm.levenberg_marquardt` expects; the data term's
     ``J^T J`` is formed from the contracted pieces ``[C x3 beta | C x2 alpha | pose]`` without a
     float64 ``J``.
 
@@ -290,7 +282,7 @@ class ProjectionProblem:
         self.cost_atol = 0.5 * S0.size * (4.0 * eps * float(np.sqrt(np.mean(S0 ** 2)))) ** 2
         R, t = np.eye(3), np.zeros(3)
         if self.rigid:
-            from ..registration.rigid import umeyama
+            from ..solvers.rigid import umeyama
 
             tr = umeyama(S0, self.V)
             R, t = tr.R, tr.t

@@ -42,9 +42,9 @@ from ..geometry.masks import eligible_vertices
 from ..geometry.stats import distance_stats
 from ..geometry.surface import SurfaceQuery, reject_pairs, vertex_normals
 from ..options import Range
+from ..solvers.rigid import RigidTransform, umeyama
 from .landmarks import prior_energy
 from .results import StepResult
-from .rigid import RigidTransform, umeyama
 
 __all__ = ["DenseFitOptions", "fit_dense"]
 

@@ -30,8 +30,8 @@ import numpy as np
 from ..errors import InputError, OptionsError
 from ..geometry.stats import distance_stats
 from ..options import Range
+from ..solvers.rigid import umeyama
 from .results import StepResult
-from .rigid import umeyama
 
 __all__ = ["LandmarkFitOptions", "fit_landmarks", "prior_energy"]
 

@@ -94,10 +94,10 @@ class StepResult:
 
     @property
     def transform(self):
-        """The rigid part as a :class:`~femtools.registration.rigid.RigidTransform` (or None)."""
+        """The rigid part as a :class:`~femtools.solvers.rigid.RigidTransform` (or None)."""
         if self.R is None or self.t is None:
             return None
-        from .rigid import RigidTransform
+        from ..solvers.rigid import RigidTransform
 
         return RigidTransform(self.R, self.t, 1.0 if self.s is None else self.s)
 

@@ -79,12 +79,12 @@ class _Keyframe:
                                     terms_no_id, depth_weight=wd)
 
     def x(self, alpha):
-        from ..fitting.energies import pack
+        from ..fitting.params import pack
 
         return pack(self.R, self.t, alpha, self.beta)
 
     def set(self, x):
-        from ..fitting.energies import unpack
+        from ..fitting.params import unpack
 
         R, t, _, beta = unpack(x, self.level.model)
         self.R, self.t, self.beta = R, np.array(t), np.array(beta)
@@ -92,8 +92,8 @@ class _Keyframe:
 
 def _system(kfs, alpha, model, lambda_id, jacobian: bool):
     """Cost and (with ``jacobian``) the block-arrow normal equations at the keyframes' state."""
-    from ..fitting.energies import param_slices
-    from ..model.gauss_newton import normal_equations, prior_block
+    from ..fitting.params import param_slices
+    from ..solvers.lm import normal_equations, prior_block
 
     sa, sb, p = param_slices(model)
     loc = np.r_[0:6, sb.start:sb.stop]
@@ -118,7 +118,7 @@ def _joint_lm(kfs, alpha, model, lambda_id, max_iter, ftol=1e-7):
     """Levenberg-Marquardt on (poses, betas, shared alpha), each step by the Schur complement."""
     from scipy.linalg import LinAlgError
 
-    from ..fitting.energies import param_slices
+    from ..fitting.params import param_slices
 
     sa, sb, _ = param_slices(model)
     cost, system = _system(kfs, alpha, model, lambda_id, True)

@@ -30,12 +30,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..fitting.params import matrix_rotvec as rotvec
-from ..fitting.params import rotvec_matrix as rotmat
 from ..geometry.points import cross
-from ..model.gauss_newton import ResidualBlock, normal_equations, prior_block
+from ..geometry.rotations import matrix_rotvec, rotvec_matrix
+from ..solvers.lm import ResidualBlock, normal_equations, prior_block
 
-__all__ = ["Prediction", "TrackProblem", "rotvec", "rotmat", "cross"]
+__all__ = ["Prediction", "TrackProblem"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -80,7 +79,7 @@ class TrackProblem:
     w_landmark, w_depth : float
         ``1 / sigma^2`` of each term.
     depth_loss, depth_scale : str, float
-        Robust loss of the depth term (:mod:`femtools.model.gauss_newton`).
+        Robust loss of the depth term (:mod:`femtools.solvers.lm`).
     lambda_exp : float
     beta_fixed : (K_exp,) float64 or None
         The rigid step: ``x`` is the pose only and ``beta`` is this.
@@ -124,12 +123,12 @@ class TrackProblem:
     # ------------------------------------------------------------------ parameters
     def retract(self, x: np.ndarray, dx: np.ndarray) -> np.ndarray:
         y = x + dx
-        y[:3] = rotvec(rotmat(dx[:3]) @ rotmat(x[:3]))  # R <- expm([dw]x) R, about the same R0
+        y[:3] = matrix_rotvec(rotvec_matrix(dx[:3]) @ rotvec_matrix(x[:3]))  # R <- expm([dw]x) R, about the same R0
         return y
 
     def rotation(self, x: np.ndarray) -> np.ndarray:
         """``R = expm([phi]x) R0``."""
-        return rotmat(x[:3]) @ self.R0
+        return rotvec_matrix(x[:3]) @ self.R0
 
     def beta(self, x: np.ndarray) -> np.ndarray:
         return x[6:] if self.joint else self.beta_fixed
@@ -185,7 +184,7 @@ class TrackProblem:
                                    jacobian=jacobian))
         if pr is not None and pr.w_pose > 0:
             s = np.sqrt(pr.w_pose)
-            r = np.concatenate([s * rotvec(R @ pr.R.T) / pr.sigma_rad, s * (t - pr.t) / pr.sigma_mm])
+            r = np.concatenate([s * matrix_rotvec(R @ pr.R.T) / pr.sigma_rad, s * (t - pr.t) / pr.sigma_mm])
             J = None
             if jacobian:
                 J = np.diag(np.concatenate([np.full(3, s / pr.sigma_rad), np.full(3, s / pr.sigma_mm)]))

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .problem import rotvec
+from ..geometry.rotations import matrix_rotvec
 
 __all__ = ["trajectory_figure", "residual_figure", "OverlayVideo", "overlay_image", "track_report", "video_backend"]
 
@@ -55,7 +55,7 @@ def trajectory_figure(arrays: dict, n_beta: int = 6) -> bytes:
     ang = np.full((len(f), 3), np.nan)
     if fitted.any():
         R0 = R[np.flatnonzero(fitted)[0]]
-        ang[fitted] = np.degrees([rotvec(Ri @ R0.T) for Ri in R[fitted]])
+        ang[fitted] = np.degrees([matrix_rotvec(Ri @ R0.T) for Ri in R[fitted]])
     fig = _fig(11.0, 3.2)
     axes = fig.subplots(1, 3)
     for ax, data, labels, title, unit in (

@@ -26,9 +26,9 @@ from typing import Callable
 import numpy as np
 
 from ..errors import InputError
+from ..geometry.rotations import matrix_rotvec
 from .identity import Identity
 from .options import TrackOptions
-from .problem import rotvec
 from .tracker import STATUSES, Tracker
 
 __all__ = ["TrackResult", "track", "ENERGY_TERMS", "TIMING_KEYS", "TRACK_STATUSES"]
@@ -107,7 +107,7 @@ class TrackResult:
             "status": np.array([STATUSES.index(f.status) for f in fr], np.int8),
             "gap": np.array([f.gap for f in fr], np.int64),
             "R": np.stack([f.R for f in fr]) if N else np.zeros((0, 3, 3)),
-            "rotvec": np.stack([rotvec(f.R) if f.fitted else np.full(3, np.nan) for f in fr]) if N else np.zeros((0, 3)),
+            "rotvec": np.stack([matrix_rotvec(f.R) if f.fitted else np.full(3, np.nan) for f in fr]) if N else np.zeros((0, 3)),
             "t": np.stack([f.t for f in fr]) if N else np.zeros((0, 3)),
             "beta": np.stack([f.beta for f in fr]) if N else np.zeros((0, K)),
             "sh": np.stack([f.sh if f.sh.shape[0] == nb else np.full((nb, 3), np.nan) for f in fr]) if N

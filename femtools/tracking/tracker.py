@@ -35,9 +35,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import InputError
+from ..geometry.rotations import matrix_rotvec, rotvec_matrix
 from .identity import Identity, fit_identity_first
 from .options import TrackOptions
-from .problem import Prediction, TrackProblem, rotmat, rotvec
+from .problem import Prediction, TrackProblem
 from .rig import ExpressionRig, FrameData
 
 __all__ = ["FrameTrack", "Tracker", "STATUSES"]
@@ -121,7 +122,7 @@ class FrameTrack:
         def f(x):
             return None if not np.isfinite(x) else round(float(x), 6)
         return {"frame": self.frame, "status": self.status, "reason": self.reason, "gap": self.gap,
-                "rotvec": [f(v) for v in (rotvec(self.R) if self.fitted else np.full(3, np.nan))],
+                "rotvec": [f(v) for v in (matrix_rotvec(self.R) if self.fitted else np.full(3, np.nan))],
                 "t_mm": [f(v) for v in self.t], "beta": [f(v) for v in self.beta],
                 "sh": [[f(v) for v in row] for row in self.sh], "n_landmarks": self.n_landmarks,
                 "n_depth_pairs": self.n_depth_pairs, "landmark_rms_px": f(self.landmark_rms_px),
@@ -294,7 +295,7 @@ class Tracker:
         if len(h) == 2:
             prev = h[0]
             s = steps / (last.frame - prev.frame)
-            R = rotmat(s * rotvec(last.R @ prev.R.T)) @ last.R
+            R = rotvec_matrix(s * matrix_rotvec(last.R @ prev.R.T)) @ last.R
             t = last.t + s * (last.t - prev.t)
             beta = last.beta + s * (last.beta - prev.beta)
         # the prediction's uncertainty grows with the frames it spans: its weight falls as 1 / steps^2
@@ -376,7 +377,7 @@ class Tracker:
                             beta_fixed=x[6:] if rigid else None, prediction=pred, color=color, frame=fd, R0=R0)
 
     def _fit(self, fd, L, ok, pred, rounds, gates, timings, *, start=None) -> dict:
-        from ..model.gauss_newton import LMOptions, levenberg_marquardt
+        from ..solvers.lm import LMOptions, levenberg_marquardt
 
         o = self.options
         if start is None:
@@ -388,7 +389,7 @@ class Tracker:
         iterations, Nm, k = 0, None, 0
         while k < rounds:
             gate = gates[k] if k < len(gates) else o.terms.depth_max_distance_mm
-            R0, x = rotmat(x[:3]) @ R0, np.concatenate([np.zeros(3), x[3:]])
+            R0, x = rotvec_matrix(x[:3]) @ R0, np.concatenate([np.zeros(3), x[3:]])
             t0 = time.perf_counter()
             pairs = self._associate(fd, R0, x[3:6], x[6:], gate, Nm)
             Nm = pairs["Nm"]
@@ -415,7 +416,7 @@ class Tracker:
             timings["solve"] += (time.perf_counter() - t0) * 1e3
             k += 1
         t0 = time.perf_counter()
-        R0, x = rotmat(x[:3]) @ R0, np.concatenate([np.zeros(3), x[3:]])
+        R0, x = rotvec_matrix(x[:3]) @ R0, np.concatenate([np.zeros(3), x[3:]])
         R, t, beta = R0, x[3:6].copy(), x[6:].copy()
         final = self._final(pairs, R, t, beta)
         sh = self._lighting(fd, final)

@@ -8,22 +8,11 @@ import numpy as np
 import pytest
 from test_model_hosvd import small_tensor
 
-from femtools.model.bilinear import BuildOptions, build_bilinear
-from femtools.model.gauss_newton import (
-    GramBlock,
-    LMOptions,
-    ResidualBlock,
-    bilinear_jacobians,
-    inverse_pose_jacobian,
-    irls_weights,
-    levenberg_marquardt,
-    normal_equations,
-    pose_jacobian,
-    prior_block,
-    rotate_update,
-    skew,
-)
+from femtools.geometry.rotations import inverse_pose_jacobian, pose_jacobian, rotate_update, skew
+from femtools.model.bilinear import BuildOptions, bilinear_jacobians, build_bilinear
 from femtools.model.projection import ProjectionProblem, ProjectionWarning, project
+from femtools.solvers.lm import GramBlock, LMOptions, ResidualBlock, levenberg_marquardt, normal_equations, prior_block
+from femtools.solvers.losses import irls_weights
 
 
 @pytest.fixture(scope="module")
@@ -100,7 +89,7 @@ def test_robust_loss_matches_scipy_least_squares(loss):
 
 
 def test_robust_rho_derivatives():
-    from femtools.model.gauss_newton import robust_rho
+    from femtools.solvers.losses import robust_rho
 
     z = np.linspace(0.0, 30.0, 301)
     for loss in ("linear", "huber", "soft_l1", "cauchy", "arctan"):

@@ -1,22 +1,12 @@
-"""Dense Gauss-Newton / Levenberg-Marquardt on stacked residual blocks, with the bilinear and pose
-Jacobians the model fitters share (projection, and the RGB-D fitting of paper section III).
+"""Dense Gauss-Newton / Levenberg-Marquardt on stacked residual blocks (the one LM every fit uses).
 
-Three parts, numpy and scipy only (no stage or file code):
-
-- **Bilinear Jacobians.** ``S = C x2 alpha x3 beta`` (paper eq. 3) for a set of vertex rows;
-  ``dS/dalpha = C x3 beta`` ``(3k, K_id)`` and ``dS/dbeta = C x2 alpha`` ``(3k, K_exp)``, from
-  one contraction of the (row-restricted) core with each weight vector
-  (:func:`bilinear_jacobians`).
-- **Levenberg-Marquardt** (:func:`levenberg_marquardt`). The problem is a callable returning
-  residual blocks: :class:`ResidualBlock` ``(r, J, weights, robust loss)``, or a
-  :class:`GramBlock` whose ``J^T W J``, ``J^T W r`` the caller formed more cheaply than ``J``.
-  Each step solves ``(J^T W J + mu D) dx = -J^T W r`` by Cholesky (``scipy.linalg.cho_factor``),
-  ``D = diag(J^T W J)`` (Marquardt's scaling) or ``I``; ``mu`` follows the gain ratio (Nielsen's
-  update). Robust losses are those of ``scipy.optimize.least_squares`` (``huber``, ``soft_l1``,
-  ``cauchy``) applied by iteratively reweighted least squares, so ``J^T W r`` is the exact gradient.
-- **Pose.** ``R <- expm([w]x) R, t <- t + dt``: the Jacobian of ``R v + t`` in ``(w, dt)`` is
-  ``[-[R v]x, I]`` (:func:`pose_jacobian`); for ``R^T (y - t)`` it is ``R^T [[y - t]x, -I]``
-  (:func:`inverse_pose_jacobian`).
+The problem is a callable returning residual blocks: :class:`ResidualBlock` ``(r, J, weights,
+robust loss)``, or a :class:`GramBlock` whose ``J^T W J``, ``J^T W r`` the caller formed more
+cheaply than ``J``; or the :class:`NormalEquations` themselves. Each step solves
+``(J^T W J + mu D) dx = -J^T W r`` by Cholesky (``scipy.linalg.cho_factor``),
+``D = diag(J^T W J)`` (Marquardt's scaling) or ``I``; ``mu`` follows the gain ratio (Nielsen's
+update). Robust losses (:mod:`.losses`) are applied by iteratively reweighted least squares, so
+``J^T W r`` is the exact gradient.
 
 Cost convention (as ``scipy.optimize.least_squares``): ``cost = 1/2 sum_i w_i s^2 rho(r_i^2 / s^2)``,
 ``rho(z) = z`` for the plain least-squares loss.
@@ -29,39 +19,14 @@ from typing import Callable, Sequence, Union
 
 import numpy as np
 
+from .losses import robust_rho
+
 __all__ = [
     "ResidualBlock", "GramBlock", "NormalEquations", "LMOptions", "LMResult", "normal_equations",
-    "levenberg_marquardt", "prior_block", "robust_rho", "irls_weights", "bilinear_jacobians",
-    "skew", "rotate_update", "pose_jacobian", "inverse_pose_jacobian",
+    "levenberg_marquardt", "prior_block",
 ]
 
-_LOSSES = ("linear", "huber", "soft_l1", "cauchy", "arctan")
 Cols = Union[slice, np.ndarray, None]
-
-
-# ---------------------------------------------------------------------------------------- blocks
-def robust_rho(z: np.ndarray, loss: str) -> tuple[np.ndarray, np.ndarray]:
-    """``rho(z)`` and ``rho'(z)`` of a scipy ``least_squares`` loss at ``z = (r / scale)^2``."""
-    z = np.asarray(z, dtype=np.float64)
-    if loss == "linear":
-        return z, np.ones_like(z)
-    if loss == "huber":
-        big = z > 1.0
-        sq = np.sqrt(np.where(big, z, 1.0))
-        return np.where(big, 2.0 * sq - 1.0, z), np.where(big, 1.0 / sq, 1.0)
-    if loss == "soft_l1":
-        s = np.sqrt(1.0 + z)
-        return 2.0 * (s - 1.0), 1.0 / s
-    if loss == "cauchy":
-        return np.log1p(z), 1.0 / (1.0 + z)
-    if loss == "arctan":
-        return np.arctan(z), 1.0 / (1.0 + z * z)
-    raise ValueError(f"unknown loss {loss!r}; expected one of {_LOSSES}")
-
-
-def irls_weights(r: np.ndarray, loss: str = "huber", scale: float = 1.0) -> np.ndarray:
-    """IRLS weights ``rho'((r / scale)^2)`` of a robust loss (1 for inliers of ``huber``)."""
-    return robust_rho((np.asarray(r, dtype=np.float64) / scale) ** 2, loss)[1]
 
 
 @dataclass(frozen=True, eq=False)
@@ -373,104 +338,3 @@ def levenberg_marquardt(
             mu, nu = (mu if mu > 0 else 1e-12) * nu, nu * 2.0
     converged = reason in ("cost_atol", "noise_floor", "ftol", "xtol", "gtol")
     return LMResult(x, hist[-1], tuple(hist), it, acc, converged, reason, mu, tuple(bhist), ne)
-
-
-# ---------------------------------------------------------------------------------------- bilinear
-def bilinear_jacobians(core: np.ndarray, alpha: np.ndarray | None, beta: np.ndarray | None):
-    """Contract a (row-restricted) bilinear core with the weights: shape and its two Jacobians.
-
-    Parameters
-    ----------
-    core : (K_id, K_exp, 3k) float32 or float64, mm
-        ``BilinearModel.core`` (float32; contracted in float32 so the full core is never
-        widened, ~1e-7 relative rounding) or ``BilinearModel.core_rows`` (float64).
-    alpha : (K_id,) float or None
-        When None, ``dS/dbeta`` and ``S`` are not computed.
-    beta : (K_exp,) float or None
-        When None, ``dS/dalpha`` and ``S`` are not computed (``S = dS/dalpha @ alpha``).
-
-    Returns
-    -------
-    S : (3k,) float64 or None
-        ``C x2 alpha x3 beta`` (needs both weights).
-    dS_dalpha : (3k, K_id) or None
-        ``C x3 beta``; the transpose of a C-contiguous ``(K_id, 3k)`` array (core dtype).
-    dS_dbeta : (3k, K_exp) or None
-        ``C x2 alpha``; likewise the transpose of a ``(K_exp, 3k)`` array.
-    """
-    K1, K2, m = core.shape
-    dt = core.dtype
-    A = B = S = None
-    if beta is not None:
-        b = np.asarray(beta, dtype=dt).reshape(K2)
-        A = np.empty((K1, m), dtype=dt)
-        # one GEMV per identity slab (each (K_exp, 3k), contiguous): ~one pass over the core,
-        # where numpy's batched matmul of a vector with the 3-D core is ~20x slower
-        for i in range(K1):
-            np.dot(b, core[i], out=A[i])
-    if alpha is not None:
-        a = np.asarray(alpha, dtype=dt).reshape(K1)
-        B = (a @ core.reshape(K1, K2 * m)).reshape(K2, m)
-        if beta is not None:
-            S = np.asarray(alpha, dtype=np.float64) @ A if dt == np.float64 else \
-                (np.asarray(alpha, dtype=np.float64) @ A.astype(np.float64))
-    return S, (None if A is None else A.T), (None if B is None else B.T)
-
-
-# ---------------------------------------------------------------------------------------- pose
-def skew(v: np.ndarray) -> np.ndarray:
-    """``[v]x`` with ``[v]x y = v x y``; ``(..., 3) -> (..., 3, 3)``."""
-    v = np.asarray(v, dtype=np.float64)
-    K = np.zeros(v.shape[:-1] + (3, 3))
-    K[..., 0, 1], K[..., 0, 2], K[..., 1, 2] = -v[..., 2], v[..., 1], -v[..., 0]
-    K[..., 1, 0], K[..., 2, 0], K[..., 2, 1] = v[..., 2], -v[..., 1], v[..., 0]
-    return K
-
-
-def rotate_update(R: np.ndarray, w: np.ndarray) -> np.ndarray:
-    """``expm([w]x) R`` (the small-rotation update; ``w`` a rotation vector, radians)."""
-    from scipy.spatial.transform import Rotation
-
-    return Rotation.from_rotvec(np.asarray(w, dtype=np.float64)).as_matrix() @ R
-
-
-def pose_jacobian(R: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Jacobian of ``R v + t`` in ``(w, dt)`` under ``R <- expm([w]x) R, t <- t + dt``.
-
-    Parameters
-    ----------
-    R : (3, 3) float
-    v : (k, 3) float, mm
-
-    Returns
-    -------
-    (k, 3, 6) float64
-        ``[-[R v]x, I]`` per point.
-    """
-    Rv = np.asarray(v, dtype=np.float64) @ np.asarray(R, dtype=np.float64).T
-    J = np.zeros((len(Rv), 3, 6))
-    J[:, :, :3] = -skew(Rv)
-    J[:, :, 3:] = np.eye(3)
-    return J
-
-
-def inverse_pose_jacobian(R: np.ndarray, t: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """Jacobian of ``R^T (y - t)`` (data into the model frame) in ``(w, dt)``, same update.
-
-    Parameters
-    ----------
-    R : (3, 3) float
-    t : (3,) float, mm
-    y : (k, 3) float, mm
-
-    Returns
-    -------
-    (k, 3, 6) float64
-        ``R^T [[y - t]x, -I]`` per point.
-    """
-    R = np.asarray(R, dtype=np.float64)
-    u = np.asarray(y, dtype=np.float64) - np.asarray(t, dtype=np.float64)
-    J = np.empty((len(u), 3, 6))
-    J[:, :, :3] = np.einsum("kj,ikl->ijl", R, skew(u))
-    J[:, :, 3:] = -R.T
-    return J
