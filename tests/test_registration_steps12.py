@@ -10,11 +10,11 @@ from femtools.geometry.surface import SurfaceQuery
 from femtools.registration import (
     DenseFitOptions,
     LandmarkFitOptions,
-    RigidTransform,
     StepResult,
     fit_dense,
     fit_landmarks,
 )
+from femtools.solvers.rigid import RigidTransform
 
 
 def _rotation(deg, axis):

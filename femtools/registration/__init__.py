@@ -11,8 +11,8 @@ Three steps, each returning a :class:`StepResult`:
 
 :func:`register_stage` (``stage.py``) runs the three and writes the artifacts and QA report.
 
-Shared pieces: :func:`umeyama` / :class:`RigidTransform` (``rigid.py``), :class:`StepResult`
-(``results.py``); surface queries, normals, masks, boundary tests and distance statistics are in
+Shared pieces: :class:`StepResult` (``results.py``); the rigid fit is
+:func:`femtools.solvers.rigid.umeyama`; surface queries, normals, masks, boundary tests and distance statistics are in
 :mod:`femtools.geometry`. Heavy libraries (open3d, igl) load on first use.
 
 Known-truth testing only: :func:`correspondence_quality` (``quality.py``) measures registered
@@ -25,7 +25,6 @@ from __future__ import annotations
 import importlib
 
 _EXPORTS = {
-    "RigidTransform": "rigid", "umeyama": "rigid",
     "StepResult": "results",
     "LandmarkFitOptions": "landmarks", "fit_landmarks": "landmarks",
     "DenseFitOptions": "dense", "fit_dense": "dense",
