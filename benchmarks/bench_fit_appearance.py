@@ -125,7 +125,7 @@ def _images(V, F, albedo, order, rng):
 
 
 def _errors(fit, s, model, c_true, L, albedo_true):
-    from femtools.fitting.appearance import albedo_vertices
+    from femtools.fitting.appearance_linear import albedo_vertices
     from femtools.geometry import sh
 
     Nv = s.vertex_normals[s.barycentric.vertices]
@@ -141,7 +141,9 @@ def _errors(fit, s, model, c_true, L, albedo_true):
 
 
 def bench(levels, repeats: int, sweep: bool) -> None:
-    from femtools.fitting.appearance import AppearanceOptions, fit_albedo, fit_appearance, fit_lighting, pixel_samples
+    from femtools.fitting.appearance import AppearanceOptions, fit_appearance
+    from femtools.fitting.appearance_linear import fit_albedo, fit_lighting
+    from femtools.fitting.appearance_pixels import pixel_samples
     from femtools.geometry.camera import Camera
     from femtools.geometry.raycast import Renderer
 

@@ -75,8 +75,9 @@ def frames_of(build: Path, frames_dir: Path | None, tmp: Path, n: int):
 
 def prepare(level, frame):
     """Stage 1 and the fitted appearance at its geometry (as ``femtools fit`` does)."""
-    from femtools.fitting.appearance import fit_appearance, pixel_samples
+    from femtools.fitting.appearance import fit_appearance
     from femtools.fitting.appearance_linear import albedo_vertices
+    from femtools.fitting.appearance_pixels import pixel_samples
     from femtools.fitting.landmarks_depth import fit_landmarks_depth
     from femtools.geometry.raycast import Renderer
 
@@ -106,7 +107,7 @@ def run(level, frame, s1, albedo, sh, options, repeat):
 
 
 def _samples(level, frame, fit, options):
-    from femtools.fitting.photometric import color_samples
+    from femtools.fitting.photometric_samples import color_samples
     from femtools.geometry.raycast import Renderer
 
     V = level.model.synthesize(fit.alpha, fit.beta)

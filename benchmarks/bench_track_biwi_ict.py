@@ -419,7 +419,7 @@ def main(a) -> int:
     from femtools.datasets.ict import load_ict
     from femtools.fitting.build import load_fit_build
     from femtools.rgbd.biwi import read_biwi
-    from femtools.tracking.sequence import open_sequence
+    from femtools.rgbd.open import open_sequence
 
     if not ICT_NPZ.is_file():
         print(f"ICT-FaceKit light model absent: {ICT_NPZ}", file=sys.stderr)

@@ -1,9 +1,10 @@
 """Arrows point down (docs/ARCHITECTURE.md): no femtools package imports one above it.
 
-The order, top first: batch -> tracking -> fitting -> rgbd -> the model-construction stages
-(synth, model, registration, transfer, uv, semantics, pyramid, qa) -> geometry, reporting, mesh,
-datasets and the core modules. ``pipeline`` runs the stages and nothing below imports it. Imports
-inside functions count as much as those at the top.
+The order, top first: batch -> tracking -> fitting -> datasets_check -> rgbd -> the
+model-construction stages (synth, model, registration, transfer, uv, semantics, pyramid, qa) ->
+geometry, reporting, mesh, datasets and the core modules. ``pipeline`` runs the stages and nothing
+below imports it. Imports inside functions count as much as those at the top; there is no
+exception.
 """
 
 from __future__ import annotations
@@ -19,16 +20,13 @@ BASE = ("geometry", "reporting", "mesh", "datasets", "atomic", "errors", "option
         "conventions", "provenance", "arrays", "solvers")
 #: what each package must never import
 ABOVE = {
-    **{p: ("rgbd", "fitting", "tracking", "batch", "pipeline") for p in BASE + STAGES},
-    "rgbd": ("fitting", "tracking", "batch", "pipeline"),
+    **{p: ("datasets_check", "rgbd", "fitting", "tracking", "batch", "pipeline") for p in BASE + STAGES},
+    "rgbd": ("datasets_check", "fitting", "tracking", "batch", "pipeline"),
+    # `femtools datasets check`: runs the model datasets' checks and rgbd's
+    "datasets_check": ("fitting", "tracking", "batch", "pipeline"),
     "fitting": ("tracking", "batch", "pipeline"),
     "tracking": ("batch", "pipeline"),
 }
-
-
-#: the one upward import left, with why (to be moved, not to grow: a new one fails the test)
-KNOWN = {("datasets/manifest.py", "rgbd"): "`femtools datasets check` dispatches to the RGB-D readers' checks; the "
-                                           "dispatcher belongs above rgbd (issue 18)"}
 
 
 def _imports(path: Path) -> list[tuple[int, str]]:
@@ -61,9 +59,8 @@ def _package(path: Path) -> str:
 @pytest.mark.parametrize("path", sorted(ROOT.rglob("*.py")), ids=lambda p: str(p.relative_to(ROOT)))
 def test_no_package_imports_one_above_it(path):
     banned = ABOVE.get(_package(path), ())
-    rel = str(path.relative_to(ROOT))
     wrong = [f"{path.relative_to(ROOT.parent)}:{line} imports femtools.{sub}" for line, sub in _imports(path)
-             if sub in banned and (rel, sub) not in KNOWN]
+             if sub in banned]
     assert not wrong, "; ".join(wrong)
 
 

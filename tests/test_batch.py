@@ -439,7 +439,7 @@ def _npz(path: Path) -> dict:
 
 
 def test_real_fit_and_track_kinds_on_dask_match_the_serial_run(build, frames, cluster, tmp_path):
-    from femtools.fitting.fit_stage import read_fit
+    from femtools.fitting.artifacts import read_fit
     from femtools.tracking.artifacts import read_track
 
     p = tmp_path / "m.json"

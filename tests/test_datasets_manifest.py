@@ -7,7 +7,8 @@ from conftest import ICT_NPZ
 from femtools.datasets.bfm2009 import write_bfm2009
 from femtools.datasets.bfm2017 import write_bfm2017
 from femtools.datasets.facewarehouse import write_facewarehouse
-from femtools.datasets.manifest import DATASETS, MANIFEST_DIR, check_dataset, detect_dataset, load_manifest
+from femtools.datasets.manifest import DATASETS, MANIFEST_DIR, load_manifest
+from femtools.datasets_check import check_dataset, detect_dataset
 from femtools.errors import DatasetError
 
 

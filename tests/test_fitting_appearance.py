@@ -7,15 +7,9 @@ import numpy as np
 import pytest
 
 from femtools.errors import InputError, OptionsError
-from femtools.fitting.appearance import (
-    AppearanceOptions,
-    albedo_vertices,
-    fit_albedo,
-    fit_appearance,
-    fit_lighting,
-    pixel_samples,
-)
-from femtools.fitting.appearance_pixels import albedo_at_hits, interpolate_at_hits
+from femtools.fitting.appearance import AppearanceOptions, fit_appearance
+from femtools.fitting.appearance_linear import albedo_vertices, fit_albedo, fit_lighting
+from femtools.fitting.appearance_pixels import albedo_at_hits, interpolate_at_hits, pixel_samples
 from femtools.geometry import sh
 from femtools.geometry.camera import Camera, Pose
 from femtools.geometry.raycast import Renderer

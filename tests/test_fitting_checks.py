@@ -138,7 +138,8 @@ def test_lighting_that_drops_out_is_said(fb, frames, monkeypatch):
 def test_cli_exit_status_and_fit_json_of_an_unreliable_fit(small_build, frames, tmp_path):
     from click.testing import CliRunner
 
-    from femtools.fitting.fit_stage import EXIT_UNRELIABLE, read_fit
+    from femtools.fitting.artifacts import read_fit
+    from femtools.fitting.fit_stage import EXIT_UNRELIABLE
     from femtools.rgbd.folder import write_folder
     from femtools_cli.main import main
 

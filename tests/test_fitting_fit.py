@@ -164,7 +164,8 @@ def test_build_without_pyramid_names_what_to_run(small_build, tmp_path):
 def test_stage_writes_outputs_and_cli_exit_status(small_build, seq, tmp_path):
     from click.testing import CliRunner
 
-    from femtools.fitting.fit_stage import EXIT_DIVERGED, read_fit
+    from femtools.fitting.artifacts import read_fit
+    from femtools.fitting.fit_stage import EXIT_DIVERGED
     from femtools_cli.main import main
 
     out = tmp_path / "fit"

@@ -16,14 +16,8 @@ from femtools.errors import InputError, OptionsError
 from femtools.fitting.build import FitLevel
 from femtools.fitting.energies import FitTermsOptions, FrameProblem
 from femtools.fitting.params import pack, unpack
-from femtools.fitting.photometric import (
-    SAMPLE_KINDS,
-    ColorImage,
-    PhotometricOptions,
-    PhotometricProblem,
-    color_samples,
-    refine_photometric,
-)
+from femtools.fitting.photometric import PhotometricOptions, PhotometricProblem, refine_photometric
+from femtools.fitting.photometric_samples import SAMPLE_KINDS, ColorImage, color_samples
 from femtools.geometry import sh
 from femtools.geometry.camera import Camera, Pose
 from femtools.geometry.raycast import Renderer

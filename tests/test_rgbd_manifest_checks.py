@@ -15,9 +15,9 @@ MANIFESTS = Path(__file__).resolve().parents[1] / "data_manifests"
 
 
 def _checks(strict=False):
-    from femtools.datasets.manifest import _Checks
+    from femtools.datasets.manifest import Checks
 
-    return _Checks(strict)
+    return Checks(strict)
 
 
 def _row(c, name):
@@ -55,7 +55,7 @@ def test_biwi_check_passes_a_small_copy_and_reports_problems(tmp_path):
     assert all(ok for _, ok, _ in c.rows), c.rows
     assert _row(c, "frames")[2].startswith("5")
     # and through `femtools datasets check` (detected by layout)
-    from femtools.datasets.manifest import check_dataset
+    from femtools.datasets_check import check_dataset
 
     rep = check_dataset(tmp_path)
     assert rep.name == "biwi" and rep.ok, rep.to_dict()

@@ -229,7 +229,7 @@ def test_frames_of_changing_size_are_refused(fit_build, seq):
 def test_open_sequence_reads_every_layout(fit_build, seq, tmp_path):
     """The frame folder, the synth-frames output and the Biwi copy (whose landmarks come from a
     file) give the same frames and the same tracks."""
-    from femtools.tracking.sequence import open_sequence
+    from femtools.rgbd.open import open_sequence
 
     folder = open_sequence(seq["dir"])
     assert open_sequence(seq["root"]).numbers == folder.numbers

@@ -73,8 +73,8 @@ def test_track_biwi_sequence_of_a_held_out_ict_face(tmp_path):
     from femtools.datasets.ict import load_ict
     from femtools.fitting.build import load_fit_build
     from femtools.rgbd.biwi import read_biwi
+    from femtools.rgbd.open import open_sequence
     from femtools.tracking.options import TrackOptions
-    from femtools.tracking.sequence import open_sequence
     from femtools.tracking.track import track
 
     build = load_fit_build(ict_build(tmp_path, texture_size=256))

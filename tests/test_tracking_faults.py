@@ -144,7 +144,7 @@ def test_bad_frames_stop_keeps_the_frames_before(small_build, folder, tmp_path):
 def test_a_truncated_biwi_depth_file_is_skipped(small_build, folder, tmp_path):
     from femtools.fitting.build import load_fit_build
     from femtools.rgbd.biwi import write_biwi
-    from femtools.tracking.sequence import open_sequence
+    from femtools.rgbd.open import open_sequence
     from femtools.tracking.track import track
 
     bw = write_biwi(tmp_path / "01", list(open_sequence(folder)))

@@ -7,7 +7,8 @@ from pathlib import Path
 
 import click
 
-from femtools.datasets.manifest import DATASETS, CheckOptions, check_dataset, load_manifest
+from femtools.datasets.manifest import DATASETS, load_manifest
+from femtools.datasets_check import CheckOptions, check_dataset
 from femtools_cli.errors import handle_errors
 from femtools_cli.options import dataclass_options, make_options
 from femtools_cli.progress import progress_bar

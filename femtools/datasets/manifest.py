@@ -1,10 +1,12 @@
 """Dataset manifests (``<repo>/data_manifests/*.json``, shipped in the wheel as
-``femtools/manifests/*.json``) and a cheap on-disk check against them.
+``femtools/manifests/*.json``) and the cheap on-disk checks of the model datasets against them.
 
-:func:`check_dataset` reads headers and array shapes only (``shape.bs`` headers, MAT/HDF5/npz
-array headers), never whole models, so checking a 1 GB FaceWarehouse copy takes well under a
-second per hundred testers. A Biwi copy gets every frame's depth run lengths walked
-(:func:`femtools.rgbd.manifest_checks.scan_depth_bin`), with progress.
+The checks read headers and array shapes only (``shape.bs`` headers, MAT/HDF5/npz array
+headers), never whole models, so checking a 1 GB FaceWarehouse copy takes well under a second per
+hundred testers. :data:`CHECKERS` holds those of FaceWarehouse, BFM 2009/2017 and ICT-FaceKit;
+the RGB-D datasets' live with their readers (:mod:`femtools.rgbd.manifest_checks`), and
+:func:`femtools.datasets_check.check_dataset`, above both, runs any of them. A checker is
+``check(path, manifest, checks)`` with ``checks`` a :class:`Checks`.
 """
 
 from __future__ import annotations
@@ -12,16 +14,16 @@ from __future__ import annotations
 import json
 import os
 import zipfile
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Literal
+from typing import Callable
 
 import numpy as np
 
 from ..errors import DatasetError, FemtoolsError
 
-__all__ = ["MANIFEST_DIR", "DATASETS", "load_manifest", "detect_dataset", "check_dataset", "CheckReport",
-           "CheckOptions"]
+__all__ = ["MANIFEST_DIR", "DATASETS", "load_manifest", "detect", "CHECKERS", "Checks", "CheckReport"]
+
 
 def _manifest_dir() -> Path:
     # An installed wheel carries them as package data femtools/manifests/ (pyproject maps the
@@ -35,19 +37,6 @@ MANIFEST_DIR = _manifest_dir()
 DATASETS = ("facewarehouse", "bfm2009", "bfm2017", "ict_facekit", "biwi", "facewarehouse_trainingpose")
 
 
-@dataclass(frozen=True, kw_only=True)
-class CheckOptions:
-    """Options of ``femtools datasets check`` (one CLI option per field)."""
-
-    name: Literal["auto", "facewarehouse", "bfm2009", "bfm2017", "ict_facekit", "biwi",
-                  "facewarehouse_trainingpose"] = field(
-        default="auto", metadata={"help": "Which dataset PATH is; auto detects it from the layout."})
-    strict: bool = field(
-        default=False,
-        metadata={"help": "Require the public release's counts (150 testers, 47 expressions, ...) "
-                          "instead of accepting a smaller copy in the same layout."})
-
-
 def load_manifest(name: str) -> dict:
     """The manifest dict of ``name`` (one of :data:`DATASETS`)."""
     path = MANIFEST_DIR / f"{name}.json"
@@ -58,7 +47,7 @@ def load_manifest(name: str) -> dict:
 
 @dataclass(frozen=True)
 class CheckReport:
-    """Result of :func:`check_dataset`: one ``(check, ok, detail)`` row per check."""
+    """Result of :func:`femtools.datasets_check.check_dataset`: one ``(check, ok, detail)`` row per check."""
 
     name: str
     path: str
@@ -77,8 +66,13 @@ class CheckReport:
         }
 
 
-def detect_dataset(path: str | os.PathLike) -> tuple[str, Path]:
-    """Guess which dataset ``path`` is; returns ``(name, path to check)``."""
+def detect(path: str | os.PathLike) -> tuple[str, Path] | None:
+    """Which model dataset ``path`` is, as ``(name, path to check)``; None when it is none of them.
+
+    A folder is FaceWarehouse (``Tester_*`` folders, or a ``FaceWarehouse/`` in it), BFM 2009
+    (``01_MorphableModel.mat`` in it) or BFM 2017 (a ``model2017*.h5`` in it); a file is told by its
+    suffix (``.mat``, ``.h5``, ``.npz`` for ICT-FaceKit).
+    """
     path = Path(path)
     if path.is_dir():
         if any(p.name.startswith("Tester_") for p in path.iterdir()):
@@ -88,27 +82,15 @@ def detect_dataset(path: str | os.PathLike) -> tuple[str, Path]:
         if (path / "01_MorphableModel.mat").is_file():
             return "bfm2009", path / "01_MorphableModel.mat"
         h5 = sorted(path.glob("model2017*.h5"))
-        if h5:
-            return "bfm2017", h5[0]
-        from ..rgbd import manifest_checks
-
-        name = manifest_checks.detect(path)
-        if name:
-            return name, path
-        raise DatasetError(path, "cannot tell which dataset this folder is (no Tester_*, 01_MorphableModel.mat, model2017*.h5)")
-    suffix = path.suffix.lower()
-    if not path.exists():
-        raise DatasetError(path, "not found")
-    if suffix == ".mat":
-        return "bfm2009", path
-    if suffix == ".h5":
-        return "bfm2017", path
-    if suffix == ".npz":
-        return "ict_facekit", path
-    raise DatasetError(path, f"cannot tell which dataset a {suffix or 'suffix-less'} file is")
+        return ("bfm2017", h5[0]) if h5 else None
+    name = {".mat": "bfm2009", ".h5": "bfm2017", ".npz": "ict_facekit"}.get(path.suffix.lower())
+    return None if name is None else (name, path)
 
 
-class _Checks:
+class Checks:
+    """The rows a checker adds (``add``; ``count`` compares a count with the release's, failing it
+    only when ``strict``) and its progress callback ``progress(done, total, label)``."""
+
     def __init__(self, strict: bool, progress: Callable[..., None] | None = None):
         self.rows: list[tuple[str, bool, str]] = []
         self.strict = strict
@@ -128,7 +110,7 @@ class _Checks:
             self.add(check, not self.strict, f"{got} (the release has {release})")
 
 
-def _check_facewarehouse(path: Path, man: dict, c: _Checks) -> None:
+def _check_facewarehouse(path: Path, man: dict, c: Checks) -> None:
     from ..mesh import read_obj_vertices
     from .facewarehouse import list_testers
     from .shape_bs import read_shape_bs_header
@@ -181,7 +163,7 @@ def _shape_ok(shape, want, sizes) -> bool:
     return True
 
 
-def _check_arrays(shapes: dict, man: dict, c: _Checks, optional=()) -> dict:
+def _check_arrays(shapes: dict, man: dict, c: Checks, optional=()) -> dict:
     sizes: dict = {}
     for key, want in man["arrays"].items():
         if key not in shapes:
@@ -195,7 +177,7 @@ def _check_arrays(shapes: dict, man: dict, c: _Checks, optional=()) -> dict:
     return sizes
 
 
-def _check_bfm2009(path: Path, man: dict, c: _Checks) -> None:
+def _check_bfm2009(path: Path, man: dict, c: Checks) -> None:
     import scipy.io
 
     try:
@@ -219,7 +201,7 @@ def _check_bfm2009(path: Path, man: dict, c: _Checks) -> None:
         c.count("triangles", sizes["T"], man["counts"]["triangles"])
 
 
-def _check_bfm2017(path: Path, man: dict, c: _Checks) -> None:
+def _check_bfm2017(path: Path, man: dict, c: Checks) -> None:
     import h5py
 
     try:
@@ -255,64 +237,17 @@ def _npz_shapes(path: Path) -> dict:
     return out
 
 
-def _check_ict(path: Path, man: dict, c: _Checks) -> None:
+def _check_ict(path: Path, man: dict, c: Checks) -> None:
     shapes = _npz_shapes(path)
     for key, want in man["arrays"].items():
         got = shapes.get(key)
         c.add(f"array {key}", got is not None and list(got) == list(want), "missing" if got is None else f"shape {got}")
 
 
-_CHECKERS = {
+#: manifest name -> checker of the model datasets
+CHECKERS = {
     "facewarehouse": _check_facewarehouse,
     "bfm2009": _check_bfm2009,
     "bfm2017": _check_bfm2017,
     "ict_facekit": _check_ict,
 }
-
-
-def _checker(name: str):
-    if name in _CHECKERS:
-        return _CHECKERS[name]
-    from ..rgbd.manifest_checks import CHECKERS  # the RGB-D datasets' checks live with their readers
-
-    return CHECKERS[name]
-
-
-def check_dataset(path: str | os.PathLike, name: str | None = None, *, strict: bool = False,
-                  progress: Callable[..., None] | None = None) -> CheckReport:
-    """Check a dataset copy against its manifest (cheaply: headers and shapes).
-
-    Parameters
-    ----------
-    path : str or PathLike
-        A FaceWarehouse root, a BFM file (or its folder), or the ICT npz.
-    name : str or None
-        Dataset name (:data:`DATASETS`); detected from ``path`` when None.
-    strict : bool
-        If True, counts must equal the public release's; otherwise a smaller dataset in the
-        same layout passes with the difference noted.
-    progress : callable(done, total, label), optional
-        Called as the checks that visit every frame (Biwi) go.
-
-    Returns
-    -------
-    CheckReport
-        Structural problems are failed rows, not exceptions; a path that cannot be opened at
-        all raises :class:`~femtools.errors.DatasetError`.
-    """
-    path = Path(path)
-    if name is None:
-        name, target = detect_dataset(path)
-    else:
-        target = path
-        if name == "bfm2009" and path.is_dir():
-            target = path / "01_MorphableModel.mat"
-    man = load_manifest(name)
-    if not target.exists():
-        raise DatasetError(target, "not found")
-    c = _Checks(strict, progress)
-    try:
-        _checker(name)(target, man, c)
-    except DatasetError as exc:
-        c.add("readable", False, str(exc))
-    return CheckReport(name=name, path=str(target), checks=tuple(c.rows))

@@ -2,8 +2,8 @@
 
 The path of one frame, top down (docs/fitting.md tells it in words):
 
-- :mod:`.fit_stage`: the stage (``fit.json``, the textured OBJ, ``read_fit``, ``fit_job`` for
-  batch); :mod:`.fit_report` and :mod:`.fit_figures`: its report.
+- :mod:`.fit_stage`: the stage (``fit.json``, the textured OBJ, ``fit_job`` for batch);
+  :mod:`.artifacts`: its files and ``read_fit``; :mod:`.fit_report` and :mod:`.fit_figures`: its report.
 - :mod:`.fit`: ``FitOptions``, ``fit_frame -> FitResult``, the level schedule coarse to fine;
   :mod:`.checks`: when the data disagree or a term drops out (status ``unreliable``).
 - :mod:`.build`: ``load_fit_build``, every level's model, semantics, albedo and UVs, opened once;

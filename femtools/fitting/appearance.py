@@ -82,14 +82,10 @@ from .appearance_linear import (
     _albedo_from_design,
     _lighting_from_design,
     _matvec,
-    albedo_vertices,
-    fit_albedo,
-    fit_lighting,
 )
-from .appearance_pixels import SHADINGS, PixelSamples, albedo_model_arrays, pixel_samples
+from .appearance_pixels import SHADINGS, PixelSamples, albedo_model_arrays
 
-__all__ = ["LOSSES", "AppearanceOptions", "LightingFit", "AlbedoFit", "AppearanceFit", "PixelSamples",
-           "pixel_samples", "fit_lighting", "fit_albedo", "fit_appearance", "albedo_vertices"]
+__all__ = ["AppearanceOptions", "AppearanceFit", "fit_appearance"]
 
 
 @dataclass(frozen=True, kw_only=True)

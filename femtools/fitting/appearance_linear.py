@@ -2,7 +2,7 @@
 albedo PCA coefficients with the lighting fixed, each made robust by IRLS.
 
 The energy, the robust losses, the scale and the meaning of the prior are described in
-:mod:`.appearance` (which re-exports :func:`fit_lighting` and :func:`fit_albedo`); the per-pixel
+:mod:`.appearance` (which alternates :func:`fit_lighting` and :func:`fit_albedo`); the per-pixel
 designs come from :mod:`.appearance_pixels`.
 """
 

@@ -51,14 +51,14 @@ import numpy as np
 from ..errors import InputError, NoDataError, OptionsError
 from ..options import opt
 from .appearance import AppearanceOptions
-from .appearance_pixels import face_pixel_mask  # noqa: F401  (public here since issue 9)
+from .appearance_pixels import face_pixel_mask
 from .build import FULL, FitBuild, level_key
 from .checks import FitChecksOptions
 from .energies import FitTermsOptions
 from .landmarks_depth import LandmarksDepthOptions, StageFit
 from .photometric import PhotometricOptions
 
-__all__ = ["FitOptions", "LevelFit", "FitResult", "fit_frame", "check_frame", "face_pixel_mask"]
+__all__ = ["FitOptions", "LevelFit", "FitResult", "fit_frame", "check_frame"]
 
 STATUSES = ("converged", "not_converged", "unreliable", "diverged")
 

@@ -165,18 +165,33 @@ def appearance_figure(albedo_image: np.ndarray | None, sh: np.ndarray, mask: np.
     return _png(fig)
 
 
-def energy_figure(levels: list[dict]) -> bytes:
-    """Per-stage energy (chi^2 / 2 summed over the blocks) along the LM steps, one panel per stage
-    and level that ran, each on its own axis (the stages minimise different energies)."""
-    from ..reporting.plots import plot_panels
+def energy_figure(panels: dict) -> bytes:
+    """Energy of every stage and level along its steps, one panel each on its own log axis (the
+    stages minimise different energies).
 
-    panels = {}
-    for lv in levels:  # in the order the stages ran: 1 (+2), 3-4, 5
-        for stage in ("stage1", "appearance", "photometric"):
-            hist = lv.get(stage)
-            if not hist:
-                continue
-            tot = [float(h) for h in hist] if stage == "appearance" else [sum(h.values()) for h in hist]
-            label = "lighting/albedo" if stage == "appearance" else stage
-            panels[f"{lv['level']}: {label}"] = (np.arange(len(tot)), np.asarray(tot))
-    return plot_panels(panels, xlabel="step", title="energy of each stage and level", logy=True)
+    Parameters
+    ----------
+    panels : dict of str -> list of (steps (k,) int, energy (k,) float)
+        Panel title -> its segments (:func:`~.fit_report.energy_segments`): the runs of energies
+        that compare, one per round (one association of depth pairs, contour picks or colour
+        samples; one robust scale). Each is drawn as its own line in the panel's colour, not
+        joined to the next, whose first point is the energy at the new round's start; a segment
+        of one point is drawn as a lone marker.
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    n = max(len(panels), 1)
+    fig = Figure(figsize=(3.4 * n, 3.0), dpi=100, layout="constrained")
+    FigureCanvasAgg(fig)
+    axes = np.atleast_1d(fig.subplots(1, n))
+    for ax, (label, segments) in zip(axes, panels.items()):
+        for x, y in segments:
+            ax.plot(x, y, "-o" if len(x) > 1 else "o", color=MODEL_COLOR, ms=3.0, lw=1.5)
+        if all((np.asarray(y) > 0).all() for _, y in segments):
+            ax.set_yscale("log")
+        ax.set_title(label, fontsize=10)
+        ax.set_xlabel("step (a line per round)", fontsize=9)
+        ax.grid(True, which="major", alpha=0.3)
+    fig.suptitle("energy of each stage and level")
+    return _png(fig)

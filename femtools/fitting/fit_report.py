@@ -5,7 +5,17 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["fit_report", "all_landmarks", "fitted_landmarks", "depth_residual_image"]
+__all__ = ["fit_report", "all_landmarks", "fitted_landmarks", "depth_residual_image", "energy_record",
+           "appearance_round_starts", "energy_segments", "ENERGY_CAPTION"]
+
+#: what the energy figure shows, under it in the report
+ENERGY_CAPTION = (
+    "Energy of each stage and level along the solver's steps. Each line is one round: the depth pairs, "
+    "contour picks and colour samples are made anew at a round's start and the energy is of those, so a "
+    "round may start above where the previous one ended; within a round every accepted step lowers it. "
+    "Lighting/albedo with the automatic robust scale (2 x the median residual, re-estimated at every "
+    "reweighting): each linear solve is at a scale of its own, a lone point, not comparable with its "
+    "neighbours; the joint steps share the scale of the alternation's end and form one line.")
 
 
 def all_landmarks(frame) -> np.ndarray:
@@ -56,6 +66,75 @@ def depth_residual_image(level, frame, fit) -> tuple[np.ndarray, np.ndarray]:
     model_z = np.where(face_pixel_mask(level, out), model_z.reshape(h, w), np.nan)
     R = model_z - frame.depth
     return R, np.isfinite(R)
+
+
+def appearance_round_starts(appearance) -> list[int]:
+    """Where the lighting/albedo energies stop being comparable, as indices into
+    ``AppearanceFit.energy_history`` (each solve of the alternation, then the joint steps).
+
+    With a fixed robust scale (``robust_scale > 0``) or the linear loss, every energy is of one
+    function, so one segment. With the automatic scale, each solve's energy is at the scale of
+    its own residuals: one segment per solve, the last of the alternation starting the joint
+    steps' segment (they hold the scale of their start, which is where the alternation ended).
+    """
+    o = appearance.options
+    if o.robust_scale > 0 or o.loss == "linear":
+        return [0]
+    return list(range(2 * appearance.passes))
+
+
+def energy_record(fit) -> list[dict]:
+    """The energies of every level and stage, as ``fit.json`` records them.
+
+    Returns
+    -------
+    list of dict, one per level
+        ``level``; ``stage1`` and ``photometric`` (None if it did not run): each block's cost
+        (``chi^2 / 2``, name -> float) at each round's start and after each accepted LM step;
+        ``appearance`` (None if it did not run): the energy after each solve (float);
+        ``round_starts``: per stage, the indices where a new round (new association, or a new
+        robust scale, :func:`appearance_round_starts`) begins.
+    """
+    out = []
+    for lv in fit.levels:
+        a, p = lv.appearance, lv.photometric
+        out.append({"level": lv.level, "stage1": [dict(h) for h in lv.stage1.energy_history],
+                    "appearance": None if a is None else [float(e) for e in a.energy_history],
+                    "photometric": None if p is None else [dict(h) for h in p.energy_history],
+                    "round_starts": {"stage1": list(lv.stage1.round_starts),
+                                     "appearance": None if a is None else appearance_round_starts(a),
+                                     "photometric": None if p is None else list(p.round_starts)}})
+    return out
+
+
+def energy_segments(energies: list[dict]) -> dict[str, list[tuple[np.ndarray, np.ndarray]]]:
+    """The energy figure's data: per level and stage, the total energy cut into its rounds.
+
+    Parameters
+    ----------
+    energies : list of dict
+        :func:`energy_record` (or ``fit.json``'s ``energies``; a record without ``round_starts``
+        gives one segment per stage).
+
+    Returns
+    -------
+    dict of str -> list of (steps (k,) int64, energy (k,) float64)
+        ``"<level>: stage1"``, ``"<level>: lighting/albedo"``, ``"<level>: photometric"`` in the
+        order the stages ran; the segments partition the stage's history in order, ``steps``
+        counting from the stage's start.
+    """
+    panels = {}
+    for lv in energies:
+        starts = lv.get("round_starts") or {}
+        for stage in ("stage1", "appearance", "photometric"):
+            hist = lv.get(stage)
+            if not hist:
+                continue
+            tot = np.array([float(h) if stage == "appearance" else sum(h.values()) for h in hist], dtype=np.float64)
+            cuts = sorted({0, *(int(k) for k in (starts.get(stage) or ()) if 0 < int(k) < len(tot))}) + [len(tot)]
+            label = "lighting/albedo" if stage == "appearance" else stage
+            panels[f"{lv['level']}: {label}"] = [(np.arange(a, b), tot[a:b]) for a, b in zip(cuts[:-1], cuts[1:])]
+    return panels
 
 
 def _shaded(level, frame, fit):
@@ -111,10 +190,7 @@ def fit_report(build, frame, fit):
                                                                 coeffs=_unit_irradiance(len(fit.sh))).color
         rep.add_image("albedo_lighting", ff.appearance_figure(np.clip(a_img, 0, 1), fit.sh, mask),
                       "fitted albedo (unlit) and lighting")
-    hist = [{"level": lv.level, "stage1": list(lv.stage1.energy_history),
-             "photometric": None if lv.photometric is None else list(lv.photometric.energy_history),
-             "appearance": None if lv.appearance is None else list(lv.appearance.energy_history)} for lv in fit.levels]
-    rep.add_image("energy", ff.energy_figure(hist), "energy of each stage and level along the solver's steps")
+    rep.add_image("energy", ff.energy_figure(energy_segments(energy_record(fit))), ENERGY_CAPTION)
     return rep
 
 

@@ -1,16 +1,9 @@
 """``femtools fit BUILD FRAME OUT``: the one-frame fit as a stage (atomic output, report).
 
-Output layout (names in :data:`FIT_FILES`)::
-
-    OUT/fit.json          status, every parameter, the camera, energies per stage and level,
-                          timings, the active terms, the frame's source
-    OUT/parameters.npz    R, t, alpha, beta, sh, albedo_coeffs (arrays)
-    OUT/fit.obj|.mtl|.png the fitted full-resolution mesh in the colour camera (mm), with the
-                          model UVs and the albedo texture baked from the uv stage's PC maps
-                          (fit.ply with per-vertex albedo when the build has no uv stage)
-    OUT/shaded.png        the fit rendered (albedo x SH lighting) in the colour camera
-    OUT/qa/index.html     the report: overlay, landmark residuals, depth residual, albedo and
-                          lighting, energies; OUT/options.json the resolved options
+The output's files and its reader are :mod:`.artifacts` (:data:`~.artifacts.FIT_FILES`,
+:func:`~.artifacts.read_fit`): ``fit.json`` (status, parameters, camera, energies per stage and
+level, timings), ``parameters.npz``, the fitted mesh (textured OBJ, or a coloured PLY), the shaded
+render and the report in ``qa/``.
 
 A diverged fit is written all the same (for inspection) with ``"status": "diverged"`` in
 ``fit.json`` and the result; the CLI then exits with status 4. An unreliable one (a term asked
@@ -29,15 +22,12 @@ from typing import Callable
 import numpy as np
 
 from ..errors import InputError
-from ..stage import StageResult, open_output, run_stage
+from ..stage import StageResult, run_stage
+from .artifacts import FIT_FILES, FIT_JSON, PARAMETER_KEYS
 from .fit import FitOptions, FitResult, fit_frame
 
-__all__ = ["FIT_FILES", "FitStageResult", "fit_stage", "fit_job", "read_fit", "FitOutput", "EXIT_DIVERGED",
-           "EXIT_UNRELIABLE"]
+__all__ = ["FitStageResult", "fit_stage", "fit_record", "fit_job", "EXIT_DIVERGED", "EXIT_UNRELIABLE"]
 
-FIT_JSON = "fit.json"
-FIT_FILES = {"record": FIT_JSON, "parameters": "parameters.npz", "mesh": "fit.obj", "mesh_ply": "fit.ply",
-             "shaded": "shaded.png"}
 STEPS = ("read", "fit", "mesh", "report")
 #: Exit status of ``femtools fit`` for a diverged fit (the record is written, marked diverged).
 EXIT_DIVERGED = 4
@@ -70,6 +60,7 @@ def fit_record(r: FitResult, frame, build_dir: str) -> dict:
     from scipy.spatial.transform import Rotation
 
     from ..atomic import json_ready
+    from .fit_report import energy_record
 
     return json_ready({
         "status": r.status, "reason": r.reason, "active_terms": list(r.active_terms),
@@ -84,11 +75,7 @@ def fit_record(r: FitResult, frame, build_dir: str) -> dict:
         "checks": dict(r.checks), "warnings": list(r.warnings),
         "seconds": r.seconds,
         "levels": [lv.summary() for lv in r.levels],
-        "energies": [{"level": lv.level,
-                      "stage1": [dict(h) for h in lv.stage1.energy_history],
-                      "appearance": None if lv.appearance is None else [float(e) for e in lv.appearance.energy_history],
-                      "photometric": None if lv.photometric is None else [dict(h) for h in lv.photometric.energy_history]}
-                     for lv in r.levels],
+        "energies": energy_record(r),
     })
 
 
@@ -164,8 +151,8 @@ def fit_stage(build, frame, out_dir: str | os.PathLike, options: FitOptions | No
         from ..atomic import write_bytes, write_json
 
         buf = io.BytesIO()
-        np.savez(buf, **{k: np.asarray(v) for k, v in (("R", r.R), ("t", r.t), ("alpha", r.alpha), ("beta", r.beta),
-                                                      ("sh", r.sh), ("albedo_coeffs", r.albedo_coeffs)) if v is not None})
+        arrays = {k: getattr(r, k) for k in PARAMETER_KEYS}
+        np.savez(buf, **{k: np.asarray(v) for k, v in arrays.items() if v is not None})
         write_bytes(run.tmp / FIT_FILES["parameters"], buf.getvalue())
         rec = fit_record(r, f, run.record(b.directory))
         rec["warnings"] = list(run.warnings)
@@ -173,7 +160,7 @@ def fit_stage(build, frame, out_dir: str | os.PathLike, options: FitOptions | No
         write_json(run.tmp / FIT_JSON, rec)
     out = {k: run.final(v) for k, v in paths.items()}
     out.update(record=run.final(FIT_JSON), parameters=run.final(FIT_FILES["parameters"]),
-               report=run.final("qa") / "index.html")
+               report=run.final(FIT_FILES["report"]))
     return FitStageResult(out_dir=run.out_dir, seconds=run.seconds, warnings=tuple(run.warnings), fit=r, paths=out)
 
 
@@ -221,39 +208,3 @@ def fit_job(build, job: dict, out_dir: Path) -> dict:
     o = build_options(FitOptions, dict(job.get("options") or {}))
     r = fit_stage(build, job["frame"], out_dir, o, frame_index=job.get("index"), landmarks=job.get("landmarks"))
     return r.summary()
-
-
-@dataclass(frozen=True)
-class FitOutput:
-    """A ``femtools fit`` output read back by :func:`read_fit`."""
-
-    directory: Path
-    record: dict
-    R: np.ndarray
-    t: np.ndarray
-    alpha: np.ndarray
-    beta: np.ndarray
-    sh: np.ndarray | None
-    albedo_coeffs: np.ndarray | None
-
-    @property
-    def status(self) -> str:
-        return self.record["status"]
-
-
-def read_fit(directory: str | os.PathLike) -> FitOutput:
-    """Read a ``femtools fit`` output; InputError naming the folder or the bad file."""
-    d, rec = open_output(directory, FIT_JSON, "fit")
-    p = d / FIT_FILES["parameters"]
-    try:
-        with np.load(p, allow_pickle=False) as z:
-            arr = {k: np.array(z[k]) for k in z.files}
-    except FileNotFoundError:
-        raise InputError(p, "missing: the fit output is incomplete") from None
-    except (OSError, ValueError) as exc:
-        raise InputError(p, f"cannot be read ({exc})") from None
-    for k in ("R", "t", "alpha", "beta"):
-        if k not in arr:
-            raise InputError(p, f"lacks {k}")
-    return FitOutput(directory=d, record=rec, R=arr["R"], t=arr["t"], alpha=arr["alpha"], beta=arr["beta"],
-                     sh=arr.get("sh"), albedo_coeffs=arr.get("albedo_coeffs"))

@@ -75,10 +75,9 @@ from .contours import contour_landmarks
 from .energies import FitTermsOptions, FrameProblem, core_subset
 from .landmarks_depth import StageFit, model_rows
 from .params import pack, unpack
-from .photometric_samples import SAMPLE_KINDS, ColorImage, ColorSamples, color_samples
+from .photometric_samples import ColorImage, ColorSamples, color_samples
 
-__all__ = ["PhotometricOptions", "SAMPLE_KINDS", "ColorImage", "ColorSamples", "PhotometricProblem", "color_samples",
-           "refine_photometric"]
+__all__ = ["PhotometricOptions", "PhotometricProblem", "refine_photometric"]
 
 _LOSSES = ("linear", "huber", "soft_l1", "cauchy", "arctan")
 

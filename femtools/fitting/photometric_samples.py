@@ -1,7 +1,6 @@
 """Samples of the photometric term (stage 5): the colour image prepared for sampling
 (:class:`ColorImage`) and which pixels or surface points the term compares (:func:`color_samples`),
-chosen per round from the ray-cast renderer and fixed during LM. Split from :mod:`.photometric`,
-which re-exports these names."""
+chosen per round from the ray-cast renderer and fixed during LM. Split from :mod:`.photometric`."""
 
 from __future__ import annotations
 

@@ -1,13 +1,13 @@
 """``femtools datasets check`` for the RGB-D datasets: Biwi and FaceWarehouse TrainingPose.
 
 The checkers have the signature of those in :mod:`femtools.datasets.manifest`,
-``check(path, manifest, checks)``, where ``checks`` has ``add(check, ok, detail)`` and
-``count(check, got, release)``, a ``strict`` flag and ``progress(done, total, label)``; they read
-headers, file sizes and run lengths, and decode one frame per sequence. A Biwi depth ``.bin`` is
-run-length coded, so a file cut short or corrupted in any frame is found only by walking its run
-headers (:func:`scan_depth_bin`: no pixel is decoded, about 1 ms per 640x480 frame), which every
+``check(path, manifest, checks)``, where ``checks`` is a :class:`~femtools.datasets.manifest.Checks`
+(``add(check, ok, detail)``, ``count(check, got, release)``, a ``strict`` flag and
+``progress(done, total, label)``); they read headers, file sizes and run lengths, and decode one
+frame per sequence. A Biwi depth ``.bin`` is run-length coded, so a file cut short or corrupted in
+any frame is found only by walking its run headers (:func:`scan_depth_bin`: no pixel is decoded, about 1 ms per 640x480 frame), which every
 frame gets. :data:`CHECKERS` maps manifest names to the checkers and :func:`detect` tells whether a
-folder is one of these datasets, for ``detect_dataset``.
+folder is one of these datasets; :mod:`femtools.datasets_check` runs them.
 """
 
 from __future__ import annotations

@@ -63,8 +63,8 @@ def fit_frame_appearance(level, frame, R, t, alpha, beta, options, *, albedo_coe
     -------
     AppearanceFit
     """
-    from ..fitting.appearance import fit_appearance, pixel_samples
-    from ..fitting.appearance_pixels import face_pixel_mask
+    from ..fitting.appearance import fit_appearance
+    from ..fitting.appearance_pixels import face_pixel_mask, pixel_samples
     from ..geometry.camera import Pose
     from ..geometry.raycast import Renderer
 

@@ -170,9 +170,8 @@ def _joint_albedo(kfs, alpha, level, options):
     """Lighting per keyframe, one albedo for all, alternated (module docstring, step 3)."""
     from scipy.linalg import cho_factor, cho_solve
 
-    from ..fitting.appearance import fit_lighting, pixel_samples
-    from ..fitting.appearance_linear import albedo_vertices
-    from ..fitting.appearance_pixels import albedo_model_arrays, face_pixel_mask
+    from ..fitting.appearance_linear import albedo_vertices, fit_lighting
+    from ..fitting.appearance_pixels import albedo_model_arrays, face_pixel_mask, pixel_samples
     from ..geometry.camera import Pose
     from ..geometry.raycast import Renderer
 

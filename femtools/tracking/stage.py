@@ -108,8 +108,8 @@ def track_stage(build, sequence: str | os.PathLike, out_dir: str | os.PathLike, 
         trackable frame. Nothing is written then.
     """
     from ..fitting.build import FULL, load_fit_build
+    from ..rgbd.open import open_sequence
     from .report import OverlayVideo, overlay_image, png_of, track_report
-    from .sequence import open_sequence
     from .track import _identity, track
 
     with run_stage("track", out_dir, options, TrackOptions, marker=TRACK_JSON, what="track output", steps=STEPS,

@@ -231,8 +231,8 @@ def track(build, sequence, options: TrackOptions | None = None, *, identity: Ide
         No frame could be fitted (none has enough landmarks, or every one before a stop was
         unreadable), or frames of changing size or out of order.
     """
+    from ..rgbd.open import open_sequence
     from ..stage import resolve_options
-    from .sequence import open_sequence
 
     o = resolve_options(options, TrackOptions)
     if not hasattr(sequence, "__getitem__"):

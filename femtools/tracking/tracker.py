@@ -446,7 +446,7 @@ class Tracker:
         return v
 
     def _lighting(self, fd, pairs):
-        from ..fitting.appearance import fit_lighting
+        from ..fitting.appearance_linear import fit_lighting
 
         rig, o = self.rig, self.options
         if rig.albedo is None:
