@@ -8,11 +8,12 @@ from pathlib import Path
 
 import pytest
 
-from femtools.batch.fingerprint import digest, job_key_parts, rerun_reasons
+from femtools.batch.fingerprint import job_key_parts, rerun_reasons
 from femtools.batch.kinds import DEFAULT_KINDS, JobKind, JobKindError, resolve_kinds
 from femtools.batch.manifest import read_manifest
 from femtools.batch.options import BatchOptions
 from femtools.errors import InputError, OptionsError
+from femtools.provenance import digest
 
 KINDS = resolve_kinds({"echo": JobKind("echo", "json:dumps", paths=("frame",), optional_paths=("landmarks",),
                                        fields=("index",))})

@@ -9,9 +9,10 @@ import pytest
 from click.testing import CliRunner
 
 from femtools.errors import InputError, OptionsError
+from femtools.uv.artifacts import UV_FILES, pc_file
 from femtools.uv.bake import sample_texture
 from femtools.uv.model_uv import model_uv
-from femtools.uv.stage import UV_FILES, UVOptions, pc_file, uv_stage
+from femtools.uv.stage import UVOptions, uv_stage
 from femtools.uv.unwrap import unwrap_disc
 from tests import transfer_fixtures as tf
 

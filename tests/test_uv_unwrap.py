@@ -4,13 +4,9 @@ import numpy as np
 import pytest
 
 from femtools.errors import InputError
-from femtools.uv.unwrap import (
-    UV_PAD,
-    boundary_self_intersections,
-    jacobian_singular_values,
-    signed_uv_areas,
-    unwrap_disc,
-)
+from femtools.uv.quality import boundary_self_intersections, jacobian_singular_values, signed_uv_areas
+from femtools.uv.solvers import UV_PAD
+from femtools.uv.unwrap import unwrap_disc
 from tests import transfer_fixtures as tf
 
 

@@ -22,11 +22,11 @@ from pathlib import Path
 from .. import __version__
 from ..errors import InputError
 from ..fitting.build import BUILD_FOLDERS
-from ..provenance import digest, input_fingerprint
+from ..provenance import input_fingerprint
 from .kinds import JobKind
 from .manifest import Job
 
-__all__ = ["BUILD_FOLDERS", "build_fingerprint", "job_key_parts", "digest", "rerun_reasons"]
+__all__ = ["build_fingerprint", "job_key_parts", "rerun_reasons"]
 
 
 

@@ -32,8 +32,10 @@ from typing import Callable, Mapping
 from .. import __version__
 from ..atomic import check_replaceable, read_json, write_json
 from ..errors import InputError
+from ..fitting.build import BUILD_FOLDERS
+from ..provenance import digest
 from ..stage import StageResult, record_path, resolve_options
-from .fingerprint import BUILD_FOLDERS, build_fingerprint, digest, job_key_parts, rerun_reasons
+from .fingerprint import build_fingerprint, job_key_parts, rerun_reasons
 from .job import ERRORS_DIR, JOB_JSON, JOBS_DIR, JobRecord, JobTask
 from .kinds import resolve_kinds
 from .manifest import read_manifest

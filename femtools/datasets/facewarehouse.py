@@ -31,16 +31,13 @@ from ..geometry.orientation import orient_outward
 from ..mesh import PolyMesh, read_obj, read_obj_vertices
 from ..mesh.obj import ObjWriter
 from ..mesh.types import polygon_sizes
-from .shape_bs import HEADER_BYTES, read_shape_bs, read_shape_bs_header, read_shape_bs_into, write_shape_bs
+from .shape_bs import HEADER_BYTES, read_shape_bs_header, read_shape_bs_into, write_shape_bs
 from .stacked import TesterStack
 
 __all__ = [
     "FaceWarehouseData",
     "read_facewarehouse",
     "write_facewarehouse",
-    "read_shape_bs",
-    "write_shape_bs",
-    "read_shape_bs_header",
     "list_testers",
     "infer_unit",
     "HEAD_SIZE_MM",

@@ -24,14 +24,13 @@ from ..atomic import save_npy
 from ..errors import OptionsError
 from ..options import opt
 from ..stage import StageResult, StageRun, run_stage
-from .artifacts import MODEL_FILES, MODEL_JSON, read_model
+from .artifacts import MODEL_FILES, MODEL_JSON
 from .bilinear import BilinearModel, BuildOptions, hosvd_info, model_from_hosvd
 from .bundle import write_bundle_files
 from .decomposition import HosvdResult, check_tensor, eigenbasis, mode_grams, mode_product_core
 from .recon_qa import ReconQA, ResidualAccumulator, grid_errors, resolve_grid, sample_vertices
 
-__all__ = ["BuildModelOptions", "BuildModelResult", "build_model_stage", "build_from_tensor", "write_stage_output",
-           "MODEL_FILES", "MODEL_JSON", "read_model"]
+__all__ = ["BuildModelOptions", "BuildModelResult", "build_model_stage", "build_from_tensor", "write_stage_output"]
 
 #: the steps of a build (paper II-A: mode Gram matrices and their eigenvectors, then the core)
 STEPS = ("read", "gram_eigen", "core", "qa_grid", "write")

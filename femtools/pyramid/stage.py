@@ -32,11 +32,10 @@ from ..atomic import write_json
 from ..errors import OptionsError
 from ..options import opt
 from ..stage import StageResult, run_stage
-from .artifacts import LEVEL_MAP, MAPS_BETWEEN, PYRAMID_JSON, PyramidOutput, level_dirname, read_pyramid
+from .artifacts import LEVEL_MAP, MAPS_BETWEEN, PYRAMID_JSON, level_dirname
 from .decimate import DEFAULT_METHOD, Method
 
-__all__ = ["DecimateOptions", "DecimateResult", "decimate_stage", "build_pyramid", "Pyramid", "PYRAMID_JSON",
-           "read_pyramid", "PyramidOutput"]
+__all__ = ["DecimateOptions", "DecimateResult", "decimate_stage", "build_pyramid", "Pyramid"]
 
 STEPS = ("read", "decimate", "quality", "carry", "report")
 

@@ -35,10 +35,9 @@ from ..options import opt
 from ..reporting.figures import LOOP_COLORS
 from ..reporting.report import Report
 from ..stage import StageResult, run_stage
-from .artifacts import QA_FILES, QA_JSON, QAOutput, read_qa
+from .artifacts import QA_FILES, QA_JSON
 
-__all__ = ["QAOptions", "QAResult", "qa_stage", "detect_kind", "mesh_warnings", "QA_FILES", "QA_JSON", "QAOutput",
-           "read_qa"]
+__all__ = ["QAOptions", "QAResult", "qa_stage", "detect_kind", "mesh_warnings"]
 
 STAGE = "qa"
 STEPS = ("read", "stats", "figures", "write")
@@ -149,7 +148,8 @@ def _load_mesh(path: Path, options: QAOptions) -> _Subject:
 
 def _load_facewarehouse(root: Path, options: QAOptions) -> _Subject:
     from ..conventions import TO_MM
-    from ..datasets.facewarehouse import infer_unit, list_testers, read_shape_bs_header
+    from ..datasets.facewarehouse import infer_unit, list_testers
+    from ..datasets.shape_bs import read_shape_bs_header
     from ..mesh import read_obj, read_obj_vertices
 
     testers = list_testers(root)

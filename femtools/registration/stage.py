@@ -33,8 +33,7 @@ from .landmarks import LandmarkFitOptions
 from .laplacian import LaplacianOptions
 from .results import StepResult
 
-__all__ = ["RegisterOptions", "RegisterResult", "register_stage", "default_landmark_paths", "STEP_NAMES",
-           "REGISTRATION_JSON"]
+__all__ = ["RegisterOptions", "RegisterResult", "register_stage", "default_landmark_paths"]
 
 _SCHEMA = {"schema": "femtools.registration", "version": 1}
 STEPS = ("read", "landmarks", "dense", "laplacian", "write")

@@ -26,12 +26,10 @@ import numpy as np
 from ..errors import InputError, OptionsError
 from ..options import opt
 from ..stage import StageResult, run_stage
-from .artifacts import SEMANTICS_FILE, read_semantics_output
-from .carry import carry_semantics
+from .artifacts import SEMANTICS_FILE
 from .schema import Semantics
 
-__all__ = ["SemanticsOptions", "SemanticsResult", "SemanticsInputs", "semantics_stage", "carry_semantics",
-           "SEMANTICS_FILE", "read_semantics_output"]
+__all__ = ["SemanticsOptions", "SemanticsResult", "SemanticsInputs", "semantics_stage"]
 
 STEPS = ("make", "check", "write")
 

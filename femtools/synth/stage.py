@@ -28,10 +28,9 @@ from ..errors import OptionsError
 from ..landmarks import Landmarks, write_landmarks
 from ..options import opt
 from ..stage import StageResult, run_stage
-from .artifacts import RECORDED, SYNTH_FILES, SYNTH_JSON, SynthOutput, read_synth
+from .artifacts import RECORDED, SYNTH_FILES, SYNTH_JSON
 
-__all__ = ["SynthOptions", "SynthResult", "preset_options", "synthesize", "PRESETS", "SYNTH_FILES", "SYNTH_JSON",
-           "SynthOutput", "read_synth"]
+__all__ = ["SynthOptions", "SynthResult", "preset_options", "synthesize", "PRESETS"]
 
 STEPS = ("template", "identities", "expressions", "write_facewarehouse", "donor", "write_donor")
 

@@ -31,10 +31,9 @@ from ..atomic import write_json
 from ..errors import InputError, OptionsError
 from ..options import opt
 from ..stage import StageResult, run_stage
-from .artifacts import TRANSFER_FILES, TRANSFER_JSON, TransferOutput, read_transfer, write_vertex_arrays
+from .artifacts import TRANSFER_FILES, TRANSFER_JSON, write_vertex_arrays
 
-__all__ = ["TransferOptions", "TransferResult", "transfer_stage", "read_transfer", "TransferOutput",
-           "TRANSFER_FILES", "TRANSFER_JSON"]
+__all__ = ["TransferOptions", "TransferResult", "transfer_stage"]
 
 STEPS = ("read", "correspondence", "albedo", "segments", "write")
 

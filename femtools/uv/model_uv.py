@@ -29,7 +29,8 @@ import numpy as np
 
 from ..arrays import readonly_copy
 from ..errors import InputError
-from .unwrap import UVResult, signed_uv_areas
+from .quality import signed_uv_areas
+from .unwrap import UVResult
 
 __all__ = ["ModelUV", "model_uv", "hole_rim_of", "DEGENERATE_UV_AREA", "HOLE_POLICY"]
 

@@ -37,10 +37,10 @@ from ..atomic import save_npy, write_json
 from ..errors import InputError, OptionsError
 from ..options import opt
 from ..stage import StageResult, run_stage
-from .artifacts import UV_FILES, UV_JSON, UVOutput, pc_file, read_uv
+from .artifacts import UV_FILES, UV_JSON, pc_file
 from .unwrap import METHODS, UVResult
 
-__all__ = ["UVOptions", "UVStageResult", "uv_stage", "UV_FILES", "UV_JSON", "pc_file", "read_uv", "UVOutput"]
+__all__ = ["UVOptions", "UVStageResult", "uv_stage"]
 
 STEPS = ("read", "unwrap", "model_uv", "rasterize", "bake", "qa")
 

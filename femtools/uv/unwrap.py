@@ -43,19 +43,15 @@ from ..arrays import readonly_copy
 from ..errors import InputError
 from .quality import (
     boundary_half_edges,
-    boundary_self_intersections,
     certificate,
     crossing_counts,
     distortion_stats,
-    jacobian_singular_values,
-    max_covering,
     signed_uv_areas,
 )
 from .solvers import UV_PAD, lscm, normalise, repair_locally, slim_conformal, tutte, upright, xatlas_charts
 from .topology import DonorTopology, donor_topology, fill_holes
 
-__all__ = ["UVResult", "unwrap_disc", "check_disc", "signed_uv_areas", "jacobian_singular_values",
-           "distortion_stats", "boundary_self_intersections", "max_covering", "METHODS", "UV_PAD"]
+__all__ = ["UVResult", "unwrap_disc", "check_disc", "METHODS"]
 
 METHODS = ("lscm", "xatlas")
 
