@@ -12,7 +12,8 @@ The path of one frame, top down (docs/fitting.md tells it in words):
   :mod:`.landmarks_depth` (``fit_landmarks_depth -> StageFit``), :mod:`.init` (the rigid start),
   :mod:`.energies` (residual blocks with analytic Jacobians), :mod:`.params` (the parameter
   layout, rotations), :mod:`.association` (depth pairs), :mod:`.contours` (the contour picks
-  from the parameters, by :mod:`femtools.geometry.silhouette`'s rule).
+  from the parameters, by :mod:`femtools.geometry.silhouette`'s rule); :mod:`.rounds` (the round
+  loop: associate, then LM, test convergence; stage 1's, stage 5's and the tracker's).
 - Stages 3-4, SH lighting and albedo: :mod:`.appearance` (alternation), :mod:`.appearance_linear`
   (the linear solves), :mod:`.appearance_joint` (joint Gauss-Newton), :mod:`.appearance_pixels`
   (the face's pixels and their samples).

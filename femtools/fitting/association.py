@@ -1,4 +1,4 @@
-"""Depth for the stage-1 fit: normals of the depth map, projective association with rejection.
+"""Depth for the fits: normals of the depth map, projective association with rejection.
 
 The point-to-plane term of :mod:`.energies` compares model points with measured depth points
 ``q`` along a plane normal ``n``; this module finds the pairs once per round:
@@ -10,6 +10,9 @@ The point-to-plane term of :mod:`.energies` compares model points with measured 
   barycentric combination of a triangle's corners.
 - :func:`associate`: each visible model vertex with the depth where it projects (bilinear or
   nearest pixel).
+- :func:`associate_depth`: the one dispatcher of the fits (stage 1, the photometric refinement,
+  the keyframe identity): the posed model's visibility in the depth camera, then one of the two
+  by ``terms.depth_association``.
 - Rejection beyond ``max_distance_mm`` (point-to-plane) and ``max_normal_angle_deg``
   (:func:`femtools.geometry.surface.reject_pairs`); :func:`subsample_pairs` thins dense pairs.
 """
@@ -23,7 +26,8 @@ import numpy as np
 
 from ..geometry.camera import Camera, Pose
 
-__all__ = ["DepthMap", "DepthPairs", "depth_normals", "associate", "associate_pixels", "subsample_pairs"]
+__all__ = ["DepthMap", "DepthPairs", "depth_normals", "associate", "associate_pixels", "associate_depth",
+           "subsample_pairs"]
 
 
 def depth_normals(points: np.ndarray, *, step: int = 1) -> np.ndarray:
@@ -234,6 +238,12 @@ class DepthPairs:
     def __len__(self) -> int:
         return int(self.vertex.shape[0])
 
+    @property
+    def keys(self) -> np.ndarray:
+        """``(j,) int64``: what identifies a pair from one association to the next, its depth pixel
+        (pixel association, ``c = 3``) or its vertex (vertex association, ``c = 1``)."""
+        return self.vertex[:, 0] if self.vertex.shape[1] == 1 else self.pixel
+
 
 def associate(depth: DepthMap, vertex: np.ndarray, X: np.ndarray, N: np.ndarray, *, max_distance_mm: float,
               max_normal_angle_deg: float, normals: str = "model", lookup: str = "bilinear") -> DepthPairs:
@@ -318,6 +328,46 @@ def associate_pixels(depth: DepthMap, hits, F: np.ndarray, X: np.ndarray, *, max
                         max_normal_angle_deg=max_normal_angle_deg)
     return DepthPairs(vertex=corners[keep], bary=bary[keep], q=q[keep], n=np.ascontiguousarray(n[keep]),
                       pixel=pix[keep], n_candidates=int(ok.sum()))
+
+
+def associate_depth(depth: DepthMap, renderer, model, V: np.ndarray, R: np.ndarray, t: np.ndarray, terms,
+                    max_distance_mm: float) -> DepthPairs:
+    """The depth pairs of a posed model: the fits' one projective association (module docstring).
+
+    Parameters
+    ----------
+    depth : DepthMap
+    renderer : Renderer
+        The ray-cast renderer of ``model.faces`` in ``depth.camera``
+        (:class:`femtools.geometry.raycast.Renderer`).
+    model : BilinearModel
+        Its ``faces (m, 3) int64``.
+    V : (n, 3) float64, mm
+        The model's vertices (model frame) at the current ``alpha, beta``.
+    R : (3, 3) float64
+        Model-to-colour-camera rotation.
+    t : (3,) float64, mm
+    terms : FitTermsOptions
+        ``depth_association`` (``"pixel"``: :func:`associate_pixels` on the cast; ``"vertex"``:
+        :func:`associate` on the front-facing visible vertices), ``depth_lookup``,
+        ``depth_normals``, ``depth_max_normal_angle_deg``.
+    max_distance_mm : float, mm
+        The point-to-plane rejection gate.
+
+    Returns
+    -------
+    DepthPairs
+    """
+    from ..geometry.surface import vertex_normals
+
+    pose_d = depth.color_to_depth.compose(Pose(R, t))
+    rej = dict(max_distance_mm=max_distance_mm, max_normal_angle_deg=terms.depth_max_normal_angle_deg,
+               normals=terms.depth_normals)
+    if terms.depth_association == "pixel":
+        return associate_pixels(depth, renderer.cast(V, pose_d), model.faces, V @ R.T + t, **rej)
+    vis = np.flatnonzero(renderer.visible_vertices(V, pose_d, front_facing=True))
+    N = vertex_normals(V, model.faces)[vis] @ R.T
+    return associate(depth, vis, V[vis] @ R.T + t, N, lookup=terms.depth_lookup, **rej)
 
 
 def subsample_pairs(pairs: DepthPairs, k: int) -> tuple[DepthPairs, float]:

@@ -18,20 +18,21 @@ short outer loop that re-associates the depth pairs and the contour vertices:
    ``iterations_per_round`` LM steps on all unknowns together. The first rounds reject pairs
    beyond ``coarse_distance_mm`` (the rigid start of the mean face can be a centimetre off), the
    later ones at ``terms.depth_max_distance_mm`` (3 mm).
-3. Stop when a round at the final rejection distance moved no model point by more than
-   ``motion_tol_mm``, or its LM converged and fewer than ``association_tol`` of the pairs
-   changed; else after ``rounds`` rounds (a handful, not the
-   hundreds of pose/shape alternations of registration step 1).
+3. Stop when a round at the final rejection distance, after another one there, moved no model
+   point by more than ``motion_tol_mm``, or its LM converged and fewer than ``association_tol``
+   of the pairs changed; else after ``rounds`` rounds (a handful, not the hundreds of
+   pose/shape alternations of registration step 1). The loop is :func:`.rounds.solve_rounds`;
+   these rules are its :class:`~.rounds.RoundsCriteria`.
 
 Without depth (none measured, or ``use_depth=False``) the rounds only re-pick the contour
 vertices, which move over the surface as the pose changes: at most ``contour_rounds_no_depth``
 LMs on landmarks, contours and priors, each followed by picking again at its result, stopping
-as soon as that keeps every pick (one LM when there is no contour term). A fit started from a
-previous fit (tracking) starts from its picks, and by default makes one round (the picks at its
-end start the next frame's fit): 2 ms at the 2K level. The landmark-only fit uses the back-face visibility of the
-contour lines by default (:data:`LandmarksDepthOptions.contour_visibility`): it touches only the
-rows of the 66 landmarks and the contour lines' one-ring, never the whole mesh. The result says
-which terms were active.
+as soon as that keeps every pick or returns to earlier ones (one LM when there is no contour
+term). A fit started from a previous fit (tracking) starts from its picks, and by default makes
+one round (the picks at its end start the next frame's fit). The landmark-only fit uses the
+back-face visibility of the contour lines by default (:data:`LandmarksDepthOptions.contour_visibility`):
+it touches only the rows of the 66 landmarks and the contour lines' one-ring, never the whole
+mesh. The result says which terms were active.
 """
 
 from __future__ import annotations
@@ -47,11 +48,12 @@ from ..errors import InputError, OptionsError
 from ..geometry.camera import Pose
 from ..geometry.silhouette import GRAZING_COS
 from ..options import opt
-from .association import DepthMap, DepthPairs, associate, associate_pixels, subsample_pairs
+from .association import DepthMap, DepthPairs, associate_depth, subsample_pairs
 from .contours import ContourSelector, CoreRows, contour_landmarks, image_contour_normals
 from .energies import FitTermsOptions, FrameProblem
 from .init import MIN_LANDMARKS, RigidInit, inner_landmarks, rigid_init
 from .params import pack, unpack
+from .rounds import Correspondences, RoundsCriteria, solve_rounds
 
 __all__ = ["LandmarksDepthOptions", "StageFit", "fit_landmarks_depth", "face_region", "contour_selector"]
 
@@ -270,6 +272,96 @@ def contour_selector(model, semantics, grazing_cos: float = GRAZING_COS) -> Cont
     return per_model[key]
 
 
+class _Rounds:
+    """Stage 1's correspondences and problem (:func:`~.rounds.solve_rounds`' ``associate`` and
+    ``make_problem``): the depth pairs and contour picks at the current parameters, then the
+    :class:`~.energies.FrameProblem` at them. ``timings`` gathers ``associate`` and ``contours``."""
+
+    def __init__(self, model, frame, L, semantics, o: LandmarksDepthOptions, init, has_depth: bool, timings: dict):
+        from ..geometry.raycast import Renderer
+
+        self.model, self.o, self.terms, self.has_depth, self.timings = model, o, o.terms, has_depth, timings
+        self.cam = frame.color_camera
+        self.lv = np.asarray(semantics.landmarks, np.int64)
+        self.L = L
+        self.active = set()
+        # the contour term: only with detected contour points that have an image normal
+        U = contour_landmarks(frame) if self.terms.use_contours else None
+        self.use_c = U is not None and len(semantics.contours) == len(U) and \
+            bool(np.isfinite(image_contour_normals(U)).any())
+        self.U = U if self.use_c else None
+        self.warm = False
+        if self.use_c:
+            t0 = time.perf_counter()
+            self.selector = contour_selector(model, semantics, o.contour_grazing_cos)
+            vis = o.contour_visibility
+            self.visibility = vis if vis != "auto" else ("raycast" if has_depth else "backface")
+            self.color_renderer = Renderer(self.cam, model.faces) if self.visibility == "raycast" else None
+            timings["contours"] += time.perf_counter() - t0
+            # a landmark-only fit started from a previous fit of this model (tracking) starts from its
+            # picks, made at the parameters it ended with (vertices of another level fail the test)
+            self.warm = not has_depth and isinstance(init, StageFit) and init.contour_vertices is not None and \
+                self.selector.on_lines(init.contour_vertices)
+            self.start_picks = np.array(init.contour_vertices, dtype=np.int64) if self.warm else None
+        if has_depth:
+            t0 = time.perf_counter()
+            self.dmap = DepthMap.from_frame(frame)
+            # visibility in the camera that measured the depth
+            self.renderer = Renderer(self.dmap.camera, model.faces)
+            timings["associate"] += time.perf_counter() - t0
+        # where the problems gather their core rows (the depth pairs' are the model's)
+        self.rows_from = model_rows(model) if has_depth else \
+            (self.selector.core_rows if self.use_c else landmark_rows(model, semantics))
+
+    def pick(self, alpha, beta, R, t, V=None) -> np.ndarray:
+        t0 = time.perf_counter()
+        visible = None
+        if self.visibility == "raycast":
+            V = self.model.synthesize(alpha, beta) if V is None else V
+            visible = self.color_renderer.visible_vertices(V, Pose(R, t))
+        out = self.selector.select(alpha, beta, R, t, visibility=self.visibility, visible=visible, V=V)
+        self.timings["contours"] += time.perf_counter() - t0
+        return out
+
+    def associate(self, x, k: int, gate_mm: float) -> Correspondences:
+        R, t, alpha, beta = unpack(x, self.model)
+        V = pairs = picks = None
+        if self.has_depth:
+            t0 = time.perf_counter()
+            V = self.model.synthesize(alpha, beta)
+            pairs = associate_depth(self.dmap, self.renderer, self.model, V, R, t, self.terms, gate_mm)
+            self.timings["associate"] += time.perf_counter() - t0
+        if self.use_c:
+            picks = self.start_picks if k == 0 and self.warm else self.pick(alpha, beta, R, t, V)
+        return Correspondences(depth=pairs, contours=picks)
+
+    def problem(self, corr: Correspondences) -> FrameProblem:
+        used, wd = (None, 1.0) if corr.depth is None else subsample_pairs(corr.depth, self.terms.depth_max_pairs)
+        problem = FrameProblem(self.model, self.cam, self.lv, self.L, used, self.terms, depth_weight=wd,
+                               contour_vertices=corr.contours, contour_landmarks=self.U, core_rows=self.rows_from,
+                               # without depth, the rows of the stored float32 core: LM's evaluations are
+                               # GEMVs over ~66 rows, 3x faster in float32 (fits 0.02 mm from float64's)
+                               widen_below=200 if self.has_depth else 0)
+        self.active.update(problem.terms)
+        return problem
+
+    def criteria(self) -> RoundsCriteria:
+        """With depth: the gate schedule, then the motion and association tests on two rounds at the
+        final gate. Without: rounds only while the contour picks change (module docstring)."""
+        o = self.o
+        if self.has_depth:
+            return RoundsCriteria(max_rounds=o.rounds, gates_mm=tuple(o.coarse_distance_mm),
+                                  final_gate_mm=self.terms.depth_max_distance_mm, motion_tol_mm=o.motion_tol_mm,
+                                  association_tol=o.association_tol, settle_rounds=1)
+        if not self.use_c:
+            return RoundsCriteria(max_rounds=1)
+        # the picks at the fitted parameters are the next round's, and the fit's own at the end; the
+        # same picks again are the problem LM solved, or a cycle (picks A give a fit that picks B,
+        # whose fit picks A again), which more rounds would not leave
+        return RoundsCriteria(max_rounds=o.contour_rounds_warm if self.warm else o.contour_rounds_no_depth,
+                              stop_on_repeat=True, final_association=True)
+
+
 def fit_landmarks_depth(model, frame, semantics, options: LandmarksDepthOptions | None = None, *,
                         init: RigidInit | StageFit | None = None) -> StageFit:
     """Fit pose, ``alpha`` and ``beta`` to a frame's landmarks and depth (module docstring).
@@ -298,9 +390,7 @@ def fit_landmarks_depth(model, frame, semantics, options: LandmarksDepthOptions 
     InputError
         Fewer than 6 valid inner landmarks, semantics of another mesh, no landmarks.
     """
-    from ..geometry.raycast import Renderer
-    from ..geometry.surface import vertex_normals
-    from ..solvers.lm import LMOptions, levenberg_marquardt
+    from ..solvers.lm import LMOptions
 
     t_start = time.perf_counter()
     o = options or LandmarksDepthOptions()
@@ -312,140 +402,31 @@ def fit_landmarks_depth(model, frame, semantics, options: LandmarksDepthOptions 
     L = inner_landmarks(frame)
     if np.isfinite(L).all(axis=1).sum() < MIN_LANDMARKS:
         raise InputError(frame.source, f"fewer than {MIN_LANDMARKS} valid inner landmarks")
-    lv = np.asarray(semantics.landmarks, np.int64)
     has_depth = bool(o.use_depth and np.isfinite(frame.depth).any())
-    terms = o.terms
-    cam = frame.color_camera
     timings = {"init": 0.0, "associate": 0.0, "contours": 0.0, "solve": 0.0}
-    # the contour term: only with detected contour points that have an image normal
-    U = contour_landmarks(frame) if terms.use_contours else None
-    use_c = U is not None and len(semantics.contours) == len(U) and bool(np.isfinite(image_contour_normals(U)).any())
-    if use_c:
-        t0 = time.perf_counter()
-        selector = contour_selector(model, semantics, o.contour_grazing_cos)
-        visibility = o.contour_visibility if o.contour_visibility != "auto" else ("raycast" if has_depth else "backface")
-        color_renderer = Renderer(cam, model.faces) if visibility == "raycast" else None
-        timings["contours"] += time.perf_counter() - t0
     rigid = None
     if init is None:
         rigid = init = rigid_init(model, frame, semantics, use_depth=has_depth)
         timings["init"] = rigid.seconds
-    R, t, alpha, beta = _start(model, init)
-    x = pack(R, t, alpha, beta)
+    rounds = _Rounds(model, frame, L, semantics, o, init, has_depth, timings)
+    max_iter, ftol = (o.iterations_per_round, o.tol) if has_depth else (o.iterations_no_depth, o.tol_no_depth)
+    res = solve_rounds(rounds.associate, rounds.problem, pack(*_start(model, init)), criteria=rounds.criteria(),
+                       lm=LMOptions(max_iter=max_iter, ftol=ftol, xtol=o.tol, gtol=o.tol))
+    timings["solve"] = res.timings["solve"]
     if has_depth:
-        t0 = time.perf_counter()
-        dmap = DepthMap.from_frame(frame)
-        to_depth = dmap.color_to_depth
-        # visibility in the camera that measured the depth
-        renderer = Renderer(dmap.camera, model.faces)
-        timings["associate"] += time.perf_counter() - t0
-    history, starts, n_pairs, active, changes = [], [], [], set(), []
-    iterations, prev, reason, converged = 0, None, "rounds", False
-    picks, seen = None, set()
-    # a landmark-only fit started from a previous fit of this model (tracking) starts from its
-    # picks, made at the parameters it ended with (vertices of another level fail the test)
-    warm = use_c and not has_depth and isinstance(init, StageFit) and init.contour_vertices is not None and \
-        selector.on_lines(init.contour_vertices)
-    if has_depth:
-        n_rounds = o.rounds
-    else:
-        n_rounds = (o.contour_rounds_warm if warm else o.contour_rounds_no_depth) if use_c else 1
-    # where the problems gather their core rows (the depth pairs' are the model's)
-    rows_from = model_rows(model) if has_depth else (selector.core_rows if use_c else landmark_rows(model, semantics))
-
-    def pick(alpha, beta, R, t, V=None):
-        t0 = time.perf_counter()
-        visible = None
-        if visibility == "raycast":
-            V = model.synthesize(alpha, beta) if V is None else V
-            visible = color_renderer.visible_vertices(V, Pose(R, t))
-        out = selector.select(alpha, beta, R, t, visibility=visibility, visible=visible, V=V)
-        timings["contours"] += time.perf_counter() - t0
-        return out
-
-    for k in range(n_rounds):
-        pairs = None
-        final = k >= len(o.coarse_distance_mm)
-        R, t, alpha, beta = unpack(x, model)
-        V = None
-        if has_depth:
-            t0 = time.perf_counter()
-            V = model.synthesize(alpha, beta)
-            pose_d = to_depth.compose(Pose(R, t))
-            thr = terms.depth_max_distance_mm if final else o.coarse_distance_mm[k]
-            rej = dict(max_distance_mm=thr, max_normal_angle_deg=terms.depth_max_normal_angle_deg,
-                       normals=terms.depth_normals)
-            if terms.depth_association == "pixel":
-                pairs = associate_pixels(dmap, renderer.cast(V, pose_d), model.faces, V @ R.T + t, **rej)
-            else:
-                vis = np.flatnonzero(renderer.visible_vertices(V, pose_d, front_facing=True))
-                N = vertex_normals(V, model.faces)[vis] @ R.T
-                pairs = associate(dmap, vis, V[vis] @ R.T + t, N, lookup=terms.depth_lookup, **rej)
-            n_pairs.append(len(pairs))
-            timings["associate"] += time.perf_counter() - t0
-        if use_c and k == 0 and warm:
-            picks = np.array(init.contour_vertices, dtype=np.int64)
-            seen.add(picks.tobytes())
-        elif use_c and (has_depth or picks is None):
-            # with depth, every round picks with its association; without, the first round does
-            # and each round's end picks for the next (below)
-            new = pick(alpha, beta, R, t, V)
-            if picks is not None:
-                changes.append(int((new != picks).sum()))
-            picks = new
-            seen.add(picks.tobytes())
-        t0 = time.perf_counter()
-        used, wd = (None, 1.0) if pairs is None else subsample_pairs(pairs, terms.depth_max_pairs)
-        problem = FrameProblem(model, cam, lv, L, used, terms, depth_weight=wd, contour_vertices=picks,
-                               contour_landmarks=U if use_c else None,
-                               core_rows=rows_from,
-                               # without depth, the rows of the stored float32 core: LM's evaluations are
-                               # GEMVs over ~66 rows, 3x faster in float32 (fits 0.02 mm from float64's)
-                               widen_below=200 if has_depth else 0)
-        active.update(problem.terms)
-        max_iter, ftol = (o.iterations_per_round, o.tol) if has_depth else (o.iterations_no_depth, o.tol_no_depth)
-        lm = levenberg_marquardt(problem, x, retract=problem.retract,
-                                 options=LMOptions(max_iter=max_iter, ftol=ftol, xtol=o.tol, gtol=o.tol,
-                                                   cost_atol=problem.cost_atol))
-        timings["solve"] += time.perf_counter() - t0
-        moved = float(np.abs(problem.posed(lm.x) - problem.posed(x)).max()) if has_depth and problem.rows.size else 0.0
-        x = lm.x
-        starts.append(len(history))
-        history.extend(lm.block_history)
-        iterations += lm.iterations
-        if lm.reason == "not_finite":
-            reason = "not_finite"
-            break
-        if not has_depth:
-            converged, reason = lm.converged, f"lm:{lm.reason}"
-            if use_c:
-                # the picks at the fitted parameters: the next round's, and the fit's own at the end
-                R, t, alpha, beta = unpack(x, model)
-                new = pick(alpha, beta, R, t)
-                changes.append(int((new != picks).sum()))
-                # the same problem as this round's, which LM solved; or a cycle (picks A give a fit
-                # that picks B, whose fit picks A again), which more rounds would not leave
-                done = changes[-1] == 0 or new.tobytes() in seen
-                picks = new
-                seen.add(picks.tobytes())
-                if done:
-                    break
-            continue
-        cur = set(pairs.pixel.tolist()) if terms.depth_association == "pixel" else set(pairs.vertex[:, 0].tolist())
-        if final and prev is not None:
-            changed = len(cur ^ prev) / max(len(cur | prev), 1)
-            if moved <= o.motion_tol_mm or (lm.converged and changed <= o.association_tol):
-                converged, reason = True, "converged"
-                break
-        prev = cur if final else None
-    R, t, alpha, beta = unpack(x, model)
-    rms = problem.block_rms(x)
-    return StageFit(R=R, t=np.array(t), alpha=np.array(alpha), beta=np.array(beta), energy_history=tuple(history),
-                    round_starts=tuple(starts), iterations=int(iterations), rounds=len(starts),
-                    converged=bool(converged), reason=reason, seconds=time.perf_counter() - t_start,
+        converged, reason = res.settled, "converged" if res.settled else res.reason
+    else:  # a fit without depth converged when its last LM did
+        converged, reason = res.lm.converged, "not_finite" if res.reason == "not_finite" else f"lm:{res.lm.reason}"
+    R, t, alpha, beta = unpack(res.x, model)
+    rms = res.problem.block_rms(res.x)
+    picks = res.correspondences.contours
+    return StageFit(R=R, t=np.array(t), alpha=np.array(alpha), beta=np.array(beta),
+                    energy_history=res.energy_history, round_starts=res.round_starts, iterations=res.iterations,
+                    rounds=res.rounds, converged=bool(converged), reason=reason,
+                    seconds=time.perf_counter() - t_start,
                     active_terms=tuple(n for n in ("landmarks", "contours", "depth", "prior_id", "prior_exp")
-                                       if n in active),
-                    n_depth_pairs=tuple(n_pairs), landmark_rms_px=rms.get("landmarks", float("nan")),
-                    depth_rms_mm=rms.get("depth", float("nan")), init=rigid, depth_pairs=pairs,
+                                       if n in rounds.active),
+                    n_depth_pairs=res.n_depth_pairs, landmark_rms_px=rms.get("landmarks", float("nan")),
+                    depth_rms_mm=rms.get("depth", float("nan")), init=rigid, depth_pairs=res.correspondences.depth,
                     timings=timings, contour_rms_px=rms.get("contours", float("nan")),
-                    contour_vertices=None if picks is None else picks.copy(), contour_changes=tuple(changes))
+                    contour_vertices=None if picks is None else picks.copy(), contour_changes=res.contour_changes)

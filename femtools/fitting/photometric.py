@@ -51,7 +51,8 @@ its gradient is exact and LM never increases the cost.
 Each round makes anew what LM keeps fixed, the samples and the depth pairs (stage 1's projective
 association, :mod:`.association`, at ``terms.depth_max_distance_mm``), then takes at most
 ``iterations_per_round`` LM steps on all unknowns; it stops when a round moved 95 % of the samples
-by at most ``motion_tol_mm``.
+by at most ``motion_tol_mm`` (the loop is :func:`.rounds.solve_rounds`; each round's LM starts at
+the last one's damping).
 """
 
 from __future__ import annotations
@@ -70,12 +71,13 @@ from ..model.bilinear import bilinear_jacobians
 from ..options import opt
 from ..solvers.lm import GramBlock, normal_equations
 from ..solvers.losses import robust_rho
-from .association import DepthMap, DepthPairs, associate, associate_pixels, subsample_pairs
+from .association import DepthMap, DepthPairs, associate_depth, subsample_pairs
 from .contours import contour_landmarks
 from .energies import FitTermsOptions, FrameProblem, core_subset
 from .landmarks_depth import StageFit, model_rows
 from .params import pack, unpack
 from .photometric_samples import ColorImage, ColorSamples, color_samples
+from .rounds import Correspondences, RoundsCriteria, solve_rounds
 
 __all__ = ["PhotometricOptions", "PhotometricProblem", "refine_photometric"]
 
@@ -345,20 +347,69 @@ class PhotometricProblem:
         return self.B0 @ (S[self.i_u] @ R.T + t)
 
 
-# ---------------------------------------------------------------------------------------- samples
+# ---------------------------------------------------------------------------------------- the rounds
+class _Rounds:
+    """The photometric rounds' correspondences and problem (:func:`~.rounds.solve_rounds`' ``associate``
+    and ``make_problem``): the colour samples and depth pairs at the current parameters, then the
+    :class:`PhotometricProblem` at them. ``timings`` gathers ``prepare``, ``visibility`` and ``associate``."""
 
-def _associate(dmap, renderer, model, V, R, t, terms: FitTermsOptions) -> DepthPairs:
-    """Stage 1's projective depth association at the final rejection distance."""
-    from ..geometry.surface import vertex_normals
+    def __init__(self, level, frame, start, albedo, sh, region, o: PhotometricOptions, terms: FitTermsOptions,
+                 pairs: DepthPairs | None, widen_below: int):
+        from ..geometry.raycast import Renderer
+        from .init import inner_landmarks
 
-    pose_d = dmap.color_to_depth.compose(Pose(R, t))
-    rej = dict(max_distance_mm=terms.depth_max_distance_mm, max_normal_angle_deg=terms.depth_max_normal_angle_deg,
-               normals=terms.depth_normals)
-    if terms.depth_association == "pixel":
-        return associate_pixels(dmap, renderer.cast(V, pose_d), model.faces, V @ R.T + t, **rej)
-    vis = np.flatnonzero(renderer.visible_vertices(V, pose_d, front_facing=True))
-    N = vertex_normals(V, model.faces)[vis] @ R.T
-    return associate(dmap, vis, V[vis] @ R.T + t, N, lookup=terms.depth_lookup, **rej)
+        model = level.model
+        self.model, self.albedo, self.sh, self.region, self.o = model, albedo, sh, region, o
+        self.first_pairs, self.widen_below, self.active = pairs, widen_below, set()
+        self.lv = np.asarray(level.semantics.landmarks, np.int64)
+        L = inner_landmarks(frame) if frame.landmarks is not None else np.full((self.lv.size, 2), np.nan)
+        if o.landmark_weight == 0:
+            L = np.full_like(L, np.nan)
+        else:
+            terms = replace(terms, landmark_sigma_px=terms.landmark_sigma_px / np.sqrt(o.landmark_weight))
+        self.L, self.terms, self.cam = L, terms, frame.color_camera
+        self.timings = {"prepare": 0.0, "visibility": 0.0, "associate": 0.0, "solve": 0.0}
+        t0 = time.perf_counter()
+        self.image = ColorImage(frame.rgb, o.smooth_px)
+        self.renderer = Renderer(self.cam, model.faces)
+        depth_seen = bool(np.isfinite(frame.depth).any())
+        self.has_depth = bool(o.depth_weight > 0 and depth_seen)
+        self.dmap = DepthMap.from_frame(frame) if depth_seen and (self.has_depth or o.occlusion_mm > 0) else None
+        if self.has_depth:
+            self.d_renderer = Renderer(self.dmap.camera, model.faces)
+        self.timings["prepare"] = time.perf_counter() - t0
+        # the contour term kept at the start's silhouette picks (a level's fit ends with them)
+        picks = getattr(start, "contour_vertices", None)
+        U = contour_landmarks(frame) if terms.use_contours and picks is not None else None
+        self.picks, self.U = (None, None) if U is None else (picks, U)
+
+    def associate(self, x, k: int, gate_mm: float) -> Correspondences:
+        o, dmap = self.o, self.dmap
+        R, t, alpha, beta = unpack(x, self.model)
+        V = self.model.synthesize(alpha, beta)
+        t0 = time.perf_counter()
+        covered = (lambda X: dmap.in_front(X, o.occlusion_mm)) if dmap is not None and o.occlusion_mm > 0 else None
+        samples = color_samples(self.renderer, V, Pose(R, t), self.region, kind=o.samples,
+                                min_view_cos=o.min_view_cos, max_samples=o.max_samples, occluded=covered)
+        self.timings["visibility"] += time.perf_counter() - t0
+        pairs = None
+        if self.has_depth:
+            t0 = time.perf_counter()
+            pairs = self.first_pairs if k == 0 and self.first_pairs is not None else \
+                associate_depth(dmap, self.d_renderer, self.model, V, R, t, self.terms, gate_mm)
+            self.timings["associate"] += time.perf_counter() - t0
+        return Correspondences(depth=pairs, color=samples)
+
+    def problem(self, corr: Correspondences) -> PhotometricProblem:
+        used, wd = (None, 1.0) if corr.depth is None else subsample_pairs(corr.depth, self.terms.depth_max_pairs)
+        # the depth pairs' core rows gathered from the model's vertex-major slabs (landmarks_depth.model_rows)
+        base = FrameProblem(self.model, self.cam, self.lv, self.L, used, self.terms, widen_below=self.widen_below,
+                            depth_weight=wd * self.o.depth_weight, contour_vertices=self.picks,
+                            contour_landmarks=self.U, core_rows=model_rows(self.model) if self.has_depth else None)
+        problem = PhotometricProblem(base, self.image, corr.color, self.albedo, self.sh, self.o,
+                                     widen_below=self.widen_below)
+        self.active.update(problem.terms)
+        return problem
 
 
 # ---------------------------------------------------------------------------------------- the stage
@@ -398,10 +449,8 @@ def refine_photometric(level, frame, start, albedo: np.ndarray, sh: np.ndarray,
         the colour term's cost); ``timings``: ``prepare`` (image), ``visibility``,
         ``associate``, ``solve`` seconds.
     """
-    from ..geometry.raycast import Renderer
     from ..geometry.sh import order_of
-    from ..solvers.lm import LMOptions, levenberg_marquardt
-    from .init import inner_landmarks
+    from ..solvers.lm import LMOptions
 
     t_start = time.perf_counter()
     o = options if options is not None else PhotometricOptions()
@@ -420,79 +469,26 @@ def refine_photometric(level, frame, start, albedo: np.ndarray, sh: np.ndarray,
     region = np.asarray(level.face_region, bool)
     if region.shape != (n,):
         raise InputError("face_region", f"expected ({n},) bool, got {region.shape}")
-    lv = np.asarray(level.semantics.landmarks, np.int64)
-    L = inner_landmarks(frame) if frame.landmarks is not None else np.full((lv.size, 2), np.nan)
-    if o.landmark_weight == 0:
-        L = np.full_like(L, np.nan)
-    else:
-        terms = replace(terms, landmark_sigma_px=terms.landmark_sigma_px / np.sqrt(o.landmark_weight))
-    cam = frame.color_camera
-    timings = {"prepare": 0.0, "visibility": 0.0, "associate": 0.0, "solve": 0.0}
-    t0 = time.perf_counter()
-    image = ColorImage(frame.rgb, o.smooth_px)
-    renderer = Renderer(cam, model.faces)
-    depth_seen = bool(np.isfinite(frame.depth).any())
-    has_depth = bool(o.depth_weight > 0 and depth_seen)
-    dmap = DepthMap.from_frame(frame) if depth_seen and (has_depth or o.occlusion_mm > 0) else None
-    if has_depth:
-        d_renderer = Renderer(dmap.camera, model.faces)
-    timings["prepare"] = time.perf_counter() - t0
-    x = pack(start.R, start.t, start.alpha, start.beta)
-    picks = getattr(start, "contour_vertices", None)
-    U = contour_landmarks(frame) if terms.use_contours and picks is not None else None
-    if U is None:
-        picks = None
-    history, starts, n_pairs, active = [], [], [], set()
-    iterations, reason, converged, mu0 = 0, "rounds", False, LMOptions().mu0
-    for k in range(o.rounds):
-        R, t, alpha, beta = unpack(x, model)
-        V = model.synthesize(alpha, beta)
-        t0 = time.perf_counter()
-        covered = (lambda X: dmap.in_front(X, o.occlusion_mm)) if dmap is not None and o.occlusion_mm > 0 else None
-        samples = color_samples(renderer, V, Pose(R, t), region, kind=o.samples, min_view_cos=o.min_view_cos,
-                                max_samples=o.max_samples, occluded=covered)
-        timings["visibility"] += time.perf_counter() - t0
-        if has_depth:
-            t0 = time.perf_counter()
-            if k > 0 or pairs is None:
-                pairs = _associate(dmap, d_renderer, model, V, R, t, terms)
-            n_pairs.append(len(pairs))
-            timings["associate"] += time.perf_counter() - t0
-        t0 = time.perf_counter()
-        used, wd = (None, 1.0) if not has_depth else subsample_pairs(pairs, terms.depth_max_pairs)
-        # the contour term kept at the start's silhouette picks (a level's fit ends with them), and
-        # the depth pairs' core rows gathered from the model's vertex-major slabs (landmarks_depth.model_rows)
-        base = FrameProblem(model, cam, lv, L, used, terms, widen_below=widen_below, depth_weight=wd * o.depth_weight,
-                            contour_vertices=picks, contour_landmarks=U if picks is not None else None,
-                            core_rows=model_rows(model) if has_depth else None)
-        problem = PhotometricProblem(base, image, samples, A, L_sh, o, widen_below=widen_below)
-        active.update(problem.terms)
-        lm = levenberg_marquardt(problem, x, retract=problem.retract,
-                                 options=LMOptions(max_iter=o.iterations_per_round, ftol=o.tol, xtol=o.tol, gtol=o.tol,
-                                                   cost_atol=problem.cost_atol, mu0=mu0))
-        # the next round starts at this round's final damping, not at mu0: with point samples a
-        # second round from mu0 spent all its steps raising the damping again (measured)
-        mu0 = max(float(lm.mu), LMOptions().mu0)
-        timings["solve"] += time.perf_counter() - t0
-        moved = float(np.percentile(np.linalg.norm(problem.posed(lm.x) - problem.posed(x), axis=1), 95)) \
-            if len(samples) else 0.0
-        x = lm.x
-        starts.append(len(history))
-        history.extend(lm.block_history)
-        iterations += lm.iterations
-        if lm.reason == "not_finite":
-            reason = "not_finite"
-            break
-        if moved <= o.motion_tol_mm:
-            # converged if LM's own tests say so, else no step helps
-            converged, reason = lm.converged, "converged" if lm.converged else "stalled"
-            break
-    R, t, alpha, beta = unpack(x, model)
-    rms = {b.name: float(np.sqrt(np.mean(b.r ** 2))) for b in problem.base.blocks(x, jacobian=False) if b.r.size}
+    rounds = _Rounds(level, frame, start, A, L_sh, region, o, terms, pairs, widen_below)
+    res = solve_rounds(rounds.associate, rounds.problem, pack(start.R, start.t, start.alpha, start.beta),
+                       lm=LMOptions(max_iter=o.iterations_per_round, ftol=o.tol, xtol=o.tol, gtol=o.tol),
+                       criteria=RoundsCriteria(max_rounds=o.rounds, final_gate_mm=rounds.terms.depth_max_distance_mm,
+                                               motion_tol_mm=o.motion_tol_mm, motion_percentile=95.0),
+                       # the next round starts at this round's final damping, not at mu0: with point samples
+                       # a second round from mu0 spent all its steps raising the damping again (measured)
+                       carry_damping=True)
+    rounds.timings["solve"] = res.timings["solve"]
+    converged = res.settled and res.lm.converged
+    # a round that moved nothing ended the rounds: converged if LM's own tests say so, else no step helps
+    reason = ("converged" if converged else "stalled") if res.settled else res.reason
+    R, t, alpha, beta = unpack(res.x, model)
+    rms = {b.name: float(np.sqrt(np.mean(b.r ** 2))) for b in res.problem.base.blocks(res.x, jacobian=False)
+           if b.r.size}
     order = ("landmarks", "depth", "prior_id", "prior_exp", "photometric")
-    return StageFit(R=R, t=np.array(t), alpha=np.array(alpha), beta=np.array(beta), energy_history=tuple(history),
-                    round_starts=tuple(starts), iterations=int(iterations), rounds=len(starts),
-                    converged=bool(converged), reason=reason, seconds=time.perf_counter() - t_start,
-                    active_terms=tuple(n for n in order if n in active), n_depth_pairs=tuple(n_pairs),
+    return StageFit(R=R, t=np.array(t), alpha=np.array(alpha), beta=np.array(beta),
+                    energy_history=res.energy_history, round_starts=res.round_starts, iterations=res.iterations,
+                    rounds=res.rounds, converged=bool(converged), reason=reason,
+                    seconds=time.perf_counter() - t_start,
+                    active_terms=tuple(n for n in order if n in rounds.active), n_depth_pairs=res.n_depth_pairs,
                     landmark_rms_px=rms.get("landmarks", float("nan")), depth_rms_mm=rms.get("depth", float("nan")),
-                    init=None, depth_pairs=pairs if has_depth else None, timings=timings)
+                    init=None, depth_pairs=res.correspondences.depth, timings=rounds.timings)

@@ -10,8 +10,10 @@ every Levenberg-Marquardt step is solved by the Schur complement on ``alpha``
 
 1. Start: each keyframe fitted alone (:func:`~femtools.fitting.landmarks_depth.fit_landmarks_depth`);
    ``alpha`` starts at the mean of their identities.
-2. ``identity_rounds`` rounds: associate each keyframe's depth (the fit's projective pixel
-   association at the final 3 mm gate), then at most ``identity_iterations`` joint LM steps.
+2. ``identity_rounds`` rounds (:func:`femtools.fitting.rounds.solve_rounds`, the joint solve its
+   ``solve`` step): associate each keyframe's depth (the fit's projective association,
+   :func:`~femtools.fitting.association.associate_depth`, at the final 3 mm gate), then at most
+   ``identity_iterations`` joint LM steps.
 3. Albedo: SH lighting per keyframe and one albedo shared by all, alternated as
    :func:`~femtools.fitting.appearance.fit_appearance` alternates them on one frame; the albedo
    solve sums the keyframes' normal equations (each keyframe's data term relative to its own
@@ -39,7 +41,7 @@ def select_keyframes(n_frames: int, k: int) -> list[int]:
 
 
 class _Keyframe:
-    """One keyframe's data and its stage-1 problem at the current association."""
+    """One keyframe's data, state (pose and ``beta``) and its stage-1 problem at the current association."""
 
     def __init__(self, level, frame, fit, terms):
         from ..fitting.association import DepthMap
@@ -54,29 +56,25 @@ class _Keyframe:
         self.R, self.t, self.beta = np.array(fit.R), np.array(fit.t), np.array(fit.beta)
         self.problem = None
 
-    def associate(self, alpha, terms_no_id):
-        from ..fitting.association import associate, associate_pixels, subsample_pairs
-        from ..fitting.energies import FrameProblem
-        from ..geometry.camera import Pose
-        from ..geometry.surface import vertex_normals
+    def associate(self, alpha, gate_mm: float):
+        """The keyframe's depth pairs at ``alpha`` and its own pose and ``beta`` (:func:`~femtools.fitting.association.associate_depth`),
+        None without depth."""
+        from ..fitting.association import associate_depth
 
-        m, o = self.level.model, self.terms
-        used, wd = None, 1.0
-        if self.has_depth:
-            V = m.synthesize(alpha, self.beta)
-            pose_d = self.dmap.color_to_depth.compose(Pose(self.R, self.t))
-            rej = dict(max_distance_mm=o.depth_max_distance_mm, max_normal_angle_deg=o.depth_max_normal_angle_deg,
-                       normals=o.depth_normals)
-            X = V @ self.R.T + self.t
-            if o.depth_association == "pixel":
-                pairs = associate_pixels(self.dmap, self.renderer.cast(V, pose_d), m.faces, X, **rej)
-            else:
-                vis = np.flatnonzero(self.renderer.visible_vertices(V, pose_d, front_facing=True))
-                pairs = associate(self.dmap, vis, X[vis], vertex_normals(V, m.faces)[vis] @ self.R.T,
-                                  lookup=o.depth_lookup, **rej)
-            used, wd = subsample_pairs(pairs, o.depth_max_pairs)
-        self.problem = FrameProblem(m, self.frame.color_camera, self.level.semantics.landmarks, self.L, used,
-                                    terms_no_id, depth_weight=wd)
+        if not self.has_depth:
+            return None
+        m = self.level.model
+        return associate_depth(self.dmap, self.renderer, m, m.synthesize(alpha, self.beta), self.R, self.t,
+                               self.terms, gate_mm)
+
+    def set_problem(self, pairs, terms_no_id):
+        """The keyframe's :class:`~femtools.fitting.energies.FrameProblem` at ``pairs`` (None: no depth term)."""
+        from ..fitting.association import subsample_pairs
+        from ..fitting.energies import FrameProblem
+
+        used, wd = (None, 1.0) if pairs is None else subsample_pairs(pairs, self.terms.depth_max_pairs)
+        self.problem = FrameProblem(self.level.model, self.frame.color_camera, self.level.semantics.landmarks, self.L,
+                                    used, terms_no_id, depth_weight=wd)
 
     def x(self, alpha):
         from ..fitting.params import pack
@@ -88,6 +86,49 @@ class _Keyframe:
 
         R, t, _, beta = unpack(x, self.level.model)
         self.R, self.t, self.beta = R, np.array(t), np.array(beta)
+
+
+class _Joint:
+    """The keyframes' joint problem at their current associations, for the round loop
+    (:func:`~femtools.fitting.rounds.solve_rounds`): each keyframe's own problem, the shared
+    ``alpha``'s prior; ``schur_seconds`` sums the time of the Schur solves."""
+
+    def __init__(self, kfs, model, lambda_id: float, terms_no_id):
+        self.kfs, self.model, self.lambda_id, self.terms_no_id = kfs, model, float(lambda_id), terms_no_id
+        self.schur_seconds = 0.0
+
+    def associate(self, alpha, k: int, gate_mm: float):
+        from ..fitting.rounds import Correspondences
+
+        return Correspondences(frames=tuple(Correspondences(depth=kf.associate(alpha, gate_mm)) for kf in self.kfs))
+
+    def problem(self, corr) -> "_Joint":
+        for kf, c in zip(self.kfs, corr.frames):
+            kf.set_problem(c.depth, self.terms_no_id)
+        return self
+
+
+def _joint_solve(joint: _Joint, alpha, options):
+    """One round's joint solve (:func:`_joint_lm`) as the round loop's ``solve`` step: the keyframes'
+    states move with it, ``alpha`` is the loop's parameters.
+
+    Returns
+    -------
+    LMResult
+        ``block_history``: the joint cost (``"joint"``) at the start and after each accepted step;
+        ``reason``: ``ftol`` when the last accepted step decreased the cost by at most ``options.ftol``
+        of it, else ``max_iter`` or ``no_progress`` (the damping ran away); ``normal`` None.
+    """
+    from ..solvers.lm import LMResult
+
+    alpha, history, it, solve_s = _joint_lm(joint.kfs, alpha, joint.model, joint.lambda_id, options.max_iter,
+                                            ftol=options.ftol)
+    joint.schur_seconds += solve_s
+    done = len(history) > 1 and history[-2] - history[-1] <= options.ftol * history[-2]
+    reason = "ftol" if done else "max_iter" if it >= options.max_iter else "no_progress"
+    return LMResult(x=alpha, cost=history[-1], cost_history=tuple(history), iterations=it, accepted=len(history) - 1,
+                    converged=done, reason=reason, mu=float("nan"), block_history=tuple({"joint": c} for c in history),
+                    normal=None)
 
 
 def _system(kfs, alpha, model, lambda_id, jacobian: bool):
@@ -230,6 +271,8 @@ def fit_identity_keyframes(level, frames, options) -> Identity:
     from dataclasses import replace
 
     from ..fitting.landmarks_depth import fit_landmarks_depth
+    from ..fitting.rounds import RoundsCriteria, solve_rounds
+    from ..solvers.lm import LMOptions
 
     t0 = time.perf_counter()
     frames = list(frames)
@@ -237,22 +280,20 @@ def fit_identity_keyframes(level, frames, options) -> Identity:
         raise InputError("keyframes", "no keyframes to fit")
     model, o = level.model, options.identity_fit
     starts = [fit_landmarks_depth(model, fr, level.semantics, o) for fr in frames]
-    alpha = np.mean([s.alpha for s in starts], axis=0)
     kfs = [_Keyframe(level, fr, s, o.terms) for fr, s in zip(frames, starts)]
-    terms = replace(o.terms, lambda_id=0.0)  # the identity prior once, on the shared alpha
-    history, steps, solve_s = [], 0, 0.0
-    for _ in range(options.identity_rounds):
-        for k in kfs:
-            k.associate(alpha, terms)
-        alpha, h, it, s = _joint_lm(kfs, alpha, model, o.terms.lambda_id, options.identity_iterations)
-        history += h
-        steps += it
-        solve_s += s
+    # the identity prior once, on the shared alpha
+    joint = _Joint(kfs, model, o.terms.lambda_id, replace(o.terms, lambda_id=0.0))
+    # identity_rounds rounds, each at the final gate: the keyframes start from their own fits
+    res = solve_rounds(joint.associate, joint.problem, np.mean([s.alpha for s in starts], axis=0),
+                       lm=LMOptions(max_iter=options.identity_iterations, ftol=1e-7), solve=_joint_solve,
+                       criteria=RoundsCriteria(max_rounds=options.identity_rounds,
+                                               final_gate_mm=o.terms.depth_max_distance_mm))
+    alpha = res.x
     coeffs, light = (None, [None] * len(kfs))
     if level.albedo is not None:
         coeffs, light = _joint_albedo(kfs, alpha, level, options)
-    info = {"keyframes": len(kfs), "lm_steps": steps, "cost_start": float(history[0]), "cost_end": float(history[-1]),
-            "schur_solve_ms": round(solve_s * 1e3, 2)}
+    info = {"keyframes": len(kfs), "lm_steps": res.iterations, "cost_start": float(res.energy_history[0]["joint"]),
+            "cost_end": float(res.energy_history[-1]["joint"]), "schur_solve_ms": round(joint.schur_seconds * 1e3, 2)}
     return Identity(alpha=np.array(alpha), albedo_coeffs=coeffs, method="keyframes",
                     frames=tuple(int(fr.index) for fr in frames), R=tuple(k.R for k in kfs), t=tuple(k.t for k in kfs),
                     beta=tuple(k.beta for k in kfs), sh=tuple(light), seconds=time.perf_counter() - t0, info=info)

@@ -16,7 +16,8 @@ lighting. :meth:`Tracker.push` fits one frame:
 3. **Rigid step** (first round): the pose alone from the upper face's landmarks and depth pairs,
    ``beta`` held at the start (paper II-C: the upper face moves least with expression).
 4. **Pose and beta** jointly by Levenberg-Marquardt (:class:`~.problem.TrackProblem`), with the
-   temporal prior towards the prediction when its weights are on.
+   temporal prior towards the prediction when its weights are on. Steps 2-4 are the rounds of
+   :func:`femtools.fitting.rounds.solve_rounds`.
 5. **Lighting**: first-order SH (the appearance options' order) by robust linear least squares
    on the visible face vertices' colours with the albedo fixed, started from the last frame's
    (:func:`femtools.fitting.appearance.fit_lighting`); then, with ``terms.color_weight > 0``, a
@@ -35,6 +36,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import InputError
+from ..geometry.camera import Pose
 from ..geometry.rotations import matrix_rotvec, rotvec_matrix
 from .identity import Identity, fit_identity_first
 from .options import TrackOptions
@@ -137,6 +139,102 @@ class _State:
     R: np.ndarray
     t: np.ndarray
     beta: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class TrackPairs:
+    """One association of the tracker (:meth:`Tracker._associate`): the depth pairs kept, and the
+    candidates, positions and normals the lighting, the colour term and the final figures read.
+
+    Attributes
+    ----------
+    v : (j,) int64
+        Vertices of the pairs kept (within the gate and the ray gate).
+    q : (j, 3) float64, mm
+        Their depth samples (colour camera).
+    n : (j, 3) float64
+        Their posed unit model normals (colour camera): the residuals' plane normals.
+    X : (n, 3) float64, mm
+        Every posed vertex of the rig (colour camera).
+    N : (n, 3) float64
+        Every posed unit vertex normal (colour camera).
+    Nm : (n, 3) float64
+        Every unit vertex normal in the model frame (a frame's later associations reuse them).
+    cand : (c,) int64
+        The candidates: vertices facing the camera (in the depth region, visible when ray-cast).
+    d : (c,) float64, mm
+        Each candidate's point-to-plane distance to its depth sample (NaN without one).
+    has : (c,) bool
+        Candidates with a depth sample.
+    q_all : (c, 3) float64, mm
+        The candidates' depth samples (NaN where none).
+    """
+
+    v: np.ndarray
+    q: np.ndarray
+    n: np.ndarray
+    X: np.ndarray
+    N: np.ndarray
+    Nm: np.ndarray
+    cand: np.ndarray
+    d: np.ndarray
+    has: np.ndarray
+    q_all: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.v.size)
+
+    @property
+    def n_candidates(self) -> int:
+        """Candidates with a depth sample (what the first round's gate is measured against)."""
+        return int(self.has.sum())
+
+    @property
+    def keys(self) -> np.ndarray:
+        """``(j,) int64``: the pairs' vertices (:class:`~femtools.fitting.rounds.Correspondences`)."""
+        return self.v
+
+
+@dataclass(frozen=True, eq=False)
+class FrameFit:
+    """The fit of one frame (:meth:`Tracker._fit`), before the lost-frame tests.
+
+    Attributes
+    ----------
+    R : (3, 3) float64
+        Model-to-colour-camera rotation.
+    t : (3,) float64, mm
+    beta : (K_exp,) float64
+    sh : (nb, 3) float64
+        SH lighting (NaN, ``(4, 3)``, when none was fitted).
+    n_pairs : int
+        Depth pairs of the final association.
+    landmark_rms_px : float
+        RMS 2-D distance of the landmarks fitted to their model points, px of the frame's image.
+    depth_rms_mm : float
+        RMS point-to-plane distance of the candidates within the first re-initialisation gate
+        (NaN when none).
+    depth_fraction : float
+        Fraction of the candidates with a depth sample that passed the final gate.
+    iterations : int
+        LM steps tried, all steps.
+    energy : dict
+        Each block's cost (chi^2 / 2) at the end.
+    has_depth : bool
+        Some candidate had a depth sample (else the depth tests do not apply).
+    """
+
+    R: np.ndarray
+    t: np.ndarray
+    beta: np.ndarray
+    sh: np.ndarray
+    n_pairs: int
+    landmark_rms_px: float
+    depth_rms_mm: float
+    depth_fraction: float
+    iterations: int
+    energy: dict
+    has_depth: bool
 
 
 class Tracker:
@@ -265,18 +363,17 @@ class Tracker:
         else:
             if status == "reinit":
                 hist.clear()  # the motion before a re-initialisation is not trusted for the velocity
-            hist.append(_State(frame.index, fit["R"], fit["t"], fit["beta"]))
+            hist.append(_State(frame.index, fit.R, fit.t, fit.beta))
             del hist[:-2]
         # the identity fit is not tracking: its time is kept apart
         timings["total"] = (time.perf_counter() - t_start) * 1e3 - identity_ms
         if identity_ms:
             timings["identity"] = identity_ms
         return FrameTrack(frame=frame.index, status=status, reason="" if status == "tracked" else reason,
-                          R=fit["R"], t=fit["t"], beta=fit["beta"], sh=fit["sh"], gap=gap,
-                          n_landmarks=int(ok.sum()), n_depth_pairs=fit["n_pairs"],
-                          landmark_rms_px=fit["landmark_rms_px"], depth_rms_mm=fit["depth_rms_mm"],
-                          depth_fraction=fit["depth_fraction"], iterations=fit["iterations"],
-                          energy=fit["energy"], timings=timings)
+                          R=fit.R, t=fit.t, beta=fit.beta, sh=fit.sh, gap=gap, n_landmarks=int(ok.sum()),
+                          n_depth_pairs=fit.n_pairs, landmark_rms_px=fit.landmark_rms_px,
+                          depth_rms_mm=fit.depth_rms_mm, depth_fraction=fit.depth_fraction,
+                          iterations=fit.iterations, energy=fit.energy, timings=timings)
 
     # ------------------------------------------------------------------ helpers
     def _lost(self, number, gap, reason, n_lm, t_start) -> FrameTrack:
@@ -310,7 +407,7 @@ class Tracker:
                         alpha=self.rig.alpha, beta=beta)
         return ri.R, ri.t, np.array(beta, dtype=np.float64)
 
-    def _associate(self, fd, R, t, beta, gate, normals=None):
+    def _associate(self, fd, R, t, beta, gate, normals=None) -> TrackPairs:
         """Depth pairs of the visible vertices at a pose and shape; ``normals`` (model frame) may
         be given from an earlier shape of the frame (they change little with its beta steps)."""
         rig, o = self.rig, self.options.terms
@@ -322,7 +419,7 @@ class Tracker:
         if o.depth_region == "face":
             cand &= rig.face_region
         if o.visibility == "raycast":
-            cand &= self._renderer(fd).visible_vertices(S, fd.color_to_depth.compose(_pose(R, t)))
+            cand &= self._renderer(fd).visible_vertices(S, fd.color_to_depth.compose(Pose(R, t)))
         v = np.flatnonzero(cand)
         q = fd.depth_points(X[v])
         has = np.isfinite(q[:, 2])
@@ -331,9 +428,9 @@ class Tracker:
             # along the ray too: at grazing incidence a point-to-plane distance stays small for a
             # sample on an occluder (the nose in front of a turned cheek) far along the ray
             keep = has & (d <= gate) & (np.abs(X[v, 2] - q[:, 2]) <= o.ray_gate_factor * gate)
-        return dict(v=v[keep], q=q[keep], n=N[v[keep]], X=X, N=N, Nm=Nm, cand=v, d=d, has=has, q_all=q)
+        return TrackPairs(v=v[keep], q=q[keep], n=N[v[keep]], X=X, N=N, Nm=Nm, cand=v, d=d, has=has, q_all=q)
 
-    def _final(self, pairs, R, t, beta) -> dict:
+    def _final(self, pairs: TrackPairs, R, t, beta) -> TrackPairs:
         """The last round's association at the solved pose and shape, without a new lookup: its
         candidates and depth samples are kept (points of the measured surface, so their
         point-to-plane distances to the solved model are still distances to that surface, to first
@@ -341,16 +438,16 @@ class Tracker:
         are brought to the final parameters. Saves a lookup per frame (~0.6 ms at 2K)."""
         S = self.rig.shape(beta)
         X = S @ R.T + t
-        N = pairs["Nm"] @ R.T
-        v, has = pairs["cand"], pairs["has"]
+        N = pairs.Nm @ R.T
+        v, has = pairs.cand, pairs.has
         q = np.full((len(v), 3), np.nan)
-        q[has] = pairs["q_all"][has]
+        q[has] = pairs.q_all[has]
         o = self.options.terms
         gate = o.depth_max_distance_mm
         with np.errstate(invalid="ignore"):
             d = np.abs(np.einsum("ij,ij->i", N[v], X[v] - q))
             keep = has & (np.nan_to_num(d, nan=np.inf) <= gate) & (np.abs(X[v, 2] - q[:, 2]) <= o.ray_gate_factor * gate)
-        return dict(v=v[keep], q=q[keep], n=N[v[keep]], X=X, N=N, Nm=pairs["Nm"], cand=v, d=d, has=has, q_all=q)
+        return TrackPairs(v=v[keep], q=q[keep], n=N[v[keep]], X=X, N=N, Nm=pairs.Nm, cand=v, d=d, has=has, q_all=q)
 
     def _renderer(self, fd):
         from ..geometry.raycast import Renderer
@@ -359,12 +456,14 @@ class Tracker:
             self._rend = Renderer(fd.depth_camera, self.rig.faces, nthreads=1)
         return self._rend
 
-    def _problem(self, fd, L, ok, pairs, x, pred, R0, *, rigid: bool, color=None):
+    def _problem(self, fd, L, ok, pairs: TrackPairs, pred, R0, *, beta_fixed=None, color=None) -> TrackProblem:
+        """The frame's objective at ``pairs``; with ``beta_fixed`` the rigid step's (the pose alone,
+        from the upper face's landmarks and pairs)."""
         o, rig = self.options.terms, self.rig
         lv = rig.landmarks[ok]
         uv = L[ok]
-        pv, q, n = pairs["v"], pairs["q"], pairs["n"]
-        if rigid:
+        pv, q, n = pairs.v, pairs.q, pairs.n
+        if beta_fixed is not None:
             up = rig.upper[lv]
             lv, uv = lv[up], uv[up]
             upd = rig.upper[pv]
@@ -374,57 +473,67 @@ class Tracker:
         return TrackProblem(rig, cam, lv, uv, pv, q, n, w_landmark=1.0 / sigma_px ** 2,
                             w_depth=1.0 / o.depth_sigma_mm ** 2, depth_loss=o.depth_loss,
                             depth_scale=o.depth_loss_scale_mm, lambda_exp=o.lambda_exp,
-                            beta_fixed=x[6:] if rigid else None, prediction=pred, color=color, frame=fd, R0=R0)
+                            beta_fixed=beta_fixed, prediction=pred, color=color, frame=fd, R0=R0)
 
-    def _fit(self, fd, L, ok, pred, rounds, gates, timings, *, start=None) -> dict:
+    def _fit(self, fd, L, ok, pred, rounds, gates, timings, *, start=None) -> FrameFit:
+        """Rounds of association and LM (:func:`~femtools.fitting.rounds.solve_rounds`: ``gates``, then
+        the final gate; the first round's gate widened when too few pairs pass; the rigid step first),
+        then the final association, the lighting and the colour pass (:meth:`_finish`)."""
+        from ..fitting.rounds import Correspondences, RoundsCriteria, solve_rounds
         from ..solvers.lm import LMOptions, levenberg_marquardt
 
         o = self.options
         if start is None:
             start = (pred.R, pred.t, pred.beta)
         # x = [phi, t, beta] with R = expm([phi]x) R0; R0 re-based to the current rotation each round
-        R0 = np.asarray(start[0], dtype=np.float64)
-        x = np.concatenate([np.zeros(3), start[1], start[2]])
-        lm_opt = LMOptions(max_iter=o.iterations, ftol=1e-6, xtol=1e-8, gtol=1e-8)
-        iterations, Nm, k = 0, None, 0
-        while k < rounds:
-            gate = gates[k] if k < len(gates) else o.terms.depth_max_distance_mm
-            R0, x = rotvec_matrix(x[:3]) @ R0, np.concatenate([np.zeros(3), x[3:]])
-            t0 = time.perf_counter()
+        R0, Nm = np.asarray(start[0], dtype=np.float64), None
+
+        def rebase(x):
+            nonlocal R0
+            R0 = rotvec_matrix(x[:3]) @ R0
+            return np.concatenate([np.zeros(3), x[3:]])
+
+        def associate(x, k, gate):
+            nonlocal Nm
             pairs = self._associate(fd, R0, x[3:6], x[6:], gate, Nm)
-            Nm = pairs["Nm"]
-            if k == 0 and not gates and len(pairs["v"]) < o.lost.min_depth_fraction * max(int(pairs["has"].sum()), 1):
-                # the prediction is off by more than the gate (fast motion, or no velocity yet):
-                # widen the gates as after a re-initialisation rather than lose the depth term
-                gates = o.terms.reinit_distance_mm
-                rounds = max(rounds, len(gates) + 1)
-                pairs = self._associate(fd, R0, x[3:6], x[6:], gates[0], Nm)
-            timings["associate"] += (time.perf_counter() - t0) * 1e3
-            if k == 0 and o.rigid_iterations > 0:
-                t0 = time.perf_counter()
-                rp = self._problem(fd, L, ok, pairs, x, pred, R0, rigid=True)
-                res = levenberg_marquardt(rp, x[:6], retract=rp.retract,
-                                          options=LMOptions(max_iter=o.rigid_iterations, ftol=1e-6, xtol=1e-8,
-                                                            gtol=1e-8))
-                x = np.concatenate([res.x, x[6:]])
-                iterations += res.iterations
-                timings["rigid"] += (time.perf_counter() - t0) * 1e3
-            t0 = time.perf_counter()
-            jp = self._problem(fd, L, ok, pairs, x, pred, R0, rigid=False)
-            res = levenberg_marquardt(jp, x, retract=jp.retract, options=lm_opt)
-            x, iterations = res.x, iterations + res.iterations
-            timings["solve"] += (time.perf_counter() - t0) * 1e3
-            k += 1
+            Nm = pairs.Nm
+            return Correspondences(depth=pairs)
+
+        def rigid(corr, x):
+            rp = self._problem(fd, L, ok, corr.depth, pred, R0, beta_fixed=x[6:])
+            res = levenberg_marquardt(rp, x[:6], retract=rp.retract,
+                                      options=LMOptions(max_iter=o.rigid_iterations, ftol=1e-6, xtol=1e-8, gtol=1e-8))
+            return np.concatenate([res.x, x[6:]]), res.iterations
+
+        lm_opt = LMOptions(max_iter=o.iterations, ftol=1e-6, xtol=1e-8, gtol=1e-8)
+        # when fewer than min_depth_fraction pass the first gate, the prediction is off by more than the
+        # gate (fast motion, or no velocity yet): the gates of a re-initialisation, not a lost depth term
+        criteria = RoundsCriteria(max_rounds=rounds, gates_mm=tuple(gates), final_gate_mm=o.terms.depth_max_distance_mm,
+                                  widen_below=o.lost.min_depth_fraction, widened_gates_mm=tuple(o.terms.reinit_distance_mm))
+        x0 = np.concatenate([np.zeros(3), start[1], start[2]])
+        res = solve_rounds(associate, lambda c: self._problem(fd, L, ok, c.depth, pred, R0), x0, lm=lm_opt,
+                           criteria=criteria, rebase=rebase, first_step=rigid if o.rigid_iterations > 0 else None)
+        timings["associate"] += res.timings["associate"] * 1e3
+        timings["rigid"] += res.timings["first_step"] * 1e3
+        timings["solve"] += res.timings["solve"] * 1e3
+        x = rebase(res.x)
+        return self._finish(fd, L, ok, pred, R0, x, res.correspondences.depth, res.iterations, lm_opt, timings)
+
+    def _finish(self, fd, L, ok, pred, R0, x, pairs: TrackPairs, iterations: int, lm_opt, timings) -> FrameFit:
+        """The last association brought to the solved parameters ``x`` (about ``R0``), the lighting, the
+        colour pass when its weight is on, and the frame's figures."""
+        from ..solvers.lm import levenberg_marquardt
+
+        o = self.options
         t0 = time.perf_counter()
-        R0, x = rotvec_matrix(x[:3]) @ R0, np.concatenate([np.zeros(3), x[3:]])
         R, t, beta = R0, x[3:6].copy(), x[6:].copy()
         final = self._final(pairs, R, t, beta)
         sh = self._lighting(fd, final)
         timings["lighting"] += (time.perf_counter() - t0) * 1e3
-        problem = self._problem(fd, L, ok, final, x, pred, R0, rigid=False)
+        problem = self._problem(fd, L, ok, final, pred, R0)
         if o.terms.color_weight > 0 and sh is not None:
             t0 = time.perf_counter()
-            problem = self._problem(fd, L, ok, final, x, pred, R0, rigid=False, color=self._color(final, sh))
+            problem = self._problem(fd, L, ok, final, pred, R0, color=self._color(final, sh))
             res = levenberg_marquardt(problem, x, retract=problem.retract, options=lm_opt)
             x, iterations = res.x, iterations + res.iterations
             R, t, beta = problem.rotation(x), x[3:6].copy(), x[6:].copy()
@@ -432,63 +541,58 @@ class Tracker:
         blocks = problem.blocks(x, jacobian=False)
         energy = {b.name: b.contribution()[0] for b in blocks}
         rms = {b.name: float(np.sqrt(np.mean(b.r ** 2))) for b in blocks if b.r.size}
-        d, has = final["d"], final["has"]
+        d, has = final.d, final.has
         near = has & (np.nan_to_num(d, nan=np.inf) <= o.terms.reinit_distance_mm[0])
-        return dict(R=R, t=t, beta=beta, sh=sh if sh is not None else np.full((4, 3), np.nan),
-                    n_pairs=len(final["v"]), landmark_rms_px=rms.get("landmarks", float("nan")) * np.sqrt(2.0),
-                    depth_rms_mm=float(np.sqrt(np.mean(d[near] ** 2))) if near.any() else float("nan"),
-                    depth_fraction=len(final["v"]) / max(int(has.sum()), 1), iterations=int(iterations),
-                    energy=energy, has_depth=bool(has.any()))
+        return FrameFit(R=R, t=t, beta=beta, sh=sh if sh is not None else np.full((4, 3), np.nan),
+                        n_pairs=len(final.v), landmark_rms_px=rms.get("landmarks", float("nan")) * np.sqrt(2.0),
+                        depth_rms_mm=float(np.sqrt(np.mean(d[near] ** 2))) if near.any() else float("nan"),
+                        depth_fraction=len(final.v) / max(int(has.sum()), 1), iterations=int(iterations),
+                        energy=energy, has_depth=bool(has.any()))
 
-    def _face_samples(self, pairs):
-        v = pairs["cand"]
+    def _face_samples(self, pairs: TrackPairs) -> np.ndarray:
+        """The candidates in the face region ``(f,) int64``: the lighting's and colour term's vertices."""
+        v = pairs.cand
         v = v[self.rig.face_region[v]]
         return v
 
-    def _lighting(self, fd, pairs):
+    def _lighting(self, fd, pairs: TrackPairs):
         from ..fitting.appearance_linear import fit_lighting
 
         rig, o = self.rig, self.options
         if rig.albedo is None:
             return None
         v = self._face_samples(pairs)
-        colors = fd.colors(pairs["X"][v])
+        colors = fd.colors(pairs.X[v])
         good = np.isfinite(colors).all(axis=1)
         v, colors = v[good], colors[good]
         nb = 4 if o.appearance.order == 1 else 9
         if len(v) < 3 * nb:
             return self._sh
         init = self._sh if self._sh is not None and self._sh.shape[0] == nb else None
-        lf = fit_lighting((colors, pairs["N"][v], rig.albedo[v]), o.appearance.order, loss=o.appearance.loss,
+        lf = fit_lighting((colors, pairs.N[v], rig.albedo[v]), o.appearance.order, loss=o.appearance.loss,
                           iterations=o.lighting_iterations if init is not None else o.appearance.irls_iterations,
                           init=init)
         self._sh = np.array(lf.coeffs)
         return self._sh
 
-    def _color(self, pairs, sh) -> dict:
+    def _color(self, pairs: TrackPairs, sh) -> dict:
         from ..geometry import sh as shmod
 
         rig, o = self.rig, self.options.terms
         v = self._face_samples(pairs)
-        shading = rig.albedo[v] * shmod.irradiance(pairs["N"][v], sh)
+        shading = rig.albedo[v] * shmod.irradiance(pairs.N[v], sh)
         return {"vertices": v, "shading": shading, "weight": o.color_weight / o.color_sigma ** 2,
                 "loss": o.color_loss, "scale": 2.0 * o.color_sigma}
 
-    def _check(self, fit, frame) -> str:
+    def _check(self, fit: FrameFit, frame) -> str:
         """The first failed lost-frame test, or ``""``."""
         lo = self.options.lost
         scale = frame.color_camera.width / 640.0
-        if not np.isfinite(fit["landmark_rms_px"]) or fit["landmark_rms_px"] > lo.landmark_rms_px * scale:
+        if not np.isfinite(fit.landmark_rms_px) or fit.landmark_rms_px > lo.landmark_rms_px * scale:
             return "landmark_rms"
-        if fit["has_depth"]:
-            if not fit["depth_rms_mm"] <= lo.depth_rms_mm:
+        if fit.has_depth:
+            if not fit.depth_rms_mm <= lo.depth_rms_mm:
                 return "depth_rms"
-            if fit["depth_fraction"] < lo.min_depth_fraction:
+            if fit.depth_fraction < lo.min_depth_fraction:
                 return "depth_fraction"
         return ""
-
-
-def _pose(R, t):
-    from ..geometry.camera import Pose
-
-    return Pose(R, t)
