@@ -61,7 +61,7 @@ def test_paths_resolve_against_the_manifest_folder_and_defaults_merge(tmp_path):
     ({"jobs": [{"id": "f0", "kind": "fit", "frame": "x", "options": {"iterations_no_depth": "abc"}}]},
      "job 1 ('f0'): option 'iterations_no_depth': 'abc' is not a whole number"),
     ({"jobs": [{"id": "f0", "kind": "fit", "frame": "x", "options": {"terms_depth_loss": "hubber"}}]},
-     "option 'terms_depth_loss': 'hubber' is not one of huber, cauchy"),
+     "option 'terms_depth_loss': 'hubber' is not one of linear, huber, soft_l1, cauchy, arctan"),
     ({"jobs": [{"id": "t0", "kind": "track", "sequence": "x", "options": {"lost_min_landmarks": 2}}]},
      "job 1 ('t0'): option 'lost_min_landmarks': lost_min_landmarks must be in [4, 49], got 2"),
     ({"defaults": {"track": {"smooth_bet": 1}},  # listed once, under defaults, not again in every job

@@ -331,7 +331,7 @@ def test_cli_and_batch_job(build, seq, tmp_path):
     from femtools_cli.main import main
 
     r = CliRunner().invoke(main, ["track", str(build), str(seq["dir"]), str(tmp_path / "cli"), "--no-video",
-                                  "--smooth-beta", "2", "--lost-max-gap", "5"], catch_exceptions=False)
+                                  "--smooth-beta", "2", "--set", "lost_max_gap=5"], catch_exceptions=False)
     assert r.exit_code == 0, r.output
     assert f"track: frames: {N_FRAMES}" in r.output and "track: lost: 0" in r.output
     import json

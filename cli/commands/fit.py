@@ -9,23 +9,31 @@ import click
 from femtools.fitting.fit import FitOptions
 from femtools.fitting.fit_stage import EXIT_DIVERGED, EXIT_UNRELIABLE, fit_stage
 from femtools_cli.errors import handle_errors
-from femtools_cli.options import dataclass_options, make_options
+from femtools_cli.options import OneLineUsageError, OptionsCommand, dataclass_options, make_options, options_json, set_options
 from femtools_cli.progress import progress_bar
 from femtools_cli.summary import echo_result
 
+#: The options shown as flags: the schedule and its budgets, the terms' noise and gate, which
+#: stages run, the occlusion test and the divergence verdict. The rest: --set NAME=VALUE.
+FLAGS = ("level_schedule", "image_widths", "rounds", "iterations_per_round", "use_depth", "terms_landmark_sigma_px",
+         "terms_depth_sigma_mm", "terms_depth_max_distance_mm", "terms_use_contours", "appearance_levels",
+         "appearance_order", "photometric_levels", "photometric_without_depth", "occlusion_mm", "max_landmark_rms_px",
+         "max_depth_rms_mm")
 
-@click.command("fit")
-@click.argument("build_dir", type=click.Path(path_type=Path, file_okay=False))
-@click.argument("frame", type=click.Path(path_type=Path))
-@click.argument("out_dir", type=click.Path(path_type=Path, file_okay=False))
+
+@click.command("fit", cls=OptionsCommand, options_class=FitOptions)
+@click.argument("build_dir", type=click.Path(path_type=Path, file_okay=False), required=False)
+@click.argument("frame", type=click.Path(path_type=Path), required=False)
+@click.argument("out_dir", type=click.Path(path_type=Path, file_okay=False), required=False)
 @click.option("--landmarks", type=click.Path(path_type=Path, dir_okay=False), default=None,
               help="Landmark file (.pts, .csv, .json) replacing the frame's own (ibug68 or inner49_contour17).")
 @click.option("--frame-index", type=int, default=None,
               help="Frame number within FRAME when it is a sequence (default: its first frame).")
-@dataclass_options(FitOptions)
+@dataclass_options(FitOptions, flags=FLAGS)
+@set_options(FitOptions, flags=FLAGS)
 @handle_errors
-def command(build_dir: Path, frame: Path, out_dir: Path, landmarks: Path | None, frame_index: int | None,
-            **kwargs) -> None:
+def command(build_dir: Path | None, frame: Path | None, out_dir: Path | None, landmarks: Path | None,
+            frame_index: int | None, overrides: tuple, show_options: bool, **kwargs) -> None:
     """Fit the model of the finished build in BUILD_DIR to one frame of FRAME.
 
     FRAME is a generic RGB-D folder (intrinsics.json, color/, depth/), a Biwi sequence folder or
@@ -34,9 +42,15 @@ def command(build_dir: Path, frame: Path, out_dir: Path, landmarks: Path | None,
     fit.obj (+ .mtl, .png), shaded.png, options.json and the report OUT_DIR/qa/index.html. A
     diverged fit is written, marked "diverged", and the command exits with status 4; an unreliable
     one (a term asked for dropped out, or the data disagree) is marked "unreliable", with its
-    warnings, and the command exits with status 5.
+    warnings, and the command exits with status 5. Options beyond the flags below: --set
+    NAME=VALUE, listed by --help-options; why the defaults: docs/fit_defaults.md.
     """
-    options = make_options(FitOptions, kwargs)
+    options = make_options(FitOptions, kwargs, overrides=overrides)
+    if show_options:
+        click.echo(options_json(options))
+        return
+    if out_dir is None:
+        raise OneLineUsageError("femtools fit needs BUILD_DIR FRAME OUT_DIR (or --show-options)")
     with progress_bar("fit") as update:
         r = fit_stage(build_dir, frame, out_dir, options, frame_index=frame_index, landmarks=landmarks,
                       progress=update)

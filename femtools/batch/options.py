@@ -18,9 +18,8 @@ class BatchOptions:
     """Options of ``femtools batch``. None of them enters a job's key: results do not depend on them."""
 
     engine: Literal["auto", "dask", "process", "serial"] = opt(
-        "auto", "where jobs run: dask (a LocalCluster, or --scheduler's cluster), process (a local process pool, "
-                "no extra needed), serial (in this process, one after the other), auto (dask when "
-                "femtools[batch] is installed, else process)")
+        "auto", "where jobs run: dask (a LocalCluster, or --scheduler's), process (a local process pool), serial "
+                "(in this process, in turn), auto (dask when femtools[batch] is installed, else process)")
     scheduler: str = opt(
         "", "address of a running Dask scheduler (tcp://host:8786, from `dask scheduler`); empty: start a local "
             "cluster. The build, the manifest's inputs and OUT must be reachable by these paths on every worker")
@@ -29,9 +28,8 @@ class BatchOptions:
     connect_timeout_s: float = opt(5.0, "give up connecting to --scheduler after this many seconds, with an error "
                                         "(an unreachable address never hangs the batch)", gt=0, max=86400)
     build_transfer: Literal["scatter", "load"] = opt(
-        "scatter", "how Dask workers get the build: scatter (loaded here once, sent to every worker once: 399 MB "
-                   "for the default build, 2-3 s to 2 local workers) or load (each worker reads BUILD once, 0.1 s "
-                   "from a warm local disk; needs the build at the same path on every worker)")
+        "scatter", "how Dask workers get the build: scatter (loaded here once, sent to every worker once) or load "
+                   "(each worker reads BUILD once: the build must be at the same path on every worker)")
     force: bool = opt(False, "rerun every job, also those finished with the same key")
     report: bool = opt(True, "write the HTML report OUT/report/index.html")
 

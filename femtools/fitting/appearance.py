@@ -75,8 +75,8 @@ import numpy as np
 from ..arrays import readonly_copy
 from ..errors import InputError, OptionsError
 from ..options import opt
+from ..solvers.losses import LOSSES, Loss
 from .appearance_linear import (
-    LOSSES,
     AlbedoFit,
     LightingFit,
     _albedo_from_design,
@@ -93,7 +93,7 @@ class AppearanceOptions:
     """Lighting and albedo fit (stages 3 and 4 of ``femtools fit``)."""
 
     order: int = opt(1, "SH order of the lighting: 1 (the paper's, 4 coefficients per channel) or 2 (9)", min=1, max=2)
-    loss: Literal["linear", "huber", "soft_l1", "cauchy"] = opt(
+    loss: Loss = opt(
         "cauchy", "robust loss on each pixel's RGB residual norm (IRLS), against highlights and shadows")
     robust_scale: float = opt(0.0, "inlier scale of the robust loss, colour units; 0: 2 x the median "
                                    "residual norm of the current fit, at least 1/255", min=0)
@@ -113,11 +113,8 @@ class AppearanceOptions:
         "vertex", "image formation: vertex (shade the vertices, interpolate: the renderer's) or pixel "
                   "(shade the interpolated albedo with the hit normal)")
     joint_iterations: int = opt(
-        8, "most joint Gauss-Newton steps on lighting and albedo together after the alternation (0: the "
-           "alternation alone). The colour is bilinear in the two, and alternating converges slowly along the "
-           "directions they share: on synth-frames frames the default fit's albedo RMS error was 0.054 with the "
-           "alternation alone and 0.008 with these steps, and the photometric refinement that reads them ended at "
-           "0.347 against 0.263 mm median vertex error (benchmarks/bench_fit.py, hierarchical-alternation-only)", min=0)
+        8, "most Gauss-Newton steps on lighting and albedo together after the alternation, which crawls along the "
+           "directions the two share; 0: the alternation alone", min=0)
     joint_tol: float = opt(1e-4, "the joint steps stop when the energy falls by less than this fraction", min=0)
 
     def __post_init__(self):

@@ -15,13 +15,10 @@ import numpy as np
 
 from ..arrays import readonly_copy
 from ..errors import InputError, NoDataError
-from ..solvers.losses import irls_weights, robust_rho
+from ..solvers.losses import LOSSES, irls_weights, robust_rho
 from .appearance_pixels import PixelSamples, albedo_model_arrays
 
-__all__ = ["LOSSES", "SCALE_FLOOR", "LightingFit", "AlbedoFit", "fit_lighting", "fit_albedo", "albedo_vertices"]
-
-#: Robust losses (those of ``femtools.solvers.lm`` / ``scipy.optimize.least_squares``).
-LOSSES = ("linear", "huber", "soft_l1", "cauchy")
+__all__ = ["SCALE_FLOOR", "LightingFit", "AlbedoFit", "fit_lighting", "fit_albedo", "albedo_vertices"]
 
 #: Floor of the automatic robust scale: one 8-bit colour level.
 SCALE_FLOOR = 1.0 / 255.0

@@ -47,94 +47,86 @@ from ..errors import InputError, OptionsError
 from ..geometry.camera import Camera
 from ..geometry.rotations import compose_rotvec, skew, so3_left_jacobian
 from ..model.bilinear import bilinear_jacobians
-from ..options import opt
+from ..options import check_fields, opt
 from ..solvers.lm import NormalEquations, ResidualBlock, normal_equations, prior_block
+from ..solvers.losses import LOSSES, Loss
 from .association import DepthPairs
 from .params import pack, param_slices, unpack
 
 if TYPE_CHECKING:
     from .contours import CoreRows
 
-__all__ = ["FitTermsOptions", "core_subset", "FrameProblem"]
+__all__ = ["FrameTermsOptions", "FitTermsOptions", "core_subset", "FrameProblem"]
 
 _EPS32 = float(np.finfo(np.float32).eps)
-_LOSSES = ("huber", "cauchy", "soft_l1", "linear")
 
 
 @dataclass(frozen=True, kw_only=True)
-class FitTermsOptions:
-    """Weights and robustness of the stage-1 terms (units in each help text)."""
+class FrameTermsOptions:
+    """The terms every fit of a frame has, declared once: the one-frame fit's
+    (:class:`FitTermsOptions`) and the tracker's (:class:`~femtools.tracking.options.TrackTermsOptions`)
+    add their own to these (units in each help text)."""
 
     landmark_sigma_px: float = opt(
-        2.0, "standard deviation of a 2-D landmark, px of a 640-px-wide image (scaled by width / 640): a "
-             "detector's error on a face at ~1 m; the landmark weight is 1 / sigma^2 per px^2", gt=0)
-    use_contours: bool = opt(
-        True, "fit the 17 face-contour landmarks (point-to-line, on the silhouette vertex of each contour line) "
-              "when the frame has them")
-    contour_sigma_px: float = opt(
-        2.0, "standard deviation of a contour landmark across the image contour, px of a 640-px-wide image "
-             "(scaled by width / 640 like landmark_sigma_px); weight 1 / sigma^2 per px^2. Measured on landmark "
-             "fits at the 2K level (1.5 px noise, yaw 0-60): 1, 2, 3, 4 px gave 1.64, 1.61, 1.62, 1.65 mm of "
-             "shape error and 2.55, 2.50, 2.60, 2.60 deg of rotation error; without contours 1.73 mm, 3.71 deg", gt=0)
+        2.0, "standard deviation of a 2-D landmark, px of a 640-px-wide image (scaled by width / 640); the landmark "
+             "weight is 1 / sigma^2", gt=0)
     depth_sigma_mm: float = opt(
-        1.5, "standard deviation of a point-to-plane depth residual, mm: Kinect v1 axial noise at 1 m; the "
-             "depth weight is 1 / sigma^2 per mm^2", gt=0)
-    depth_loss: Literal["huber", "cauchy", "soft_l1", "linear"] = opt(
-        "huber", "robust loss of the depth term (scipy's definitions, applied as IRLS weights): huber is as "
-                 "accurate as linear on Kinect noise; cauchy (redescending) resists an occluder or outlier blob "
-                 "inside the gate (an 8 mm bump: 0.4 mm median error against 2.2 huber, 3.9 linear)")
+        1.5, "standard deviation of a point-to-plane depth residual, mm (Kinect v1 axial noise at 1 m); the depth "
+             "weight is 1 / sigma^2", gt=0)
+    depth_loss: Loss = opt(
+        "huber", "robust loss of the depth term (scipy's definitions, as IRLS weights); cauchy redescends: it "
+                 "resists an occluder inside the gate")
     depth_loss_scale_mm: float = opt(
-        2.0, "inlier scale of the robust loss, mm (Huber: residuals beyond it count linearly); ~1.35 sigma, "
+        2.0, "inlier scale of the depth loss, mm (huber: residuals beyond it count linearly); ~1.35 depth_sigma_mm, "
              "Huber's 95%-efficiency constant", gt=0)
     depth_max_distance_mm: float = opt(
         3.0, "reject a depth pair whose point-to-plane distance exceeds this, mm (paper II-B: 3 mm)", gt=0)
-    depth_max_normal_angle_deg: float = opt(
-        45.0, "reject a depth pair whose model and depth normals differ by more than this, degrees", gt=0, max=180)
-    depth_association: Literal["pixel", "vertex"] = opt(
-        "pixel", "projective association: each depth pixel with the model point its ray hits (ray cast, "
-                 "KinectFusion's), or each visible model vertex with the depth where it projects "
-                 "(depth_lookup); pixel is exact at the truth on noise-free frames where vertex has a "
-                 "0.1-0.4 mm chord bias at 160x120, and converges more often on Kinect-noise frames "
-                 "(benchmarks/bench_fit_stage1.py)")
-    depth_lookup: Literal["bilinear", "nearest"] = opt(
-        "bilinear", "depth point of a vertex: the depth interpolated at its exact projection, on its own ray, or "
-                    "the nearest pixel's centre (biased on a curved face by the pixel footprint)")
-    depth_normals: Literal["model", "depth"] = opt(
-        "model", "normal of the point-to-plane residual: the posed model's (interpolated) normal, or the depth "
-                 "map's finite-difference normal; measured on Kinect-noise frames at 160x120: about equal on "
-                 "the default model (median 1.40 vs 1.37 mm, p95 2.83 vs 2.95 mm), model better on the small "
-                 "one (median 0.79 vs 0.90 mm); the model's is noise-free and needs no measured neighbours")
-    depth_max_pairs: int = opt(
-        0, "at most (about) this many depth pairs per association, chosen by a fixed hash of the depth pixel (the "
-           "same pixels every association), the weight scaled by all / kept; 0: all (measured at 640x480, 21.7K "
-           "pairs, schedule 2000,4000,full at 160/320/640: 8000 raised the median vertex error from 0.257 to "
-           "0.292 mm)", min=0)
-    lambda_id: float = opt(1.0, "weight of the identity prior (1: the Gaussian prior of the model against "
-                                "residuals whitened by their sigmas)", min=0)
-    lambda_exp: float = opt(1.0, "weight of the expression prior (as lambda_id)", min=0)
+    lambda_exp: float = opt(1.0, "weight of the expression prior (1: the model's Gaussian prior, against residuals "
+                                 "whitened by their sigmas)", min=0)
 
     def __post_init__(self):
-        if not (self.landmark_sigma_px > 0 and self.contour_sigma_px > 0 and self.depth_sigma_mm > 0
-                and self.depth_loss_scale_mm > 0):
-            raise OptionsError("landmark_sigma_px, contour_sigma_px, depth_sigma_mm and depth_loss_scale_mm must be > 0")
-        if self.depth_loss not in _LOSSES:
-            raise OptionsError(f"depth_loss must be one of {', '.join(_LOSSES)}, got {self.depth_loss!r}")
-        if self.depth_association not in ("pixel", "vertex"):
-            raise OptionsError(f"depth_association must be pixel or vertex, got {self.depth_association!r}")
-        if self.depth_lookup not in ("bilinear", "nearest"):
-            raise OptionsError(f"depth_lookup must be bilinear or nearest, got {self.depth_lookup!r}")
-        if self.depth_normals not in ("model", "depth"):
-            raise OptionsError(f"depth_normals must be model or depth, got {self.depth_normals!r}")
-        if not (self.depth_max_distance_mm > 0 and 0 < self.depth_max_normal_angle_deg <= 180):
-            raise OptionsError("depth_max_distance_mm must be > 0 and depth_max_normal_angle_deg in (0, 180]")
-        if self.depth_max_pairs < 0:
-            raise OptionsError("depth_max_pairs must be >= 0")
-        if min(self.lambda_id, self.lambda_exp) < 0:
-            raise OptionsError("lambda_id and lambda_exp must be >= 0")
+        check_fields(self)  # every numeric field's declared range, this class's and a subclass's
+        if self.depth_loss not in LOSSES:
+            raise OptionsError(f"depth_loss must be one of {', '.join(LOSSES)}, got {self.depth_loss!r}")
 
     def landmark_sigma_for(self, camera: Camera) -> float:
         """``landmark_sigma_px`` in the pixels of ``camera`` (scaled by its width / 640)."""
         return self.landmark_sigma_px * camera.width / 640.0
+
+
+@dataclass(frozen=True, kw_only=True)
+class FitTermsOptions(FrameTermsOptions):
+    """Weights and robustness of the one-frame fit's terms (stages 1 and 5): the shared
+    :class:`FrameTermsOptions`, the contours, how depth pairs are made, the identity prior."""
+
+    use_contours: bool = opt(
+        True, "fit the 17 face-contour landmarks (point-to-line, on the silhouette vertex of each contour line) "
+              "when the frame has them")
+    contour_sigma_px: float = opt(
+        2.0, "standard deviation of a contour landmark across the image contour, px of a 640-px-wide image (scaled "
+             "as landmark_sigma_px)", gt=0)
+    depth_max_normal_angle_deg: float = opt(
+        45.0, "reject a depth pair whose model and depth normals differ by more than this, degrees", gt=0, max=180)
+    depth_association: Literal["pixel", "vertex"] = opt(
+        "pixel", "depth pairs: pixel (each depth pixel with the model point its ray hits, KinectFusion's) or vertex "
+                 "(each visible vertex with the depth where it projects, see depth_lookup)")
+    depth_lookup: Literal["bilinear", "nearest"] = opt(
+        "bilinear", "depth of a vertex (depth_association=vertex): bilinear (interpolated at its projection, on its "
+                    "own ray) or nearest (the nearest pixel's centre: biased by the pixel footprint)")
+    depth_normals: Literal["model", "depth"] = opt(
+        "model", "normal of the point-to-plane residual: model (the posed model's, noise-free) or depth (the depth "
+                 "map's finite differences)")
+    depth_max_pairs: int = opt(
+        0, "at most about this many depth pairs per association (a fixed hash of the pixel: the same ones each "
+           "time), the depth weight scaled by all / kept; 0: all", min=0)
+    lambda_id: float = opt(1.0, "weight of the identity prior (as lambda_exp)", min=0)
+
+    def __post_init__(self):
+        super().__post_init__()
+        for name, allowed in (("depth_association", ("pixel", "vertex")), ("depth_lookup", ("bilinear", "nearest")),
+                              ("depth_normals", ("model", "depth"))):
+            if getattr(self, name) not in allowed:
+                raise OptionsError(f"{name} must be {' or '.join(allowed)}, got {getattr(self, name)!r}")
 
     def contour_sigma_for(self, camera: Camera) -> float:
         """``contour_sigma_px`` in the pixels of ``camera`` (scaled by its width / 640)."""

@@ -65,27 +65,20 @@ STATUSES = ("converged", "not_converged", "unreliable", "diverged")
 
 @dataclass(frozen=True, kw_only=True)
 class FitOptions:
-    """Options of ``femtools fit`` (one frame, coarse-to-fine)."""
+    """Options of ``femtools fit`` (one frame, coarse-to-fine); why the defaults: docs/fit_defaults.md."""
 
     level_schedule: tuple[str, ...] = opt(
-        ("auto",), "pyramid levels fitted in turn, coarse to fine: vertex counts of the pyramid (2000) or full; "
-                   "auto: the pyramid levels coarsest first, then full, each with its image_widths image, keeping "
-                   "only the coarsest level of each image size (2000 at 160x120, 4000 at 640x480 on the default "
-                   "build: 0.84 s per fit at 0.263 mm median error, where 2000,4000,full at 160/320/640 took 1.70 s "
-                   "for 0.240 mm; benchmarks/bench_fit.py); the parameters carry from level to level unchanged, and "
-                   "the result is the full model's at them")
+        ("auto",), "pyramid levels fitted in turn, coarse to fine: vertex counts (2000) or full; auto: the "
+                   "coarsest level of each image size (default build: 2000 at 160x120, then 4000 at 640x480)")
     image_widths: tuple[int, ...] = opt(
-        (160, 640), "image-pyramid width of each level, px: the frame is halved while it stays at least this "
-                    "wide (a 640x480 frame: 160x120, then 640x480); the last value repeats for the remaining "
-                    "levels, and a schedule with fewer levels takes the last values (one level: 640)", min=16)
+        (160, 640), "image width of each level, px: the frame halved while at least this wide; a longer "
+                    "schedule repeats the last value, a shorter one takes the last values", min=16)
     rounds: tuple[int, ...] = opt(
-        (5, 2), "stage-1 association rounds per level, the last value repeating: the first level needs the "
-                   "coarse rejection rounds from the rigid start, later ones refine; the last level needs 2 to "
-                   "test convergence (the association must be stable between two rounds)", min=1)
+        (5, 2), "most stage-1 association rounds per level (the last value repeats): the first level rejects "
+                "coarsely from the rigid start; 2 are needed to test that the association is stable", min=1)
     iterations_per_round: tuple[int, ...] = opt(
-        (6, 2), "stage-1 Levenberg-Marquardt steps per round, per level (the last value repeating); the last "
-                "level's stage 1 is only the photometric refinement's start (2 and 4 steps ended at the same error, "
-                "2 in 5 % less time)", min=1)
+        (6, 2), "most stage-1 Levenberg-Marquardt steps per round, per level (the last value repeats); the last "
+                "level's stage 1 only starts the photometric refinement", min=1)
     appearance_levels: tuple[str, ...] = opt(
         ("first", "last"), "levels after whose stage 1 the lighting and albedo are fitted (stages 3-4), each warm-"
                            "started from the previous fit: level names, or first / last of the schedule; empty: none")
@@ -98,21 +91,17 @@ class FitOptions:
                                                     "prior terms (stages 1 and 5)")
     coarse_distance_mm: tuple[float, ...] = opt(
         (15.0, 6.0), "depth rejection distance of the first level's first rounds, mm, before "
-                     "terms.depth_max_distance_mm (the rigid start of the mean face is often 5-10 mm off)", gt=0)
+                     "terms_depth_max_distance_mm (the rigid start of the mean face is often 5-10 mm off)", gt=0)
     iterations_no_depth: int = opt(40, "most Levenberg-Marquardt steps per level of a fit without depth", min=1)
     appearance: AppearanceOptions = opt(
-        AppearanceOptions(order=2), "stages 3-4 (SH lighting, albedo); order 2 by default here (beyond the paper's "
-                                    "1): the frames' light has the second band, and order 1 left 0.365 mm median "
-                                    "error against 0.263 (benchmarks/bench_fit.py)")
+        AppearanceOptions(order=2), "stages 3-4 (SH lighting, albedo); order 2 here, beyond the paper's 1")
     photometric: PhotometricOptions = opt(PhotometricOptions(), "stage 5 (photometric refinement)")
     photometric_without_depth: bool = opt(
-        False, "run stage 5 on a fit without depth too: with no depth term it trades the face's distance against "
-               "its shading (measured on ICT frames: 30 mm point-to-surface median with it, 12.5 mm without; "
-               "benchmarks/bench_fit_ict.py), so by default a fit without depth ends after stage 4")
+        False, "run stage 5 on a fit without depth too; by default such a fit ends after stage 4, as without a "
+               "depth term the refinement trades the face's distance against its shading")
     occlusion_mm: float = opt(
-        10.0, "leave out of the lighting and albedo fit a face pixel where the measured depth lies more than this "
-              "in front of the model (an occluder); 0: keep them. The photometric stage has its own "
-              "photometric.occlusion_mm", min=0)
+        10.0, "leave out of the lighting and albedo fit a face pixel whose measured depth lies more than this in "
+              "front of the model (an occluder), mm; 0: keep them (stage 5: photometric_occlusion_mm)", min=0)
     appearance_max_pixels: int = opt(6000, "at most this many face pixels in the lighting and albedo solves "
                                            "(an even subset)", min=100)
     max_landmark_rms_px: float = opt(
@@ -158,9 +147,7 @@ class FitOptions:
         ``auto`` takes every pyramid level, coarsest first, then ``full``, and keeps only the
         coarsest level of each image size: two mesh levels on the same image fit the same data,
         and on the default build at 640x480 a finer mesh than 4K bought little for its time
-        (measured, benchmarks/bench_fit.py: 2K@160 then 4K@640 took 0.84 s per fit at 0.263 mm
-        median error; 2K@160, 4K@320, full@640 1.70 s at 0.240 mm; 2K@160, 4K@320, 8K@640 1.19 s
-        at 0.248 mm). The first level is always kept: it takes the rigid start; when every level
+        (BENCHMARKS.md, "fit: the whole one-frame fit"). The first level is always kept: it takes the rigid start; when every level
         would see the same image (a small frame), the second is kept too.
         """
         auto = tuple(self.level_schedule) == ("auto",)

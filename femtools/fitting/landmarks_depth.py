@@ -58,7 +58,7 @@ __all__ = ["LandmarksDepthOptions", "StageFit", "fit_landmarks_depth", "face_reg
 
 @dataclass(frozen=True, kw_only=True)
 class LandmarksDepthOptions:
-    """Options of stage 1 (landmarks + depth)."""
+    """Options of stage 1 (landmarks + depth); why the defaults: docs/fit_defaults.md."""
 
     terms: FitTermsOptions = opt(FitTermsOptions(), "weights and robustness of the terms")
     use_depth: bool = opt(True, "fit the depth term when the frame has depth (false: landmarks and priors only)")
@@ -67,27 +67,18 @@ class LandmarksDepthOptions:
     iterations_no_depth: int = opt(40, "most Levenberg-Marquardt steps of each round of a fit without depth", min=1)
     contour_rounds_no_depth: int = opt(
         2, "most rounds of a fit without depth: Levenberg-Marquardt on the current contour picks, then picking "
-           "again at the result; it stops when the picks stay (or return to earlier ones). Measured at the 2K "
-           "level (benchmarks/bench_fit_landmarks.py, PnP start): 3 rounds gave the same errors", min=1)
+           "again at the result; it stops when the picks stay (or return to earlier ones)", min=1)
     contour_rounds_warm: int = opt(
-        1, "the same for a fit started from a previous fit's picks (tracking: the picks made at the end of the "
-           "last frame's fit start this one, and this one's end picks for the next). Measured at the 2K level, "
-           "2 degrees of yaw between frames: 1 round 1.95 ms, 1.35 mm shape and 2.1 deg rotation error; 2 rounds "
-           "3.6 ms, 1.35 mm, 1.9 deg", min=1)
+        1, "the same for a fit started from a previous fit's picks (tracking: the last frame's end picks start "
+           "this one)", min=1)
     contour_visibility: Literal["auto", "raycast", "backface"] = opt(
-        "auto", "which contour-line vertices count as seen when picking the silhouette vertex: raycast (the "
-                "renderer, the rule of femtools synth-frames exactly; 2.4 ms per pick at the 2K level, plus 1.1 ms "
-                "to synthesize the mesh), backface (a vertex with a triangle facing the camera, as is every vertex "
-                "before it along its line: 0.5 ms from the lines' one-ring alone; at the truth 94% of the 2K "
-                "level's picks are the ray cast's, the rest a vertex along the line); auto: raycast with depth, "
-                "backface without. Measured at the 2K level: warm landmark fits (benchmarks/bench_fit_landmarks.py, "
-                "20 frames) in 2 rounds the same errors, 1.35 mm shape and 1.9 deg, at 3.9 vs 12.3 ms CPU; in 1 "
-                "round 1.35 vs 1.27 mm, 2.0 vs 2.0 deg, at 2.1 vs 7.1 ms; with depth (8 Kinect-noise frames at "
-                "160x120) 1.080 vs 1.080 mm median, 1 vs 33 ms of picking per fit")
+        "auto", "contour-line vertices seen when picking the silhouette vertex: raycast (synth-frames' rule), "
+                "backface (a camera-facing triangle; the lines' one-ring only); auto: raycast with depth, else "
+                "backface")
     contour_grazing_cos: float = opt(GRAZING_COS, "silhouette rule: |n . view| below which a contour vertex counts "
                                                   "as grazing (as synth-frames' landmarks_grazing_cos)", gt=0, lt=1)
     coarse_distance_mm: tuple[float, ...] = opt(
-        (15.0, 6.0), "rejection distance of the first rounds, mm, before terms.depth_max_distance_mm: the "
+        (15.0, 6.0), "rejection distance of the first rounds, mm, before the terms' depth_max_distance_mm: the "
                      "rigid start of the mean face is often 5-10 mm off", gt=0)
     association_tol: float = opt(0.02, "converged when fewer than this fraction of the depth pairs changed "
                                        "between the last two rounds (and the round's LM converged)", min=0, lt=1)
@@ -95,9 +86,8 @@ class LandmarksDepthOptions:
                                      "by more than this, mm (pairs at the gate may flip from round to round)", min=0)
     tol: float = opt(1e-9, "relative tolerance of the LM cost-decrease, step and gradient tests", gt=0)
     tol_no_depth: float = opt(
-        1e-3, "the relative cost-decrease tolerance without depth: the landmarks' noise (1-2 px) leaves the cost at chi^2 / 2 ~ 20-100, "
-              "where a decrease of 1e-3 of it moves the fit by a fraction of its uncertainty; measured at the 2K "
-              "level: one LM step fewer per round than 1e-9 (2.3 vs 3.1), the same errors (1.43 mm, 2.2 deg)", gt=0)
+        1e-3, "the relative cost-decrease tolerance without depth: a fall of 1e-3 of the landmark cost moves the fit "
+              "by a fraction of its uncertainty", gt=0)
 
     def __post_init__(self):
         if min(self.rounds, self.iterations_per_round, self.iterations_no_depth, self.contour_rounds_no_depth,

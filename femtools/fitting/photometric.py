@@ -69,7 +69,7 @@ from ..geometry.rotations import skew, so3_left_jacobian
 from ..model.bilinear import bilinear_jacobians
 from ..options import opt
 from ..solvers.lm import GramBlock, normal_equations
-from ..solvers.losses import robust_rho
+from ..solvers.losses import LOSSES, Loss, robust_rho
 from .association import DepthMap, DepthPairs, associate, associate_pixels, subsample_pairs
 from .contours import contour_landmarks
 from .energies import FitTermsOptions, FrameProblem, core_subset
@@ -79,70 +79,53 @@ from .photometric_samples import ColorImage, ColorSamples, color_samples
 
 __all__ = ["PhotometricOptions", "PhotometricProblem", "refine_photometric"]
 
-_LOSSES = ("linear", "huber", "soft_l1", "cauchy", "arctan")
-
 
 @dataclass(frozen=True, kw_only=True)
 class PhotometricOptions:
-    """Options of the photometric refinement (stage 5); figures from ``benchmarks/bench_fit_photometric.py``."""
+    """Options of the photometric refinement (stage 5); why the defaults: docs/fit_defaults.md."""
 
     color_sigma: float = opt(
-        0.03, "standard deviation of a colour residual per channel, [0, 1] units; the weight is 1 / sigma^2. It "
-              "must allow for the appearance fit's error, not only the sensor's 0.01 noise: default fit at "
-              "640x480 (joint appearance), 0.02 / 0.03 / 0.04 / 0.05 give a median vertex error of 0.285 / 0.252 "
-              "/ 0.266 / 0.281 mm (benchmarks/bench_fit.py); before the joint appearance steps 0.05 was best", gt=0)
-    loss: Literal["linear", "huber", "soft_l1", "cauchy", "arctan"] = opt(
+        0.03, "standard deviation of a colour residual per channel, [0, 1] units (the weight is 1 / sigma^2): the "
+              "sensor's noise and the appearance fit's error together", gt=0)
+    loss: Loss = opt(
         "arctan", "robust loss on each sample's RGB residual norm (IRLS), against highlights, shadows, occluders and "
-                  "samples that cross an occluding edge; arctan (scipy's: rho = arctan(z), weight 1 / (1 + z^2)) "
-                  "redescends fastest. Default fit, benchmarks/bench_fit.py: arctan 0.256 mm median, p95 0.63 "
-                  "(mouth covered: 0.32, p95 1.9); cauchy 0.253, p95 0.62 (mouth covered: 0.36, p95 2.8)")
-    loss_scale: float = opt(0.05, "inlier scale of the robust loss, colour units (RGB norm); with arctan, 0.03 "
-                                  "and 0.04 cost 0.02-0.05 mm of median error, 0.1 let a covered mouth pull the "
-                                  "shape (1.2 mm median)", gt=0)
+                  "samples across an occluding edge; arctan redescends fastest")
+    loss_scale: float = opt(0.05, "inlier scale of the robust loss, colour units (RGB norm)", gt=0)
     smooth_px: float = opt(
-        0.0, "standard deviation of a Gaussian blur of the colour image, px: smooths the image gradients of the point "
-             "and vertex samples but biases the fit, as the model colours are not blurred (point samples, fitted "
-             "appearance: 0.60 mm median unblurred, 0.63 mm at 1 px)", min=0, max=100)
+        0.0, "standard deviation of a Gaussian blur of the colour image, px: smooths the image gradients of point and "
+             "vertex samples, but biases the fit (the model colours are not blurred)", min=0, max=100)
     min_view_cos: float = opt(
-        0.3, "sample only where the surface normal makes cos >= this with the ray to the camera: grazing pixels mix "
-             "the background in (0 / 0.3 / 0.5, fitted appearance: median 0.36 / 0.36 / 0.39 mm, p95 1.16 / 1.09 "
-             "/ 1.14 mm)", min=-1, lt=1)
+        0.3, "sample only where the surface normal makes cos >= this with the ray to the camera (grazing pixels mix "
+             "the background in)", min=-1, lt=1)
     samples: Literal["pixel", "point", "vertex"] = opt(
-        "pixel", "what the colour term compares (module docstring): pixel (each face pixel's colour with the model's "
-                 "where the pixel's ray meets its triangle), point (the surface point a pixel saw, fixed on the mesh, "
-                 "with the image where it projects) or vertex (each visible vertex likewise, Face2Face's); fitted "
-                 "appearance: 0.36 / 0.60 / 0.55 mm median")
+        "pixel", "what the colour term compares: pixel (a face pixel with the model where its ray meets its "
+                 "triangle), point (a surface point, fixed on the mesh, with the image) or vertex (Face2Face's)")
     max_samples: int = opt(0, "at most this many samples per round, evenly spread, the weight scaled by all / kept; "
-                              "0: all (~1800 at 640x480; 500 cost 0.03 mm of median error and was not faster)", min=0)
+                              "0: all", min=0)
     normal_jacobian: bool = opt(
-        True, "differentiate the shading through the vertex normals (their one-rings); false keeps only the motion "
-              "of the sample (Face2Face's cheaper approximation): 0.51 instead of 0.36 mm median")
-    landmark_weight: float = opt(1.0, "factor on the kept landmark term's weight (1 / terms.landmark_sigma_px^2); "
-                                      "0 drops the term (0.39 against 0.36 mm median)", min=0)
-    depth_weight: float = opt(1.0, "factor on the kept depth term's weight (1 / terms.depth_sigma_mm^2); 0 drops it "
-                                   "(colour alone leaves depth and scale loosely pinned); 0.5: 0.38 mm median", min=0)
-    rounds: int = opt(5, "most rounds (samples and depth pairs anew, then LM steps); the full model at 640x480 "
-                         "converges in 3", min=1)
-    iterations_per_round: int = opt(4, "most Levenberg-Marquardt steps per round (default fit: 4 and 6 ended at the "
-                                       "same error, 4 in 5-10 % less time; 3 the same again, by a smaller margin)", min=1)
+        True, "differentiate the shading through the vertex normals (their one-rings); false: only the motion of "
+              "the sample (Face2Face's cheaper approximation)")
+    landmark_weight: float = opt(1.0, "factor on the kept landmark term's weight (1 / terms_landmark_sigma_px^2); "
+                                      "0 drops the term", min=0)
+    depth_weight: float = opt(1.0, "factor on the kept depth term's weight (1 / terms_depth_sigma_mm^2); 0 drops it "
+                                   "(colour alone pins depth and scale loosely)", min=0)
+    rounds: int = opt(5, "most rounds (samples and depth pairs made anew, then Levenberg-Marquardt steps)", min=1)
+    iterations_per_round: int = opt(4, "most Levenberg-Marquardt steps per round", min=1)
     motion_tol_mm: float = opt(
-        0.15, "converged when a round moved 95 % of the samples' surface points by at most this, mm (the few at "
-              "the silhouette and at occluding edges change triangles from round to round and keep moving); below "
-              "the ~0.25 mm median error of the refined face at 640x480 (default fit: 0.1 ended at 0.256 mm median "
-              "in 15 % more time than 0.15 at 0.263; benchmarks/bench_fit.py)", min=0)
+        0.15, "converged when a round moved 95 % of the samples' surface points by at most this, mm (a few at the "
+              "silhouette and occluding edges change triangles every round)", min=0)
     tol: float = opt(1e-9, "relative tolerance of the LM cost-decrease, step and gradient tests", gt=0)
     occlusion_mm: float = opt(
-        10.0, "drop a colour sample where the measured depth lies more than this in front of the model's surface "
-              "(an occluder the model does not hold; its colour would pull the shape); 0: keep them (mouth "
-              "covered, benchmarks/bench_fit.py --occlusion, both tests off: 1.9 mm median vertex error; on: "
-              "0.32 mm)", min=0)
+        10.0, "drop a colour sample where the measured depth lies more than this in front of the model (an "
+              "occluder, whose colour would pull the shape), mm; 0: keep them", min=0)
+
     def __post_init__(self):
         if not (self.color_sigma > 0 and self.loss_scale > 0):
             raise OptionsError("color_sigma and loss_scale must be > 0")
         if self.samples not in ("pixel", "point", "vertex"):
             raise OptionsError(f"samples must be pixel, point or vertex, got {self.samples!r}")
-        if self.loss not in _LOSSES:
-            raise OptionsError(f"loss must be one of {', '.join(_LOSSES)}, got {self.loss!r}")
+        if self.loss not in LOSSES:
+            raise OptionsError(f"loss must be one of {', '.join(LOSSES)}, got {self.loss!r}")
         if not (self.smooth_px >= 0 and -1.0 <= self.min_view_cos < 1.0):
             raise OptionsError("smooth_px must be >= 0 and min_view_cos in [-1, 1)")
         if self.max_samples < 0 or min(self.landmark_weight, self.depth_weight) < 0:

@@ -50,7 +50,8 @@ class DecimateOptions:
         "no flips) or fast-simplification (faster; vertices snapped back, may flip a few faces)")
     chained: bool = opt(True, "decimate each level from the previous one (nested levels: coarse vertices are "
                               "vertices of every finer level) instead of each from full resolution")
-    quality_pairs: int = opt(10, "seeded training (identity, expression) pairs measured besides the mean face", min=0, max=10_000)
+    quality_pairs: int = opt(10, "seeded training (identity, expression) pairs whose quality is reported besides the "
+                                 "mean face's", min=0, max=10_000)
     seed: int = opt(0, "seed of the quality sample", min=0)
     render: bool = opt(True, "write the QA report with renders (needs off-screen OpenGL)")
     image_size: tuple[int, ...] = opt((360, 420), "width,height of one render panel in pixels", min=16, max=8192)

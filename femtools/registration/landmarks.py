@@ -47,9 +47,8 @@ class LandmarkFitOptions:
     tol: float = field(default=1e-8, metadata={
         "help": "stop when the energy falls by less than this fraction in one round", "range": Range(min=0)})
     scale: bool = field(default=False, metadata={
-        "help": "also estimate a uniform scale (donor in other units, e.g. metres); the model's "
-                "shape is linear in alpha, so scale and identity size trade off and the prior "
-                "settles the split: use it to bring units in, not to measure head size"})
+        "help": "also estimate a uniform scale (a donor in other units, e.g. metres): scale and identity size "
+                "trade off and the prior settles the split, so use it to bring units in, not to measure heads"})
     max_unit_ratio: float = field(default=3.0, metadata={
         "help": "without --scale, fail when the landmark sets differ in size by more than this "
                 "factor (a donor in other units)", "range": Range(gt=1)})

@@ -92,9 +92,8 @@ class LaplacianOptions:
     max_normal_angle_deg: float = opt(
         70.0, "reject a pair whose normals differ by more than this angle, degrees (looser than step 2's 45: "
               "where the parametric fit left a region tilted, 45 rejected the pairs that would fix it)", gt=0, max=180)
-    tol: float = opt(1e-2, "next stiffness once the energy falls by less than this fraction in one update (at the "
-                           "loose levels the energy keeps creeping down by ~0.3 % per update as the mesh slides "
-                           "along the donor: stopping there keeps the correspondence, the surface is already met)", min=0)
+    tol: float = opt(1e-2, "next stiffness once the energy falls by less than this fraction in one update (at a "
+                           "loose level it keeps creeping down as the mesh slides along the donor)", min=0)
     boundary_weight: float = opt(1.0, "donor-pull weight of boundary vertices (holes, outer rim) relative to interior ones, "
                                      "pairs rejected as for the others; 0: they only follow the Laplacian", min=0, max=1)
     landmark_weight: float = opt(10.0, "weight of each landmark's pull to its donor landmark, relative to one closest-point "

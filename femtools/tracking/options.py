@@ -12,60 +12,45 @@ from typing import Literal
 
 from ..errors import OptionsError
 from ..fitting.appearance import AppearanceOptions
+from ..fitting.energies import FrameTermsOptions
 from ..fitting.landmarks_depth import LandmarksDepthOptions
 from ..options import check_fields, opt
+from ..solvers.losses import LOSSES, Loss
 
-__all__ = ["TrackTermsOptions", "LostOptions", "TrackOptions", "LOSSES"]
-
-LOSSES = ("huber", "cauchy", "soft_l1", "linear")
+__all__ = ["TrackTermsOptions", "LostOptions", "TrackOptions"]
 
 
 @dataclass(frozen=True, kw_only=True)
-class TrackTermsOptions:
-    """Weights of the per-frame terms (units in each help text)."""
+class TrackTermsOptions(FrameTermsOptions):
+    """Weights of the per-frame terms: the landmark and depth terms and the expression prior of
+    every frame fit (:class:`~femtools.fitting.energies.FrameTermsOptions`, the one-frame fit's
+    defaults), plus the tracker's own depth gates and colour term (units in each help text)."""
 
-    landmark_sigma_px: float = opt(2.0, "standard deviation of a 2-D landmark, px of a 640-px-wide image "
-                                        "(scaled by width / 640), as the one-frame fit", gt=0)
-    depth_sigma_mm: float = opt(1.5, "standard deviation of a point-to-plane depth residual, mm (Kinect v1 at 1 m)", gt=0)
-    depth_loss: Literal["huber", "cauchy", "soft_l1", "linear"] = opt("huber", "robust loss of the depth term")
-    depth_loss_scale_mm: float = opt(2.0, "inlier scale of the depth loss, mm", gt=0)
-    depth_max_distance_mm: float = opt(3.0, "reject a depth pair farther than this from the model's tangent "
-                                            "plane, mm (paper II-B: 3 mm)", gt=0)
     reinit_distance_mm: tuple[float, ...] = opt(
         (15.0, 6.0), "rejection distances of the first rounds after a (re-)initialisation from landmarks, mm, "
-                     "before depth_max_distance_mm (the rigid start of the mean face can be 5-10 mm off)", gt=0)
+                     "before depth_max_distance_mm (a rigid start of the mean face can be 5-10 mm off)", gt=0)
     depth_region: Literal["all", "face"] = opt(
-        "all", "vertices that pair with depth: every visible one (as the one-frame fit) or the face region "
-               "only (inside the landmark outline)")
+        "all", "vertices that pair with depth: all (every visible one, as the one-frame fit) or face (inside the "
+               "landmark outline only)")
     visibility: Literal["normals", "raycast"] = opt(
-        "normals", "visible vertices: front-facing normals and the depth gates (no ray cast, O(vertices)), or "
-                   "Open3D ray casting per round (exact occlusion, a BVH build per new shape: 16 against 10 ms "
-                   "per frame at 2K for 0.02 mm better posed error, measured)")
+        "normals", "visible vertices: normals (front-facing, then the depth gates; no ray cast) or raycast (Open3D "
+                   "ray casting every round: exact occlusion, a BVH build per new shape)")
     ray_gate_factor: float = opt(
-        1.5, "also reject a depth pair whose depth differs from the vertex's by more than this times the gate: "
-             "a sample on an occluder (the nose before a turned cheek) passes the point-to-plane gate at grazing "
-             "incidence; measured at 640x480, 2K, yaw to 60 deg: posed error 0.90 -> 0.75 mm, expression 0.98 "
-             "-> 0.82 mm against no ray gate, as good as ray-cast visibility (0.73, 0.80) at no cost", gt=0)
-    lambda_exp: float = opt(1.0, "weight of the expression prior (1: the model's Gaussian prior)", min=0)
+        1.5, "also reject a depth pair whose depth differs from the vertex's by more than this times the gate: an "
+             "occluder's sample passes the point-to-plane gate at grazing incidence", gt=0)
     color_weight: float = opt(0.0, "weight of the per-vertex colour term on pose and beta (paper III-B's colour "
-                                   "fit), against residuals whitened by color_sigma; 0: lighting only", min=0)
+                                   "fit), residuals whitened by color_sigma; 0: lighting only", min=0)
     color_sigma: float = opt(0.02, "standard deviation of a colour residual, [0, 1] units", gt=0)
-    color_loss: Literal["huber", "cauchy", "soft_l1", "linear"] = opt("cauchy", "robust loss of the colour term")
-    edge_jump_mm: float = opt(10.0, "a depth sample whose four pixels span more than this is dropped (an edge), mm", gt=0)
+    color_loss: Loss = opt("cauchy", "robust loss of the colour term (scipy's definitions, as IRLS weights)")
+    edge_jump_mm: float = opt(10.0, "drop a depth sample whose four pixels span more than this, mm (a depth edge)",
+                              gt=0)
 
     def __post_init__(self):
-        if min(self.landmark_sigma_px, self.depth_sigma_mm, self.depth_loss_scale_mm, self.color_sigma,
-               self.depth_max_distance_mm, self.edge_jump_mm) <= 0:
-            raise OptionsError("sigmas, depth_loss_scale_mm, depth_max_distance_mm and edge_jump_mm must be > 0")
-        if any(not d > 0 for d in self.reinit_distance_mm):
-            raise OptionsError("reinit_distance_mm must hold positive distances")
-        for name in ("depth_loss", "color_loss"):
-            if getattr(self, name) not in LOSSES:
-                raise OptionsError(f"{name} must be one of {', '.join(LOSSES)}")
+        super().__post_init__()
+        if self.color_loss not in LOSSES:
+            raise OptionsError(f"color_loss must be one of {', '.join(LOSSES)}, got {self.color_loss!r}")
         if self.depth_region not in ("all", "face") or self.visibility not in ("normals", "raycast"):
             raise OptionsError("depth_region must be all or face, visibility normals or raycast")
-        if self.lambda_exp < 0 or self.color_weight < 0:
-            raise OptionsError("lambda_exp and color_weight must be >= 0")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -106,9 +91,8 @@ class TrackOptions:
     smooth_sigma_mm: float = opt(2.0, "translation scale of the pose prior, mm", gt=0)
     rigid_iterations: int = opt(3, "most LM steps of the rigid step (pose from the upper face) per frame", min=0)
     iterations: int = opt(4, "most LM steps on pose and beta per association round", min=1)
-    rounds: int = opt(1, "association rounds per tracked frame (the rigid step runs in the first); measured "
-                         "at 2K on three synth-frames sequences: 2 rounds gave the same errors (0.82 mm expression "
-                         "at 640x480) for 35% more time; a prediction off by more than the gate adds rounds", min=1)
+    rounds: int = opt(1, "association rounds per tracked frame (the rigid step runs in the first); a prediction "
+                         "off by more than the gate adds rounds", min=1)
     reinit_rounds: int = opt(4, "association rounds of a frame re-initialised from landmarks", min=1)
     lighting_iterations: int = opt(2, "reweighted solves of the per-frame SH lighting (started from the "
                                       "previous frame's)", min=0)
@@ -116,8 +100,8 @@ class TrackOptions:
         "none", "write one posed mesh per frame (PLY, colour camera frame): none, the tracked level, or the "
                 "full-resolution model (same parameters)")
     video: bool = opt(True, "write the overlay video of the fit on the RGB (MP4 with imageio-ffmpeg, else GIF)")
-    video_max_frames: int = opt(150, "most frames in the overlay video (evenly spaced; a GIF holds them all until "
-                                          "it is written, ~80 KB each at 480 px wide)", min=1)
+    video_max_frames: int = opt(150, "most frames in the overlay video (evenly spaced; a GIF holds them all in "
+                                     "memory until it is written)", min=1)
     min_tracked_fraction: float = opt(
         0.5, "fewest share of the sequence's frames that must be fitted (tracked or reinit); fewer, or none: the "
              "track is written with status failed in track.json and the CLI exits 4", min=0, max=1)
@@ -127,13 +111,11 @@ class TrackOptions:
     terms: TrackTermsOptions = opt(TrackTermsOptions(), "per-frame terms")
     lost: LostOptions = opt(LostOptions(), "lost-frame detection")
     identity_source: Literal["fit", "level"] = opt(
-        "fit", "identity and albedo of identity=first: fit (the whole one-frame fit of femtools fit on frame 1, "
-               "coarse to fine with the photometric refinement: the paper's reconstruction) or level (landmarks + "
-               "depth and the appearance at the tracked level only, ~10x faster)")
+        "fit", "identity and albedo of identity=first: fit (femtools fit's whole one-frame fit of that frame: the "
+               "paper's reconstruction) or level (landmarks + depth and appearance at the tracked level only)")
     keyframe_level: str = opt(
-        "", "pyramid level of the joint K-keyframe identity fit (identity=keyframes): empty = the tracked level; a "
-            "finer one (8000, full) refines the keyframes at that resolution, and the tracked level uses the "
-            "identity unchanged (level vertices are rows of the full model)")
+        "", "pyramid level of the joint keyframe identity fit (identity=keyframes); empty: the tracked level. A "
+            "finer one (8000, full) refines the keyframes there; the tracked level uses that identity unchanged")
     identity_fit: LandmarksDepthOptions = opt(LandmarksDepthOptions(), "landmarks + depth fit of the identity frames")
     appearance: AppearanceOptions = opt(AppearanceOptions(), "albedo and lighting fit of the identity frames "
                                                              "(its order is the per-frame lighting's)")

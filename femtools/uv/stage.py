@@ -50,9 +50,8 @@ class UVOptions:
     """Options of the ``uv`` stage."""
 
     method: Literal["lscm", "xatlas"] = opt(
-        "lscm", "unwrapping: one least-squares conformal chart of the donor (libigl; holes such as open eyes and "
-                "mouth stay holes; vertex order kept; xatlas when the donor is no disc even with its holes filled) or "
-                "xatlas packed charts (splits vertices on seams)")
+        "lscm", "unwrapping: lscm (one least-squares conformal chart, libigl; holes stay holes, vertex order kept; "
+                "xatlas if the donor is no disc with its holes filled) or xatlas (packed charts, seams split)")
     repair: bool = opt(True, "when the LSCM layout is not one-to-one, re-lay a patch around its folds (Tutte + SLIM on "
                              "a conformal energy, which never flips a triangle), else the whole disc")
     hole_tolerance_mm: float = opt(
