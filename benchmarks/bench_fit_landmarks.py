@@ -148,9 +148,9 @@ def scipy_fit(level, frame, options, init):
     from scipy.optimize import least_squares
 
     from femtools.fitting.contours import contour_landmarks
+    from femtools.fitting.core_rows import contour_selector
     from femtools.fitting.energies import FrameProblem
     from femtools.fitting.init import inner_landmarks
-    from femtools.fitting.landmarks_depth import contour_selector
     from femtools.fitting.params import pack, unpack
 
     m, sem = level.model, level.semantics

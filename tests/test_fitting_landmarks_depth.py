@@ -216,7 +216,7 @@ def test_bad_input_is_refused(data):
 
 def test_set_up_caches_keep_each_other(data):
     # one model's caches: new contours replace the old contours only, not the vertex-major core rows
-    from femtools.fitting.landmarks_depth import contour_selector, landmark_rows, model_rows
+    from femtools.fitting.core_rows import contour_selector, landmark_rows, model_rows
 
     m, sem = data["level"], data["level_sem"]
     rows, lm = model_rows(m), landmark_rows(m, sem)

@@ -10,7 +10,8 @@ The path of one frame, top down (docs/fitting.md tells it in words):
   :mod:`.frame_pyramid`: the image of each level.
 - Stage 1, pose + identity + expression from landmarks, contours and depth:
   :mod:`.landmarks_depth` (``fit_landmarks_depth -> StageFit``), :mod:`.init` (the rigid start),
-  :mod:`.energies` (residual blocks with analytic Jacobians), :mod:`.params` (the parameter
+  :mod:`.core_rows` (the core's rows the terms gather, cached per model), :mod:`.energies`
+  (residual blocks with analytic Jacobians), :mod:`.params` (the parameter
   layout, rotations), :mod:`.association` (depth pairs), :mod:`.contours` (the contour picks
   from the parameters, by :mod:`femtools.geometry.silhouette`'s rule); :mod:`.rounds` (the round
   loop: associate, then LM, test convergence; stage 1's, stage 5's and the tracker's).

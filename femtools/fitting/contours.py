@@ -7,7 +7,7 @@ are in :mod:`femtools.geometry.silhouette`.
 For fitting, :class:`ContourSelector` applies the same rule from the model's parameters alone:
 it keeps the core rows of the contour-line vertices and of their one-ring (the corners of the
 triangles around them, which the area-weighted normals need; 455 of the 2K level's 2000
-vertices) in a :class:`CoreRows`, so a re-selection contracts those rows instead of
+vertices) in a :class:`~.core_rows.CoreRows`, so a re-selection contracts those rows instead of
 synthesizing the mesh, and the fit's problems gather their rows (landmarks, picks) there. Its
 ``"backface"`` visibility replaces the ray cast where no renderer is at hand: a line vertex is
 seen when one of its triangles faces the camera (so the vertices just past the outline, which a
@@ -26,8 +26,9 @@ import numpy as np
 
 from ..errors import InputError
 from ..geometry.silhouette import GRAZING_COS, grazing_cosines, pad_lines, pick, pick_rows
+from .core_rows import CoreRows
 
-__all__ = ["VISIBILITY", "contour_landmarks", "image_contour_normals", "CoreRows", "ContourSelector"]
+__all__ = ["VISIBILITY", "contour_landmarks", "image_contour_normals", "ContourSelector"]
 
 #: visibility tests of :meth:`ContourSelector.select`
 VISIBILITY = ("raycast", "backface")
@@ -83,68 +84,6 @@ def image_contour_normals(U: np.ndarray) -> np.ndarray:
     N = np.full((k, 2), np.nan)
     N[good] = np.column_stack([-T[good, 1], T[good, 0]]) / length[good, None]
     return N
-
-
-class CoreRows:
-    """The core's rows of a fixed vertex set, kept vertex-major (solver object).
-
-    A fit whose rows change every round (the contour vertices) but stay inside one set (the
-    landmarks and the contour lines' one-ring) gathers them from here: contiguous
-    ``K_id x K_exp`` slabs, where gathering the same rows from the model's ``(K_id, K_exp, 3n)``
-    core strides through all of it (measured at the 2K level: ~1 ms per :class:`~femtools.fitting.energies.FrameProblem`,
-    the time of a whole landmark fit). Stored in the core's dtype (float32 for a build: 7.5 MB
-    for 500 vertices of a 50 x 25 model) and widened to float64 on gathering, exactly as
-    :meth:`BilinearModel.core_rows` does.
-
-    Parameters
-    ----------
-    model : BilinearModel
-    vertices : (q,) int
-        The vertex set, in this order (repeats dropped): a prefix of it synthesizes alone
-        (:meth:`shape` ``upto``).
-    """
-
-    def __init__(self, model, vertices):
-        v = np.asarray(vertices, dtype=np.int64).ravel()
-        if v.size and (v.min() < 0 or v.max() >= model.n_vertices):
-            raise InputError("vertices", f"indices outside [0, {model.n_vertices})")
-        _, first = np.unique(v, return_index=True)
-        v = v[np.sort(first)]
-        self.vertices = v
-        self._where = np.full(model.n_vertices, -1, dtype=np.int64)
-        self._where[v] = np.arange(v.size)
-        self.id_dims, self.exp_dims = model.id_dims, model.exp_dims
-        cols = (3 * v[:, None] + np.arange(3)).ravel()
-        C = model.core[:, :, cols]
-        #: (3q, K_id, K_exp): row c of vertex j at 3 * position(j) + c
-        self.slabs = np.ascontiguousarray(np.moveaxis(C, 2, 0))
-        #: (q, 3) mm: the mean shape of the set (the scale of its float32 rounding)
-        self.mean_shape = self.shape(model.mu_alpha, model.mu_beta)
-
-    def positions(self, vertices) -> np.ndarray | None:
-        """Positions of ``vertices`` in :attr:`vertices`, or None when one is not in the set."""
-        v = np.asarray(vertices, dtype=np.int64).ravel()
-        if v.size and (v.min() < 0 or v.max() >= self._where.size):
-            return None
-        pos = self._where[v]
-        return None if v.size and pos.min() < 0 else pos
-
-    def shape(self, alpha, beta, positions=None, *, upto: int | None = None) -> np.ndarray:
-        """``S`` of the set's vertices (or of ``positions`` in it, or of its first ``upto``), ``(k, 3)
-        float64`` mm: one GEMV in the stored dtype (over the prefix, or the whole set: cheaper than
-        gathering a subset first)."""
-        w = np.multiply.outer(np.asarray(alpha, np.float64), np.asarray(beta, np.float64)).ravel()
-        G = self.slabs.reshape(-1, self.id_dims * self.exp_dims)
-        if upto is not None:
-            G = G[:3 * upto]
-        S = (G @ w.astype(G.dtype)).astype(np.float64).reshape(-1, 3)
-        return S if positions is None else S[positions]
-
-    def gather(self, positions, dtype=np.float64) -> np.ndarray:
-        """The rows of ``positions``, ``(3k, K_id, K_exp)`` in ``dtype``, C order."""
-        q = self.slabs.shape[0] // 3
-        G = self.slabs.reshape(q, 3, self.id_dims, self.exp_dims)[positions]
-        return G.reshape(-1, self.id_dims, self.exp_dims).astype(dtype, copy=False)
 
 
 class ContourSelector:

@@ -31,14 +31,14 @@ Terms (units of the residuals; each block weighted by ``1 / sigma^2``, so costs 
   as IRLS weights, :mod:`femtools.solvers.lm`).
 - ``prior_id``, ``prior_exp``: Mahalanobis priors ``sqrt(lambda) (p - mu) / sigma`` (paper eq. 4).
 
-The model is restricted to the vertex rows the terms touch (:func:`core_subset`), so one
+The model is restricted to the vertex rows the terms touch (:func:`~.core_rows.core_subset`), so one
 evaluation contracts a few thousand rows of the core, whatever the model's size.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Literal
+from typing import Literal
 
 import numpy as np
 from scipy.sparse import csr_matrix
@@ -51,12 +51,10 @@ from ..options import check_fields, opt
 from ..solvers.lm import NormalEquations, ResidualBlock, normal_equations, prior_block
 from ..solvers.losses import LOSSES, Loss
 from .association import DepthPairs
+from .core_rows import CoreRows, core_subset
 from .params import pack, param_slices, unpack
 
-if TYPE_CHECKING:
-    from .contours import CoreRows
-
-__all__ = ["FrameTermsOptions", "FitTermsOptions", "core_subset", "FrameProblem"]
+__all__ = ["FrameTermsOptions", "FitTermsOptions", "FrameProblem"]
 
 _EPS32 = float(np.finfo(np.float32).eps)
 
@@ -133,26 +131,6 @@ class FitTermsOptions(FrameTermsOptions):
         return self.contour_sigma_px * camera.width / 640.0
 
 
-def core_subset(model, vertices: np.ndarray, *, widen_below: int = 200) -> np.ndarray:
-    """The core's rows of ``vertices``, ``(K_id, K_exp, 3k)``, C-contiguous.
-
-    Up to ``widen_below`` vertices (a landmark set) the rows are widened to float64
-    (``model.core_rows``, exact arithmetic); above, they stay in the core's float32 (~1e-7
-    relative, 1e-5 mm on a face): a contraction streams the rows from memory, so float32 halves
-    its time (measured: 8.8 ms per evaluation in float64 for 1400 rows of a 50 x 25 core).
-    """
-    v = np.asarray(vertices, dtype=np.int64).ravel()
-    if v.size <= widen_below:
-        # C order: fancy indexing of the last axis may leave the copy strided, and every
-        # contraction would then copy it again (measured: 3 ms of 10 per evaluation at 2K x 75 dims)
-        return np.ascontiguousarray(model.core_rows(v))
-    if v.min() < 0 or v.max() >= model.n_vertices:
-        raise InputError("vertices", f"indices outside [0, {model.n_vertices})")
-    # np.take copies the columns into a C-contiguous array ~9x faster than fancy indexing the last
-    # axis (measured: 0.04 s against 0.37 s for 4000 vertices of the 50 x 25 core)
-    return np.take(model.core, (3 * v[:, None] + np.arange(3)).ravel(), axis=2)
-
-
 # ---------------------------------------------------------------------------------------- problem
 class FrameProblem:
     """Stage-1 objective at a fixed depth association: landmarks, contours, depth, priors.
@@ -172,7 +150,7 @@ class FrameProblem:
         Depth correspondences (None or empty: no depth term).
     options : FitTermsOptions
     widen_below : int
-        Rows up to which the core is contracted in float64 (:func:`core_subset`).
+        Rows up to which the core is contracted in float64 (:func:`~.core_rows.core_subset`).
     depth_weight : float
         Factor on the depth weight ``1 / depth_sigma_mm^2`` (``n_all / n_kept`` for a subsample of
         the pairs, :func:`subsample_pairs`, so that the term keeps its weight).
@@ -182,7 +160,7 @@ class FrameProblem:
     contour_landmarks : (17, 2) float64 or None, px
         The detected contour landmarks in line order, NaN rows missing (skipped). No contour
         term without both, or with ``options.use_contours`` false.
-    core_rows : femtools.fitting.contours.CoreRows or None
+    core_rows : femtools.fitting.core_rows.CoreRows or None
         Where to gather the rows from when they are all in its set (the same values as from the
         model, without striding through its core).
     """

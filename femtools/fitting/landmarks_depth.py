@@ -38,7 +38,6 @@ mesh. The result says which terms were active.
 from __future__ import annotations
 
 import time
-import weakref
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -49,13 +48,14 @@ from ..geometry.camera import Pose
 from ..geometry.silhouette import GRAZING_COS
 from ..options import opt
 from .association import DepthMap, DepthPairs, associate_depth, subsample_pairs
-from .contours import ContourSelector, CoreRows, contour_landmarks, image_contour_normals
+from .contours import contour_landmarks, image_contour_normals
+from .core_rows import contour_selector, landmark_rows, model_rows
 from .energies import FitTermsOptions, FrameProblem
 from .init import MIN_LANDMARKS, RigidInit, inner_landmarks, rigid_init
 from .params import pack, unpack
 from .rounds import Correspondences, RoundsCriteria, solve_rounds
 
-__all__ = ["LandmarksDepthOptions", "StageFit", "fit_landmarks_depth", "face_region", "contour_selector"]
+__all__ = ["LandmarksDepthOptions", "StageFit", "fit_landmarks_depth", "face_region"]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -217,49 +217,6 @@ def _start(model, init):
     if isinstance(init, RigidInit):
         return init.R, init.t, model.mu_alpha, model.mu_beta
     raise InputError("init", f"expected a RigidInit or a StageFit, got {type(init).__name__}")
-
-
-#: one ContourSelector (and one CoreRows of the landmarks) per model, kept while the model lives:
-#: the set-up (the core rows of the lines' one-ring) costs about as much as a landmark-only fit
-_SELECTORS: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
-
-
-def landmark_rows(model, semantics) -> CoreRows:
-    """The core rows of ``semantics.landmarks`` (:class:`.contours.CoreRows`, cached like
-    :func:`contour_selector`): a landmark fit without contours gathers its rows there."""
-    lm = np.asarray(semantics.landmarks, np.int64)
-    key = ("landmarks", hash(lm.tobytes()))
-    per_model = _SELECTORS.setdefault(model, {})
-    if key not in per_model:
-        for k in [k for k in per_model if k[0] == "landmarks"]:
-            del per_model[k]
-        per_model[key] = CoreRows(model, lm)
-    return per_model[key]
-
-
-def model_rows(model) -> CoreRows:
-    """The core rows of every vertex of ``model``, vertex-major (:class:`.contours.CoreRows`,
-    cached per model while it lives): a depth fit gathers the rows of its pairs there. Gathering
-    them from the model's ``(K_id, K_exp, 3n)`` core strides through all of it: measured 0.23 s
-    per association round at 640x480 on the full model, against 27 ms from the slabs (set up once
-    in ~0.3 s, the core's size again in memory)."""
-    per_model = _SELECTORS.setdefault(model, {})
-    if "all" not in per_model:
-        per_model["all"] = CoreRows(model, np.arange(model.n_vertices))
-    return per_model["all"]
-
-
-def contour_selector(model, semantics, grazing_cos: float = GRAZING_COS) -> ContourSelector:
-    """The :class:`.contours.ContourSelector` of ``model`` and ``semantics.contours`` (cached)."""
-    lines = [np.asarray(c, np.int64) for c in semantics.contours]
-    lm = np.asarray(semantics.landmarks, np.int64)
-    key = ("contours", tuple(len(c) for c in lines), hash(np.concatenate(lines + [lm]).tobytes()), float(grazing_cos))
-    per_model = _SELECTORS.setdefault(model, {})
-    if key not in per_model:
-        for k in [k for k in per_model if k[0] == "contours"]:
-            del per_model[k]  # one set of contours per model in practice; do not grow (model_rows' "all" stays)
-        per_model[key] = ContourSelector(model, lines, grazing_cos=grazing_cos, extra_vertices=lm)
-    return per_model[key]
 
 
 class _Rounds:

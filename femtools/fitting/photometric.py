@@ -73,8 +73,9 @@ from ..solvers.lm import GramBlock, normal_equations
 from ..solvers.losses import LOSSES, Loss, robust_rho
 from .association import DepthMap, DepthPairs, associate_depth, subsample_pairs
 from .contours import contour_landmarks
-from .energies import FitTermsOptions, FrameProblem, core_subset
-from .landmarks_depth import StageFit, model_rows
+from .core_rows import core_subset, model_rows
+from .energies import FitTermsOptions, FrameProblem
+from .landmarks_depth import StageFit
 from .params import pack, unpack
 from .photometric_samples import ColorImage, ColorSamples, color_samples
 from .rounds import Correspondences, RoundsCriteria, solve_rounds
@@ -158,7 +159,7 @@ class PhotometricProblem:
         SH lighting, camera axes (fixed).
     options : PhotometricOptions
     widen_below : int
-        Rows up to which the core is contracted in float64 (:func:`~.energies.core_subset`).
+        Rows up to which the core is contracted in float64 (:func:`~.core_rows.core_subset`).
     """
 
     def __init__(self, base: FrameProblem, image: ColorImage, samples: ColorSamples, albedo: np.ndarray,
@@ -385,7 +386,7 @@ class _Rounds:
 
     def problem(self, corr: Correspondences) -> PhotometricProblem:
         used, wd = (None, 1.0) if corr.depth is None else subsample_pairs(corr.depth, self.terms.depth_max_pairs)
-        # the depth pairs' core rows gathered from the model's vertex-major slabs (landmarks_depth.model_rows)
+        # the depth pairs' core rows gathered from the model's vertex-major slabs (core_rows.model_rows)
         base = FrameProblem(self.model, self.cam, self.lv, self.L, used, self.terms, widen_below=self.widen_below,
                             depth_weight=wd * self.o.depth_weight, contour_vertices=self.picks,
                             contour_landmarks=self.U, core_rows=model_rows(self.model) if self.has_depth else None)
@@ -423,7 +424,7 @@ def refine_photometric(level, frame, start, albedo: np.ndarray, sh: np.ndarray,
         Depth pairs for the first round (e.g. ``start.depth_pairs``, made at the start's
         geometry); None: associated anew. Later rounds always re-associate.
     widen_below : int
-        Core rows contracted in float64 up to this count (:func:`~.energies.core_subset`).
+        Core rows contracted in float64 up to this count (:func:`~.core_rows.core_subset`).
 
     Returns
     -------
