@@ -75,19 +75,16 @@ def frames_of(build: Path, frames_dir: Path | None, tmp: Path, n: int):
 
 def prepare(level, frame):
     """Stage 1 and the fitted appearance at its geometry (as ``femtools fit`` does)."""
-    from femtools.fitting.appearance import fit_appearance
+    from femtools.fitting.appearance import AppearanceOptions, fit_appearance
     from femtools.fitting.appearance_linear import albedo_vertices
-    from femtools.fitting.appearance_pixels import pixel_samples
+    from femtools.fitting.appearance_pixels import face_samples
     from femtools.fitting.landmarks_depth import fit_landmarks_depth
-    from femtools.geometry.raycast import Renderer
 
     s1 = fit_landmarks_depth(level.model, frame, level.semantics)
-    V = level.model.synthesize(s1.alpha, s1.beta)
-    hits = Renderer(frame.color_camera, level.faces).cast(V, s1.pose)
-    mask = np.zeros(frame.color_camera.shape, bool).reshape(-1)
-    mask[hits.pixels[level.face_region[level.faces[hits.hit_face]].all(axis=1)]] = True
-    app = fit_appearance(pixel_samples(hits, level.faces, frame.rgb, mask=mask.reshape(frame.color_camera.shape),
-                                       min_view_cos=0.2), level.albedo)
+    o = AppearanceOptions()
+    # every face pixel (no occlusion test, no budget): the frames have no occluder
+    samples = face_samples(level, frame, s1.R, s1.t, s1.alpha, s1.beta, o, occlusion_mm=0.0, max_pixels=None)
+    app = fit_appearance(samples, level.albedo, o)
     return s1, albedo_vertices(level.albedo, app.albedo_coeffs), app.sh
 
 

@@ -56,6 +56,7 @@ def _args():
     p.add_argument("--levels", default="2000,4000,8000,full")
     p.add_argument("--keyframes", type=int, default=5)
     p.add_argument("--smooth", type=float, default=10.0)
+    p.add_argument("--occluder", action="store_true", help="the mouth covered by synth-frames' occluder in every frame")
     _blas.add_option(p)
     return p.parse_args()
 
@@ -70,12 +71,12 @@ def _rot_deg(Ra, Rb):
     return float(np.degrees(np.arccos(np.clip((np.trace(Ra @ Rb.T) - 1) / 2, -1, 1))))
 
 
-def frames_and_truth(build: Path, tmp: Path, n: int, scale: float, seed: int):
+def frames_and_truth(build: Path, tmp: Path, n: int, scale: float, seed: int, occluder: bool = False):
     from femtools.rgbd.synth_frames import preset_options, synth_frames_stage
     from femtools.rgbd.synth_frames_artifacts import read_synth_frames
 
     synth_frames_stage(build, tmp / "frames", preset_options("default", n_sequences=1, n_frames=n, scale=scale,
-                                                              seed=seed, qa=False))
+                                                              seed=seed, qa=False, occluder_enabled=occluder))
     s = read_synth_frames(tmp / "frames").sequences[0]
     t0 = time.perf_counter()
     frames = list(s.frames())
@@ -190,7 +191,8 @@ def main(args):
         sys.exit(f"{build} is not a finished build (run `femtools build {build}` or `make demo`)")
     fb = load_fit_build(build)
     with tempfile.TemporaryDirectory() as tmp:
-        frames, truth, V, read_ms = frames_and_truth(build, Path(tmp), args.frames, args.scale, args.seed)
+        frames, truth, V, read_ms = frames_and_truth(build, Path(tmp), args.frames, args.scale, args.seed,
+                                                     args.occluder)
     w, h = frames[0].color_camera.width, frames[0].color_camera.height
     print(f"# bench_track: {len(frames)} frames {w}x{h}, build {build}, repeat {args.repeat}, "
           f"decoding {read_ms:.1f} ms/frame (not counted)\n")

@@ -200,7 +200,7 @@ def fit_appearance(samples: PixelSamples, model, options: AppearanceOptions | No
     Parameters
     ----------
     samples : PixelSamples
-        The frame's pixels and the geometry of the fitted mesh (:func:`pixel_samples`); their
+        The frame's pixels and the geometry of the fitted mesh (:func:`~.appearance_pixels.face_samples`); their
         ``shading`` is replaced by ``options.shading`` if it differs.
     model : AlbedoModel or (mean, basis, std)
         On the rendered mesh's vertices (a pyramid level's model at that level).

@@ -8,6 +8,14 @@ matrix ``S`` with three weights per row, ``X_pixels = S @ X``; it is formed once
 (:class:`Barycentric`) and applied by scipy's sparse product, so even the albedo basis
 (``M = 40`` columns per channel at ~10K pixels) is interpolated without Python loops.
 
+Sample path
+-----------
+Every lighting and albedo fit (the fit's stages 3-4, the tracker's identity frames and keyframes)
+takes its pixels by :func:`face_samples`: the fitted mesh ray-cast in the colour camera, the hits
+on the face region (:func:`face_hits`), less those the measured depth shows covered
+(:func:`drop_covered`), at most ``max_pixels`` of them evenly spread (:func:`even_subset`). The
+photometric stage's samples (:func:`~.photometric_samples.color_samples`) apply the same three rules.
+
 Image formation (``shading``)
 -----------------------------
 ``"vertex"`` (the default, and what :meth:`~femtools.geometry.raycast.Renderer.render` and
@@ -46,8 +54,8 @@ import numpy as np
 from ..arrays import readonly_copy, readonly_view
 from ..errors import InputError, NoDataError
 
-__all__ = ["SHADINGS", "Barycentric", "PixelSamples", "pixel_samples", "face_pixel_mask", "interpolate_at_hits",
-           "albedo_at_hits", "albedo_model_arrays"]
+__all__ = ["SHADINGS", "Barycentric", "PixelSamples", "pixel_samples", "face_samples", "face_pixel_mask", "face_hits",
+           "drop_covered", "even_subset", "interpolate_at_hits", "albedo_at_hits", "albedo_model_arrays"]
 
 #: Image-formation models of the appearance fit (module docstring).
 SHADINGS = ("vertex", "pixel")
@@ -394,12 +402,58 @@ def face_pixel_mask(level, render) -> np.ndarray:
     -------
     (h, w) bool
     """
-    F = np.asarray(level.model.faces)
-    tri_in = np.asarray(level.face_region)[F].all(axis=1)
+    return _hit_image(render, face_hits(render, level.model.faces, level.face_region))
+
+
+def _hit_image(render, values: np.ndarray) -> np.ndarray:
+    """``(h, w) bool`` of a render's camera, ``values (k,)`` at its hit pixels, False elsewhere."""
     h, w = render.camera.shape
     m = np.zeros(h * w, bool)
-    m[render.pixels] = tri_in[np.asarray(render.hit_face, np.int64)]
+    m[np.asarray(render.pixels, np.int64)] = values
     return m.reshape(h, w)
+
+
+def face_hits(render, F: np.ndarray, region: np.ndarray) -> np.ndarray:
+    """Which hits of a render see the face region: ``(k,) bool``, true where all three corners of
+    the visible triangle ``F[hit_face]`` are in ``region (n,) bool`` (a triangle straddling the
+    hairline or the neck is left out whole)."""
+    return np.asarray(region, bool)[np.asarray(F)[np.asarray(render.hit_face, np.int64)]].all(axis=1)
+
+
+def drop_covered(keep: np.ndarray, X: np.ndarray, covered, *, min_kept: int = 0) -> np.ndarray:
+    """``keep (k,) bool`` less the points that ``covered`` marks as hidden by an occluder.
+
+    Parameters
+    ----------
+    keep : (k,) bool
+        The candidates.
+    X : (k, 3) float64, mm
+        Their surface points in the colour camera; ``covered`` sees only the candidates' rows.
+    covered : callable ``(X (j, 3) mm) -> (j,) bool`` or None
+        E.g. ``lambda X: depth_map.in_front(X, 10.0)`` (:meth:`~.association.DepthMap.in_front`:
+        the measured depth lies in front of the model). None: ``keep`` unchanged.
+    min_kept : int
+        When fewer than this many candidates would be left, ``keep`` is returned unchanged: the
+        face nearly all covered, or a fit still far behind the depth, would leave too few pixels
+        for the lighting, and the fits' robust losses deal with the occluder instead.
+
+    Returns
+    -------
+    (k,) bool
+        A new array.
+    """
+    out = np.array(keep, dtype=bool)
+    if covered is None or not out.any():
+        return out
+    cand = np.flatnonzero(out)
+    out[cand[np.asarray(covered(np.asarray(X)[cand]), bool)]] = False
+    return out if out.sum() >= min_kept else np.array(keep, dtype=bool)
+
+
+def even_subset(n: int, k: int) -> np.ndarray:
+    """Positions of at most ``k`` of ``n`` items spread evenly over them, first and last included:
+    ``(j,) int64``, sorted, ``j <= min(k, n)``."""
+    return np.unique(np.linspace(0, n - 1, int(k)).round().astype(np.int64))
 
 
 def pixel_samples(render, F: np.ndarray, image: np.ndarray, *, mask: np.ndarray | None = None,
@@ -474,7 +528,7 @@ def pixel_samples(render, F: np.ndarray, image: np.ndarray, *, mask: np.ndarray 
         idx = np.flatnonzero(keep)
         if len(idx) > max_pixels:
             keep = np.zeros_like(keep)
-            keep[idx[np.unique(np.linspace(0, len(idx) - 1, int(max_pixels)).round().astype(np.int64))]] = True
+            keep[idx[even_subset(len(idx), max_pixels)]] = True
     colors = img.reshape(-1, 3)[pixels[keep]]
     if not np.isfinite(colors).all():
         raise InputError("image", "contains NaN or infinite values at the hit pixels")
@@ -482,3 +536,57 @@ def pixel_samples(render, F: np.ndarray, image: np.ndarray, *, mask: np.ndarray 
                         bary=np.asarray(render.hit_bary, dtype=np.float64)[keep], normals=normals[keep],
                         vertex_normals=np.asarray(render.vertex_normals, dtype=np.float64),
                         weights=wts[keep], shading=shading, image_shape=(h, w))
+
+
+def face_samples(level, frame, R, t, alpha, beta, appearance, *, occlusion_mm: float, max_pixels: int | None,
+                 min_view_cos: float = 0.2) -> PixelSamples:
+    """The pixels of the lighting and albedo fits on one frame: the fitted mesh ray-cast in the colour
+    camera, its face-region hits (:func:`face_hits`) less those an occluder covers
+    (:func:`drop_covered` with the frame's depth), paired with the RGB (:func:`pixel_samples`).
+
+    Parameters
+    ----------
+    level : femtools.fitting.build.FitLevel
+        Its model, faces and ``face_region``.
+    frame : Frame
+        ``rgb``, ``depth`` (all NaN: no occlusion test) and the cameras.
+    R : (3, 3) float64
+        Model-to-colour-camera rotation.
+    t : (3,) float64, mm
+    alpha : (K_id,) float64
+    beta : (K_exp,) float64
+    appearance : AppearanceOptions
+        ``shading`` of the samples, and ``order``: the occlusion test is skipped when it would
+        leave fewer than ``max(100, 10 (order + 1)^2)`` pixels (ten per lighting coefficient).
+    occlusion_mm : float
+        Leave out a face pixel whose measured depth lies more than this in front of the model
+        (:meth:`~.association.DepthMap.in_front`); 0: no test.
+    max_pixels : int or None
+        At most this many pixels, evenly spread (:func:`pixel_samples`); None: all.
+    min_view_cos : float
+        Leave out grazing pixels (:func:`pixel_samples`), whose colour mixes in the background.
+
+    Returns
+    -------
+    PixelSamples
+
+    Raises
+    ------
+    NoDataError
+        No face pixel left (the mesh outside the image).
+    """
+    from ..geometry.camera import Pose
+    from ..geometry.raycast import Renderer
+    from ..geometry.sh import n_bands
+
+    F = level.faces
+    render = Renderer(frame.color_camera, F).cast(level.model.synthesize(alpha, beta), Pose(R, t))
+    keep = face_hits(render, F, level.face_region)
+    if occlusion_mm > 0 and np.isfinite(frame.depth).any():
+        from .association import DepthMap
+
+        dmap = DepthMap.from_frame(frame)
+        keep = drop_covered(keep, render.hit_points, lambda X: dmap.in_front(X, occlusion_mm),
+                            min_kept=max(100, 10 * n_bands(appearance.order)))
+    return pixel_samples(render, F, frame.rgb, mask=_hit_image(render, keep), min_view_cos=min_view_cos,
+                         shading=appearance.shading, max_pixels=max_pixels)

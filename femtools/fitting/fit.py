@@ -51,7 +51,6 @@ import numpy as np
 from ..errors import InputError, NoDataError, OptionsError
 from ..options import opt
 from .appearance import AppearanceOptions
-from .appearance_pixels import face_pixel_mask
 from .build import FULL, FitBuild, level_key
 from .checks import FitChecksOptions
 from .energies import FitTermsOptions
@@ -330,27 +329,11 @@ def check_frame(frame, *, min_landmarks: int = 6) -> None:
 
 
 def _appearance(level, frame, fit, o: FitOptions, prev_sh, prev_c):
-    from ..geometry.camera import Pose
-    from ..geometry.raycast import Renderer
     from .appearance import fit_appearance
-    from .appearance_pixels import pixel_samples
+    from .appearance_pixels import face_samples
 
-    V = level.model.synthesize(fit.alpha, fit.beta)
-    render = Renderer(frame.color_camera, level.faces).cast(V, Pose(fit.R, fit.t))
-    mask = face_pixel_mask(level, render)
-    if o.occlusion_mm > 0 and np.isfinite(frame.depth).any():
-        from ..geometry.sh import n_bands
-        from .association import DepthMap
-
-        covered = DepthMap.from_frame(frame).in_front(render.hit_points, o.occlusion_mm)
-        unmasked = mask.copy()
-        mask.reshape(-1)[np.asarray(render.pixels, np.int64)[covered]] = False
-        if mask.sum() < max(100, 10 * n_bands(o.appearance.order)):
-            # nearly the whole face covered (or the fit still far behind the depth): the test would
-            # leave too few pixels for the lighting, so the robust loss alone deals with them
-            mask = unmasked
-    samples = pixel_samples(render, level.faces, frame.rgb, mask=mask, min_view_cos=0.2,
-                            shading=o.appearance.shading, max_pixels=o.appearance_max_pixels)
+    samples = face_samples(level, frame, fit.R, fit.t, fit.alpha, fit.beta, o.appearance,
+                           occlusion_mm=o.occlusion_mm, max_pixels=o.appearance_max_pixels)
     if prev_sh is not None and prev_sh.shape[0] != (o.appearance.order + 1) ** 2:
         prev_sh = None
     return fit_appearance(samples, level.albedo, o.appearance, lighting=prev_sh, albedo_coeffs=prev_c)

@@ -1,6 +1,8 @@
 """Samples of the photometric term (stage 5): the colour image prepared for sampling
 (:class:`ColorImage`) and which pixels or surface points the term compares (:func:`color_samples`),
-chosen per round from the ray-cast renderer and fixed during LM. Split from :mod:`.photometric`."""
+chosen per round from the ray-cast renderer and fixed during LM, by the rules of the appearance
+fits' pixels (the face region, the occlusion test, an even subset: :mod:`.appearance_pixels`).
+Split from :mod:`.photometric`."""
 
 from __future__ import annotations
 
@@ -10,6 +12,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..geometry.camera import Pose
+from .appearance_pixels import drop_covered, even_subset, face_hits
 
 __all__ = ["ColorImage", "ColorSamples", "SAMPLE_KINDS", "color_samples"]
 
@@ -142,18 +145,16 @@ def color_samples(renderer, V: np.ndarray, pose: Pose, region: np.ndarray, *, ki
         hits = renderer.cast(V, pose)
         corners, bary = renderer.F[hits.hit_face], np.asarray(hits.hit_bary, np.float64)
         P, N, pixels = hits.hit_points, hits.hit_normal, np.asarray(hits.pixels, np.int64)
-        keep = region[corners].all(axis=1)
+        keep = face_hits(hits, renderer.F, region)
     cos = -np.einsum("ij,ij->i", N, P) / np.linalg.norm(P, axis=1)
     uv = cam.project(P)
     keep &= (cos >= min_view_cos) & (uv[:, 0] >= margin_px) & (uv[:, 0] <= w - 1 - margin_px) & \
         (uv[:, 1] >= margin_px) & (uv[:, 1] <= h - 1 - margin_px)
-    if occluded is not None and keep.any():
-        cand = np.flatnonzero(keep)
-        keep[cand[np.asarray(occluded(P[cand]), bool)]] = False
+    keep = drop_covered(keep, P, occluded)
     idx = np.flatnonzero(keep)
     weight = 1.0
     if 0 < max_samples < idx.size:
-        sub = idx[np.unique(np.linspace(0, idx.size - 1, max_samples).round().astype(np.int64))]
+        sub = idx[even_subset(idx.size, max_samples)]
         idx, weight = sub, idx.size / sub.size
     return ColorSamples(kind=kind, corners=np.ascontiguousarray(corners[idx]), bary=np.ascontiguousarray(bary[idx]),
                         pixels=pixels[idx], weight=weight)

@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["Identity", "fit_identity_first", "fit_frame_appearance"]
+__all__ = ["Identity", "fit_identity_first", "fit_frame_appearance", "frame_samples"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -55,22 +55,42 @@ class Identity:
                 **self.info}
 
 
+def frame_samples(level, frame, R, t, alpha, beta, options):
+    """The pixels of an identity frame's lighting and albedo fit, taken as ``femtools fit`` takes them
+    (:func:`~femtools.fitting.appearance_pixels.face_samples`), with its occlusion test and pixel budget
+    (``occlusion_mm`` and ``appearance_max_pixels`` of :class:`~femtools.fitting.fit.FitOptions`).
+
+    Parameters
+    ----------
+    level : FitLevel
+    frame : Frame
+    R, t, alpha, beta : arrays
+        The frame's fitted pose (colour camera, mm), identity and expression.
+    options : AppearanceOptions
+        Its ``shading``, and its ``order`` for the occlusion test's fallback.
+
+    Returns
+    -------
+    PixelSamples
+    """
+    from ..fitting.appearance_pixels import face_samples
+    from ..fitting.fit import FitOptions
+
+    fit = FitOptions()
+    return face_samples(level, frame, R, t, alpha, beta, options, occlusion_mm=fit.occlusion_mm,
+                        max_pixels=fit.appearance_max_pixels)
+
+
 def fit_frame_appearance(level, frame, R, t, alpha, beta, options, *, albedo_coeffs=None, lighting=None):
-    """Lighting and albedo of one frame with the geometry fixed: the fitted mesh is ray-cast in the
-    colour camera and its hit pixels paired with the RGB (:func:`~femtools.fitting.appearance_pixels.pixel_samples`).
+    """Lighting and albedo of one frame with the geometry fixed, on the pixels of :func:`frame_samples`.
 
     Returns
     -------
     AppearanceFit
     """
     from ..fitting.appearance import fit_appearance
-    from ..fitting.appearance_pixels import face_pixel_mask, pixel_samples
-    from ..geometry.camera import Pose
-    from ..geometry.raycast import Renderer
 
-    V = level.model.synthesize(alpha, beta)
-    cast = Renderer(frame.color_camera, level.model.faces).cast(V, Pose(R, t))
-    samples = pixel_samples(cast, level.model.faces, frame.rgb, mask=face_pixel_mask(level, cast), shading="vertex")
+    samples = frame_samples(level, frame, R, t, alpha, beta, options)
     return fit_appearance(samples, level.albedo, options, albedo_coeffs=albedo_coeffs, lighting=lighting)
 
 

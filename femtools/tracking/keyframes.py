@@ -212,18 +212,12 @@ def _joint_albedo(kfs, alpha, level, options):
     from scipy.linalg import cho_factor, cho_solve
 
     from ..fitting.appearance_linear import albedo_vertices, fit_lighting
-    from ..fitting.appearance_pixels import albedo_model_arrays, face_pixel_mask, pixel_samples
-    from ..geometry.camera import Pose
-    from ..geometry.raycast import Renderer
+    from ..fitting.appearance_pixels import albedo_model_arrays
+    from .identity import frame_samples
 
     o = options.appearance
     mean, basis, std = albedo_model_arrays(level.albedo)
-    F = level.model.faces
-    samples = []
-    for k in kfs:
-        V = level.model.synthesize(alpha, k.beta)
-        cast = Renderer(k.frame.color_camera, F).cast(V, Pose(k.R, k.t))
-        samples.append(pixel_samples(cast, F, k.frame.rgb, mask=face_pixel_mask(level, cast), shading="vertex"))
+    samples = [frame_samples(level, k.frame, k.R, k.t, alpha, k.beta, o) for k in kfs]
     locals_ = [s.local_basis(basis, std) for s in samples]
     M = basis.shape[1]
     c = np.zeros(M)
