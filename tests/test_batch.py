@@ -350,7 +350,9 @@ def test_unreachable_scheduler_fails_within_seconds(build, manifest, tmp_path, w
     with pytest.raises(InputError) as e:
         batch_stage(build, manifest, tmp_path / "out", BatchOptions(scheduler=address, connect_timeout_s=2),
                     kinds=KINDS)
-    assert time.perf_counter() - t < 8
+    # a hang guard, not a speed target: ~3 s (2 s timeout + start-up) on a loaded machine, 5 x
+    # that, and under Dask's own 30 s connect default, which a lost connect_timeout_s would hit
+    assert time.perf_counter() - t < 15
     assert str(e.value).startswith(f"{address}: no Dask scheduler reachable there within 2 s")
     assert "dask scheduler" in str(e.value)
     assert [p.name for p in (tmp_path / "out" / "jobs").iterdir()] == []  # no job started
@@ -363,7 +365,8 @@ def test_a_scheduler_without_workers_fails_within_seconds(build, manifest, tmp_p
         with pytest.raises(InputError, match="the scheduler has no workers"):
             batch_stage(build, manifest, tmp_path / "out", BatchOptions(scheduler=empty.scheduler_address,
                                                                         connect_timeout_s=1), kinds=KINDS)
-        assert time.perf_counter() - t < 6
+        # a hang guard (without the timeout wait_for_workers waits forever): ~1.2 s loaded, 8 x that
+        assert time.perf_counter() - t < 10
 
 
 def test_a_kind_whose_module_is_missing_fails_its_jobs_only(build, manifest, tmp_path):

@@ -110,19 +110,27 @@ def test_bad_input(plane):
         reject_pairs(np.zeros(3), np.zeros((2, 3)), np.zeros((3, 3)))
 
 
-def test_timing_full_size_like():
-    """11.5K queries near a ~50K-vertex / 100K-face surface: well under 0.1 s after set-up."""
-    import time
-
+def test_full_size_like_queries_agree_with_a_kd_tree_and_the_sphere():
+    """11.5K queries near a ~50K-vertex / 100K-face surface, the size of a full model (their
+    speed: benchmarks/bench_io_queries.py): nearest vertices are scipy's, closest points lie on
+    their triangles, no farther than the nearest vertex, and on the sphere's chordal band."""
     import open3d as o3d
+    from scipy.spatial import cKDTree
 
     m = o3d.geometry.TriangleMesh.create_sphere(radius=80.0, resolution=160)
     V, F = np.asarray(m.vertices), np.asarray(m.triangles, dtype=np.int64)
     q = SurfaceQuery(V, F)
     rng = np.random.default_rng(5)
     P = V[rng.integers(0, len(V), 11500)] * (1 + rng.normal(scale=0.02, size=(11500, 1)))
-    q.closest_points(P[:10])  # the BVH is built lazily on the first query
-    t = time.perf_counter()
-    q.closest_points(P)
-    q.nearest_vertices(P)
-    assert time.perf_counter() - t < 0.3  # generous for a loaded CI machine; ~0.05 s measured
+    c = q.closest_points(P)
+    idx, dist = q.nearest_vertices(P)
+    d_kd, _ = cKDTree(V).query(P)
+    np.testing.assert_allclose(dist, d_kd, rtol=0, atol=1e-9)  # by distance: ties may pick either
+    np.testing.assert_allclose(np.linalg.norm(P - V[idx], axis=1), dist, rtol=0, atol=1e-12)
+    assert (c.distance <= dist + 1e-4).all()  # the BVH works in float32 (~1e-5 mm here)
+    assert (c.bary >= 0).all() and np.allclose(c.bary.sum(1), 1.0)
+    np.testing.assert_allclose(np.einsum("kj,kjd->kd", c.bary, V[F[c.face]]), c.points, atol=1e-9)
+    # a 160-resolution sphere of radius 80 is within 0.02 mm of the true one (chordal sag)
+    r = np.linalg.norm(P, axis=1)
+    np.testing.assert_allclose(c.distance, np.abs(r - 80.0), atol=0.02)
+    np.testing.assert_allclose(np.linalg.norm(c.points, axis=1), 80.0, atol=0.02)

@@ -1,5 +1,3 @@
-import time
-
 import numpy as np
 import pytest
 from conftest import ICT_NPZ, quad_grid
@@ -100,18 +98,38 @@ def test_obj_keeps_vertex_order_with_duplicates_and_unused(tmp_path):
     np.testing.assert_array_equal(m.V, V)
 
 
-def test_obj_fast_enough_on_facewarehouse_size(tmp_path):
+def _fast_path_only(monkeypatch):
+    """Make the line parser fail the test: the file must be read by the numpy fast path."""
+    import femtools.mesh.obj as obj
+
+    def line_parser(lines, path, vertices_only=False):
+        raise AssertionError(f"{path}: fell back to the line parser")
+
+    monkeypatch.setattr(obj, "_slow_parse", line_parser)
+
+
+def test_obj_facewarehouse_size_round_trips_exactly_on_the_fast_path(tmp_path, monkeypatch):
+    """The read's speed is benchmarks/bench_io_queries.py's; here: what the fast path returns."""
+    from femtools.mesh.obj import _read_lines, _slow_parse
+
     V, Q, uv, Quv = quad_grid(110, 104)  # 11,655 vertices, 11,440 quads, like FaceWarehouse
-    p = write_obj(tmp_path / "big.obj", V + 0.123456, Q, uv, Quv)
-    read_obj(p)
-    t = min(_timed(read_obj, p) for _ in range(3))
-    assert t < 0.1, f"read_obj took {t:.3f} s"
-
-
-def _timed(f, *a):
-    t = time.perf_counter()
-    f(*a)
-    return time.perf_counter() - t
+    V = V + 0.123456
+    p9 = write_obj(tmp_path / "big9.obj", V, Q, uv, Quv)  # the default 9 digits, as femtools writes
+    # the fast path and the line parser give the same bits (both convert correctly rounded)
+    slow = _slow_parse(_read_lines(p9), p9)
+    p17 = write_obj(tmp_path / "big17.obj", V, Q, uv, Quv, precision=17)  # 17 digits: float64 exactly
+    _fast_path_only(monkeypatch)
+    m9 = read_obj(p9)
+    for got, want in zip((m9.V, m9.faces, m9.uv, m9.faces_uv), slow):
+        np.testing.assert_array_equal(got, want)
+    np.testing.assert_allclose(m9.V, V, rtol=6e-9, atol=0)  # half a unit in the 9th digit
+    m = read_obj(p17)
+    assert m.n_vertices == 11655 and m.faces.shape == (11440, 4)
+    np.testing.assert_array_equal(m.V, V)
+    np.testing.assert_array_equal(m.faces, Q)
+    np.testing.assert_array_equal(m.uv, uv)
+    np.testing.assert_array_equal(m.faces_uv, Quv)
+    np.testing.assert_array_equal(read_obj_vertices(p17), V)
 
 
 def test_triangulate_keeps_vertices_and_winding(grid):
@@ -197,16 +215,21 @@ def test_read_mesh_dispatch(tmp_path, grid):
         read_mesh(tmp_path / "g.stl")
 
 
-def test_real_ict_quads_read_fast(tmp_path):
+def test_real_ict_quads_read_equals_the_npz(tmp_path, monkeypatch):
+    """ICT-FaceKit's float32 mesh written at 9 digits reads back to the npz's values on the
+    fast path (its speed: benchmarks/bench_io_queries.py)."""
     if not ICT_NPZ.is_file():
         pytest.skip(f"ICT-FaceKit npz absent: {ICT_NPZ}")
     d = np.load(ICT_NPZ)
     p = write_obj(tmp_path / "ict.obj", d["neutral"], d["quads"], d["uv"], d["quads_uv"])
-    read_obj(p)
-    t = min(_timed(read_obj, p) for _ in range(3))
+    _fast_path_only(monkeypatch)
     m = read_obj(p)
+    assert m.n_vertices == 11248 and m.V.dtype == np.float64
+    # 9 significant digits round-trip float32 exactly
+    np.testing.assert_array_equal(m.V.astype(np.float32), d["neutral"])
+    np.testing.assert_array_equal(m.uv.astype(np.float32), d["uv"])
     np.testing.assert_array_equal(m.faces, d["quads"])
-    assert m.n_vertices == 11248 and t < 0.1
+    np.testing.assert_array_equal(m.faces_uv, d["quads_uv"])
 
 
 def test_obj_writer_shares_topology_and_checks_counts(tmp_path, grid):
