@@ -158,21 +158,22 @@ def schur_vs_dense():
             B.append(A[:p, p:])
             Hs = Hs + A[p:, p:]
             g.append(rng.normal(size=p))
-        system = BlockArrow(tuple(H), tuple(B), Hs, tuple(g), rng.normal(size=s))
-        assert n == sum(x.shape[0] for x in H) + s
+        system = BlockArrow(tuple(H), tuple(B), Hs)
+        gv = np.concatenate(g + [rng.normal(size=s)])
+        assert n == gv.size
         reps = 50
         t = time.perf_counter()
         for _ in range(reps):
-            dx, ds = solve_block_arrow(system)
+            dx = solve_block_arrow(system, gv)
         t_schur = (time.perf_counter() - t) / reps * 1e3
-        A, rhs = dense_block_arrow(system)
+        A, rhs = dense_block_arrow(system), -gv
         from scipy.linalg import cho_factor, cho_solve
 
         t = time.perf_counter()
         for _ in range(reps):
             ref = cho_solve(cho_factor(A), rhs)
         t_dense = (time.perf_counter() - t) / reps * 1e3
-        err = float(np.abs(np.concatenate(dx + [ds]) - ref).max() / np.abs(ref).max())
+        err = float(np.abs(dx - ref).max() / np.abs(ref).max())
         rows.append((K, K * p + s, t_schur, t_dense, err))
     return rows
 

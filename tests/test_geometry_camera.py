@@ -55,6 +55,32 @@ def test_project_jacobian_matches_finite_differences():
         np.testing.assert_allclose(J[:, :, a], fd, rtol=1e-6, atol=1e-9)
 
 
+def test_projection_is_project_and_its_jacobian_in_one_pass():
+    """The unchecked path of the solvers gives project's and project_jacobian's values bit for
+    bit, NaN rows behind the camera (and for NaN points) in both, and any leading shape."""
+    rng = np.random.default_rng(2)
+    cam = Camera(fx=500.0, fy=480.0, cx=300.0, cy=200.0, width=600, height=400)
+    P = _points_in_front(rng, 30)
+    P[[3, 7], 2] = [-10.0, 0.0]
+    P[11] = np.nan
+    uv, J = cam.projection(P, True)
+    np.testing.assert_array_equal(uv, cam.project(P))
+    np.testing.assert_array_equal(J, cam.project_jacobian(P))
+    front = np.ones(30, bool)
+    front[[3, 7, 11]] = False
+    assert np.isnan(uv[~front]).all() and np.isnan(J[~front][:, [0, 1], [0, 1]]).all()
+    assert np.isfinite(uv[front]).all() and np.isfinite(J[front]).all()
+    # the hand-written form it replaces, on points in front: the same bits
+    X = P[front]
+    iz = 1.0 / X[:, 2]
+    np.testing.assert_array_equal(cam.projection(X)[0], np.column_stack([cam.fx * X[:, 0] * iz + cam.cx,
+                                                                          cam.fy * X[:, 1] * iz + cam.cy]))
+    assert cam.projection(X)[1] is None
+    uv3, J3 = cam.projection(P[:28].reshape(4, 7, 3), True)
+    assert uv3.shape == (4, 7, 2) and J3.shape == (4, 7, 2, 3)
+    np.testing.assert_array_equal(uv3.reshape(-1, 2), uv[:28])
+
+
 def test_backproject_depth_lifts_a_plane_and_keeps_nan():
     cam = Camera(fx=100.0, fy=100.0, cx=15.5, cy=11.5, width=32, height=24)
     depth = np.full(cam.shape, 800.0)

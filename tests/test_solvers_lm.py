@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 from test_model_hosvd import small_tensor
 
-from femtools.geometry.rotations import inverse_pose_jacobian, pose_jacobian, rotate_update, skew
+from femtools.geometry.rotations import inverse_pose_jacobian, pose_jacobian, rotvec_matrix, skew
 from femtools.model.bilinear import BuildOptions, bilinear_jacobians, build_bilinear
 from femtools.model.projection import ProjectionProblem, ProjectionWarning, project
-from femtools.solvers.lm import GramBlock, LMOptions, ResidualBlock, levenberg_marquardt, normal_equations, prior_block
+from femtools.solvers.lm import GramBlock, LMOptions, NormalEquations, ResidualBlock, levenberg_marquardt, normal_equations, prior_block
 from femtools.solvers.losses import irls_weights
 
 
@@ -65,6 +65,74 @@ def test_lm_iteration_cap_is_not_convergence():
     out = levenberg_marquardt(lambda x, j: [ResidualBlock("fit", res(x), jac(x) if j else None)],
                               np.array([1.0, 0.1, 0.0]), options=LMOptions(max_iter=1))
     assert out.iterations == 1 and not out.converged and out.reason == "max_iter"
+
+
+def test_linear_solve_hook_gets_the_damped_diagonal():
+    """A ``linear_solve`` doing the default's dense Cholesky of ``H + diag(damping)`` takes the
+    default's steps bit for bit (the damping handed over is ``mu D``), and a solve that fails is
+    retried with more damping."""
+    from scipy.linalg import cho_factor, cho_solve
+
+    _, _, res, jac = _exp_fit()
+
+    def fun(x, j):
+        return [ResidualBlock("fit", res(x), jac(x) if j else None)]
+
+    x0 = np.array([1.0, 0.1, 0.0])
+    ref = levenberg_marquardt(fun, x0)
+    seen = []
+
+    def dense(ne, d):
+        seen.append(d.copy())
+        if len(seen) == 1:
+            raise np.linalg.LinAlgError("not positive definite")
+        return -cho_solve(cho_factor(ne.H + np.diag(d), check_finite=False), ne.g, check_finite=False)
+
+    got = levenberg_marquardt(fun, x0, linear_solve=dense)
+    assert got.converged and got.iterations > ref.iterations - 2
+    D0 = np.clip(np.diag(normal_equations(fun(x0, True), 3).H), 0, None)
+    np.testing.assert_array_equal(seen[0], LMOptions().mu0 * D0)
+    np.testing.assert_array_equal(seen[1], 2.0 * seen[0])  # after the failure: mu * nu, at the same point
+    np.testing.assert_allclose(got.x, ref.x, atol=1e-12)
+    plain = levenberg_marquardt(fun, x0, linear_solve=lambda ne, d: -cho_solve(
+        cho_factor(ne.H + np.diag(d), check_finite=False), ne.g, check_finite=False))
+    np.testing.assert_array_equal(plain.x, ref.x)
+    assert plain.cost_history == ref.cost_history and plain.iterations == ref.iterations
+
+
+class _Diag:
+    """A structured matrix: a diagonal given by its entries."""
+
+    def __init__(self, d):
+        self.d = np.asarray(d, dtype=np.float64)
+
+    def diagonal(self):
+        return self.d
+
+    def __matmul__(self, v):
+        return self.d * v
+
+    def all_finite(self):
+        return bool(np.isfinite(self.d).all())
+
+
+def test_structured_matrix_is_never_formed():
+    """``fun`` returns normal equations with a structured ``H`` (here a diagonal): the solver
+    damps, predicts and tests convergence through its diagonal and products alone."""
+    target = np.array([3.0, -1.0, 0.5])
+    w = np.array([1.0, 4.0, 0.25])
+
+    def fun(x, j):
+        r = x - target
+        cost = 0.5 * float(w @ r ** 2)
+        return NormalEquations(cost, w * r if j else None, _Diag(w) if j else None)
+
+    out = levenberg_marquardt(fun, np.zeros(3), linear_solve=lambda ne, d: -ne.g / (ne.H.diagonal() + d))
+    assert out.converged and isinstance(out.normal.H, _Diag)
+    np.testing.assert_allclose(out.x, target, atol=1e-8)
+    bad = levenberg_marquardt(lambda x, j: NormalEquations(1.0, np.ones(3), _Diag([1.0, np.nan, 1.0])),
+                              np.zeros(3), linear_solve=lambda ne, d: -ne.g)
+    assert bad.reason == "not_finite" and bad.iterations == 0
 
 
 @pytest.mark.parametrize("loss", ["huber", "arctan"])
@@ -139,7 +207,7 @@ def test_pose_jacobians_match_finite_differences():
     for k in range(6):
         d = np.zeros(6)
         d[k] = h
-        Rp, Rm = rotate_update(R, d[:3]), rotate_update(R, -d[:3])
+        Rp, Rm = rotvec_matrix(d[:3]) @ R, rotvec_matrix(-d[:3]) @ R
         fd = ((v @ Rp.T + t + d[3:]) - (v @ Rm.T + t - d[3:])) / (2 * h)
         np.testing.assert_allclose(J[:, :, k], fd, atol=1e-6)
         fdi = (((v - t - d[3:]) @ Rp) - ((v - t + d[3:]) @ Rm)) / (2 * h)

@@ -381,6 +381,58 @@ def test_keyframe_identity_beats_the_first_frame(fit_build, build, tmp_path):
     assert err(kf.alpha) < err(first.alpha), (err(kf.alpha), err(first.alpha))
 
 
+def test_keyframe_system_is_the_frames_normal_equations(fit_build, seq):
+    """The joint fit's normal equations at ``z = [x_1, x_2, alpha]``: the frames' costs plus one
+    identity prior, and a gradient and block-arrow matrix that are each frame's laid out on ``z``
+    (checked against a dense assembly); the one LM on them (Schur ``linear_solve``) lowers the
+    cost and leaves the keyframes at its result."""
+    from femtools.fitting.landmarks_depth import fit_landmarks_depth
+    from femtools.fitting.params import param_slices
+    from femtools.solvers.lm import normal_equations, prior_block
+    from femtools.tracking.keyframes import _joint_lm, _Keyframe, _system
+    from femtools.tracking.schur import BlockArrow, dense_block_arrow
+
+    level, o = fit_build.level(2000), TrackOptions().identity_fit
+    model = level.model
+    frames = [seq["frames"][0], seq["frames"][-1]]
+    starts = [fit_landmarks_depth(model, fr, level.semantics, o) for fr in frames]
+    alpha = np.mean([f.alpha for f in starts], axis=0)
+    terms = replace(o.terms, lambda_id=0.0)
+    kfs = [_Keyframe(level, fr, f, o.terms) for fr, f in zip(frames, starts)]
+    for k in kfs:
+        k.associate(alpha, terms)
+    sa, sb, p = param_slices(model)
+    loc = np.r_[0:6, sb.start:sb.stop]
+    n_loc = loc.size
+    z = np.concatenate([k.x(alpha)[loc] for k in kfs] + [alpha])
+    ne = _system(kfs, z, model, 2.0, True)
+    assert isinstance(ne.H, BlockArrow) and ne.H.sizes == (n_loc, n_loc, sa.stop - sa.start)
+    prior = prior_block("prior_id", alpha, model.mu_alpha, model.sigma_alpha, 2.0, None)
+    c0, g0, H0 = prior.contribution()
+    n = z.size
+    A, g, cost = np.zeros((n, n)), np.zeros(n), c0
+    A[2 * n_loc:, 2 * n_loc:] += H0
+    g[2 * n_loc:] += g0
+    for i, k in enumerate(kfs):
+        nk = normal_equations(k.problem.blocks(k.x(alpha), True), p)
+        idx = np.full(p, -1)
+        idx[loc] = i * n_loc + np.arange(n_loc)
+        idx[sa] = 2 * n_loc + np.arange(sa.stop - sa.start)
+        A[np.ix_(idx, idx)] += nk.H
+        g[idx] += nk.g
+        cost += nk.cost
+    np.testing.assert_allclose(dense_block_arrow(ne.H), A, rtol=1e-10, atol=1e-10 * np.abs(A).max())
+    np.testing.assert_allclose(ne.g, g, rtol=1e-10, atol=1e-10 * np.abs(g).max())
+    assert ne.cost == pytest.approx(cost, rel=1e-12)
+    # a cost-only evaluation contracts the float32 rows in float32 (FrameProblem.cost_atol)
+    assert _system(kfs, z, model, 2.0, False).cost == pytest.approx(cost, rel=1e-6)
+    assert set(ne.block_costs) >= {"prior_id", "landmarks", "depth"}
+    a, history, steps, solve_s = _joint_lm(kfs, alpha, model, 2.0, 6)
+    assert history[0] == pytest.approx(cost) and history[-1] < history[0] and 1 <= steps <= 6 and solve_s > 0
+    z1 = np.concatenate([k.x(a)[loc] for k in kfs] + [a])
+    assert _system(kfs, z1, model, 2.0, False).cost == pytest.approx(history[-1], rel=1e-6)
+
+
 def test_keyframe_identity_at_a_finer_level_is_tracked_unchanged(fit_build, seq):
     """keyframe_level: the joint keyframe fit runs on the full model, and the 2K level tracks with its
     alpha as it is (level vertices are rows of the full model)."""

@@ -45,7 +45,7 @@ from scipy.sparse import csr_matrix
 
 from ..errors import InputError, OptionsError
 from ..geometry.camera import Camera
-from ..geometry.rotations import compose_rotvec, skew, so3_left_jacobian
+from ..geometry.rotations import retract_rotvec, skew, so3_left_jacobian
 from ..model.bilinear import bilinear_jacobians
 from ..options import opt
 from ..solvers.lm import NormalEquations, ResidualBlock, normal_equations, prior_block
@@ -279,9 +279,7 @@ class FrameProblem:
 
     def retract(self, x: np.ndarray, dx: np.ndarray) -> np.ndarray:
         """``x + dx`` with the rotation composed on the left: ``R <- expm([dw]x) R``."""
-        y = x + dx
-        y[:3] = compose_rotvec(dx[:3], x[:3])
-        return y
+        return retract_rotvec(x, dx)
 
     def shape(self, alpha, beta) -> np.ndarray:
         """``S`` of the problem's rows, ``(k, 3)`` mm, model frame."""
@@ -395,10 +393,9 @@ class FrameProblem:
     def _reprojection(self, X, RS, R, A3, B3, idx, jacobian: bool):
         """``pi(X[idx])`` ``(m, 2)`` px and its Jacobian ``(m, 2, p)`` in the increment (or None)."""
         Xl = X[idx]
-        uv = self.camera.project(Xl)
+        uv, Jp = self.camera.projection(Xl, jacobian)             # Jp (m, 2, 3) px/mm
         if not jacobian:
             return uv, None
-        Jp = self.camera.project_jacobian(Xl)                     # (m, 2, 3) px/mm
         J = np.empty((len(Xl), 2, self.n_params))
         J[:, :, :3] = -Jp @ skew(RS[idx])                         # d/dw of R s: -[R s]x
         J[:, :, 3:6] = Jp
@@ -420,17 +417,14 @@ class FrameProblem:
         key = x.tobytes()
         if self._last_eval is not None and self._last_eval[0] == key:
             # LM asks for the Jacobian at the point whose cost it has just evaluated
-            R, alpha, beta, S, At, RS, Xi, iz, r_l, r_c, costs, r_p, cost = self._last_eval[1]
+            R, alpha, beta, S, At, RS, Jp, r_l, r_c, costs, r_p, cost = self._last_eval[1]
         else:
             R, t, alpha, beta = self.unpack(x)
             S, At, _ = self._contract_rows(alpha, beta, False)
             RS = S.reshape(-1, 3) @ R.T
             Xi = RS[self._i_img] + t
-            cam = self.camera
-            iz = 1.0 / Xi[:, 2]
-            uv = np.empty((len(Xi), 2))
-            uv[:, 0] = cam.fx * Xi[:, 0] * iz + cam.cx
-            uv[:, 1] = cam.fy * Xi[:, 1] * iz + cam.cy
+            # the Jacobian of the projection with it: LM asks for it at most points it evaluates
+            uv, Jp = self.camera.projection(Xi, True)
             n_l = len(self.uv)
             r_l = (uv[:n_l] - self.uv).ravel()
             r_c = np.einsum("mi,mi->m", self.n_c, uv[n_l:] - self.uv_c)
@@ -444,25 +438,18 @@ class FrameProblem:
                     r_p.append((w, w * (p - mu), cols))
                     costs[name] = 0.5 * float(r_p[-1][1] @ r_p[-1][1])
             cost = sum(costs.values())
-            self._last_eval = (key, (R, alpha, beta, S, At, RS, Xi, iz, r_l, r_c, costs, r_p, cost))
+            self._last_eval = (key, (R, alpha, beta, S, At, RS, Jp, r_l, r_c, costs, r_p, cost))
         if not jacobian:
             return NormalEquations(cost, None, None, dict(costs))
-        cam, n_l = self.camera, len(self.uv)
+        n_l = len(self.uv)
         Bt = self._contract_alpha(alpha) if self._G is not None else self._contract_rows(alpha, beta, True)[2]
         # one row of the whitened Jacobian per residual: q^T dX/dx with q the row of d pi / dX
         # (a contour row: nhat^T d pi / dX), and dX/dx = [-[R s]x, I, R C x3 beta, R C x2 alpha]
-        n_c = len(r_c)
-        xz, yz = Xi[:, 0] * iz, Xi[:, 1] * iz
-        Q = np.zeros((2 * n_l + n_c, 3))
         sl, sc = np.sqrt(self.w_lm), np.sqrt(self.w_c)
-        Q[0:2 * n_l:2, 0] = sl * cam.fx * iz[:n_l]
-        Q[0:2 * n_l:2, 2] = -sl * cam.fx * xz[:n_l] * iz[:n_l]
-        Q[1:2 * n_l:2, 1] = sl * cam.fy * iz[:n_l]
-        Q[1:2 * n_l:2, 2] = -sl * cam.fy * yz[:n_l] * iz[:n_l]
-        nx, ny = sc * self.n_c[:, 0] * iz[n_l:], sc * self.n_c[:, 1] * iz[n_l:]
-        Q[2 * n_l:, 0] = nx * cam.fx
-        Q[2 * n_l:, 1] = ny * cam.fy
-        Q[2 * n_l:, 2] = -(nx * cam.fx * xz[n_l:] + ny * cam.fy * yz[n_l:])
+        Q = np.empty((2 * n_l + len(r_c), 3))
+        np.multiply(Jp[:n_l].reshape(-1, 3), sl, out=Q[:2 * n_l])   # Jp (m, 2, 3) px/mm
+        nc = sc * self.n_c
+        Q[2 * n_l:] = nc[:, :1] * Jp[n_l:, 0] + nc[:, 1:] * Jp[n_l:, 1]
         rows = self._row_index
         v = RS[rows]
         Jw = np.empty((len(Q), self.n_params))
@@ -507,7 +494,7 @@ class FrameProblem:
         """RMS residual of each block with residuals at ``x`` (name -> float, the block's unit)."""
         if self.pairs is None:  # the fused evaluation's residuals (cached when LM has just evaluated x)
             self._image_normal_equations(x, False)
-            r_l, r_c, _, r_p = self._last_eval[1][8:12]
+            r_l, r_c, _, r_p = self._last_eval[1][7:11]
             named = [("landmarks", r_l), ("contours", r_c)] + [
                 (n, r) for n, (_, r, _) in zip([n for n, (_, w, _) in zip(("prior_id", "prior_exp"), self._priors)
                                                 if w is not None], r_p)]

@@ -23,7 +23,7 @@ import numpy as np
 from ..conventions import MODEL_TO_CAMERA_FACING
 from ..errors import InputError
 from ..geometry.camera import Camera
-from ..geometry.rotations import rotate_update, skew
+from ..geometry.rotations import matrix_rotvec, retract_rotvec, rotvec_matrix, skew
 from ..solvers.lm import LMOptions, ResidualBlock, levenberg_marquardt
 
 __all__ = ["MIN_LANDMARKS", "RigidInit", "inner_landmarks", "landmark_points_3d", "pnp", "rigid_init"]
@@ -112,27 +112,16 @@ def landmark_points_3d(depth: np.ndarray, camera: Camera, uv: np.ndarray, *, rad
 
 
 def _pnp_blocks(camera: Camera, M: np.ndarray, uv: np.ndarray):
-    from scipy.spatial.transform import Rotation
-
     def fun(x, jacobian=True):
-        R = Rotation.from_rotvec(x[:3]).as_matrix()
-        RM = M @ R.T
+        RM = M @ rotvec_matrix(x[:3]).T
         X = RM + x[3:]
-        r = (camera.project(X) - uv).ravel()
+        proj, Jp = camera.projection(X, jacobian)
+        r = (proj - uv).ravel()
         J = None
         if jacobian:
-            Jp = camera.project_jacobian(X)
             J = np.concatenate([-Jp @ skew(RM), Jp], axis=2).reshape(-1, 6)
         return [ResidualBlock("landmarks", r, J)]
     return fun
-
-
-def _retract(x, dx):
-    from scipy.spatial.transform import Rotation
-
-    y = x + dx
-    y[:3] = Rotation.from_matrix(rotate_update(Rotation.from_rotvec(x[:3]).as_matrix(), dx[:3])).as_rotvec()
-    return y
 
 
 def pnp(model_points: np.ndarray, uv: np.ndarray, camera: Camera, *, yaw_starts_deg=(0.0, -40.0, 40.0),
@@ -156,8 +145,6 @@ def pnp(model_points: np.ndarray, uv: np.ndarray, camera: Camera, *, yaw_starts_
     t : (3,) float64, mm
     rms_px : float
     """
-    from scipy.spatial.transform import Rotation
-
     M = np.asarray(model_points, dtype=np.float64)
     uv = np.asarray(uv, dtype=np.float64)
     if len(M) < 4 or M.shape != (len(uv), 3) or not (np.isfinite(M).all() and np.isfinite(uv).all()):
@@ -169,16 +156,15 @@ def pnp(model_points: np.ndarray, uv: np.ndarray, camera: Camera, *, yaw_starts_
     fun = _pnp_blocks(camera, M, uv)
     best = None
     for yaw in yaw_starts_deg:
-        R0 = MODEL_TO_CAMERA_FACING @ Rotation.from_euler("y", yaw, degrees=True).as_matrix()
+        R0 = MODEL_TO_CAMERA_FACING @ rotvec_matrix([0.0, np.radians(yaw), 0.0])
         t0 = camera.backproject(c_uv, np.array(z0)) - R0 @ c_m
-        x0 = np.concatenate([Rotation.from_matrix(R0).as_rotvec(), t0])
-        res = levenberg_marquardt(fun, x0, retract=_retract, options=LMOptions(max_iter=max_iter, ftol=1e-12))
+        x0 = np.concatenate([matrix_rotvec(R0), t0])
+        res = levenberg_marquardt(fun, x0, retract=retract_rotvec, options=LMOptions(max_iter=max_iter, ftol=1e-12))
         if np.isfinite(res.cost) and (best is None or res.cost < best.cost):
             best = res
     if best is None:
         raise InputError("landmarks", "PnP did not converge from any start")
-    R = Rotation.from_rotvec(best.x[:3]).as_matrix()
-    return R, best.x[3:].copy(), float(np.sqrt(2.0 * best.cost / uv.size))
+    return rotvec_matrix(best.x[:3]), best.x[3:].copy(), float(np.sqrt(2.0 * best.cost / uv.size))
 
 
 def rigid_init(model, frame, semantics, *, use_depth: bool = True, alpha=None, beta=None,

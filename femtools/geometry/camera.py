@@ -132,11 +132,7 @@ class Camera:
         uv : (k, 2) float64, px
             ``(fx X / Z + cx, fy Y / Z + cy)``; NaN rows for points with ``Z <= 0``.
         """
-        P = _points(P)
-        Z = P[..., 2]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            inv = np.where(Z > 0, 1.0 / Z, np.nan)
-        return np.stack([self.fx * P[..., 0] * inv + self.cx, self.fy * P[..., 1] * inv + self.cy], axis=-1)
+        return self.projection(_points(P))[0]
 
     def project_jacobian(self, P: np.ndarray) -> np.ndarray:
         """Jacobian of :meth:`project` with respect to the camera-frame point.
@@ -150,16 +146,43 @@ class Camera:
         J : (k, 2, 3) float64, px / mm
             ``[[fx/Z, 0, -fx X/Z^2], [0, fy/Z, -fy Y/Z^2]]``; NaN for ``Z <= 0``.
         """
-        P = _points(P)
+        return self.projection(_points(P), True)[1]
+
+    def projection(self, P: np.ndarray, jacobian: bool = False) -> tuple[np.ndarray, np.ndarray | None]:
+        """:meth:`project` and, with ``jacobian``, :meth:`project_jacobian` in one pass, unchecked.
+
+        The path of the solvers' inner loops (an LM evaluation projects a few dozen to a few
+        thousand points, where the checks of :meth:`project` would cost as much as the
+        projection): ``P`` is not converted or checked.
+
+        Parameters
+        ----------
+        P : (..., 3) float64 ndarray, mm
+        jacobian : bool
+
+        Returns
+        -------
+        uv : (..., 2) float64, px
+        J : (..., 2, 3) float64, px / mm, or None without ``jacobian``
+            Both NaN where ``Z <= 0`` (or NaN).
+        """
         X, Y, Z = P[..., 0], P[..., 1], P[..., 2]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            inv = np.where(Z > 0, 1.0 / Z, np.nan)
+        if not Z.size or Z.min() > 0:  # (NaN fails too) the usual case, without masks
+            inv = 1.0 / Z
+        else:
+            with np.errstate(divide="ignore", invalid="ignore"):
+                inv = np.where(Z > 0, 1.0 / Z, np.nan)
+        uv = np.empty(P.shape[:-1] + (2,))
+        uv[..., 0] = self.fx * X * inv + self.cx
+        uv[..., 1] = self.fy * Y * inv + self.cy
+        if not jacobian:
+            return uv, None
         J = np.zeros(P.shape[:-1] + (2, 3))
         J[..., 0, 0] = self.fx * inv
         J[..., 0, 2] = -self.fx * X * inv * inv
         J[..., 1, 1] = self.fy * inv
         J[..., 1, 2] = -self.fy * Y * inv * inv
-        return J
+        return uv, J
 
     def backproject(self, uv: np.ndarray, z: np.ndarray) -> np.ndarray:
         """Lift pixels with known depth to camera-frame points.

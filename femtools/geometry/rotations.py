@@ -1,9 +1,10 @@
 """Rotations: rotation vectors and matrices, the left update ``R <- expm([w]x) R``, and the pose
 Jacobians every fit uses (one path for the fit, the tracker, the rigid start and the projection).
 
-``phi`` is a rotation vector (radians); LM steps a rotation on the left, ``R <- expm([w]x) R``
-(:func:`compose_rotvec`, :func:`rotate_update`), and :func:`so3_left_jacobian` maps an
-increment to the absolute ``phi``. Pose: ``R <- expm([w]x) R, t <- t + dt``; the Jacobian of
+``phi`` is a rotation vector (radians); LM steps a rotation on the left, ``R <- expm([w]x) R``,
+and every solver applies that step by :func:`retract_rotvec` (the quaternion product of
+:func:`compose_rotvec`, in scalar arithmetic); :func:`so3_left_jacobian` maps an increment to
+the absolute ``phi``. Pose: ``R <- expm([w]x) R, t <- t + dt``; the Jacobian of
 ``R v + t`` in ``(w, dt)`` is ``[-[R v]x, I]`` (:func:`pose_jacobian`); for ``R^T (y - t)`` it is
 ``R^T [[y - t]x, -I]`` (:func:`inverse_pose_jacobian`).
 """
@@ -14,7 +15,7 @@ import math
 
 import numpy as np
 
-__all__ = ["skew", "rotvec_matrix", "matrix_rotvec", "compose_rotvec", "so3_left_jacobian", "rotate_update",
+__all__ = ["skew", "rotvec_matrix", "matrix_rotvec", "compose_rotvec", "retract_rotvec", "so3_left_jacobian",
            "pose_jacobian", "inverse_pose_jacobian"]
 
 
@@ -25,13 +26,6 @@ def skew(v: np.ndarray) -> np.ndarray:
     K[..., 0, 1], K[..., 0, 2], K[..., 1, 2] = -v[..., 2], v[..., 1], -v[..., 0]
     K[..., 1, 0], K[..., 2, 0], K[..., 2, 1] = v[..., 2], -v[..., 1], v[..., 0]
     return K
-
-
-def rotate_update(R: np.ndarray, w: np.ndarray) -> np.ndarray:
-    """``expm([w]x) R`` (the small-rotation update; ``w`` a rotation vector, radians)."""
-    from scipy.spatial.transform import Rotation
-
-    return Rotation.from_rotvec(np.asarray(w, dtype=np.float64)).as_matrix() @ R
 
 
 def pose_jacobian(R: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -138,6 +132,29 @@ def compose_rotvec(w: np.ndarray, phi: np.ndarray) -> np.ndarray:
     # 2 atan2(|v|, q) / |v|, with its limit 2 / q as |v| -> 0 (q -> 1)
     f = 2.0 * math.atan2(n, q) / n if n > 1e-12 else 2.0 / q
     return np.array([f * vx, f * vy, f * vz])
+
+
+def retract_rotvec(x: np.ndarray, dx: np.ndarray, at=0) -> np.ndarray:
+    """A Levenberg-Marquardt step on parameters holding rotation vectors: ``x + dx``, except that
+    each rotation is stepped on the left, ``R <- expm([dw]x) R``.
+
+    Parameters
+    ----------
+    x, dx : (p,) float64
+        Parameters and step; ``dx[a:a + 3]`` is the increment ``dw`` (radians) of the rotation
+        vector ``x[a:a + 3]``.
+    at : int or sequence of int
+        The start ``a`` of each rotation vector in ``x``.
+
+    Returns
+    -------
+    (p,) float64
+        A new array (the rotation vectors with angles in [0, pi], :func:`compose_rotvec`).
+    """
+    y = x + dx
+    for a in ((at,) if isinstance(at, (int, np.integer)) else at):
+        y[a:a + 3] = compose_rotvec(dx[a:a + 3], x[a:a + 3])
+    return y
 
 
 def so3_left_jacobian(phi: np.ndarray) -> np.ndarray:

@@ -36,7 +36,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import InputError
-from ..geometry.rotations import inverse_pose_jacobian, rotate_update
+from ..geometry.rotations import inverse_pose_jacobian, matrix_rotvec, retract_rotvec, rotvec_matrix
 from ..model.bilinear import bilinear_jacobians
 from ..solvers.lm import GramBlock, LMOptions, ResidualBlock, levenberg_marquardt, normal_equations, prior_block
 from .bilinear import BilinearModel
@@ -224,37 +224,26 @@ class ProjectionProblem:
     # -------------------------------------------------------------- parameters
     def pack(self, alpha, beta=None, R=None, t=None) -> np.ndarray:
         """The parameter vector of ``alpha, beta, R, t`` (``beta`` ignored when fixed)."""
-        from scipy.spatial.transform import Rotation
-
         parts = [np.asarray(alpha, dtype=np.float64).ravel()]
         if self.sl_b is not None:
             parts.append(np.asarray(beta, dtype=np.float64).ravel())
         if self.rigid:
-            parts += [Rotation.from_matrix(np.eye(3) if R is None else R).as_rotvec(),
+            parts += [matrix_rotvec(np.eye(3) if R is None else R),
                       np.zeros(3) if t is None else np.asarray(t, dtype=np.float64)]
         return np.concatenate(parts)
 
     def unpack(self, x: np.ndarray):
         """``alpha, beta, R, t`` of a parameter vector (``R, t = I, 0`` unless rigid)."""
-        from scipy.spatial.transform import Rotation
-
         alpha = x[self.sl_a]
         beta = self.fixed_beta if self.sl_b is None else x[self.sl_b]
         if not self.rigid:
             return alpha, beta, np.eye(3), np.zeros(3)
         p = x[self.sl_pose]
-        return alpha, beta, Rotation.from_rotvec(p[:3]).as_matrix(), p[3:]
+        return alpha, beta, rotvec_matrix(p[:3]), p[3:]
 
     def retract(self, x: np.ndarray, dx: np.ndarray) -> np.ndarray:
         """Apply a step: ``x + dx``, the rotation composed as ``expm([w]x) R``."""
-        from scipy.spatial.transform import Rotation
-
-        y = x + dx
-        if self.rigid:
-            s = self.sl_pose.start
-            R = rotate_update(Rotation.from_rotvec(x[s:s + 3]).as_matrix(), dx[s:s + 3])
-            y[s:s + 3] = Rotation.from_matrix(R).as_rotvec()
-        return y
+        return retract_rotvec(x, dx, self.sl_pose.start) if self.rigid else x + dx
 
     def start(self, alpha0: np.ndarray | None = None, beta0: np.ndarray | None = None) -> np.ndarray:
         """The start of :func:`project` (sets the rounding floor ``cost_atol`` and the gauge term).

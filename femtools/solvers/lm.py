@@ -8,6 +8,12 @@ cheaply than ``J``; or the :class:`NormalEquations` themselves. Each step solves
 update). Robust losses (:mod:`.losses`) are applied by iteratively reweighted least squares, so
 ``J^T W r`` is the exact gradient.
 
+A problem whose ``J^T W J`` has a structure that a dense Cholesky would waste (the block-arrow
+matrix of a joint fit of several frames, :mod:`femtools.tracking.schur`) returns
+:class:`NormalEquations` whose ``H`` is a :class:`StructuredMatrix` and passes its own
+``linear_solve``: the damping, the gain ratio, the stopping tests and the histories stay this
+loop's, and the matrix is never formed.
+
 Cost convention (as ``scipy.optimize.least_squares``): ``cost = 1/2 sum_i w_i s^2 rho(r_i^2 / s^2)``,
 ``rho(z) = z`` for the plain least-squares loss.
 """
@@ -15,15 +21,15 @@ Cost convention (as ``scipy.optimize.least_squares``): ``cost = 1/2 sum_i w_i s^
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Callable, Sequence, Union
+from typing import Callable, Protocol, Sequence, Union
 
 import numpy as np
 
 from .losses import robust_rho
 
 __all__ = [
-    "ResidualBlock", "GramBlock", "NormalEquations", "LMOptions", "LMResult", "normal_equations",
-    "levenberg_marquardt", "prior_block",
+    "ResidualBlock", "GramBlock", "NormalEquations", "StructuredMatrix", "LMOptions", "LMResult",
+    "normal_equations", "levenberg_marquardt", "prior_block",
 ]
 
 Cols = Union[slice, np.ndarray, None]
@@ -100,10 +106,26 @@ class GramBlock:
 Block = Union[ResidualBlock, GramBlock]
 
 
+class StructuredMatrix(Protocol):
+    """What :func:`levenberg_marquardt` asks of a ``J^T W J (p, p)`` it never forms densely
+    (given with a ``linear_solve``): its diagonal (Marquardt's scaling, the gradient and step
+    tests), its product with a vector (the predicted decrease) and whether it is finite."""
+
+    def diagonal(self) -> np.ndarray:
+        """``(p,)`` float64."""
+
+    def __matmul__(self, v: np.ndarray) -> np.ndarray:
+        """``H v``, ``(p,) -> (p,)``."""
+
+    def all_finite(self) -> bool:
+        """Every entry finite."""
+
+
 @dataclass(frozen=True, eq=False)
 class NormalEquations:
-    """The summed blocks at one point: ``cost``, gradient ``g = J^T W r (p,)``, ``H = J^T W J (p, p)``
-    (``g, H`` None for a cost-only evaluation), and each block's cost by name."""
+    """The summed blocks at one point: ``cost``, gradient ``g = J^T W r (p,)``, ``H = J^T W J``
+    (``(p, p)`` float64, or a :class:`StructuredMatrix` for a solver with a ``linear_solve``;
+    ``g, H`` None for a cost-only evaluation), and each block's cost by name."""
 
     cost: float
     g: np.ndarray | None
@@ -236,12 +258,19 @@ def _as_normal(ev: Evaluation, p: int) -> NormalEquations:
     return ev if isinstance(ev, NormalEquations) else normal_equations(ev, p)
 
 
+def _finite(ne: NormalEquations) -> bool:
+    H = ne.H
+    finite_H = bool(np.isfinite(H).all()) if isinstance(H, np.ndarray) else H.all_finite()
+    return bool(np.isfinite(ne.g).all()) and finite_H
+
+
 def levenberg_marquardt(
     fun: Callable[[np.ndarray, bool], Evaluation],
     x0: np.ndarray,
     *,
     retract: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None,
     options: LMOptions | None = None,
+    linear_solve: Callable[[NormalEquations, np.ndarray], np.ndarray] | None = None,
 ) -> LMResult:
     """Minimise ``sum of blocks`` by Levenberg-Marquardt with analytic Jacobians.
 
@@ -256,6 +285,12 @@ def levenberg_marquardt(
     retract : callable ``(x, dx) -> x`` or None
         How a step is applied (a rotation is composed, not added); ``x + dx`` when None.
     options : LMOptions or None
+    linear_solve : callable ``(normal, damping) -> dx`` or None
+        Solves ``(H + diag(damping)) dx = -g`` for the :class:`NormalEquations` ``normal`` at the
+        current point and the damping ``mu D`` ``(p,)`` of this step, raising
+        ``numpy.linalg.LinAlgError`` when the damped matrix is not positive definite (the step
+        is then retried with more damping). ``normal.H`` may then be a
+        :class:`StructuredMatrix`. None: a dense Cholesky of ``H + mu diag(D)``.
 
     Returns
     -------
@@ -272,14 +307,14 @@ def levenberg_marquardt(
     mu, nu = opt.mu0, 2.0
     it = acc = 0
     reason = "max_iter"
-    if not (np.isfinite(ne.cost) and np.isfinite(ne.g).all() and np.isfinite(ne.H).all()):
+    if not (np.isfinite(ne.cost) and _finite(ne)):
         return LMResult(x, ne.cost, tuple(hist), 0, 0, False, "not_finite", mu, tuple(bhist), ne)
     while True:
         cost, g, H = ne.cost, ne.g, ne.H
         if cost <= opt.cost_atol:
             reason = "cost_atol"
             break
-        d = np.clip(np.diag(H), 0.0, None)
+        d = np.clip(H.diagonal(), 0.0, None)
         col = np.sqrt(d)
         live = col > 0
         if np.all(np.abs(g[live]) <= opt.gtol * col[live] * np.sqrt(2.0 * cost)) and np.all(g[~live] == 0):
@@ -292,7 +327,10 @@ def levenberg_marquardt(
         D = np.maximum(d, 1e-12 * dmax + 1e-300) if opt.damping == "marquardt" else np.full(p, dmax + 1e-300)
         it += 1
         try:
-            dx = -cho_solve(cho_factor(H + mu * np.diag(D), check_finite=False), g, check_finite=False)
+            if linear_solve is None:
+                dx = -cho_solve(cho_factor(H + mu * np.diag(D), check_finite=False), g, check_finite=False)
+            else:
+                dx = linear_solve(ne, mu * D)
         except LinAlgError:
             mu, nu = mu * nu if mu > 0 else 1e-12, nu * 2.0
             continue
@@ -325,7 +363,7 @@ def levenberg_marquardt(
                 reason = "xtol"
                 break
             ne = _as_normal(fun(x, True), p)
-            if not (np.isfinite(ne.g).all() and np.isfinite(ne.H).all()):
+            if not _finite(ne):
                 reason = "not_finite"
                 break
         else:

@@ -26,7 +26,7 @@ import numpy as np
 
 from ..errors import InputError
 from .identity import Identity
-from .schur import BlockArrow, solve_block_arrow
+from .schur import BlockArrow, schur_linear_solve
 
 __all__ = ["fit_identity_keyframes", "select_keyframes"]
 
@@ -90,80 +90,72 @@ class _Keyframe:
         self.R, self.t, self.beta = R, np.array(t), np.array(beta)
 
 
-def _system(kfs, alpha, model, lambda_id, jacobian: bool):
-    """Cost and (with ``jacobian``) the block-arrow normal equations at the keyframes' state."""
+def _system(kfs, z, model, lambda_id, jacobian: bool):
+    """Normal equations of the joint fit at ``z = [x_1, ..., x_K, alpha]``, ``x_k = [phi, t, beta]``
+    of keyframe ``k``: the cost (each block's summed over the keyframes) and, with ``jacobian``,
+    the flat gradient and the :class:`BlockArrow` matrix."""
     from ..fitting.params import param_slices
-    from ..solvers.lm import normal_equations, prior_block
+    from ..solvers.lm import NormalEquations, normal_equations, prior_block
 
     sa, sb, p = param_slices(model)
+    n_loc = 6 + (sb.stop - sb.start)
     loc = np.r_[0:6, sb.start:sb.stop]
+    alpha = z[len(kfs) * n_loc:]
     prior = prior_block("prior_id", alpha, model.mu_alpha, model.sigma_alpha, lambda_id, None, jacobian=jacobian)
     cost, g_s, H_s = prior.contribution()
-    if not jacobian:
-        return cost + sum(normal_equations(k.problem.blocks(k.x(alpha), False), p).cost for k in kfs), None
+    costs = {"prior_id": cost}
     H, B, g = [], [], []
-    Hs, gs = np.array(H_s), np.array(g_s)
-    for k in kfs:
-        ne = normal_equations(k.problem.blocks(k.x(alpha), True), p)
+    Hs, gs = (np.array(H_s), np.array(g_s)) if jacobian else (None, None)
+    for i, k in enumerate(kfs):
+        xk = z[i * n_loc:(i + 1) * n_loc]
+        ne = normal_equations(k.problem.blocks(np.concatenate([xk[:6], alpha, xk[6:]]), jacobian), p)
         cost += ne.cost
-        H.append(ne.H[np.ix_(loc, loc)])
-        B.append(ne.H[np.ix_(loc, np.r_[sa.start:sa.stop])])
-        g.append(ne.g[loc])
-        Hs += ne.H[sa, sa]
-        gs += ne.g[sa]
-    return cost, BlockArrow(tuple(H), tuple(B), Hs, tuple(g), gs)
+        for name, c in ne.block_costs.items():
+            costs[name] = costs.get(name, 0.0) + c
+        if jacobian:
+            H.append(ne.H[np.ix_(loc, loc)])
+            B.append(ne.H[np.ix_(loc, np.r_[sa.start:sa.stop])])
+            g.append(ne.g[loc])
+            Hs += ne.H[sa, sa]
+            gs += ne.g[sa]
+    if not jacobian:
+        return NormalEquations(cost, None, None, costs)
+    return NormalEquations(cost, np.concatenate(g + [gs]), BlockArrow(tuple(H), tuple(B), Hs), costs)
 
 
 def _joint_lm(kfs, alpha, model, lambda_id, max_iter, ftol=1e-7):
-    """Levenberg-Marquardt on (poses, betas, shared alpha), each step by the Schur complement."""
-    from scipy.linalg import LinAlgError
+    """Levenberg-Marquardt on (poses, betas, shared alpha), each step by the Schur complement.
 
+    Returns ``alpha``, the cost history (start and each accepted step), the steps tried and the
+    seconds spent in the Schur solves; the keyframes' poses and betas are set to the result."""
     from ..fitting.params import param_slices
+    from ..geometry.rotations import retract_rotvec
+    from ..solvers.lm import LMOptions, levenberg_marquardt
 
     sa, sb, _ = param_slices(model)
-    cost, system = _system(kfs, alpha, model, lambda_id, True)
-    history, mu, nu, it, solve_s = [cost], 1e-4, 2.0, 0, 0.0
-    while it < max_iter:
-        it += 1
+    n_loc = 6 + (sb.stop - sb.start)
+    z0 = np.concatenate([np.r_[x[:6], x[sb]] for x in (k.x(alpha) for k in kfs)] + [alpha])
+    starts = tuple(range(0, len(kfs) * n_loc, n_loc))  # each keyframe's rotation vector
+    solve_s = 0.0
+
+    def solve(normal, damping):
+        nonlocal solve_s
         t0 = time.perf_counter()
-        try:
-            dx, ds = solve_block_arrow(system.damped(mu))
-        except (LinAlgError, np.linalg.LinAlgError):
-            mu, nu = mu * nu, nu * 2
-            continue
+        dx = schur_linear_solve(normal, damping)
         solve_s += time.perf_counter() - t0
-        # predicted decrease -(g.d + d.A d / 2), A applied blockwise
-        dAd = float(ds @ (system.Hs @ ds))
-        gd = float(system.gs @ ds)
-        for H, B, g, d in zip(system.H, system.B, system.g, dx):
-            dAd += float(d @ (H @ d)) + 2.0 * float(d @ (B @ ds))
-            gd += float(g @ d)
-        pre = -(gd + 0.5 * dAd)
-        saved = [(k.R, k.t, k.beta) for k in kfs]
-        for k, d in zip(kfs, dx):
-            step = np.zeros(len(k.x(alpha)))
-            step[:6], step[sb] = d[:6], d[6:]
-            step[sa] = ds
-            k.set(k.problem.retract(k.x(alpha), step))
-        alpha_new = alpha + ds
-        cost_new, _ = _system(kfs, alpha_new, model, lambda_id, False)
-        rho = (cost - cost_new) / pre if pre > 0 else -1.0
-        if np.isfinite(cost_new) and rho > 0:
-            done = cost - cost_new <= ftol * cost
-            alpha, cost = alpha_new, cost_new
-            history.append(cost)
-            mu *= max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
-            nu = 2.0
-            if done:
-                break
-            cost, system = _system(kfs, alpha, model, lambda_id, True)
-        else:
-            for k, (R, t, b) in zip(kfs, saved):
-                k.R, k.t, k.beta = R, t, b
-            mu, nu = mu * nu, nu * 2
-            if mu > 1e20:
-                break
-    return alpha, history, it, solve_s
+        return dx
+
+    # the keyframes' depth rows are float32 above FrameProblem's widen_below: their rounding
+    # floors the joint cost as it floors each frame's
+    atol = float(sum(k.problem.cost_atol for k in kfs))
+    res = levenberg_marquardt(lambda z, jac: _system(kfs, z, model, lambda_id, jac), z0,
+                              retract=lambda z, dz: retract_rotvec(z, dz, starts), linear_solve=solve,
+                              options=LMOptions(max_iter=max_iter, ftol=ftol, mu0=1e-4, cost_atol=atol))
+    alpha = res.x[len(kfs) * n_loc:].copy()
+    for i, k in enumerate(kfs):
+        xk = res.x[i * n_loc:(i + 1) * n_loc]
+        k.set(np.concatenate([xk[:6], alpha, xk[6:]]))
+    return alpha, list(res.cost_history), res.iterations, solve_s
 
 
 def _joint_albedo(kfs, alpha, level, options):

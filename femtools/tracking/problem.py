@@ -31,7 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..geometry.points import cross
-from ..geometry.rotations import matrix_rotvec, rotvec_matrix
+from ..geometry.rotations import matrix_rotvec, retract_rotvec, rotvec_matrix
 from ..solvers.lm import ResidualBlock, normal_equations, prior_block
 
 __all__ = ["Prediction", "TrackProblem"]
@@ -122,9 +122,8 @@ class TrackProblem:
 
     # ------------------------------------------------------------------ parameters
     def retract(self, x: np.ndarray, dx: np.ndarray) -> np.ndarray:
-        y = x + dx
-        y[:3] = matrix_rotvec(rotvec_matrix(dx[:3]) @ rotvec_matrix(x[:3]))  # R <- expm([dw]x) R, about the same R0
-        return y
+        """``x + dx``, ``R <- expm([dw]x) R`` (about the same ``R0``)."""
+        return retract_rotvec(x, dx)
 
     def rotation(self, x: np.ndarray) -> np.ndarray:
         """``R = expm([phi]x) R0``."""
@@ -141,19 +140,12 @@ class TrackProblem:
         X = RS + t
         out = []
         p = self.n_params
-        cam = self.camera
         if self.i_lm.size:
             Xl = X[self.i_lm]
-            iz = 1.0 / Xl[:, 2]
-            proj = np.column_stack([cam.fx * Xl[:, 0] * iz + cam.cx, cam.fy * Xl[:, 1] * iz + cam.cy])
+            proj, Jp = self.camera.projection(Xl, jacobian)
             r = (proj - self.uv).ravel()
             J = None
             if jacobian:
-                Jp = np.zeros((len(Xl), 2, 3))
-                Jp[:, 0, 0] = cam.fx * iz
-                Jp[:, 0, 2] = -cam.fx * Xl[:, 0] * iz * iz
-                Jp[:, 1, 1] = cam.fy * iz
-                Jp[:, 1, 2] = -cam.fy * Xl[:, 1] * iz * iz
                 J = np.empty((len(Xl), 2, p))
                 J[:, :, :3] = cross(RS[self.i_lm][:, None, :], Jp)   # -Jp [R s]x, row by row
                 J[:, :, 3:6] = Jp
@@ -202,13 +194,8 @@ class TrackProblem:
         r = (vals - c["shading"]).ravel()
         J = None
         if jacobian:
-            cam, p = self.camera, self.n_params
-            iz = 1.0 / Xc[:, 2]
-            Jp = np.zeros((len(Xc), 2, 3))
-            Jp[:, 0, 0] = cam.fx * iz
-            Jp[:, 0, 2] = -cam.fx * Xc[:, 0] * iz * iz
-            Jp[:, 1, 1] = cam.fy * iz
-            Jp[:, 1, 2] = -cam.fy * Xc[:, 1] * iz * iz
+            p = self.n_params
+            Jp = self.camera.projection(Xc, True)[1]
             G = np.where(ok[:, None, None], grad, 0.0) @ Jp             # (c, 3 rgb, 3 xyz): dI / dX
             J = np.empty((len(Xc), 3, p))
             J[:, :, :3] = cross(RSc[:, None, :], G)

@@ -183,14 +183,12 @@ class FrameData:
         its depth sample differ only along the ray), NaN where none or across an edge."""
         cd, dc = self.color_to_depth, self.depth_to_color
         Xd = X @ cd.R.T + cd.t
-        cam = self.depth_camera
-        with np.errstate(divide="ignore", invalid="ignore"):
-            uv = np.column_stack([cam.fx * Xd[:, 0] / Xd[:, 2] + cam.cx, cam.fy * Xd[:, 1] / Xd[:, 2] + cam.cy])
+        uv = self.depth_camera.projection(Xd)[0]                  # NaN behind the camera
         D = self.depth
         h, w = D.shape
         u, v = uv[:, 0], uv[:, 1]
         with np.errstate(invalid="ignore"):
-            inside = (u >= 0) & (u <= w - 1) & (v >= 0) & (v <= h - 1) & (Xd[:, 2] > 0)
+            inside = (u >= 0) & (u <= w - 1) & (v >= 0) & (v <= h - 1)
         c = np.minimum(np.floor(np.where(inside, u, 0.0)).astype(np.int64), w - 2)
         r = np.minimum(np.floor(np.where(inside, v, 0.0)).astype(np.int64), h - 2)
         z4 = np.stack([D[r, c], D[r, c + 1], D[r + 1, c], D[r + 1, c + 1]], axis=1)
@@ -208,7 +206,4 @@ class FrameData:
     def colors(self, X: np.ndarray, *, gradient: bool = False):
         """Bilinear RGB ``(k, 3)`` at the projections of colour-camera points ``X`` (and the
         gradient ``(k, 3, 2)`` per px with ``gradient``); NaN outside the image."""
-        cam = self.color_camera
-        with np.errstate(divide="ignore", invalid="ignore"):
-            uv = np.column_stack([cam.fx * X[:, 0] / X[:, 2] + cam.cx, cam.fy * X[:, 1] / X[:, 2] + cam.cy])
-        return bilinear(self.rgb, uv, gradient=gradient)
+        return bilinear(self.rgb, self.color_camera.projection(X)[0], gradient=gradient)
