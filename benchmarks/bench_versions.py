@@ -26,7 +26,8 @@ Measurements:
   tried, the Schur solves' and the whole fit's time.
 - ``appearance``: :func:`fit_appearance` with its joint steps (order 2, the ``sensor`` image of
   ``bench_fit_appearance.py``, the full model at 640x480 and the 2K level at 160x120): the colour
-  RMS of the fit, the albedo RMS error, the joint steps tried and their time.
+  RMS of the fit, the albedo RMS error, the joint steps tried and accepted, their time, and the
+  final energy.
 """
 
 from __future__ import annotations
@@ -161,7 +162,8 @@ def measure_appearance(build: Path, frames_dir: Path) -> dict:
     def spy(*args, **kw):
         t0 = time.perf_counter()
         out = inner(*args, **kw)
-        seen.update(steps=out[2]["steps"], joint_ms=(time.perf_counter() - t0) * 1e3)
+        seen.update(steps=out[2]["steps"], accepted=len(out[2]["energy_history"]) - 1,
+                    joint_ms=(time.perf_counter() - t0) * 1e3)
         return out
 
     aj.refine_joint = spy
@@ -173,7 +175,8 @@ def measure_appearance(build: Path, frames_dir: Path) -> dict:
         fit = fit_appearance(s, mc, AppearanceOptions(order=2))
         _, _, a_err, _, _ = bfa._errors(fit, s, mc, c_true, L, mc.synthesize(c_true))
         out[case] = {"colour_rms": float(fit.lighting.residual_rms), "albedo_rms": float(a_err),
-                     "joint_steps": seen["steps"], "joint_ms": seen["joint_ms"], "energy": float(fit.albedo.energy)}
+                     "joint_steps": seen["steps"], "joint_accepted": seen["accepted"], "joint_ms": seen["joint_ms"],
+                     "energy": float(fit.albedo.energy)}
     return out
 
 
