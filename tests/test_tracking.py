@@ -64,6 +64,23 @@ def _errors(fit_build, seq, i, ft, alpha):
 
 
 # ------------------------------------------------------------------------------------ Jacobians
+def test_frame_lookups_project_as_the_camera_and_miss_behind_it():
+    """The per-vertex depth and colour lookups project through Camera.projection: a point behind
+    the camera has no depth and no colour (the hand-written division sampled its mirror image)."""
+    from femtools.geometry.camera import Camera, Pose
+    from femtools.tracking.rig import FrameData
+
+    cam = Camera(fx=100.0, fy=100.0, cx=15.5, cy=11.5, width=32, height=24)
+    rgb = np.zeros((24, 32, 3))
+    rgb[..., 0] = np.arange(32)[None, :] / 32.0
+    fd = FrameData(cam, cam, np.full((24, 32), 500.0), rgb, Pose(), Pose())
+    X = np.array([[10.0, -5.0, 500.0], [0.0, 0.0, -500.0], [0.0, 0.0, 0.0]])
+    q, c = fd.depth_points(X), fd.colors(X)
+    np.testing.assert_allclose(q[0], X[0], atol=1e-9)
+    np.testing.assert_allclose(c[0, 0], cam.project(X[:1])[0, 0] / 32.0, atol=1e-12)
+    assert np.isnan(q[1:]).all() and np.isnan(c[1:]).all()
+
+
 def test_track_problem_jacobians_match_finite_differences(fit_build, seq):
     """Every block's analytic Jacobian (landmarks, depth, colour, priors, temporal prior) in the
     increment (w, dt, dbeta) against central differences of the residuals along retract."""
