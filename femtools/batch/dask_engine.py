@@ -86,11 +86,11 @@ class BuildPayload:
     Serialised as Dask serialises objects (pickle protocol 5, the arrays out of band), the
     build's arrays arrive as zero-copy views into the message frames, at whatever offset they
     land: the full model's float32 core came out at an odd address (``flags.aligned`` False),
-    where numpy and BLAS take slow paths (``synthesize`` 64 ms instead of 12 ms on the default
-    build, measured). Protocol 4 stores each array's bytes in the stream, and unpickling gives
-    every array an aligned buffer of its own. The arrays are then made read-only, as those of a
-    build loaded from disk (memory-mapped) are: a job cannot change the build the next job on
-    the same worker sees.
+    where numpy and BLAS take slow paths (``synthesize`` several times slower on the default
+    build; BENCHMARKS.md, "batch"). Protocol 4 stores each array's bytes in the stream, and
+    unpickling gives every array an aligned buffer of its own. The arrays are then made
+    read-only, as those of a build loaded from disk (memory-mapped) are: a job cannot change the
+    build the next job on the same worker sees.
 
     The wrapper stays a wrapper on the worker because ``scatter(..., broadcast=True)`` sends the
     data to one worker and the others copy it from there (distributed 2026.11, seen: a worker

@@ -97,8 +97,9 @@ def worker_build(build_dir: str, fingerprint: str):
 
 def import_modules(modules) -> list[str]:
     """Import the job kinds' modules now, while the engine starts, so that a worker's first job
-    is timed like the others (the fitter's imports, open3d among them, take about 3 s on first
-    use). Returns the modules that failed: their jobs fail with the reason when they run."""
+    is timed like the others (the fitter's imports, open3d among them, take seconds on first
+    use; docs/batch.md). Returns the modules that failed: their jobs fail with the reason when
+    they run."""
     import importlib
 
     failed = []

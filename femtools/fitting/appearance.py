@@ -53,9 +53,9 @@ any ``prior_weight``, the data term being relative to the colour), and of severa
 (albedo, lighting) pairs that render the image, the fit returns the one with the smallest
 ``|c|``. Where the components *can* scale the albedo (a model whose span holds the mean), those
 pairs form a valley of equal data cost with the prior as its only slope; alternation moves along
-such a valley slowly and stops short of the prior's minimum (measured on a sphere whose model
-has the mean as a component: the lighting's scale ended 0.4-0.6 % from it at ``prior_weight``
-1e-7 to 1e-5, after 7 to 200 passes). The transferred BFM model is not like that (above).
+such a valley slowly and stops short of the prior's minimum (seen on a sphere whose model
+has the mean as a component, at small ``prior_weight``: BENCHMARKS.md, "one-off measurements").
+The transferred BFM model is not like that (above).
 
 Levels
 ------

@@ -146,10 +146,11 @@ def albedo_vertices(model, coeffs=None) -> np.ndarray:
 def _gram(X: np.ndarray, w: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``X^T diag(w) X`` and ``X^T diag(w) y`` for tall ``X (r, p)``, summed over blocks of rows.
 
-    One product of ~30K x 40 went through OpenBLAS's threaded path and took 10-550 ms on the
-    busy 2-core VM (3.6 ms single-threaded); blocks of 256 rows stay single-threaded and took
-    3.0 ms with or without ``OPENBLAS_NUM_THREADS=1`` (measured; see also ``raycast._mul``).
-    A symmetric ``syrk`` on ``sqrt(w) X`` and einsum were both slower here (measured).
+    One product of ~30K x 40 went through OpenBLAS's threaded path, which on the busy 2-core VM
+    was erratic and many times slower than single-threaded; blocks of 256 rows stay
+    single-threaded and are as fast with or without ``OPENBLAS_NUM_THREADS=1`` (see also
+    ``raycast._mul``). A symmetric ``syrk`` on ``sqrt(w) X`` and einsum were both slower here.
+    The timings: BENCHMARKS.md, "one-off measurements".
     """
     p = X.shape[1]
     H, g = np.zeros((p, p)), np.zeros(p)
@@ -165,8 +166,8 @@ def _gram(X: np.ndarray, w: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.n
 
 def _matvec(X: np.ndarray, x: np.ndarray) -> np.ndarray:
     """``X @ x`` in blocks of rows (kept off threaded BLAS, as :func:`_gram`; so are the dot
-    products over pixels here, by einsum: OpenBLAS threads even a ~15K-long ``ddot``, which cost
-    4-8 ms on the busy VM instead of ~20 us)."""
+    products over pixels here, by einsum: OpenBLAS threads even a ~15K-long ``ddot``, which on
+    the busy VM then cost milliseconds instead of microseconds)."""
     out = np.empty(X.shape[0])
     for s in range(0, X.shape[0], 4 * _GRAM_BLOCK):
         out[s:s + 4 * _GRAM_BLOCK] = X[s:s + 4 * _GRAM_BLOCK] @ x

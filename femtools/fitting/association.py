@@ -106,8 +106,9 @@ class DepthMap:
     def from_frame(cls, frame, *, normal_step: int = 1) -> "DepthMap":
         """Normals by finite differences of the back-projected depth, moved into colour axes.
 
-        The map is kept while its frame lives (at most 8 frames): one fit makes the map of its
-        frame in every stage of a level (measured: 28 ms each at 640x480). It is made anew when
+        The map is kept while its frame lives (at most 8 frames): one fit would otherwise make the
+        map of its frame in every stage of a level, at a cost that counts at 640x480 (BENCHMARKS.md,
+        "fit", speed of an evaluation). It is made anew when
         the frame's depth, depth camera or transform is another object, or the depth's checksum
         changed (an array written in place; a :class:`~femtools.rgbd.frame.Frame`'s is read-only)."""
         import weakref
@@ -377,8 +378,8 @@ def subsample_pairs(pairs: DepthPairs, k: int) -> tuple[DepthPairs, float]:
     spatial coverage at a fraction of the Jacobian's rows and core rows. A pixel is kept when a
     fixed hash of its index falls below ``k / n``: the same pixels are kept from one association
     to the next (an even spacing over the pair list shifts whenever one pair comes or goes, and a
-    fit whose pairs change every round did not meet its motion test: measured, 5 photometric
-    rounds instead of 2-3).
+    fit whose pairs change every round did not meet its motion test and used up its photometric
+    rounds; BENCHMARKS.md, "fit", measured and not kept).
     """
     n = len(pairs)
     if k <= 0 or n <= k:

@@ -91,9 +91,10 @@ class ContourSelector:
 
     Set up once per model level and contours: the contour-line vertices, the triangles around
     them, their one-ring and its core rows. :meth:`select` then synthesizes only the ring
-    (one GEMV of ``K_id K_exp x 3 n_ring``; 0.25 ms at the 2K level where the whole mesh takes
-    1.1 ms), forms the area-weighted vertex normals of the line vertices (the renderer's, as
-    ``femtools synth-frames`` uses) and applies :func:`silhouette_vertices`' rule.
+    (one GEMV of ``K_id K_exp x 3 n_ring``, a fraction of the time the whole mesh takes:
+    BENCHMARKS.md, "fitting, landmarks + contours"), forms the area-weighted vertex normals of
+    the line vertices (the renderer's, as ``femtools synth-frames`` uses) and applies
+    :func:`silhouette_vertices`' rule.
 
     Parameters
     ----------

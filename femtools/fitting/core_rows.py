@@ -34,7 +34,7 @@ def core_subset(model, vertices: np.ndarray, *, widen_below: int = 200) -> np.nd
     Up to ``widen_below`` vertices (a landmark set) the rows are widened to float64
     (``model.core_rows``, exact arithmetic); above, they stay in the core's float32 (~1e-7
     relative, 1e-5 mm on a face): a contraction streams the rows from memory, so float32 halves
-    its time (measured: 8.8 ms per evaluation in float64 for 1400 rows of a 50 x 25 core).
+    its time (BENCHMARKS.md, "one-off measurements").
     """
     v = np.asarray(vertices, dtype=np.int64).ravel()
     if v.size <= widen_below:
@@ -54,10 +54,10 @@ class CoreRows:
     A fit whose rows change every round (the contour vertices) but stay inside one set (the
     landmarks and the contour lines' one-ring) gathers them from here: contiguous
     ``K_id x K_exp`` slabs, where gathering the same rows from the model's ``(K_id, K_exp, 3n)``
-    core strides through all of it (measured at the 2K level: ~1 ms per :class:`~femtools.fitting.energies.FrameProblem`,
-    the time of a whole landmark fit). Stored in the core's dtype (float32 for a build: 7.5 MB
-    for 500 vertices of a 50 x 25 model) and widened to float64 on gathering, exactly as
-    :meth:`BilinearModel.core_rows` does.
+    core strides through all of it (at the 2K level that gathering took as long as a whole
+    landmark fit: BENCHMARKS.md, "fitting, landmarks + contours"). Stored in the core's dtype
+    (float32 for a build: 7.5 MB for 500 vertices of a 50 x 25 model) and widened to float64 on
+    gathering, exactly as :meth:`BilinearModel.core_rows` does.
 
     Parameters
     ----------

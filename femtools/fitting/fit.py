@@ -15,8 +15,9 @@ Hierarchy
 ---------
 The schedule pairs each mesh level with an image-pyramid level (:mod:`.frame_pyramid`), by
 default 2K at 160x120, then 4K at 640x480: 8K and the full model, at 640x480 too, are left out by
-``auto`` (:meth:`FitOptions.schedule`), as on the same image they cost 0.35-0.85 s more per fit for
-0.015-0.025 mm of median error; ``--level-schedule 2000,4000,full --image-widths 160,320,640``
+``auto`` (:meth:`FitOptions.schedule`), as on the same image they cost up to twice the time for a
+few hundredths of a millimetre of median error (BENCHMARKS.md, "fit: the whole one-frame fit",
+"Schedule"); ``--level-schedule 2000,4000,full --image-widths 160,320,640``
 runs them. The fitted parameters are the full model's whichever level fitted them last: the
 levels' vertices are rows of the full model (the pyramid's ``level_to_full``), and the albedo levels hold rows of the
 full albedo model, so **every parameter carries from level to level unchanged**: the pose (camera

@@ -24,8 +24,8 @@ face region, seen at ``cos >= min_view_cos``; they are fixed during LM and made 
 - ``point``: the surface point ``X`` a pixel saw stays fixed on the mesh (its weights), and
   ``r = I(pi(X)) - sum_c b_c c_c`` with ``I`` sampled bilinearly; Jacobian through the image
   gradient ``dI/du dpi/dX`` (Face2Face's form). The bilinear image differs from the continuous one
-  between pixel centres, so the optimum moves with the samples (measured: point samples end at
-  0.60 mm median error where pixel samples reach 0.36 mm, ``benchmarks/bench_fit_photometric.py``).
+  between pixel centres, so the optimum moves with the samples (point samples ended at a clearly
+  larger median error than pixel samples: BENCHMARKS.md, "fitting, stage 5", variants).
 - ``vertex``: each visible vertex, as ``point`` (Face2Face's samples).
 
 ``dI/du`` is the exact derivative of the bilinear interpolant (the Jacobian is the residual's own

@@ -45,8 +45,8 @@ def validate_points(P, *, name: str = "points", n: int | None = None, allow_empt
 
 def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """``a x b`` over the last axis (broadcast), by components: ``np.cross`` moves the axis and
-    checks shapes on every call, 1.7-3x slower on the small arrays of one frame (measured in
-    the tracker and the photometric Jacobian)."""
+    checks shapes on every call, which made it slower on the small arrays of one frame (timed in
+    the tracker and the photometric Jacobian: BENCHMARKS.md, "one-off measurements")."""
     a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
     b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
     return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)

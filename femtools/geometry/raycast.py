@@ -13,8 +13,8 @@ How the cost is kept low
 - The scene is built from the *model-frame* vertices and kept until they change. A new pose
   moves the rays into the model frame (``o = R^T (o_cam - t)``, ``d = R^T d_cam``), which
   leaves the ray parameter unchanged; so tracking's rigid steps, a render and a visibility
-  query at the same shape pay for one BVH build (5-6 ms of the ~14 ms of a new shape of the
-  22K-triangle model on the 2-core VM, see ``benchmarks/bench_render.py``). Camera-frame
+  query at the same shape pay for one BVH build (the largest cost of a new shape: BENCHMARKS.md,
+  "render"). Camera-frame
   vertices with ``pose=None`` work too (the scene is then rebuilt per posed mesh).
 - Only the pixels inside the bounding box of the projected vertices are cast (exact when every
   vertex is in front of the camera: a triangle projects inside the hull of its corners); the
@@ -194,9 +194,9 @@ def _mul(X: np.ndarray, M: np.ndarray) -> np.ndarray:
     """``X @ M`` for ``(k, 3)`` rows and a ``(3, 3)`` matrix, kept off threaded BLAS.
 
     OpenBLAS threads such a product above ~10^5 rows, and on a busy 2-core machine its threads
-    contend with Open3D's and everyone else's: measured on the VM, 307200 rows took 110-200 ms
-    through ``@`` (1 ms when idle) and 10 ms through einsum, while up to 10^5 rows ``@`` stays
-    single-threaded and is 10x faster than einsum (0.02 ms for 11K rows).
+    contend with Open3D's and everyone else's: on the VM the rows of a whole 640x480 image were
+    far slower through ``@`` than when idle, and slower than through einsum, while up to 10^5 rows
+    ``@`` stays single-threaded and beats einsum (BENCHMARKS.md, "one-off measurements").
     """
     if X.shape[0] <= _BLAS_ROWS:
         return X @ M
@@ -266,7 +266,8 @@ class Renderer:
 
         The area-weighted vertex normals are ``incidence @ C`` with ``C`` the unnormalised face
         normals: the same normals as :func:`femtools.geometry.surface.vertex_normals` (libigl;
-        tested equal), at about a tenth of its cost per pose, as the faces never change.
+        tested equal), at a small part of its cost per pose, as the faces never change
+        (BENCHMARKS.md, "one-off measurements").
         """
         if self._inc is None or self._inc.shape[0] != n:
             from scipy.sparse import csr_matrix

@@ -68,7 +68,8 @@ def _squared_distances(X: np.ndarray, Xr: np.ndarray, out: np.ndarray) -> np.nda
     """Squared per-vertex distances ``out (I, E, c)`` between ``(I, E, 3c)`` slabs, mm^2.
 
     ``Xr`` is overwritten. The xyz sum is a BLAS matrix-vector product: numpy's reduction over
-    a length-3 axis is about ten times slower, and this runs on every grid cell.
+    a length-3 axis is much slower (BENCHMARKS.md, "one-off measurements"), and this runs on every
+    grid cell.
     """
     np.subtract(X, Xr, out=Xr)
     np.square(Xr, out=Xr)

@@ -115,7 +115,8 @@ def _boundary_and_euler(F: np.ndarray, n_vertices: int) -> tuple[int, int]:
     """Boundary edge count and Euler characteristic of an already checked mesh.
 
     Hand-written with numpy because :func:`femtools.geometry.topology.mesh_stats` computes far more (loops,
-    fans, lengths) and costs ~0.2 s on the full model, a fifth of the pyramid's time budget.
+    fans, lengths) and on the full model takes a sizeable share of the pyramid's time budget
+    (BENCHMARKS.md, "one-off measurements").
     """
     e = np.sort(F[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
     _, counts = np.unique(e[:, 0] * np.int64(n_vertices) + e[:, 1], return_counts=True)

@@ -136,8 +136,8 @@ def _least_squares(J: np.ndarray, r: np.ndarray, G_extra=None, r_extra=None) -> 
     """``argmin |J x - r|^2`` (+ ``x^T G_extra x - 2 x^T r_extra``) by the normal equations.
 
     A tall, thin system (10K pairs x 6 pose or 25 shape unknowns): LAPACK's SVD least squares
-    (``numpy.linalg.lstsq``) took 0.1 s per 10K x 25 solve on the 2-core VM, the Cholesky factor
-    of the small normal matrix 1.5 ms. Falls back to ``lstsq`` when that matrix is singular.
+    (``numpy.linalg.lstsq``) was far slower than the Cholesky factor of the small normal matrix
+    (BENCHMARKS.md, "register on known truth"). Falls back to ``lstsq`` when that matrix is singular.
     """
     import scipy.linalg
 

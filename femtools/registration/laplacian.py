@@ -27,7 +27,7 @@ default 1 pulls them like any vertex, subject to the same distance and normal re
 closest-point target moves a rim vertex along the surface normal, not across the opening, so
 a hole-free donor (BFM is a disc) does not close the holes (tested), while a donor that has the
 rims (a remeshed model) fixes them -- with weight 0 the rims only follow the Laplacian and
-keep step 2's rim error (about 0.7 mm in the known-truth test against 0.02 mm elsewhere).
+keep step 2's rim error, far above the error elsewhere (BENCHMARKS.md, "one-off measurements").
 
 Sliding (issue 11): closest-point targets only see the distance to the surface, so the mesh
 can slide along the donor; on known-truth cases (``tests/registration_cases.py``) the error
@@ -37,7 +37,7 @@ after step 3 was almost all tangential. Three measures hold it, all keeping the 
   six levels): while the mesh is nearly rigid locally, the shape features (nose, brows, chin,
   ears) pull it into tangential register, and the loose levels only fit the remaining detail
   (coarse to fine in stiffness). Four levels from 3000 did better than six from 1000 on the ICT
-  cases (0.69 against 0.72 mm on the face-cropped donor) with two thirds of the factorisations;
+  cases (BENCHMARKS.md, "one-off measurements") with two thirds of the factorisations;
 * the landmarks stay as soft constraints (``landmark_weight``): a landmark vertex's weight is
   ``1 + landmark_weight`` and its target the weighted mean of its closest point and its
   landmark, fixed per run;
@@ -45,7 +45,8 @@ after step 3 was almost all tangential. Three measures hold it, all keeping the 
   (``reject_boundary``): beyond a donor that covers less than the model, or over a donor's
   hole, the closest point is on the rim and would drag the mesh into it. The model's own
   boundary vertices keep such pairs: on a donor with the same rim or holes the rim is their
-  counterpart (rejecting them left the synthetic rims 0.03 mm off the surface on average).
+  counterpart (rejecting them left the synthetic rims off the surface: BENCHMARKS.md, "one-off
+  measurements").
 
 Measured alternatives (ARAP-style rotation updates of the Laplacian coordinates, symmetric
 donor-to-model pairs, a free expression in step 2) did not lower the correspondence error
@@ -258,8 +259,9 @@ def distance_schedule(options: LaplacianOptions, start_distances: np.ndarray) ->
     """Rejection distance per stiffness level, mm: geometric from loose to ``max_distance_mm``.
 
     Regions the parametric fit could not reach (step 2 can leave parts of the face well beyond
-    3 mm: on ICT geometry 17 % of the vertices) would otherwise never get a pair; while the mesh
-    is stiff a far pair only drags a whole region, and the paper's 3 mm holds at the end.
+    3 mm, a good share of the vertices on ICT geometry: BENCHMARKS.md, "one-off measurements")
+    would otherwise never get a pair; while the mesh is stiff a far pair only drags a whole
+    region, and the paper's 3 mm holds at the end.
     """
     final = options.max_distance_mm
     d0 = options.initial_max_distance_mm

@@ -73,7 +73,7 @@ def _to_uint8(rgb, source) -> np.ndarray:
 
 
 class LandmarkDetector:
-    """dlib's frontal face detector and 68-point predictor, loaded once (about 0.5 s), reused.
+    """dlib's frontal face detector and 68-point predictor, loaded once (slow to load), reused.
 
     Parameters
     ----------

@@ -5,9 +5,10 @@ The checkers have the signature of those in :mod:`femtools.datasets.manifest`,
 (``add(check, ok, detail)``, ``count(check, got, release)``, a ``strict`` flag and
 ``progress(done, total, label)``); they read headers, file sizes and run lengths, and decode one
 frame per sequence. A Biwi depth ``.bin`` is run-length coded, so a file cut short or corrupted in
-any frame is found only by walking its run headers (:func:`scan_depth_bin`: no pixel is decoded, about 1 ms per 640x480 frame), which every
-frame gets. :data:`CHECKERS` maps manifest names to the checkers and :func:`detect` tells whether a
-folder is one of these datasets; :mod:`femtools.datasets_check` runs them.
+any frame is found only by walking its run headers (:func:`scan_depth_bin`: no pixel is decoded,
+a fraction of a decode's time; BENCHMARKS.md, "checks"), which every frame gets. :data:`CHECKERS`
+maps manifest names to the checkers and :func:`detect` tells whether a folder is one of these
+datasets; :mod:`femtools.datasets_check` runs them.
 """
 
 from __future__ import annotations

@@ -75,7 +75,8 @@ class SynthOutput:
     def template(self):
         """The synthetic template the dataset was generated on (:class:`femtools.synth.template.Template`).
 
-        Regenerated from the recorded options (deterministic; about 0.1 s for 11.5K vertices).
+        Regenerated from the recorded options (deterministic and quick: BENCHMARKS.md, "one-off
+        measurements").
 
         Raises
         ------

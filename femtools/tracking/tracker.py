@@ -435,7 +435,7 @@ class Tracker:
         candidates and depth samples are kept (points of the measured surface, so their
         point-to-plane distances to the solved model are still distances to that surface, to first
         order in the millimetre-size correction of a tracked frame), the distances and normals
-        are brought to the final parameters. Saves a lookup per frame (~0.6 ms at 2K)."""
+        are brought to the final parameters. Saves a lookup per frame (BENCHMARKS.md, "track")."""
         S = self.rig.shape(beta)
         X = S @ R.T + t
         N = pairs.Nm @ R.T

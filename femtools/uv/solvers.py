@@ -9,8 +9,9 @@
   flip-free while it removes Tutte's distortion.
 - :func:`repair_locally`: the repair when LSCM folds a few triangles over (ICT mouth corners):
   Tutte + SLIM on a patch around them, the rest of the LSCM layout kept; the whole disc
-  (Tutte + SLIM) only when no patch works. SLIM over a whole 100K-face donor costs ~1.6 s per
-  iteration and needs ~5 from the Tutte start, a patch a fraction of that.
+  (Tutte + SLIM) only when no patch works. SLIM over a whole 100K-face donor costs seconds per
+  iteration and needs several from the Tutte start, a patch a fraction of that (BENCHMARKS.md,
+  "uv: donors with holes").
 - :func:`xatlas_charts`: xatlas's chart packer, for meshes that are no disc at all.
 
 All return raw layouts (arbitrary scale and rotation); :func:`upright` and :func:`normalise` fix
@@ -66,7 +67,7 @@ def mean_value_weights(V: np.ndarray, F: np.ndarray):
     ``a``, ``b`` are the angles at ``i`` of the two triangles on edge ``ij``. They are positive on
     any triangulation (cotangent weights are not), so Tutte's one-to-one guarantee holds, and they
     reproduce planar meshes, so the embedding starts much nearer conformal than uniform weights
-    (conformal median 1.20 against 1.88 on the filled ICT face).
+    (on the filled ICT face: BENCHMARKS.md, "uv: donors with holes").
     """
     import igl
     import scipy.sparse as sp

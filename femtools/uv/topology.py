@@ -5,14 +5,16 @@ mesh is a disc once each hole is filled *virtually* (:func:`fill_holes`): one ce
 hole and a fan of triangles to its rim, appended after the donor's vertices and faces so the
 donor's own vertex order is untouched; the unwrapper drops them again afterwards.
 
-What the fill is for, and what it is not (measured, ``benchmarks/bench_uv_holes.py``):
+What the fill is for, and what it is not (measured by ``benchmarks/bench_uv_holes.py``: BENCHMARKS.md,
+"uv: donors with holes"):
 
 - LSCM itself runs on the donor *as it is*, hole rims free: libigl's LSCM has natural boundary
   conditions on every boundary, so it needs no disc. With the fill, LSCM must also flatten the
   fan's cone (its angles at the centre do not sum to 2 pi on a curved face), which pushes on
-  the rims: on the full-size synthetic donor with eyes and mouth cut, free rims gave conformal
-  median 1.0054 and a one-to-one layout, the filled disc 1.0162 with 1 flipped triangle and 2
-  crossing rim edges; on the ICT face 1.0264 against 1.0309 (both fold at the mouth corners).
+  the rims: on the full-size synthetic donor with eyes and mouth cut, free rims gave a lower
+  conformal median and a one-to-one layout, the filled disc a higher one, a flipped triangle
+  and crossing rim edges; on the ICT face free rims gave the lower median too (both fold at the
+  mouth corners).
 - The fill makes the donor a disc, which the *repair* needs: Tutte's theorem (a convex-rim
   embedding with positive weights is one-to-one) holds for discs only, and a repair patch that
   reaches a hole must cover it (its fan) rather than end at a free rim.

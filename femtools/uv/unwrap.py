@@ -287,8 +287,9 @@ def unwrap_disc(V, F, *, method: Literal["lscm", "xatlas"] = "lscm", name: str =
         Repair a non-bijective LSCM layout (a patch around the folds, else the whole filled disc:
         Tutte + SLIM).
     repair_iterations : int
-        SLIM iterations of the repair (from the mean-value Tutte start 5 bring the conformal
-        median within 1% of LSCM's on the donors measured).
+        SLIM iterations of the repair (from the mean-value Tutte start the default brings the
+        conformal median close to LSCM's on the donors measured: BENCHMARKS.md, "uv: donors with
+        holes").
 
     Returns
     -------
