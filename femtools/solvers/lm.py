@@ -264,15 +264,15 @@ def _finite(ne: NormalEquations) -> bool:
     return bool(np.isfinite(ne.g).all()) and finite_H
 
 
-def levenberg_marquardt(
-    fun: Callable[[np.ndarray, bool], Evaluation],
-    x0: np.ndarray,
-    *,
-    retract: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None,
-    options: LMOptions | None = None,
-    linear_solve: Callable[[NormalEquations, np.ndarray], np.ndarray] | None = None,
-) -> LMResult:
+def levenberg_marquardt(fun: Callable[[np.ndarray, bool], Evaluation], x0: np.ndarray, *,
+                        retract: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None,
+                        options: LMOptions | None = None,
+                        linear_solve: Callable[[NormalEquations, np.ndarray], np.ndarray] | None = None) -> LMResult:
     """Minimise ``sum of blocks`` by Levenberg-Marquardt with analytic Jacobians.
+
+    One loop: test the point (:func:`_stop_at_point`), solve a damped step
+    (:func:`_damped_step`), test its predicted decrease (:func:`_small_decrease`), evaluate the
+    trial point, then accept it (less damping, :func:`_stop_after_accept`) or reject it (more).
 
     Parameters
     ----------
@@ -286,93 +286,192 @@ def levenberg_marquardt(
         How a step is applied (a rotation is composed, not added); ``x + dx`` when None.
     options : LMOptions or None
     linear_solve : callable ``(normal, damping) -> dx`` or None
-        Solves ``(H + diag(damping)) dx = -g`` for the :class:`NormalEquations` ``normal`` at the
-        current point and the damping ``mu D`` ``(p,)`` of this step, raising
+        Solves ``(H + diag(damping)) dx = -g`` at the current point (``normal.H`` may then be a
+        :class:`StructuredMatrix`) for this step's damping ``mu D (p,)``, raising
         ``numpy.linalg.LinAlgError`` when the damped matrix is not positive definite (the step
-        is then retried with more damping). ``normal.H`` may then be a
-        :class:`StructuredMatrix`. None: a dense Cholesky of ``H + mu diag(D)``.
+        is retried with more damping). None: a dense Cholesky of ``H + mu diag(D)``.
 
     Returns
     -------
     LMResult
     """
-    from scipy.linalg import LinAlgError, cho_factor, cho_solve
-
     opt = options or LMOptions()
     retract = retract or (lambda x, dx: x + dx)
     x = np.array(x0, dtype=np.float64).ravel()
     p = x.size
     ne = _as_normal(fun(x, True), p)
     hist, bhist = [ne.cost], [dict(ne.block_costs)]
-    mu, nu = opt.mu0, 2.0
-    it = acc = 0
-    reason = "max_iter"
+    mu, nu, it, acc = opt.mu0, 2.0, 0, 0
     if not (np.isfinite(ne.cost) and _finite(ne)):
         return LMResult(x, ne.cost, tuple(hist), 0, 0, False, "not_finite", mu, tuple(bhist), ne)
     while True:
-        cost, g, H = ne.cost, ne.g, ne.H
-        if cost <= opt.cost_atol:
-            reason = "cost_atol"
-            break
-        d = np.clip(H.diagonal(), 0.0, None)
+        cost, d = ne.cost, np.clip(ne.H.diagonal(), 0.0, None)
         col = np.sqrt(d)
-        live = col > 0
-        if np.all(np.abs(g[live]) <= opt.gtol * col[live] * np.sqrt(2.0 * cost)) and np.all(g[~live] == 0):
-            reason = "gtol"
+        reason = _stop_at_point(ne, col, it, opt)
+        if reason is not None:
             break
-        if it >= opt.max_iter:
-            reason = "max_iter"
-            break
-        dmax = float(d.max()) if d.size else 0.0
-        D = np.maximum(d, 1e-12 * dmax + 1e-300) if opt.damping == "marquardt" else np.full(p, dmax + 1e-300)
         it += 1
         try:
-            if linear_solve is None:
-                dx = -cho_solve(cho_factor(H + mu * np.diag(D), check_finite=False), g, check_finite=False)
-            else:
-                dx = linear_solve(ne, mu * D)
-        except LinAlgError:
+            dx, prered = _damped_step(ne, mu, _damping_diagonal(d, opt.damping), linear_solve)
+        except np.linalg.LinAlgError:
             mu, nu = mu * nu if mu > 0 else 1e-12, nu * 2.0
             continue
-        prered = -float(g @ dx + 0.5 * dx @ (H @ dx))
         small_damping = mu <= 1.0
         noise = opt.cost_atol + 2.0 * np.sqrt(max(cost, 0.0) * opt.cost_atol)
-        if small_damping and prered <= opt.ftol * cost + noise:
-            reason = "ftol" if prered <= opt.ftol * cost else "noise_floor"
+        reason = _small_decrease(prered, cost, noise, opt) if small_damping else None
+        if reason is not None:
             break
         xn = retract(x, dx)
         nen = _as_normal(fun(xn, False), p)
-        cn = nen.cost
-        actred = cost - cn
+        actred = cost - nen.cost
         rho = actred / prered if prered > 0 else -1.0
-        if np.isfinite(cn) and rho > 0:
+        if np.isfinite(nen.cost) and rho > 0:
             acc += 1
-            step_small = np.linalg.norm(col * dx) <= opt.xtol * np.linalg.norm(col * x)
-            x = xn
-            hist.append(cn)
+            reason = _stop_after_accept(nen.cost, max(actred, prered) if small_damping else None, cost, noise, opt,
+                                        step_small=np.linalg.norm(col * dx) <= opt.xtol * np.linalg.norm(col * x))
+            x, mu, nu = xn, mu * max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3), 2.0
+            hist.append(nen.cost)
             bhist.append(dict(nen.block_costs))
-            mu *= max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
-            nu = 2.0
-            if cn <= opt.cost_atol:
-                reason = "cost_atol"
-                break
-            if small_damping and actred <= opt.ftol * cost + noise and prered <= opt.ftol * cost + noise:
-                reason = "ftol" if max(actred, prered) <= opt.ftol * cost else "noise_floor"
-                break
-            if step_small:
-                reason = "xtol"
-                break
-            ne = _as_normal(fun(x, True), p)
-            if not _finite(ne):
-                reason = "not_finite"
-                break
+            if reason is None:
+                ne = _as_normal(fun(x, True), p)
+                reason = None if _finite(ne) else "not_finite"
         else:
-            if abs(actred) <= noise and prered <= 4.0 * noise:
-                reason = "noise_floor"  # the step's effect is below what the cost can resolve
-                break
-            if mu > 1e30:
-                reason = "no_progress"
-                break
-            mu, nu = (mu if mu > 0 else 1e-12) * nu, nu * 2.0
+            reason = _stop_after_reject(actred, prered, noise, mu)
+            if reason is None:
+                mu, nu = (mu if mu > 0 else 1e-12) * nu, nu * 2.0
+        if reason is not None:
+            break
     converged = reason in ("cost_atol", "noise_floor", "ftol", "xtol", "gtol")
     return LMResult(x, hist[-1], tuple(hist), it, acc, converged, reason, mu, tuple(bhist), ne)
+
+
+def _stop_at_point(ne: NormalEquations, col: np.ndarray, it: int, opt: LMOptions) -> str | None:
+    """Why the solver stops at the current point before trying a step, or None.
+
+    Parameters
+    ----------
+    ne : NormalEquations
+        At the current point (with ``g`` and ``H``).
+    col : (p,) float
+        ``sqrt(diag H)`` (0 for a column without curvature), the scale of each parameter.
+    it : int
+        Steps tried so far.
+    opt : LMOptions
+
+    Returns
+    -------
+    str or None
+        ``"cost_atol"`` (the cost is down to the rounding of the residuals), ``"gtol"`` (every
+        gradient entry small against its column and the residual, and exactly 0 where the
+        column is), ``"max_iter"`` (the budget is spent); None to go on.
+    """
+    cost, g = ne.cost, ne.g
+    if cost <= opt.cost_atol:
+        return "cost_atol"
+    live = col > 0
+    if np.all(np.abs(g[live]) <= opt.gtol * col[live] * np.sqrt(2.0 * cost)) and np.all(g[~live] == 0):
+        return "gtol"
+    if it >= opt.max_iter:
+        return "max_iter"
+    return None
+
+
+def _damping_diagonal(d: np.ndarray, damping: str) -> np.ndarray:
+    """The damping's scale ``D (p,)`` from ``d = diag H`` (clipped at 0).
+
+    ``"marquardt"``: ``d`` itself, floored at ``1e-12 max(d)`` so that a column without
+    curvature is still damped; ``"levenberg"``: ``max(d)`` for every parameter.
+    """
+    dmax = float(d.max()) if d.size else 0.0
+    return np.maximum(d, 1e-12 * dmax + 1e-300) if damping == "marquardt" else np.full(d.size, dmax + 1e-300)
+
+
+def _damped_step(ne: NormalEquations, mu: float, D: np.ndarray,
+                 linear_solve: Callable[[NormalEquations, np.ndarray], np.ndarray] | None) -> tuple[np.ndarray, float]:
+    """The step solving ``(H + mu diag(D)) dx = -g``, and the decrease the model predicts for it.
+
+    Parameters
+    ----------
+    ne : NormalEquations
+        At the current point.
+    mu : float
+        Damping.
+    D : (p,) float
+        Its scale (:func:`_damping_diagonal`).
+    linear_solve : callable or None
+        As :func:`levenberg_marquardt`'s; None: a dense Cholesky of the damped ``H``.
+
+    Returns
+    -------
+    dx : (p,) float64
+    predicted : float
+        ``-(g . dx + 1/2 dx . H dx)``, the decrease of the quadratic model (cost units).
+
+    Raises
+    ------
+    numpy.linalg.LinAlgError
+        The damped matrix is not positive definite.
+    """
+    if linear_solve is not None:
+        dx = linear_solve(ne, mu * D)
+    else:
+        from scipy.linalg import cho_factor, cho_solve
+
+        dx = -cho_solve(cho_factor(ne.H + mu * np.diag(D), check_finite=False), ne.g, check_finite=False)
+    return dx, -float(ne.g @ dx + 0.5 * dx @ (ne.H @ dx))
+
+
+def _small_decrease(decrease: float, cost: float, noise: float, opt: LMOptions) -> str | None:
+    """``"ftol"`` when a cost decrease is below ``ftol * cost``, ``"noise_floor"`` when it is below
+    that only by the noise of the cost (``LMOptions.cost_atol``), else None.
+
+    Asked only of steps with little damping (``mu <= 1``): a heavily damped step is short
+    because of the damping, and says nothing about the minimum.
+    """
+    if decrease <= opt.ftol * cost + noise:
+        return "ftol" if decrease <= opt.ftol * cost else "noise_floor"
+    return None
+
+
+def _stop_after_accept(new_cost: float, decrease: float | None, cost: float, noise: float, opt: LMOptions, *,
+                       step_small: bool) -> str | None:
+    """Why the solver stops after accepting a step, or None.
+
+    Parameters
+    ----------
+    new_cost : float
+        Cost at the accepted point.
+    decrease : float or None
+        The larger of the actual and the predicted decrease (None for a step with much damping,
+        which the decrease test skips, :func:`_small_decrease`).
+    cost, noise : float
+        Cost before the step and its noise (``LMOptions.cost_atol``).
+    opt : LMOptions
+    step_small : bool
+        The step passed the ``xtol`` test.
+
+    Returns
+    -------
+    str or None
+        ``"cost_atol"``, ``"ftol"`` / ``"noise_floor"``, ``"xtol"``, in this order; None to go on.
+    """
+    if new_cost <= opt.cost_atol:
+        return "cost_atol"
+    reason = None if decrease is None else _small_decrease(decrease, cost, noise, opt)
+    if reason is not None:
+        return reason
+    return "xtol" if step_small else None
+
+
+def _stop_after_reject(actred: float, prered: float, noise: float, mu: float) -> str | None:
+    """Why the solver stops after rejecting a step, or None (then the damping grows).
+
+    ``"noise_floor"`` when the step's actual and predicted effects are below what the cost can
+    resolve (``noise``, from ``LMOptions.cost_atol``); ``"no_progress"`` when the damping has
+    grown past ``1e30`` without an accepted step.
+    """
+    if abs(actred) <= noise and prered <= 4.0 * noise:
+        return "noise_floor"
+    if mu > 1e30:
+        return "no_progress"
+    return None
