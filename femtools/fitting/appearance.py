@@ -215,10 +215,38 @@ def fit_appearance(samples: PixelSamples, model, options: AppearanceOptions | No
     -------
     AppearanceFit
     """
-    from ..geometry import sh
-
     t_start = time.perf_counter()
     o = options if options is not None else AppearanceOptions()
+    samples, (mean, basis, std), l, c = _checked_inputs(samples, model, o, lighting, albedo_coeffs)
+    B = samples.local_basis(basis, std)  # (u, 3, M): the only part of the model the passes read
+    mean_local = mean[samples.barycentric.vertices]
+    alt = _alternate(samples, mean, mean_local, B, l, c, o)
+    lf, af, energies, converged, t_joint = alt.lighting, alt.albedo, list(alt.energies), alt.converged, 0.0
+    if o.joint_iterations > 0:
+        t0 = time.perf_counter()
+        lf, af, joint_energies, joint_converged = _joint(samples, mean, mean_local, B, alt, o)
+        energies.extend(joint_energies)
+        converged = converged or joint_converged
+        t_joint = (time.perf_counter() - t0) * 1e3
+    timings = {"lighting_ms": alt.t_light, "albedo_ms": alt.t_albedo, "joint_ms": t_joint,
+               "total_ms": (time.perf_counter() - t_start) * 1e3}
+    return AppearanceFit(lighting=lf, albedo=af, energy_history=tuple(energies), color_change=tuple(alt.changes),
+                         passes=len(alt.changes), converged=converged, options=o, timings=timings)
+
+
+def _checked_inputs(samples, model, o: AppearanceOptions, lighting, albedo_coeffs):
+    """:func:`fit_appearance`'s inputs checked: ``samples`` (with ``o.shading``), the albedo
+    model's ``(mean, basis, std)``, the start lighting ``l (nb, 3)`` or None and the start albedo
+    ``c (M,)`` (zeros: the mean), both float64.
+
+    Raises
+    ------
+    InputError
+        ``samples`` is not :class:`PixelSamples`, the model's rows are not the samples' mesh's,
+        or a start has the wrong shape or is not finite.
+    """
+    from ..geometry import sh
+
     if not isinstance(samples, PixelSamples):
         raise InputError("samples", f"expected PixelSamples (pixel_samples(render, F, image)), "
                                     f"got {type(samples).__name__}")
@@ -233,9 +261,66 @@ def fit_appearance(samples: PixelSamples, model, options: AppearanceOptions | No
     l = None if lighting is None else np.asarray(lighting, dtype=np.float64)
     if l is not None and (l.shape != (nb, 3) or not np.isfinite(l).all()):
         raise InputError("lighting", f"expected ({nb}, 3) finite SH coefficients (order {o.order}), got {l.shape}")
-    y, w0 = samples.colors, samples.weights
-    B = samples.local_basis(basis, std)  # (u, 3, M): the only part of the model the passes read
-    mean_local = mean[samples.barycentric.vertices]
+    return samples, (mean, basis, std), l, c
+
+
+@dataclass(frozen=True, eq=False)
+class _Alternation:
+    """What the alternation of :func:`fit_appearance` ended with.
+
+    Attributes
+    ----------
+    lighting : LightingFit
+    albedo : AlbedoFit
+        The last solves.
+    l : (nb, 3) float64
+    c : (M,) float64
+        Their coefficients.
+    energies : list of float
+        The energy after each solve, lighting and albedo alternately.
+    changes : list of float
+        RMS change of the model colour over each pass, relative to the RMS colour.
+    converged : bool
+        The last pass changed the colour by less than ``options.tol``.
+    t_light, t_albedo : list of float
+        Milliseconds of each pass's lighting and albedo solves.
+    """
+
+    lighting: LightingFit
+    albedo: AlbedoFit
+    l: np.ndarray
+    c: np.ndarray
+    energies: list
+    changes: list
+    converged: bool
+    t_light: list
+    t_albedo: list
+
+
+def _alternate(samples: PixelSamples, mean: np.ndarray, mean_local: np.ndarray, B: np.ndarray,
+               l: np.ndarray | None, c: np.ndarray, o: AppearanceOptions) -> _Alternation:
+    """The lighting and albedo solves alternated (:func:`fit_appearance`'s passes).
+
+    Parameters
+    ----------
+    samples : PixelSamples
+    mean : (n, 3) float64
+        Albedo mean on the mesh's vertices.
+    mean_local : (u, 3) float64
+        The same on the samples' touched vertices.
+    B : (u, 3, M) float64
+        ``basis diag(std)`` on the touched vertices.
+    l : (nb, 3) float64 or None
+        Start lighting (None: the first solve starts from plain least squares).
+    c : (M,) float64
+        Start albedo coefficients.
+    o : AppearanceOptions
+
+    Returns
+    -------
+    _Alternation
+    """
+    y, w0, M = samples.colors, samples.weights, B.shape[2]
     robust = dict(loss=o.loss, robust_scale=o.robust_scale, tol=o.irls_tol)
     energies, changes, t_light, t_albedo = [], [], [], []
     previous, converged = None, False
@@ -264,23 +349,33 @@ def fit_appearance(samples: PixelSamples, model, options: AppearanceOptions | No
         if changes[-1] <= o.tol:
             converged = True
             break
-    t_joint = 0.0
-    if o.joint_iterations > 0:
-        from .appearance_joint import refine_joint
+    return _Alternation(lighting=lf, albedo=af, l=l, c=c, energies=energies, changes=changes, converged=converged,
+                        t_light=t_light, t_albedo=t_albedo)
 
-        t0 = time.perf_counter()
-        l, c, info = refine_joint(samples, y, w0, mean, mean_local, B, np.array(l), c, order=o.order,
-                                  prior_weight=o.prior_weight, loss=o.loss, robust_scale=o.robust_scale,
-                                  iterations=o.joint_iterations, tol=o.joint_tol)
-        common = {k: info[k] for k in ("residual_rms", "inlier_rms", "scale")}
-        common["weights"] = readonly_copy(info["weights"])
-        lf = replace(lf, coeffs=readonly_copy(l), energy=info["data_energy"], **common)
-        af = replace(af, coeffs=readonly_copy(c), energy=info["energy"],
-                     prior_energy=o.prior_weight * float(c @ c), **common)
-        energies.extend(info["energy_history"][1:])
-        converged = converged or info["converged"]
-        t_joint = (time.perf_counter() - t0) * 1e3
-    timings = {"lighting_ms": t_light, "albedo_ms": t_albedo, "joint_ms": t_joint,
-               "total_ms": (time.perf_counter() - t_start) * 1e3}
-    return AppearanceFit(lighting=lf, albedo=af, energy_history=tuple(energies), color_change=tuple(changes),
-                         passes=len(changes), converged=converged, options=o, timings=timings)
+
+def _joint(samples: PixelSamples, mean: np.ndarray, mean_local: np.ndarray, B: np.ndarray, alt: _Alternation,
+           o: AppearanceOptions) -> tuple[LightingFit, AlbedoFit, tuple, bool]:
+    """The joint steps on lighting and albedo from the alternation's end (:mod:`.appearance_joint`).
+
+    Returns
+    -------
+    lighting : LightingFit
+    albedo : AlbedoFit
+        The alternation's last solves with the joint fit's coefficients, energies, weights and
+        residual figures (:class:`AppearanceFit`).
+    energies : tuple of float
+        The energy after each accepted joint step.
+    converged : bool
+        A joint step lowered the energy by less than ``options.joint_tol``.
+    """
+    from .appearance_joint import refine_joint
+
+    l, c, info = refine_joint(samples, samples.colors, samples.weights, mean, mean_local, B, np.array(alt.l), alt.c,
+                              order=o.order, prior_weight=o.prior_weight, loss=o.loss, robust_scale=o.robust_scale,
+                              iterations=o.joint_iterations, tol=o.joint_tol)
+    common = {k: info[k] for k in ("residual_rms", "inlier_rms", "scale")}
+    common["weights"] = readonly_copy(info["weights"])
+    lf = replace(alt.lighting, coeffs=readonly_copy(l), energy=info["data_energy"], **common)
+    af = replace(alt.albedo, coeffs=readonly_copy(c), energy=info["energy"],
+                 prior_energy=o.prior_weight * float(c @ c), **common)
+    return lf, af, info["energy_history"][1:], info["converged"]

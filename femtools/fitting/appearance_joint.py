@@ -65,54 +65,98 @@ def refine_joint(samples, y: np.ndarray, w0: np.ndarray, mean: np.ndarray, mean_
         ``reason`` (:class:`~femtools.solvers.lm.LMResult`'s), and the final
         ``weights (k,)``, ``residual_rms``, ``inlier_rms``, ``scale``, ``energy``, ``data_energy``.
     """
-    from ..solvers.lm import LMOptions, NormalEquations, levenberg_marquardt
+    from ..solvers.lm import LMOptions, levenberg_marquardt
 
-    nb, M = l.shape[0], c.size
-    power = _colour_power(y, w0)
-    Bf = B.reshape(-1, M)
-    # LM asks for the Jacobian where it has just evaluated the cost: keep the point it stands on
-    # ("point") and the last trial
-    kept = {}
-
-    def evaluate(x, slot="trial"):
-        key = x.tobytes()
-        hit = next((v for k, v in kept.values() if k == key), None)
-        if hit is None:
-            lx, cx = np.ascontiguousarray(x[:3 * nb].reshape(3, nb).T), x[3 * nb:]
-            G = samples.lighting_design(mean_local + _matvec(Bf, cx).reshape(-1, 3), order, local=True)
-            r = y - np.einsum("kcb,bc->kc", G, lx)
-            hit = (lx, cx, G, r, np.linalg.norm(r, axis=1))
-        kept[slot] = (key, hit)
-        return hit
-
+    problem = _JointProblem(samples, y, w0, mean, mean_local, B, nb=l.shape[0], order=order,
+                            prior_weight=prior_weight, loss=loss)
     x0 = np.concatenate([l.T.ravel(), c])
-    s = _scale(evaluate(x0, "point")[4], w0, robust_scale)  # held for the whole refinement (module docstring)
-
-    def energy(rn, c):
-        return _data_energy(rn, w0, loss, s, power) + prior_weight * float(c @ c)
-
-    def fun(x, jacobian):
-        l, c, G, r, rn = evaluate(x, "point" if jacobian else "trial")
-        if not jacobian:
-            return NormalEquations(0.5 * energy(rn, c), None, None)
-        H, g = _gauss_newton(G, samples.albedo_design(l, mean, B)[1], r, w0 * irls_weights(rn, loss, s))
-        # the Gauss-Newton model of E / 2 (the solver's cost convention)
-        H /= power
-        g /= power
-        H[3 * nb:, 3 * nb:] += prior_weight * np.eye(M)
-        g[3 * nb:] += prior_weight * c
-        return NormalEquations(0.5 * energy(rn, c), g, H)
-
-    res = levenberg_marquardt(fun, x0, options=LMOptions(max_iter=iterations, ftol=tol, mu0=1e-4))
-    l, c, _, r, rn = evaluate(res.x, "point")
+    s = problem.hold_scale(x0, robust_scale)
+    res = levenberg_marquardt(problem, x0, options=LMOptions(max_iter=iterations, ftol=tol, mu0=1e-4))
+    l, c, _, r, rn = problem.evaluate(res.x, "point")
     history = [2.0 * e for e in res.cost_history]
     steps, converged = res.iterations, res.converged
     robust = irls_weights(rn, loss, s)
-    data = _data_energy(rn, w0, loss, s, power)
+    data = _data_energy(rn, w0, loss, s, problem.power)
     info = dict(energy_history=tuple(history), steps=steps, converged=converged, reason=res.reason, weights=robust,
                 residual_rms=_rms(r, w0), inlier_rms=_rms(r, w0 * robust), scale=float(s),
                 energy=data + prior_weight * float(c @ c), data_energy=data)
     return l, c, info
+
+
+class _JointProblem:
+    """Half the joint energy of :func:`refine_joint` as the problem of
+    :func:`~femtools.solvers.lm.levenberg_marquardt`: ``problem(x, jacobian)`` gives its
+    :class:`~femtools.solvers.lm.NormalEquations` (the solver's cost convention) over
+    ``x = [l[:, 0], l[:, 1], l[:, 2], c]``.
+
+    Parameters
+    ----------
+    samples, y, w0, mean, mean_local, B
+        As :func:`refine_joint`'s.
+    nb : int
+        SH bands per channel.
+    order, prior_weight, loss
+        As :class:`~.appearance.AppearanceOptions`.
+
+    Attributes
+    ----------
+    power : float
+        The colour power the data term is relative to (:mod:`.appearance`).
+    s : float or None
+        The robust scale, held for the whole refinement (:meth:`hold_scale`; module docstring).
+    """
+
+    def __init__(self, samples, y: np.ndarray, w0: np.ndarray, mean: np.ndarray, mean_local: np.ndarray,
+                 B: np.ndarray, *, nb: int, order: int, prior_weight: float, loss: str):
+        self.samples, self.y, self.w0, self.mean, self.mean_local, self.B = samples, y, w0, mean, mean_local, B
+        self.nb, self.M, self.order, self.prior_weight, self.loss = nb, B.shape[2], order, prior_weight, loss
+        self.power = _colour_power(y, w0)
+        self.Bf = B.reshape(-1, self.M)
+        self.s = None
+        # LM asks for the Jacobian where it has just evaluated the cost: keep the point it stands on
+        # ("point") and the last trial
+        self._kept = {}
+
+    def evaluate(self, x: np.ndarray, slot: str = "trial") -> tuple:
+        """``(l (nb, 3), c (M,), G (k, 3, nb), r (k, 3), |r| (k,))`` at ``x``: the lighting design
+        at the albedo ``c`` and the colour residual; kept as ``slot`` (``"point"`` or ``"trial"``)."""
+        key = x.tobytes()
+        hit = next((v for k, v in self._kept.values() if k == key), None)
+        if hit is None:
+            nb = self.nb
+            lx, cx = np.ascontiguousarray(x[:3 * nb].reshape(3, nb).T), x[3 * nb:]
+            G = self.samples.lighting_design(self.mean_local + _matvec(self.Bf, cx).reshape(-1, 3), self.order,
+                                             local=True)
+            r = self.y - np.einsum("kcb,bc->kc", G, lx)
+            hit = (lx, cx, G, r, np.linalg.norm(r, axis=1))
+        self._kept[slot] = (key, hit)
+        return hit
+
+    def hold_scale(self, x0: np.ndarray, robust_scale: float) -> float:
+        """Fix the robust scale ``s`` at the start ``x0`` (``robust_scale``, or chosen from the
+        residuals when 0) and return it."""
+        self.s = _scale(self.evaluate(x0, "point")[4], self.w0, robust_scale)
+        return self.s
+
+    def energy(self, rn: np.ndarray, c: np.ndarray) -> float:
+        """The module energy of :mod:`.appearance` at the held scale: data plus ``prior_weight |c|^2``."""
+        return _data_energy(rn, self.w0, self.loss, self.s, self.power) + self.prior_weight * float(c @ c)
+
+    def __call__(self, x: np.ndarray, jacobian: bool):
+        from ..solvers.lm import NormalEquations
+
+        l, c, G, r, rn = self.evaluate(x, "point" if jacobian else "trial")
+        if not jacobian:
+            return NormalEquations(0.5 * self.energy(rn, c), None, None)
+        H, g = _gauss_newton(G, self.samples.albedo_design(l, self.mean, self.B)[1], r,
+                             self.w0 * irls_weights(rn, self.loss, self.s))
+        # the Gauss-Newton model of E / 2 (the solver's cost convention)
+        H /= self.power
+        g /= self.power
+        nb = self.nb
+        H[3 * nb:, 3 * nb:] += self.prior_weight * np.eye(self.M)
+        g[3 * nb:] += self.prior_weight * c
+        return NormalEquations(0.5 * self.energy(rn, c), g, H)
 
 
 def _gauss_newton(G: np.ndarray, A: np.ndarray, r: np.ndarray, w: np.ndarray):

@@ -391,7 +391,7 @@ def fit_frame(build: FitBuild, frame, options: FitOptions | None = None, *, prog
         depth evidently in another unit than mm (:func:`.checks.depth_scale`, naming the frame's
         source: the depth file of a folder frame).
     """
-    from .checks import depth_scale, fit_warnings
+    from .checks import depth_scale
 
     t_start = time.perf_counter()
     o = options if options is not None else FitOptions()
@@ -403,12 +403,66 @@ def fit_frame(build: FitBuild, frame, options: FitOptions | None = None, *, prog
         from dataclasses import replace
 
         frame = replace(frame, depth=np.full(frame.depth.shape, np.nan))
-    plan = o.schedule(build, frame.color_camera.width)
-    names = [n for n, _ in plan]
+    plan = _plan(build, frame, o)
+    # before any work: depth in another unit is refused, depth far from the landmarks' face warned of
+    checks, warnings = depth_scale(plan.levels[0].model, plan.levels[0].semantics, frame, o.checks)
+    state = {"prev": None, "sh": None, "c": None}
+    out, images, active, dropped = _fit_levels(plan, frame, o, state, progress)
+    status, reason, lm, d = _status(out, o, frame.color_camera)
+    figures, more = _checks(plan, frame, o, out, images, dropped)
+    checks.update(figures)
+    warnings += more
+    if warnings and status != "diverged":
+        status, reason = "unreliable", "; ".join(warnings)
+    last = out[-1].last
+    order = ("landmarks", "contours", "depth", "prior_id", "prior_exp", "lighting", "albedo", "photometric")
+    return FitResult(R=np.array(last.R), t=np.array(last.t), alpha=np.array(last.alpha), beta=np.array(last.beta),
+                     sh=state["sh"], albedo_coeffs=state["c"], levels=tuple(out), status=status, reason=reason,
+                     active_terms=tuple(n for n in order if n in active), camera=frame.color_camera,
+                     seconds=time.perf_counter() - t_start, landmark_rms_px=lm, depth_rms_mm=d,
+                     warnings=tuple(warnings), checks=checks)
+
+
+@dataclass(frozen=True, eq=False)
+class _Plan:
+    """The levels :func:`fit_frame` fits, in order, and what each one runs.
+
+    Attributes
+    ----------
+    names : list of str
+        Level names, coarse to fine (:meth:`FitOptions.schedule`).
+    scales : list of float
+        Each level's image scale (``1 / 2^k`` of the frame).
+    levels : list of FitLevel
+        The build's levels of those names.
+    appearance, photometric : set of str
+        The levels followed by the lighting and albedo fit, and those ending with the
+        photometric refinement (``first`` / ``last`` resolved).
+    """
+
+    names: list
+    scales: list
+    levels: list
+    appearance: set
+    photometric: set
+
+
+def _plan(build: FitBuild, frame, o: FitOptions) -> _Plan:
+    """The schedule of a fit of ``frame`` on ``build``, checked against the options.
+
+    Raises
+    ------
+    OptionsError
+        ``appearance_levels`` or ``photometric_levels`` names a level outside the schedule, or a
+        photometric level comes before every appearance level.
+    InputError
+        An appearance or photometric stage on a build opened without albedo.
+    """
+    schedule = o.schedule(build, frame.color_camera.width)
+    names = [n for n, _ in schedule]
     levels = [build.level(n) for n in names]
     app_at = set(_resolve(o.appearance_levels, names))
     photo_at = set(_resolve(o.photometric_levels, names))
-    no_depth = not np.isfinite(frame.depth).any()
     for what, at in (("appearance_levels", app_at), ("photometric_levels", photo_at)):
         if at - set(names):
             raise OptionsError(f"{what} names {', '.join(sorted(at - set(names)))}, not in the schedule "
@@ -419,42 +473,70 @@ def fit_frame(build: FitBuild, frame, options: FitOptions | None = None, *, prog
     bad = [n for n in photo_at if names.index(n) < first_app]
     if bad:
         raise OptionsError(f"photometric_levels {', '.join(bad)} come before any appearance level")
-    # before any work: depth in another unit is refused, depth far from the landmarks' face warned of
-    checks, warnings = depth_scale(levels[0].model, levels[0].semantics, frame, o.checks)
+    return _Plan(names=names, scales=[sc for _, sc in schedule], levels=levels, appearance=app_at,
+                 photometric=photo_at)
+
+
+def _fit_levels(plan: _Plan, frame, o: FitOptions, state: dict, progress) -> tuple[list, dict, set, list]:
+    """Fit the levels of ``plan`` in turn, each starting where the previous one ended.
+
+    Stops after a level whose parameters are not finite (the fit has diverged).
+
+    Parameters
+    ----------
+    plan : _Plan
+    frame : Frame
+        The full-size frame (downsampled here to each level's image, once per scale).
+    o : FitOptions
+    state : dict
+        ``prev``, ``sh``, ``c``, carried from level to level (:func:`_fit_level`); holds the
+        last level's at the end.
+    progress : callable(done, total, label) or None
+
+    Returns
+    -------
+    out : list of LevelFit
+        The levels fitted, in order.
+    images : dict of float -> Frame
+        The frame at each image scale used.
+    active : set of str
+        Every term that held residuals in some stage.
+    dropped : list of str
+        Terms asked for that dropped out, in words.
+    """
+    from .frame_pyramid import downsample_frame
+
+    no_depth = not np.isfinite(frame.depth).any()
     images, out, active, dropped = {}, [], set(), []
-    state = {"prev": None, "sh": None, "c": None}
-    for i, (name, level) in enumerate(zip(names, levels)):
-        scale = plan[i][1]
+    for i, (name, level, scale) in enumerate(zip(plan.names, plan.levels, plan.scales)):
         t0 = time.perf_counter()
         if scale not in images:
-            from .frame_pyramid import downsample_frame
-
             images[scale] = downsample_frame(frame, scale)
-        lf = _fit_level(i, name, level, images[scale], o, state, appearance=name in app_at,
-                        photometric=name in photo_at and (o.photometric_without_depth or not no_depth),
+        lf = _fit_level(i, name, level, images[scale], o, state, appearance=name in plan.appearance,
+                        photometric=name in plan.photometric and (o.photometric_without_depth or not no_depth),
                         active=active, dropped=dropped, t_pyramid=time.perf_counter() - t0)
         out.append(lf)
         if progress is not None:
-            progress(i + 1, len(names), f"level {name}")
+            progress(i + 1, len(plan.names), f"level {name}")
         if not np.isfinite(np.concatenate([lf.last.t, lf.last.alpha, lf.last.beta])).all():
             break
-    status, reason, lm, d = _status(out, o, frame.color_camera)
-    asked = {"depth": o.use_depth, "appearance": bool(app_at), "photometric": bool(photo_at) and not no_depth}
+    return out, images, active, dropped
+
+
+def _checks(plan: _Plan, frame, o: FitOptions, out: list, images: dict, dropped: list) -> tuple[dict, list]:
+    """The figures and warnings of the checks after the fit (:func:`.checks.fit_warnings`), on
+    the last level fitted and its image; none for non-finite parameters, which pose no face to
+    check (the fit is diverged, and written as such)."""
+    from .checks import fit_warnings
+
     last = out[-1].last
-    if np.isfinite(np.concatenate([last.R.ravel(), last.t, last.alpha, last.beta])).all():
-        # (non-finite parameters pose no face to check: the fit is diverged, and written as such)
-        figures, more = fit_warnings(levels[len(out) - 1], images[plan[len(out) - 1][1]], out, o, asked=asked,
-                                     dropped=dropped)
-        checks.update(figures)
-        warnings += more
-    if warnings and status != "diverged":
-        status, reason = "unreliable", "; ".join(warnings)
-    order = ("landmarks", "contours", "depth", "prior_id", "prior_exp", "lighting", "albedo", "photometric")
-    return FitResult(R=np.array(last.R), t=np.array(last.t), alpha=np.array(last.alpha), beta=np.array(last.beta),
-                     sh=state["sh"], albedo_coeffs=state["c"], levels=tuple(out), status=status, reason=reason,
-                     active_terms=tuple(n for n in order if n in active), camera=frame.color_camera,
-                     seconds=time.perf_counter() - t_start, landmark_rms_px=lm, depth_rms_mm=d,
-                     warnings=tuple(warnings), checks=checks)
+    if not np.isfinite(np.concatenate([last.R.ravel(), last.t, last.alpha, last.beta])).all():
+        return {}, []
+    no_depth = not np.isfinite(frame.depth).any()
+    asked = {"depth": o.use_depth, "appearance": bool(plan.appearance),
+             "photometric": bool(plan.photometric) and not no_depth}
+    n = len(out)
+    return fit_warnings(plan.levels[n - 1], images[plan.scales[n - 1]], out, o, asked=asked, dropped=dropped)
 
 
 def _fit_level(i, name, level, fr, o: FitOptions, state: dict, *, appearance: bool, photometric: bool,
