@@ -227,12 +227,9 @@ def batch_stage(build_dir: str | os.PathLike, manifest: str | os.PathLike, out_d
     out = check_replaceable(Path(out_dir), BATCH_JSON, "batch output")
     check_replaceable(out / REPORT_DIR, "report.json", "femtools report", kind="report", record="report.json")
     t0 = time.perf_counter()
-    seconds: dict = {}
-    warnings: list = []
     kinds = resolve_kinds(kinds)
     m = read_manifest(manifest, kinds)
     build_fp = build_fingerprint(build_dir)
-    build_inputs = {f"build_{n}": str(Path(build_dir) / n) for n in BUILD_FOLDERS if n in build_fp}
     (out / JOBS_DIR).mkdir(parents=True, exist_ok=True)
     (out / ERRORS_DIR).mkdir(exist_ok=True)
     # what killed batches left (their pids are gone), whatever --force says; not with a cluster
@@ -242,42 +239,101 @@ def batch_stage(build_dir: str | os.PathLike, manifest: str | os.PathLike, out_d
         remove_stale(out, JOBS_DIR)
     started = time.time()
     records, tasks, reasons = _plan(m, kinds, build_fp, out, options)
-    warnings += _strangers(out, m)
-    order = [j.id for j in m.jobs]
-    seconds["read"] = round(time.perf_counter() - t0, 3)
-    run = {"engine": "none (every job finished earlier)", "n_workers": 0, "jpm": None}
-
-    def record(state: str) -> None:
-        _write_record(out, build_dir, manifest, options, run["engine"], records, order, seconds, warnings, state)
-
-    record("running")
+    b = _Batch(out=out, build_dir=build_dir, manifest=manifest, options=options, records=records,
+               order=[j.id for j in m.jobs], warnings=_strangers(out, m))
+    b.seconds["read"] = round(time.perf_counter() - t0, 3)
+    b.write("running")
     try:
         if tasks:
-            _run_tasks(build_dir, digest(build_fp), options, tasks, reasons, records, seconds, warnings, run,
-                       record, progress)
-        t = time.perf_counter()
-        from ..provenance import write_options
-
-        write_options(out, "batch", options, {"manifest": manifest, **build_inputs})
-        result = BatchResult(out_dir=out, seconds=seconds, warnings=tuple(warnings), paths={}, engine=run["engine"],
-                             n_workers=run["n_workers"], records=tuple(records[i] for i in order),
-                             jobs_per_minute=run["jpm"])
-        paths = {"record": out / BATCH_JSON, "options": out / "options.json", "jobs": out / JOBS_DIR}
-        if options.report:
-            from .report import batch_report
-
-            paths["report"] = batch_report(result).write(out / REPORT_DIR)
-        seconds["report"] = round(time.perf_counter() - t, 3)
-        seconds["total"] = round(time.perf_counter() - t0, 3)
+            _run_tasks(build_dir, digest(build_fp), options, tasks, reasons, records, b.seconds, b.warnings, b.run,
+                       b.write, progress)
+        result, paths = _finish(b, build_fp, t0)
     except BaseException:  # Ctrl-C, SIGTERM, a lost cluster: what finished is recorded, the rest pending
         with deferred_signals():
             _collect_finished(out, tasks, reasons, records, since=started)
             if local:
                 remove_stale(out, JOBS_DIR)  # the jobs the interrupt ended (their workers have ended)
-            record("interrupted")
+            b.write("interrupted")
         raise
-    record("finished")
-    return dataclasses.replace(result, paths=paths, seconds=seconds)
+    b.write("finished")
+    return dataclasses.replace(result, paths=paths, seconds=b.seconds)
+
+
+@dataclass(eq=False, kw_only=True)
+class _Batch:
+    """What ``batch.json`` records of a running batch, updated as jobs finish.
+
+    Attributes
+    ----------
+    out : Path
+        The batch folder.
+    build_dir, manifest : path-like
+        As :func:`batch_stage`'s.
+    options : BatchOptions
+    records : dict of str -> JobRecord
+        The jobs finished or skipped so far, by id.
+    order : list of str
+        Every job id, in manifest order (those without a record are ``pending``).
+    seconds : dict
+        Seconds of the steps done (``read``, ``start``, ``run``, ``report``, ``total``).
+    warnings : list of str
+    run : dict
+        ``engine`` (its description), ``n_workers`` and ``jpm`` (jobs per minute, None when
+        nothing ran), set by :func:`_run_tasks`.
+    """
+
+    out: Path
+    build_dir: object
+    manifest: object
+    options: BatchOptions
+    records: dict
+    order: list
+    seconds: dict = dataclasses.field(default_factory=dict)
+    warnings: list = dataclasses.field(default_factory=list)
+    run: dict = dataclasses.field(
+        default_factory=lambda: {"engine": "none (every job finished earlier)", "n_workers": 0, "jpm": None})
+
+    def write(self, state: str) -> None:
+        """Write ``batch.json`` with the batch ``state`` (``running``, ``finished``, ``interrupted``)."""
+        _write_record(self.out, self.build_dir, self.manifest, self.options, self.run["engine"], self.records,
+                      self.order, self.seconds, self.warnings, state)
+
+
+def _finish(b: _Batch, build_fp: dict, t0: float) -> tuple[BatchResult, dict]:
+    """The ``report`` step after the jobs ran: ``options.json``, the result and the HTML report.
+
+    Parameters
+    ----------
+    b : _Batch
+    build_fp : dict
+        The build's fingerprint (:func:`.fingerprint.build_fingerprint`): its folders are the
+        recorded inputs.
+    t0 : float
+        ``time.perf_counter()`` at the start of the batch (for ``seconds["total"]``).
+
+    Returns
+    -------
+    result : BatchResult
+        With empty ``paths``.
+    paths : dict of str -> Path
+        ``record``, ``options``, ``jobs``, and ``report`` when one was written.
+    """
+    from ..provenance import write_options
+
+    t = time.perf_counter()
+    build_inputs = {f"build_{n}": str(Path(b.build_dir) / n) for n in BUILD_FOLDERS if n in build_fp}
+    write_options(b.out, "batch", b.options, {"manifest": b.manifest, **build_inputs})
+    result = BatchResult(out_dir=b.out, seconds=b.seconds, warnings=tuple(b.warnings), paths={},
+                         engine=b.run["engine"], n_workers=b.run["n_workers"],
+                         records=tuple(b.records[i] for i in b.order), jobs_per_minute=b.run["jpm"])
+    paths = {"record": b.out / BATCH_JSON, "options": b.out / "options.json", "jobs": b.out / JOBS_DIR}
+    if b.options.report:
+        from .report import batch_report
+
+        paths["report"] = batch_report(result).write(b.out / REPORT_DIR)
+    b.seconds["report"] = round(time.perf_counter() - t, 3)
+    b.seconds["total"] = round(time.perf_counter() - t0, 3)
+    return result, paths
 
 
 def _plan(m, kinds: dict, build_fp: dict, out: Path, options) -> tuple[dict, list, dict]:

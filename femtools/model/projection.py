@@ -12,11 +12,11 @@ jointly. Every term is a least-squares residual block: the data residual ``S - x
 trial step, two per accepted step), the priors as ``sqrt(lam) (p - mu) / sigma``.
 
 Start: the prior means ``(mu_alpha, mu_beta)`` (with ``rigid=True`` and a Umeyama alignment of
-the mean face to ``V``), then LM on all unknowns together. Measured on the synthetic default
-model, 12 faces drawn from the priors: LM from the means reaches the float32 floor (RMS ~3e-5 mm)
-in 3-4 steps on every face, while a start by one linear solve for ``alpha`` (at ``mu_beta``) and
-then ``beta`` lands in a spurious basin on 7 of them (RMS 0.06-0.1 mm after 15-35 steps); the
-old alternating scheme stalls the same way.
+the mean face to ``V``), then LM on all unknowns together. On faces drawn from the priors of the
+synthetic default model, LM from the means reaches the float32 floor in a few steps on every
+face, while a start by one linear solve for ``alpha`` (at ``mu_beta``) and then ``beta`` lands in
+a spurious basin on many of them, where the old alternating scheme stalls too (BENCHMARKS.md,
+"project").
 
 Gauge: without priors the pair is defined only up to ``(s alpha, beta / s)``. The start is
 rescaled so that ``u . beta = |mu_beta|`` (``u = mu_beta / |mu_beta|``), and a gauge residual
@@ -441,10 +441,10 @@ def project(
     V : (n, 3) float, mm
         Target vertices (``(k, 3)`` when ``vertices`` is given).
     lambda_id, lambda_exp : float, >= 0
-        Prior weights of paper eq. 4 (0: no prior, the default). Measured on the synthetic
-        default (faces from the priors): a whole mesh with 0.5 mm noise is fitted as well with 0
-        as with 0.1 (0.04 mm from the truth; 0.08 mm at 10), while 26 landmarks need a prior
-        (0: 151 mm off on the whole face, and no convergence; 0.1-1: 0.95-1.0 mm).
+        Prior weights of paper eq. 4 (0: no prior, the default). A whole noisy mesh is fitted
+        as well without a prior as with a weak one (a strong one pulls the shape off the data),
+        while a few vertices, such as the 26 landmarks, need one: without it the face away
+        from them is unconstrained and the solver does not converge (BENCHMARKS.md, "project").
     beta : (K_exp,) float or None
         Fixed expression; then only ``alpha`` (and the pose) is solved, in one linear step when
         not rigid.
@@ -473,23 +473,10 @@ def project(
     t0 = time.perf_counter()
     P = ProjectionProblem(model, V, lambda_id=lambda_id, lambda_exp=lambda_exp, beta=beta,
                           vertices=vertices, rigid=rigid)
-    x = P.start(alpha0, beta0)
-    if P.sl_b is None and not rigid:
-        ne = P(x, False)
-        iterations, converged, reason, hist, bhist = 1, bool(np.isfinite(ne.cost)), "linear", (ne.cost,), (ne.block_costs,)
-    else:
-        lm = levenberg_marquardt(P, x, retract=P.retract,
-                                 options=LMOptions(max_iter=max_iter, ftol=tol, xtol=tol, gtol=tol,
-                                                   cost_atol=P.cost_atol))
-        x, iterations, converged, reason = lm.x, lm.iterations, lm.converged, lm.reason
-        hist, bhist = lm.cost_history, lm.block_history
+    x, iterations, converged, reason, hist, bhist = _solve(P, P.start(alpha0, beta0), max_iter, tol)
     a, b, R, t = P.unpack(x)
-    a, b = a.copy(), b.copy()
     err = np.linalg.norm(P.shape(a, b).reshape(-1, 3) - P._target(R, t).reshape(-1, 3), axis=1)
-    if P.gauge is not None:
-        nb, c = np.linalg.norm(b), P.gauge[1]
-        if nb > 0:
-            a, b = a * (nb / c), b * (c / nb)
+    a, b = _documented_gauge(P, a.copy(), b.copy())
     k = len(err)
     rms = float(np.sqrt(np.mean(err ** 2)))
     if not converged:
@@ -501,3 +488,39 @@ def project(
         residual_history=tuple(float(np.sqrt(2.0 * h.get("data", 0.0) / k)) for h in bhist),
         per_vertex_error=err, rms_mm=rms, objective_history=tuple(2.0 * float(h) for h in hist),
         reason=reason, seconds=time.perf_counter() - t0, R=np.array(R), t=np.array(t))
+
+
+def _solve(P: ProjectionProblem, x: np.ndarray, max_iter: int, tol: float) -> tuple:
+    """Solve :func:`project`'s problem ``P`` from its start ``x``.
+
+    With ``beta`` fixed and no pose the start is already the exact linear solve (one step);
+    otherwise :func:`~femtools.solvers.lm.levenberg_marquardt` with ``tol`` for its decrease,
+    step and gradient tests and ``P.cost_atol`` as the rounding floor.
+
+    Returns
+    -------
+    x : (p,) float64
+    iterations : int
+    converged : bool
+    reason : str
+        ``"linear"`` for the one-step solve, else :class:`~femtools.solvers.lm.LMResult`'s.
+    cost_history : tuple of float
+    block_history : tuple of dict
+    """
+    if P.sl_b is None and not P.rigid:
+        ne = P(x, False)
+        return x, 1, bool(np.isfinite(ne.cost)), "linear", (ne.cost,), (ne.block_costs,)
+    lm = levenberg_marquardt(P, x, retract=P.retract,
+                             options=LMOptions(max_iter=max_iter, ftol=tol, xtol=tol, gtol=tol, cost_atol=P.cost_atol))
+    return lm.x, lm.iterations, lm.converged, lm.reason, lm.cost_history, lm.block_history
+
+
+def _documented_gauge(P: ProjectionProblem, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(alpha, beta)`` moved along ``(s alpha, beta / s)`` (the same shape) onto the documented
+    gauge ``|beta| = |mu_beta|`` when the solve had a gauge term (no prior; module docstring),
+    else unchanged."""
+    if P.gauge is not None:
+        nb, c = np.linalg.norm(b), P.gauge[1]
+        if nb > 0:
+            a, b = a * (nb / c), b * (c / nb)
+    return a, b

@@ -107,62 +107,24 @@ def track_stage(build, sequence: str | os.PathLike, out_dir: str | os.PathLike, 
         A build or sequence that cannot be read (naming the file), frames of changing size, no
         trackable frame. Nothing is written then.
     """
-    from ..fitting.build import FULL, load_fit_build
-    from ..rgbd.open import open_sequence
-    from .report import OverlayVideo, overlay_image, png_of, track_report
+    from .report import track_report
     from .track import _identity, track
 
     with run_stage("track", out_dir, options, TrackOptions, marker=TRACK_JSON, what="track output", steps=STEPS,
                    progress=progress) as run:
         o = run.options
         with run.step("read"):
-            # the whole one-frame fit of the identity frame runs over every level
-            levels = None if (o.identity == "first" and o.identity_source == "fit") else \
-                [o.level] + ([FULL] if o.meshes == "full" else []) + \
-                ([o.keyframe_level] if o.identity == "keyframes" and o.keyframe_level else [])
-            fb = build if hasattr(build, "levels") else load_fit_build(build, levels=levels)
-            seq = open_sequence(sequence, landmarks=landmarks)
-            run.inputs.update({f"build_{p}": fb.directory / p for p in BUILD_FOLDERS if (fb.directory / p).is_dir()})
-            run.inputs["sequence"] = sequence
-            if landmarks is not None:
-                run.inputs["landmarks"] = landmarks
+            fb, seq = _read(run, build, sequence, landmarks)
         with run.step("identity"):
             identity = _identity(fb, seq, o)
-        video = OverlayVideo(run.tmp, _fps(seq)) if o.video else None
-        n = len(seq)
-        shown = set(np.linspace(0, n - 1, min(o.video_max_frames, n)).round().astype(int).tolist())
-        snap_at = set(np.linspace(0, n - 1, min(3, n)).round().astype(int).tolist())
-        snapshots, renderer = [], {}
-
-        def on_frame(i, frame, ft, tracker):
-            from ..geometry.raycast import Renderer
-            from ..mesh.ply import write_ply
-
-            if o.meshes != "none" and ft.fitted:
-                lvl = fb.full if o.meshes == "full" else tracker.level
-                write_ply(run.tmp / mesh_name(ft.frame), ft.vertices(lvl.model, tracker.identity.alpha),
-                          lvl.model.faces)
-            if (video is not None and i in shown) or i in snap_at:
-                r = renderer.get("r")
-                if r is None or r.camera != frame.color_camera:
-                    r = renderer["r"] = Renderer(frame.color_camera, tracker.level.model.faces, nthreads=1)
-                if video is not None and i in shown:
-                    video.add(overlay_image(frame, ft, tracker.rig, renderer=r))
-                if i in snap_at:
-                    img = overlay_image(frame, ft, tracker.rig, renderer=r, crop=True)
-                    snapshots.append((f"overlay_{ft.frame:06d}", png_of(img), f"frame {ft.frame}: {ft.status}"
-                                      + (f" ({ft.reason})" if ft.reason else "")
-                                      + "; the fit blended over the RGB, landmarks yellow"))
-
-        if o.meshes != "none":
-            (run.tmp / TRACK_FILES["meshes"]).mkdir()
+        outputs = _FrameOutputs(run, fb, seq)
         with run.step("track"):
-            result = track(fb, seq, o, identity=identity, on_frame=on_frame, progress=progress)
-            video_path = video.close() if video is not None else None
+            result = track(fb, seq, o, identity=identity, on_frame=outputs, progress=progress)
+            video_path = outputs.video.close() if outputs.video is not None else None
         with run.step("write"):
             summary, arrays = _write(run, result, fb.directory, sequence, video_path.name if video_path else None)
         with run.step("report"):
-            run.write_report(track_report(summary, arrays, result.identity.summary(), snapshots,
+            run.write_report(track_report(summary, arrays, result.identity.summary(), outputs.snapshots,
                                           video=video_path.name if video_path else None, gaps=result.gaps,
                                           bad_frames=result.bad_frames))
     paths = {k: run.final(TRACK_FILES[k]) for k in ("record", "arrays", "frames", "options", "report")}
@@ -170,6 +132,87 @@ def track_stage(build, sequence: str | os.PathLike, out_dir: str | os.PathLike, 
     paths["meshes"] = run.final(TRACK_FILES["meshes"]) if o.meshes != "none" else None
     return TrackStageResult(out_dir=run.out_dir, seconds=run.seconds, warnings=tuple(run.warnings), paths=paths,
                             track=summary)
+
+
+def _read(run, build, sequence, landmarks):
+    """The ``read`` step: the build (only the levels the options use, unless already opened) and
+    the sequence, recorded as the stage's inputs. Returns ``(FitBuild, FrameSequence)``."""
+    from ..fitting.build import FULL, load_fit_build
+    from ..rgbd.open import open_sequence
+
+    o = run.options
+    # the whole one-frame fit of the identity frame runs over every level
+    levels = None if (o.identity == "first" and o.identity_source == "fit") else \
+        [o.level] + ([FULL] if o.meshes == "full" else []) + \
+        ([o.keyframe_level] if o.identity == "keyframes" and o.keyframe_level else [])
+    fb = build if hasattr(build, "levels") else load_fit_build(build, levels=levels)
+    seq = open_sequence(sequence, landmarks=landmarks)
+    run.inputs.update({f"build_{p}": fb.directory / p for p in BUILD_FOLDERS if (fb.directory / p).is_dir()})
+    run.inputs["sequence"] = sequence
+    if landmarks is not None:
+        run.inputs["landmarks"] = landmarks
+    return fb, seq
+
+
+class _FrameOutputs:
+    """What the stage writes as frames are tracked (the ``on_frame`` of :func:`.track.track`):
+    a mesh per fitted frame (``meshes``), the overlay video's frames (``video``, at most
+    ``video_max_frames`` spread over the sequence) and three cropped overlay snapshots for the
+    report.
+
+    Parameters
+    ----------
+    run : the stage's run (:func:`femtools.stage.run_stage`)
+        Its options and temporary folder.
+    fb : FitBuild
+    seq : FrameSequence
+
+    Attributes
+    ----------
+    video : OverlayVideo or None
+    snapshots : list of (str, bytes, str)
+        Name, PNG and caption of each snapshot.
+    """
+
+    def __init__(self, run, fb, seq):
+        from .report import OverlayVideo
+
+        self.run, self.fb, self.o = run, fb, run.options
+        self.video = OverlayVideo(run.tmp, _fps(seq)) if self.o.video else None
+        n = len(seq)
+        self.shown = set(np.linspace(0, n - 1, min(self.o.video_max_frames, n)).round().astype(int).tolist())
+        self.snap_at = set(np.linspace(0, n - 1, min(3, n)).round().astype(int).tolist())
+        self.snapshots, self._renderer = [], None
+        if self.o.meshes != "none":
+            (run.tmp / TRACK_FILES["meshes"]).mkdir()
+
+    def __call__(self, i, frame, ft, tracker) -> None:
+        from ..mesh.ply import write_ply
+        from .report import overlay_image, png_of
+
+        o, video = self.o, self.video
+        if o.meshes != "none" and ft.fitted:
+            lvl = self.fb.full if o.meshes == "full" else tracker.level
+            write_ply(self.run.tmp / mesh_name(ft.frame), ft.vertices(lvl.model, tracker.identity.alpha),
+                      lvl.model.faces)
+        if (video is not None and i in self.shown) or i in self.snap_at:
+            r = self._renderer_for(frame, tracker)
+            if video is not None and i in self.shown:
+                video.add(overlay_image(frame, ft, tracker.rig, renderer=r))
+            if i in self.snap_at:
+                img = overlay_image(frame, ft, tracker.rig, renderer=r, crop=True)
+                self.snapshots.append((f"overlay_{ft.frame:06d}", png_of(img), f"frame {ft.frame}: {ft.status}"
+                                       + (f" ({ft.reason})" if ft.reason else "")
+                                       + "; the fit blended over the RGB, landmarks yellow"))
+
+    def _renderer_for(self, frame, tracker):
+        """The overlay's renderer, made again when the colour camera changes."""
+        from ..geometry.raycast import Renderer
+
+        r = self._renderer
+        if r is None or r.camera != frame.color_camera:
+            r = self._renderer = Renderer(frame.color_camera, tracker.level.model.faces, nthreads=1)
+        return r
 
 
 def _write(run, result, build_dir, sequence, video: str | None):
