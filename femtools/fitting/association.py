@@ -169,7 +169,7 @@ class DepthMap:
         cam, D = self.camera, self.depth
         h, w = cam.shape
         Xd = self.color_to_depth.apply(X)
-        uv = cam.project(Xd)
+        uv = cam.projection(Xd)[0]
         inside = cam.inside(uv)
         uv0 = np.where(inside[:, None], uv, 0.0)
         pix = np.floor(uv0[:, 1] + 0.5).astype(np.int64) * w + np.floor(uv0[:, 0] + 0.5).astype(np.int64)
@@ -199,7 +199,7 @@ class DepthMap:
         cam = self.camera
         h, w = cam.shape
         Xd = self.color_to_depth.apply(np.asarray(X, np.float64))
-        uv = cam.project(Xd)
+        uv = cam.projection(Xd)[0]
         inside = cam.inside(uv)
         uv0 = np.where(inside[:, None], uv, 0.0)
         r = np.clip(np.floor(uv0[:, 1] + 0.5).astype(np.int64), 0, h - 1)

@@ -22,6 +22,7 @@ from typing import Callable
 import numpy as np
 
 from ..errors import InputError
+from ..geometry.rotations import matrix_rotvec
 from ..stage import StageResult, run_stage
 from .artifacts import FIT_FILES, FIT_JSON, PARAMETER_KEYS
 from .fit import FitOptions, FitResult, fit_frame
@@ -57,8 +58,6 @@ def _vec(a) -> list | None:
 def fit_record(r: FitResult, frame, build_dir: str) -> dict:
     """``fit.json`` of a fit, strict JSON (a figure without its term, as ``depth_rms_mm`` of a fit
     without depth, is null, not NaN)."""
-    from scipy.spatial.transform import Rotation
-
     from ..atomic import json_ready
     from .fit_report import energy_record
 
@@ -68,7 +67,7 @@ def fit_record(r: FitResult, frame, build_dir: str) -> dict:
                   "has_depth": bool(np.isfinite(frame.depth).any())},
         "build_dir": build_dir,
         "camera": r.camera.to_json(),
-        "parameters": {"R": _vec(r.R), "rotvec": _vec(Rotation.from_matrix(r.R).as_rotvec()), "t_mm": _vec(r.t),
+        "parameters": {"R": _vec(r.R), "rotvec": _vec(matrix_rotvec(r.R)), "t_mm": _vec(r.t),
                        "alpha": _vec(r.alpha), "beta": _vec(r.beta), "sh": _vec(r.sh),
                        "albedo_coeffs": _vec(r.albedo_coeffs)},
         "landmark_rms_px": r.landmark_rms_px, "depth_rms_mm": r.depth_rms_mm,

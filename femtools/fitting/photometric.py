@@ -254,7 +254,8 @@ class PhotometricProblem:
         else:
             B = self.B0
             X = B @ Xu
-            I, dI = self.image.sample(cam.project(X), jacobian)
+            uv, Jp = cam.projection(X, jacobian)
+            I, dI = self.image.sample(uv, jacobian)
             r = I - B @ col
         if not jacobian:
             return r, None
@@ -266,7 +267,7 @@ class PhotometricProblem:
             Cg = np.stack([Cl[:, 1] - Cl[:, 0], Cl[:, 2] - Cl[:, 0]], axis=2)  # (k, 3, 2)
             M = -Cg @ np.linalg.inv(A)[:, 1:, :]                              # d r / d X, (k, 3, 3)
         else:
-            M = dI @ cam.project_jacobian(X)                                  # colour per camera mm
+            M = dI @ Jp                                                       # colour per camera mm
         J = np.empty((k, 3, p))
         J[:, :, :3] = -M @ skew(X - t)
         J[:, :, 3:6] = M
