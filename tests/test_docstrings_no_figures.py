@@ -46,13 +46,7 @@ BENCH_FIGURE = re.compile(rf"(?<![\w.^/]){_NUM}\s*(?:mm|ms|s|px|deg|fps)\b")
 
 #: files another engineer is rewriting in issue 18 whose docstrings still quote runs; remove an
 #: entry when its figures have moved to BENCHMARKS.md (the last test fails until then)
-PENDING = {
-    "femtools/fitting/appearance_joint.py": "module docstring: the alternation against the joint steps",
-    "femtools/fitting/energies.py": "_contract_rows, _image_normal_equations: Python overhead in ms",
-    "femtools/geometry/rotations.py": "rotvec_matrix: the time of an LM evaluation",
-    "femtools/model/projection.py": "module docstring and project's lambda_id, lambda_exp",
-    "femtools/tracking/rig.py": "module docstring: synthesis against a core contraction",
-}
+PENDING: dict[str, str] = {}
 
 
 def figures(text: str) -> list[str]:

@@ -279,10 +279,10 @@ class FrameProblem:
         ``jacobian``), row-major float64.
 
         A core of up to ``max(widen_below, 200)`` rows is kept as ``(3k, K_id, K_exp)`` slabs, so
-        that ``C x3 beta`` is one GEMV and ``C x2 alpha`` one stacked product (the
-        per-identity-slab loop of :func:`bilinear_jacobians` costs ~0.1 ms of Python for 66 rows);
-        the last ``C x3 beta`` is kept, as LM asks for the Jacobian at the point it has just
-        evaluated.
+        that ``C x3 beta`` is one GEMV and ``C x2 alpha`` one stacked product (on a landmark
+        fit's few rows the Python of the per-identity-slab loop of :func:`bilinear_jacobians`
+        costs more than its arithmetic: BENCHMARKS.md, "one-off measurements"); the last
+        ``C x3 beta`` is kept, as LM asks for the Jacobian at the point it has just evaluated.
         """
         K1, K2 = self.model.id_dims, self.model.exp_dims
         a = np.asarray(alpha, dtype=np.float64)
@@ -381,9 +381,9 @@ class FrameProblem:
 
     def _image_normal_equations(self, x: np.ndarray, jacobian: bool) -> NormalEquations:
         """:func:`normal_equations` of :meth:`blocks` without depth, fused: the landmark and contour
-        rows projected together, ``J^T W J`` as one product, the priors added on the diagonal (the
-        generic path spends ~0.2 ms of Python per evaluation on a landmark fit's few rows; tested
-        equal to it)."""
+        rows projected together, ``J^T W J`` as one product, the priors added on the diagonal (on
+        a landmark fit's few rows the generic path's Python per evaluation costs more than its
+        arithmetic: BENCHMARKS.md, "one-off measurements"; tested equal to it)."""
         key = x.tobytes()
         if self._last_eval is not None and self._last_eval[0] == key:
             # LM asks for the Jacobian at the point whose cost it has just evaluated

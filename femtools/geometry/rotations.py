@@ -73,7 +73,8 @@ def inverse_pose_jacobian(R: np.ndarray, t: np.ndarray, y: np.ndarray) -> np.nda
 def matrix_rotvec(R) -> np.ndarray:
     """The rotation vector of a rotation matrix (angle in [0, pi]), by the quaternion of its largest
     component (Shepperd's method, as scipy's ``Rotation.from_matrix(R).as_rotvec()`` for a rotation,
-    in scalar arithmetic at a tenth of its cost)."""
+    in scalar arithmetic, without the set-up of scipy's object for one rotation: BENCHMARKS.md,
+    "one-off measurements")."""
     M = np.asarray(R, dtype=np.float64).tolist()
     tr = M[0][0] + M[1][1] + M[2][2]
     i = max(range(3), key=lambda k: M[k][k])
@@ -95,8 +96,8 @@ def matrix_rotvec(R) -> np.ndarray:
 
 def rotvec_matrix(phi: np.ndarray) -> np.ndarray:
     """``expm([phi]x)`` by Rodrigues' formula, ``(3, 3)`` (scipy's ``Rotation.from_rotvec`` to
-    rounding, in scalar arithmetic at a tenth of its cost: an LM evaluation of a landmark fit
-    takes ~0.1 ms)."""
+    rounding, in scalar arithmetic: scipy's call on one rotation would be a sizeable part of an LM
+    evaluation of a landmark fit, BENCHMARKS.md, "one-off measurements")."""
     x, y, z = (float(v) for v in phi)
     th2 = x * x + y * y + z * z
     if th2 < 1e-16:  # series: I + K + K^2 / 2

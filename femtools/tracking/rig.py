@@ -4,8 +4,8 @@ With ``alpha`` fixed for a whole sequence (paper III-B), ``S = C x2 alpha x3 bet
 ``E beta`` with ``E = C x2 alpha`` (``(3n, K_exp)``; :meth:`BilinearModel.expression_basis`).
 Contracting the core with ``alpha`` once per sequence removes the identity mode from every
 per-frame evaluation: one synthesis is a ``(3n, K_exp)`` matrix-vector product and ``dS/dbeta``
-is ``E`` itself, a constant (measured at the 2K level, 50 x 25 dims: 0.01 ms per synthesis
-against ~0.6 ms for a contraction of the core's rows with both weights).
+is ``E`` itself, a constant (at the 2K level a small fraction of the time of a contraction of
+the core's rows with both weights: BENCHMARKS.md, "one-off measurements").
 
 Also here, because the per-frame path needs them on every frame and must stay cheap:
 
