@@ -4,8 +4,8 @@ The model colour of a pixel is bilinear in the SH lighting ``l (nb, 3)`` and the
 coefficients ``c (M,)`` (:mod:`.appearance_pixels`). :func:`~.appearance.fit_appearance`
 alternates the two linear halves, which converges slowly along the directions the two share (a
 darker albedo under a brighter light, an albedo gradient against a light direction; measured in
-BENCHMARKS.md, "fit: the whole one-frame fit", Joint appearance). A Gauss-Newton step on both at once follows those directions, since the
-Jacobian of a bilinear map is exact in each half:
+BENCHMARKS.md, "fit: the whole one-frame fit", Joint appearance). A Gauss-Newton step on both at
+once follows those directions, since the Jacobian of a bilinear map is exact in each half:
 
     d colour / d l[:, ch] = G(c)[:, ch]  (lighting design at the albedo c)
     d colour / d c        = A(l)          (albedo design at the lighting l)
