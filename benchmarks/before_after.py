@@ -429,7 +429,7 @@ def run_benchmarks(trees, python: str, paths: dict, out: Path, benches, skips: d
                 before = snapshot(data)
                 rc, seconds, text = run(t, [python, script, *[x for x in args if x]],
                                         out / "runs" / b.name / f"{r + 1}-{t.label}", a.blas_threads)
-                figs = cmp.parse_figures(text, b.keep, b.time_columns, b.time_context)
+                figs = cmp.parse_figures(text.replace(str(out), "OUT_DIR"), b.keep, b.time_columns, b.time_context)
                 res["runs"].append({"tree": t.label, "repeat": r + 1, "rc": rc, "seconds": seconds, "figures": figs,
                                     "written": written(before, snapshot(data)), "command": shlex.join(
                                         [f"benchmarks/{b.script}", *[x for x in args if x]]).replace(str(out),

@@ -128,7 +128,7 @@ def _text_figures(line: str, hint: str):
             continue
         ctx = " ".join(shown[max(i - 2, (colon or -1) + 1): i] + ["§"] + shown[i + 1: i + 2])
         is_time = (i + 1 < len(toks) and toks[i + 1][2].strip(",;)").lower() in _TIME_WORDS) or \
-            (i > 0 and toks[i - 1][2].lower() in ("ratio",)) or bool(hint and re.search(hint, ctx))
+            (i > 0 and toks[i - 1][2].lower().lstrip("(") in ("ratio", "best")) or bool(hint and re.search(hint, ctx))
         out.append((label, ctx, number(t), is_time))
     return out
 

@@ -165,3 +165,12 @@ def test_benchmark_arguments_fill_in_both_modes():
                 b.prep.format(**v)
         assert set(b.full) == set(b.quick), b.name
     assert len({b.name for b in ba.BENCHES}) == len(ba.BENCHES)
+
+
+def test_foreign_imports_names_a_process_that_took_another_femtools(tmp_path):
+    tree = ba.Tree("after", "0" * 40, "", tmp_path / "after", tmp_path / "after.path")
+    log = tmp_path / "imports.tsv"
+    log.write_text(f"start\t1\tfemtools\t{tmp_path}/after/femtools/__init__.py\n"
+                   f"exit\t1\tfemtools_cli\t{tmp_path}/after/cli/main.py\n"
+                   f"exit\t2\tfemtools\t/work/main/femtools/fitting/fit.py\n")
+    assert ba.foreign_imports(tree, log) == ["process 2 imported femtools from /work/main/femtools/fitting/fit.py"]
