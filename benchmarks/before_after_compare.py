@@ -115,18 +115,25 @@ def _markdown_cells(line: str, header: list):
     return list(zip(names + [f"col {i}" for i in range(len(names), len(cells))], cells))
 
 
-def _text_figures(line: str, hint: str):
-    """Figures of a text line: label = what precedes its first ':' (when before any number); each
-    number named by the words around it (``'§'`` marks it, ``'#'`` the line's other numbers)."""
+def _text_figures(line: str, hint: str, title: str = ""):
+    """Figures of a text line ``(label, name, value, is_time)``: label = what precedes its first
+    ':' (among its first words), each number named by the words around it (``'§'`` marks it,
+    ``'#'`` the line's other numbers); a line without one that starts with words (a row of a sweep)
+    is labelled by the title above, those words and its first number, the others by position."""
     toks = _tokens(line)
     colon = next((i for i, (_, _, t) in enumerate(toks[:8]) if t.endswith(":")), None)
     label = " ".join(t for _, _, t in toks[: colon + 1]).rstrip(":") if colon is not None else ""
+    first = next((i for i, (_, _, t) in enumerate(toks) if number(t) is not None), None)
+    row = colon is None and first is not None and first > 0
+    if row:
+        label, colon = " | ".join(x for x in (title, " ".join(t for _, _, t in toks[: first + 1])) if x), first
     shown = ["#" if number(t) is not None else t for _, _, t in toks]
     out = []
     for i, (_, _, t) in enumerate(toks):
         if (colon is not None and i <= colon) or number(t) is None:
             continue
-        ctx = " ".join(shown[max(i - 2, (colon or -1) + 1): i] + ["§"] + shown[i + 1: i + 2])
+        ctx = f"[{sum(number(x) is not None for _, _, x in toks[first + 1: i]) + 1}]" if row else \
+            " ".join(shown[max(i - 2, (colon or -1) + 1): i] + ["§"] + shown[i + 1: i + 2])
         is_time = (i + 1 < len(toks) and toks[i + 1][2].strip(",;)").lower() in _TIME_WORDS) or \
             (i > 0 and toks[i - 1][2].lower().lstrip("(") in ("ratio", "best")) or bool(hint and re.search(hint, ctx))
         out.append((label, ctx, number(t), is_time))
@@ -163,8 +170,10 @@ def parse_figures(text: str, keep: str = "", time_columns=(), time_context: str 
         elif ws is not None:
             rows.append((title, *_row(_columns(ws, line))))
         else:
-            rows.append((None, [], _text_figures(line, time_context)))
-            title = _short(line) if line.endswith(":") else title
+            figs = _text_figures(line, time_context, title)
+            rows.append((None, [], figs))
+            colon = line.split(":")[0] if ":" in line else ""
+            title = _short(line) if line.endswith(":") or (colon and not figs) else title
     return _name_figures(rows, tuple(time_columns))
 
 
