@@ -54,7 +54,7 @@ def _columns(header: str, row: str):
     words joined by one space name one column ("LM steps"); a word no value took joins its
     neighbour. Tokens left of the header's first word, and words, are labels (column None)."""
     hw = _tokens(header)
-    toks = _tokens(row)
+    toks = [t for t in _tokens(row) if t[2] != "/"]  # "0.364 / 1.085": two values of one column
     if not hw:
         return [(None, t) for _, _, t in toks]
     is_value = [te > hw[0][0] and (number(t) is not None or bool(_VALUE_WORD.match(t))) for ts, te, t in toks]
