@@ -235,6 +235,19 @@ def options_json(options: Any) -> str:
     return "{\n" + ",\n".join(items) + "\n}"
 
 
+def stage_options(cls: type, kwargs: dict[str, Any], overrides: tuple[str, ...], *, show: bool, out_dir: Any,
+                  usage: str) -> Any:
+    """The options of a stage command (:func:`make_options`), or None when ``--show-options`` printed
+    them (the command then returns); without an output folder the command is refused with ``usage``."""
+    options = make_options(cls, kwargs, overrides=overrides)
+    if show:
+        click.echo(options_json(options))
+        return None
+    if out_dir is None:
+        raise OneLineUsageError(usage)
+    return options
+
+
 def options_help(cls: type, flags: tuple[str, ...], *, command: str) -> str:
     """Every option of ``cls``: its flat name and default, type and range, flag if any, and help."""
     lines = [f"Options of {command} (flat names, as --set NAME=VALUE, options.json and batch manifests take them):", ""]

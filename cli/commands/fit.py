@@ -9,7 +9,7 @@ import click
 from femtools.fitting.fit import FitOptions
 from femtools.fitting.fit_stage import EXIT_DIVERGED, EXIT_UNRELIABLE, fit_stage
 from femtools_cli.errors import handle_errors
-from femtools_cli.options import OneLineUsageError, OptionsCommand, dataclass_options, make_options, options_json, set_options
+from femtools_cli.options import OptionsCommand, dataclass_options, set_options, stage_options
 from femtools_cli.progress import progress_bar
 from femtools_cli.summary import echo_result
 
@@ -45,12 +45,10 @@ def command(build_dir: Path | None, frame: Path | None, out_dir: Path | None, la
     warnings, and the command exits with status 5. Options beyond the flags below: --set
     NAME=VALUE, listed by --help-options; why the defaults: docs/fit_defaults.md.
     """
-    options = make_options(FitOptions, kwargs, overrides=overrides)
-    if show_options:
-        click.echo(options_json(options))
+    options = stage_options(FitOptions, kwargs, overrides, show=show_options, out_dir=out_dir,
+                            usage="femtools fit needs BUILD_DIR FRAME OUT_DIR (or --show-options)")
+    if options is None:
         return
-    if out_dir is None:
-        raise OneLineUsageError("femtools fit needs BUILD_DIR FRAME OUT_DIR (or --show-options)")
     with progress_bar("fit") as update:
         r = fit_stage(build_dir, frame, out_dir, options, frame_index=frame_index, landmarks=landmarks,
                       progress=update)

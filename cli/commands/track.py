@@ -9,7 +9,7 @@ import click
 from femtools.tracking.options import TrackOptions
 from femtools.tracking.stage import EXIT_STATUS, track_stage
 from femtools_cli.errors import handle_errors
-from femtools_cli.options import OneLineUsageError, OptionsCommand, dataclass_options, make_options, options_json, set_options
+from femtools_cli.options import OptionsCommand, dataclass_options, set_options, stage_options
 from femtools_cli.progress import progress_bar
 from femtools_cli.summary import echo_result
 
@@ -47,12 +47,10 @@ def command(build_dir: Path | None, sequence: Path | None, out_dir: Path | None,
     Options beyond the flags below: --set NAME=VALUE, listed by --help-options; why the
     defaults: docs/fit_defaults.md.
     """
-    options = make_options(TrackOptions, kwargs, overrides=overrides)
-    if show_options:
-        click.echo(options_json(options))
+    options = stage_options(TrackOptions, kwargs, overrides, show=show_options, out_dir=out_dir,
+                            usage="femtools track needs BUILD_DIR SEQUENCE OUT_DIR (or --show-options)")
+    if options is None:
         return
-    if out_dir is None:
-        raise OneLineUsageError("femtools track needs BUILD_DIR SEQUENCE OUT_DIR (or --show-options)")
     with progress_bar("track") as update:
         r = track_stage(build_dir, sequence, out_dir, options, landmarks=landmarks, progress=update)
     echo_result("track", r, report=r.paths.get("report"))
