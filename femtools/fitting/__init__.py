@@ -4,7 +4,8 @@ The path of one frame, top down (docs/ARCHITECTURE.md, "One frame through the fi
 
 - :mod:`.fit_stage`: the stage (``fit.json``, the textured OBJ, ``fit_job`` for batch);
   :mod:`.artifacts`: its files and ``read_fit``; :mod:`.fit_report` and :mod:`.fit_figures`: its report.
-- :mod:`.fit`: ``FitOptions``, ``fit_frame -> FitResult``, the level schedule coarse to fine;
+- :mod:`.fit`: ``fit_frame -> FitResult``, the level schedule coarse to fine (``FitOptions`` in
+  :mod:`.fit_options`, re-exported);
   :mod:`.checks`: when the data disagree or a term drops out (status ``unreliable``).
 - :mod:`.build`: ``load_fit_build``, every level's model, semantics, albedo and UVs, opened once;
   :mod:`.frame_pyramid`: the image of each level.

@@ -1,0 +1,139 @@
+"""The options of the one-frame fit (:class:`FitOptions`) and its level schedule.
+
+Moved out of :mod:`.fit` (which re-exports them) to keep that module short; the schedule and
+its defaults are described there and in docs/fit_defaults.md.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from ..errors import OptionsError
+from ..options import opt
+from .appearance import AppearanceOptions
+from .build import FULL, FitBuild, level_key
+from .checks import FitChecksOptions
+from .energies import FitTermsOptions
+from .photometric import PhotometricOptions
+
+__all__ = ["FitOptions", "image_scale"]
+
+
+@dataclass(frozen=True, kw_only=True)
+class FitOptions:
+    """Options of ``femtools fit`` (one frame, coarse-to-fine); why the defaults: docs/fit_defaults.md."""
+
+    level_schedule: tuple[str, ...] = opt(
+        ("auto",), "pyramid levels fitted in turn, coarse to fine: vertex counts (2000) or full; auto: the "
+                   "coarsest level of each image size (default build: 2000 at 160x120, then 4000 at 640x480)")
+    image_widths: tuple[int, ...] = opt(
+        (160, 640), "image width of each level, px: the frame halved while at least this wide; a longer "
+                    "schedule repeats the last value, a shorter one takes the last values", min=16)
+    rounds: tuple[int, ...] = opt(
+        (5, 2), "most stage-1 association rounds per level (the last value repeats): the first level rejects "
+                "coarsely from the rigid start; 2 are needed to test that the association is stable", min=1)
+    iterations_per_round: tuple[int, ...] = opt(
+        (6, 2), "most stage-1 Levenberg-Marquardt steps per round, per level (the last value repeats); the last "
+                "level's stage 1 only starts the photometric refinement", min=1)
+    appearance_levels: tuple[str, ...] = opt(
+        ("first", "last"), "levels after whose stage 1 the lighting and albedo are fitted (stages 3-4), each warm-"
+                           "started from the previous fit: level names, or first / last of the schedule; empty: none")
+    photometric_levels: tuple[str, ...] = opt(
+        ("last",), "levels that end with the photometric refinement (stage 5; needs appearance at or before the "
+                   "level): level names, or first / last; empty: none")
+    use_depth: bool = opt(True, "fit the depth term when the frame has depth (false: landmarks, contours, priors "
+                                "and colour only, as eos and face3d)")
+    terms: FitTermsOptions = opt(FitTermsOptions(), "weights and robustness of the landmark, contour, depth and "
+                                                    "prior terms (stages 1 and 5)")
+    coarse_distance_mm: tuple[float, ...] = opt(
+        (15.0, 6.0), "depth rejection distance of the first level's first rounds, mm, before "
+                     "terms_depth_max_distance_mm (the rigid start of the mean face is often 5-10 mm off)", gt=0)
+    iterations_no_depth: int = opt(40, "most Levenberg-Marquardt steps per level of a fit without depth", min=1)
+    appearance: AppearanceOptions = opt(
+        AppearanceOptions(order=2), "stages 3-4 (SH lighting, albedo); order 2 here, beyond the paper's 1")
+    photometric: PhotometricOptions = opt(PhotometricOptions(), "stage 5 (photometric refinement)")
+    photometric_without_depth: bool = opt(
+        False, "run stage 5 on a fit without depth too; by default such a fit ends after stage 4, as without a "
+               "depth term the refinement trades the face's distance against its shading")
+    occlusion_mm: float = opt(
+        10.0, "leave out of the lighting and albedo fit a face pixel whose measured depth lies more than this in "
+              "front of the model (an occluder), mm; 0: keep them (stage 5: photometric_occlusion_mm)", min=0)
+    appearance_max_pixels: int = opt(6000, "at most this many face pixels in the lighting and albedo solves "
+                                           "(an even subset)", min=100)
+    max_landmark_rms_px: float = opt(
+        12.0, "a fit whose final inner-landmark RMS exceeds this (px of a 640-wide image) is diverged", gt=0)
+    max_depth_rms_mm: float = opt(3.0, "a fit whose final depth RMS exceeds this (mm) is diverged", gt=0)
+    checks: FitChecksOptions = opt(FitChecksOptions(), "when the data disagree (the depth with the landmarks, "
+                                                       "the colour without face texture): the fit is unreliable")
+
+    def __post_init__(self):
+        if not self.level_schedule:
+            raise OptionsError("level_schedule must name at least one level (or auto)")
+        for name in ("image_widths", "rounds", "iterations_per_round"):
+            if not getattr(self, name):
+                raise OptionsError(f"{name} needs at least one value")
+        if min(self.image_widths) < 16:
+            raise OptionsError("image_widths must be >= 16 px")
+        if min(self.rounds) < 1 or min(self.iterations_per_round) < 1:
+            raise OptionsError("rounds and iterations_per_round must be >= 1")
+        if "auto" not in self.level_schedule:
+            keys = [level_key(x) for x in self.level_schedule]
+            if len(set(keys)) != len(keys):
+                raise OptionsError("level_schedule names a level twice")
+            for name in ("appearance_levels", "photometric_levels"):
+                extra = set(_resolve(getattr(self, name), keys)) - set(keys)
+                if extra:
+                    raise OptionsError(f"{name} names {', '.join(sorted(extra))}, not in level_schedule")
+        elif len(self.level_schedule) > 1:
+            raise OptionsError("level_schedule: auto stands alone")
+        if not self.occlusion_mm >= 0:
+            raise OptionsError("occlusion_mm must be >= 0 (0: off)")
+        if self.appearance_max_pixels < 100 or not (self.max_landmark_rms_px > 0 and self.max_depth_rms_mm > 0):
+            raise OptionsError("appearance_max_pixels must be >= 100, max_landmark_rms_px and max_depth_rms_mm > 0")
+
+    def per_level(self, name: str, i: int):
+        """The value of a per-level option at level ``i`` of the schedule (the last value repeats)."""
+        v = getattr(self, name)
+        return v[min(i, len(v) - 1)]
+
+    def schedule(self, build: FitBuild, frame_width: int | None = None) -> list[tuple[str, float]]:
+        """The levels to fit on ``build`` coarse to fine, with each one's image scale for a frame
+        ``frame_width`` px wide (``auto`` resolved; scale 1 without a width).
+
+        ``auto`` takes every pyramid level, coarsest first, then ``full``, and keeps only the
+        coarsest level of each image size: two mesh levels on the same image fit the same data,
+        and on the default build at 640x480 a finer mesh than 4K bought little for its time
+        (BENCHMARKS.md, "fit: the whole one-frame fit"). The first level is always kept: it takes the rigid start; when every level
+        would see the same image (a small frame), the second is kept too.
+        """
+        auto = tuple(self.level_schedule) == ("auto",)
+        names = sorted((k for k in build.levels if k != FULL), key=int) + [FULL] if auto else \
+            [level_key(x) for x in self.level_schedule]
+        # Widths align at the end when the schedule is shorter than them: its finest level takes the
+        # finest image (``--level-schedule full`` is a flat fit on the whole frame, not at 160 px).
+        # rounds and iterations_per_round align at the start: the first level takes the rigid start.
+        off = max(0, len(self.image_widths) - len(names))
+        scales = [1.0 if frame_width is None else
+                  image_scale(frame_width, int(self.per_level("image_widths", i + off)))
+                  for i in range(len(names))]
+        plan = list(zip(names, scales))
+        if auto and frame_width is not None:
+            keep = [i for i, p in enumerate(plan) if i == 0 or p[1] != plan[i - 1][1]]
+            if len(keep) == 1 and len(plan) > 1:
+                keep.append(1)  # a frame so small that every level sees one image: the next level too
+            plan = [plan[i] for i in keep]
+        return plan
+
+
+def _resolve(names, schedule) -> list[str]:
+    """Level names with ``first`` / ``last`` replaced by the schedule's."""
+    alias = {"first": schedule[0], "last": schedule[-1]}
+    return [alias.get(str(n).strip().lower(), None) or level_key(n) for n in names]
+
+
+def image_scale(frame_width: int, target_width: int) -> float:
+    """``1 / 2^k`` with ``k`` the most halvings that keep ``frame_width`` at least ``target_width``."""
+    k = 0
+    while frame_width // 2 ** (k + 1) >= target_width:
+        k += 1
+    return 1.0 / 2 ** k
