@@ -12,8 +12,9 @@ every Levenberg-Marquardt step is solved by the Schur complement on ``alpha``
    ``alpha`` starts at the mean of their identities.
 2. ``identity_rounds`` rounds (:func:`femtools.fitting.rounds.solve_rounds`, the joint solve its
    ``solve`` step): associate each keyframe's depth (the fit's projective association,
-   :func:`~femtools.fitting.association.associate_depth`, at the final 3 mm gate), then at most
-   ``identity_iterations`` joint LM steps.
+   :func:`~femtools.fitting.association.associate_depth`, at the final 3 mm gate; a keyframe without
+   depth, a photo, picks its contour lines' silhouette vertices instead, so that it keeps its
+   contour term), then at most ``identity_iterations`` joint LM steps.
 3. Albedo: SH lighting per keyframe and one albedo shared by all, alternated as
    :func:`~femtools.fitting.appearance.fit_appearance` alternates them on one frame; the albedo
    solve sums the keyframes' normal equations (each keyframe's data term relative to its own
@@ -55,6 +56,14 @@ class _Keyframe:
         self.renderer = Renderer(self.dmap.camera, level.model.faces) if self.has_depth else None
         self.R, self.t, self.beta = np.array(fit.R), np.array(fit.t), np.array(fit.beta)
         self.problem = None
+        # a keyframe without depth (a photo) has only its landmarks: its contour points keep the term
+        # of its own fit, picked anew each round (back-face visibility, as that fit's); with depth, none
+        self.U = self.selector = None
+        if not self.has_depth and terms.use_contours and fit.contour_vertices is not None:
+            from ..fitting.contours import contour_landmarks
+            from ..fitting.core_rows import contour_selector
+
+            self.U, self.selector = contour_landmarks(frame), contour_selector(level.model, level.semantics)
 
     def associate(self, alpha, gate_mm: float):
         """The keyframe's depth pairs at ``alpha`` and its own pose and ``beta`` (:func:`~femtools.fitting.association.associate_depth`),
@@ -67,14 +76,23 @@ class _Keyframe:
         return associate_depth(self.dmap, self.renderer, m, m.synthesize(alpha, self.beta), self.R, self.t,
                                self.terms, gate_mm)
 
-    def set_problem(self, pairs, terms_no_id):
-        """The keyframe's :class:`~femtools.fitting.energies.FrameProblem` at ``pairs`` (None: no depth term)."""
+    def pick(self, alpha):
+        """The silhouette vertex of each contour line at ``alpha`` and the keyframe's own pose and
+        ``beta`` (None without a contour term)."""
+        if self.selector is None:
+            return None
+        return self.selector.select(alpha, self.beta, self.R, self.t, visibility="backface")
+
+    def set_problem(self, pairs, terms_no_id, picks=None):
+        """The keyframe's :class:`~femtools.fitting.energies.FrameProblem` at ``pairs`` (None: no depth
+        term) and contour ``picks`` (None: no contour term)."""
         from ..fitting.association import subsample_pairs
         from ..fitting.energies import FrameProblem
 
         used, wd = (None, 1.0) if pairs is None else subsample_pairs(pairs, self.terms.depth_max_pairs)
         self.problem = FrameProblem(self.level.model, self.frame.color_camera, self.level.semantics.landmarks, self.L,
-                                    used, terms_no_id, depth_weight=wd)
+                                    used, terms_no_id, depth_weight=wd, contour_vertices=picks,
+                                    contour_landmarks=None if picks is None else self.U)
 
     def x(self, alpha):
         from ..fitting.params import pack
@@ -100,11 +118,12 @@ class _Joint:
     def associate(self, alpha, k: int, gate_mm: float):
         from ..fitting.rounds import Correspondences
 
-        return Correspondences(frames=tuple(Correspondences(depth=kf.associate(alpha, gate_mm)) for kf in self.kfs))
+        return Correspondences(frames=tuple(Correspondences(depth=kf.associate(alpha, gate_mm), contours=kf.pick(alpha))
+                                            for kf in self.kfs))
 
     def problem(self, corr) -> "_Joint":
         for kf, c in zip(self.kfs, corr.frames):
-            kf.set_problem(c.depth, self.terms_no_id)
+            kf.set_problem(c.depth, self.terms_no_id, c.contours)
         return self
 
 
@@ -282,7 +301,8 @@ def fit_identity_keyframes(level, frames, options) -> Identity:
     if level.albedo is not None:
         coeffs, light = _joint_albedo(kfs, alpha, level, options)
     info = {"keyframes": len(kfs), "lm_steps": res.iterations, "cost_start": float(sum(res.energy_history[0].values())),
-            "cost_end": float(sum(res.energy_history[-1].values())), "schur_solve_ms": round(joint.schur_seconds * 1e3, 2)}
+            "cost_end": float(sum(res.energy_history[-1].values())), "schur_solve_ms": round(joint.schur_seconds * 1e3, 2),
+            "rounds": res.rounds, "reason": res.reason, "start_landmark_rms_px": [s.landmark_rms_px for s in starts]}
     return Identity(alpha=np.array(alpha), albedo_coeffs=coeffs, method="keyframes",
                     frames=tuple(int(fr.index) for fr in frames), R=tuple(k.R for k in kfs), t=tuple(k.t for k in kfs),
                     beta=tuple(k.beta for k in kfs), sh=tuple(light), seconds=time.perf_counter() - t0, info=info)
