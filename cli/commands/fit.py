@@ -36,8 +36,10 @@ def command(build_dir: Path | None, frame: Path | None, out_dir: Path | None, la
             frame_index: int | None, overrides: tuple, show_options: bool, **kwargs) -> None:
     """Fit the model of the finished build in BUILD_DIR to one frame of FRAME.
 
-    FRAME is a generic RGB-D folder (intrinsics.json, color/, depth/), a Biwi sequence folder or
-    a FaceWarehouse .poses file. Without depth (or with --no-use-depth) the fit uses landmarks,
+    FRAME is a generic RGB-D folder (intrinsics.json, color/, depth/), a Biwi sequence folder, a
+    FaceWarehouse .poses file or a folder of photos: without --frame-index, all the photos of one
+    person are fitted jointly (one identity and albedo; pose, expression and lighting per photo;
+    OUT_DIR/photos.json, identity.obj, albedo.npy, meshes/, docs/inputs.md). Without depth (or with --no-use-depth) the fit uses landmarks,
     contours, priors and colour only. Writes OUT_DIR/fit.json, parameters.npz, the textured mesh
     fit.obj (+ .mtl, .png), shaded.png, options.json and the report OUT_DIR/qa/index.html. A
     diverged fit is written, marked "diverged", and the command exits with status 4; an unreliable
@@ -49,6 +51,8 @@ def command(build_dir: Path | None, frame: Path | None, out_dir: Path | None, la
                             usage="femtools fit needs BUILD_DIR FRAME OUT_DIR (or --show-options)")
     if options is None:
         return
+    if frame_index is None and frame is not None and _is_image_folder(frame):
+        return _fit_photos(build_dir, frame, out_dir, options, landmarks)
     with progress_bar("fit") as update:
         r = fit_stage(build_dir, frame, out_dir, options, frame_index=frame_index, landmarks=landmarks,
                       progress=update)
@@ -60,3 +64,27 @@ def command(build_dir: Path | None, frame: Path | None, out_dir: Path | None, la
         click.echo(f"fit: error: the fit is unreliable ({len(r.fit.warnings)} warning"
                    f"{'s' if len(r.fit.warnings) != 1 else ''} above); see {r.paths['record']}", err=True)
         raise SystemExit(EXIT_UNRELIABLE)
+
+
+def _is_image_folder(path: Path) -> bool:
+    """Whether FRAME is a folder of photos (:func:`femtools.rgbd.photos.is_image_folder`)."""
+    try:
+        from femtools.rgbd.photos import is_image_folder
+    except ImportError:  # the photo-folder reader is not installed in this tree: no folder is one
+        return False
+    return bool(is_image_folder(path))
+
+
+def _fit_photos(build_dir: Path, photos: Path, out_dir: Path, options: FitOptions, landmarks: Path | None) -> None:
+    """Every photo of the folder jointly (:func:`femtools.tracking.photos_stage.fit_photos_stage`)."""
+    from femtools.tracking.photos import photos_options_from_fit
+    from femtools.tracking.photos_stage import EXIT_DIVERGED as PHOTOS_DIVERGED
+    from femtools.tracking.photos_stage import fit_photos_stage
+
+    with progress_bar("fit") as update:
+        r = fit_photos_stage(build_dir, photos, out_dir, photos_options_from_fit(options), landmarks=landmarks,
+                             progress=update)
+    echo_result("fit", r, report=r.paths.get("report"))
+    if r.status != "ok":
+        click.echo(f"fit: error: the joint fit of the photos diverged; see {r.paths['record']}", err=True)
+        raise SystemExit(PHOTOS_DIVERGED)
