@@ -112,6 +112,19 @@ def identity_error_mm(fb, alpha, alpha_true) -> float:
     return float(d[full.face_region].mean())
 
 
+def scaled_identity_error_mm(fb, alpha, alpha_true) -> float:
+    """The same after the similarity (scale included) that best aligns the fitted neutral face region
+    to the truth's (:func:`femtools.solvers.rigid.umeyama`): without depth a photo cannot tell a
+    larger face from a farther one, so the size is the part photos leave to the prior."""
+    from femtools.solvers.rigid import umeyama
+
+    full = fb.full
+    n0, reg = full.model.U_exp[0], full.face_region
+    A, B = full.model.synthesize(alpha, n0)[reg], full.model.synthesize(alpha_true, n0)[reg]
+    T = umeyama(A, B, scale=True)
+    return float(np.linalg.norm(T.s * A @ T.R.T + T.t - B, axis=1).mean())
+
+
 def albedo_error(fb, coeffs, coeffs_true) -> float:
     from femtools.fitting.appearance_linear import albedo_vertices
 
@@ -123,7 +136,7 @@ def albedo_error(fb, coeffs, coeffs_true) -> float:
 
 
 def run(build, counts, seeds, options):
-    """Rows ``(count, seed, identity mm, albedo, landmark RMS px, seconds, lm steps)``."""
+    """Rows ``(count, seed, identity mm, after similarity mm, albedo, landmark RMS px, seconds, lm steps)``."""
     from femtools.fitting.build import load_fit_build
     from femtools.tracking.photos import fit_photos
 
@@ -136,6 +149,7 @@ def run(build, counts, seeds, options):
             r = fit_photos(fb, frames, options)
             secs = time.perf_counter() - t
             rows.append((n, seed, identity_error_mm(fb, r.alpha, truth["alpha"]),
+                         scaled_identity_error_mm(fb, r.alpha, truth["alpha"]),
                          albedo_error(fb, r.albedo_coeffs, truth["albedo_coeffs"]), r.landmark_rms_px, secs,
                          r.convergence.get("lm_steps", 0)))
     return rows
@@ -154,17 +168,22 @@ def main(args):
     rows = run(build, counts, seeds, options)
     print(f"# bench_photos_identity: build {build}, level {options.level}, seeds {len(seeds)}, photos {counts}, "
           f"yaw -45..45 deg, {time.perf_counter() - t0:.0f} s\n")
-    print("| photos | identity error mm (mean) | per seed | albedo error (RGB) | landmark RMS px | fit s | LM steps |")
-    print("|---|---|---|---|---|---|---|")
+    print("| photos | identity error mm (mean) | per seed | after similarity mm (mean) | per seed | albedo error (RGB) "
+          "| landmark RMS px | fit s | LM steps |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for n in counts:
         r = np.array([x[2:] for x in rows if x[0] == n], float)
-        per = ", ".join(f"{v:.2f}" for v in r[:, 0])
-        print(f"| {n} | {r[:, 0].mean():.3f} | {per} | {r[:, 1].mean():.4f} | {r[:, 2].mean():.2f} | "
-              f"{r[:, 3].mean():.2f} | {r[:, 4].mean():.0f} |")
+        per, per_s = (", ".join(f"{v:.2f}" for v in r[:, j]) for j in (0, 1))
+        print(f"| {n} | {r[:, 0].mean():.3f} | {per} | {r[:, 1].mean():.3f} | {per_s} | {r[:, 2].mean():.4f} | "
+              f"{r[:, 3].mean():.2f} | {r[:, 4].mean():.2f} | {r[:, 5].mean():.0f} |")
     lo, hi = min(counts), max(counts)
     ratios = [next(x[2] for x in rows if x[0] == hi and x[1] == s) / next(x[2] for x in rows if x[0] == lo and x[1] == s)
               for s in seeds]
     print(f"\nidentity error {hi} photos / {lo} photo, per seed: " + ", ".join(f"{v:.2f}" for v in ratios)
+          + f"; mean {np.mean(ratios):.2f}")
+    ratios = [next(x[3] for x in rows if x[0] == hi and x[1] == s) / next(x[3] for x in rows if x[0] == lo and x[1] == s)
+              for s in seeds]
+    print(f"after similarity, {hi} / {lo}, per seed: " + ", ".join(f"{v:.2f}" for v in ratios)
           + f"; mean {np.mean(ratios):.2f}")
 
 
