@@ -140,7 +140,7 @@ def run(build, counts, seeds, options):
     from femtools.fitting.build import load_fit_build
     from femtools.tracking.photos import fit_photos
 
-    fb = load_fit_build(build, levels=[options.level])
+    fb = load_fit_build(build, levels=sorted({options.level, "full"}))
     rows = []
     for seed in seeds:
         for n in counts:
