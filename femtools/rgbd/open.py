@@ -10,7 +10,10 @@ landmarks, by what the path holds. The fit, track and batch stages all open thei
   read);
 - a FaceWarehouse TrainingPose ``.poses`` file (:func:`femtools.rgbd.facewarehouse_poses.read_poses`,
   with its ``pose_<j>.land`` when present);
-- a ``femtools synth-frames`` output holding one sequence (its ``seq_000`` folder).
+- a ``femtools synth-frames`` output holding one sequence (its ``seq_000`` folder);
+- a TUM RGB-D folder (``rgb.txt`` and ``depth.txt``; :func:`femtools.rgbd.tum.read_tum`), with its
+  ``landmarks.csv|json`` or one ``.pts`` per frame beside the lists or in ``landmarks/``;
+- a RealSense ``.bag`` recording (:func:`femtools.rgbd.rsbag.read_bag`), landmarks given.
 
 Per-frame ``.pts`` files are matched to frames only by those names
 (:data:`~femtools.rgbd.landmarks2d.PTS_FRAME_NAME`); another ``.pts`` there is refused, naming it.
@@ -138,6 +141,11 @@ def _no_marks(track):
 def _open(p: Path, given):
     """``(sequence, _Marks or None)`` of any layout; ``given``: the LandmarkTrack given, or None."""
     marks = _Marks(given) if given is not None else None
+    if p.is_file() and p.suffix.lower() == ".bag":
+        from .rsbag import read_bag
+
+        seq = read_bag(p)
+        return (with_landmarks(seq, given) if given is not None else seq), marks
     if p.is_file():
         if p.suffix.lower() != ".poses":
             raise InputError(p, "is a file but not a FaceWarehouse .poses sequence; give a frame folder, a Biwi "
@@ -146,6 +154,13 @@ def _open(p: Path, given):
 
         seq = read_poses(p, max_missing=1.0)  # its own .land too: frames a given track omits keep theirs
         return (with_landmarks(seq, given) if given is not None else seq), marks
+    if (p / "rgb.txt").is_file() and (p / "depth.txt").is_file():
+        from .tum import read_tum
+
+        seq = read_tum(p)
+        if marks is None:
+            marks = _own_marks(p, p, p / "landmarks")
+        return (with_landmarks(seq, marks.track) if marks is not None else seq), marks
     if (p / "intrinsics.json").is_file():
         from .folder import read_folder
 

@@ -196,7 +196,7 @@ def _render_sequence(root: Path, k: int, plist: list[dict], synth: FrameSynthesi
     """
     from numpy.lib.format import open_memmap
 
-    from .folder import write_folder
+    from .synth_frames_formats import frames_path, write_sequence
 
     name, rows, stats = sequence_dirname(k), [], []
     V_all = synth.inputs.model.synthesize(np.stack([p["alpha"] for p in plist]), np.stack([p["beta"] for p in plist]))
@@ -219,11 +219,12 @@ def _render_sequence(root: Path, k: int, plist: list[dict], synth: FrameSynthesi
                                              f"{p['head_centre_cam'][2]:.0f} mm"})
             yield out["frame"]
 
-    write_folder(root / name, frames())
+    write_sequence(root, name, frames(), options.format, fps=options.fps)
     verts.flush()
     _write_truth(tdir, rows, constants)
     yaw = [r["angles_deg"][1] for r in rows]
-    record = {"name": name, "frames": name, "truth": truth_dirname(k), "n_frames": n,
+    record = {"name": name, "frames": frames_path(name, options.format), "format": options.format,
+              "truth": truth_dirname(k), "n_frames": n,
               "biwi": biwi_dirname(k) if options.biwi else None,
               "light": plist[0]["light"] if options.motion == "smooth" else None,
               "depth_kept": float(np.mean([s["depth_kept"] for s in stats])),

@@ -7,7 +7,11 @@ Layout of an output (``S`` sequences of ``N`` frames each)::
     OUT/seq_000/ ...                 one generic RGB-D folder per sequence (femtools.rgbd.folder):
                                      intrinsics.json, depth_intrinsics.json, depth_to_color.json,
                                      color/N.png, depth/N.png (mm, depth camera), landmarks.csv
-                                     (scheme inner49_contour17), timestamps.csv
+                                     (scheme inner49_contour17), timestamps.csv; with
+                                     ``format``: the same with color/N.jpg (jpeg), a TUM RGB-D
+                                     folder (tum), or seq_000.mp4 with seq_000.landmarks.csv and
+                                     seq_000.intrinsics.json beside it (mp4;
+                                     femtools.rgbd.synth_frames_formats)
     OUT/biwi/01/ ...                 the same frames as a Biwi sequence (with ``biwi=true``)
     OUT/truth/seq_000/parameters.npz every parameter per frame (keys in :data:`TRUTH_KEYS`)
     OUT/truth/seq_000/parameters.json the same as JSON
@@ -28,6 +32,7 @@ import numpy as np
 
 from ..atomic import read_json
 from ..errors import InputError
+from ..geometry.camera import Camera
 
 __all__ = ["SYNTH_FRAMES_FILES", "SYNTH_FRAMES_JSON", "TRUTH_FILES", "TRUTH_KEYS", "sequence_dirname",
            "biwi_dirname", "truth_dirname", "SynthSequence", "SynthFramesOutput", "read_synth_frames"]
@@ -85,13 +90,28 @@ class SynthSequence:
     biwi_dir: Path | None
     truth_dir: Path
     n_frames: int
+    format: str = "folder"
 
     def frames(self, **kwargs):
-        """The frames (:func:`femtools.rgbd.folder.read_folder`, lazy); ``kwargs`` go to it.
+        """The frames, lazy: :func:`femtools.rgbd.folder.read_folder` (``kwargs`` go to it) of a
+        folder or jpeg sequence; through :func:`femtools.rgbd.open.open_sequence` a TUM folder
+        (with its landmarks) or an MP4 (its landmarks and camera from the sidecars).
 
         ``max_missing`` defaults to 1.0: a synthetic landmark is missing only where its vertex is
         hidden or off the image, which at large yaw is more than the readers' default 25%.
         """
+        if self.format == "tum":
+            from .open import open_sequence
+
+            return open_sequence(self.frames_dir, **kwargs)
+        if self.format == "mp4":
+            from .open import open_sequence
+            from .synth_frames_formats import mp4_sidecars
+
+            side = mp4_sidecars(self.frames_dir)
+            kwargs.setdefault("landmarks", side["landmarks"])
+            kwargs.setdefault("camera", Camera.read(side["intrinsics"]))
+            return open_sequence(self.frames_dir, **kwargs)
         from .folder import read_folder
 
         kwargs.setdefault("max_missing", 1.0)
@@ -175,7 +195,8 @@ def read_synth_frames(directory: str | os.PathLike) -> SynthFramesOutput:
     seqs = []
     for s in meta["sequences"]:
         frames_dir = d / s["frames"]
-        if not (frames_dir / "intrinsics.json").is_file():
+        fmt = s.get("format", "folder")
+        if not {"tum": frames_dir / "rgb.txt", "mp4": frames_dir}.get(fmt, frames_dir / "intrinsics.json").is_file():
             raise InputError(frames_dir, f"sequence {s['name']} listed in {SYNTH_FRAMES_JSON} is missing")
         truth_dir = d / s["truth"]
         for f in TRUTH_FILES.values():
@@ -185,6 +206,6 @@ def read_synth_frames(directory: str | os.PathLike) -> SynthFramesOutput:
         if biwi is not None and not (biwi / "depth.cal").is_file():
             raise InputError(biwi, f"Biwi copy of sequence {s['name']} listed in {SYNTH_FRAMES_JSON} is missing")
         seqs.append(SynthSequence(name=s["name"], frames_dir=frames_dir, biwi_dir=biwi, truth_dir=truth_dir,
-                                  n_frames=int(s["n_frames"])))
+                                  n_frames=int(s["n_frames"]), format=fmt))
     build = resolve_recorded(d, meta["build_dir"]) if meta.get("build_dir") else None
     return SynthFramesOutput(directory=d, meta=meta, sequences=tuple(seqs), build_dir=build)

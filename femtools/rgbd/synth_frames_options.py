@@ -177,6 +177,9 @@ class SynthFramesOptions:
     fps: float = opt(30.0, "frame rate of the sequences (timestamps, trajectory speed)", gt=0, max=1000)
     scale: float = opt(1.0, "image size as a fraction of Kinect v1's 640x480 (0.5: 320x240, 0.25: 160x120)", min=0.05, max=2)
     level: int = opt(0, "render the model of this pyramid level (its vertex count, e.g. 8000); 0 = full resolution", min=0)
+    format: Literal["folder", "jpeg", "mp4", "tum"] = opt(
+        "folder", "how each sequence's frames are written: folder (generic RGB-D folder, PNG), jpeg (the same, JPEG "
+                  "colour), mp4 (H.264 colour video, no depth) or tum (TUM RGB-D layout)")
     biwi: bool = opt(False, "also write every sequence in the Biwi Kinect Head Pose format")
     qa: bool = opt(True, "write the QA report with figures")
     qa_frames: int = opt(2, "frames per sequence shown in the QA report", min=0)
@@ -200,6 +203,11 @@ class SynthFramesOptions:
             raise OptionsError(f"fps must be > 0, got {self.fps}")
         if not 0.05 <= self.scale <= 2.0:
             raise OptionsError(f"scale must be in [0.05, 2], got {self.scale}")
+        if self.format not in ("folder", "jpeg", "mp4", "tum"):
+            raise OptionsError(f"format must be folder, jpeg, mp4 or tum, got {self.format!r}")
+        if self.biwi and self.format not in ("folder", "jpeg"):
+            raise OptionsError(f"biwi needs format folder or jpeg (the Biwi copy is made from the frame folder), "
+                               f"got {self.format!r}")
         if self.level < 0 or self.qa_frames < 0:
             raise OptionsError("level and qa_frames must be >= 0")
 
