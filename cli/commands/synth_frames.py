@@ -24,7 +24,8 @@ from femtools_cli.summary import echo_result
 def command(build_dir: Path, out_dir: Path, preset: str, **kwargs) -> None:
     """Render Kinect-like RGB-D frames with known truth from the finished build in BUILD_DIR.
 
-    Writes OUT_DIR/seq_NNN/ (generic RGB-D folders: colour, depth in the depth camera,
+    Writes OUT_DIR/seq_NNN/ (generic RGB-D folders: colour, depth in the depth camera; --format
+    jpeg, tum or mp4 for JPEG colour, the TUM RGB-D layout or an MP4 with its sidecars;
     landmarks.csv in the inner49_contour17 scheme), OUT_DIR/biwi/NN/ (with --biwi),
     OUT_DIR/truth/seq_NNN/{parameters.npz, parameters.json, vertices.npy}, OUT_DIR/synth_frames.json,
     OUT_DIR/options.json and the QA report OUT_DIR/qa/index.html.
