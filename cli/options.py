@@ -258,3 +258,29 @@ def options_help(cls: type, flags: tuple[str, ...], *, command: str) -> str:
         lines.append(f"{f.name}={default}  [{kind}{flag}]")
         lines += textwrap.wrap(f.help, width=96, initial_indent="    ", subsequent_indent="    ", break_on_hyphens=False)
     return "\n".join(lines)
+
+
+# ------------------------------------------------------------------------- the camera of fit and track
+def camera_options(f: Callable) -> Callable:
+    """Decorate ``fit`` / ``track`` with ``--intrinsics``, ``--fx``, ``--fy``, ``--cx``, ``--cy``; the
+    command receives ``camera`` (a :class:`femtools.rgbd.camera_options.CameraOverride` or None)."""
+    import functools
+    from pathlib import Path
+
+    @functools.wraps(f)
+    def wrapper(*args, intrinsics=None, fx=None, fy=None, cx=None, cy=None, **kwargs):
+        from femtools.rgbd.camera_options import CameraOverride
+
+        ov = CameraOverride(intrinsics=intrinsics, fx=fx, fy=fy, cx=cx, cy=cy)
+        return f(*args, camera=ov if ov else None, **kwargs)
+
+    helps = {"fx": "Focal length of the colour image, px of the image as read; --fy too unless given (default: "
+                   "from --intrinsics or the source)",
+             "fy": "Vertical focal length, px (default: --fx, else from --intrinsics or the source)",
+             "cx": "Principal point's column, px (default: from --intrinsics or the source)",
+             "cy": "Principal point's row, px (default: from --intrinsics or the source)"}
+    for name in ("cy", "cx", "fy", "fx"):
+        wrapper = click.option(f"--{name}", type=float, default=None, metavar="PX", help=helps[name] + ".")(wrapper)
+    return click.option("--intrinsics", type=click.Path(path_type=Path, dir_okay=False), default=None,
+                        help="Colour camera, Open3D PinholeCameraIntrinsic JSON, scaled to images of the same aspect "
+                             "(default: the source's; a photo's from EXIF, else a 28 mm equivalent view).")(wrapper)

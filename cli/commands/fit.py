@@ -9,7 +9,7 @@ import click
 from femtools.fitting.fit import FitOptions
 from femtools.fitting.fit_stage import EXIT_DIVERGED, EXIT_UNRELIABLE, fit_stage
 from femtools_cli.errors import handle_errors
-from femtools_cli.options import OptionsCommand, dataclass_options, set_options, stage_options
+from femtools_cli.options import OptionsCommand, camera_options, dataclass_options, set_options, stage_options
 from femtools_cli.progress import progress_bar
 from femtools_cli.summary import echo_result
 
@@ -29,15 +29,17 @@ FLAGS = ("level_schedule", "image_widths", "rounds", "iterations_per_round", "us
               help="Landmark file (.pts, .csv, .json) replacing the frame's own (ibug68 or inner49_contour17).")
 @click.option("--frame-index", type=int, default=None,
               help="Frame number within FRAME when it is a sequence (default: its first frame).")
+@camera_options
 @dataclass_options(FitOptions, flags=FLAGS)
 @set_options(FitOptions, flags=FLAGS)
 @handle_errors
 def command(build_dir: Path | None, frame: Path | None, out_dir: Path | None, landmarks: Path | None,
-            frame_index: int | None, overrides: tuple, show_options: bool, **kwargs) -> None:
+            frame_index: int | None, overrides: tuple, show_options: bool, camera=None, **kwargs) -> None:
     """Fit the model of the finished build in BUILD_DIR to one frame of FRAME.
 
-    FRAME is a generic RGB-D folder (intrinsics.json, color/, depth/), a Biwi sequence folder or
-    a FaceWarehouse .poses file. Without depth (or with --no-use-depth) the fit uses landmarks,
+    FRAME is a generic RGB-D folder (intrinsics.json, color/, depth/), a Biwi sequence folder, a
+    FaceWarehouse .poses file, a photo (colour only: no depth term), a folder of photos or a video
+    (docs/inputs.md). Without depth (or with --no-use-depth) the fit uses landmarks,
     contours, priors and colour only. Writes OUT_DIR/fit.json, parameters.npz, the textured mesh
     fit.obj (+ .mtl, .png), shaded.png, options.json and the report OUT_DIR/qa/index.html. A
     diverged fit is written, marked "diverged", and the command exits with status 4; an unreliable
@@ -51,7 +53,7 @@ def command(build_dir: Path | None, frame: Path | None, out_dir: Path | None, la
         return
     with progress_bar("fit") as update:
         r = fit_stage(build_dir, frame, out_dir, options, frame_index=frame_index, landmarks=landmarks,
-                      progress=update)
+                      camera=camera, progress=update)
     echo_result("fit", r, report=r.paths.get("report"))
     if r.fit.diverged:
         click.echo(f"fit: error: the fit diverged ({r.fit.reason}); see {r.paths['record']}", err=True)

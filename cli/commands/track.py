@@ -9,7 +9,7 @@ import click
 from femtools.tracking.options import TrackOptions
 from femtools.tracking.stage import EXIT_STATUS, track_stage
 from femtools_cli.errors import handle_errors
-from femtools_cli.options import OptionsCommand, dataclass_options, set_options, stage_options
+from femtools_cli.options import OptionsCommand, camera_options, dataclass_options, set_options, stage_options
 from femtools_cli.progress import progress_bar
 from femtools_cli.summary import echo_result
 
@@ -28,15 +28,17 @@ FLAGS = ("level", "identity", "keyframes", "identity_source", "smooth_beta", "sm
 @click.option("--landmarks", type=click.Path(path_type=Path, dir_okay=False), default=None,
               help="2-D landmark file (.csv or .json, a row per frame; a .pts only for a one-frame sequence) "
                    "to use instead of the sequence's own.")
+@camera_options
 @dataclass_options(TrackOptions, flags=FLAGS)
 @set_options(TrackOptions, flags=FLAGS)
 @handle_errors
 def command(build_dir: Path | None, sequence: Path | None, out_dir: Path | None, landmarks: Path | None,
-            overrides: tuple, show_options: bool, **kwargs) -> None:
+            overrides: tuple, show_options: bool, camera=None, **kwargs) -> None:
     """Track the expressions of SEQUENCE with the model of the finished build in BUILD_DIR.
 
     SEQUENCE is a generic RGB-D frame folder, a Biwi sequence folder (with a landmark file),
-    a FaceWarehouse .poses file or a one-sequence synth-frames output. Identity and albedo come
+    a FaceWarehouse .poses file, a one-sequence synth-frames output, a folder of photos or a
+    video (docs/inputs.md). Identity and albedo come
     from the first frame (or --identity keyframes); pose, expression and lighting are fitted
     per frame. Writes OUT_DIR/tracks.npz, frames.jsonl, track.json, options.json, the overlay
     video (overlay.mp4 or .gif), meshes/ (with --meshes) and the report OUT_DIR/qa/index.html.
@@ -52,7 +54,8 @@ def command(build_dir: Path | None, sequence: Path | None, out_dir: Path | None,
     if options is None:
         return
     with progress_bar("track") as update:
-        r = track_stage(build_dir, sequence, out_dir, options, landmarks=landmarks, progress=update)
+        r = track_stage(build_dir, sequence, out_dir, options, landmarks=landmarks, camera=camera,
+                        progress=update)
     echo_result("track", r, report=r.paths.get("report"))
     if EXIT_STATUS[r.status]:
         click.echo(f"track: error: track {r.status}: {r.reason}; see {r.paths['record']}", err=True)

@@ -119,13 +119,16 @@ class JobKind:
 
 #: The kinds every batch knows (issue 10): one-frame fits and sequence tracking.
 DEFAULT_KINDS: dict[str, JobKind] = {
-    "fit": JobKind("fit", "femtools.fitting.fit_stage:fit_job", paths=("frame",), optional_paths=("landmarks",),
-                   fields=("index",), index_fields=("index",), options="femtools.fitting.fit:FitOptions",
+    "fit": JobKind("fit", "femtools.fitting.fit_stage:fit_job", paths=("frame",),
+                   optional_paths=("landmarks", "intrinsics"), fields=("index", "fx", "fy", "cx", "cy"),
+                   index_fields=("index",), options="femtools.fitting.fit:FitOptions",
                    help="fit the model to one RGB-D frame (femtools fit): frame, the frame number index within it, "
-                        "a landmarks file"),
-    "track": JobKind("track", "femtools.tracking.stage:track_job", paths=("sequence",), optional_paths=("landmarks",),
+                        "a landmarks file, the camera (intrinsics file, fx, fy, cx, cy)"),
+    "track": JobKind("track", "femtools.tracking.stage:track_job", paths=("sequence",),
+                     optional_paths=("landmarks", "intrinsics"), fields=("fx", "fy", "cx", "cy"),
                      options="femtools.tracking.options:TrackOptions",
-                     help="track expressions over an RGB-D sequence (femtools track): sequence, a landmarks file"),
+                     help="track expressions over an RGB-D sequence (femtools track): sequence, a landmarks file, "
+                          "the camera (intrinsics file, fx, fy, cx, cy)"),
 }
 
 

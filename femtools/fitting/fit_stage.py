@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import io
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Callable
 
@@ -42,9 +42,12 @@ class FitStageResult(StageResult):
 
     fit: FitResult
     paths: dict
+    #: what the input was (``depth``: "none: ..." for a colour-only source; ``camera``: how it was obtained)
+    input_notes: dict = field(default_factory=dict)
 
     def summary(self) -> dict:
         s = self.fit.summary()
+        s.update(self.input_notes)
         s["timings_s"] = {lv.level: round(sum(lv.timings.values()), 4) for lv in self.fit.levels}
         if self.warnings:
             s["warnings"] = list(self.warnings)
@@ -78,7 +81,7 @@ def fit_record(r: FitResult, frame, build_dir: str) -> dict:
     })
 
 
-def _open_inputs(build, frame, frame_index, landmarks):
+def _open_inputs(build, frame, frame_index, landmarks, camera=None):
     from ..rgbd.frame import Frame
     from ..rgbd.open import open_frame
     from .build import FitBuild, load_fit_build
@@ -87,7 +90,11 @@ def _open_inputs(build, frame, frame_index, landmarks):
     # the fit checks the landmarks of its own frame (check_frame: >= 6 valid, on the image); open_frame
     # accepts any fraction missing, as the readers' 25 % limit would refuse a whole sequence for one
     # poor frame elsewhere in it
-    f = frame if isinstance(frame, Frame) else open_frame(frame, index=frame_index, landmarks=landmarks)
+    f = frame if isinstance(frame, Frame) else open_frame(frame, index=frame_index, landmarks=landmarks, camera=camera)
+    if isinstance(frame, Frame) and camera is not None:
+        from ..rgbd.camera_options import CameraOverride
+
+        f = CameraOverride.of(camera).apply(f)
     if isinstance(frame, Frame) and landmarks is not None:
         from ..rgbd.landmarks2d import read_landmarks2d
 
@@ -101,7 +108,7 @@ def _open_inputs(build, frame, frame_index, landmarks):
 
 def fit_stage(build, frame, out_dir: str | os.PathLike, options: FitOptions | None = None, *,
               frame_index: int | None = None, landmarks: str | os.PathLike | None = None,
-              progress: Callable[..., None] | None = None) -> FitStageResult:
+              camera=None, progress: Callable[..., None] | None = None) -> FitStageResult:
     """Run ``femtools fit``: fit one frame and write the outputs (module docstring).
 
     Parameters
@@ -119,6 +126,8 @@ def fit_stage(build, frame, out_dir: str | os.PathLike, options: FitOptions | No
         Frame number within the source (default: its first frame).
     landmarks : path-like, optional
         A landmark file (``.pts``, ``.csv``, ``.json``) replacing the frame's own.
+    camera : Camera or CameraOverride, optional
+        The colour camera replacing the source's (:mod:`femtools.rgbd.camera_options`).
     progress : callable(done, total, label), optional
 
     Raises
@@ -132,12 +141,14 @@ def fit_stage(build, frame, out_dir: str | os.PathLike, options: FitOptions | No
                    progress=progress) as run:
         o = run.options
         with run.step("read"):
-            b, f = _open_inputs(build, frame, frame_index, landmarks)
+            b, f = _open_inputs(build, frame, frame_index, landmarks, camera)
             run.inputs.update(build=b.directory)
             if isinstance(frame, (str, os.PathLike)):
                 run.inputs.update(frame=frame)
+        notes = _input_notes(f, camera)
         with run.step("fit"):
-            r = fit_frame(b, f, o)
+            # a photo or video has no depth to ask for: its depth term is not one that "dropped out"
+            r = fit_frame(b, f, replace(o, use_depth=False) if getattr(f, "color_only", False) else o)
         if r.diverged:
             run.warnings.append(f"the fit diverged: {r.reason}")
         run.warnings.extend(r.warnings)
@@ -155,12 +166,29 @@ def fit_stage(build, frame, out_dir: str | os.PathLike, options: FitOptions | No
         write_bytes(run.tmp / FIT_FILES["parameters"], buf.getvalue())
         rec = fit_record(r, f, run.record(b.directory))
         rec["warnings"] = list(run.warnings)
+        rec["frame"].update({k: v for k, v in notes.items() if k == "camera"})
         rec["seconds_stage"] = dict(run.seconds)
         write_json(run.tmp / FIT_JSON, rec)
     out = {k: run.final(v) for k, v in paths.items()}
     out.update(record=run.final(FIT_JSON), parameters=run.final(FIT_FILES["parameters"]),
                report=run.final(FIT_FILES["report"]))
-    return FitStageResult(out_dir=run.out_dir, seconds=run.seconds, warnings=tuple(run.warnings), fit=r, paths=out)
+    return FitStageResult(out_dir=run.out_dir, seconds=run.seconds, warnings=tuple(run.warnings), fit=r, paths=out,
+                          input_notes=notes)
+
+
+def _input_notes(frame, camera) -> dict:
+    """``depth`` (a colour-only source) and ``camera`` (how it was obtained), for the summary and fit.json."""
+    out = {}
+    if getattr(frame, "color_only", False):
+        out["depth"] = "none (a colour-only source): fitted on landmarks, contours, priors and colour"
+    how = getattr(frame, "camera_source", "")
+    if camera is not None and not how:
+        from ..rgbd.camera_options import CameraOverride
+
+        how = CameraOverride.of(camera).describe()
+    if how:
+        out["camera"] = how
+    return out
 
 
 def _write_mesh(tmp: Path, b, r: FitResult, frame) -> dict:
@@ -197,7 +225,8 @@ def _write_mesh(tmp: Path, b, r: FitResult, frame) -> dict:
 
 def fit_job(build, job: dict, out_dir: Path) -> dict:
     """A batch job of kind ``fit`` (:mod:`femtools.batch`): ``job["frame"]`` (path), optional
-    ``"index"``, ``"landmarks"`` and ``"options"`` (flat option names -> values, as ``--set``).
+    ``"index"``, ``"landmarks"``, the camera (``"intrinsics"``, ``"fx"``, ``"fy"``, ``"cx"``, ``"cy"``) and
+    ``"options"`` (flat option names -> values, as ``--set``).
 
     Returns the result's summary (with ``"status"``)."""
     from ..options import build_options
@@ -205,5 +234,8 @@ def fit_job(build, job: dict, out_dir: Path) -> dict:
     if "frame" not in job:
         raise InputError(job.get("id", "job"), "a fit job needs 'frame'")
     o = build_options(FitOptions, dict(job.get("options") or {}))
-    r = fit_stage(build, job["frame"], out_dir, o, frame_index=job.get("index"), landmarks=job.get("landmarks"))
+    from ..rgbd.camera_options import CameraOverride
+
+    r = fit_stage(build, job["frame"], out_dir, o, frame_index=job.get("index"), landmarks=job.get("landmarks"),
+                  camera=CameraOverride.from_job(job))
     return r.summary()

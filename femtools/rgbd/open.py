@@ -10,7 +10,16 @@ landmarks, by what the path holds. The fit, track and batch stages all open thei
   read);
 - a FaceWarehouse TrainingPose ``.poses`` file (:func:`femtools.rgbd.facewarehouse_poses.read_poses`,
   with its ``pose_<j>.land`` when present);
-- a ``femtools synth-frames`` output holding one sequence (its ``seq_000`` folder).
+- a ``femtools synth-frames`` output holding one sequence (its ``seq_000`` folder);
+- a photo (PNG, JPEG, ...; :func:`femtools.rgbd.photos.read_image`) or a folder of photos and
+  nothing else of the layouts above (:func:`~femtools.rgbd.photos.read_image_folder`: frame
+  numbers 0..n-1 in natural name order), colour only, with the landmarks given, the folder's
+  ``landmarks.csv|json``, or an iBUG ``.pts`` named like each photo (``img.jpg``, ``img.pts``)
+  beside it or in ``landmarks/``;
+- a video file (``.mp4 .mov .avi .mkv .m4v .webm``; :func:`femtools.rgbd.video.read_video`),
+  colour only, with the landmarks given.
+
+Every source takes a ``camera`` (:mod:`femtools.rgbd.camera_options`) replacing its colour camera.
 
 Per-frame ``.pts`` files are matched to frames only by those names
 (:data:`~femtools.rgbd.landmarks2d.PTS_FRAME_NAME`); another ``.pts`` there is refused, naming it.
@@ -135,13 +144,77 @@ def _no_marks(track):
                          scheme=track.scheme, source=track.source)
 
 
+def _image_suffixes():
+    from .photos import IMAGE_SUFFIXES
+
+    return IMAGE_SUFFIXES
+
+
+def _video_suffixes():
+    from .video import VIDEO_SUFFIXES
+
+    return VIDEO_SUFFIXES
+
+
+def _photo_pts(files) -> _Marks | None:
+    """The iBUG ``.pts`` named like each photo (``img.jpg``, ``img.pts``; 300-W's layout), beside it
+    or in ``landmarks/``; None when no photo has one."""
+    from .landmarks2d import LandmarkTrack, read_pts
+
+    by_frame: dict[int, Path] = {}
+    for n, f in enumerate(files):
+        for q in (f.with_suffix(".pts"), f.parent / "landmarks" / (f.stem + ".pts")):
+            if q.is_file():
+                by_frame[n] = q
+                break
+    if not by_frame:
+        return None
+    points = [read_pts(q, scheme="ibug68", max_missing=1.0) for q in by_frame.values()]
+    track = LandmarkTrack(frames=np.array(list(by_frame)), points=np.stack(points), scheme="ibug68",
+                          source=str(files[0].parent))
+    return _Marks(track, files=by_frame)
+
+
+def _photo_sequence(seq, files, given, marks):
+    """A photo or folder of photos with its landmarks: those given, else the folder's
+    ``landmarks.csv|json`` (frame numbers: the photos' positions in name order), else a ``.pts``
+    per photo named like it."""
+    if marks is None:
+        folder = Path(files[0]).parent
+        own = _landmark_file(folder) if len(files) > 1 or seq.source == str(folder) else None
+        marks = _own_marks(folder) if own is not None else _photo_pts(files)
+    if marks is None:
+        return seq, None
+    return with_landmarks(seq, marks.track), marks
+
+
 def _open(p: Path, given):
     """``(sequence, _Marks or None)`` of any layout; ``given``: the LandmarkTrack given, or None."""
     marks = _Marks(given) if given is not None else None
+    from .photos import is_image_file, is_image_folder
+    from .video import is_video_file
+
+    if is_image_file(p):
+        from .frame import FrameSequence
+        from .photos import read_image
+
+        seq = FrameSequence([0], lambda n: read_image(p, index=n), source=p)
+        return _photo_sequence(seq, (p,), given, marks)
+    if is_image_folder(p):
+        from .photos import read_image_folder
+
+        seq = read_image_folder(p)
+        return _photo_sequence(seq, seq.files, given, marks)
+    if is_video_file(p):
+        from .video import read_video
+
+        seq = read_video(p)
+        return (with_landmarks(seq, given) if given is not None else seq), marks
     if p.is_file():
         if p.suffix.lower() != ".poses":
-            raise InputError(p, "is a file but not a FaceWarehouse .poses sequence; give a frame folder, a Biwi "
-                                "sequence folder, a .poses file or a synth-frames output")
+            raise InputError(p, f"is a file femtools does not read; it reads photos ({', '.join(_image_suffixes())}), "
+                                f"videos ({', '.join(_video_suffixes())}), FaceWarehouse .poses files, and folders: "
+                                "a frame folder, a Biwi sequence, a folder of photos or a synth-frames output")
         from .facewarehouse_poses import read_poses
 
         seq = read_poses(p, max_missing=1.0)  # its own .land too: frames a given track omits keep theirs
@@ -178,7 +251,7 @@ def _open(p: Path, given):
             raise InputError(p, f"holds {len(out.sequences)} sequences; track one of them: {names}")
         return _open(Path(out.sequences[0].frames_dir), given)
     raise InputError(p, "is not a sequence femtools reads: no intrinsics.json (frame folder), depth.cal (Biwi), "
-                        "synth_frames.json (synth-frames output), nor a .poses file")
+                        "synth_frames.json (synth-frames output), nor photos (a folder of images), nor a .poses file")
 
 
 def _read(path, landmarks):
@@ -191,7 +264,21 @@ def _read(path, landmarks):
     return p, _open(p, given)
 
 
-def open_sequence(path: str | os.PathLike, *, landmarks: str | os.PathLike | None = None):
+def _with_camera(sequence, camera):
+    """``sequence`` with the camera given (:class:`~femtools.rgbd.camera_options.CameraOverride`)."""
+    from .camera_options import CameraOverride
+    from .frame import FrameSequence
+
+    ov = CameraOverride.of(camera)
+    if not ov:
+        return sequence
+    ov.check()
+    out = FrameSequence(sequence.numbers, lambda n: ov.apply(sequence.frame(n)), source=sequence.source)
+    out.camera_source = ov.describe()
+    return out
+
+
+def open_sequence(path: str | os.PathLike, *, landmarks: str | os.PathLike | None = None, camera=None):
     """A lazy :class:`~femtools.rgbd.frame.FrameSequence` of any supported sequence (module docstring).
 
     Parameters
@@ -200,6 +287,10 @@ def open_sequence(path: str | os.PathLike, *, landmarks: str | os.PathLike | Non
     landmarks : path-like, optional
         A landmark file (``.csv``, ``.json``; a ``.pts`` for a one-frame sequence) to use instead
         of the sequence's own.
+    camera : Camera or CameraOverride, optional
+        The colour camera to use instead of the source's
+        (:mod:`femtools.rgbd.camera_options`: scaled to each image of another size, the same
+        aspect; the depth camera too when depth is registered to colour).
 
     Raises
     ------
@@ -213,12 +304,12 @@ def open_sequence(path: str | os.PathLike, *, landmarks: str | os.PathLike | Non
 
     p, (seq, marks) = _read(path, landmarks)
     if marks is None:
-        return seq
+        return _with_camera(seq, camera)
     track = marks.track
     if track.single:
         if len(seq) > 1:
             raise InputError(track.source, single_image_problem(p, len(seq)))
-        return seq
+        return _with_camera(seq, camera)
     listed = np.isin(track.frames, np.asarray(seq.numbers, dtype=np.int64))
     if len(seq) and not listed.any():
         raise InputError(track.source, f"has the landmarks of {_span(track.frames)}, none of the frame numbers of "
@@ -226,13 +317,15 @@ def open_sequence(path: str | os.PathLike, *, landmarks: str | os.PathLike | Non
     if len(seq) and np.isnan(track.points[listed]).all():
         raise InputError(track.source, f"every landmark of the {int(listed.sum())} frames of {p} it lists is "
                                        "missing (NaN)")
-    return seq
+    return _with_camera(seq, camera)
 
 
-def open_frame(path: str | os.PathLike, *, index: int | None = None, landmarks: str | os.PathLike | None = None):
+def open_frame(path: str | os.PathLike, *, index: int | None = None, landmarks: str | os.PathLike | None = None,
+               camera=None):
     """One frame of a source: frame number ``index``, or the first frame when None.
 
-    A ``.pts`` file given as ``landmarks`` (one image's landmarks) applies to that frame.
+    A ``.pts`` file given as ``landmarks`` (one image's landmarks) applies to that frame;
+    ``camera`` as in :func:`open_sequence`.
 
     Raises
     ------
@@ -254,4 +347,4 @@ def open_frame(path: str | os.PathLike, *, index: int | None = None, landmarks: 
             raise InputError(marks.track.source, f"has {what} for frame {n} (it lists {_span(marks.track.frames)})")
         if np.isnan(L).all():
             raise InputError(marks.name(n), f"all {len(L)} landmarks are missing (NaN)")
-    return seq.frame(n)
+    return _with_camera(seq, camera).frame(n)

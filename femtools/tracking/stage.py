@@ -83,7 +83,7 @@ def _fps(sequence) -> float:
 
 
 def track_stage(build, sequence: str | os.PathLike, out_dir: str | os.PathLike, options: TrackOptions | None = None,
-                *, landmarks: str | os.PathLike | None = None,
+                *, landmarks: str | os.PathLike | None = None, camera=None,
                 progress: Callable[..., None] | None = None) -> TrackStageResult:
     """Run ``femtools track`` (module docstring).
 
@@ -99,6 +99,8 @@ def track_stage(build, sequence: str | os.PathLike, out_dir: str | os.PathLike, 
     options : TrackOptions, optional
     landmarks : path-like, optional
         A landmark file to use instead of the sequence's own.
+    camera : Camera or CameraOverride, optional
+        The colour camera replacing the source's (:mod:`femtools.rgbd.camera_options`).
     progress : callable(done, total, label), optional
 
     Raises
@@ -114,7 +116,7 @@ def track_stage(build, sequence: str | os.PathLike, out_dir: str | os.PathLike, 
                    progress=progress) as run:
         o = run.options
         with run.step("read"):
-            fb, seq = _read(run, build, sequence, landmarks)
+            fb, seq = _read(run, build, sequence, landmarks, camera)
         with run.step("identity"):
             identity = _identity(fb, seq, o)
         outputs = _FrameOutputs(run, fb, seq)
@@ -134,7 +136,7 @@ def track_stage(build, sequence: str | os.PathLike, out_dir: str | os.PathLike, 
                             track=summary)
 
 
-def _read(run, build, sequence, landmarks):
+def _read(run, build, sequence, landmarks, camera=None):
     """The ``read`` step: the build (only the levels the options use, unless already opened) and
     the sequence, recorded as the stage's inputs. Returns ``(FitBuild, FrameSequence)``."""
     from ..fitting.build import FULL, load_fit_build
@@ -146,7 +148,7 @@ def _read(run, build, sequence, landmarks):
         [o.level] + ([FULL] if o.meshes == "full" else []) + \
         ([o.keyframe_level] if o.identity == "keyframes" and o.keyframe_level else [])
     fb = build if hasattr(build, "levels") else load_fit_build(build, levels=levels)
-    seq = open_sequence(sequence, landmarks=landmarks)
+    seq = open_sequence(sequence, landmarks=landmarks, camera=camera)
     run.inputs.update({f"build_{p}": fb.directory / p for p in BUILD_FOLDERS if (fb.directory / p).is_dir()})
     run.inputs["sequence"] = sequence
     if landmarks is not None:
@@ -261,7 +263,8 @@ def track_job(build, job: dict, out_dir: Path) -> dict:
         Opened once per worker (:func:`femtools.fitting.build.load_fit_build`).
     job : dict
         ``sequence`` (path), optional ``options`` (flat option names -> values or text, as
-        ``--set``) and ``landmarks`` (a landmark file).
+        ``--set``), ``landmarks`` (a landmark file) and the camera (``intrinsics``, ``fx``, ``fy``,
+        ``cx``, ``cy``).
     out_dir : Path
 
     Returns
@@ -275,4 +278,7 @@ def track_job(build, job: dict, out_dir: Path) -> dict:
     if not isinstance(job, dict) or "sequence" not in job:
         raise InputError("job", "a track job needs a 'sequence'")
     options = build_options(TrackOptions, dict(job.get("options") or {}))
-    return track_stage(build, job["sequence"], out_dir, options, landmarks=job.get("landmarks")).summary()
+    from ..rgbd.camera_options import CameraOverride
+
+    return track_stage(build, job["sequence"], out_dir, options, landmarks=job.get("landmarks"),
+                       camera=CameraOverride.from_job(job)).summary()

@@ -1,0 +1,304 @@
+"""Photos as colour-only frames: one image file, or a folder of them, and the camera of a photo.
+
+A photo has no depth: its :class:`ColorFrame` carries depth all NaN in the colour camera, so
+every stage sees "no measurement" and the fit drops its depth term (the fit stage runs a
+colour-only frame without asking for depth, so no "the depth term dropped out" warning).
+
+The camera of a photo (:func:`photo_camera`), in this order:
+
+1. EXIF ``FocalLengthIn35mmFilm`` (mm): ``f_px = f35 * diagonal_px / 43.27`` (the diagonal of
+   the 36 x 24 mm frame, so a crop to another aspect keeps its field of view);
+2. EXIF ``FocalLength`` (mm) with the sensor's pixel density ``FocalPlaneXResolution`` per
+   ``FocalPlaneResolutionUnit`` (inch, cm, mm or um): ``f_px = f_mm * pixels per mm``, scaled by
+   the image's width over EXIF ``PixelXDimension`` when the file was resized;
+3. otherwise :data:`DEFAULT_FOCAL_35MM` (28 mm equivalent, a diagonal field of view of about
+   75 degrees): the main camera of most phones is 24-28 mm equivalent and laptop webcams span a
+   diagonal field of view of about 70-80 degrees, so 28 mm lies within a few degrees of both.
+
+EXIF values that are zero, negative, not numbers (a rational with a zero denominator, text) or
+give a diagonal field of view outside :data:`FOV_RANGE_DEG` are nonsense: a
+:class:`CameraWarning` naming the file and the tag, and the next rule applies (in the end the
+default). Square pixels (``fx = fy``); the principal point is the image centre,
+``((w - 1) / 2, (h - 1) / 2)`` with the centre of pixel (0, 0) at (0, 0)
+(:mod:`femtools.conventions`). The EXIF ``Orientation`` is applied on read (phones store the
+sensor's pixels and a rotation), so landmarks and fits are in the upright image.
+
+How the camera was obtained is kept on each frame (:attr:`ColorFrame.camera_source`), for
+``fit.json`` and the summaries.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import re
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+from typing import ClassVar
+
+import numpy as np
+
+from ..errors import InputError
+from ..geometry.camera import Camera
+from .frame import Frame, FrameSequence
+
+__all__ = ["ColorFrame", "CameraWarning", "read_image", "read_image_folder", "is_image_folder", "is_image_file",
+           "photo_camera", "default_camera", "IMAGE_SUFFIXES", "DEFAULT_FOCAL_35MM", "FOV_RANGE_DEG"]
+
+#: Suffixes read as photos (Pillow reads them all).
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
+#: 35 mm-equivalent focal length (mm) of a photo without usable EXIF (module docstring).
+DEFAULT_FOCAL_35MM = 28.0
+#: Diagonal of the 36 x 24 mm film frame (mm), the reference of 35 mm-equivalent focal lengths.
+FILM_DIAGONAL_MM = math.hypot(36.0, 24.0)
+#: Diagonal fields of view (degrees) an EXIF focal length may give; beyond them it is nonsense.
+FOV_RANGE_DEG = (2.0, 150.0)
+#: Files whose presence makes a folder another layout, not a folder of photos.
+_OTHER_LAYOUTS = ("intrinsics.json", "depth.cal", "synth_frames.json")
+
+# EXIF tags (the Exif sub-IFD): what Pillow's ExifTags.Base calls them
+_EXIF_IFD = 0x8769
+_ORIENTATION = 0x0112
+_FOCAL = 0x920A
+_FOCAL_35 = 0xA405
+_PLANE_XRES = 0xA20E
+_PLANE_UNIT = 0xA210
+_PIXEL_X = 0xA002
+#: FocalPlaneResolutionUnit codes -> mm per unit (2 inch, 3 cm; 4 mm and 5 um are later additions)
+_UNIT_MM = {2: 25.4, 3: 10.0, 4: 1.0, 5: 1e-3}
+
+
+class CameraWarning(UserWarning):
+    """A photo's EXIF focal length is nonsense: the next rule (in the end the default) is used."""
+
+
+@dataclass(frozen=True, eq=False, kw_only=True)
+class ColorFrame(Frame):
+    """A :class:`~femtools.rgbd.frame.Frame` of a colour-only source (photo, video): depth all NaN.
+
+    Attributes
+    ----------
+    camera_source : str
+        How ``color_camera`` was obtained, in words (``"EXIF FocalLengthIn35mmFilm 26 mm"``,
+        ``"default field of view (28 mm equivalent)"``, ``"given: --intrinsics cam.json"``).
+    """
+
+    #: no depth sensor: the fit does not ask for a depth term (``Frame`` has none of this)
+    color_only: ClassVar[bool] = True
+    camera_source: str = ""
+
+
+def _fov_ok(f_px: float, width: int, height: int) -> bool:
+    fov = 2.0 * math.degrees(math.atan(0.5 * math.hypot(width, height) / f_px))
+    return FOV_RANGE_DEG[0] <= fov <= FOV_RANGE_DEG[1]
+
+
+def _number(v) -> float | None:
+    """A positive finite EXIF number (rational, int, a 1-tuple of one), else None."""
+    if isinstance(v, (tuple, list)) and len(v) == 1:
+        v = v[0]
+    if isinstance(v, (bytes, str)):
+        return None
+    try:
+        x = float(v)
+    except (TypeError, ValueError, ZeroDivisionError, OverflowError):
+        return None
+    return x if math.isfinite(x) and x > 0 else None
+
+
+def _centred(f_px: float, width: int, height: int) -> Camera:
+    return Camera(fx=f_px, fy=f_px, cx=(width - 1) / 2.0, cy=(height - 1) / 2.0, width=width, height=height)
+
+
+def default_camera(width: int, height: int) -> Camera:
+    """The camera of a photo without usable EXIF: :data:`DEFAULT_FOCAL_35MM`, centred (module docstring)."""
+    return _centred(DEFAULT_FOCAL_35MM * math.hypot(width, height) / FILM_DIAGONAL_MM, int(width), int(height))
+
+
+def _exif_ifd(exif) -> dict:
+    try:
+        return dict(exif.get_ifd(_EXIF_IFD))
+    except Exception:  # noqa: BLE001 - Pillow raises several kinds on a damaged IFD; no EXIF then
+        return {}
+
+
+def photo_camera(image, width: int, height: int, *, name: str | os.PathLike | None = None) -> tuple[Camera, str]:
+    """The camera of a photo from its EXIF, else the default field of view (module docstring).
+
+    Parameters
+    ----------
+    image : path-like or PIL.Image.Image
+        The photo (only its EXIF is read).
+    width, height : int
+        The size of the image as femtools reads it (after the EXIF orientation), px.
+    name : path-like, optional
+        Named in warnings (default: the path, or the image's ``filename``).
+
+    Returns
+    -------
+    camera : Camera
+        ``fx = fy``, principal point at the image centre.
+    how : str
+        How the focal length was obtained, in words.
+
+    Warns
+    -----
+    CameraWarning
+        Naming the file and the tag when an EXIF focal length is nonsense.
+    """
+    from PIL import Image
+
+    if isinstance(image, Image.Image):
+        exif, src = image.getexif(), name or getattr(image, "filename", "") or "image"
+    else:
+        src = name or image
+        try:
+            with Image.open(image) as img:
+                exif = img.getexif()
+        except (OSError, ValueError) as exc:
+            raise InputError(image, f"not a readable image ({exc})") from None
+    ifd = _exif_ifd(exif)
+    width, height = int(width), int(height)
+    diag = math.hypot(width, height)
+
+    def nonsense(tag: str, value) -> None:
+        warnings.warn(CameraWarning(f"{src}: EXIF {tag} = {value!r} is nonsense (zero, negative, not a number or "
+                                    f"a field of view outside {FOV_RANGE_DEG[0]:g}-{FOV_RANGE_DEG[1]:g} degrees); "
+                                    "not used"), stacklevel=3)
+
+    if _FOCAL_35 in ifd:
+        f35 = _number(ifd[_FOCAL_35])
+        if f35 is not None and _fov_ok(f35 * diag / FILM_DIAGONAL_MM, width, height):
+            return _centred(f35 * diag / FILM_DIAGONAL_MM, width, height), f"EXIF FocalLengthIn35mmFilm {f35:g} mm"
+        nonsense("FocalLengthIn35mmFilm", ifd[_FOCAL_35])
+    if _FOCAL in ifd and _PLANE_XRES in ifd:
+        f_mm, xres = _number(ifd[_FOCAL]), _number(ifd[_PLANE_XRES])
+        unit = _UNIT_MM.get(ifd.get(_PLANE_UNIT, 2))  # the standard's default unit is the inch
+        px_w = _number(ifd.get(_PIXEL_X))
+        if f_mm is not None and xres is not None and unit is not None:
+            # the sensor's density refers to the image as captured; a resized file scales it
+            rotated = _orientation(exif) in (5, 6, 7, 8)
+            f_px = f_mm * xres / unit * ((height if rotated else width) / px_w if px_w else 1.0)
+            if _fov_ok(f_px, width, height):
+                return _centred(f_px, width, height), f"EXIF FocalLength {f_mm:g} mm and FocalPlaneXResolution"
+        nonsense("FocalLength/FocalPlaneXResolution", (ifd[_FOCAL], ifd[_PLANE_XRES], ifd.get(_PLANE_UNIT)))
+    return default_camera(width, height), f"default field of view ({DEFAULT_FOCAL_35MM:g} mm equivalent)"
+
+
+def _orientation(exif) -> int:
+    try:
+        return int(exif.get(_ORIENTATION, 1))
+    except (TypeError, ValueError):
+        return 1
+
+
+def _read_rgb(path: Path):
+    """``(rgb (h, w, 3) float64 [0, 1], PIL image with EXIF)``, upright; one full-size float array."""
+    from PIL import Image, ImageOps, UnidentifiedImageError
+
+    try:
+        img = Image.open(path)
+        img.load()
+    except FileNotFoundError:
+        raise InputError(path, "image file not found") from None
+    except (UnidentifiedImageError, OSError, SyntaxError, ValueError) as exc:
+        raise InputError(path, f"not a readable image ({exc})") from None
+    exif = img.getexif()
+    up = ImageOps.exif_transpose(img) if _orientation(exif) != 1 else img
+    if up.mode not in ("RGB", "RGBA", "L", "LA", "P", "CMYK", "YCbCr"):
+        raise InputError(path, f"image has mode {up.mode}; expected 8-bit RGB (or grey/RGBA)")
+    if up.mode != "RGB":
+        up = up.convert("RGB")
+    u8 = np.asarray(up)
+    # one float64 array straight from the 8-bit one (arr / 255 after astype would make two)
+    rgb = np.divide(u8, 255.0, dtype=np.float64)
+    return rgb, img, exif
+
+
+def read_image(path: str | os.PathLike, *, camera: Camera | None = None, index: int = 0) -> ColorFrame:
+    """One photo (PNG, JPEG, ...; any size) as a colour-only frame.
+
+    Parameters
+    ----------
+    path : path-like
+    camera : Camera, optional
+        The colour camera; by default from the EXIF or the default field of view
+        (:func:`photo_camera`). Its size must be the image's (see
+        :func:`femtools.rgbd.camera_options.fit_camera` to scale one).
+    index : int
+        The frame number given to the frame.
+
+    Returns
+    -------
+    ColorFrame
+        ``rgb (h, w, 3)`` float64 [0, 1]; ``depth (h, w)`` all NaN in the colour camera.
+
+    Raises
+    ------
+    InputError
+        Naming the file: not found, not a readable image, a camera of another size.
+    """
+    path = Path(path)
+    rgb, img, _ = _read_rgb(path)
+    h, w = rgb.shape[:2]
+    if camera is None:
+        camera, how = photo_camera(img, w, h, name=path)
+    else:
+        how = "given"
+        if camera.shape != (h, w):
+            raise InputError(path, f"image is {w}x{h} but the camera given is {camera.width}x{camera.height}")
+    # a zero-stride NaN view: the Frame's own copy is the only full-size depth array
+    depth = np.broadcast_to(np.float64(np.nan), (h, w))
+    return ColorFrame(rgb=rgb, depth=depth, color_camera=camera, depth_camera=camera, index=index,
+                      source=str(path), camera_source=how)
+
+
+def is_image_file(path: str | os.PathLike) -> bool:
+    """Whether ``path`` is a file with a photo's suffix (:data:`IMAGE_SUFFIXES`)."""
+    p = Path(path)
+    return p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES
+
+
+def _natural_key(name: str):
+    """``img2`` before ``img10``: digit runs compare as numbers."""
+    return [(0, int(t), t) if t.isdigit() else (1, 0, t.lower()) for t in re.split(r"(\d+)", name)]
+
+
+def image_files(folder: str | os.PathLike) -> list[Path]:
+    """The photos of ``folder`` in natural name order (hidden files skipped)."""
+    d = Path(folder)
+    files = [p for p in d.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES and not p.name.startswith(".")
+             and p.is_file()]
+    return sorted(files, key=lambda p: _natural_key(p.name))
+
+
+def is_image_folder(path: str | os.PathLike) -> bool:
+    """A folder holding photos and none of the marker files of another layout
+    (``intrinsics.json``, ``depth.cal``, ``synth_frames.json``)."""
+    p = Path(path)
+    if not p.is_dir() or any((p / m).exists() for m in _OTHER_LAYOUTS):
+        return False
+    return bool(image_files(p))
+
+
+def read_image_folder(path: str | os.PathLike, *, camera: Camera | None = None) -> FrameSequence:
+    """A folder of photos as a lazy sequence: frame numbers 0..n-1 in natural name order.
+
+    Each photo is read when its frame is accessed, with its own size and EXIF camera
+    (:func:`photo_camera`) unless ``camera`` is given (then every photo must have its size).
+
+    Raises
+    ------
+    InputError
+        Naming the folder when it holds no photo; on access, naming the photo that cannot be read.
+    """
+    p = Path(path)
+    if not p.is_dir():
+        raise InputError(p, "image folder not found")
+    files = image_files(p)
+    if not files:
+        raise InputError(p, f"holds no image ({', '.join(IMAGE_SUFFIXES)})")
+    seq = FrameSequence(range(len(files)), lambda n: read_image(files[n], camera=camera, index=n), source=p)
+    seq.files = tuple(files)  # frame number -> photo, for landmark files named like the photos
+    return seq
