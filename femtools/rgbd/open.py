@@ -273,6 +273,14 @@ def _with_camera(sequence, camera):
     if not ov:
         return sequence
     ov.check()
+    if len(sequence):
+        # the first frame now, so that intrinsics for another aspect ratio fail at open, not frame by frame
+        try:
+            first = sequence.frame(sequence.numbers[0])
+        except InputError:
+            first = None  # a frame that does not read is the reader's to report, when accessed
+        if first is not None:
+            ov.apply(first)
     out = FrameSequence(sequence.numbers, lambda n: ov.apply(sequence.frame(n)), source=sequence.source)
     out.camera_source = ov.describe()
     return out
@@ -347,4 +355,11 @@ def open_frame(path: str | os.PathLike, *, index: int | None = None, landmarks: 
             raise InputError(marks.track.source, f"has {what} for frame {n} (it lists {_span(marks.track.frames)})")
         if np.isnan(L).all():
             raise InputError(marks.name(n), f"all {len(L)} landmarks are missing (NaN)")
-    return _with_camera(seq, camera).frame(n)
+    fr = seq.frame(n)
+    if camera is None:
+        return fr
+    from .camera_options import CameraOverride
+
+    ov = CameraOverride.of(camera)
+    ov.check()
+    return ov.apply(fr) if ov else fr

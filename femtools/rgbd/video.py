@@ -72,6 +72,7 @@ class _Decoder:
             raise InputError(path, f"not a readable video ({exc})") from None
         self.stream = self.container.streams.video[0]
         self.stream.thread_type = "AUTO"
+        self.errors = _errors()  # bound now: a generator closed at shutdown cannot import any more
         self.keyframes = keyframes  # sorted pts of the keyframes
         self.gen = None
         self.last = None  # pts of the last frame decoded
@@ -83,12 +84,12 @@ class _Decoder:
             for packet in self.container.demux(self.stream):
                 try:
                     frames = self.stream.decode(packet)
-                except _errors():
+                except self.errors:
                     continue  # a corrupt packet: its frame is the one the caller will not find
                 for f in frames:
                     if f.pts is not None:
                         yield f.pts, f
-        except _errors():
+        except self.errors:
             return  # the container is damaged from here on
 
     def _seek(self, pts: int) -> None:
@@ -96,7 +97,7 @@ class _Decoder:
         start = int(self.keyframes[max(k, 0)])
         try:
             self.container.seek(start, stream=self.stream, backward=True, any_frame=False)
-        except _errors():
+        except self.errors:
             self.container.seek(0, stream=self.stream, backward=True)
         self.stream.codec_context.flush_buffers()
         self.gen, self.pending, self.last = self._frames(), None, None
