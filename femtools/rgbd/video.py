@@ -139,7 +139,7 @@ def _index(path: Path):
         raise InputError(path, f"not a readable video ({exc})") from None
     with container:
         if not container.streams.video:
-            raise InputError(path, "holds no video stream")
+            raise InputError(path, "holds no video frames (no video stream)")
         s = container.streams.video[0]
         pts, keys = [], []
         try:
