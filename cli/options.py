@@ -274,13 +274,14 @@ def camera_options(f: Callable) -> Callable:
         ov = CameraOverride(intrinsics=intrinsics, fx=fx, fy=fy, cx=cx, cy=cy)
         return f(*args, camera=ov if ov else None, **kwargs)
 
-    helps = {"fx": "Focal length of the colour image, px of the image as read; --fy too unless given (default: "
-                   "from --intrinsics or the source)",
-             "fy": "Vertical focal length, px (default: --fx, else from --intrinsics or the source)",
-             "cx": "Principal point's column, px (default: from --intrinsics or the source)",
-             "cy": "Principal point's row, px (default: from --intrinsics or the source)"}
+    # --fy, --cx and --cy are left out of --help (fit's everyday flags are capped) and named by --fx's help
+    helps = {"fx": "Focal length of the colour image, px of the image as read; --fy, --cx, --cy (px) set the others, "
+                   "fy = fx unless given (default: from --intrinsics or the source).",
+             "fy": "Vertical focal length, px (default: --fx).",
+             "cx": "Principal point's column, px.", "cy": "Principal point's row, px."}
     for name in ("cy", "cx", "fy", "fx"):
-        wrapper = click.option(f"--{name}", type=float, default=None, metavar="PX", help=helps[name] + ".")(wrapper)
+        wrapper = click.option(f"--{name}", type=float, default=None, metavar="PX", help=helps[name],
+                               hidden=name != "fx")(wrapper)
     return click.option("--intrinsics", type=click.Path(path_type=Path, dir_okay=False), default=None,
                         help="Colour camera, Open3D PinholeCameraIntrinsic JSON, scaled to images of the same aspect "
                              "(default: the source's; a photo's from EXIF, else a 28 mm equivalent view).")(wrapper)
