@@ -293,3 +293,13 @@ def test_a_bad_focal_flag_is_one_line_and_exit_2(small_build, tmp_path):
     photo = _save(tmp_path / "a.png")
     r = _cli("fit", small_build, photo, tmp_path / "out", "--fx", "-5")
     assert r.exit_code == 2 and "--fx: must be a positive finite number of pixels" in r.output, r.output
+
+
+def test_batch_jobs_take_the_camera_keys():
+    from femtools.batch.kinds import DEFAULT_KINDS
+
+    for kind in ("fit", "track"):
+        allowed = DEFAULT_KINDS[kind].allowed
+        assert {"intrinsics", "fx", "fy", "cx", "cy"} <= set(allowed)
+    assert CameraOverride.from_job({"frame": "x"}) is None
+    assert CameraOverride.from_job({"fx": 700, "intrinsics": "cam.json"}) == CameraOverride(intrinsics="cam.json", fx=700)
