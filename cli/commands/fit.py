@@ -9,7 +9,7 @@ import click
 from femtools.fitting.fit import FitOptions
 from femtools.fitting.fit_stage import EXIT_DIVERGED, EXIT_UNRELIABLE, fit_stage
 from femtools_cli.errors import handle_errors
-from femtools_cli.options import OptionsCommand, dataclass_options, set_options, stage_options
+from femtools_cli.options import OptionsCommand, camera_options, dataclass_options, set_options, stage_options
 from femtools_cli.progress import progress_bar
 from femtools_cli.summary import echo_result
 
@@ -29,17 +29,19 @@ FLAGS = ("level_schedule", "image_widths", "rounds", "iterations_per_round", "us
               help="Landmark file (.pts, .csv, .json) replacing the frame's own (ibug68 or inner49_contour17).")
 @click.option("--frame-index", type=int, default=None,
               help="Frame number within FRAME when it is a sequence (default: its first frame).")
+@camera_options
 @dataclass_options(FitOptions, flags=FLAGS)
 @set_options(FitOptions, flags=FLAGS)
 @handle_errors
 def command(build_dir: Path | None, frame: Path | None, out_dir: Path | None, landmarks: Path | None,
-            frame_index: int | None, overrides: tuple, show_options: bool, **kwargs) -> None:
+            frame_index: int | None, overrides: tuple, show_options: bool, camera=None, **kwargs) -> None:
     """Fit the model of the finished build in BUILD_DIR to one frame of FRAME.
 
     FRAME is a generic RGB-D folder (intrinsics.json, color/, depth/), a Biwi sequence folder, a
-    FaceWarehouse .poses file or a folder of photos: without --frame-index, all the photos of one
-    person are fitted jointly (one identity and albedo; pose, expression and lighting per photo;
-    OUT_DIR/photos.json, identity.obj, albedo.npy, meshes/, docs/inputs.md). Without depth (or with --no-use-depth) the fit uses landmarks,
+    FaceWarehouse .poses file, a TUM RGB-D folder, a RealSense .bag, a photo (colour only: no depth
+    term), a video, or a folder of photos: without --frame-index, all the photos of one person are
+    fitted jointly (one identity and albedo; pose, expression and lighting per photo; OUT_DIR/photos.json,
+    identity.obj, albedo.npy, meshes/; docs/inputs.md). Without depth (or with --no-use-depth) the fit uses landmarks,
     contours, priors and colour only. Writes OUT_DIR/fit.json, parameters.npz, the textured mesh
     fit.obj (+ .mtl, .png), shaded.png, options.json and the report OUT_DIR/qa/index.html. A
     diverged fit is written, marked "diverged", and the command exits with status 4; an unreliable
@@ -51,11 +53,13 @@ def command(build_dir: Path | None, frame: Path | None, out_dir: Path | None, la
                             usage="femtools fit needs BUILD_DIR FRAME OUT_DIR (or --show-options)")
     if options is None:
         return
-    if frame_index is None and frame is not None and _is_image_folder(frame):
-        return _fit_photos(build_dir, frame, out_dir, options, landmarks)
+    from femtools.rgbd.photos import is_image_folder
+
+    if frame_index is None and frame is not None and is_image_folder(frame):
+        return _fit_photos(build_dir, frame, out_dir, options, landmarks, camera)
     with progress_bar("fit") as update:
         r = fit_stage(build_dir, frame, out_dir, options, frame_index=frame_index, landmarks=landmarks,
-                      progress=update)
+                      camera=camera, progress=update)
     echo_result("fit", r, report=r.paths.get("report"))
     if r.fit.diverged:
         click.echo(f"fit: error: the fit diverged ({r.fit.reason}); see {r.paths['record']}", err=True)
@@ -66,16 +70,8 @@ def command(build_dir: Path | None, frame: Path | None, out_dir: Path | None, la
         raise SystemExit(EXIT_UNRELIABLE)
 
 
-def _is_image_folder(path: Path) -> bool:
-    """Whether FRAME is a folder of photos (:func:`femtools.rgbd.photos.is_image_folder`)."""
-    try:
-        from femtools.rgbd.photos import is_image_folder
-    except ImportError:  # the photo-folder reader is not installed in this tree: no folder is one
-        return False
-    return bool(is_image_folder(path))
-
-
-def _fit_photos(build_dir: Path, photos: Path, out_dir: Path, options: FitOptions, landmarks: Path | None) -> None:
+def _fit_photos(build_dir: Path, photos: Path, out_dir: Path, options: FitOptions, landmarks: Path | None,
+                camera) -> None:
     """Every photo of the folder jointly (:func:`femtools.tracking.photos_stage.fit_photos_stage`)."""
     from femtools.tracking.photos import photos_options_from_fit
     from femtools.tracking.photos_stage import EXIT_DIVERGED as PHOTOS_DIVERGED
@@ -83,7 +79,7 @@ def _fit_photos(build_dir: Path, photos: Path, out_dir: Path, options: FitOption
 
     with progress_bar("fit") as update:
         r = fit_photos_stage(build_dir, photos, out_dir, photos_options_from_fit(options), landmarks=landmarks,
-                             progress=update)
+                             camera=camera, progress=update)
     echo_result("fit", r, report=r.paths.get("report"))
     if r.status != "ok":
         click.echo(f"fit: error: the joint fit of the photos diverged; see {r.paths['record']}", err=True)

@@ -123,7 +123,9 @@ def fit_identity_first(level, frame, options, *, build=None) -> Identity:
 
         from ..fitting.fit import FitOptions, fit_frame
 
-        fo = FitOptions(appearance=_replace(FitOptions().appearance, order=options.appearance.order))
+        # a colour-only source (photo, video) has no depth to lose: its fit is not unreliable for that
+        fo = FitOptions(appearance=_replace(FitOptions().appearance, order=options.appearance.order),
+                        use_depth=not getattr(frame, "color_only", False))
         r = fit_frame(build, frame, fo)
         info = {"landmark_rms_px": r.landmark_rms_px, "depth_rms_mm": r.depth_rms_mm, "status": r.status,
                 "reason": r.reason, "warnings": list(r.warnings), "levels": [lv.level for lv in r.levels]}

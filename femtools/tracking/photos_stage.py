@@ -67,14 +67,14 @@ class PhotosStageResult(StageResult):
         return {"status": self.status, **self.result.summary(), "warnings": list(self.warnings)}
 
 
-def _frames(photos, landmarks):
+def _frames(photos, landmarks, camera=None):
     """Every photo as a Frame (decoded now: an unreadable one stops the stage, naming its file)."""
     from ..rgbd.frame import Frame
 
     if isinstance(photos, (str, os.PathLike)):
         from ..rgbd.open import open_sequence
 
-        seq = open_sequence(photos, landmarks=landmarks)
+        seq = open_sequence(photos, landmarks=landmarks, camera=camera)
         if len(seq) == 0:
             raise InputError(photos, "holds no photos")
         return [seq[i] for i in range(len(seq))]
@@ -85,7 +85,7 @@ def _frames(photos, landmarks):
 
 
 def fit_photos_stage(build, photos, out_dir: str | os.PathLike, options: PhotosOptions | None = None, *,
-                     landmarks: str | os.PathLike | None = None,
+                     landmarks: str | os.PathLike | None = None, camera=None,
                      progress: Callable[..., None] | None = None) -> PhotosStageResult:
     """Fit one identity and albedo to every photo of a folder and write the outputs (module docstring).
 
@@ -100,6 +100,8 @@ def fit_photos_stage(build, photos, out_dir: str | os.PathLike, options: PhotosO
     options : PhotosOptions, optional
     landmarks : path-like, optional
         A landmark file (by frame number) replacing the folder's own.
+    camera : CameraOverride or Camera, optional
+        The photos' camera instead of their EXIF or default one (:func:`femtools.rgbd.open.open_sequence`).
     progress : callable(done, total, label), optional
 
     Raises
@@ -117,7 +119,7 @@ def fit_photos_stage(build, photos, out_dir: str | os.PathLike, options: PhotosO
             from ..fitting.build import FULL, load_fit_build
 
             fb = build if hasattr(build, "levels") else load_fit_build(build, levels=[o.level, FULL])
-            frames = _frames(photos, landmarks)
+            frames = _frames(photos, landmarks, camera)
             run.inputs.update(build=fb.directory)
             if isinstance(photos, (str, os.PathLike)):
                 run.inputs.update(photos=photos)
