@@ -20,7 +20,8 @@ landmarks, by what the path holds. The fit, track and batch stages all open thei
   ``landmarks.csv|json``, or an iBUG ``.pts`` named like each photo (``img.jpg``, ``img.pts``)
   beside it or in ``landmarks/``;
 - a video file (``.mp4 .mov .avi .mkv .m4v .webm``; :func:`femtools.rgbd.video.read_video`),
-  colour only, with the landmarks given.
+  colour only, with the landmarks given or its ``<stem>.landmarks.csv|json`` beside it, and the
+  camera of its ``<stem>.intrinsics.json`` when there is one.
 
 Every source takes a ``camera`` (:mod:`femtools.rgbd.camera_options`) replacing its colour camera.
 
@@ -191,6 +192,26 @@ def _photo_sequence(seq, files, given, marks):
     return with_landmarks(seq, marks.track), marks
 
 
+def _open_video(p: Path, given, marks):
+    """A video with its sidecars: ``<stem>.intrinsics.json`` (its camera, Open3D's JSON) and
+    ``<stem>.landmarks.csv|json`` (its landmarks by frame number), as ``synth-frames --format mp4``
+    writes them beside ``<stem>.mp4``; landmarks given replace the sidecar's."""
+    from ..geometry.camera import Camera
+    from .landmarks2d import read_landmarks2d
+    from .video import read_video
+
+    intrinsics = p.with_name(p.stem + ".intrinsics.json")
+    seq = read_video(p, camera=Camera.read(intrinsics) if intrinsics.is_file() else None,
+                     camera_source=f"from {intrinsics.name}")
+    if marks is None:
+        for suffix in (".landmarks.csv", ".landmarks.json"):
+            own = p.with_name(p.stem + suffix)
+            if own.is_file():
+                marks = _Marks(read_landmarks2d(own, max_missing=1.0))
+                break
+    return (with_landmarks(seq, marks.track) if marks is not None else seq), marks
+
+
 def _open(p: Path, given):
     """``(sequence, _Marks or None)`` of any layout; ``given``: the LandmarkTrack given, or None."""
     marks = _Marks(given) if given is not None else None
@@ -214,10 +235,7 @@ def _open(p: Path, given):
         seq = read_image_folder(p)
         return _photo_sequence(seq, seq.files, given, marks)
     if is_video_file(p):
-        from .video import read_video
-
-        seq = read_video(p)
-        return (with_landmarks(seq, given) if given is not None else seq), marks
+        return _open_video(p, given, marks)
     if p.is_file():
         if p.suffix.lower() != ".poses":
             raise InputError(p, f"is a file femtools does not read; it reads photos ({', '.join(_image_suffixes())}), "

@@ -170,7 +170,7 @@ def _numbers(pts: np.ndarray, time_base: Fraction, rate: Fraction | None) -> np.
     return n
 
 
-def read_video(path: str | os.PathLike, *, camera: Camera | None = None) -> FrameSequence:
+def read_video(path: str | os.PathLike, *, camera: Camera | None = None, camera_source: str = "given") -> FrameSequence:
     """A video file as a lazy sequence of colour-only frames (module docstring).
 
     Parameters
@@ -179,6 +179,8 @@ def read_video(path: str | os.PathLike, *, camera: Camera | None = None) -> Fram
         MP4, MOV, AVI, MKV, M4V or WebM (anything FFmpeg decodes).
     camera : Camera, optional
         The colour camera (its size must be the video's); default: the default field of view.
+    camera_source : str
+        Where ``camera`` came from, as the fit's summary says it (``ColorFrame.camera_source``).
 
     Returns
     -------
@@ -205,7 +207,7 @@ def read_video(path: str | os.PathLike, *, camera: Camera | None = None) -> Fram
     decoder = _Decoder(path, keys)
     if camera is not None and camera.shape != (height, width):
         raise InputError(path, f"video is {width}x{height} but the camera given is {camera.width}x{camera.height}")
-    how = "given" if camera is not None else \
+    how = camera_source if camera is not None else \
         f"default field of view ({DEFAULT_FOCAL_35MM:g} mm equivalent; a video records no focal length)"
 
     def load(n: int) -> ColorFrame:
