@@ -139,6 +139,11 @@ class FitResult:
         status ``unreliable`` (unless ``diverged``).
     checks : dict
         The figures the checks measured (``depth_ratio``, ``depth_face_share``, ``color_std``, ...).
+    focal : FocalEstimate or None
+        With ``estimate_focal``: the estimated focal length, its uncertainty and whether the fit
+        used it (:mod:`.focal`); ``camera`` is then the camera the fit ran in. Its note (the
+        fall-back, or a frame with depth) is the last of ``warnings`` and leaves the status as
+        it is: the fit is then that without the option.
     """
 
     R: np.ndarray
@@ -157,6 +162,7 @@ class FitResult:
     depth_rms_mm: float = float("nan")
     warnings: tuple = ()
     checks: dict = field(default_factory=dict)
+    focal: object = None
 
     @property
     def diverged(self) -> bool:
@@ -180,11 +186,14 @@ class FitResult:
 
     def summary(self) -> dict:
         """JSON-ready headline figures."""
-        return {"status": self.status, "reason": self.reason, "active_terms": list(self.active_terms),
-                "levels": [lv.level for lv in self.levels], "seconds": round(self.seconds, 4),
-                "landmark_rms_px": self.landmark_rms_px, "depth_rms_mm": self.depth_rms_mm,
-                "sh_order": None if self.sh is None else int(round(np.sqrt(len(self.sh)))) - 1,
-                "checks": dict(self.checks)}
+        out = {"status": self.status, "reason": self.reason, "active_terms": list(self.active_terms),
+               "levels": [lv.level for lv in self.levels], "seconds": round(self.seconds, 4),
+               "landmark_rms_px": self.landmark_rms_px, "depth_rms_mm": self.depth_rms_mm,
+               "sh_order": None if self.sh is None else int(round(np.sqrt(len(self.sh)))) - 1,
+               "checks": dict(self.checks)}
+        if self.focal is not None:
+            out["focal"] = self.focal.summary()
+        return out
 
 
 def check_frame(frame, *, min_landmarks: int = 6) -> None:
@@ -282,6 +291,9 @@ def fit_frame(build: FitBuild, frame, options: FitOptions | None = None, *, prog
     plan = _plan(build, frame, o)
     # before any work: depth in another unit is refused, depth far from the landmarks' face warned of
     checks, warnings = depth_scale(plan.levels[0].model, plan.levels[0].semantics, frame, o.checks)
+    focal, focal_notes = None, []
+    if o.estimate_focal:  # the whole fit then runs in the estimated camera (or falls back to the frame's)
+        frame, focal, focal_notes = _focal(plan, frame, o)
     state = {"prev": None, "sh": None, "c": None}
     out, images, active, dropped = _fit_levels(plan, frame, o, state, progress)
     status, reason, lm, d = _status(out, o, frame.color_camera)
@@ -290,13 +302,14 @@ def fit_frame(build: FitBuild, frame, options: FitOptions | None = None, *, prog
     warnings += more
     if warnings and status != "diverged":
         status, reason = "unreliable", "; ".join(warnings)
+    warnings += focal_notes
     last = out[-1].last
     order = ("landmarks", "contours", "depth", "prior_id", "prior_exp", "lighting", "albedo", "photometric")
     return FitResult(R=np.array(last.R), t=np.array(last.t), alpha=np.array(last.alpha), beta=np.array(last.beta),
                      sh=state["sh"], albedo_coeffs=state["c"], levels=tuple(out), status=status, reason=reason,
                      active_terms=tuple(n for n in order if n in active), camera=frame.color_camera,
                      seconds=time.perf_counter() - t_start, landmark_rms_px=lm, depth_rms_mm=d,
-                     warnings=tuple(warnings), checks=checks)
+                     warnings=tuple(warnings), checks=checks, focal=focal)
 
 
 @dataclass(frozen=True, eq=False)
@@ -423,11 +436,7 @@ def _fit_level(i, name, level, fr, o: FitOptions, state: dict, *, appearance: bo
 
     timings = {"pyramid": t_pyramid}
     prev = state["prev"]
-    s1 = LandmarksDepthOptions(terms=o.terms, use_depth=o.use_depth, rounds=int(o.per_level("rounds", i)),
-                               iterations_per_round=int(o.per_level("iterations_per_round", i)),
-                               iterations_no_depth=o.iterations_no_depth,
-                               # a warm start is within a millimetre or two: no coarse rejection rounds
-                               coarse_distance_mm=o.coarse_distance_mm if prev is None else ())
+    s1 = _stage1_options(o, i, warm=prev is not None)
     t0 = time.perf_counter()
     st1 = _stage1(level, fr, s1, prev)
     timings["stage1"] = time.perf_counter() - t0
@@ -457,6 +466,45 @@ def _fit_level(i, name, level, fr, o: FitOptions, state: dict, *, appearance: bo
                   stage1=st1, appearance=app, photometric=photo, timings=timings)
     state["prev"] = lf.last
     return lf
+
+
+def _stage1_options(o: FitOptions, i: int, *, warm: bool) -> LandmarksDepthOptions:
+    """Stage 1's options at level ``i`` of the schedule."""
+    return LandmarksDepthOptions(terms=o.terms, use_depth=o.use_depth, rounds=int(o.per_level("rounds", i)),
+                                 iterations_per_round=int(o.per_level("iterations_per_round", i)),
+                                 iterations_no_depth=o.iterations_no_depth,
+                                 # a warm start is within a millimetre or two: no coarse rejection rounds
+                                 coarse_distance_mm=() if warm else o.coarse_distance_mm)
+
+
+def _focal(plan: _Plan, frame, o: FitOptions) -> tuple:
+    """``(frame, FocalEstimate, notes)``: the frame in the estimated camera when the estimate is
+    used, else the frame as it came, with a note saying why (a frame with depth, an estimate the
+    images do not fix).
+
+    The estimate (:func:`.focal.estimate_focal`) is a stage 1 on the schedule's finest level and
+    its image: a coarse level's landmark vertices lie up to millimetres from the full model's,
+    which the focal absorbs (BENCHMARKS.md, "fit: estimating the focal length"); without depth
+    that stage touches only the landmarks' rows.
+    """
+    from dataclasses import replace
+
+    from .focal import FocalEstimate, estimate_focal, focal_camera
+    from .frame_pyramid import downsample_frame
+
+    cam = frame.color_camera
+    if np.isfinite(frame.depth).any():
+        note = ("estimate_focal ignored: the frame's depth fixes the focal length (fit with use_depth off to "
+                "estimate it)")
+        return frame, FocalEstimate(start_px=cam.fx, estimate_px=float("nan"), std_log=float("nan"), used=False,
+                                    note=note), [note]
+    est = estimate_focal(plan.levels[-1], downsample_frame(frame, plan.scales[-1]),
+                         _stage1_options(o, len(plan.levels) - 1, warm=False), max_rel_std=o.focal_max_rel_std,
+                         full_camera=cam)
+    if not est.used:
+        return frame, est, [f"the focal length was not estimated ({est.note}): the fit keeps the frame's "
+                            f"{est.start_px:.1f} px"]
+    return replace(frame, color_camera=focal_camera(cam, np.log(est.estimate_px / est.start_px))), est, []
 
 
 def _stage1(level, frame, options: LandmarksDepthOptions, prev: StageFit | None) -> StageFit:

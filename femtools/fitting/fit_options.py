@@ -43,6 +43,12 @@ class FitOptions:
                    "level): level names, or first / last; empty: none")
     use_depth: bool = opt(True, "fit the depth term when the frame has depth (false: landmarks, contours, priors "
                                 "and colour only, as eos and face3d)")
+    estimate_focal: bool = opt(
+        False, "without depth, fit the focal length (fx, fy scaled together) in a stage 1 on the finest level, then "
+               "fit in that camera; with depth it is ignored (the depth fixes it), with a warning")
+    focal_max_rel_std: float = opt(
+        0.15, "estimate_focal: keep the frame's own focal when the estimate's relative standard deviation (from the "
+             "Gauss-Newton matrix) exceeds this, as on near-frontal faces", gt=0)
     terms: FitTermsOptions = opt(FitTermsOptions(), "weights and robustness of the landmark, contour, depth and "
                                                     "prior terms (stages 1 and 5)")
     coarse_distance_mm: tuple[float, ...] = opt(
@@ -86,6 +92,8 @@ class FitOptions:
                     raise OptionsError(f"{name} names {', '.join(sorted(extra))}, not in level_schedule")
         elif len(self.level_schedule) > 1:
             raise OptionsError("level_schedule: auto stands alone")
+        if not self.focal_max_rel_std > 0:
+            raise OptionsError("focal_max_rel_std must be > 0")
         if not self.occlusion_mm >= 0:
             raise OptionsError("occlusion_mm must be >= 0 (0: off)")
         if self.appearance_max_pixels < 100 or not (self.max_landmark_rms_px > 0 and self.max_depth_rms_mm > 0):

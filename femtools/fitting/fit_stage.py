@@ -67,6 +67,7 @@ def fit_record(r: FitResult, frame, build_dir: str) -> dict:
                   "has_depth": bool(np.isfinite(frame.depth).any())},
         "build_dir": build_dir,
         "camera": r.camera.to_json(),
+        **({"focal": r.focal.summary()} if r.focal is not None else {}),
         "parameters": {"R": _vec(r.R), "rotvec": _vec(matrix_rotvec(r.R)), "t_mm": _vec(r.t),
                        "alpha": _vec(r.alpha), "beta": _vec(r.beta), "sh": _vec(r.sh),
                        "albedo_coeffs": _vec(r.albedo_coeffs)},
@@ -141,6 +142,10 @@ def fit_stage(build, frame, out_dir: str | os.PathLike, options: FitOptions | No
         if r.diverged:
             run.warnings.append(f"the fit diverged: {r.reason}")
         run.warnings.extend(r.warnings)
+        if r.focal is not None and r.focal.used:  # the mesh's render and the report in the estimated camera
+            from dataclasses import replace
+
+            f = replace(f, color_camera=r.camera)
         with run.step("mesh"):
             paths = _write_mesh(run.tmp, b, r, f)
         with run.step("report"):

@@ -152,6 +152,9 @@ class StageFit:
         the last round's. A fit started from this one (tracking) starts from them.
     contour_changes : tuple of int
         Lines whose pick changed at each re-selection after the first.
+    focal : (float, float) or None
+        With ``estimate_focal``: ``s = log(f / f0)`` at the end (``f0`` the frame camera's) and
+        its standard deviation (:func:`.focal.focal_std`); None otherwise.
     """
 
     R: np.ndarray
@@ -175,6 +178,7 @@ class StageFit:
     contour_rms_px: float = float("nan")
     contour_vertices: np.ndarray | None = None
     contour_changes: tuple = ()
+    focal: tuple | None = None
 
     @property
     def pose(self) -> Pose:
@@ -224,10 +228,12 @@ class _Rounds:
     ``make_problem``): the depth pairs and contour picks at the current parameters, then the
     :class:`~.energies.FrameProblem` at them. ``timings`` gathers ``associate`` and ``contours``."""
 
-    def __init__(self, model, frame, L, semantics, o: LandmarksDepthOptions, init, has_depth: bool, timings: dict):
+    def __init__(self, model, frame, L, semantics, o: LandmarksDepthOptions, init, has_depth: bool, timings: dict,
+                 focal: bool = False):
         from ..geometry.raycast import Renderer
 
         self.model, self.o, self.terms, self.has_depth, self.timings = model, o, o.terms, has_depth, timings
+        self.focal = focal
         self.cam = frame.color_camera
         self.lv = np.asarray(semantics.landmarks, np.int64)
         self.L = L
@@ -290,6 +296,10 @@ class _Rounds:
                                # GEMVs over ~66 rows, 3x faster in float32 (fits 0.02 mm from float64's)
                                widen_below=200 if self.has_depth else 0)
         self.active.update(problem.terms)
+        if self.focal:
+            from .focal import FocalProblem
+
+            return FocalProblem(problem)
         return problem
 
     def criteria(self) -> RoundsCriteria:
@@ -310,7 +320,7 @@ class _Rounds:
 
 
 def fit_landmarks_depth(model, frame, semantics, options: LandmarksDepthOptions | None = None, *,
-                        init: RigidInit | StageFit | None = None) -> StageFit:
+                        init: RigidInit | StageFit | None = None, estimate_focal: bool = False) -> StageFit:
     """Fit pose, ``alpha`` and ``beta`` to a frame's landmarks and depth (module docstring).
 
     Parameters
@@ -327,6 +337,9 @@ def fit_landmarks_depth(model, frame, semantics, options: LandmarksDepthOptions 
     options : LandmarksDepthOptions or None
     init : RigidInit or StageFit or None
         Start; None: :func:`.init.rigid_init`.
+    estimate_focal : bool
+        Fit the focal length too, as ``log(f / f0)`` from the frame camera's (:mod:`.focal`; a
+        frame without depth only): the result's ``focal``.
 
     Returns
     -------
@@ -336,6 +349,8 @@ def fit_landmarks_depth(model, frame, semantics, options: LandmarksDepthOptions 
     ------
     InputError
         Fewer than 6 valid inner landmarks, semantics of another mesh, no landmarks.
+    OptionsError
+        ``estimate_focal`` on a frame fitted with depth.
     """
     from ..solvers.lm import LMOptions
 
@@ -350,15 +365,18 @@ def fit_landmarks_depth(model, frame, semantics, options: LandmarksDepthOptions 
     if np.isfinite(L).all(axis=1).sum() < MIN_LANDMARKS:
         raise InputError(frame.source, f"fewer than {MIN_LANDMARKS} valid inner landmarks")
     has_depth = bool(o.use_depth and np.isfinite(frame.depth).any())
+    if estimate_focal and has_depth:
+        raise OptionsError("estimate_focal: the depth fixes the focal length; estimate it on a frame without depth")
     timings = {"init": 0.0, "associate": 0.0, "contours": 0.0, "solve": 0.0}
     rigid = None
     if init is None:
         rigid = init = rigid_init(model, frame, semantics, use_depth=has_depth)
         timings["init"] = rigid.seconds
-    rounds = _Rounds(model, frame, L, semantics, o, init, has_depth, timings)
+    rounds = _Rounds(model, frame, L, semantics, o, init, has_depth, timings, focal=estimate_focal)
     max_iter, ftol = (o.iterations_per_round, o.tol) if has_depth else (o.iterations_no_depth, o.tol_no_depth)
-    res = solve_rounds(rounds.associate, rounds.problem, pack(*_start(model, init)), criteria=rounds.criteria(),
-                       lm=LMOptions(max_iter=max_iter, ftol=ftol, xtol=o.tol, gtol=o.tol))
+    x0 = pack(*_start(model, init))
+    res = solve_rounds(rounds.associate, rounds.problem, np.append(x0, 0.0) if estimate_focal else x0,
+                       criteria=rounds.criteria(), lm=LMOptions(max_iter=max_iter, ftol=ftol, xtol=o.tol, gtol=o.tol))
     timings["solve"] = res.timings["solve"]
     if has_depth:
         converged, reason = res.settled, "converged" if res.settled else res.reason
@@ -367,6 +385,11 @@ def fit_landmarks_depth(model, frame, semantics, options: LandmarksDepthOptions 
     R, t, alpha, beta = unpack(res.x, model)
     rms = res.problem.block_rms(res.x)
     picks = res.correspondences.contours
+    focal = None
+    if estimate_focal:
+        from .focal import focal_std
+
+        focal = (float(res.x[-1]), focal_std(res.problem, res.x))
     return StageFit(R=R, t=np.array(t), alpha=np.array(alpha), beta=np.array(beta),
                     energy_history=res.energy_history, round_starts=res.round_starts, iterations=res.iterations,
                     rounds=res.rounds, converged=bool(converged), reason=reason,
@@ -376,4 +399,5 @@ def fit_landmarks_depth(model, frame, semantics, options: LandmarksDepthOptions 
                     n_depth_pairs=res.n_depth_pairs, landmark_rms_px=rms.get("landmarks", float("nan")),
                     depth_rms_mm=rms.get("depth", float("nan")), init=rigid, depth_pairs=res.correspondences.depth,
                     timings=timings, contour_rms_px=rms.get("contours", float("nan")),
-                    contour_vertices=None if picks is None else picks.copy(), contour_changes=res.contour_changes)
+                    contour_vertices=None if picks is None else picks.copy(), contour_changes=res.contour_changes,
+                    focal=focal)
