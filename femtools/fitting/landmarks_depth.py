@@ -319,6 +319,13 @@ class _Rounds:
                               stop_on_repeat=True, final_association=True)
 
 
+def _focal_result(res) -> tuple[float, float]:
+    """``(log(f / f0), its standard deviation)`` at the end of a fit with the focal unknown."""
+    from .focal import focal_std
+
+    return float(res.x[-1]), focal_std(res.problem, res.x)
+
+
 def fit_landmarks_depth(model, frame, semantics, options: LandmarksDepthOptions | None = None, *,
                         init: RigidInit | StageFit | None = None, estimate_focal: bool = False) -> StageFit:
     """Fit pose, ``alpha`` and ``beta`` to a frame's landmarks and depth (module docstring).
@@ -385,11 +392,6 @@ def fit_landmarks_depth(model, frame, semantics, options: LandmarksDepthOptions 
     R, t, alpha, beta = unpack(res.x, model)
     rms = res.problem.block_rms(res.x)
     picks = res.correspondences.contours
-    focal = None
-    if estimate_focal:
-        from .focal import focal_std
-
-        focal = (float(res.x[-1]), focal_std(res.problem, res.x))
     return StageFit(R=R, t=np.array(t), alpha=np.array(alpha), beta=np.array(beta),
                     energy_history=res.energy_history, round_starts=res.round_starts, iterations=res.iterations,
                     rounds=res.rounds, converged=bool(converged), reason=reason,
@@ -400,4 +402,4 @@ def fit_landmarks_depth(model, frame, semantics, options: LandmarksDepthOptions 
                     depth_rms_mm=rms.get("depth", float("nan")), init=rigid, depth_pairs=res.correspondences.depth,
                     timings=timings, contour_rms_px=rms.get("contours", float("nan")),
                     contour_vertices=None if picks is None else picks.copy(), contour_changes=res.contour_changes,
-                    focal=focal)
+                    focal=_focal_result(res) if estimate_focal else None)
