@@ -154,9 +154,8 @@ def fit_stage(build, frame, out_dir: str | os.PathLike, options: FitOptions | No
             run.warnings.append(f"the fit diverged: {r.reason}")
         run.warnings.extend(r.warnings)
         if r.focal is not None and r.focal.used:  # the mesh's render and the report in the estimated camera
-            from dataclasses import replace
-
-            f = replace(f, color_camera=r.camera)
+            same = f.depth_camera == f.color_camera  # a colour-only frame's all-NaN depth is in its colour camera
+            f = replace(f, color_camera=r.camera, depth_camera=r.camera if same else f.depth_camera)
         with run.step("mesh"):
             paths = _write_mesh(run.tmp, b, r, f)
         with run.step("report"):
