@@ -51,6 +51,7 @@ import numpy as np
 
 from ..errors import InputError, NoDataError, OptionsError
 from ..options import opt
+from ..rgbd.detect import DetectOptions
 from .appearance import AppearanceOptions
 from .build import FULL, FitBuild, level_key
 from .checks import FitChecksOptions
@@ -109,6 +110,7 @@ class FitOptions:
     max_depth_rms_mm: float = opt(3.0, "a fit whose final depth RMS exceeds this (mm) is diverged", gt=0)
     checks: FitChecksOptions = opt(FitChecksOptions(), "when the data disagree (the depth with the landmarks, "
                                                        "the colour without face texture): the fit is unreliable")
+    detect: DetectOptions = opt(DetectOptions(), "landmarks found on the way: dlib's detector when the frame has none and none are given")
 
     def __post_init__(self):
         if not self.level_schedule:

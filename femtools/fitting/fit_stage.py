@@ -5,6 +5,12 @@ The output's files and its reader are :mod:`.artifacts` (:data:`~.artifacts.FIT_
 level, timings), ``parameters.npz``, the fitted mesh (textured OBJ, or a coloured PLY), the shaded
 render and the report in ``qa/``.
 
+A frame without landmarks, when none are given, gets them from dlib's detector
+(``options.detect``, :func:`femtools.rgbd.detect.detect_face`; the ``detect`` extra): they are
+written to ``landmarks.csv`` (with the detector's name and versions in its comment lines), and
+``fit.json`` records ``"landmarks": {"detected": true, ...}``. Without the extra, or with
+``detect.enabled`` off, such a frame is refused as before.
+
 A diverged fit is written all the same (for inspection) with ``"status": "diverged"`` in
 ``fit.json`` and the result; the CLI then exits with status 4. An unreliable one (a term asked
 for dropped out, or the data disagree: :mod:`.checks`) likewise with ``"status": "unreliable"``
@@ -30,6 +36,8 @@ from .fit import FitOptions, FitResult, fit_frame
 __all__ = ["FitStageResult", "fit_stage", "fit_record", "fit_job", "EXIT_DIVERGED", "EXIT_UNRELIABLE"]
 
 STEPS = ("read", "fit", "mesh", "report")
+#: the landmarks detected on the way (module docstring), written beside the fit
+LANDMARKS_FILE = "landmarks.csv"
 #: Exit status of ``femtools fit`` for a diverged fit (the record is written, marked diverged).
 EXIT_DIVERGED = 4
 #: Exit status of ``femtools fit`` for an unreliable fit (written, marked unreliable, with its warnings).
@@ -42,9 +50,12 @@ class FitStageResult(StageResult):
 
     fit: FitResult
     paths: dict
+    landmarks: dict | None = None
 
     def summary(self) -> dict:
         s = self.fit.summary()
+        if self.landmarks is not None:
+            s["landmarks"] = _landmarks_line(self.landmarks)
         s["timings_s"] = {lv.level: round(sum(lv.timings.values()), 4) for lv in self.fit.levels}
         if self.warnings:
             s["warnings"] = list(self.warnings)
@@ -76,6 +87,46 @@ def fit_record(r: FitResult, frame, build_dir: str) -> dict:
         "levels": [lv.summary() for lv in r.levels],
         "energies": energy_record(r),
     })
+
+
+def _landmarks_line(rec: dict) -> str:
+    """The summary's line on the landmarks: where they came from."""
+    if not rec.get("detected"):
+        return "given"
+    return (f"detected by dlib {rec['dlib']} ({rec['predictor']}) in {rec['seconds']:.2f} s, face box "
+            f"{rec['box'][2] - rec['box'][0]:.0f} px: {rec['file']}")
+
+
+def _detect(f, o: FitOptions, given) -> tuple:
+    """``(frame, record)``: the frame with detected landmarks when it has none, none were given,
+    detection is on and the extra installed (module docstring); else ``(f, None)``, and a frame
+    without landmarks is refused by the fit as before."""
+    if f.landmarks is not None or given is not None or not o.detect.enabled:
+        return f, None
+    import time
+
+    from ..rgbd.detect import DetectorNotInstalledError, detect_face, detector_info, image_source
+
+    t0 = time.perf_counter()
+    try:
+        info = detector_info()
+    except DetectorNotInstalledError:
+        return f, None  # fit_frame's refusal names the landmark options and the extra
+    found = detect_face(f.rgb, o.detect, source=image_source(f))
+    rec = {"detected": True, **info, "file": LANDMARKS_FILE, "scheme": "ibug68",
+           "box": [round(float(v), 2) for v in found.box], "score": round(found.score, 4),
+           "image_size": [int(f.rgb.shape[1]), int(f.rgb.shape[0])],
+           "seconds": round(time.perf_counter() - t0, 4)}
+    return f.with_landmarks(found.points, "ibug68"), rec
+
+
+def _write_landmarks(tmp: Path, f, rec: dict) -> None:
+    from ..rgbd.detect import landmark_comments
+    from ..rgbd.landmarks2d import LandmarkTrack, write_landmarks_csv
+
+    track = LandmarkTrack(frames=np.array([f.index]), points=np.asarray(f.landmarks)[None], scheme="ibug68",
+                          source=LANDMARKS_FILE)
+    write_landmarks_csv(tmp / LANDMARKS_FILE, track, comments=landmark_comments(rec))
 
 
 def _open_inputs(build, frame, frame_index, landmarks):
@@ -118,15 +169,16 @@ def fit_stage(build, frame, out_dir: str | os.PathLike, options: FitOptions | No
     frame_index : int, optional
         Frame number within the source (default: its first frame).
     landmarks : path-like, optional
-        A landmark file (``.pts``, ``.csv``, ``.json``) replacing the frame's own.
+        A landmark file (``.pts``, ``.csv``, ``.json``) replacing the frame's own; without one, a
+        frame that has none gets them from the detector (module docstring).
     progress : callable(done, total, label), optional
 
     Raises
     ------
     InputError
         A build without pyramid or semantics (naming what to run), a frame without landmarks (with
-        the detector's install hint), too few valid landmarks, a face outside the image. Nothing
-        is written then.
+        the detector's install hint), too few valid landmarks, a face outside the image; no face
+        found, or one too small (naming the image). Nothing is written then.
     """
     with run_stage("fit", out_dir, options, FitOptions, marker=FIT_JSON, what="fit output", steps=STEPS,
                    progress=progress) as run:
@@ -136,6 +188,10 @@ def fit_stage(build, frame, out_dir: str | os.PathLike, options: FitOptions | No
             run.inputs.update(build=b.directory)
             if isinstance(frame, (str, os.PathLike)):
                 run.inputs.update(frame=frame)
+            f, detected = _detect(f, o, landmarks)
+        if detected is not None:
+            run.seconds["detect"] = detected["seconds"]
+            _write_landmarks(run.tmp, f, detected)
         with run.step("fit"):
             r = fit_frame(b, f, o)
         if r.diverged:
@@ -156,11 +212,15 @@ def fit_stage(build, frame, out_dir: str | os.PathLike, options: FitOptions | No
         rec = fit_record(r, f, run.record(b.directory))
         rec["warnings"] = list(run.warnings)
         rec["seconds_stage"] = dict(run.seconds)
+        rec["landmarks"] = detected if detected is not None else {"detected": False}
         write_json(run.tmp / FIT_JSON, rec)
     out = {k: run.final(v) for k, v in paths.items()}
     out.update(record=run.final(FIT_JSON), parameters=run.final(FIT_FILES["parameters"]),
                report=run.final(FIT_FILES["report"]))
-    return FitStageResult(out_dir=run.out_dir, seconds=run.seconds, warnings=tuple(run.warnings), fit=r, paths=out)
+    if detected is not None:
+        out["landmarks"] = run.final(LANDMARKS_FILE)
+    return FitStageResult(out_dir=run.out_dir, seconds=run.seconds, warnings=tuple(run.warnings), fit=r, paths=out,
+                          landmarks=detected)
 
 
 def _write_mesh(tmp: Path, b, r: FitResult, frame) -> dict:

@@ -9,6 +9,13 @@ commercial use). Fitting never needs the detector: it reads landmark files
 
 Output points are iBUG-68 in femtools' pixel convention (centre of pixel (0, 0) at (0, 0)),
 which is dlib's: its part coordinates are 0-based pixel indices.
+
+Landmarks on the way (``femtools fit`` / ``track`` on an input without landmarks,
+:class:`DetectOptions`): :func:`detect_face` searches the face box with the HOG detector on a copy
+of the image at most ``search_width`` px wide (the HOG search is what costs on a large photo), then
+places the 68 points with the shape predictor on the full-resolution image inside that box scaled
+back, so a 12 MP photo is searched as cheaply as a 640-wide one and its landmarks keep the full
+resolution. :mod:`.detect_sequence` reuses a box from frame to frame.
 """
 
 from __future__ import annotations
@@ -16,15 +23,68 @@ from __future__ import annotations
 import importlib.util
 import os
 import re
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from ..errors import FemtoolsError, InputError
+from ..options import opt
 
 __all__ = ["DetectorNotInstalledError", "LandmarkDetector", "detect_landmarks", "detect_folder", "DetectResult",
-           "INSTALL_HINT", "predictor_path"]
+           "INSTALL_HINT", "predictor_path", "DetectOptions", "FaceLandmarks", "detect_face", "detector_info",
+           "LICENCE_NOTE", "image_source", "landmark_comments", "NoFaceError"]
+
+#: what the 68-point model's licence allows (written into every landmark file the fit detects)
+LICENCE_NOTE = "the 68-point model is trained on iBUG 300-W, whose licence excludes commercial use"
+
+
+@dataclass(frozen=True, kw_only=True)
+class DetectOptions:
+    """Landmarks found on the way: when ``femtools fit`` / ``track`` detect them, and how."""
+
+    enabled: bool = opt(True, "detect iBUG-68 landmarks with dlib (femtools[detect]) when the input has none and "
+                              "none are given; false: such an input is refused, as without the extra")
+    upsample: int = opt(1, "times the HOG face search doubles its image first: each finds faces half as large "
+                           "and costs about four times more", min=0, max=3)
+    search_width: int = opt(640, "the face box is searched on a copy of the image at most this wide, px; the 68 "
+                                 "points are then placed on the full-resolution image", min=80)
+    min_face_px: int = opt(80, "smallest face box accepted, px of the original image (dlib's detector window); a "
+                               "smaller face is refused as too few pixels for the landmarks; 0: any", min=0)
+    box_reuse: bool = opt(True, "in a sequence, place each frame's landmarks in the box of the previous fit's "
+                                "projection instead of searching the whole frame (false: search every frame)")
+    min_overlap: float = opt(0.6, "a reused box is kept when the box of the landmarks found in it overlaps it by "
+                                  "at least this (intersection over union); else the whole frame is searched",
+                             gt=0, max=1)
+
+
+@dataclass(frozen=True, eq=False)
+class FaceLandmarks:
+    """One face's landmarks found by :func:`detect_face` (or a box reused by :mod:`.detect_sequence`).
+
+    Attributes
+    ----------
+    points : (68, 2) float64, px
+        iBUG-68, in the original image's pixels.
+    box : (4,) float64, px
+        The face box the predictor ran in: left, top, right, bottom (dlib's, scaled back).
+    method : str
+        ``search`` (HOG face search) or ``box`` (a box reused from the previous frame).
+    score : float
+        The HOG detector's score (NaN for a reused box).
+    seconds : float
+    """
+
+    points: np.ndarray
+    box: np.ndarray
+    method: str = "search"
+    score: float = float("nan")
+    seconds: float = 0.0
+
+    @property
+    def width(self) -> float:
+        return float(self.box[2] - self.box[0])
 
 INSTALL_HINT = "pip install 'femtools[detect]'   (dlib-bin + face-recognition-models)"
 _IMAGE = re.compile(r"\.(png|jpe?g)$", re.IGNORECASE)
@@ -32,6 +92,10 @@ _IMAGE = re.compile(r"\.(png|jpe?g)$", re.IGNORECASE)
 
 class DetectorNotInstalledError(FemtoolsError, ImportError):
     """The optional detector extra is not installed; the message says how to install it."""
+
+
+class NoFaceError(InputError):
+    """The detector found no face in an image, or only one too small for the landmarks."""
 
 
 def predictor_path() -> Path:
@@ -105,6 +169,173 @@ class LandmarkDetector:
         shape = self._predictor(img, face)
         return np.array([[shape.part(i).x, shape.part(i).y] for i in range(shape.num_parts)], dtype=np.float64)
 
+    def search(self, rgb, *, source: str | os.PathLike = "image", width: int = 640,
+               upsample: int | None = None) -> tuple[np.ndarray, float] | None:
+        """The most confident face box of ``rgb``, searched on a copy at most ``width`` px wide.
+
+        Parameters
+        ----------
+        rgb : (h, w, 3) float in [0, 1] or uint8
+        width : int
+            The search copy's largest width, px: the image is reduced by the smallest integer
+            factor that brings it there (:func:`_reduced`), and the box scaled back.
+        upsample : int, optional
+            Overrides :attr:`upsample`.
+
+        Returns
+        -------
+        (box, score) or None
+            ``box`` (4,) float64 left, top, right, bottom in ``rgb``'s px; None: no face.
+        """
+        small, k = _reduced(rgb, width, source)
+        rects, scores, _ = self._detector.run(small, self.upsample if upsample is None else int(upsample), 0.0)
+        if len(rects) == 0:
+            return None
+        # the most confident box, not the largest: on the astronaut the badge on her suit is a
+        # face of the same size with a tenth of the score
+        j = int(np.argmax(scores))
+        r = rects[j]
+        box = (np.array([r.left(), r.top(), r.right(), r.bottom()], dtype=np.float64) + 0.5) * k - 0.5
+        return box, float(scores[j])
+
+    def shape(self, rgb, box, *, source: str | os.PathLike = "image") -> np.ndarray:
+        """(68, 2) float64 px: the shape predictor in ``box`` (left, top, right, bottom px) of ``rgb``.
+
+        Only a crop around the box (padded by its size) is converted for dlib: the predictor reads
+        pixels near the box alone, and converting a 12 MP float image whole would cost more than
+        the prediction.
+        """
+        a = np.asarray(rgb)
+        h, w = a.shape[:2]
+        b = np.asarray(box, dtype=np.float64)
+        pad = max(b[2] - b[0], b[3] - b[1])
+        x0, y0 = int(max(0, np.floor(b[0] - pad))), int(max(0, np.floor(b[1] - pad)))
+        x1, y1 = int(min(w, np.ceil(b[2] + pad) + 1)), int(min(h, np.ceil(b[3] + pad) + 1))
+        if x1 <= x0 or y1 <= y0:
+            raise InputError(source, f"face box {b.round(1).tolist()} lies outside the {w}x{h} image")
+        crop = _to_uint8(a[y0:y1, x0:x1], source)
+        r = self._rect(*(int(round(v)) for v in (b[0] - x0, b[1] - y0, b[2] - x0, b[3] - y0)))
+        s = self._predictor(crop, r)
+        P = np.array([[s.part(i).x, s.part(i).y] for i in range(s.num_parts)], dtype=np.float64)
+        return P + [x0, y0]
+
+
+def _reduced(rgb, width: int, source) -> tuple[np.ndarray, int]:
+    """``rgb`` as uint8, reduced by the smallest integer factor ``k`` that makes it at most
+    ``width`` px wide (``k x k`` block means, the remainder cropped), and ``k``.
+
+    A strided area average (the k x k offsets summed, no copy of the whole image) rather than
+    Pillow: the frame is float64 and Pillow reduces only 8-bit or single-channel float images; the
+    sum over offsets reads every pixel once.
+    """
+    a = np.asarray(rgb)
+    w = a.shape[1] if a.ndim == 3 else 0
+    k = max(1, -(-w // int(width)))
+    if k == 1:
+        return _to_uint8(a, source), 1
+    if a.ndim != 3 or a.shape[2] != 3:
+        raise InputError(source, f"expected an (h, w, 3) RGB image, got shape {a.shape}")
+    h2, w2 = a.shape[0] // k, w // k
+    acc = np.zeros((h2, w2, 3), dtype=np.float64)
+    for i in range(k):
+        for j in range(k):
+            acc += a[i:h2 * k:k, j:w2 * k:k]
+    acc /= k * k
+    if a.dtype == np.uint8:
+        return np.rint(acc).astype(np.uint8), k
+    return _to_uint8(np.clip(acc, 0.0, 1.0), source), k
+
+
+def detector_info() -> dict:
+    """The detector's name and versions, as landmark files and records state them."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    dlib = _dlib()
+
+    def ver(name):
+        try:
+            return version(name)
+        except PackageNotFoundError:
+            return None
+
+    return {"detector": "dlib get_frontal_face_detector (HOG) + shape_predictor", "dlib": str(dlib.__version__),
+            "predictor": predictor_path().name, "face_recognition_models": ver("face-recognition-models"),
+            "licence": LICENCE_NOTE}
+
+
+def image_source(frame) -> str:
+    """The file to name for a frame's colour image: a generic folder's frame names its depth file
+    (``depth/000012.png``), so its ``color/`` image of the same stem is named instead."""
+    src = Path(str(frame.source))
+    if src.parent.name == "depth":
+        hits = sorted((src.parent.parent / "color").glob(src.stem + ".*"))
+        if hits:
+            return str(hits[0])
+    return str(frame.source)
+
+
+def landmark_comments(info: dict) -> dict:
+    """The comment lines of a detected ``landmarks.csv`` (:func:`~.landmarks2d.write_landmarks_csv`)."""
+    return {"detector": f"{info['detector']}, dlib {info['dlib']}, {info['predictor']} (face-recognition-models "
+                        f"{info['face_recognition_models']})", "licence": info["licence"]}
+
+
+def _box_text(box) -> str:
+    return f"{box[2] - box[0]:.0f} px wide at ({box[0]:.0f}, {box[1]:.0f})"
+
+
+def detect_face(rgb, options: DetectOptions | None = None, *, source: str | os.PathLike = "image",
+                detector: LandmarkDetector | None = None) -> FaceLandmarks:
+    """The 68 landmarks of the most confident face of ``rgb``: the box searched on a reduced copy
+    (``options.search_width``), the points placed at full resolution (module docstring).
+
+    When the search finds no face, it is repeated once on a copy twice as wide, upsampled once
+    more: a face found then but smaller than ``options.min_face_px`` is named as too small.
+
+    Parameters
+    ----------
+    rgb : (h, w, 3) float in [0, 1] or uint8
+    options : DetectOptions, optional
+    source : str or PathLike
+        The image file, named in error messages.
+    detector : LandmarkDetector, optional
+        One already loaded (loading the predictor takes a while); default: a shared one.
+
+    Raises
+    ------
+    DetectorNotInstalledError
+        Without the ``detect`` extra.
+    NoFaceError
+        No face found; a face smaller than ``min_face_px`` (its size and the size needed).
+    InputError
+        ``rgb`` is not an RGB image.
+    """
+    o = options if options is not None else DetectOptions()
+    d = detector if detector is not None else _shared()
+    t0 = time.perf_counter()
+    h, w = np.asarray(rgb).shape[:2]
+    found = d.search(rgb, source=source, width=o.search_width, upsample=o.upsample)
+    if found is None:
+        found = d.search(rgb, source=source, width=2 * o.search_width, upsample=o.upsample + 1)
+        if found is None:
+            k = max(1, -(-w // (2 * o.search_width)))
+            raise NoFaceError(source, f"no face found: dlib's HOG face detector found none in the {w}x{h} image "
+                                     f"(searched down to faces of about {80 * k / 2 ** (o.upsample + 1):.0f} px)")
+    box, score = found
+    if box[2] - box[0] < o.min_face_px:
+        raise NoFaceError(source, f"the face is too small for the landmark detector: its box is {_box_text(box)}, "
+                                 f"at least {o.min_face_px} px needed (detect_min_face_px); give landmarks or a "
+                                 "larger image of the face")
+    P = d.shape(rgb, box, source=source)
+    return FaceLandmarks(points=P, box=box, method="search", score=score, seconds=time.perf_counter() - t0)
+
+
+def _shared() -> LandmarkDetector:
+    global _DEFAULT
+    if _DEFAULT is None:
+        _DEFAULT = LandmarkDetector()
+    return _DEFAULT
+
 
 _DEFAULT: LandmarkDetector | None = None
 
@@ -119,10 +350,7 @@ def detect_landmarks(rgb, *, source: str | os.PathLike = "image") -> np.ndarray:
     InputError
         No face found, or ``rgb`` is not an RGB image.
     """
-    global _DEFAULT
-    if _DEFAULT is None:
-        _DEFAULT = LandmarkDetector()
-    pts = _DEFAULT(rgb, source=source)
+    pts = _shared()(rgb, source=source)
     if pts is None:
         raise InputError(source, "no face found")
     return pts

@@ -36,6 +36,7 @@ iBUG ``.pts`` (one image)::
 CSV (a sequence)::
 
     # scheme: ibug68                 optional comment line naming the scheme
+    # detector: dlib 20.0.1 ...      other comment lines (key: value), e.g. who made the points
     frame,x0,y0,x1,y1,...            header, k points
     12,301.5,220.25,...              one row per frame number; empty cell or nan = missing
 
@@ -334,12 +335,14 @@ def read_landmarks_csv(path: str | os.PathLike, *, scheme: str | None = None,
     return _track(frames, points, scheme, path, max_missing)
 
 
-def write_landmarks_csv(path: str | os.PathLike, track: LandmarkTrack) -> Path:
-    """Write ``track`` in the CSV format above (with the scheme comment), atomically."""
+def write_landmarks_csv(path: str | os.PathLike, track: LandmarkTrack, *, comments: dict | None = None) -> Path:
+    """Write ``track`` in the CSV format above (with the scheme comment), atomically; ``comments``
+    (key -> text, one line each) become ``# key: text`` lines after it, which readers skip."""
     from ..atomic import write_text
 
     k = track.points.shape[1]
-    out = [f"# scheme: {track.scheme}", ",".join(["frame"] + [f"{c}{i}" for i in range(k) for c in "xy"])]
+    notes = [f"# {key}: {' '.join(str(v).split())}" for key, v in (comments or {}).items() if key != "scheme"]
+    out = [f"# scheme: {track.scheme}", *notes, ",".join(["frame"] + [f"{c}{i}" for i in range(k) for c in "xy"])]
     for f, P in zip(track.frames, track.points):
         out.append(",".join([str(int(f))] + ["" if math.isnan(v) else repr(float(v)) for v in P.reshape(-1)]))
     return write_text(path, "\n".join(out) + "\n")

@@ -15,6 +15,7 @@ from ..fitting.appearance import AppearanceOptions
 from ..fitting.energies import FrameTermsOptions
 from ..fitting.landmarks_depth import LandmarksDepthOptions
 from ..options import check_fields, opt
+from ..rgbd.detect import DetectOptions
 from ..solvers.losses import LOSSES, Loss
 
 __all__ = ["TrackTermsOptions", "LostOptions", "TrackOptions"]
@@ -119,6 +120,7 @@ class TrackOptions:
     identity_fit: LandmarksDepthOptions = opt(LandmarksDepthOptions(), "landmarks + depth fit of the identity frames")
     appearance: AppearanceOptions = opt(AppearanceOptions(), "albedo and lighting fit of the identity frames "
                                                              "(its order is the per-frame lighting's)")
+    detect: DetectOptions = opt(DetectOptions(), "landmarks found on the way: dlib's detector on frames when the sequence has none")
 
     def __post_init__(self):
         from ..fitting.build import level_key

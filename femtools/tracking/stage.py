@@ -3,7 +3,10 @@
 Steps: ``read`` (the build's levels, the sequence and its landmarks), ``identity`` (K keyframes
 when asked; the first-frame identity is fitted by the tracker on the first trackable frame),
 ``track`` (every frame; optional meshes and the overlay video are written as frames go),
-``write`` (``tracks.npz``, ``frames.jsonl``, ``track.json``) and ``report``. Files and reader:
+``write`` (``tracks.npz``, ``frames.jsonl``, ``track.json``) and ``report``. A sequence without
+landmarks (none given) gets them from the detector on the way (:mod:`.detect_on_the_way`): they are
+written to ``landmarks.csv`` with the detector's name and versions, and ``track.json`` records
+``"landmarks"``: detected, searches, box reuses, detections per second. Files and reader:
 :mod:`.artifacts`. The output folder is swapped in whole when the stage finishes.
 
 A track whose status is not ``ok`` (:data:`~.track.TRACK_STATUSES`: ``failed``, too few frames
@@ -37,6 +40,8 @@ STEPS = ("read", "identity", "track", "write", "report")
 #: was written but is not a usable result (a diverged fit), 2 when bad input stopped it (a frame
 #: that cannot be read), 5 when the identity's whole fit was unreliable (as fit's), 0 for a track
 EXIT_STATUS = {"ok": 0, "failed": 4, "stopped": 2, "unreliable": 5}
+#: the landmarks found on the way (module docstring)
+LANDMARKS_FILE = "landmarks.csv"
 #: bad frames warned one by one; the rest in one line (all are listed in track.json)
 MAX_WARNED_BAD_FRAMES = 5
 
@@ -107,6 +112,7 @@ def track_stage(build, sequence: str | os.PathLike, out_dir: str | os.PathLike, 
         A build or sequence that cannot be read (naming the file), frames of changing size, no
         trackable frame. Nothing is written then.
     """
+    from .detect_on_the_way import track_landmarks
     from .report import track_report
     from .track import _identity, track
 
@@ -115,11 +121,12 @@ def track_stage(build, sequence: str | os.PathLike, out_dir: str | os.PathLike, 
         o = run.options
         with run.step("read"):
             fb, seq = _read(run, build, sequence, landmarks)
+            marks = track_landmarks(seq, o) if landmarks is None else None
         with run.step("identity"):
-            identity = _identity(fb, seq, o)
+            identity = _identity(fb, marks.searching(seq) if marks is not None else seq, o)
         outputs = _FrameOutputs(run, fb, seq)
         with run.step("track"):
-            result = track(fb, seq, o, identity=identity, on_frame=outputs, progress=progress)
+            result = track(fb, seq, o, identity=identity, on_frame=outputs, progress=progress, detector=marks)
             video_path = outputs.video.close() if outputs.video is not None else None
         with run.step("write"):
             summary, arrays = _write(run, result, fb.directory, sequence, video_path.name if video_path else None)
@@ -130,6 +137,8 @@ def track_stage(build, sequence: str | os.PathLike, out_dir: str | os.PathLike, 
     paths = {k: run.final(TRACK_FILES[k]) for k in ("record", "arrays", "frames", "options", "report")}
     paths["video"] = run.final(video_path.name) if video_path else None
     paths["meshes"] = run.final(TRACK_FILES["meshes"]) if o.meshes != "none" else None
+    if "landmarks" in result.extra and result.extra["landmarks"].found:
+        paths["landmarks"] = run.final(LANDMARKS_FILE)
     return TrackStageResult(out_dir=run.out_dir, seconds=run.seconds, warnings=tuple(run.warnings), paths=paths,
                             track=summary)
 
@@ -239,8 +248,23 @@ def _write(run, result, build_dir, sequence, video: str | None):
         "identity": result.identity.summary(), "level": result.level,
         "n_vertices": result.n_vertices, "gaps": [list(g) for g in result.gaps],
         "build_dir": run.record(build_dir), "sequence": run.record(sequence), "video": video, "meshes": o.meshes,
-        "warnings": run.warnings, "seconds": {**run.seconds, "elapsed": run.elapsed()}}))
+        "warnings": run.warnings, "seconds": {**run.seconds, "elapsed": run.elapsed()},
+        "landmarks": _write_landmarks(run, result)}))
     return summary, arrays
+
+
+def _write_landmarks(run, result) -> dict:
+    """``landmarks.csv`` of the landmarks found on the way; their record for ``track.json``."""
+    marks = result.extra.get("landmarks")
+    if marks is None:
+        return {"detected": False}
+    from ..rgbd.detect import landmark_comments
+    from ..rgbd.landmarks2d import write_landmarks_csv
+
+    found = marks.landmark_track()
+    if found is not None:
+        write_landmarks_csv(run.tmp / LANDMARKS_FILE, found, comments=landmark_comments(marks.info))
+    return marks.record()
 
 
 def _bad_frame_warnings(bad, policy: str) -> list[str]:

@@ -27,6 +27,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..geometry.rotations import matrix_rotvec
+from .detect_on_the_way import track_landmarks
 from .identity import Identity
 from .options import TrackOptions
 from .tracker import STATUSES, Tracker
@@ -148,7 +149,8 @@ class TrackResult:
                 "ms_per_frame_median": round(float(np.median(total)), 3) if total else None,
                 "read_ms_median": round(float(np.median(self.read_ms)), 3) if self.read_ms else None,
                 "landmark_rms_px_median": med(np.array([f.landmark_rms_px for f in fitted])),
-                "depth_rms_mm_median": med(np.array([f.depth_rms_mm for f in fitted]))}
+                "depth_rms_mm_median": med(np.array([f.depth_rms_mm for f in fitted])),
+                **({"landmarks": self.extra["landmarks"].summary()} if "landmarks" in self.extra else {})}
 
 
 def _read_or_none(sequence, q: int):
@@ -201,7 +203,7 @@ def _identity(build, sequence, o: TrackOptions) -> Identity | None:
 
 def track(build, sequence, options: TrackOptions | None = None, *, identity: Identity | None = None,
           progress: Callable[..., None] | None = None, on_frame: Callable | None = None,
-          prefetch: bool = True) -> TrackResult:
+          prefetch: bool = True, detector=None) -> TrackResult:
     """Track every frame of a sequence (module docstring).
 
     Parameters
@@ -219,6 +221,10 @@ def track(build, sequence, options: TrackOptions | None = None, *, identity: Ide
     on_frame : callable(position, frame, FrameTrack, tracker), optional
         Called after each frame (the stage writes meshes and video frames from it; the
         tracker's ``rig`` and ``identity`` are set once a frame was fitted).
+    detector : TrackLandmarks, optional
+        Landmarks found on the way (:mod:`.detect_on_the_way`); default: one when the sequence has
+        no landmarks and ``options.detect`` allows (:func:`~.detect_on_the_way.track_landmarks`).
+        Kept as :attr:`TrackResult.extra` ``["landmarks"]`` (its counts in the summary).
 
     Returns
     -------
@@ -237,8 +243,9 @@ def track(build, sequence, options: TrackOptions | None = None, *, identity: Ide
     o = resolve_options(options, TrackOptions)
     if not hasattr(sequence, "__getitem__"):
         sequence = open_sequence(sequence)
+    marks = detector if detector is not None else track_landmarks(sequence, o)
     if identity is None:
-        identity = _identity(build, sequence, o)
+        identity = _identity(build, marks.searching(sequence) if marks is not None else sequence, o)
     tracker = Tracker(build, o, identity=identity)
     tracks, read_ms, bad = [], [], []
     stop = None
@@ -255,6 +262,8 @@ def track(build, sequence, options: TrackOptions | None = None, *, identity: Ide
                     progress(i + 1, n, f"frame {numbers[i]} unreadable, skipped")
                 continue
             read_ms.append(ms)
+            if marks is not None:
+                frame = marks.attach(frame, tracker, tracks[-1] if tracks else None)
             ft = tracker.push(frame)
             tracks.append(ft)
             if on_frame is not None:
@@ -270,12 +279,15 @@ def track(build, sequence, options: TrackOptions | None = None, *, identity: Ide
             raise InputError(source, f"nothing was tracked: every frame is unreadable ({first})" if len(bad) == n
                              else f"nothing was tracked: {len(bad)} of {n} frames are unreadable ({first}) and no "
                                   f"other has {o.lost.min_landmarks} valid inner landmarks")
+        if marks is not None and not marks.found:
+            raise marks.nothing_found(source)
         raise InputError(source, f"no frame has {o.lost.min_landmarks} valid inner landmarks: nothing was tracked")
     status, reason = _status(tracks, n, bad, stop, o, tracker.identity)
     return TrackResult(frames=tuple(tracks), identity=tracker.identity, level=tracker.level.name,
                        n_vertices=tracker.level.n_vertices, gaps=tuple(getattr(sequence, "gaps", ())),
                        read_ms=tuple(read_ms), identity_seconds=float(tracker.identity.seconds),
-                       source=str(source), bad_frames=tuple(bad), n_source=n, status=status, reason=reason)
+                       source=str(source), bad_frames=tuple(bad), n_source=n, status=status, reason=reason,
+                       extra={"landmarks": marks} if marks is not None else {})
 
 
 def _frames(sequence, prefetch: bool):
