@@ -3,7 +3,10 @@
 The output's files and its reader are :mod:`.artifacts` (:data:`~.artifacts.FIT_FILES`,
 :func:`~.artifacts.read_fit`): ``fit.json`` (status, parameters, camera, energies per stage and
 level, timings), ``parameters.npz``, the fitted mesh (textured OBJ, or a coloured PLY), the shaded
-render and the report in ``qa/``.
+render and the report in ``qa/``. The render and the report's images are drawn at the image of the
+fit's finest level: the frame itself unless it is larger than the schedule's widths (a 12 MP photo
+is drawn at 1000x750, in its camera scaled by the pyramid); ``fit.json``'s camera and figures stay
+the original image's.
 
 A frame without landmarks, when none are given, gets them from dlib's detector
 (``options.detect``, :func:`femtools.rgbd.detect.detect_face`; the ``detect`` extra): they are
@@ -197,12 +200,13 @@ def fit_stage(build, frame, out_dir: str | os.PathLike, options: FitOptions | No
         if r.diverged:
             run.warnings.append(f"the fit diverged: {r.reason}")
         run.warnings.extend(r.warnings)
+        view = _finest_image(f, r)
         with run.step("mesh"):
-            paths = _write_mesh(run.tmp, b, r, f)
+            paths = _write_mesh(run.tmp, b, r, view)
         with run.step("report"):
             from .fit_report import fit_report
 
-            run.write_report(fit_report(b, f, r))
+            run.write_report(fit_report(b, view, r))
         from ..atomic import write_bytes, write_json
 
         buf = io.BytesIO()
@@ -221,6 +225,17 @@ def fit_stage(build, frame, out_dir: str | os.PathLike, options: FitOptions | No
         out["landmarks"] = run.final(LANDMARKS_FILE)
     return FitStageResult(out_dir=run.out_dir, seconds=run.seconds, warnings=tuple(run.warnings), fit=r, paths=out,
                           landmarks=detected)
+
+
+def _finest_image(f, r: FitResult):
+    """The frame at the image scale of the fit's finest level: what ``shaded.png`` and the report
+    draw. A photo larger than the schedule's widths (a 12 MP one is fitted at 1000 px) would
+    otherwise be ray-cast and plotted at full resolution, costing many times the fit; a frame the
+    finest level saw whole (640x480 by default) is drawn as it is."""
+    from .frame_pyramid import downsample_frame
+
+    k = int(round(f.color_camera.width / max(r.levels[-1].image_size[0], 1)))
+    return f if k <= 1 else downsample_frame(f, 1.0 / k)
 
 
 def _write_mesh(tmp: Path, b, r: FitResult, frame) -> dict:

@@ -224,9 +224,9 @@ def _reduced(rgb, width: int, source) -> tuple[np.ndarray, int]:
     """``rgb`` as uint8, reduced by the smallest integer factor ``k`` that makes it at most
     ``width`` px wide (``k x k`` block means, the remainder cropped), and ``k``.
 
-    A strided area average (the k x k offsets summed, no copy of the whole image) rather than
-    Pillow: the frame is float64 and Pillow reduces only 8-bit or single-channel float images; the
-    sum over offsets reads every pixel once.
+    A strided area average (the ``k`` rows of each block row added, then each block's columns:
+    no copy of the whole image, read in order) rather than Pillow: the frame is float64 and Pillow
+    reduces only 8-bit or single-channel float images.
     """
     a = np.asarray(rgb)
     w = a.shape[1] if a.ndim == 3 else 0
@@ -236,10 +236,10 @@ def _reduced(rgb, width: int, source) -> tuple[np.ndarray, int]:
     if a.ndim != 3 or a.shape[2] != 3:
         raise InputError(source, f"expected an (h, w, 3) RGB image, got shape {a.shape}")
     h2, w2 = a.shape[0] // k, w // k
-    acc = np.zeros((h2, w2, 3), dtype=np.float64)
+    rows = np.zeros((h2, w2 * k, 3), dtype=np.float64)
     for i in range(k):
-        for j in range(k):
-            acc += a[i:h2 * k:k, j:w2 * k:k]
+        rows += a[i:h2 * k:k, :w2 * k]
+    acc = rows.reshape(h2, w2, k, 3).sum(axis=2)
     acc /= k * k
     if a.dtype == np.uint8:
         return np.rint(acc).astype(np.uint8), k

@@ -272,22 +272,27 @@ def track(build, sequence, options: TrackOptions | None = None, *, identity: Ide
                 progress(i + 1, n, f"frame {frame.index}")
     source = getattr(sequence, "source", "sequence")
     if tracker.identity is None:
-        if stop is not None:
-            raise stop  # nothing was tracked before it: nothing to keep
-        if bad:
-            first = f"the first {bad[0]['file']}: {bad[0]['problem']}"
-            raise InputError(source, f"nothing was tracked: every frame is unreadable ({first})" if len(bad) == n
-                             else f"nothing was tracked: {len(bad)} of {n} frames are unreadable ({first}) and no "
-                                  f"other has {o.lost.min_landmarks} valid inner landmarks")
-        if marks is not None and not marks.found:
-            raise marks.nothing_found(source)
-        raise InputError(source, f"no frame has {o.lost.min_landmarks} valid inner landmarks: nothing was tracked")
+        raise _nothing_tracked(source, stop, bad, n, o, marks)
     status, reason = _status(tracks, n, bad, stop, o, tracker.identity)
     return TrackResult(frames=tuple(tracks), identity=tracker.identity, level=tracker.level.name,
                        n_vertices=tracker.level.n_vertices, gaps=tuple(getattr(sequence, "gaps", ())),
                        read_ms=tuple(read_ms), identity_seconds=float(tracker.identity.seconds),
                        source=str(source), bad_frames=tuple(bad), n_source=n, status=status, reason=reason,
                        extra={"landmarks": marks} if marks is not None else {})
+
+
+def _nothing_tracked(source, stop, bad: list, n: int, o: TrackOptions, marks) -> InputError:
+    """The error of a sequence of which no frame was tracked: why."""
+    if stop is not None:
+        return stop  # nothing was tracked before it: nothing to keep
+    if bad:
+        first = f"the first {bad[0]['file']}: {bad[0]['problem']}"
+        return InputError(source, f"nothing was tracked: every frame is unreadable ({first})" if len(bad) == n
+                          else f"nothing was tracked: {len(bad)} of {n} frames are unreadable ({first}) and no "
+                               f"other has {o.lost.min_landmarks} valid inner landmarks")
+    if marks is not None and not marks.found:
+        return marks.nothing_found(source)
+    return InputError(source, f"no frame has {o.lost.min_landmarks} valid inner landmarks: nothing was tracked")
 
 
 def _frames(sequence, prefetch: bool):
