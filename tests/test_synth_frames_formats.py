@@ -6,7 +6,9 @@ the colour camera (the writer reprojects synth-frames' depth-camera depth, as a 
 registration does), which moves depth to the nearest colour pixel and so raises the depth
 residual itself (measured 0.83 -> 1.02 mm on the fit): TUM's depth figures are held against the
 same frames registered into a generic folder, its landmark and truth figures against the
-generic folder. The MP4 is checked on the writing side (the video reader is another module's).
+generic folder. The MP4 has colour only (its sidecars carry the landmarks and the camera): it is
+held against the folder fitted without depth (``--no-use-depth``), and its track's landmark
+figures against the folder's.
 """
 
 from __future__ import annotations
@@ -62,6 +64,16 @@ def figures(small_build, outputs):
                      "fit_truth_mm": float(np.median(err)),
                      "track_landmark_rms_px": t.summary["landmark_rms_px_median"],
                      "track_depth_rms_mm": t.summary["depth_rms_mm_median"], "track_status": t.summary["status"]}
+    for fmt, src in (("folder_colour", out["folder"] / "seq_000"), ("mp4", out["mp4"] / "seq_000.mp4")):
+        _run("fit", small_build, src, tmp / f"fit_{fmt}", *(["--no-use-depth"] if fmt == "folder_colour" else []))
+        f = read_fit(tmp / f"fit_{fmt}")
+        P = fb.full.model.synthesize(f.alpha, f.beta) @ f.R.T + f.t
+        figs[fmt] = {"fit_landmark_rms_px": f.record["landmark_rms_px"],
+                     "fit_truth_mm": float(np.median(np.linalg.norm(P - V[0], axis=1)[fb.full.face_region]))}
+    _run("track", small_build, out["mp4"] / "seq_000.mp4", tmp / "track_mp4", "--no-video")
+    t = read_track(tmp / "track_mp4")
+    figs["mp4"].update(track_landmark_rms_px=t.summary["landmark_rms_px_median"], track_status=t.summary["status"],
+                       track_frames=t.summary["n_frames"] if "n_frames" in t.summary else None)
     return figs
 
 
@@ -86,6 +98,14 @@ def test_tum_is_fitted_and_tracked_as_the_folder(figures):
         assert _close(t[k], r[k]), (k, t[k], r[k])
     # a median truth error of a few tenths of a mm: within 10 % of the registered folder's or 0.1 mm
     assert abs(t["fit_truth_mm"] - r["fit_truth_mm"]) <= max(0.1 * r["fit_truth_mm"], 0.1), (t, r)
+
+
+def test_mp4_is_fitted_and_tracked_as_the_folder_without_depth(figures):
+    f, c, m = figures["folder"], figures["folder_colour"], figures["mp4"]
+    assert m["track_status"] == "ok"
+    assert _close(m["fit_landmark_rms_px"], c["fit_landmark_rms_px"]), (m, c)
+    assert _close(m["track_landmark_rms_px"], f["track_landmark_rms_px"]), (m, f)
+    assert m["fit_truth_mm"] < 1.1 * c["fit_truth_mm"] + 0.1, (m, c)
 
 
 def test_every_format_reads_back(outputs):
