@@ -131,10 +131,10 @@ def test_a_face_too_small_for_the_detector_exits_2_with_the_sizes(small_build, t
     canvas = np.full((960, 1280, 3), 200, np.uint8)
     canvas[400:580, 500:680] = tiny  # a face about 30 px wide
     frames = _photo_folder(tmp_path / "tiny", canvas)
-    line = _one_line_error(_run("fit", small_build, frames, tmp_path / "fit"), "too small", "80 px needed",
+    line = _one_line_error(_run("fit", small_build, frames, tmp_path / "fit"), "too small", "40 px needed",
                            "color/000000.png")
     width = int(line.split("its box is ")[1].split(" px")[0])
-    assert 15 <= width < 80, line
+    assert 15 <= width < 40, line
 
 
 def test_a_large_photo_is_searched_reduced_and_landmarked_at_full_resolution():

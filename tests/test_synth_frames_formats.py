@@ -72,8 +72,7 @@ def figures(small_build, outputs):
                      "fit_truth_mm": float(np.median(np.linalg.norm(P - V[0], axis=1)[fb.full.face_region]))}
     _run("track", small_build, out["mp4"] / "seq_000.mp4", tmp / "track_mp4", "--no-video")
     t = read_track(tmp / "track_mp4")
-    figs["mp4"].update(track_landmark_rms_px=t.summary["landmark_rms_px_median"], track_status=t.summary["status"],
-                       track_frames=t.summary["n_frames"] if "n_frames" in t.summary else None)
+    figs["mp4"].update(track_landmark_rms_px=t.summary["landmark_rms_px_median"], track_status=t.summary["status"])
     return figs
 
 

@@ -16,7 +16,7 @@ from femtools_cli.summary import echo_result
 #: The options shown as flags: the schedule and its budgets, the terms' noise and gate, which
 #: stages run, the occlusion test and the divergence verdict. The rest: --set NAME=VALUE.
 FLAGS = ("level_schedule", "image_widths", "rounds", "iterations_per_round", "use_depth", "estimate_focal",
-         "focal_max_rel_std", "terms_landmark_sigma_px",
+         "terms_landmark_sigma_px",
          "terms_depth_sigma_mm", "terms_depth_max_distance_mm", "terms_use_contours", "appearance_levels",
          "appearance_order", "photometric_levels", "photometric_without_depth", "occlusion_mm", "max_landmark_rms_px",
          "max_depth_rms_mm")
@@ -38,17 +38,13 @@ def command(build_dir: Path | None, frame: Path | None, out_dir: Path | None, la
             frame_index: int | None, overrides: tuple, show_options: bool, camera=None, **kwargs) -> None:
     """Fit the model of the finished build in BUILD_DIR to one frame of FRAME.
 
-    FRAME is a generic RGB-D folder (intrinsics.json, color/, depth/), a Biwi sequence folder, a
-    FaceWarehouse .poses file, a TUM RGB-D folder, a RealSense .bag, a photo (colour only: no depth
-    term), a video, or a folder of photos: without --frame-index, all the photos of one person are
-    fitted jointly (one identity and albedo; pose, expression and lighting per photo; OUT_DIR/photos.json,
-    identity.obj, albedo.npy, meshes/; docs/inputs.md). Without depth (or with --no-use-depth) the fit uses landmarks,
-    contours, priors and colour only. Writes OUT_DIR/fit.json, parameters.npz, the textured mesh
-    fit.obj (+ .mtl, .png), shaded.png, options.json and the report OUT_DIR/qa/index.html. A
-    diverged fit is written, marked "diverged", and the command exits with status 4; an unreliable
-    one (a term asked for dropped out, or the data disagree) is marked "unreliable", with its
-    warnings, and the command exits with status 5. Options beyond the flags below: --set
-    NAME=VALUE, listed by --help-options; why the defaults: docs/fit_defaults.md.
+    FRAME is an RGB-D source (a frame folder, Biwi, TUM RGB-D, a RealSense .bag, a .poses file), a
+    photo or a video (colour only), or a folder of photos: without --frame-index, all of them are
+    fitted jointly (one identity and albedo). docs/inputs.md. Writes OUT_DIR/fit.json,
+    parameters.npz, fit.obj (+ .mtl, .png), shaded.png, options.json and the report
+    OUT_DIR/qa/index.html. Exit status 4: the fit diverged; 5: it is unreliable (a term asked for
+    dropped out, or the data disagree). Other options: --set NAME=VALUE (--help-options);
+    defaults: docs/fit_defaults.md.
     """
     options = stage_options(FitOptions, kwargs, overrides, show=show_options, out_dir=out_dir,
                             usage="femtools fit needs BUILD_DIR FRAME OUT_DIR (or --show-options)")

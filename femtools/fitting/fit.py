@@ -397,10 +397,13 @@ def _fit_levels(plan: _Plan, frame, o: FitOptions, state: dict, progress) -> tup
 
     no_depth = not np.isfinite(frame.depth).any()
     images, out, active, dropped = {}, [], set(), []
+    finest = max(plan.scales)  # every other scale is a whole reduction of it (fit_options.image_scales)
     for i, (name, level, scale) in enumerate(zip(plan.names, plan.levels, plan.scales)):
         t0 = time.perf_counter()
+        if finest not in images:
+            images[finest] = downsample_frame(frame, finest)
         if scale not in images:
-            images[scale] = downsample_frame(frame, scale)
+            images[scale] = downsample_frame(images[finest], scale / finest)
         lf = _fit_level(i, name, level, images[scale], o, state, appearance=name in plan.appearance,
                         photometric=name in plan.photometric and (o.photometric_without_depth or not no_depth),
                         active=active, dropped=dropped, t_pyramid=time.perf_counter() - t0)

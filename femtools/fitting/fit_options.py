@@ -17,7 +17,7 @@ from .checks import FitChecksOptions
 from .energies import FitTermsOptions
 from .photometric import PhotometricOptions
 
-__all__ = ["FitOptions", "image_scale"]
+__all__ = ["FitOptions", "image_scale", "image_scales"]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -28,8 +28,9 @@ class FitOptions:
         ("auto",), "pyramid levels fitted in turn, coarse to fine: vertex counts (2000) or full; auto: the "
                    "coarsest level of each image size (default build: 2000 at 160x120, then 4000 at 640x480)")
     image_widths: tuple[int, ...] = opt(
-        (160, 640), "image width of each level, px: the frame halved while at least this wide; a longer "
-                    "schedule repeats the last value, a shorter one takes the last values", min=16)
+        (160, 640), "image width of each level, px: the frame reduced by the largest whole factor that keeps "
+                    "it at least this wide; a longer schedule repeats the last value, a shorter one takes the last "
+                    "values", min=16)
     rounds: tuple[int, ...] = opt(
         (5, 2), "most stage-1 association rounds per level (the last value repeats): the first level rejects "
                 "coarsely from the rigid start; 2 are needed to test that the association is stable", min=1)
@@ -123,9 +124,8 @@ class FitOptions:
         # finest image (``--level-schedule full`` is a flat fit on the whole frame, not at 160 px).
         # rounds and iterations_per_round align at the start: the first level takes the rigid start.
         off = max(0, len(self.image_widths) - len(names))
-        scales = [1.0 if frame_width is None else
-                  image_scale(frame_width, int(self.per_level("image_widths", i + off)))
-                  for i in range(len(names))]
+        scales = [1.0] * len(names) if frame_width is None else \
+            image_scales(frame_width, [int(self.per_level("image_widths", i + off)) for i in range(len(names))])
         plan = list(zip(names, scales))
         if auto and frame_width is not None:
             keep = [i for i, p in enumerate(plan) if i == 0 or p[1] != plan[i - 1][1]]
@@ -142,8 +142,16 @@ def _resolve(names, schedule) -> list[str]:
 
 
 def image_scale(frame_width: int, target_width: int) -> float:
-    """``1 / 2^k`` with ``k`` the most halvings that keep ``frame_width`` at least ``target_width``."""
-    k = 0
-    while frame_width // 2 ** (k + 1) >= target_width:
-        k += 1
-    return 1.0 / 2 ** k
+    """``1 / k`` with ``k`` the largest whole factor that keeps ``frame_width`` at least ``target_width``."""
+    return 1.0 / max(1, int(frame_width) // int(target_width))
+
+
+def image_scales(frame_width: int, target_widths) -> list[float]:
+    """The image scale of each level: ``1 / k_i`` with every ``k_i`` a multiple of the finest
+    level's ``k`` (:func:`image_scale` of the widest target), so that every coarser image is a
+    block reduction of the finest one and a large photo is read at full size once
+    (:func:`femtools.fitting.fit.fit_frame`). For a frame whose width is a power-of-two multiple
+    of the targets (640x480 at 160 and 640) these are the halvings of the frame."""
+    k_min = max(1, int(frame_width) // max(int(t) for t in target_widths))
+    base = int(frame_width) // k_min
+    return [1.0 / (k_min * max(1, base // int(t))) for t in target_widths]

@@ -50,8 +50,9 @@ class DetectOptions:
                            "and costs about four times more", min=0, max=3)
     search_width: int = opt(640, "the face box is searched on a copy of the image at most this wide, px; the 68 "
                                  "points are then placed on the full-resolution image", min=80)
-    min_face_px: int = opt(80, "smallest face box accepted, px of the original image (dlib's detector window); a "
-                               "smaller face is refused as too few pixels for the landmarks; 0: any", min=0)
+    min_face_px: int = opt(40, "smallest face box accepted, px of the original image (dlib's 80 px detector window "
+                               "at one upsampling); a smaller face is refused as too few pixels for the landmarks; "
+                               "0: any", min=0)
     box_reuse: bool = opt(True, "in a sequence, place each frame's landmarks in the box of the previous fit's "
                                 "projection instead of searching the whole frame (false: search every frame)")
     min_overlap: float = opt(0.6, "a reused box is kept when the box of the landmarks found in it overlaps it by "

@@ -24,6 +24,7 @@ from ..errors import InputError, OptionsError
 from ..fitting.appearance import AppearanceOptions
 from ..fitting.landmarks_depth import LandmarksDepthOptions
 from ..options import check_fields, opt
+from ..rgbd.detect import DetectOptions
 
 __all__ = ["PhotosOptions", "PhotoFit", "PhotosResult", "fit_photos", "photos_options_from_fit"]
 
@@ -41,6 +42,8 @@ class PhotosOptions:
                                                                        "photo alone that starts the joint fit")
     appearance: AppearanceOptions = opt(AppearanceOptions(order=2), "SH lighting per photo and the one albedo "
                                                                     "(order 2, as femtools fit's)")
+    detect: DetectOptions = opt(DetectOptions(), "landmarks found on the way: dlib's detector for each photo that "
+                                                 "has none when none are given")
 
     def __post_init__(self):
         from ..fitting.build import level_key
@@ -54,7 +57,7 @@ class PhotosOptions:
 
 def photos_options_from_fit(fit_options) -> PhotosOptions:
     """The multi-photo fit's options from ``femtools fit``'s (:class:`~femtools.fitting.fit.FitOptions`):
-    its terms, ``use_depth``, ``iterations_no_depth``, ``coarse_distance_mm`` and appearance; the level
+    its terms, ``use_depth``, ``iterations_no_depth``, ``coarse_distance_mm``, appearance and detect; the level
     is the last of its ``level_schedule`` (``auto``: :class:`PhotosOptions`' default)."""
     from dataclasses import replace
 
@@ -64,7 +67,7 @@ def photos_options_from_fit(fit_options) -> PhotosOptions:
                     coarse_distance_mm=tuple(fit_options.coarse_distance_mm))
     last = fit_options.level_schedule[-1] if fit_options.level_schedule else "auto"
     kw = {} if last == "auto" else {"level": last}
-    return PhotosOptions(identity_fit=fit_o, appearance=fit_options.appearance, **kw)
+    return PhotosOptions(identity_fit=fit_o, appearance=fit_options.appearance, detect=fit_options.detect, **kw)
 
 
 @dataclass(frozen=True, eq=False)

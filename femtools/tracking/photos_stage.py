@@ -11,6 +11,8 @@ Steps: ``read`` (the build's level, every photo and its landmarks), ``fit``, ``m
   with the albedo, ``identity.mtl`` + ``identity.png``, when the build has texture maps);
 - ``albedo.npy``: the shared albedo per full-resolution vertex, ``(n, 3) float32`` RGB in [0, 1];
 - ``meshes/photo_<index>.obj``: each photo's fitted mesh, posed in that photo's camera, mm;
+- ``landmarks.csv``: when the photos had no landmarks and none were given, the ones the detector
+  found (:mod:`femtools.rgbd.detect`, named with its version in the file's comments), by frame number;
 - ``options.json``, and the report ``qa/index.html``.
 
 A joint solve that met a non-finite cost is written all the same, marked ``diverged``; the CLI
@@ -35,7 +37,8 @@ __all__ = ["PHOTOS_FILES", "PHOTOS_JSON", "PhotosStageResult", "PhotosOutput", "
            "photo_mesh_name", "EXIT_DIVERGED"]
 
 PHOTOS_FILES = {"record": "photos.json", "parameters": "parameters.npz", "identity": "identity.obj",
-                "albedo": "albedo.npy", "meshes": "meshes", "options": "options.json", "report": "qa/index.html"}
+                "albedo": "albedo.npy", "meshes": "meshes", "options": "options.json", "report": "qa/index.html",
+                "landmarks": "landmarks.csv"}
 PHOTOS_JSON = PHOTOS_FILES["record"]
 STEPS = ("read", "fit", "mesh", "report")
 #: exit status of a diverged joint fit (written, marked diverged), as ``femtools fit``'s
@@ -57,14 +60,21 @@ class PhotosStageResult(StageResult):
     status : str
         ``ok`` or ``diverged``.
     paths : dict of str -> Path
+    landmarks : dict or None
+        The detector's record when it found the landmarks (``photos.json`` ``"landmarks"``).
     """
 
     result: PhotosResult
     status: str
     paths: dict
+    landmarks: dict | None = None
 
     def summary(self) -> dict:
-        return {"status": self.status, **self.result.summary(), "warnings": list(self.warnings)}
+        s = {"status": self.status, **self.result.summary()}
+        if self.landmarks is not None:
+            s["landmarks"] = (f"detected on {len(self.landmarks['boxes'])} photos by dlib {self.landmarks['dlib']} in "
+                              f"{self.landmarks['seconds']:.2f} s: {self.landmarks['file']}")
+        return {**s, "warnings": list(self.warnings)}
 
 
 def _frames(photos, landmarks, camera=None):
@@ -120,9 +130,12 @@ def fit_photos_stage(build, photos, out_dir: str | os.PathLike, options: PhotosO
 
             fb = build if hasattr(build, "levels") else load_fit_build(build, levels=[o.level, FULL])
             frames = _frames(photos, landmarks, camera)
+            frames, detected = _detect(frames, o.detect, landmarks)
             run.inputs.update(build=fb.directory)
             if isinstance(photos, (str, os.PathLike)):
                 run.inputs.update(photos=photos)
+        if detected is not None:
+            _write_landmarks(run.tmp, frames, detected)
         with run.step("fit"):
             r = fit_photos(fb, frames, o)
         status = "diverged" if r.convergence.get("reason") == "not_finite" else "ok"
@@ -136,11 +149,51 @@ def fit_photos_stage(build, photos, out_dir: str | os.PathLike, options: PhotosO
         write_json(run.tmp / PHOTOS_JSON, json_ready({
             "status": status, "summary": r.summary(), "convergence": r.convergence, "level": r.level,
             "photos": [p.record() for p in r.photos], "build_dir": run.record(fb.directory),
+            "landmarks": detected if detected is not None else {"detected": False},
             "warnings": list(run.warnings), "seconds": {**run.seconds, "elapsed": run.elapsed()}}))
     out = {k: run.final(v) for k, v in paths.items()}
     out.update({k: run.final(PHOTOS_FILES[k]) for k in ("record", "parameters", "albedo", "options", "report")})
+    if detected is not None:
+        out["landmarks"] = run.final(PHOTOS_FILES["landmarks"])
     return PhotosStageResult(out_dir=run.out_dir, seconds=run.seconds, warnings=tuple(run.warnings), result=r,
-                             status=status, paths=out)
+                             status=status, paths=out, landmarks=detected)
+
+
+def _detect(frames: list, options, given) -> tuple[list, dict | None]:
+    """``(frames, record)``: every photo without landmarks given them by the detector, when none
+    were given, detection is on and the extra is installed (one detector for all the photos);
+    else ``(frames, None)`` and a photo without landmarks is refused by the fit as before."""
+    if given is not None or not options.enabled or all(f.landmarks is not None for f in frames):
+        return frames, None
+    import time
+
+    from ..rgbd.detect import DetectorNotInstalledError, LandmarkDetector, detect_face, detector_info, image_source
+
+    t0 = time.perf_counter()
+    try:
+        info = detector_info()
+        detector = LandmarkDetector(upsample=options.upsample)
+    except DetectorNotInstalledError:
+        return frames, None
+    out, boxes = [], {}
+    for f in frames:
+        if f.landmarks is None:
+            found = detect_face(f.rgb, options, source=image_source(f), detector=detector)
+            f = f.with_landmarks(found.points, "ibug68")
+            boxes[f.index] = [round(float(v), 2) for v in found.box]
+        out.append(f)
+    return out, {"detected": True, **info, "file": PHOTOS_FILES["landmarks"], "scheme": "ibug68", "boxes": boxes,
+                 "seconds": round(time.perf_counter() - t0, 4)}
+
+
+def _write_landmarks(tmp: Path, frames: list, rec: dict) -> None:
+    from ..rgbd.detect import landmark_comments
+    from ..rgbd.landmarks2d import LandmarkTrack, write_landmarks_csv
+
+    detected = [f for f in frames if f.index in rec["boxes"]]
+    track = LandmarkTrack(frames=np.array([f.index for f in detected]), scheme="ibug68", source=PHOTOS_FILES["landmarks"],
+                          points=np.stack([np.asarray(f.landmarks) for f in detected]))
+    write_landmarks_csv(tmp / PHOTOS_FILES["landmarks"], track, comments=landmark_comments(rec))
 
 
 def _write_parameters(tmp: Path, r: PhotosResult) -> None:
