@@ -127,16 +127,23 @@ def load_fit_build(directory: str | os.PathLike, *, levels=None, albedo: bool = 
     albedo : bool
         Load the albedo models (needed for the appearance stages).
 
+    Each pyramid level's vertex-major core rows come memory-mapped from its ``core_rows.npy``
+    (:meth:`~femtools.pyramid.artifacts.PyramidLevel.core_rows`,
+    :func:`~femtools.fitting.core_rows.use_model_rows`); a build made before that file existed is
+    fitted all the same, the rows then built in memory on first use, as before.
+
     Raises
     ------
     InputError
-        Naming the build and what to run when a stage's output is missing.
+        Naming the build and what to run when a stage's output is missing; naming a level's
+        ``core_rows.npy`` when it is corrupt or another model's (rerun `femtools decimate`).
     """
     from ..model.artifacts import read_model
     from ..pyramid.artifacts import read_pyramid
     from ..semantics.artifacts import read_semantics_output
     from ..transfer.artifacts import read_transfer
     from ..uv.artifacts import read_model_uv
+    from .core_rows import use_model_rows
     from .landmarks_depth import face_region
 
     d = Path(directory)
@@ -166,6 +173,9 @@ def load_fit_build(directory: str | os.PathLike, *, levels=None, albedo: bool = 
         if albedo and not lvl.has("albedo"):
             raise InputError(lvl.directory, "carries no albedo: rerun `femtools decimate` after `femtools transfer`")
         lm = lvl.model()
+        rows = lvl.core_rows(lm)  # memory-mapped; None from a build made before it (rebuilt on first use)
+        if rows is not None:
+            use_model_rows(lm, rows)
         l2f = np.asarray(lvl.level_map().level_to_full, dtype=np.int64)
         out[key] = FitLevel(key, lm, lvl.semantics(), lvl.transfer().albedo if albedo else None,
                             lvl.model_uv() if lvl.has("uv") else None, l2f, full_region[l2f])

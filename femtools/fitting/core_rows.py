@@ -9,7 +9,10 @@ pairs' corners), so its problem contracts only their rows of the core ``(K_id, K
   the set gathers them without striding through the whole core;
 - :func:`landmark_rows`, :func:`model_rows` and :func:`contour_selector` keep one such object per
   model (the landmarks' rows, every vertex's rows, the contour lines' selector with the rows of
-  their one-ring), set up on first use and dropped with the model.
+  their one-ring), set up on first use and dropped with the model;
+- :func:`use_model_rows` gives :func:`model_rows` a build's precomputed rows (a pyramid level's
+  ``core_rows.npy``, memory-mapped by :func:`~femtools.fitting.build.load_fit_build`), so that no
+  process rebuilds them; the other sets then gather from them too (the same values).
 """
 
 from __future__ import annotations
@@ -25,7 +28,7 @@ from ..geometry.silhouette import GRAZING_COS
 if TYPE_CHECKING:
     from .contours import ContourSelector
 
-__all__ = ["CoreRows", "core_subset", "landmark_rows", "model_rows", "contour_selector"]
+__all__ = ["CoreRows", "core_subset", "landmark_rows", "model_rows", "use_model_rows", "contour_selector"]
 
 
 def core_subset(model, vertices: np.ndarray, *, widen_below: int = 200) -> np.ndarray:
@@ -77,12 +80,32 @@ class CoreRows:
         self._where = np.full(model.n_vertices, -1, dtype=np.int64)
         self._where[v] = np.arange(v.size)
         self.id_dims, self.exp_dims = model.id_dims, model.exp_dims
-        cols = (3 * v[:, None] + np.arange(3)).ravel()
-        C = model.core[:, :, cols]
-        #: (3q, K_id, K_exp): row c of vertex j at 3 * position(j) + c
-        self.slabs = np.ascontiguousarray(np.moveaxis(C, 2, 0))
+        every = _CACHE.get(model, {}).get("all")
+        if every is not None:
+            # every vertex's rows are at hand (use_model_rows): contiguous slabs, the same values
+            self.slabs = every.gather(every.positions(v), dtype=model.core.dtype)
+        else:
+            cols = (3 * v[:, None] + np.arange(3)).ravel()
+            #: (3q, K_id, K_exp): row c of vertex j at 3 * position(j) + c
+            self.slabs = np.ascontiguousarray(np.moveaxis(model.core[:, :, cols], 2, 0))
         #: (q, 3) mm: the mean shape of the set (the scale of its float32 rounding)
         self.mean_shape = self.shape(model.mu_alpha, model.mu_beta)
+
+    @classmethod
+    def of_every_vertex(cls, model, slabs: np.ndarray) -> "CoreRows":
+        """Every vertex's rows from ``slabs``, the model's core already vertex-major (``(3n, K_id,
+        K_exp)``, the core's dtype: :func:`femtools.pyramid.artifacts.vertex_major_core`), kept as
+        given (a memory map stays one: nothing is copied)."""
+        shape = (3 * model.n_vertices, model.id_dims, model.exp_dims)
+        if slabs.shape != shape or slabs.dtype != model.core.dtype:
+            raise InputError("slabs", f"expected {model.core.dtype} {shape}, got {slabs.dtype} {slabs.shape}")
+        self = cls.__new__(cls)
+        self.vertices = np.arange(model.n_vertices)
+        self._where = self.vertices.copy()
+        self.id_dims, self.exp_dims = model.id_dims, model.exp_dims
+        self.slabs = np.asarray(slabs)
+        self.mean_shape = self.shape(model.mu_alpha, model.mu_beta)
+        return self
 
     def positions(self, vertices) -> np.ndarray | None:
         """Positions of ``vertices`` in :attr:`vertices`, or None when one is not in the set."""
@@ -139,6 +162,15 @@ def model_rows(model) -> CoreRows:
     if "all" not in per_model:
         per_model["all"] = CoreRows(model, np.arange(model.n_vertices))
     return per_model["all"]
+
+
+def use_model_rows(model, slabs: np.ndarray) -> CoreRows:
+    """Make ``slabs`` (every vertex's rows of ``model``, vertex-major: a build's ``core_rows.npy``)
+    what :func:`model_rows` returns for ``model`` while it lives (:meth:`CoreRows.of_every_vertex`);
+    the landmark and contour sets made after it gather their rows from it."""
+    rows = CoreRows.of_every_vertex(model, slabs)
+    _CACHE.setdefault(model, {})["all"] = rows
+    return rows
 
 
 def contour_selector(model, semantics, grazing_cos: float = GRAZING_COS) -> ContourSelector:

@@ -29,7 +29,7 @@ from .fit import FitOptions, FitResult, fit_frame
 
 __all__ = ["FitStageResult", "fit_stage", "fit_record", "fit_job", "EXIT_DIVERGED", "EXIT_UNRELIABLE"]
 
-STEPS = ("read", "fit", "mesh", "report")
+STEPS = ("load", "read", "fit", "mesh", "report")
 #: Exit status of ``femtools fit`` for a diverged fit (the record is written, marked diverged).
 EXIT_DIVERGED = 4
 #: Exit status of ``femtools fit`` for an unreliable fit (written, marked unreliable, with its warnings).
@@ -131,8 +131,12 @@ def fit_stage(build, frame, out_dir: str | os.PathLike, options: FitOptions | No
     with run_stage("fit", out_dir, options, FitOptions, marker=FIT_JSON, what="fit output", steps=STEPS,
                    progress=progress) as run:
         o = run.options
+        with run.step("load"):
+            from .build import FitBuild, load_fit_build
+
+            b = build if isinstance(build, FitBuild) else load_fit_build(build)
         with run.step("read"):
-            b, f = _open_inputs(build, frame, frame_index, landmarks)
+            b, f = _open_inputs(b, frame, frame_index, landmarks)
             run.inputs.update(build=b.directory)
             if isinstance(frame, (str, os.PathLike)):
                 run.inputs.update(frame=frame)

@@ -2,7 +2,10 @@
 
 A pyramid level folder is a model bundle plus ``maps.npz`` and the carried per-vertex data, each
 written by its owner's writer (transfer arrays, model UVs, semantics), so a level is read with the
-same readers as the full-resolution outputs. Fitting reads levels only through :func:`read_pyramid`.
+same readers as the full-resolution outputs, and ``core_rows.npy``: the level's core, vertex-major
+(:func:`vertex_major_core`), which every fit at the level gathers its rows from, written once here
+instead of being rebuilt by every fitting process (:meth:`PyramidLevel.core_rows` memory-maps it).
+Fitting reads levels only through :func:`read_pyramid`.
 """
 
 from __future__ import annotations
@@ -11,10 +14,12 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 from ..errors import InputError
 
-__all__ = ["PYRAMID_JSON", "MAPS_BETWEEN", "LEVEL_MAP", "level_dirname", "PyramidLevel", "PyramidOutput",
-           "read_pyramid"]
+__all__ = ["PYRAMID_JSON", "MAPS_BETWEEN", "LEVEL_MAP", "CORE_ROWS", "level_dirname", "vertex_major_core",
+           "PyramidLevel", "PyramidOutput", "read_pyramid"]
 
 #: the record every decimate output has (the stage's marker)
 PYRAMID_JSON = "pyramid.json"
@@ -22,6 +27,20 @@ PYRAMID_JSON = "pyramid.json"
 MAPS_BETWEEN = "maps_between.npz"
 #: a level's maps to and from full resolution (:func:`femtools.pyramid.maps.save_level_map`)
 LEVEL_MAP = "maps.npz"
+#: a level's core rows, vertex-major (:func:`vertex_major_core`); absent from builds made before it
+CORE_ROWS = "core_rows.npy"
+#: vertices whose rows :meth:`PyramidLevel.core_rows` compares with the level's core (spread evenly)
+_CHECKED_VERTICES = 16
+
+
+def vertex_major_core(core: np.ndarray) -> np.ndarray:
+    """The core ``(K_id, K_exp, 3k)`` vertex-major: ``(3k, K_id, K_exp)``, C-contiguous, same dtype.
+
+    Row ``3 j + c`` is coordinate ``c`` of vertex ``j``, one contiguous ``K_id x K_exp`` slab, so a
+    fit gathers the rows of a vertex set without striding through the whole core
+    (:class:`femtools.fitting.core_rows.CoreRows` holds the same array for every vertex).
+    """
+    return np.ascontiguousarray(np.moveaxis(np.asarray(core), 2, 0))
 
 
 def level_dirname(target: int) -> str:
@@ -80,13 +99,53 @@ class PyramidLevel:
         return read_semantics_output(self.directory, n_vertices=self.n_vertices)
 
     def has(self, what: str) -> bool:
-        """Whether the level carries ``albedo``, ``uv`` or ``semantics``."""
+        """Whether the level carries ``albedo``, ``uv``, ``semantics`` or ``core_rows``."""
         from ..semantics.artifacts import SEMANTICS_FILE
         from ..transfer.artifacts import TRANSFER_FILES
         from ..uv.artifacts import UV_FILES
 
-        name = {"albedo": TRANSFER_FILES["albedo_mean"], "uv": UV_FILES["model_uv"], "semantics": SEMANTICS_FILE}[what]
+        name = {"albedo": TRANSFER_FILES["albedo_mean"], "uv": UV_FILES["model_uv"], "semantics": SEMANTICS_FILE,
+                "core_rows": CORE_ROWS}[what]
         return name in self.files
+
+    def core_rows(self, model) -> np.ndarray | None:
+        """The level's vertex-major core rows (:data:`CORE_ROWS`), memory-mapped read-only.
+
+        Parameters
+        ----------
+        model : BilinearModel
+            The level's model (:meth:`model`), which the file must be the rows of.
+
+        Returns
+        -------
+        (3k, K_id, K_exp) ndarray in the core's dtype, or None
+            None for a level written before the file existed (not listed in ``pyramid.json``):
+            the caller computes the rows from the core, as then.
+
+        Raises
+        ------
+        InputError
+            Naming the file when it is unreadable, of another shape or dtype than the level's
+            core, or not the rows of this core (another model's: a sample of vertices is
+            compared exactly).
+        """
+        if CORE_ROWS not in self.files:
+            return None
+        p = self.directory / CORE_ROWS
+        core = model.core
+        want = (core.shape[2], core.shape[0], core.shape[1])
+        try:
+            rows = np.asarray(np.load(p, mmap_mode="r", allow_pickle=False))
+        except (OSError, ValueError) as exc:
+            raise InputError(p, f"is not a readable .npy array ({exc}): rerun `femtools decimate`") from None
+        if rows.shape != want or rows.dtype != core.dtype:
+            raise InputError(p, f"holds {rows.dtype} {rows.shape}, but the level's core needs {core.dtype} {want}: "
+                                "rerun `femtools decimate`")
+        v = np.unique(np.linspace(0, want[0] // 3 - 1, _CHECKED_VERTICES).astype(np.int64))
+        cols = (3 * v[:, None] + np.arange(3)).ravel()
+        if not np.array_equal(rows[cols], np.moveaxis(core[:, :, cols], 2, 0)):
+            raise InputError(p, "does not hold this level's core rows (another model's?): rerun `femtools decimate`")
+        return rows
 
 
 @dataclass(frozen=True)

@@ -8,6 +8,7 @@ swapped in atomically (names and the reader :func:`~femtools.pyramid.artifacts.r
     out_dir/level_<k>/              one per level (k = target vertex count)
         bilinear.json, core.npy, ... the level's model bundle (femtools.model bundle format)
         maps.npz                     level_to_full, face, bary, nearest, distance, ... (maps.py)
+        core_rows.npy                the level's core, vertex-major (artifacts.vertex_major_core)
         albedo_mean.npy, albedo_basis.npy, albedo_std.npy, segments_*.npy, segments.json
                                      (with ``transfer_dir``)
         model_uv.npy                 (with ``uv_dir``)
@@ -28,11 +29,11 @@ from typing import Callable
 
 import numpy as np
 
-from ..atomic import write_json
+from ..atomic import save_npy, write_json
 from ..errors import OptionsError
 from ..options import opt
 from ..stage import StageResult, run_stage
-from .artifacts import LEVEL_MAP, MAPS_BETWEEN, PYRAMID_JSON, level_dirname
+from .artifacts import CORE_ROWS, LEVEL_MAP, MAPS_BETWEEN, PYRAMID_JSON, level_dirname, vertex_major_core
 from .decimate import DEFAULT_METHOD, Method
 
 __all__ = ["DecimateOptions", "DecimateResult", "decimate_stage", "build_pyramid", "Pyramid"]
@@ -185,10 +186,12 @@ def _write_level(ldir: Path, d, lmap, model, options, *, bundle_dir: Path, sourc
 
     ldir.mkdir()
     info = {"target": d.target, "method": d.method, "chained": options.chained, "source": source}
-    write_bundle_files(ldir, level_model(model, d.source_index, d.F, info=info), options=options,
-                       inputs={"bundle": bundle_dir / BUNDLE_META}, stage="decimate")
+    lm = level_model(model, d.source_index, d.F, info=info)
+    write_bundle_files(ldir, lm, options=options, inputs={"bundle": bundle_dir / BUNDLE_META}, stage="decimate")
     save_level_map(ldir / LEVEL_MAP, lmap)
-    files = [LEVEL_MAP]
+    # written once here, so that no fitting process rebuilds it (fitting.build.load_fit_build maps it)
+    save_npy(ldir / CORE_ROWS, vertex_major_core(lm.core))
+    files = [LEVEL_MAP, CORE_ROWS]
     n = model.n_vertices
     if transfer is not None:
         files += carry_transfer(transfer, d.source_index, ldir, n_full=n)

@@ -1,0 +1,182 @@
+"""Time to a result: one ``femtools fit BUILD FRAME OUT`` command, wall clock, start-up and report
+included (issue 19), at two revisions in one run, and whether their outputs are the same.
+
+Usage::
+
+    .venv/bin/python benchmarks/bench_fit_wall.py --build DIR --frame FR/seq_000 [--before TREE]
+        [--after TREE] [--repeats 5] [--blas-threads 1] WORK_DIR
+
+``--before`` / ``--after`` are source trees (``git worktree add --detach TREE REV``; ``--after``
+defaults to the tree this script sits in; without ``--before`` only ``--after`` runs). Each
+command runs as a fresh process with the tree as cwd and on ``PYTHONPATH`` (its ``cli/`` linked as
+``femtools_cli`` in ``WORK_DIR``), so it imports that tree's femtools over the editable install;
+the first run of each tree prints which ``femtools`` it imported. The revisions alternate run by
+run (before-after, after-before, ...), so that the shared machine's load hits both alike.
+
+The split is what the fit stage records in ``fit.json`` ``seconds_stage`` (the steps of
+:func:`femtools.fitting.fit_stage.fit_stage`: ``load`` the build, ``read`` the frame, ``detect``
+the landmarks (absent: none to detect here), ``fit``, ``mesh``, ``report``; a revision without a
+separate ``load`` counts it in ``read``), and ``start-up and exit``: the wall time minus the
+steps (interpreter, imports before the stage, the record written after the report, teardown).
+Figures are medians over the repeats; ``after / before`` is the ratio of the medians.
+
+Same outputs: the last run's ``fit.json`` of each revision compared number by number (timings
+left out), ``parameters.npz`` array by array and the mesh files byte by byte; the report's
+figures may differ.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import _blas  # benchmarks/_blas.py, beside this script
+
+HERE = Path(__file__).resolve()
+STEPS = ("load", "read", "detect", "fit", "mesh", "report")
+#: fit.json fields that are timings (left out of the comparison, with every ``*_ms`` and ``*_s``)
+TIMING_KEYS = {"seconds", "seconds_stage", "timings", "timings_s"}
+MESH_FILES = ("fit.obj", "fit.mtl", "fit.png", "fit.ply", "shaded.png")
+RUN = "import sys; from femtools_cli.main import main; sys.exit(main())"
+WHICH = "import femtools, femtools_cli; print(femtools.__file__, femtools_cli.__file__)"
+
+
+def _args():
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("work", type=Path, help="working folder (outputs, links)")
+    p.add_argument("--build", type=Path, required=True, help="a finished full-size femtools build")
+    p.add_argument("--frame", type=Path, required=True, help="a 640x480 frame source (a synth-frames sequence folder)")
+    p.add_argument("--before", type=Path, default=None, help="source tree of the revision before")
+    p.add_argument("--after", type=Path, default=HERE.parents[1], help="source tree after (default: this one)")
+    p.add_argument("--repeats", type=int, default=5)
+    _blas.add_option(p)
+    return p.parse_args()
+
+
+def _env(tree: Path, work: Path, name: str) -> dict:
+    links = work / f"links_{name}"
+    links.mkdir(parents=True, exist_ok=True)
+    link = links / "femtools_cli"
+    if not link.is_symlink():
+        link.symlink_to(tree / "cli")
+    env = dict(os.environ, PYTHONPATH=f"{tree}{os.pathsep}{links}")
+    env.pop("PYTHONSTARTUP", None)
+    return env
+
+
+def _run_once(tree: Path, env: dict, args, out: Path) -> dict:
+    shutil.rmtree(out, ignore_errors=True)
+    cmd = [sys.executable, "-c", RUN, "fit", str(args.build.resolve()), str(args.frame.resolve()), str(out)]
+    t = time.perf_counter()
+    p = subprocess.run(cmd, cwd=tree, env=env, capture_output=True, text=True)
+    wall = time.perf_counter() - t
+    if p.returncode not in (0, 5):
+        raise SystemExit(f"{tree}: femtools fit exited {p.returncode}:\n{p.stderr}")
+    st = json.loads((out / "fit.json").read_text())["seconds_stage"]
+    row = {k: float(st.get(k, 0.0)) for k in STEPS}
+    steps = sum(row.values())
+    row["start-up and exit"] = wall - steps
+    row["total"] = wall
+    return row
+
+
+def _median(xs):
+    xs = sorted(xs)
+    n = len(xs)
+    return xs[n // 2] if n % 2 else 0.5 * (xs[n // 2 - 1] + xs[n // 2])
+
+
+def _strip(x):
+    if isinstance(x, dict):
+        return {k: _strip(v) for k, v in x.items() if k not in TIMING_KEYS and not k.endswith(("_ms", "_s"))}
+    if isinstance(x, list):
+        return [_strip(v) for v in x]
+    return x
+
+
+def _diff(a, b, where="") -> list[str]:
+    """Where two JSON values differ (numbers by their difference)."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        out = [f"{where}.{k}: only in one" for k in set(a) ^ set(b)]
+        for k in sorted(set(a) & set(b)):
+            out += _diff(a[k], b[k], f"{where}.{k}")
+        return out
+    if isinstance(a, list) and isinstance(b, list):
+        if len(a) != len(b):
+            return [f"{where}: lengths {len(a)} and {len(b)}"]
+        return [d for i, (u, v) in enumerate(zip(a, b)) for d in _diff(u, v, f"{where}[{i}]")]
+    if a != b:
+        if isinstance(a, (int, float)) and isinstance(b, (int, float)):
+            return [f"{where}: {a!r} vs {b!r} (diff {b - a:.3g})"]
+        if where.endswith("build_dir") or where.endswith("source"):
+            return []
+        return [f"{where}: {a!r} vs {b!r}"]
+    return []
+
+
+def _compare(a: Path, b: Path) -> list[str]:
+    import numpy as np
+
+    lines = []
+    d = _diff(_strip(json.loads((a / "fit.json").read_text())), _strip(json.loads((b / "fit.json").read_text())))
+    lines.append("fit.json (timings left out): " + ("identical" if not d else f"{len(d)} differences, e.g. {d[:3]}"))
+    pa, pb = np.load(a / "parameters.npz"), np.load(b / "parameters.npz")
+    same = set(pa.files) == set(pb.files) and all(np.array_equal(pa[k], pb[k]) for k in pa.files)
+    lines.append("parameters.npz: " + ("bit-identical" if same else "differs: " + ", ".join(
+        f"{k} max |diff| {np.abs(pa[k] - pb[k]).max():.3g}" for k in pa.files if k in pb.files)))
+    for name in MESH_FILES:
+        if (a / name).exists() or (b / name).exists():
+            ok = (a / name).exists() and (b / name).exists() and (a / name).read_bytes() == (b / name).read_bytes()
+            lines.append(f"{name}: {'byte-identical' if ok else 'differs'}")
+    return lines
+
+
+def main():
+    args = _args()
+    _blas.limit(args)
+    work = args.work.resolve()
+    work.mkdir(parents=True, exist_ok=True)
+    trees = {"after": args.after.resolve()}
+    if args.before is not None:
+        trees = {"before": args.before.resolve(), **trees}
+    envs = {name: _env(tree, work, name) for name, tree in trees.items()}
+    for name, tree in trees.items():
+        which = subprocess.run([sys.executable, "-c", WHICH], cwd=tree, env=envs[name], capture_output=True,
+                               text=True).stdout.strip()
+        print(f"{name}: {tree} imports {which}")
+    print(f"machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}, "
+          f"load average at start {os.getloadavg()[0]:.2f}; BLAS threads {os.environ.get('OPENBLAS_NUM_THREADS')}")
+    rows = {name: [] for name in trees}
+    names = list(trees)
+    for k in range(args.repeats):
+        for name in (names if k % 2 == 0 else names[::-1]):
+            rows[name].append(_run_once(trees[name], envs[name], args, work / f"out_{name}"))
+    cols = [*STEPS, "start-up and exit", "total"]
+    med = {name: {c: _median([r[c] for r in rs]) for c in cols} for name, rs in rows.items()}
+    head = "| s (median of %d) | " % args.repeats + " | ".join(names) + (" | after / before |" if len(names) > 1 else " |")
+    print()
+    print(head)
+    print("|---" * (len(names) + 1 + (len(names) > 1)) + "|")
+    for c in cols:
+        cells = [f"{med[n][c]:.3f}" for n in names]
+        if len(names) > 1:
+            b, a = med["before"][c], med["after"][c]
+            cells.append(f"{a / b:.2f}" if b > 0.0005 else "-")
+        print(f"| {c} | " + " | ".join(cells) + " |")
+    print("\ntotals per run: " + "; ".join(f"{n}: " + ", ".join(f"{r['total']:.2f}" for r in rows[n]) for n in names))
+    print(f"load average at end {os.getloadavg()[0]:.2f}")
+    if len(names) > 1:
+        print("\nsame outputs (last run of each):")
+        for line in _compare(work / "out_before", work / "out_after"):
+            print("  " + line)
+
+
+if __name__ == "__main__":
+    main()
