@@ -10,7 +10,8 @@ __all__ = ["fit_report", "all_landmarks", "fitted_landmarks", "depth_residual_im
 
 #: what the energy figure shows, under it in the report
 ENERGY_CAPTION = (
-    "Energy of each stage and level along the solver's steps. Each line is one round: the depth pairs, "
+    "Energy of each stage and level along the solver's steps, the stages side by side in the order they ran "
+    "(each its own energy: compare within a stage only). Each line is one round: the depth pairs, "
     "contour picks and colour samples are made anew at a round's start and the energy is of those, so a "
     "round may start above where the previous one ended; within a round every accepted step lowers it. "
     "Lighting/albedo with the automatic robust scale (2 x the median residual, re-estimated at every "
@@ -27,10 +28,12 @@ def all_landmarks(frame) -> np.ndarray:
     return np.vstack([inner_landmarks(frame), contour_landmarks(frame)])
 
 
-def fitted_landmarks(level, frame, fit) -> tuple[np.ndarray, np.ndarray]:
+def fitted_landmarks(level, frame, fit, *, renderer=None) -> tuple[np.ndarray, np.ndarray]:
     """Projections of the fitted model's 49 landmark vertices and of the 17 contour lines'
     silhouette vertices at the fit (``(66, 2)`` px, NaN where a line has no candidate), and the
-    silhouette vertex of each line (``(17,)``, -1: none)."""
+    silhouette vertex of each line (``(17,)``, -1: none). ``renderer``: a
+    :class:`~femtools.geometry.raycast.Renderer` of the colour camera and the level's faces to
+    reuse (its scene is built once per mesh)."""
     from ..geometry.camera import Pose
     from ..geometry.raycast import Renderer
     from ..geometry.silhouette import silhouette_vertices
@@ -39,7 +42,7 @@ def fitted_landmarks(level, frame, fit) -> tuple[np.ndarray, np.ndarray]:
     V = level.model.synthesize(fit.alpha, fit.beta)
     X = V @ fit.R.T + fit.t
     cam = frame.color_camera
-    vis = Renderer(cam, level.faces).visible_vertices(V, Pose(fit.R, fit.t))
+    vis = (renderer or Renderer(cam, level.faces)).visible_vertices(V, Pose(fit.R, fit.t))
     N = vertex_normals(X, level.faces)
     sil = silhouette_vertices(X, N, vis, level.semantics.contours)
     P = np.full((66, 2), np.nan)
@@ -137,14 +140,13 @@ def energy_segments(energies: list[dict]) -> dict[str, list[tuple[np.ndarray, np
     return panels
 
 
-def _shaded(level, frame, fit):
+def _shaded(level, frame, fit, renderer):
     from ..geometry.camera import Pose
-    from ..geometry.raycast import Renderer
 
     V = level.model.synthesize(fit.alpha, fit.beta)
     alb = np.clip(fit.albedo(level.albedo), 0, 1) if fit.albedo_coeffs is not None else np.full((len(V), 3), 0.7)
     sh = fit.sh if fit.sh is not None else np.array([[1.0] * 3] + [[0.0] * 3] * 3)
-    out = Renderer(frame.color_camera, level.faces).render(V, Pose(fit.R, fit.t), albedo=alb, coeffs=sh)
+    out = renderer.render(V, Pose(fit.R, fit.t), albedo=alb, coeffs=sh)
     h, w = frame.color_camera.shape
     mask = np.zeros(h * w, bool)
     mask[np.asarray(out.pixels, np.int64)] = True
@@ -153,6 +155,7 @@ def _shaded(level, frame, fit):
 
 def fit_report(build, frame, fit):
     """The :class:`~femtools.reporting.report.Report` of one fit."""
+    from ..geometry.raycast import Renderer
     from ..reporting.report import Report
     from . import fit_figures as ff
 
@@ -172,9 +175,12 @@ def fit_report(build, frame, fit):
                      "landmark RMS (px, level image)": last.landmark_rms_px, "depth RMS (mm)": last.depth_rms_mm,
                      **{f"{k} (s)": v for k, v in lv.timings.items()}})
     rep.add_table(rows, caption="levels of the schedule, coarse to fine (parameters carry over unchanged)")
-    shaded, mask, _ = _shaded(full, frame, fit)
+    # one scene of the fitted full mesh for the colour camera's images (the shaded fit, the landmarks'
+    # visibility, the albedo)
+    ren = Renderer(frame.color_camera, full.faces)
+    shaded, mask, _ = _shaded(full, frame, fit, ren)
     rep.add_image("overlay", ff.overlay_figure(frame.rgb, shaded, mask), "the fit (full model) over the frame")
-    P, _ = fitted_landmarks(full, frame, fit)
+    P, _ = fitted_landmarks(full, frame, fit, renderer=ren)
     rep.add_image("landmarks", ff.landmark_figure(frame.rgb, all_landmarks(frame), P, mask),
                   "landmark residuals; contour model points are the silhouette vertices of the 17 lines")
     if np.isfinite(frame.depth).any():
@@ -183,11 +189,9 @@ def fit_report(build, frame, fit):
     if fit.sh is not None:
         alb = fit.albedo(full.albedo)
         from ..geometry.camera import Pose
-        from ..geometry.raycast import Renderer
 
         V = full.model.synthesize(fit.alpha, fit.beta)
-        a_img = Renderer(frame.color_camera, full.faces).render(V, Pose(fit.R, fit.t), albedo=np.clip(alb, 0, 1),
-                                                                coeffs=_unit_irradiance(len(fit.sh))).color
+        a_img = ren.render(V, Pose(fit.R, fit.t), albedo=np.clip(alb, 0, 1), coeffs=_unit_irradiance(len(fit.sh))).color
         rep.add_image("albedo_lighting", ff.appearance_figure(np.clip(a_img, 0, 1), fit.sh, mask),
                       "fitted albedo (unlit) and lighting")
     rep.add_image("energy", ff.energy_figure(energy_segments(energy_record(fit))), ENERGY_CAPTION)
