@@ -18,7 +18,9 @@ The split is what the fit stage records in ``fit.json`` ``seconds_stage`` (the s
 the landmarks (absent: none to detect here), ``fit``, ``mesh``, ``report``; a revision without a
 separate ``load`` counts it in ``read``), and ``start-up and exit``: the wall time minus the
 steps (interpreter, imports before the stage, the record written after the report, teardown).
-Figures are medians over the repeats; ``after / before`` is the ratio of the medians.
+Figures are medians over the repeats; ``after / before`` is the ratio of the medians. The
+process's CPU time (user + system, its children's included) is given beside the wall time: on a
+loaded machine the wall time waits for a core, the CPU time much less.
 
 Same outputs: the last run's ``fit.json`` of each revision compared number by number (timings
 left out), ``parameters.npz`` array by array and the mesh files byte by byte; the report's
@@ -31,6 +33,7 @@ import argparse
 import json
 import os
 import platform
+import resource
 import shutil
 import subprocess
 import sys
@@ -74,9 +77,11 @@ def _env(tree: Path, work: Path, name: str) -> dict:
 def _run_once(tree: Path, env: dict, args, out: Path) -> dict:
     shutil.rmtree(out, ignore_errors=True)
     cmd = [sys.executable, "-c", RUN, "fit", str(args.build.resolve()), str(args.frame.resolve()), str(out)]
+    r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     t = time.perf_counter()
     p = subprocess.run(cmd, cwd=tree, env=env, capture_output=True, text=True)
     wall = time.perf_counter() - t
+    r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
     if p.returncode not in (0, 5):
         raise SystemExit(f"{tree}: femtools fit exited {p.returncode}:\n{p.stderr}")
     st = json.loads((out / "fit.json").read_text())["seconds_stage"]
@@ -84,6 +89,7 @@ def _run_once(tree: Path, env: dict, args, out: Path) -> dict:
     steps = sum(row.values())
     row["start-up and exit"] = wall - steps
     row["total"] = wall
+    row["total CPU (user + sys)"] = (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
     return row
 
 
@@ -158,7 +164,7 @@ def main():
     for k in range(args.repeats):
         for name in (names if k % 2 == 0 else names[::-1]):
             rows[name].append(_run_once(trees[name], envs[name], args, work / f"out_{name}"))
-    cols = [*STEPS, "start-up and exit", "total"]
+    cols = [*STEPS, "start-up and exit", "total", "total CPU (user + sys)"]
     med = {name: {c: _median([r[c] for r in rs]) for c in cols} for name, rs in rows.items()}
     head = "| s (median of %d) | " % args.repeats + " | ".join(names) + (" | after / before |" if len(names) > 1 else " |")
     print()

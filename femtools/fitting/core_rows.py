@@ -17,6 +17,7 @@ pairs' corners), so its problem contracts only their rows of the core ``(K_id, K
 
 from __future__ import annotations
 
+import functools
 import weakref
 from typing import TYPE_CHECKING
 
@@ -88,8 +89,13 @@ class CoreRows:
             cols = (3 * v[:, None] + np.arange(3)).ravel()
             #: (3q, K_id, K_exp): row c of vertex j at 3 * position(j) + c
             self.slabs = np.ascontiguousarray(np.moveaxis(model.core[:, :, cols], 2, 0))
-        #: (q, 3) mm: the mean shape of the set (the scale of its float32 rounding)
-        self.mean_shape = self.shape(model.mu_alpha, model.mu_beta)
+        self._mu = (model.mu_alpha, model.mu_beta)
+
+    @functools.cached_property
+    def mean_shape(self) -> np.ndarray:
+        """``(q, 3)`` mm: the mean shape of the set (the scale of its float32 rounding); computed on
+        first use, as a build's memory-mapped rows are then read only where a fit needs them."""
+        return self.shape(*self._mu)
 
     @classmethod
     def of_every_vertex(cls, model, slabs: np.ndarray) -> "CoreRows":
@@ -104,7 +110,7 @@ class CoreRows:
         self._where = self.vertices.copy()
         self.id_dims, self.exp_dims = model.id_dims, model.exp_dims
         self.slabs = np.asarray(slabs)
-        self.mean_shape = self.shape(model.mu_alpha, model.mu_beta)
+        self._mu = (model.mu_alpha, model.mu_beta)
         return self
 
     def positions(self, vertices) -> np.ndarray | None:
