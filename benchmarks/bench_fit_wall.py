@@ -22,6 +22,9 @@ Figures are medians over the repeats; ``after / before`` is the ratio of the med
 process's CPU time (user + system, its children's included) is given beside the wall time: on a
 loaded machine the wall time waits for a core, the CPU time much less.
 
+The last row: ``fit_frame`` alone in one process, after its first fit (the one-frame fit of
+BENCHMARKS.md's "fit" section, whose figure must not move), the median over processes and fits.
+
 Same outputs: the last run's ``fit.json`` of each revision compared number by number (timings
 left out), ``parameters.npz`` array by array and the mesh files byte by byte; the report's
 figures may differ.
@@ -49,6 +52,17 @@ TIMING_KEYS = {"seconds", "seconds_stage", "timings", "timings_s"}
 MESH_FILES = ("fit.obj", "fit.mtl", "fit.png", "fit.ply", "shaded.png")
 RUN = "import sys; from femtools_cli.main import main; sys.exit(main())"
 WHICH = "import femtools, femtools_cli; print(femtools.__file__, femtools_cli.__file__)"
+#: the one-frame fit alone, in one process: the first fit, then warm ones (BENCHMARKS.md "fit" section)
+WARM = """import json, sys, time
+from femtools.fitting.build import load_fit_build
+from femtools.fitting.fit import FitOptions, fit_frame
+from femtools.rgbd.open import open_frame
+b, f = load_fit_build(sys.argv[1]), open_frame(sys.argv[2])
+ts = []
+for _ in range(int(sys.argv[3])):
+    t = time.perf_counter(); fit_frame(b, f, FitOptions()); ts.append(time.perf_counter() - t)
+print(json.dumps(ts))
+"""
 
 
 def _args():
@@ -59,6 +73,7 @@ def _args():
     p.add_argument("--before", type=Path, default=None, help="source tree of the revision before")
     p.add_argument("--after", type=Path, default=HERE.parents[1], help="source tree after (default: this one)")
     p.add_argument("--repeats", type=int, default=5)
+    p.add_argument("--warm-fits", type=int, default=4, help="fits per process of the in-process fit timing (0: none)")
     _blas.add_option(p)
     return p.parse_args()
 
@@ -176,6 +191,18 @@ def main():
             b, a = med["before"][c], med["after"][c]
             cells.append(f"{a / b:.2f}" if b > 0.0005 else "-")
         print(f"| {c} | " + " | ".join(cells) + " |")
+    if args.warm_fits > 1:
+        warm = {n: [] for n in names}
+        for k in range(args.repeats):
+            for name in (names if k % 2 == 0 else names[::-1]):
+                out = subprocess.run([sys.executable, "-c", WARM, str(args.build.resolve()), str(args.frame.resolve()),
+                                      str(args.warm_fits)], cwd=trees[name], env=envs[name], capture_output=True,
+                                     text=True, check=True).stdout
+                warm[name] += json.loads(out)[1:]
+        cells = [f"{_median(warm[n]):.3f}" for n in names]
+        if len(names) > 1:
+            cells.append(f"{_median(warm['after']) / _median(warm['before']):.2f}")
+        print(f"| fit_frame in a warm process ({args.warm_fits - 1} per process) | " + " | ".join(cells) + " |")
     print("\ntotals per run: " + "; ".join(f"{n}: " + ", ".join(f"{r['total']:.2f}" for r in rows[n]) for n in names))
     print(f"load average at end {os.getloadavg()[0]:.2f}")
     if len(names) > 1:
