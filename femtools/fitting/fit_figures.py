@@ -195,8 +195,8 @@ def appearance_figure(albedo_image: np.ndarray | None, sh: np.ndarray, mask: np.
 
 def energy_figure(panels: dict) -> bytes:
     """Energy of every stage and level along its steps, the stages side by side on one log axis,
-    each in its own stretch of the step axis and its own colour (the stages minimise different
-    energies: read each stretch on its own).
+    each in its own stretch of the step axis and its own colour, relative to the stage's first
+    energy (the stages minimise different energies; each stretch's label gives that first value).
 
     Parameters
     ----------
@@ -215,23 +215,27 @@ def energy_figure(panels: dict) -> bytes:
     w, h = 7.0, 3.0
     fig = Figure(figsize=(w, h), dpi=100)
     FigureCanvasAgg(fig)
-    fig.subplots_adjust(left=0.7 / w, right=1 - 0.15 / w, bottom=0.45 / h, top=1 - 0.75 / h)
+    fig.subplots_adjust(left=0.75 / w, right=1 - 0.15 / w, bottom=0.45 / h, top=1 - 0.85 / h)
     ax = fig.subplots()
-    start, positive = 0, True
+    start = 0
+    positive = all((np.asarray(y) > 0).all() for segments in panels.values() for _, y in segments)
     for label, segments in panels.items():
         color = colors.get(label.split(": ")[-1], MODEL_COLOR)
+        first = float(segments[0][1][0]) if segments and len(segments[0][1]) else 1.0
+        scale = first if positive and first > 0 else 1.0
         end = start
         for x, y in segments:
-            ax.plot(start + np.asarray(x), y, "-o" if len(x) > 1 else "o", color=color, ms=2.5, lw=1.2)
+            ax.plot(start + np.asarray(x), np.asarray(y) / scale, "-o" if len(x) > 1 else "o", color=color, ms=2.5,
+                    lw=1.2)
             end = max(end, start + int(np.max(x, initial=0)))
-            positive &= bool((np.asarray(y) > 0).all())
         ax.axvline(start - 1, color="#999999", lw=0.6, ls=":")
-        ax.text(0.5 * (start + end), 1.01, label.replace(": ", "\n"), transform=ax.get_xaxis_transform(), ha="center",
-                va="bottom", fontsize=7, color=color)
+        ax.text(0.5 * (start + end), 1.01, label.replace(": ", "\n") + f"\nfirst {first:.3g}",
+                transform=ax.get_xaxis_transform(), ha="center", va="bottom", fontsize=7, color=color)
         start = end + 3
     if positive and panels:
         ax.set_yscale("log")
         ax.yaxis.set_major_locator(LogLocator(numticks=6))
+        ax.set_ylabel("energy / the stage's first", fontsize=8)
     # few ticks, plain labels: every tick is an artist matplotlib lays out and draws
     ax.yaxis.set_minor_locator(NullLocator())
     ax.yaxis.set_major_formatter(StrMethodFormatter("{x:.3g}"))

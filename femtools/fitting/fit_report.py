@@ -10,9 +10,9 @@ __all__ = ["fit_report", "all_landmarks", "fitted_landmarks", "depth_residual_im
 
 #: what the energy figure shows, under it in the report
 ENERGY_CAPTION = (
-    "Energy of each stage and level along the solver's steps, the stages side by side in the order they ran "
-    "(each its own energy: compare within a stage only). Each line is one round: the depth pairs, "
-    "contour picks and colour samples are made anew at a round's start and the energy is of those, so a "
+    "Energy of each stage and level along the solver's steps, the stages side by side in the order they ran, "
+    "each relative to its first energy (given above it; each stage minimises its own energy). Each line is one "
+    "round: the depth pairs, contour picks and colour samples are made anew at a round's start and the energy is of those, so a "
     "round may start above where the previous one ended; within a round every accepted step lowers it. "
     "Lighting/albedo with the automatic robust scale (2 x the median residual, re-estimated at every "
     "reweighting): each linear solve is at a scale of its own, a lone point, not comparable with its "
