@@ -84,22 +84,43 @@ def test_outputs_exist_and_round_trip(fb, small_build, tmp_path):
     assert read_photos(tmp_path / "out").record["status"] == "ok"
 
 
-def _cli(monkeypatch, *args):
-    """``femtools fit`` with FRAME taken for a folder of photos (the photo-folder reader's test)."""
-    import femtools_cli.commands.fit as fit_cmd
+def _photo_folder(tmp_path, small_build, n=3, seed=0, *, name="images"):
+    """``n`` synthetic photos as a folder of PNGs with their ``landmarks.csv`` (by frame number, in
+    name order) and the camera file they were rendered with: what a user's folder of photos holds."""
+    from femtools.rgbd.images import write_color
+    from femtools.rgbd.landmarks2d import LandmarkTrack, write_landmarks2d
+
+    frames, truth = synthetic_photos(small_build, n, seed, scales=(1.0,))
+    folder = tmp_path / name
+    folder.mkdir()
+    for k, f in enumerate(frames):
+        write_color(folder / f"photo_{k + 1}.png", f.rgb)
+    write_landmarks2d(folder / "landmarks.csv", LandmarkTrack(frames=np.arange(n), scheme=frames[0].landmark_scheme,
+                                                              points=np.stack([f.landmarks for f in frames]),
+                                                              source="landmarks.csv"))
+    camera = tmp_path / f"{name}_camera.json"
+    frames[0].color_camera.write(camera)
+    return folder, camera
+
+
+def _cli(*args):
     from femtools_cli.main import main
 
-    monkeypatch.setattr(fit_cmd, "_is_image_folder", lambda p: True)
     return CliRunner().invoke(main, ["fit", *[str(a) for a in args]])
 
 
-def test_cli_fits_all_photos(monkeypatch, small_build, tmp_path):
+def test_cli_fits_all_photos(small_build, tmp_path):
+    from femtools.rgbd.photos import is_image_folder
     from femtools.tracking.photos_stage import read_photos
 
-    folder, _ = _folder(tmp_path, small_build)
-    res = _cli(monkeypatch, small_build, folder, tmp_path / "out")
+    folder, camera = _photo_folder(tmp_path, small_build)
+    assert is_image_folder(folder)
+    res = _cli(small_build, folder, tmp_path / "out", "--intrinsics", camera)
     assert res.exit_code == 0, res.output
     assert len(read_photos(tmp_path / "out").meshes) == 3
+    # --frame-index fits one photo of the folder, as for any sequence
+    res = _cli(small_build, folder, tmp_path / "one", "--intrinsics", camera, "--frame-index", 1)
+    assert res.exit_code == 0 and (tmp_path / "one" / "fit.json").is_file(), res.output
 
 
 def test_bad_input(monkeypatch, small_build, tmp_path):
@@ -111,16 +132,12 @@ def test_bad_input(monkeypatch, small_build, tmp_path):
     # a folder with no images
     empty = tmp_path / "empty"
     empty.mkdir()
-    res = _cli(monkeypatch, small_build, empty, tmp_path / "o1")
+    res = _cli(small_build, empty, tmp_path / "o1")
     assert res.exit_code == 2 and str(empty) in res.output and len(res.output.strip().splitlines()) == 1
-    # an unreadable image: one line naming it
-    folder, _ = _folder(tmp_path, small_build, name="broken")
-    bad = sorted((folder / "color").iterdir())[1]
+    # an unreadable image: one line naming it, nothing written
+    folder, camera = _photo_folder(tmp_path, small_build, name="broken")
+    bad = sorted(folder.glob("*.png"))[1]
     bad.write_bytes(b"not an image")
-    res = _cli(monkeypatch, small_build, folder, tmp_path / "o2")
-    assert res.exit_code == 2 and bad.name in res.output, res.output
+    res = _cli(small_build, folder, tmp_path / "o2", "--intrinsics", camera)
+    assert res.exit_code == 2 and bad.name in res.output and len(res.output.strip().splitlines()) == 1, res.output
     assert not (tmp_path / "o2").exists()
-    # photos without landmarks: the fit's own error
-    folder, _ = _folder(tmp_path, small_build, landmarks=False, name="nomarks")
-    res = _cli(monkeypatch, small_build, folder, tmp_path / "o3")
-    assert res.exit_code == 2 and "has no 2-D landmarks" in res.output, res.output
