@@ -9,11 +9,12 @@ The photo is scikit-image's astronaut padded to 4:3 (edge pixels repeated) and r
   ``search_width`` wide, 68 points placed at full resolution; the predictor loaded beforehand,
   its load time printed once);
 - ``downsample``: :func:`femtools.fitting.frame_pyramid.downsample_frame` to every image scale of
-  the fit's schedule, and the same with the reshape it replaces (the baseline);
+  the fit's schedule as fit_frame does it (the finest from the frame, the coarser ones from the
+  finest), and each scale from the frame with the reshape it replaces (the baseline);
 - ``fit``: :func:`femtools.fitting.fit.fit_frame` without its own image-pyramid time (which is
   ``downsample`` again), colour only (``use_depth`` off);
-- ``stage``: the whole ``femtools fit`` on a generic folder of the photo (mesh, shaded render and
-  report included), when ``--stage``.
+- ``stage``: the whole ``femtools fit`` on the photo file (reading, detection on the way, mesh,
+  shaded render and report included), when ``--stage``.
 
 and prints each as a ratio 12 MP / 640. Medians of ``--repeat`` runs.
 
@@ -60,14 +61,10 @@ def photos(work: Path) -> dict:
 
 
 def frame_of(path: Path):
-    from femtools.geometry.camera import Camera
-    from femtools.rgbd.frame import Frame
-    from femtools.rgbd.images import read_color
+    """The photo as ``femtools fit`` reads it (:func:`femtools.rgbd.photos.read_image`)."""
+    from femtools.rgbd.photos import read_image
 
-    rgb = read_color(path)
-    h, w = rgb.shape[:2]
-    cam = Camera(fx=1.2 * w, fy=1.2 * w, cx=(w - 1) / 2, cy=(h - 1) / 2, width=w, height=h)
-    return Frame(rgb=rgb, depth=np.full((h, w), np.nan), color_camera=cam, depth_camera=cam, source=str(path))
+    return read_image(path)
 
 
 def reshape_downsample(frame, k: int):
@@ -106,7 +103,13 @@ def measure(b, path: Path, repeat: int, stage: bool, work: Path) -> dict:
     f = frame.with_landmarks(found.points, "ibug68")
     o = FitOptions(use_depth=False)
     scales = sorted({s for _, s in o.schedule(b, f.color_camera.width)})
-    t_down, _ = median_time(lambda: [downsample_frame(f, s) for s in scales if s < 1], repeat)
+    finest = max(scales)  # as fit_frame: the finest image from the frame, every coarser one from it
+
+    def pyramid():
+        top = downsample_frame(f, finest)
+        return [top] + [downsample_frame(top, s / finest) for s in scales if s < finest]
+
+    t_down, _ = median_time(pyramid, repeat)
     t_base, _ = median_time(lambda: [reshape_downsample(f, block_factor(s)) for s in scales if s < 1], repeat)
     fits = []
     for _ in range(repeat):
@@ -117,13 +120,11 @@ def measure(b, path: Path, repeat: int, stage: bool, work: Path) -> dict:
            "landmark_rms_px": r.landmark_rms_px, "face_px": found.width}
     if stage:
         from femtools.fitting.fit_stage import fit_stage
-        from femtools.rgbd.folder import write_folder
 
-        folder = write_folder(work / f"folder_{path.stem}", [frame])
         ts = []
         for i in range(repeat):
             t = time.perf_counter()
-            s = fit_stage(b, folder, work / f"fit_{path.stem}_{i}", o)
+            s = fit_stage(b, path, work / f"fit_{path.stem}_{i}", FitOptions())  # the photo, detected on the way
             ts.append(time.perf_counter() - t)
         out["stage"] = float(np.median(ts))
         out["stage_steps"] = {k: v for k, v in s.seconds.items() if k != "total"}
