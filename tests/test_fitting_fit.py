@@ -128,6 +128,20 @@ def test_options_are_checked():
     assert image_scale(160, 160) == 1.0 and image_scale(170, 80) == 0.5
 
 
+def test_image_levels_are_whole_reductions_of_the_finest():
+    """A 640-wide frame keeps its halvings; a 12 MP photo is fitted at 666 and 166 px (not 1000
+    and 250), every coarser level a whole reduction of the finest (read from the photo once)."""
+    from femtools.fitting.fit_options import image_scales
+
+    assert image_scales(640, [160, 640]) == [0.25, 1.0]
+    assert image_scales(1280, [160, 640]) == [0.125, 0.5]
+    k = [round(1 / s) for s in image_scales(4000, [160, 640])]
+    assert k == [24, 6] and 4000 // k[1] >= 640 and 4000 // k[0] >= 160
+    for w in (512, 1000, 3024, 4032, 6000):
+        ks = [round(1 / s) for s in image_scales(w, [160, 320, 640])]
+        assert all(x % ks[-1] == 0 for x in ks) and all(w // x >= min(t, w) for x, t in zip(ks, (160, 320, 640))), (w, ks)
+
+
 def test_auto_schedule_is_every_level_coarse_to_fine(fb):
     # without a frame size every level; with one, only the coarsest level of each image size (the
     # first always), and the second too when every level sees one image (a small frame)

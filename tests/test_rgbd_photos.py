@@ -303,3 +303,26 @@ def test_batch_jobs_take_the_camera_keys():
         assert {"intrinsics", "fx", "fy", "cx", "cy"} <= set(allowed)
     assert CameraOverride.from_job({"frame": "x"}) is None
     assert CameraOverride.from_job({"fx": 700, "intrinsics": "cam.json"}) == CameraOverride(intrinsics="cam.json", fx=700)
+
+
+def test_a_photos_pyramid_is_read_from_its_8_bit_pixels_and_equals_the_float_one(tmp_path):
+    """read_image keeps the decoded uint8 pixels (rgb8 == rgb * 255); the pyramid reduces those
+    with exact integer sums, to the float reduction's values, and a level drops them (its rgb is
+    no longer the 8-bit image); the detector's reduced search copy is the float path's too."""
+    from femtools.fitting.frame_pyramid import downsample_frame
+    from femtools.rgbd.detect import _reduced
+    from femtools.rgbd.frame import Frame
+
+    path = _save(tmp_path / "big.png", np.asarray(Image.fromarray(_astronaut()).resize((1800, 1800))))
+    f = read_image(path)
+    assert f.rgb8 is not None and f.rgb8.dtype == np.uint8 and not f.rgb8.flags.writeable
+    np.testing.assert_array_equal(f.rgb8 / 255.0, f.rgb)
+    plain = Frame(rgb=f.rgb, depth=f.depth, color_camera=f.color_camera, depth_camera=f.depth_camera)
+    for scale in (0.5, 1 / 3, 1 / 7):
+        a, b = downsample_frame(f, scale), downsample_frame(plain, scale)
+        assert a.rgb8 is None and a.rgb.shape == b.rgb.shape and a.color_camera == b.color_camera
+        np.testing.assert_allclose(a.rgb, b.rgb, rtol=0, atol=1e-12)
+    assert np.shares_memory(f.with_landmarks(np.zeros((68, 2)) + 900, "ibug68").rgb8, f.rgb8)
+    u, ku = _reduced(f.rgb8, 640, "big.png")
+    v, kv = _reduced(f.rgb, 640, "big.png")
+    assert ku == kv == 3 and u.shape == v.shape and np.abs(u.astype(int) - v).max() <= 1

@@ -112,14 +112,14 @@ def _detect(f, o: FitOptions, given) -> tuple:
         return f, None
     import time
 
-    from ..rgbd.detect import DetectorNotInstalledError, detect_face, detector_info, image_source
+    from ..rgbd.detect import DetectorNotInstalledError, detect_face, detector_info, frame_pixels, image_source
 
     t0 = time.perf_counter()
     try:
         info = detector_info()
     except DetectorNotInstalledError:
         return f, None  # fit_frame's refusal names the landmark options and the extra
-    found = detect_face(f.rgb, o.detect, source=image_source(f))
+    found = detect_face(frame_pixels(f), o.detect, source=image_source(f))
     rec = {"detected": True, **info, "file": LANDMARKS_FILE, "scheme": "ibug68",
            "box": [round(float(v), 2) for v in found.box], "score": round(found.score, 4),
            "image_size": [int(f.rgb.shape[1]), int(f.rgb.shape[0])],

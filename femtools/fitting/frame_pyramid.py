@@ -11,8 +11,10 @@ least half are measured and they span at most ``edge_mm``, else it is missing.
 Block averaging is written here rather than taken from scikit-image's ``downscale_local_mean``
 or Pillow's ``reduce`` because depth needs the valid-count and edge tests per block, the colour
 and the depth must use exactly the same blocks, and the images are float64 (Pillow reduces 8-bit
-or single-channel float images only). It sums the ``k x k`` strided offsets of the image in turn
-(:func:`_block_sums`) rather than reshaping the image into blocks: the reshape copied the whole
+or single-channel float images only, and rounds 8-bit means to 8 bits). A photo or video frame
+that keeps its decoded 8-bit pixels (``rgb8``) is reduced from those, with exact integer sums.
+It sums the ``k x k`` strided offsets of the image in turn (:func:`_block_mean`) rather than
+reshaping the image into blocks: the reshape copied the whole
 image first, which on a 12 MP photo cost more than the fit's coarse levels; the sums are the
 same additions in the same order, so the levels are unchanged to the bit.
 """
@@ -86,6 +88,21 @@ def _block_mean(a: np.ndarray, k: int) -> np.ndarray:
     return out
 
 
+def _block_mean_u8(a: np.ndarray, k: int) -> np.ndarray:
+    """Mean of each ``k x k`` block of an 8-bit image, in [0, 1]: the block sums are exact integers
+    (``uint32``: ``k * k * 255`` fits for any block below 4096 px), divided once. It reads the
+    1-byte pixels a photo was decoded to, an eighth of the float image's bytes."""
+    h, w = a.shape[0] // k, a.shape[1] // k
+    rows = np.zeros((h, w * k) + a.shape[2:], dtype=np.uint32)
+    for i in range(k):
+        rows += a[i:h * k:k, :w * k]
+    blocks = rows.reshape(h, w, k, *a.shape[2:])
+    out = blocks[:, :, 0].copy()
+    for j in range(1, k):  # k adds of whole arrays: a reduction over the strided axis is slower
+        out += blocks[:, :, j]
+    return out / (k * k * 255.0)
+
+
 def _depth(depth: np.ndarray, k: int, edge_mm: float) -> np.ndarray:
     h, w = depth.shape[0] // k, depth.shape[1] // k
     if not np.isfinite(depth).any():
@@ -127,9 +144,12 @@ def downsample_frame(frame, scale: float, *, edge_mm: float = 20.0):
     cc, dc = frame.color_camera, frame.depth_camera
     if cc.width // k < 8 or cc.height // k < 8:
         raise InputError(frame.source, f"a {cc.width}x{cc.height} image is too small for image scale {scale}")
-    rgb = np.clip(_block_mean(frame.rgb, k), 0.0, 1.0)
+    u8 = getattr(frame, "rgb8", None)  # a photo's or video's decoded pixels (rgbd.photos.ColorFrame)
+    rgb = _block_mean_u8(u8, k) if u8 is not None else np.clip(_block_mean(frame.rgb, k), 0.0, 1.0)
     depth = _depth(frame.depth, k, edge_mm)
     L = None if frame.landmarks is None else (np.asarray(frame.landmarks) + 0.5) / k - 0.5
     same = cc == dc
+    # the level's rgb is no longer the 8-bit image's: a ColorFrame's rgb8 is dropped
+    extra = {"rgb8": None} if hasattr(frame, "rgb8") else {}
     return replace(frame, rgb=rgb, depth=depth, color_camera=scale_camera(cc, k),
-                   depth_camera=scale_camera(cc, k) if same else scale_camera(dc, k), landmarks=L)
+                   depth_camera=scale_camera(cc, k) if same else scale_camera(dc, k), landmarks=L, **extra)

@@ -34,7 +34,7 @@ from ..options import opt
 
 __all__ = ["DetectorNotInstalledError", "LandmarkDetector", "detect_landmarks", "detect_folder", "DetectResult",
            "INSTALL_HINT", "predictor_path", "DetectOptions", "FaceLandmarks", "detect_face", "detector_info",
-           "LICENCE_NOTE", "image_source", "landmark_comments", "NoFaceError"]
+           "LICENCE_NOTE", "image_source", "landmark_comments", "NoFaceError", "frame_pixels"]
 
 #: what the 68-point model's licence allows (written into every landmark file the fit detects)
 LICENCE_NOTE = "the 68-point model is trained on iBUG 300-W, whose licence excludes commercial use"
@@ -237,14 +237,26 @@ def _reduced(rgb, width: int, source) -> tuple[np.ndarray, int]:
     if a.ndim != 3 or a.shape[2] != 3:
         raise InputError(source, f"expected an (h, w, 3) RGB image, got shape {a.shape}")
     h2, w2 = a.shape[0] // k, w // k
-    rows = np.zeros((h2, w2 * k, 3), dtype=np.float64)
+    # 8-bit pixels summed exactly in integers (a quarter of the float sums' bytes)
+    rows = np.zeros((h2, w2 * k, 3), dtype=np.uint32 if a.dtype == np.uint8 else np.float64)
     for i in range(k):
         rows += a[i:h2 * k:k, :w2 * k]
-    acc = rows.reshape(h2, w2, k, 3).sum(axis=2)
-    acc /= k * k
+    blocks = rows.reshape(h2, w2, k, 3)
+    acc = blocks[:, :, 0].copy()
+    for j in range(1, k):  # k adds of whole arrays: a reduction over the strided axis is slower
+        acc += blocks[:, :, j]
+    acc = acc / (k * k)
     if a.dtype == np.uint8:
         return np.rint(acc).astype(np.uint8), k
     return _to_uint8(np.clip(acc, 0.0, 1.0), source), k
+
+
+def frame_pixels(frame) -> np.ndarray:
+    """What the detector reads of ``frame``: its decoded 8-bit pixels when it keeps them (a photo's
+    or video's :class:`~femtools.rgbd.photos.ColorFrame`: no float image of 12 MP converted back to
+    8 bits), else its float rgb."""
+    u8 = getattr(frame, "rgb8", None)
+    return frame.rgb if u8 is None else u8
 
 
 def detector_info() -> dict:

@@ -33,7 +33,7 @@ import math
 import os
 import re
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import ClassVar
 
@@ -82,11 +82,29 @@ class ColorFrame(Frame):
     camera_source : str
         How ``color_camera`` was obtained, in words (``"EXIF FocalLengthIn35mmFilm 26 mm"``,
         ``"default field of view (28 mm equivalent)"``, ``"given: --intrinsics cam.json"``).
+    rgb8 : (h, w, 3) uint8 or None
+        The decoded 8-bit image ``rgb`` was made from (read-only), when it is ``rgb`` exactly
+        (``rgb == rgb8 / 255``). What reads a large photo whole (the detector's reduced copy,
+        the fit's image pyramid) reads these 1-byte pixels instead of the 8-byte ones: for a
+        12 MP photo, 36 MB instead of 288. A copy with another ``rgb`` must drop it
+        (:func:`femtools.fitting.frame_pyramid.downsample_frame` does).
     """
 
     #: no depth sensor: the fit does not ask for a depth term (``Frame`` has none of this)
     color_only: ClassVar[bool] = True
     camera_source: str = ""
+    rgb8: np.ndarray | None = field(default=None, repr=False)
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.rgb8 is not None:
+            u8 = np.asarray(self.rgb8)
+            if u8.dtype != np.uint8 or u8.shape != self.rgb.shape:
+                raise InputError(self.source, f"rgb8 must be uint8 of the rgb's shape {self.rgb.shape}, got "
+                                              f"{u8.dtype} {u8.shape}")
+            u8 = u8.view()
+            u8.flags.writeable = False
+            object.__setattr__(self, "rgb8", u8)
 
 
 def _fov_ok(f_px: float, width: int, height: int) -> bool:
@@ -194,7 +212,7 @@ def _orientation(exif) -> int:
 
 
 def _read_rgb(path: Path):
-    """``(rgb (h, w, 3) float64 [0, 1], PIL image with EXIF)``, upright; one full-size float array."""
+    """``(rgb (h, w, 3) float64 [0, 1], PIL image with EXIF, the 8-bit rgb)``, upright; one full-size float array."""
     from PIL import Image, ImageOps, UnidentifiedImageError
 
     try:
@@ -213,7 +231,7 @@ def _read_rgb(path: Path):
     u8 = np.asarray(up)
     # one float64 array straight from the 8-bit one (arr / 255 after astype would make two)
     rgb = np.divide(u8, 255.0, dtype=np.float64)
-    return rgb, img, exif
+    return rgb, img, u8
 
 
 def read_image(path: str | os.PathLike, *, camera: Camera | None = None, index: int = 0) -> ColorFrame:
@@ -240,7 +258,7 @@ def read_image(path: str | os.PathLike, *, camera: Camera | None = None, index: 
         Naming the file: not found, not a readable image, a camera of another size.
     """
     path = Path(path)
-    rgb, img, _ = _read_rgb(path)
+    rgb, img, u8 = _read_rgb(path)
     h, w = rgb.shape[:2]
     if camera is None:
         camera, how = photo_camera(img, w, h, name=path)
@@ -251,7 +269,7 @@ def read_image(path: str | os.PathLike, *, camera: Camera | None = None, index: 
     # a zero-stride NaN view: the Frame's own copy is the only full-size depth array
     depth = np.broadcast_to(np.float64(np.nan), (h, w))
     return ColorFrame(rgb=rgb, depth=depth, color_camera=camera, depth_camera=camera, index=index,
-                      source=str(path), camera_source=how)
+                      source=str(path), camera_source=how, rgb8=u8)
 
 
 def is_image_file(path: str | os.PathLike) -> bool:

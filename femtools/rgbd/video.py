@@ -222,7 +222,7 @@ def read_video(path: str | os.PathLike, *, camera: Camera | None = None, camera_
         cam = camera if camera is not None else default_camera(w, h)
         return ColorFrame(rgb=np.divide(u8, 255.0, dtype=np.float64), depth=np.broadcast_to(np.float64(np.nan), (h, w)),
                           color_camera=cam, depth_camera=cam, index=n, timestamp=float(t * tb),
-                          source=str(path), camera_source=how)
+                          source=str(path), camera_source=how, rgb8=u8)
 
     # decode forward to the first frame that decodes: a file none of whose frames decode is refused now
     first = next((n for n in numbers.tolist() if decoder.frame(by_number[n]) is not None), None)

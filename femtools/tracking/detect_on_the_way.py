@@ -79,13 +79,13 @@ class TrackLandmarks:
         previous : FrameTrack or None
             The previous frame's result.
         """
-        from ..rgbd.detect import image_source
+        from ..rgbd.detect import frame_pixels, image_source
 
         if frame.landmarks is not None:
             return frame
         if frame.index not in self.found:
             lost = previous is not None and (not previous.fitted or previous.status == "lost")
-            got = self.detector(frame.rgb, source=image_source(frame), search=lost,
+            got = self.detector(frame_pixels(frame), source=image_source(frame), search=lost,
                                 predicted=self._projection(frame, tracker, previous))
             if got is None:
                 return frame
@@ -104,7 +104,7 @@ class TrackLandmarks:
     def searching(self, sequence):
         """``sequence`` whose frames without landmarks get them by a whole-frame search (the
         keyframes of a keyframe identity, read before tracking); the frames keep them later."""
-        from ..rgbd.detect import image_source
+        from ..rgbd.detect import frame_pixels, image_source
         from ..rgbd.frame import FrameSequence
 
         numbers = list(getattr(sequence, "numbers", range(len(sequence))))
@@ -114,7 +114,7 @@ class TrackLandmarks:
             if fr.landmarks is not None:
                 return fr
             if fr.index not in self.found:
-                got = self.detector(fr.rgb, source=image_source(fr), search=True)
+                got = self.detector(frame_pixels(fr), source=image_source(fr), search=True)
                 if got is None:
                     return fr
                 self.found[fr.index] = got.points

@@ -167,7 +167,7 @@ def _detect(frames: list, options, given) -> tuple[list, dict | None]:
         return frames, None
     import time
 
-    from ..rgbd.detect import DetectorNotInstalledError, LandmarkDetector, detect_face, detector_info, image_source
+    from ..rgbd.detect import DetectorNotInstalledError, LandmarkDetector, detect_face, detector_info, frame_pixels, image_source
 
     t0 = time.perf_counter()
     try:
@@ -178,7 +178,7 @@ def _detect(frames: list, options, given) -> tuple[list, dict | None]:
     out, boxes = [], {}
     for f in frames:
         if f.landmarks is None:
-            found = detect_face(f.rgb, options, source=image_source(f), detector=detector)
+            found = detect_face(frame_pixels(f), options, source=image_source(f), detector=detector)
             f = f.with_landmarks(found.points, "ibug68")
             boxes[f.index] = [round(float(v), 2) for v in found.box]
         out.append(f)
