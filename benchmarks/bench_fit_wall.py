@@ -13,6 +13,10 @@ command runs as a fresh process with the tree as cwd and on ``PYTHONPATH`` (its 
 the first run of each tree prints which ``femtools`` it imported. The revisions alternate run by
 run (before-after, after-before, ...), so that the shared machine's load hits both alike.
 
+Both trees' ``femtools`` and ``cli`` are byte-compiled first (``compileall``), as an installed
+package is: with ``PYTHONDONTWRITEBYTECODE`` set (as in this sandbox) a checkout would otherwise
+compile its 100-odd modules in every run. ``--no-compile`` leaves them as they are.
+
 The split is what the fit stage records in ``fit.json`` ``seconds_stage`` (the steps of
 :func:`femtools.fitting.fit_stage.fit_stage`: ``load`` the build, ``read`` the frame, ``detect``
 the landmarks (absent: none to detect here), ``fit``, ``mesh``, ``report``; a revision without a
@@ -73,6 +77,7 @@ def _args():
     p.add_argument("--before", type=Path, default=None, help="source tree of the revision before")
     p.add_argument("--after", type=Path, default=HERE.parents[1], help="source tree after (default: this one)")
     p.add_argument("--repeats", type=int, default=5)
+    p.add_argument("--no-compile", action="store_true", help="do not byte-compile the trees first")
     p.add_argument("--warm-fits", type=int, default=4, help="fits per process of the in-process fit timing (0: none)")
     _blas.add_option(p)
     return p.parse_args()
@@ -168,12 +173,17 @@ def main():
     if args.before is not None:
         trees = {"before": args.before.resolve(), **trees}
     envs = {name: _env(tree, work, name) for name, tree in trees.items()}
+    if not args.no_compile:
+        for tree in trees.values():
+            subprocess.run([sys.executable, "-m", "compileall", "-q", str(tree / "femtools"), str(tree / "cli")],
+                           check=True, stdout=subprocess.DEVNULL)
     for name, tree in trees.items():
         which = subprocess.run([sys.executable, "-c", WHICH], cwd=tree, env=envs[name], capture_output=True,
                                text=True).stdout.strip()
         print(f"{name}: {tree} imports {which}")
     print(f"machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}, "
-          f"load average at start {os.getloadavg()[0]:.2f}; BLAS threads {os.environ.get('OPENBLAS_NUM_THREADS')}")
+          f"load average at start {os.getloadavg()[0]:.2f}; BLAS threads {os.environ.get('OPENBLAS_NUM_THREADS')}; "
+          f"{'source only' if args.no_compile else 'byte-compiled'}")
     rows = {name: [] for name in trees}
     names = list(trees)
     for k in range(args.repeats):
