@@ -5,6 +5,7 @@
 - :mod:`~femtools.reporting.figures` -- :func:`render_views`, :func:`render_grid`, :func:`heat_map`,
   :func:`overlay`, :func:`render_boundary`.
 - :mod:`~femtools.reporting.plots` -- :func:`plot_lines`, :func:`plot_grid` (matplotlib Agg).
+- :mod:`~femtools.reporting.draw` -- quick Pillow figures: image panels, colour bar, log-axis lines (the fit report).
 
 Submodules keep their heavy imports (pyvista, matplotlib) inside functions; import them directly.
 """
