@@ -226,18 +226,7 @@ def fit_stage(build, frame, out_dir: str | os.PathLike, options: FitOptions | No
             from .fit_report import fit_report
 
             run.write_report(fit_report(b, view, r))
-        from ..atomic import write_bytes, write_json
-
-        buf = io.BytesIO()
-        arrays = {k: getattr(r, k) for k in PARAMETER_KEYS}
-        np.savez(buf, **{k: np.asarray(v) for k, v in arrays.items() if v is not None})
-        write_bytes(run.tmp / FIT_FILES["parameters"], buf.getvalue())
-        rec = fit_record(r, f, run.record(b.directory))
-        rec["warnings"] = list(run.warnings)
-        rec["frame"].update({k: v for k, v in notes.items() if k == "camera"})
-        rec["seconds_stage"] = dict(run.seconds)
-        rec["landmarks"] = detected if detected is not None else {"detected": False}
-        write_json(run.tmp / FIT_JSON, rec)
+        _write_record(run, b, r, f, notes, detected)
     out = {k: run.final(v) for k, v in paths.items()}
     out.update(record=run.final(FIT_JSON), parameters=run.final(FIT_FILES["parameters"]),
                report=run.final(FIT_FILES["report"]))
@@ -245,6 +234,22 @@ def fit_stage(build, frame, out_dir: str | os.PathLike, options: FitOptions | No
         out["landmarks"] = run.final(LANDMARKS_FILE)
     return FitStageResult(out_dir=run.out_dir, seconds=run.seconds, warnings=tuple(run.warnings), fit=r, paths=out,
                           input_notes=notes, landmarks=detected)
+
+
+def _write_record(run, b, r: FitResult, f, notes: dict, detected: dict | None) -> None:
+    """``parameters.npz`` and ``fit.json`` into the stage's temporary output."""
+    from ..atomic import write_bytes, write_json
+
+    buf = io.BytesIO()
+    arrays = {k: getattr(r, k) for k in PARAMETER_KEYS}
+    np.savez(buf, **{k: np.asarray(v) for k, v in arrays.items() if v is not None})
+    write_bytes(run.tmp / FIT_FILES["parameters"], buf.getvalue())
+    rec = fit_record(r, f, run.record(b.directory))
+    rec["warnings"] = list(run.warnings)
+    rec["frame"].update({k: v for k, v in notes.items() if k == "camera"})
+    rec["seconds_stage"] = dict(run.seconds)
+    rec["landmarks"] = detected if detected is not None else {"detected": False}
+    write_json(run.tmp / FIT_JSON, rec)
 
 
 def _finest_image(f, r: FitResult):
