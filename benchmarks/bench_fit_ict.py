@@ -6,7 +6,7 @@ Usage::
 
     OPENBLAS_NUM_THREADS=1 .venv/bin/python benchmarks/bench_fit_ict.py [--work /tmp/femtools_bench_ict_fit]
         [--frames 6] [--seed 0] [--variants default,no_photometric,no_depth,no_depth_no_photometric] [--identities 60]
-        [--expressions 29] [--blas-threads 1]
+        [--expressions 29] [--try 'NAME:FLAT=VALUE;FLAT=VALUE'] [--blas-threads 1]
 
 What it does (the case is ``benchmarks/ict_fit_case.py``; its docstring has the details):
 
@@ -34,7 +34,9 @@ What it does (the case is ``benchmarks/ict_fit_case.py``; its docstring has the 
    the optical axis (the scale-distance ambiguity of a fit without depth).
    **Model floor**: the true mesh projected onto the model with known correspondence
    (``femtools.model.projection.project``, rigid, face-region rows, no prior): what the 50 x 25
-   model can represent of the held-out face at best.
+   model can represent of the held-out face at best (its vertex error split the same way).
+   ``--try`` adds a variant of flat option names, as ``femtools fit --set`` takes them (repeatable;
+   ``;`` between assignments, as list values hold commas).
 
 BLAS: the fit's matrices are small; multi-threaded OpenBLAS stalls on the shared 2-core VM, so the
 benchmark runs with ``OPENBLAS_NUM_THREADS=1`` unless ``--blas-threads`` says otherwise.
@@ -68,6 +70,8 @@ def _args():
     p.add_argument("--variants", default="default,no_photometric,no_depth,no_depth_no_photometric", help=f"of {', '.join(VARIANTS)}")
     p.add_argument("--identities", type=int, default=60, help="ICT identities of the model (id_dims 50 needs > 50)")
     p.add_argument("--expressions", type=int, default=29, help="neutral + combined ICT expressions (1..29)")
+    p.add_argument("--try", dest="tries", action="append", default=[],
+                   help="an extra variant NAME:FLAT=VALUE;FLAT=VALUE of flat FitOptions names (as fit --set)")
     _blas.add_option(p)
     return p.parse_args()
 
@@ -127,8 +131,24 @@ def stats(e: np.ndarray) -> tuple[float, float]:
     return float(np.median(e)), float(np.percentile(e, 95))
 
 
+def variant_options(tries) -> dict:
+    """``{name: FitOptions}`` of the ``--try`` variants (flat names, ``femtools.options.replace_flat``)."""
+    from femtools.fitting.fit import FitOptions
+    from femtools.options import replace_flat
+
+    out = {}
+    for t in tries:
+        name, _, body = t.partition(":")
+        o = FitOptions()
+        for item in (x.strip() for x in body.split(";") if x.strip()):
+            key, _, value = item.partition("=")
+            o = replace_flat(o, key.strip(), value.strip(), where=f"--try {name}: {item}")
+        out[name.strip()] = o
+    return out
+
+
 def main(a) -> int:
-    from ict_fit_case import ICT_NPZ, ict_build, surface_distance
+    from ict_fit_case import ICT_NPZ, VertexErrorSplit, ict_build, surface_distance, vertex_error_split
 
     from femtools.datasets.ict import load_ict
     from femtools.fitting.build import load_fit_build
@@ -143,6 +163,14 @@ def main(a) -> int:
     if unknown:
         print(f"unknown variant(s) {', '.join(unknown)}; choose from {', '.join(VARIANTS)}", file=sys.stderr)
         return 2
+    from femtools.errors import OptionsError
+
+    try:
+        options = {v: FitOptions(**VARIANTS[v]) for v in variants} | variant_options(a.tries)
+    except OptionsError as e:
+        print(f"bench_fit_ict: {e}", file=sys.stderr)
+        return 2
+    variants = list(options)
     work = Path(a.work)
     print(f"machine: {platform.machine()}, {os.cpu_count()} cores (shared with other jobs), python "
           f"{platform.python_version()}, OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS')}")
@@ -166,8 +194,8 @@ def main(a) -> int:
           f"{'cached' if t_render == 0 else f'{t_render:.2f} s each to render'}), mean depth kept "
           f"{truth['depth_kept'].mean():.2f} of the face's pixels")
 
-    rows = {v: {"p2s": [], "v2v": [], "dz": [], "sec": [], "cpu": [], "status": [], "frame_med": []} for v in variants}
-    rows["model floor"] = {"p2s": [], "v2v": [], "dz": [], "sec": [], "cpu": [], "status": [], "frame_med": []}
+    keys = ("p2s", "v2v", "split", "dz", "sec", "cpu", "status", "frame_med")
+    rows = {v: {k: [] for k in keys} for v in variants + ["model floor"]}
     per_frame = []
     for i, (spec, fr) in enumerate(zip(specs, frames)):
         V_true = np.asarray(truth["vertices"][i], dtype=np.float64)
@@ -176,7 +204,7 @@ def main(a) -> int:
         fits = {}
         for v in variants:
             t, c = time.perf_counter(), time.process_time()
-            res = fit_frame(build, fr, FitOptions(**VARIANTS[v]))
+            res = fit_frame(build, fr, options[v])
             fits[v] = (res.vertices(full.model)[region], time.perf_counter() - t, time.process_time() - c, res.status)
         t, c = time.perf_counter(), time.process_time()
         fits["model floor"] = (floor(full.model, V_true, region), time.perf_counter() - t, time.process_time() - c,
@@ -185,7 +213,8 @@ def main(a) -> int:
             d = surface_distance(P, V_true, F_true)
             r = rows[v]
             r["p2s"].append(d)
-            r["v2v"].append(np.linalg.norm(P - V_true[region], axis=1))
+            r["split"].append(vertex_error_split(P, V_true, F_true, region))
+            r["v2v"].append(r["split"][-1].total)
             r["dz"].append(float(P[:, 2].mean() - V_true[region, 2].mean()))
             r["sec"].append(sec)
             r["cpu"].append(cpu)
@@ -206,9 +235,14 @@ def main(a) -> int:
     for v, r in rows.items():
         p2s, v2v = np.concatenate(r["p2s"]), np.concatenate(r["v2v"])
         (m, p95), (vm, _) = stats(p2s), stats(v2v)
+        sp = VertexErrorSplit.pooled(r["split"])
         st = {s: r["status"].count(s) for s in dict.fromkeys(r["status"])}
         summary[v] = {"p2s_median_mm": m, "p2s_p95_mm": p95, "worst_frame_median_mm": max(r["frame_med"]),
-                      "v2v_median_mm": vm, "abs_dz_median_mm": float(np.median(np.abs(r["dz"]))),
+                      "v2v_median_mm": vm, "v2v_p95_mm": stats(v2v)[1],
+                      "normal_median_mm": float(np.median(sp.normal)), "normal_p95_mm": stats(sp.normal)[1],
+                      "tangential_median_mm": float(np.median(sp.tangential)),
+                      "tangential_p95_mm": stats(sp.tangential)[1],
+                      "abs_dz_median_mm": float(np.median(np.abs(r["dz"]))),
                       "seconds_median": float(np.median(r["sec"])), "seconds_max": float(np.max(r["sec"])),
                       "cpu_seconds_median": float(np.median(r["cpu"])),
                       "status": st}
@@ -216,6 +250,11 @@ def main(a) -> int:
               f"{np.median(np.abs(r['dz'])):11.2f} {np.median(r['sec']):12.2f} {np.max(r['sec']):9.2f} "
               f"{np.median(r['cpu']):12.2f}  "
               f"{', '.join(f'{k} {c}' for k, c in st.items())}")
+    print("\nVertex-to-vertex error split at each true vertex (true surface normal): median / p95, mm, pooled")
+    print(f"{'variant':>24} {'v2v':>13} {'normal':>13} {'tangential':>13} {'p2s':>13}")
+    for v, sm in summary.items():
+        print(f"{v:>24} " + " ".join(f"{sm[k + '_median_mm']:6.2f} /{sm[k + '_p95_mm']:5.2f}"
+                                      for k in ("v2v", "normal", "tangential", "p2s")))
     print("\nPer frame: point-to-surface median / centroid offset along the optical axis (fit - truth), mm")
     cols = list(rows)
     print(f"{'frame':>5} {'yaw':>6} {'dist mm':>7} {'lm miss':>7} " + " ".join(f"{c:>15}" for c in cols))
@@ -226,6 +265,12 @@ def main(a) -> int:
     if target is not None:
         print(f"\nissue 9 target (point-to-surface median <= 1.0 mm, default options): "
               f"{'met' if target <= 1.0 else 'NOT met'} ({target:.3f} mm)")
+    fl = summary["model floor"]["v2v_median_mm"]
+    for v in variants:
+        sm = summary[v]
+        ok = sm["v2v_median_mm"] <= fl + 0.3 and sm["p2s_median_mm"] <= 0.5
+        print(f"issue 20 targets, {v}: vertex median {sm['v2v_median_mm']:.3f} mm against floor + 0.3 = {fl + 0.3:.3f}, "
+              f"point-to-surface median {sm['p2s_median_mm']:.3f} against 0.5: {'met' if ok else 'NOT met'}")
     print(f"\nfemtools fit reads the same frames: .venv/bin/femtools fit {build_dir} {folder} OUT --frame-index 0")
     out = work / f"results_s{a.seed}_n{a.frames}.json"
     out.write_text(json.dumps({"summary": summary, "per_frame": per_frame,

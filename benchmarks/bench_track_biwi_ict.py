@@ -7,7 +7,7 @@ Usage::
     OPENBLAS_NUM_THREADS=1 .venv/bin/python benchmarks/bench_track_biwi_ict.py [--work /tmp/femtools_bench_ict_fit]
         [--frames 60] [--seed 0] [--yaw 40] [--pitch 12] [--roll 8] [--levels 2000,full]
         [--identity first,keyframes] [--keyframes 5] [--smooth 0] [--repeat 3] [--floor-every 10]
-        [--synth-build out | --synth-build ""] [--blas-threads 1]
+        [--synth-build out | --synth-build ""] [--set FLAT=VALUE ...] [--blas-threads 1]
 
 What it does:
 
@@ -48,8 +48,10 @@ What it does:
    * **Surface**: the distance of every face-region vertex of the tracked full-resolution mesh (the
      tracked parameters on the full model, ``FitLevel.face_region``) to the true posed ICT surface
      (open3d closest point), pooled over the frames (median, p95), and the vertex-to-vertex error (same
-     topology on both sides). **Model floor** every ``--floor-every`` frames: the true mesh projected
-     onto the model (rigid + alpha + beta, known correspondence): the best the model can represent, and
+     topology on both sides), split at each true vertex into its parts along the true surface normal and
+     along the surface (``ict_fit_case.vertex_error_split``). **Model floor** every ``--floor-every`` frames: the true mesh projected
+     onto the model (rigid + alpha + beta, known correspondence): the best the model can represent (its
+     vertex error split the same way), and
      the pose that projection takes (rotation, centre at the model point against the truth).
    * **Speed**: fps of the tracking (``TrackResult.fps``: per-frame tracking, identity fit and PNG/.bin
      decoding excluded; decoding runs in a second thread), the best of ``--repeat`` passes (the machine
@@ -95,6 +97,8 @@ def _args():
     p.add_argument("--floor-every", type=int, default=10, help="model floor on every k-th frame (0: none)")
     p.add_argument("--synth-build", default="out", help="femtools' own build for the synth-frames comparison "
                                                        "('' to skip)")
+    p.add_argument("--set", dest="sets", action="append", default=[], metavar="FLAT=VALUE",
+                   help="a TrackOptions option by its flat name, as femtools track --set (repeatable)")
     p.add_argument("--identities", type=int, default=60, help="ICT identities of the model (as bench_fit_ict)")
     p.add_argument("--expressions", type=int, default=29, help="neutral + combined ICT expressions (as bench_fit_ict)")
     _blas.add_option(p)
@@ -293,13 +297,15 @@ def evaluate(result, model, region, V_true, F_true, R_true, t_true, centre_model
     biwi_true : list of (rotation (3, 3), centre (3,))
         The pose files, as the Biwi reader returns them.
     """
+    from ict_fit_case import VertexErrorSplit, vertex_error_split
+
     from femtools.geometry.surface import SurfaceQuery
 
     alpha = result.identity.alpha
     # the fitted person's own template centre: the centroid of its neutral (the training tensor's
     # expression 0), as the truth's is the subject's
     centre_fit = model.synthesize(alpha, model.U_exp[0]).mean(axis=0)
-    rows, p2s, v2v = [], [], []
+    rows, p2s, v2v, split = [], [], [], []
     for i, ft in enumerate(result.frames):
         if not ft.fitted:
             rows.append(None)
@@ -314,7 +320,8 @@ def evaluate(result, model, region, V_true, F_true, R_true, t_true, centre_model
         Vt = np.asarray(V_true[i], np.float64)
         d = np.asarray(SurfaceQuery(Vt, F_true, name="true mesh").closest_points(V).distance)
         p2s.append(d)
-        v2v.append(np.linalg.norm(V - Vt[region], axis=1))
+        split.append(vertex_error_split(V, Vt, F_true, region))
+        v2v.append(split[-1].total)
         rows.append({"frame": int(ft.frame), "status": ft.status, "reason": ft.reason,
                      "rotation_deg": rotation_error_deg(Rb, Rt), "pitch_deg": float(abs(dang[0])),
                      "yaw_deg": float(abs(dang[1])), "roll_deg": float(abs(dang[2])),
@@ -323,7 +330,7 @@ def evaluate(result, model, region, V_true, F_true, R_true, t_true, centre_model
                      "centre_template_mm": float(np.linalg.norm(c_fit - ct)),
                      "centre_delta_mm": [float(x) for x in cb - ct], "p2s_median_mm": float(np.median(d))})
     ok = [r for r in rows if r is not None]
-    P, W = np.concatenate(p2s), np.concatenate(v2v)
+    P, W, S = np.concatenate(p2s), np.concatenate(v2v), VertexErrorSplit.pooled(split)
 
     def mean(k):
         return np.mean([r[k] for r in ok], axis=0)
@@ -339,7 +346,10 @@ def evaluate(result, model, region, V_true, F_true, R_true, t_true, centre_model
             "centre_template_mm": float(mean("centre_template_mm")),
             "bias_centre_mm": [float(x) for x in mean("centre_delta_mm")],
             "p2s_median_mm": float(np.median(P)), "p2s_p95_mm": float(np.percentile(P, 95)),
-            "v2v_median_mm": float(np.median(W)), "fps": float(result.fps()),
+            "v2v_median_mm": float(np.median(W)), "v2v_p95_mm": float(np.percentile(W, 95)),
+            "normal_median_mm": float(np.median(S.normal)), "normal_p95_mm": float(np.percentile(S.normal, 95)),
+            "tangential_median_mm": float(np.median(S.tangential)),
+            "tangential_p95_mm": float(np.percentile(S.tangential, 95)), "fps": float(result.fps()),
             "ms_per_frame_median": float(np.median([f.timings.get("total", np.nan) for f in result.frames])),
             "identity_seconds": float(result.identity_seconds),
             "identity_frames": [int(x) for x in result.identity.frames]}
@@ -351,13 +361,15 @@ def model_floor(model, V_true, F_true, R_true, t_true, centre_model, region, eve
     point mm), or None when ``every`` is 0."""
     import warnings
 
+    from ict_fit_case import VertexErrorSplit, vertex_error_split
+
     from femtools.geometry.surface import SurfaceQuery
     from femtools.model.projection import ProjectionWarning, project
 
     if every <= 0:
         return None
     rows = np.flatnonzero(region)
-    ds, rot, cen = [], [], []
+    ds, rot, cen, split = [], [], [], []
     for i in range(0, len(V_true), every):
         Vt = np.asarray(V_true[i], np.float64)
         with warnings.catch_warnings():
@@ -365,15 +377,22 @@ def model_floor(model, V_true, F_true, R_true, t_true, centre_model, region, eve
             p = project(model, Vt[rows], vertices=rows, rigid=True, max_iter=100)
         P = model.synthesize(p.alpha, p.beta)[rows] @ p.R.T + p.t
         ds.append(np.asarray(SurfaceQuery(Vt, F_true, name="true mesh").closest_points(P).distance))
+        split.append(vertex_error_split(P, Vt, F_true, rows))
         rot.append(rotation_error_deg(p.R, R_true[i]))
         cen.append(float(np.linalg.norm(p.R @ centre_model + p.t - R_true[i] @ centre_model - t_true[i])))
-    d = np.concatenate(ds)
+    d, S = np.concatenate(ds), VertexErrorSplit.pooled(split)
     return {"p2s_median_mm": float(np.median(d)), "p2s_p95_mm": float(np.percentile(d, 95)),
+            "v2v_median_mm": float(np.median(S.total)), "v2v_p95_mm": float(np.percentile(S.total, 95)),
+            "normal_median_mm": float(np.median(S.normal)), "normal_p95_mm": float(np.percentile(S.normal, 95)),
+            "tangential_median_mm": float(np.median(S.tangential)),
+            "tangential_p95_mm": float(np.percentile(S.tangential, 95)),
             "rotation_deg": float(np.mean(rot)), "centre_same_point_mm": float(np.mean(cen)), "frames": len(rot)}
 
 
-def run_case(name, build, sequence, levels, identities, keyframes, smooth, truth_args, repeat: int = 1) -> list[dict]:
-    """Track ``sequence`` at every level x identity mode; one evaluated row each."""
+def run_case(name, build, sequence, levels, identities, keyframes, smooth, truth_args, repeat: int = 1,
+             sets: dict | None = None) -> list[dict]:
+    """Track ``sequence`` at every level x identity mode; one evaluated row each (``sets``: more
+    TrackOptions by flat name)."""
     from femtools.options import build_options
     from femtools.tracking.options import TrackOptions
     from femtools.tracking.track import track
@@ -382,7 +401,7 @@ def run_case(name, build, sequence, levels, identities, keyframes, smooth, truth
     for lv in levels:
         for idm in identities:
             o = build_options(TrackOptions, {"level": lv, "identity": idm, "keyframes": keyframes,
-                                             "smooth_beta": smooth, "smooth_pose": smooth / 10.0})
+                                             "smooth_beta": smooth, "smooth_pose": smooth / 10.0} | (sets or {}))
             t0 = time.perf_counter()
             res = track(build, sequence, o)
             wall = time.perf_counter() - t0
@@ -467,7 +486,8 @@ def main(a) -> int:
     truth_args = dict(V_true=truth["vertices"], F_true=truth["faces"], R_true=truth["R"], t_true=truth["t"],
                       centre_model=centre_model, depth_to_color=d2c,
                       biwi_true=biwi_true)
-    rows = run_case("ICT (Biwi)", build, seq, levels, identities, a.keyframes, a.smooth, truth_args, a.repeat)
+    sets = dict(x.partition("=")[::2] for x in a.sets)
+    rows = run_case("ICT (Biwi)", build, seq, levels, identities, a.keyframes, a.smooth, truth_args, a.repeat, sets)
     floors = {"ICT (Biwi)": model_floor(model, truth["vertices"], truth["faces"], truth["R"], truth["t"], centre_model,
                                         region, a.floor_every)}
 
@@ -503,11 +523,20 @@ def main(a) -> int:
               f"{sang[:, 1].min():+.0f}..{sang[:, 1].max():+.0f}, pitch {sang[:, 0].min():+.0f}.."
               f"{sang[:, 0].max():+.0f}, roll {sang[:, 2].min():+.0f}..{sang[:, 2].max():+.0f} deg")
         rows += run_case("synth-frames (own model)", fb, sseq, levels, identities, a.keyframes, a.smooth, sargs,
-                         a.repeat)
+                         a.repeat, sets)
         floors["synth-frames (own model)"] = None  # the model holds its own faces exactly
 
     print(f"\n## Head pose (Biwi definition) and surface error, {a.frames} frames 640x480, identity fit not counted\n")
     print_table(rows)
+    print("Vertex error split at each true vertex (true surface normal), median / p95 mm, beside the model floor\n")
+    print("| case | level | identity | v2v | normal | tangential | p2s |")
+    print("|---|---|---|---|---|---|---|")
+    splits = [(r["case"], r["level"], r["identity"], r) for r in rows]
+    splits += [(k, "full", "floor", f) for k, f in floors.items() if f is not None]
+    for case, lv, idm, r in splits:
+        print(f"| {case} | {lv} | {idm} | " + " | ".join(f"{r[k + '_median_mm']:.2f} / {r[k + '_p95_mm']:.2f}"
+                                                        for k in ("v2v", "normal", "tangential", "p2s")) + " |")
+    print()
     print("Signed mean errors (estimate - truth): Biwi pitch, yaw, roll (deg) and head centre x, y, z (mm, depth "
           "camera: x right, y down, z away)\n")
     print("| case | level | identity | pitch | yaw | roll | centre x | centre y | centre z | centre mm (fitted template) |")

@@ -398,3 +398,57 @@ def surface_distance(P: np.ndarray, V_true: np.ndarray, F_true: np.ndarray) -> n
     from femtools.geometry.surface import SurfaceQuery
 
     return np.asarray(SurfaceQuery(V_true, F_true, name="true mesh").closest_points(P).distance)
+
+
+@dataclass(frozen=True)
+class VertexErrorSplit:
+    """Per-vertex error of a fit against the true mesh (same topology), split at each true vertex into
+    the component along the true surface normal and the one in the tangent plane.
+
+    Attributes
+    ----------
+    total, normal, tangential : (k,) float64, mm
+        ``|e|``, ``|e . n|`` and ``|e - (e . n) n|`` of ``e = P - V_true[rows]``, ``n`` the true unit
+        vertex normal: ``total^2 = normal^2 + tangential^2``. Depth sees the normal part; the tangential
+        part is the fit sliding along the surface (what only the landmarks, contours and colour pin).
+    """
+
+    total: np.ndarray
+    normal: np.ndarray
+    tangential: np.ndarray
+
+    def medians(self) -> tuple[float, float, float]:
+        """Medians of ``total``, ``normal``, ``tangential``, mm."""
+        return float(np.median(self.total)), float(np.median(self.normal)), float(np.median(self.tangential))
+
+    @staticmethod
+    def pooled(splits) -> "VertexErrorSplit":
+        """The splits of several frames as one (their vertices concatenated)."""
+        splits = list(splits)
+        return VertexErrorSplit(*(np.concatenate([getattr(s, k) for s in splits]) for k in
+                                  ("total", "normal", "tangential")))
+
+
+def vertex_error_split(P: np.ndarray, V_true: np.ndarray, F_true: np.ndarray, rows=None) -> VertexErrorSplit:
+    """Split the vertex-to-vertex error of ``P`` into normal and tangential parts (:class:`VertexErrorSplit`).
+
+    Parameters
+    ----------
+    P : (k, 3) float, mm
+        Fitted vertices: row ``j`` is true vertex ``rows[j]``.
+    V_true : (n, 3) float, mm
+        The true mesh, same frame as ``P``; ``F_true (m, 3) int`` its triangles (CCW: the normal's sign
+        does not matter here).
+    rows : (k,) int or (n,) bool, optional
+        Which true vertices ``P`` holds (all of them by default).
+    """
+    from femtools.geometry.surface import vertex_normals
+
+    V_true = np.asarray(V_true, dtype=np.float64)
+    rows = np.arange(len(V_true)) if rows is None else np.asarray(rows)
+    rows = np.flatnonzero(rows) if rows.dtype == bool else rows.astype(np.int64)
+    N = vertex_normals(V_true, np.asarray(F_true, dtype=np.int64))[rows]
+    e = np.asarray(P, dtype=np.float64) - V_true[rows]
+    en = np.einsum("ij,ij->i", e, N)
+    return VertexErrorSplit(total=np.linalg.norm(e, axis=1), normal=np.abs(en),
+                            tangential=np.linalg.norm(e - en[:, None] * N, axis=1))
