@@ -76,6 +76,7 @@ from ..arrays import readonly_copy
 from ..errors import InputError, OptionsError
 from ..options import opt
 from ..solvers.losses import LOSSES, Loss
+from .appearance_bounds import AppearanceBounds
 from .appearance_linear import (
     AlbedoFit,
     LightingFit,
@@ -116,6 +117,12 @@ class AppearanceOptions:
         8, "most Gauss-Newton steps on lighting and albedo together after the alternation, which crawls along the "
            "directions the two share; 0: the alternation alone", min=0)
     joint_tol: float = opt(1e-4, "the joint steps stop when the energy falls by less than this fraction", min=0)
+    light_normals: int = opt(
+        256, "camera-facing normals (an even sample of the hemisphere towards the camera) at which every "
+             "channel's irradiance is kept >= 0 in every solve; 0: the light is unconstrained", min=0)
+    albedo_in_range: bool = opt(
+        True, "keep the albedo within [0, 1] in every channel at the face's vertices in every solve; false: "
+              "the albedo coefficients are bounded by their prior alone")
 
     def __post_init__(self):
         if self.order not in (1, 2):
@@ -131,6 +138,9 @@ class AppearanceOptions:
         if not isinstance(self.joint_iterations, (int, np.integer)) or self.joint_iterations < 0 \
                 or not self.joint_tol >= 0:
             raise OptionsError("joint_iterations must be an integer >= 0 and joint_tol >= 0")
+        if not isinstance(self.light_normals, (int, np.integer)) or not (self.light_normals == 0
+                                                                          or self.light_normals >= 16):
+            raise OptionsError(f"light_normals must be 0 (no constraint) or an integer >= 16, got {self.light_normals!r}")
 
 
 @dataclass(frozen=True, eq=False)
@@ -184,8 +194,8 @@ class AppearanceFit:
 
 
 def fit_appearance(samples: PixelSamples, model, options: AppearanceOptions | None = None, *,
-                   lighting: np.ndarray | None = None, albedo_coeffs: np.ndarray | None = None
-                   ) -> AppearanceFit:
+                   lighting: np.ndarray | None = None, albedo_coeffs: np.ndarray | None = None,
+                   bound_vertices: np.ndarray | None = None) -> AppearanceFit:
     """Lighting and albedo of one frame: :func:`fit_lighting` and :func:`fit_albedo` alternated.
 
     Each pass fits the lighting with the current albedo (the mean in the first pass, as the
@@ -210,21 +220,31 @@ def fit_appearance(samples: PixelSamples, model, options: AppearanceOptions | No
         must be ``options.order``.
     albedo_coeffs : (M,) float, optional
         Albedo of the first pass instead of the mean (e.g. the previous level's fit).
+    bound_vertices : (n,) bool or (v,) int, optional
+        The vertices whose albedo ``options.albedo_in_range`` keeps in [0, 1] (the level's
+        ``face_region``); None: the vertices the pixels touch.
 
     Returns
     -------
     AppearanceFit
+
+    Raises
+    ------
+    InputError
+        Besides bad inputs: the albedo mean lies outside [0, 1] at a bounded vertex (no albedo
+        of the model is then in range to start from).
     """
     t_start = time.perf_counter()
     o = options if options is not None else AppearanceOptions()
     samples, (mean, basis, std), l, c = _checked_inputs(samples, model, o, lighting, albedo_coeffs)
     B = samples.local_basis(basis, std)  # (u, 3, M): the only part of the model the passes read
     mean_local = mean[samples.barycentric.vertices]
-    alt = _alternate(samples, mean, mean_local, B, l, c, o)
+    bounds = _bounds(o, mean, basis, std, samples.barycentric.vertices if bound_vertices is None else bound_vertices)
+    alt = _alternate(samples, mean, mean_local, B, l, c, o, bounds)
     lf, af, energies, converged, t_joint = alt.lighting, alt.albedo, list(alt.energies), alt.converged, 0.0
     if o.joint_iterations > 0:
         t0 = time.perf_counter()
-        lf, af, joint_energies, joint_converged = _joint(samples, mean, mean_local, B, alt, o)
+        lf, af, joint_energies, joint_converged = _joint(samples, mean, mean_local, B, alt, o, bounds)
         energies.extend(joint_energies)
         converged = converged or joint_converged
         t_joint = (time.perf_counter() - t0) * 1e3
@@ -232,6 +252,23 @@ def fit_appearance(samples: PixelSamples, model, options: AppearanceOptions | No
                "total_ms": (time.perf_counter() - t_start) * 1e3}
     return AppearanceFit(lighting=lf, albedo=af, energy_history=tuple(energies), color_change=tuple(alt.changes),
                          passes=len(alt.changes), converged=converged, options=o, timings=timings)
+
+
+def _bounds(o: AppearanceOptions, mean, basis, std, vertices) -> AppearanceBounds | None:
+    """The constraints ``o`` asks for (:mod:`.appearance_bounds`), or None."""
+    if o.light_normals == 0 and not o.albedo_in_range:
+        return None
+    v = np.asarray(vertices)
+    if v.dtype == bool and v.shape != (len(mean),):
+        raise InputError("bound_vertices", f"expected a ({len(mean)},) mask, got {v.shape}")
+    if v.dtype != bool and v.size and (v.min() < 0 or v.max() >= len(mean)):
+        raise InputError("bound_vertices", f"vertex ids outside 0..{len(mean) - 1}")
+    b = AppearanceBounds.build(o.order, light_normals=o.light_normals,
+                               **(dict(mean=mean, basis=basis, std=std, vertices=v) if o.albedo_in_range else {}))
+    if b.has_albedo and not ((b.albedo_mean >= b.lo) & (b.albedo_mean <= b.hi)).all():
+        raise InputError("albedo model", f"its mean lies outside [{b.lo:g}, {b.hi:g}] at a bounded vertex: no "
+                                         f"albedo in range to start from (albedo_in_range=false fits it unbounded)")
+    return b
 
 
 def _checked_inputs(samples, model, o: AppearanceOptions, lighting, albedo_coeffs):
@@ -298,7 +335,8 @@ class _Alternation:
 
 
 def _alternate(samples: PixelSamples, mean: np.ndarray, mean_local: np.ndarray, B: np.ndarray,
-               l: np.ndarray | None, c: np.ndarray, o: AppearanceOptions) -> _Alternation:
+               l: np.ndarray | None, c: np.ndarray, o: AppearanceOptions,
+               bounds: AppearanceBounds | None = None) -> _Alternation:
     """The lighting and albedo solves alternated (:func:`fit_appearance`'s passes).
 
     Parameters
@@ -315,13 +353,15 @@ def _alternate(samples: PixelSamples, mean: np.ndarray, mean_local: np.ndarray, 
     c : (M,) float64
         Start albedo coefficients.
     o : AppearanceOptions
+    bounds : AppearanceBounds or None
+        The constraints every solve keeps.
 
     Returns
     -------
     _Alternation
     """
     y, w0, M = samples.colors, samples.weights, B.shape[2]
-    robust = dict(loss=o.loss, robust_scale=o.robust_scale, tol=o.irls_tol)
+    robust = dict(loss=o.loss, robust_scale=o.robust_scale, tol=o.irls_tol, bounds=bounds)
     energies, changes, t_light, t_albedo = [], [], [], []
     previous, converged = None, False
     for _ in range(o.alternations):
@@ -354,7 +394,7 @@ def _alternate(samples: PixelSamples, mean: np.ndarray, mean_local: np.ndarray, 
 
 
 def _joint(samples: PixelSamples, mean: np.ndarray, mean_local: np.ndarray, B: np.ndarray, alt: _Alternation,
-           o: AppearanceOptions) -> tuple[LightingFit, AlbedoFit, tuple, bool]:
+           o: AppearanceOptions, bounds: AppearanceBounds | None = None) -> tuple[LightingFit, AlbedoFit, tuple, bool]:
     """The joint steps on lighting and albedo from the alternation's end (:mod:`.appearance_joint`).
 
     Returns
@@ -372,7 +412,7 @@ def _joint(samples: PixelSamples, mean: np.ndarray, mean_local: np.ndarray, B: n
 
     l, c, info = refine_joint(samples, samples.colors, samples.weights, mean, mean_local, B, np.array(alt.l), alt.c,
                               order=o.order, prior_weight=o.prior_weight, loss=o.loss, robust_scale=o.robust_scale,
-                              iterations=o.joint_iterations, tol=o.joint_tol)
+                              iterations=o.joint_iterations, tol=o.joint_tol, bounds=bounds)
     common = {k: info[k] for k in ("residual_rms", "inlier_rms", "scale")}
     common["weights"] = readonly_copy(info["weights"])
     lf = replace(alt.lighting, coeffs=readonly_copy(l), energy=info["data_energy"], **common)

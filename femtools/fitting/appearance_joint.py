@@ -29,7 +29,7 @@ __all__ = ["refine_joint"]
 
 def refine_joint(samples, y: np.ndarray, w0: np.ndarray, mean: np.ndarray, mean_local: np.ndarray,
                  B: np.ndarray, l: np.ndarray, c: np.ndarray, *, order: int, prior_weight: float, loss: str,
-                 robust_scale: float, iterations: int, tol: float):
+                 robust_scale: float, iterations: int, tol: float, bounds=None):
     """Refine ``l`` and ``c`` together from a start (the alternation's end).
 
     Parameters
@@ -55,6 +55,10 @@ def refine_joint(samples, y: np.ndarray, w0: np.ndarray, mean: np.ndarray, mean_
     tol : float
         Stop when a step lowers the energy, and is predicted to lower it, by less than this
         fraction of it (``LMOptions.ftol``).
+    bounds : AppearanceBounds, optional
+        Constraints every step keeps (:mod:`.appearance_bounds`): each damped step is then the
+        minimiser of the step's quadratic model over the feasible steps, so the iterates stay
+        feasible from a feasible start.
 
     Returns
     -------
@@ -71,7 +75,9 @@ def refine_joint(samples, y: np.ndarray, w0: np.ndarray, mean: np.ndarray, mean_
                             prior_weight=prior_weight, loss=loss)
     x0 = np.concatenate([l.T.ravel(), c])
     s = problem.hold_scale(x0, robust_scale)
-    res = levenberg_marquardt(problem, x0, options=LMOptions(max_iter=iterations, ftol=tol, mu0=1e-4))
+    solve = None if bounds is None or not (bounds.has_light or bounds.has_albedo) else problem.bounded_solve(bounds)
+    res = levenberg_marquardt(problem, x0, options=LMOptions(max_iter=iterations, ftol=tol, mu0=1e-4),
+                              linear_solve=solve)
     l, c, _, r, rn = problem.evaluate(res.x, "point")
     history = [2.0 * e for e in res.cost_history]
     steps, converged = res.iterations, res.converged
@@ -131,6 +137,17 @@ class _JointProblem:
             hit = (lx, cx, G, r, np.linalg.norm(r, axis=1))
         self._kept[slot] = (key, hit)
         return hit
+
+    def bounded_solve(self, bounds):
+        """The ``linear_solve`` of :func:`~femtools.solvers.lm.levenberg_marquardt` keeping
+        ``bounds`` from the point the solver stands on (the last Jacobian's)."""
+        from .appearance_linear import _constrained
+
+        def solve(ne, damping):
+            lx, cx = self._kept["point"][1][:2]
+            return _constrained(ne.H + np.diag(damping), -ne.g, *bounds.joint_rows(lx, cx))
+
+        return solve
 
     def hold_scale(self, x0: np.ndarray, robust_scale: float) -> float:
         """Fix the robust scale ``s`` at the start ``x0`` (``robust_scale``, or chosen from the

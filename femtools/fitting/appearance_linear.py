@@ -16,6 +16,7 @@ import numpy as np
 from ..arrays import readonly_copy
 from ..errors import InputError, NoDataError
 from ..solvers.losses import LOSSES, irls_weights, robust_rho
+from .appearance_bounds import AppearanceBounds
 from .appearance_pixels import PixelSamples, albedo_model_arrays
 
 __all__ = ["SCALE_FLOOR", "LightingFit", "AlbedoFit", "fit_lighting", "fit_albedo", "albedo_vertices"]
@@ -258,7 +259,7 @@ def _irls(solve, predict, y: np.ndarray, w0: np.ndarray, x0, *, loss: str, robus
 
 
 # ------------------------------------------------------------------------------------- lighting
-def _lighting_from_design(y, G, w0, x0, *, order, loss, robust_scale, iterations, tol, t0) -> LightingFit:
+def _lighting_from_design(y, G, w0, x0, *, order, loss, robust_scale, iterations, tol, t0, bounds=None) -> LightingFit:
     nb = G.shape[2]
     if (w0 > 0).sum() < nb:
         raise NoDataError("pixels", f"{int((w0 > 0).sum())} pixels cannot determine {nb} SH bands per channel")
@@ -274,6 +275,8 @@ def _lighting_from_design(y, G, w0, x0, *, order, loss, robust_scale, iterations
             if rank < nb:
                 raise InputError("normals", f"the pixels' normals determine only {rank} of the {nb} SH "
                                             f"bands (order {order}): too narrow a range of directions")
+            if bounds is not None and bounds.has_light:
+                sol = _constrained(H, g, *bounds.light_rows())
             out[:, c] = sol
             cond[0] = max(cond[0], float(np.sqrt(sv[0] / sv[-1])))
         return out
@@ -289,7 +292,8 @@ def _lighting_from_design(y, G, w0, x0, *, order, loss, robust_scale, iterations
 
 def fit_lighting(data, order: int = 1, *, albedo: np.ndarray | None = None, loss: str = "cauchy",
                  robust_scale: float = 0.0, iterations: int = 10, tol: float = 1e-6,
-                 weights: np.ndarray | None = None, init: np.ndarray | None = None) -> LightingFit:
+                 weights: np.ndarray | None = None, init: np.ndarray | None = None,
+                 bounds: AppearanceBounds | None = None) -> LightingFit:
     """RGB spherical-harmonics lighting by (robust) linear least squares, the albedo fixed.
 
     Parameters
@@ -315,6 +319,9 @@ def fit_lighting(data, order: int = 1, *, albedo: np.ndarray | None = None, loss
         Fixed per-pixel weights (with ``PixelSamples``: multiplied with the samples' own).
     init : (nb, 3) float, optional
         Start from this lighting's residuals instead of a plain least-squares solve.
+    bounds : AppearanceBounds, optional
+        With its ``light`` rows, every solve keeps the irradiance >= 0 on the camera-facing
+        hemisphere (:mod:`.appearance_bounds`); None: unconstrained.
 
     Returns
     -------
@@ -346,8 +353,10 @@ def fit_lighting(data, order: int = 1, *, albedo: np.ndarray | None = None, loss
         init = np.asarray(init, dtype=np.float64)
         if init.shape != (nb, 3) or not np.isfinite(init).all():
             raise InputError("init", f"expected ({nb}, 3) finite SH coefficients, got {init.shape}")
+    if bounds is not None and bounds.has_light and bounds.light.shape[1] != nb:
+        raise InputError("bounds", f"light rows for {bounds.light.shape[1]} SH bands, the fit has {nb}")
     return _lighting_from_design(y, G, w0, init, order=order, loss=loss, robust_scale=robust_scale,
-                                 iterations=iterations, tol=tol, t0=t0)
+                                 iterations=iterations, tol=tol, t0=t0, bounds=bounds)
 
 
 def _pixel_triple(data, what: str):
@@ -366,8 +375,8 @@ def _pixel_triple(data, what: str):
 
 
 # ------------------------------------------------------------------------------------- albedo
-def _albedo_from_design(y, offset, A, w0, x0, *, prior_weight, loss, robust_scale, iterations, tol, t0
-                        ) -> AlbedoFit:
+def _albedo_from_design(y, offset, A, w0, x0, *, prior_weight, loss, robust_scale, iterations, tol, t0,
+                        bounds=None) -> AlbedoFit:
     from scipy.linalg import LinAlgError, cho_factor, cho_solve
 
     M = A.shape[1]
@@ -380,6 +389,8 @@ def _albedo_from_design(y, offset, A, w0, x0, *, prior_weight, loss, robust_scal
         # majorises the energy of the module docstring as it is
         H, g = _gram(A, np.repeat(w, 3), yo)
         try:
+            if bounds is not None and bounds.has_albedo:
+                return _constrained(H / W + prior_weight * eye, g / W, *bounds.albedo_rows())
             return cho_solve(cho_factor(H / W + prior_weight * eye), g / W)
         except LinAlgError:
             raise InputError("prior_weight", f"the {M} albedo coefficients are not determined by these "
@@ -396,7 +407,8 @@ def _albedo_from_design(y, offset, A, w0, x0, *, prior_weight, loss, robust_scal
 
 def fit_albedo(data, model=None, *, lighting: np.ndarray | None = None, prior_weight: float = 1e-6,
                loss: str = "cauchy", robust_scale: float = 0.0, iterations: int = 10, tol: float = 1e-6,
-               weights: np.ndarray | None = None, init: np.ndarray | None = None) -> AlbedoFit:
+               weights: np.ndarray | None = None, init: np.ndarray | None = None,
+               bounds: AppearanceBounds | None = None) -> AlbedoFit:
     """Albedo PCA coefficients by (robust) linear least squares with the lighting fixed and a prior.
 
     Minimises the module's energy ``mean_i rho(|r_i|) + prior_weight |c|^2`` over ``c`` (in
@@ -419,6 +431,9 @@ def fit_albedo(data, model=None, *, lighting: np.ndarray | None = None, prior_we
         As :func:`fit_lighting`.
     init : (M,) float, optional
         Start from these coefficients' residuals instead of a plain solve.
+    bounds : AppearanceBounds, optional
+        With its albedo rows (built on the same model), every solve keeps the albedo within
+        ``[bounds.lo, bounds.hi]`` at their vertices (:mod:`.appearance_bounds`); None: free.
 
     Returns
     -------
@@ -451,8 +466,22 @@ def fit_albedo(data, model=None, *, lighting: np.ndarray | None = None, prior_we
         init = np.asarray(init, dtype=np.float64)
         if init.shape != (A.shape[1],) or not np.isfinite(init).all():
             raise InputError("init", f"expected ({A.shape[1]},) finite coefficients, got {init.shape}")
+    if bounds is not None and bounds.has_albedo and bounds.albedo_basis.shape[1] != A.shape[1]:
+        raise InputError("bounds", f"albedo rows for {bounds.albedo_basis.shape[1]} coefficients, the model has "
+                                   f"{A.shape[1]}")
     return _albedo_from_design(y, offset, A, w0, init, prior_weight=prior_weight, loss=loss,
-                               robust_scale=robust_scale, iterations=iterations, tol=tol, t0=t0)
+                               robust_scale=robust_scale, iterations=iterations, tol=tol, t0=t0, bounds=bounds)
+
+
+def _constrained(H: np.ndarray, g: np.ndarray, C: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """``argmin 1/2 x^T H x - g^T x`` subject to ``C x >= d`` (the normal equations ``H x = g``
+    of a weighted solve, constrained)."""
+    from ..solvers.constrained import quadratic_min_inequality
+
+    # H is a Gram matrix: its scale is the pixels', so scale it to unit diagonal for the Cholesky
+    s = 1.0 / np.sqrt(np.maximum(np.diag(H), 1e-300))
+    sol = quadratic_min_inequality(H * s[:, None] * s[None, :], -g * s, C * s[None, :], d)
+    return sol.x * s
 
 
 def _lighting(coeffs) -> np.ndarray:
