@@ -24,9 +24,15 @@ from femtools.transfer.albedo import AlbedoModel
 CAMERA = Camera(fx=525.0, fy=525.0, cx=79.5, cy=63.5, width=160, height=128)
 POSE = Pose.facing_camera(700.0)
 M = 8
-#: irradiance tolerance on a hemisphere sample 16x denser than the constraints', relative to the
-#: channel's median there: the constraint rows hold exactly, the dips between them are small
+#: irradiance tolerance on random camera-facing normals (not the constraint's lattice), relative
+#: to the channel's median there: the constraint rows hold exactly, the dips between them are small
 TOL_E = 1e-3
+
+
+def _random_hemisphere(k=20000):
+    n = np.random.default_rng(11).standard_normal((2 * k, 3))
+    n = n[n[:, 2] <= 0][:k]
+    return n / np.linalg.norm(n, axis=1, keepdims=True)
 
 
 def _light(order):
@@ -63,11 +69,6 @@ def _fit(scene, order, **options):
     return s, fit_appearance(s, scene["model"], o, lighting=-_light(order), albedo_coeffs=scene["c_mirror"])
 
 
-def _min_over_median(l):
-    E = sh.irradiance(camera_hemisphere(4096), l)
-    return E.min(axis=0) / np.median(E, axis=0)
-
-
 @pytest.mark.parametrize("order", [1, 2])
 def test_unconstrained_fit_from_a_negative_light_stays_on_the_mirror_solution(scene, order):
     s, fit = _fit(scene, order, light_normals=0, albedo_in_range=False)
@@ -81,17 +82,17 @@ def test_unconstrained_fit_from_a_negative_light_stays_on_the_mirror_solution(sc
 @pytest.mark.parametrize("order", [1, 2])
 def test_constrained_fit_is_physical_and_pinned(scene, order):
     s, fit = _fit(scene, order)
-    E = sh.irradiance(camera_hemisphere(4096), fit.sh)
+    E = sh.irradiance(_random_hemisphere(), fit.sh)
     med = np.median(E, axis=0)
     assert (med > 0).all() and (E.min(axis=0) >= -TOL_E * med).all()
     # the constraint normals themselves hold to rounding
-    assert sh.irradiance(camera_hemisphere(256), fit.sh).min() > -1e-9 * med.max()
+    assert sh.irradiance(camera_hemisphere(fit.options.light_normals), fit.sh).min() > -1e-9 * med.max()
     a = albedo_vertices(scene["model"], fit.albedo_coeffs)[s.barycentric.vertices]
     assert a.min() >= -1e-9 and a.max() <= 1 + 1e-9
     # the sign is pinned per channel: the DC irradiance positive, and the truth found again
     assert (fit.sh[0] > 0).all()
     # up to the overall scale albedo x light leaves free (this model's span holds the mean)
-    Et = sh.irradiance(camera_hemisphere(4096), _light(order))
+    Et = sh.irradiance(_random_hemisphere(), _light(order))
     k = float(np.sum(E * Et) / np.sum(E * E))
     assert np.sqrt(np.mean((k * E - Et) ** 2) / np.mean(Et ** 2)) < 1e-3
     assert fit.albedo.residual_rms < 1e-3

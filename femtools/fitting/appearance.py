@@ -76,7 +76,7 @@ from ..arrays import readonly_copy
 from ..errors import InputError, OptionsError
 from ..options import opt
 from ..solvers.losses import LOSSES, Loss
-from .appearance_bounds import AppearanceBounds
+from .appearance_bounds import AppearanceBounds, appearance_bounds
 from .appearance_linear import (
     AlbedoFit,
     LightingFit,
@@ -118,7 +118,7 @@ class AppearanceOptions:
            "directions the two share; 0: the alternation alone", min=0)
     joint_tol: float = opt(1e-4, "the joint steps stop when the energy falls by less than this fraction", min=0)
     light_normals: int = opt(
-        256, "camera-facing normals (an even sample of the hemisphere towards the camera) at which every "
+        4096, "camera-facing normals (an even sample of the hemisphere towards the camera) at which every "
              "channel's irradiance is kept >= 0 in every solve; 0: the light is unconstrained", min=0)
     albedo_in_range: bool = opt(
         True, "keep the albedo within [0, 1] in every channel at the face's vertices in every solve; false: "
@@ -239,7 +239,8 @@ def fit_appearance(samples: PixelSamples, model, options: AppearanceOptions | No
     samples, (mean, basis, std), l, c = _checked_inputs(samples, model, o, lighting, albedo_coeffs)
     B = samples.local_basis(basis, std)  # (u, 3, M): the only part of the model the passes read
     mean_local = mean[samples.barycentric.vertices]
-    bounds = _bounds(o, mean, basis, std, samples.barycentric.vertices if bound_vertices is None else bound_vertices)
+    bounds = appearance_bounds(o, mean, basis, std,
+                               samples.barycentric.vertices if bound_vertices is None else bound_vertices)
     alt = _alternate(samples, mean, mean_local, B, l, c, o, bounds)
     lf, af, energies, converged, t_joint = alt.lighting, alt.albedo, list(alt.energies), alt.converged, 0.0
     if o.joint_iterations > 0:
@@ -252,23 +253,6 @@ def fit_appearance(samples: PixelSamples, model, options: AppearanceOptions | No
                "total_ms": (time.perf_counter() - t_start) * 1e3}
     return AppearanceFit(lighting=lf, albedo=af, energy_history=tuple(energies), color_change=tuple(alt.changes),
                          passes=len(alt.changes), converged=converged, options=o, timings=timings)
-
-
-def _bounds(o: AppearanceOptions, mean, basis, std, vertices) -> AppearanceBounds | None:
-    """The constraints ``o`` asks for (:mod:`.appearance_bounds`), or None."""
-    if o.light_normals == 0 and not o.albedo_in_range:
-        return None
-    v = np.asarray(vertices)
-    if v.dtype == bool and v.shape != (len(mean),):
-        raise InputError("bound_vertices", f"expected a ({len(mean)},) mask, got {v.shape}")
-    if v.dtype != bool and v.size and (v.min() < 0 or v.max() >= len(mean)):
-        raise InputError("bound_vertices", f"vertex ids outside 0..{len(mean) - 1}")
-    b = AppearanceBounds.build(o.order, light_normals=o.light_normals,
-                               **(dict(mean=mean, basis=basis, std=std, vertices=v) if o.albedo_in_range else {}))
-    if b.has_albedo and not ((b.albedo_mean >= b.lo) & (b.albedo_mean <= b.hi)).all():
-        raise InputError("albedo model", f"its mean lies outside [{b.lo:g}, {b.hi:g}] at a bounded vertex: no "
-                                         f"albedo in range to start from (albedo_in_range=false fits it unbounded)")
-    return b
 
 
 def _checked_inputs(samples, model, o: AppearanceOptions, lighting, albedo_coeffs):

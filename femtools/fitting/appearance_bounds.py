@@ -25,7 +25,7 @@ from functools import lru_cache
 
 import numpy as np
 
-__all__ = ["camera_hemisphere", "AppearanceBounds"]
+__all__ = ["camera_hemisphere", "AppearanceBounds", "appearance_bounds", "light_bounds"]
 
 
 @lru_cache(maxsize=8)
@@ -105,22 +105,76 @@ class AppearanceBounds:
         return self.light, d
 
     def joint_rows(self, l: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``(C, d)`` of a joint step ``[dl[:, 0], dl[:, 1], dl[:, 2], dc]`` from ``(l, c)``."""
+        """``(C, d)`` of a joint step ``[dl[:, 0], dl[:, 1], dl[:, 2], dc]`` from ``(l, c)`` (``C``
+        is the same at every point: built once, kept)."""
         nb, M = l.shape[0], len(c)
-        blocks, rhs = [], []
-        if self.has_light:
-            h = len(self.light)
-            for ch in range(3):
-                C = np.zeros((h, 3 * nb + M))
-                C[:, ch * nb:(ch + 1) * nb], d = self.light_rows(l[:, ch])
-                blocks.append(C)
-                rhs.append(d)
+        C = self._joint_matrix(nb, M)
+        rhs = [self.light_rows(l[:, ch])[1] for ch in range(3)] if self.has_light else []
         if self.has_albedo:
-            Ca, d = self.albedo_rows(c)
-            C = np.zeros((len(Ca), 3 * nb + M))
-            C[:, 3 * nb:] = Ca
+            rhs.append(self.albedo_rows(c)[1])
+        return C, np.concatenate(rhs) if rhs else np.zeros(0)
+
+    def _joint_matrix(self, nb: int, M: int) -> np.ndarray:
+        kept = self.__dict__.get("_joint")
+        if kept is not None and kept.shape[1] == 3 * nb + M:
+            return kept
+        blocks = []
+        if self.has_light:
+            for ch in range(3):
+                C = np.zeros((len(self.light), 3 * nb + M))
+                C[:, ch * nb:(ch + 1) * nb] = self.light
+                blocks.append(C)
+        if self.has_albedo:
+            C = np.zeros((2 * len(self.albedo_basis), 3 * nb + M))
+            C[:, 3 * nb:] = self.albedo_rows()[0]
             blocks.append(C)
-            rhs.append(d)
-        if not blocks:
-            return np.zeros((0, 3 * nb + M)), np.zeros(0)
-        return np.vstack(blocks), np.concatenate(rhs)
+        C = np.vstack(blocks) if blocks else np.zeros((0, 3 * nb + M))
+        object.__setattr__(self, "_joint", C)  # a cache on the frozen instance, not state
+        return C
+
+
+def light_bounds(options) -> AppearanceBounds | None:
+    """The lighting's constraint alone for :class:`~.appearance.AppearanceOptions` ``options``
+    (its ``order`` and ``light_normals``; None when 0): for the lighting fits with the albedo
+    fixed outside :func:`~.appearance.fit_appearance` (the tracker's per-frame light)."""
+    if not options.light_normals:
+        return None
+    return AppearanceBounds.build(options.order, light_normals=options.light_normals)
+
+
+def appearance_bounds(options, mean: np.ndarray, basis: np.ndarray, std: np.ndarray,
+                      vertices: np.ndarray) -> AppearanceBounds | None:
+    """The constraints :class:`~.appearance.AppearanceOptions` ``options`` asks for, or None.
+
+    Parameters
+    ----------
+    options : AppearanceOptions
+        ``order``, ``light_normals`` and ``albedo_in_range``.
+    mean : (n, 3) float64
+    basis : (3n, M)
+    std : (M,)
+        The albedo model.
+    vertices : (n,) bool or (v,) int
+        The vertices whose albedo is kept in [0, 1].
+
+    Raises
+    ------
+    InputError
+        ``vertices`` do not index the model, or its mean lies outside [0, 1] at one of them
+        (no albedo of the model is then in range to start from).
+    """
+    from ..errors import InputError
+
+    if options.light_normals == 0 and not options.albedo_in_range:
+        return None
+    v = np.asarray(vertices)
+    if v.dtype == bool and v.shape != (len(mean),):
+        raise InputError("bound_vertices", f"expected a ({len(mean)},) mask, got {v.shape}")
+    if v.dtype != bool and v.size and (v.min() < 0 or v.max() >= len(mean)):
+        raise InputError("bound_vertices", f"vertex ids outside 0..{len(mean) - 1}")
+    model = dict(mean=mean, basis=basis, std=std, vertices=v) if options.albedo_in_range else {}
+    b = AppearanceBounds.build(options.order, light_normals=options.light_normals, **model)
+    if b.has_albedo and not ((b.albedo_mean >= b.lo) & (b.albedo_mean <= b.hi)).all():
+        raise InputError("albedo model", f"its mean lies outside [{b.lo:g}, {b.hi:g}] at a bounded vertex: no "
+                                         f"albedo in range to start from (albedo_in_range=false fits it unbounded)")
+    return b

@@ -141,11 +141,11 @@ class _JointProblem:
     def bounded_solve(self, bounds):
         """The ``linear_solve`` of :func:`~femtools.solvers.lm.levenberg_marquardt` keeping
         ``bounds`` from the point the solver stands on (the last Jacobian's)."""
-        from .appearance_linear import _constrained
+        from .appearance_linear import bounded_solve_normal
 
         def solve(ne, damping):
             lx, cx = self._kept["point"][1][:2]
-            return _constrained(ne.H + np.diag(damping), -ne.g, *bounds.joint_rows(lx, cx))
+            return bounded_solve_normal(ne.H + np.diag(damping), -ne.g, *bounds.joint_rows(lx, cx))
 
         return solve
 

@@ -19,7 +19,8 @@ from ..solvers.losses import LOSSES, irls_weights, robust_rho
 from .appearance_bounds import AppearanceBounds
 from .appearance_pixels import PixelSamples, albedo_model_arrays
 
-__all__ = ["SCALE_FLOOR", "LightingFit", "AlbedoFit", "fit_lighting", "fit_albedo", "albedo_vertices"]
+__all__ = ["SCALE_FLOOR", "LightingFit", "AlbedoFit", "fit_lighting", "fit_albedo", "albedo_vertices",
+           "bounded_solve_normal"]
 
 #: Floor of the automatic robust scale: one 8-bit colour level.
 SCALE_FLOOR = 1.0 / 255.0
@@ -276,7 +277,7 @@ def _lighting_from_design(y, G, w0, x0, *, order, loss, robust_scale, iterations
                 raise InputError("normals", f"the pixels' normals determine only {rank} of the {nb} SH "
                                             f"bands (order {order}): too narrow a range of directions")
             if bounds is not None and bounds.has_light:
-                sol = _constrained(H, g, *bounds.light_rows())
+                sol = bounded_solve_normal(H, g, *bounds.light_rows())
             out[:, c] = sol
             cond[0] = max(cond[0], float(np.sqrt(sv[0] / sv[-1])))
         return out
@@ -390,7 +391,7 @@ def _albedo_from_design(y, offset, A, w0, x0, *, prior_weight, loss, robust_scal
         H, g = _gram(A, np.repeat(w, 3), yo)
         try:
             if bounds is not None and bounds.has_albedo:
-                return _constrained(H / W + prior_weight * eye, g / W, *bounds.albedo_rows())
+                return bounded_solve_normal(H / W + prior_weight * eye, g / W, *bounds.albedo_rows())
             return cho_solve(cho_factor(H / W + prior_weight * eye), g / W)
         except LinAlgError:
             raise InputError("prior_weight", f"the {M} albedo coefficients are not determined by these "
@@ -473,7 +474,7 @@ def fit_albedo(data, model=None, *, lighting: np.ndarray | None = None, prior_we
                                robust_scale=robust_scale, iterations=iterations, tol=tol, t0=t0, bounds=bounds)
 
 
-def _constrained(H: np.ndarray, g: np.ndarray, C: np.ndarray, d: np.ndarray) -> np.ndarray:
+def bounded_solve_normal(H: np.ndarray, g: np.ndarray, C: np.ndarray, d: np.ndarray) -> np.ndarray:
     """``argmin 1/2 x^T H x - g^T x`` subject to ``C x >= d`` (the normal equations ``H x = g``
     of a weighted solve, constrained)."""
     from ..solvers.constrained import quadratic_min_inequality

@@ -222,7 +222,8 @@ def _appearance(level, frame, fit, o: FitOptions, prev_sh, prev_c):
                            occlusion_mm=o.occlusion_mm, max_pixels=o.appearance_max_pixels)
     if prev_sh is not None and prev_sh.shape[0] != (o.appearance.order + 1) ** 2:
         prev_sh = None
-    return fit_appearance(samples, level.albedo, o.appearance, lighting=prev_sh, albedo_coeffs=prev_c)
+    return fit_appearance(samples, level.albedo, o.appearance, lighting=prev_sh, albedo_coeffs=prev_c,
+                          bound_vertices=level.face_region)
 
 
 def _status(levels, o: FitOptions, camera) -> tuple[str, str, float, float]:

@@ -91,7 +91,8 @@ def fit_frame_appearance(level, frame, R, t, alpha, beta, options, *, albedo_coe
     from ..fitting.appearance import fit_appearance
 
     samples = frame_samples(level, frame, R, t, alpha, beta, options)
-    return fit_appearance(samples, level.albedo, options, albedo_coeffs=albedo_coeffs, lighting=lighting)
+    return fit_appearance(samples, level.albedo, options, albedo_coeffs=albedo_coeffs, lighting=lighting,
+                          bound_vertices=level.face_region)
 
 
 def fit_identity_first(level, frame, options, *, build=None) -> Identity:

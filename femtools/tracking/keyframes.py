@@ -225,12 +225,14 @@ def _joint_albedo(kfs, alpha, level, options):
     """Lighting per keyframe, one albedo for all, alternated (module docstring, step 3)."""
     from scipy.linalg import cho_factor, cho_solve
 
-    from ..fitting.appearance_linear import albedo_vertices, fit_lighting
+    from ..fitting.appearance_bounds import appearance_bounds
+    from ..fitting.appearance_linear import albedo_vertices, bounded_solve_normal, fit_lighting
     from ..fitting.appearance_pixels import albedo_model_arrays
     from .identity import frame_samples
 
     o = options.appearance
     mean, basis, std = albedo_model_arrays(level.albedo)
+    bounds = appearance_bounds(o, mean, basis, std, level.face_region)
     samples = [frame_samples(level, k.frame, k.R, k.t, alpha, k.beta, o) for k in kfs]
     locals_ = [s.local_basis(basis, std) for s in samples]
     M = basis.shape[1]
@@ -239,7 +241,8 @@ def _joint_albedo(kfs, alpha, level, options):
     for p in range(o.alternations):
         albedo = albedo_vertices(level.albedo, c)
         fits = [fit_lighting(s, o.order, albedo=albedo, loss=o.loss, robust_scale=o.robust_scale,
-                             iterations=o.irls_iterations if p == 0 else o.step_irls_iterations, init=light[i])
+                             iterations=o.irls_iterations if p == 0 else o.step_irls_iterations, init=light[i],
+                             bounds=bounds)
                 for i, s in enumerate(samples)]
         light = [np.array(f.coeffs) for f in fits]
         H, g = o.prior_weight * np.eye(M), np.zeros(M)
@@ -250,7 +253,8 @@ def _joint_albedo(kfs, alpha, level, options):
             WA = A * w[:, None]
             H += WA.T @ A / power
             g += WA.T @ (s.colors - off).ravel() / power
-        c_new = cho_solve(cho_factor(H), g)
+        c_new = bounded_solve_normal(H, g, *bounds.albedo_rows()) if bounds is not None and bounds.has_albedo \
+            else cho_solve(cho_factor(H), g)
         change = float(np.abs(c_new - c).max())
         c = c_new
         if change < 1e-4:

@@ -556,6 +556,7 @@ class Tracker:
         return v
 
     def _lighting(self, fd, pairs: TrackPairs):
+        from ..fitting.appearance_bounds import light_bounds
         from ..fitting.appearance_linear import fit_lighting
 
         rig, o = self.rig, self.options
@@ -571,7 +572,7 @@ class Tracker:
         init = self._sh if self._sh is not None and self._sh.shape[0] == nb else None
         lf = fit_lighting((colors, pairs.N[v], rig.albedo[v]), o.appearance.order, loss=o.appearance.loss,
                           iterations=o.lighting_iterations if init is not None else o.appearance.irls_iterations,
-                          init=init)
+                          init=init, bounds=light_bounds(o.appearance))
         self._sh = np.array(lf.coeffs)
         return self._sh
 
