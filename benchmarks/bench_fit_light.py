@@ -110,7 +110,8 @@ def synth_case(a):
     fr, truth, V = frames(a.build, a.work, a.frames, a.seed)
     F = b.full.faces
     for k, f in enumerate(fr):
-        yield b, f, albedo_vertices(b.full.albedo, truth["albedo_coeffs"][k]), truth["sh"][k], V[k], F
+        # synth-frames renders the model's albedo clipped to [0, 1]: that is the truth
+        yield b, f, np.clip(albedo_vertices(b.full.albedo, truth["albedo_coeffs"][k]), 0, 1), truth["sh"][k], V[k], F
 
 
 def striped_green(albedo: np.ndarray, V: np.ndarray) -> np.ndarray:

@@ -195,7 +195,7 @@ class AppearanceFit:
 
 def fit_appearance(samples: PixelSamples, model, options: AppearanceOptions | None = None, *,
                    lighting: np.ndarray | None = None, albedo_coeffs: np.ndarray | None = None,
-                   bound_vertices: np.ndarray | None = None) -> AppearanceFit:
+                   bound_vertices: np.ndarray | None = None, bound_model=None) -> AppearanceFit:
     """Lighting and albedo of one frame: :func:`fit_lighting` and :func:`fit_albedo` alternated.
 
     Each pass fits the lighting with the current albedo (the mean in the first pass, as the
@@ -223,6 +223,10 @@ def fit_appearance(samples: PixelSamples, model, options: AppearanceOptions | No
     bound_vertices : (n,) bool or (v,) int, optional
         The vertices whose albedo ``options.albedo_in_range`` keeps in [0, 1] (the level's
         ``face_region``); None: the vertices the pixels touch.
+    bound_model : AlbedoModel or (mean, basis, std), optional
+        The model ``bound_vertices`` index, with the same components as ``model`` (the full
+        level's, whose rows a pyramid level's model holds: the coefficients mean the same);
+        None: ``model``.
 
     Returns
     -------
@@ -239,8 +243,13 @@ def fit_appearance(samples: PixelSamples, model, options: AppearanceOptions | No
     samples, (mean, basis, std), l, c = _checked_inputs(samples, model, o, lighting, albedo_coeffs)
     B = samples.local_basis(basis, std)  # (u, 3, M): the only part of the model the passes read
     mean_local = mean[samples.barycentric.vertices]
-    bounds = appearance_bounds(o, mean, basis, std,
-                               samples.barycentric.vertices if bound_vertices is None else bound_vertices)
+    if bound_model is None:
+        bm = (mean, basis, std)
+    else:
+        bm = albedo_model_arrays(bound_model)
+        if bm[1].shape[1] != basis.shape[1]:
+            raise InputError("bound_model", f"{bm[1].shape[1]} albedo components, the fitted model has {basis.shape[1]}")
+    bounds = appearance_bounds(o, *bm, samples.barycentric.vertices if bound_vertices is None else bound_vertices)
     alt = _alternate(samples, mean, mean_local, B, l, c, o, bounds)
     lf, af, energies, converged, t_joint = alt.lighting, alt.albedo, list(alt.energies), alt.converged, 0.0
     if o.joint_iterations > 0:

@@ -30,19 +30,26 @@ __all__ = ["camera_hemisphere", "AppearanceBounds", "appearance_bounds", "light_
 
 @lru_cache(maxsize=8)
 def _hemisphere(k: int) -> np.ndarray:
-    # Fibonacci lattice on n_z in [-1, 0]: even in area, the rim n_z = 0 included
-    i = np.arange(k)
-    z = -(i / max(k - 1, 1))[::-1]
+    # a ring on the rim n_z = 0, where the minimum of an irradiance over the hemisphere often
+    # lies and a lattice's points are sparse (at the lattice's own spacing), then a Fibonacci
+    # lattice on n_z in [-1, 0): even in area
+    ring = min(int(np.ceil(np.sqrt(2.0 * np.pi * k))), k // 2)
+    a = 2.0 * np.pi * np.arange(ring) / ring
+    m = k - ring
+    i = np.arange(m)
+    z = -1.0 + i / m
     rho = np.sqrt(np.maximum(1.0 - z * z, 0.0))
     phi = i * np.pi * (3.0 - np.sqrt(5.0))
-    n = np.stack([rho * np.cos(phi), rho * np.sin(phi), z], axis=1)
+    n = np.concatenate([np.stack([np.cos(a), np.sin(a), np.zeros(ring)], axis=1),
+                        np.stack([rho * np.cos(phi), rho * np.sin(phi), z], axis=1)])
     n.setflags(write=False)
     return n
 
 
-def camera_hemisphere(k: int = 256) -> np.ndarray:
+def camera_hemisphere(k: int = 4096) -> np.ndarray:
     """``(k, 3)`` unit normals evenly spread over the camera-facing hemisphere (``n_z <= 0``,
-    camera axes: :mod:`femtools.geometry.sh`), its rim and pole included; read-only."""
+    camera axes: :mod:`femtools.geometry.sh`): about ``sqrt(2 pi k)`` of them on its rim
+    ``n_z = 0``, the others a Fibonacci lattice down to the pole; read-only."""
     return _hemisphere(int(k))
 
 

@@ -50,7 +50,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import InputError, NoDataError, OptionsError
-from .build import FitBuild
+from .build import FULL, FitBuild
 from .fit_options import FitOptions, _resolve, image_scale  # noqa: F401 (re-exported: fit.FitOptions, fit.image_scale)
 from .landmarks_depth import LandmarksDepthOptions, StageFit
 
@@ -214,7 +214,7 @@ def check_frame(frame, *, min_landmarks: int = 6) -> None:
                                        f"landmarks lie off the {frame.color_camera.width}x{frame.color_camera.height} image")
 
 
-def _appearance(level, frame, fit, o: FitOptions, prev_sh, prev_c):
+def _appearance(level, frame, fit, o: FitOptions, prev_sh, prev_c, bound=None):
     from .appearance import fit_appearance
     from .appearance_pixels import face_samples
 
@@ -222,8 +222,9 @@ def _appearance(level, frame, fit, o: FitOptions, prev_sh, prev_c):
                            occlusion_mm=o.occlusion_mm, max_pixels=o.appearance_max_pixels)
     if prev_sh is not None and prev_sh.shape[0] != (o.appearance.order + 1) ** 2:
         prev_sh = None
+    bound = level if bound is None or bound.albedo is None else bound
     return fit_appearance(samples, level.albedo, o.appearance, lighting=prev_sh, albedo_coeffs=prev_c,
-                          bound_vertices=level.face_region)
+                          bound_vertices=bound.face_region, bound_model=bound.albedo)
 
 
 def _status(levels, o: FitOptions, camera) -> tuple[str, str, float, float]:
@@ -295,7 +296,8 @@ def fit_frame(build: FitBuild, frame, options: FitOptions | None = None, *, prog
     focal, focal_notes = None, []
     if o.estimate_focal:  # the whole fit then runs in the estimated camera (or falls back to the frame's)
         frame, focal, focal_notes = _focal(plan, frame, o)
-    state = {"prev": None, "sh": None, "c": None}
+    # the albedo bounds hold on the full level's face (its rows hold every level's): issue 20
+    state = {"prev": None, "sh": None, "c": None, "bound": build.levels.get(FULL)}
     out, images, active, dropped = _fit_levels(plan, frame, o, state, progress)
     status, reason, lm, d = _status(out, o, frame.color_camera)
     figures, more = _checks(plan, frame, o, out, images, dropped)
@@ -449,7 +451,7 @@ def _fit_level(i, name, level, fr, o: FitOptions, state: dict, *, appearance: bo
     if appearance:
         t0 = time.perf_counter()
         try:
-            app = _appearance(level, fr, st1, o, state["sh"], state["c"])
+            app = _appearance(level, fr, st1, o, state["sh"], state["c"], state.get("bound"))
         except NoDataError as exc:  # too few pixels, a black image: the term drops out, with a warning
             dropped.append(f"the lighting and albedo dropped out at level {name}: {exc.problem}")
         if app is not None:
