@@ -164,14 +164,20 @@ def test_barycentrics_reproduce_hit_point(sphere):
 
 
 def test_crop_is_exact_and_scene_is_cached(sphere):
+    from femtools.geometry import raycast
+
     V, F, _ = sphere
     pose = Pose.facing_camera(DIST)
+    raycast._SCENES.clear()  # other tests cast the same sphere
     r_crop, r_full = Renderer(CAM, F), Renderer(CAM, F, crop=False)
     a, b = r_crop.cast(V, pose), r_full.cast(V, pose)
     assert a.timings["n_rays"] < b.timings["n_rays"] == CAM.width * CAM.height
     for name in ("face", "bary", "depth", "normal", "face_normal"):
         np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
     assert a.timings["build_ms"] > 0
+    # another renderer of the same faces takes the scene built for the same vertices, any camera
+    assert b.timings["build_ms"] == 0.0
+    assert Renderer(Camera.kinect_v1(), F).cast(V, pose).timings["build_ms"] == 0.0
     one = render(CAM, V, F, pose)  # the one-shot function is the same cast
     np.testing.assert_array_equal(one.face, a.face)
     assert one.color is None

@@ -16,6 +16,10 @@ How the cost is kept low
   query at the same shape pay for one BVH build (the largest cost of a new shape: BENCHMARKS.md,
   "render"). Camera-frame
   vertices with ``pose=None`` work too (the scene is then rebuilt per posed mesh).
+- The scene does not depend on the camera, so renderers of the same faces share it: the last
+  few scenes are kept per process, keyed on the faces and the vertices (:class:`_Scenes`). The
+  fit builds renderers for the depth and the colour camera in several stages, its checks and its
+  report, all of which cast the same shapes.
 - Only the pixels inside the bounding box of the projected vertices are cast (exact when every
   vertex is in front of the camera: a triangle projects inside the hull of its corners); the
   whole image is cast otherwise, or with ``crop=False``.
@@ -43,7 +47,10 @@ Conventions
 
 from __future__ import annotations
 
+import hashlib
+import threading
 import time
+from collections import OrderedDict
 from dataclasses import dataclass, field
 from functools import cached_property
 
@@ -216,6 +223,45 @@ def _ray_start(z: np.ndarray) -> float:
     return z_min - min(1.0, 0.5 * z_min) if z_min > 0 else 0.0
 
 
+class _Scenes:
+    """The last few scenes built in this process, shared by every :class:`Renderer` of the same faces.
+
+    An entry is ``(V, scene, Nf, Nv)``: the model-frame vertices it was built from (read-only),
+    Open3D's scene and the unit face and vertex normals; it is found by the faces' key and equal
+    vertices, so a renderer that would build the same scene again (the same shape cast in another
+    camera, or by another stage) takes the one built. A lock makes look-up and insertion safe
+    from threads; the scenes themselves are only queried once built.
+    """
+
+    def __init__(self, size: int = 4):
+        self.size = size
+        self._entries: OrderedDict = OrderedDict()  # (faces key, serial) -> entry, oldest first
+        self._serial = 0
+        self._lock = threading.Lock()
+
+    def find(self, key, V: np.ndarray):
+        with self._lock:
+            for k, entry in reversed(self._entries.items()):
+                if k[0] == key and entry[0].shape == V.shape and np.array_equal(entry[0], V):
+                    self._entries.move_to_end(k)
+                    return entry
+        return None
+
+    def add(self, key, entry) -> None:
+        with self._lock:
+            self._serial += 1
+            self._entries[(key, self._serial)] = entry
+            while len(self._entries) > self.size:
+                self._entries.popitem(last=False)
+
+    def clear(self) -> None:
+        with self._lock:
+            self._entries.clear()
+
+
+_SCENES = _Scenes()
+
+
 class Renderer:
     """Ray-cast renderer for one camera and one face array (solver object: set up once).
 
@@ -245,6 +291,7 @@ class Renderer:
             raise InputError("camera", f"expected a femtools Camera, got {type(camera).__name__}")
         self.camera = camera
         self.F = readonly_copy(_faces(F))  # a copy: the caller's array keeps its flags
+        self._key = (self.F.shape, hashlib.blake2b(self.F.tobytes(), digest_size=16).digest(), int(nthreads))
         self._max_index = int(self.F.max())
         self.nthreads = int(nthreads)
         self.crop = bool(crop)
@@ -295,11 +342,16 @@ class Renderer:
         Returns
         -------
         float
-            Milliseconds spent building (0.0 when the cached scene was reused).
+            Milliseconds spent building (0.0 when the cached scene was reused, this renderer's
+            or one another renderer of the same faces built, see :class:`_Scenes`).
         """
         t0 = time.perf_counter()
         V = self._vertices(V)
         if self._V is not None and self._V.shape == V.shape and np.array_equal(self._V, V):
+            return 0.0
+        shared = _SCENES.find(self._key, V)
+        if shared is not None:
+            self._V, self._scene, self._Nf, self._Nv = shared
             return 0.0
         if not np.isfinite(V).all():
             raise InputError("V", "vertices contain NaN or infinite values")
@@ -316,10 +368,11 @@ class Renderer:
         scene.cast_rays(o3d.core.Tensor(np.array([[0, 0, 0, 0, 0, 1]], np.float32)),
                         nthreads=self.nthreads)
         C = face_normals(V, self.F)  # |C| = 2 area, so summing C weights by area
-        self._Nf = _unit(C)
-        self._Nv = _unit(self._incidence(V.shape[0]) @ C)
+        self._Nf = readonly_view(_unit(C))
+        self._Nv = readonly_view(_unit(self._incidence(V.shape[0]) @ C))
         self._scene = scene
-        self._V = V.copy()
+        self._V = readonly_copy(V)
+        _SCENES.add(self._key, (self._V, scene, self._Nf, self._Nv))
         self.last_build_ms = (time.perf_counter() - t0) * 1e3
         return self.last_build_ms
 
