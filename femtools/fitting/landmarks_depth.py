@@ -204,15 +204,43 @@ def face_region(model, semantics) -> np.ndarray:
     """Vertices of the face proper, ``(n,) bool``: inside the outline of the 49 inner landmarks and
     the front ends of the 17 contour lines (brows to chin, cheek to cheek), seen from the front on
     the mean face, and facing forward (model +z). The region accuracy is reported on."""
-    from scipy.spatial import Delaunay
-
     from ..geometry.surface import vertex_normals
 
     V = model.synthesize(model.mu_alpha, model.mu_beta)
     outline = np.concatenate([np.asarray(semantics.landmarks, np.int64),
                               np.array([c[0] for c in semantics.contours], np.int64)])
-    inside = Delaunay(V[outline, :2]).find_simplex(V[:, :2]) >= 0
+    inside = _in_convex_hull(V[outline, :2], V[:, :2])
     return inside & (vertex_normals(V, model.faces)[:, 2] > 0)
+
+
+def _in_convex_hull(Q: np.ndarray, P: np.ndarray) -> np.ndarray:
+    """``(n,) bool``: the points ``P (n, 2)`` inside or on the convex hull of ``Q (k, 2)``.
+
+    The hull by Andrew's monotone chain, then one half-plane test per edge. Hand-written: the
+    same answer as ``scipy.spatial.Delaunay(Q).find_simplex(P) >= 0`` (tested), but that import
+    cost ``femtools fit`` a third of a second for a hull of 66 points (BENCHMARKS.md, "Time to a
+    result", third pass).
+    """
+    pts = sorted(set(map(tuple, np.asarray(Q, np.float64).tolist())))
+
+    def half(seq):
+        out = []
+        for p in seq:
+            while len(out) >= 2 and ((out[-1][0] - out[-2][0]) * (p[1] - out[-2][1])
+                                     - (out[-1][1] - out[-2][1]) * (p[0] - out[-2][0])) <= 0:
+                out.pop()
+            out.append(p)
+        return out[:-1]
+
+    H = np.array(half(pts) + half(pts[::-1]))  # counter-clockwise, no repeated corner
+    if len(H) < 3:
+        raise InputError("semantics", f"the face outline's {len(Q)} points are collinear on the mean face")
+    E = np.roll(H, -1, axis=0) - H
+    # cross(edge, p - corner) >= 0 for every edge: left of all, inside; a relative tolerance keeps
+    # the corners and points on an edge inside, as Delaunay's does
+    tol = 1e-10 * float(np.abs(H).max() + 1.0) ** 2
+    cross = E[:, 0] * (P[:, None, 1] - H[:, 1]) - E[:, 1] * (P[:, None, 0] - H[:, 0])
+    return (cross >= -tol).all(axis=1)
 
 
 def _start(model, init):
