@@ -30,8 +30,8 @@ The last row: ``fit_frame`` alone in one process, after its first fit (the one-f
 BENCHMARKS.md's "fit" section, whose figure must not move), the median over processes and fits.
 
 Same outputs: the last run's ``fit.json`` of each revision compared number by number (timings
-left out), ``parameters.npz`` array by array and the mesh files byte by byte; the report's
-figures may differ.
+left out), ``parameters.npz`` array by array and the mesh files byte by byte (a PNG whose bytes
+differ, by its pixels: the zlib level changes the bytes only); the report's figures may differ.
 """
 
 from __future__ import annotations
@@ -160,8 +160,21 @@ def _compare(a: Path, b: Path) -> list[str]:
     for name in MESH_FILES:
         if (a / name).exists() or (b / name).exists():
             ok = (a / name).exists() and (b / name).exists() and (a / name).read_bytes() == (b / name).read_bytes()
+            if not ok and name.endswith(".png") and (a / name).exists() and (b / name).exists():
+                lines.append(f"{name}: bytes differ, pixels {'identical' if _same_pixels(a / name, b / name) else 'differ'}")
+                continue
             lines.append(f"{name}: {'byte-identical' if ok else 'differs'}")
     return lines
+
+
+def _same_pixels(a: Path, b: Path) -> bool:
+    """Whether two PNGs decode to the same pixels (their zlib levels may differ)."""
+    import numpy as np
+    from PIL import Image
+
+    with Image.open(a) as ia, Image.open(b) as ib:
+        pa, pb = np.asarray(ia), np.asarray(ib)
+    return pa.shape == pb.shape and np.array_equal(pa, pb)
 
 
 def main():

@@ -1,7 +1,7 @@
 """The face region's point-in-hull test (``landmarks_depth._in_convex_hull``, issue 19's third
 speed pass): the same answer as ``scipy.spatial.Delaunay(Q).find_simplex(P) >= 0``, which it
 replaced, on random clouds, their corners and the build's levels (points on the hull's edges: inside);
-and the fit's build load no longer imports ``scipy.spatial``."""
+and the fit's build load no longer imports ``scipy.spatial``, nor ``femtools fit --help`` scipy."""
 
 from __future__ import annotations
 
@@ -65,3 +65,13 @@ def test_the_build_region_matches_delaunay_and_load_skips_scipy_spatial(small_bu
             f"load_fit_build({str(small_build)!r})\nprint('scipy.spatial' in sys.modules)\n")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.split() == ["False"]
+
+
+def test_fit_help_imports_no_scipy():
+    """``femtools fit --help`` (the fit command's module: FitOptions and its fields) imports no scipy;
+    the fit imports scipy.sparse where it builds its first sparse matrix."""
+    code = ("import sys\nfrom click.testing import CliRunner\nfrom femtools_cli.main import main\n"
+            "r = CliRunner().invoke(main, ['fit', '--help'])\nassert r.exit_code == 0, r.output\n"
+            "print(sorted(m for m in sys.modules if m == 'scipy' or m.startswith('scipy.')))\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.split() == ["[]"]

@@ -41,7 +41,6 @@ from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
-from scipy.sparse import csr_matrix
 
 from ..errors import InputError, OptionsError
 from ..geometry.camera import Camera
@@ -342,6 +341,8 @@ class FrameProblem:
                 J = np.empty((len(r), self.n_params))
                 J[:, :3] = np.cross(RSp, p.n)                             # n . (w x R s) = w . (R s x n)
                 J[:, 3:6] = p.n
+                from scipy.sparse import csr_matrix  # here: `femtools fit --help` need not import it
+
                 mn = p.n @ R                                              # R^T n: the plane in the model frame
                 # sum_c bary_c (R^T n)^T dS(vertex_c): one sparse (pairs, 3k) map of the Jacobian rows,
                 # bary_c (R^T n)_d at row 3 vertex_c + d (measured: 9 ms where a gather and einsum per

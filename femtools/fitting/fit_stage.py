@@ -305,7 +305,7 @@ def _write_mesh(tmp: Path, b, r: FitResult, frame) -> dict:
         paths["mesh"] = FIT_FILES["mesh"]
     if albedo is not None and r.sh is not None:
         out = Renderer(frame.color_camera, full.faces).render(V, albedo=np.clip(albedo, 0, 1), coeffs=r.sh)
-        write_png(tmp / FIT_FILES["shaded"], np.clip(out.color, 0, 1))
+        write_png(tmp / FIT_FILES["shaded"], np.clip(out.color, 0, 1), compress_level=1)  # a preview: written fast
         paths["shaded"] = FIT_FILES["shaded"]
     return {k: Path(v) for k, v in paths.items()}
 

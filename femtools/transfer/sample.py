@@ -56,6 +56,8 @@ TEXTURED_FILES = ("textured_obj", "textured_mtl", "textured_png")
 STEPS = ("read", "sample", "render", "write", "bake")
 #: faces whose textures are held in memory at once while baking (8 x 1024^2 RGB float32: 100 MB)
 _BAKE_CHUNK = 8
+#: texture rows per block of :func:`albedo_textures` (a 1024-wide RGB float32 block: 768 KiB)
+_TEXTURE_ROWS = 64
 
 
 def face_files(k: int) -> dict:
@@ -199,11 +201,22 @@ def albedo_textures(uv, coeffs) -> np.ndarray:
     c = np.atleast_2d(np.asarray(coeffs, dtype=np.float64))
     k = min(c.shape[1], uv.n_components)
     weights = (c[:, :k] * uv.texture_std[:k]).astype(np.float32)
-    out = np.repeat(np.asarray(uv.texture_mean(), dtype=np.float32)[None], len(c), axis=0)
-    for j in range(k):
-        pc = np.asarray(uv.texture_pc(j), dtype=np.float32)
-        for b in range(len(c)):  # in place: no (B, h, w, 3) temporary per component
-            out[b] += weights[b, j] * pc
+    mean = uv.texture_mean(mmap=True)
+    pcs = [uv.texture_pc(j, mmap=True) for j in range(k)]
+    for j, pc in enumerate(pcs):
+        if pc.shape != mean.shape:
+            raise InputError(uv.directory, f"albedo map {j} has shape {pc.shape}, the mean map {mean.shape}")
+    out = np.repeat(np.asarray(mean, dtype=np.float32)[None], len(c), axis=0)
+    # block by block of rows, every component into each block while it is in the cache, from the
+    # memory-mapped maps (one pass over them, not one over the output per component); each texel
+    # sums the same terms in the same order as a whole-map loop
+    tmp = np.empty((_TEXTURE_ROWS, *mean.shape[1:]), np.float32)
+    for r0 in range(0, mean.shape[0], _TEXTURE_ROWS):
+        rows = slice(r0, r0 + _TEXTURE_ROWS)
+        for j, pc in enumerate(pcs):
+            block = np.asarray(pc[rows], dtype=np.float32)
+            for b in range(len(c)):
+                out[b, rows] += np.multiply(weights[b, j], block, out=tmp[:len(block)])
     return np.clip(out, 0.0, 1.0, out=out)
 
 

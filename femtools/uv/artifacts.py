@@ -36,8 +36,15 @@ def pc_file(k: int) -> str:
     return f"texture_pc_{k:03d}.npy"
 
 
-def _load(p: Path) -> np.ndarray:
-    return load_npy(p, missing="missing (run `femtools uv` first)")
+def _load(p: Path, mmap: bool = False) -> np.ndarray:
+    if not mmap:
+        return load_npy(p, missing="missing (run `femtools uv` first)")
+    if not p.is_file():
+        raise InputError(p, "missing (run `femtools uv` first)")
+    try:
+        return np.load(p, mmap_mode="r", allow_pickle=False)
+    except (OSError, ValueError, EOFError) as exc:
+        raise InputError(p, f"not a readable .npy array ({exc})") from None
 
 
 def read_model_uv(directory: str | os.PathLike, n_vertices: int | None = None) -> np.ndarray:
@@ -84,15 +91,17 @@ class UVOutput:
         """File of artifact ``key`` (a key of :data:`UV_FILES`)."""
         return self.directory / UV_FILES[key]
 
-    def texture_mean(self) -> np.ndarray:
-        """``(h, w, 3) float32`` mean albedo map, RGB in [0, 1] (row 0 = v 1)."""
-        return _load(self.path("texture_mean"))
+    def texture_mean(self, *, mmap: bool = False) -> np.ndarray:
+        """``(h, w, 3) float32`` mean albedo map, RGB in [0, 1] (row 0 = v 1); ``mmap``: memory-mapped,
+        read-only, read where it is used."""
+        return _load(self.path("texture_mean"), mmap)
 
-    def texture_pc(self, k: int) -> np.ndarray:
-        """``(h, w, 3) float32`` map of component ``k`` (unscaled: multiply by ``texture_std[k]``)."""
+    def texture_pc(self, k: int, *, mmap: bool = False) -> np.ndarray:
+        """``(h, w, 3) float32`` map of component ``k`` (unscaled: multiply by ``texture_std[k]``);
+        ``mmap`` as :meth:`texture_mean`."""
         if not 0 <= k < self.n_components:
             raise InputError(self.directory, f"component {k} outside the {self.n_components} baked maps")
-        return _load(self.directory / pc_file(k))
+        return _load(self.directory / pc_file(k), mmap)
 
 
 def read_uv(directory: str | os.PathLike) -> UVOutput:

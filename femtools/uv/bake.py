@@ -321,11 +321,17 @@ def to_uint8(image) -> np.ndarray:
     BFM colours are display-encoded (camera sRGB) values, so no transfer function is applied:
     the PNG holds the albedo as it is stored, tagged as sRGB.
     """
-    return np.round(np.clip(np.asarray(image, dtype=np.float64), 0.0, 1.0) * 255.0).astype(np.uint8)
+    a = np.array(image, dtype=np.float64)  # a copy, then in place: no temporary per operation
+    np.clip(a, 0.0, 1.0, out=a)
+    a *= 255.0
+    return np.round(a, out=a).astype(np.uint8)
 
 
-def write_png(path: str | os.PathLike, image) -> Path:
-    """Write an ``(h, w, 3)`` float [0, 1] or uint8 image as an 8-bit sRGB PNG, atomically."""
+def write_png(path: str | os.PathLike, image, *, compress_level: int = 6) -> Path:
+    """Write an ``(h, w, 3)`` float [0, 1] or uint8 image as an 8-bit sRGB PNG, atomically.
+
+    ``compress_level`` is zlib's (0-9, Pillow's default 6); the pixels do not depend on it, only
+    the file's size and the time to write it."""
     from PIL import Image
 
     img = np.asarray(image)
@@ -333,7 +339,8 @@ def write_png(path: str | os.PathLike, image) -> Path:
     buf = io.BytesIO()
     if arr.ndim != 3 or arr.shape[2] != 3:
         raise InputError(path, f"expected an (h, w, 3) RGB image, got shape {arr.shape}")
-    Image.fromarray(np.ascontiguousarray(arr)).save(buf, format="PNG", pnginfo=_srgb_info())
+    Image.fromarray(np.ascontiguousarray(arr)).save(buf, format="PNG", pnginfo=_srgb_info(),
+                                                    compress_level=int(compress_level))
     return write_bytes(path, buf.getvalue())
 
 
