@@ -217,9 +217,9 @@ def _in_convex_hull(Q: np.ndarray, P: np.ndarray) -> np.ndarray:
     """``(n,) bool``: the points ``P (n, 2)`` inside or on the convex hull of ``Q (k, 2)``.
 
     The hull by Andrew's monotone chain, then one half-plane test per edge. Hand-written: the
-    same answer as ``scipy.spatial.Delaunay(Q).find_simplex(P) >= 0`` (tested), but that import
-    cost ``femtools fit`` a third of a second for a hull of 66 points (BENCHMARKS.md, "Time to a
-    result", third pass).
+    same answer as ``scipy.spatial.Delaunay(Q).find_simplex(P) >= 0`` (tested), without importing
+    ``scipy.spatial``, a sizeable part of ``femtools fit``'s start for a hull of 66 points
+    (BENCHMARKS.md, "Time to a result", third pass).
     """
     pts = sorted(set(map(tuple, np.asarray(Q, np.float64).tolist())))
 
