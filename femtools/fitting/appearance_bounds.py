@@ -103,7 +103,11 @@ class AppearanceBounds:
         """``(C, d)`` with ``C dc >= d`` the albedo bounds on a step ``dc`` from ``c`` (the
         coefficients themselves when ``c`` is None)."""
         a = self.albedo_mean if c is None else self.albedo_mean + self.albedo_basis @ c
-        return np.vstack([self.albedo_basis, -self.albedo_basis]), np.concatenate([self.lo - a, a - self.hi])
+        C = self.__dict__.get("_albedo_stack")
+        if C is None:  # the same at every point: stacked once, kept (as _joint_matrix)
+            C = np.vstack([self.albedo_basis, -self.albedo_basis])
+            self.__dict__["_albedo_stack"] = C
+        return C, np.concatenate([self.lo - a, a - self.hi])
 
     def light_rows(self, l_ch: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """``(C, d)`` with ``C dl >= d`` the non-negative irradiance of one channel on a step

@@ -477,11 +477,20 @@ def fit_albedo(data, model=None, *, lighting: np.ndarray | None = None, prior_we
 def bounded_solve_normal(H: np.ndarray, g: np.ndarray, C: np.ndarray, d: np.ndarray) -> np.ndarray:
     """``argmin 1/2 x^T H x - g^T x`` subject to ``C x >= d`` (the normal equations ``H x = g``
     of a weighted solve, constrained)."""
+    from scipy.linalg import cho_factor, cho_solve
+
     from ..solvers.constrained import quadratic_min_inequality
 
     # H is a Gram matrix: its scale is the pixels', so scale it to unit diagonal for the Cholesky
     s = 1.0 / np.sqrt(np.maximum(np.diag(H), 1e-300))
-    sol = quadratic_min_inequality(H * s[:, None] * s[None, :], -g * s, C * s[None, :], d)
+    Hs = H * s[:, None] * s[None, :]
+    # Most solves of a fit touch no bound: the unconstrained point, computed as the constrained
+    # solve computes it, is then its answer, and one product with C tells (scaling C and the
+    # solver's row norms cost several times the solve itself, 100 times a frame).
+    x = -cho_solve(cho_factor(Hs, lower=True, check_finite=False), -g * s, check_finite=False) * s
+    if np.all(C @ x >= d):
+        return x
+    sol = quadratic_min_inequality(Hs, -g * s, C * s[None, :], d)
     return sol.x * s
 
 
