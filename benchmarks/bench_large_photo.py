@@ -96,10 +96,10 @@ def median_time(fn, repeat: int) -> tuple[float, object]:
 def measure(b, path: Path, repeat: int, stage: bool, work: Path) -> dict:
     from femtools.fitting.fit import FitOptions, fit_frame
     from femtools.fitting.frame_pyramid import block_factor, downsample_frame
-    from femtools.rgbd.detect import detect_face
+    from femtools.rgbd.detect import detect_face, frame_pixels
 
     t_decode, frame = median_time(lambda: frame_of(path), repeat)
-    t_detect, found = median_time(lambda: detect_face(frame.rgb, source=path), repeat)
+    t_detect, found = median_time(lambda: detect_face(frame_pixels(frame), source=path), repeat)
     f = frame.with_landmarks(found.points, "ibug68")
     o = FitOptions(use_depth=False)
     scales = sorted({s for _, s in o.schedule(b, f.color_camera.width)})
