@@ -17,7 +17,7 @@ import numpy as np
 
 from ..errors import InputError
 
-__all__ = ["FitLevel", "FitBuild", "load_fit_build", "level_key", "FULL", "BUILD_FOLDERS"]
+__all__ = ["FitLevel", "FitBuild", "load_fit_build", "level_key", "FULL", "BUILD_FOLDERS", "build_fixed_contours"]
 
 #: Name of the full-resolution level in a level schedule.
 FULL = "full"
@@ -127,6 +127,10 @@ def load_fit_build(directory: str | os.PathLike, *, levels=None, albedo: bool = 
     albedo : bool
         Load the albedo models (needed for the appearance stages).
 
+    Every level's fixed jaw vertices (``contour_mode="fixed"``) are derived here, deterministically
+    (:func:`build_fixed_contours`), and registered per model
+    (:func:`~femtools.fitting.core_rows.use_fixed_contours`).
+
     Each pyramid level's vertex-major core rows come memory-mapped from its ``core_rows.npy``
     (:meth:`~femtools.pyramid.artifacts.PyramidLevel.core_rows`,
     :func:`~femtools.fitting.core_rows.use_model_rows`); a build made before that file existed is
@@ -143,7 +147,7 @@ def load_fit_build(directory: str | os.PathLike, *, levels=None, albedo: bool = 
     from ..semantics.artifacts import read_semantics_output
     from ..transfer.artifacts import read_transfer
     from ..uv.artifacts import read_model_uv
-    from .core_rows import use_model_rows
+    from .core_rows import use_fixed_contours, use_model_rows
     from .landmarks_depth import face_region
 
     d = Path(directory)
@@ -182,5 +186,20 @@ def load_fit_build(directory: str | os.PathLike, *, levels=None, albedo: bool = 
     if want is not None and want - set(out):
         raise InputError(d, f"has no pyramid level {', '.join(sorted(want - set(out)))}; levels: "
                             f"{', '.join([FULL, *[str(k) for k in pyramid.levels]])}")
+    fixed = build_fixed_contours(model, sem, pyramid)
+    for lvl in out.values():
+        use_fixed_contours(lvl.model, fixed[lvl.name])
     tex = uv_dir if (uv_dir / "uv.json").is_file() else None
     return FitBuild(d, out, tex)
+
+
+def build_fixed_contours(model, semantics, pyramid) -> dict:
+    """The fixed jaw vertex of each contour line on the full model and every pyramid level of a
+    build: ``{"full": (17,) int64, "2000": (17,) int64, ...}`` (-1: none), derived, not stored:
+    :func:`~femtools.geometry.silhouette.pyramid_fixed_contours` of the model's mean face (the
+    same build always gives the same vertices; ``femtools synth-frames`` takes them too)."""
+    from ..geometry.silhouette import pyramid_fixed_contours
+
+    maps = {str(int(k)): lvl.level_map().level_to_full for k, lvl in pyramid.levels.items()}
+    return pyramid_fixed_contours(model.synthesize(model.mu_alpha, model.mu_beta), model.faces, semantics.contours,
+                                  maps)

@@ -28,7 +28,8 @@ from ..errors import InputError
 from ..geometry.silhouette import GRAZING_COS, grazing_cosines, pad_lines, pick, pick_rows
 from .core_rows import CoreRows
 
-__all__ = ["VISIBILITY", "contour_landmarks", "image_contour_normals", "ContourSelector"]
+__all__ = ["VISIBILITY", "contour_landmarks", "image_contour_normals", "resolve_contour_mode", "with_contour_mode",
+           "ContourSelector"]
 
 #: visibility tests of :meth:`ContourSelector.select`
 VISIBILITY = ("raycast", "backface")
@@ -47,6 +48,27 @@ def contour_landmarks(frame) -> np.ndarray:
     if frame.landmark_scheme == "ibug68":
         return ibug68_to_inner49_contour17(frame.landmarks)[49:]
     return np.full((17, 2), np.nan)
+
+
+def resolve_contour_mode(mode: str, frame) -> str:
+    """``"silhouette"`` or ``"fixed"``: ``mode`` itself, or for ``"auto"`` what the frame's landmark
+    file declares (``frame.landmark_contour``), else ``"silhouette"``: a file that does not say
+    (every ``.pts``, a CSV or JSON made before the field) is taken as a 2-D detector's, the
+    300-W convention, as femtools fitted all landmarks before the field existed."""
+    if mode not in ("auto", "silhouette", "fixed"):
+        raise InputError("contour_mode", f"must be auto, silhouette or fixed, got {mode!r}")
+    if mode != "auto":
+        return mode
+    return getattr(frame, "landmark_contour", None) or "silhouette"
+
+
+def with_contour_mode(terms, frame):
+    """``terms`` (a :class:`~femtools.fitting.energies.FrameTermsOptions`) with its ``contour_mode``
+    resolved for ``frame`` (:func:`resolve_contour_mode`): what the problems built on it see."""
+    from dataclasses import replace
+
+    mode = resolve_contour_mode(terms.contour_mode, frame)
+    return terms if mode == terms.contour_mode else replace(terms, contour_mode=mode)
 
 
 def image_contour_normals(U: np.ndarray) -> np.ndarray:

@@ -10,6 +10,9 @@ pairs' corners), so its problem contracts only their rows of the core ``(K_id, K
 - :func:`landmark_rows`, :func:`model_rows` and :func:`contour_selector` keep one such object per
   model (the landmarks' rows, every vertex's rows, the contour lines' selector with the rows of
   their one-ring), set up on first use and dropped with the model;
+- :func:`fixed_contours` gives the fixed jaw vertex of each contour line (``contour_mode="fixed"``),
+  registered by :func:`use_fixed_contours` for a build's levels (the full model's frontal vertex
+  carried to each level) or derived from the model's own mean face;
 - :func:`use_model_rows` gives :func:`model_rows` a build's precomputed rows (a pyramid level's
   ``core_rows.npy``, memory-mapped by :func:`~femtools.fitting.build.load_fit_build`), so that no
   process rebuilds them; the other sets then gather from them too (the same values).
@@ -29,7 +32,8 @@ from ..geometry.silhouette import GRAZING_COS
 if TYPE_CHECKING:
     from .contours import ContourSelector
 
-__all__ = ["CoreRows", "core_subset", "landmark_rows", "model_rows", "use_model_rows", "contour_selector"]
+__all__ = ["CoreRows", "core_subset", "landmark_rows", "model_rows", "use_model_rows", "contour_selector",
+           "use_fixed_contours", "fixed_contours"]
 
 
 def core_subset(model, vertices: np.ndarray, *, widen_below: int = 200) -> np.ndarray:
@@ -195,3 +199,30 @@ def contour_selector(model, semantics, grazing_cos: float = GRAZING_COS) -> Cont
             del per_model[k]  # one set of contours per model in practice; do not grow (model_rows' "all" stays)
         per_model[key] = ContourSelector(model, lines, grazing_cos=grazing_cos, extra_vertices=lm)
     return per_model[key]
+
+
+def use_fixed_contours(model, vertices) -> np.ndarray:
+    """Make ``vertices`` (one per contour line of ``model``, -1 none) what :func:`fixed_contours`
+    returns for ``model`` while it lives: :func:`~femtools.fitting.build.load_fit_build` registers
+    the full model's frontal vertices carried to each level, so every level (and
+    ``femtools synth-frames``) puts a line's fixed point at the same place on the face."""
+    v = np.asarray(vertices, np.int64).ravel()
+    if v.size and (v.min() < -1 or v.max() >= model.n_vertices):
+        raise InputError("vertices", f"indices outside [-1, {model.n_vertices})")
+    _CACHE.setdefault(model, {})["fixed_contours"] = v
+    return v
+
+
+def fixed_contours(model, semantics, grazing_cos: float = GRAZING_COS) -> np.ndarray:
+    """The fixed vertex of each of ``semantics.contours`` on ``model`` ``(n_lines,) int64`` (-1: none):
+    what :func:`use_fixed_contours` registered, else
+    :func:`~femtools.geometry.silhouette.frontal_contour_vertices` of the model's mean face (a
+    model without a build, the full model being itself), cached per model."""
+    from ..geometry.silhouette import frontal_contour_vertices
+
+    per_model = _CACHE.setdefault(model, {})
+    if "fixed_contours" not in per_model:
+        V = model.synthesize(model.mu_alpha, model.mu_beta)
+        per_model["fixed_contours"] = frontal_contour_vertices(V, model.faces, semantics.contours,
+                                                               grazing_cos=grazing_cos)
+    return per_model["fixed_contours"]

@@ -21,7 +21,10 @@ Terms (units of the residuals; each block weighted by ``1 / sigma^2``, so costs 
   (:func:`~femtools.fitting.contours.image_contour_normals`), so the model point may slide along
   the contour (the outline has no fixed point: eos's and the paper's contour term). Jacobian
   ``nhat^T`` times the landmarks'. Missing landmarks, undefined normals and lines without a
-  vertex (-1) are skipped.
+  vertex (-1) are skipped. With ``contour_mode="fixed"`` (3-D-annotated landmarks: each jaw
+  point one fixed vertex, :func:`~femtools.geometry.silhouette.frontal_contour_vertices`) the
+  term is point-to-point instead, ``pi(R S_v + t) - u_i``, px, like the inner landmarks', with
+  ``contour_sigma_px``; the caller then gives the fixed vertices.
 - ``depth``: point-to-plane ``n . (R S_p + t - q)``, mm, between model points ``S_p`` (a vertex,
   or a barycentric combination of a triangle's corners) and back-projected depth points ``q``,
   associated projectively (:mod:`.association`). ``q`` and ``n`` are data, fixed between
@@ -53,7 +56,10 @@ from .association import DepthPairs
 from .core_rows import CoreRows, core_subset
 from .params import pack, param_slices, unpack
 
-__all__ = ["FrameTermsOptions", "FitTermsOptions", "FrameProblem"]
+__all__ = ["CONTOUR_MODES", "FrameTermsOptions", "FitTermsOptions", "FrameProblem"]
+
+#: ``contour_mode`` values: ``auto`` is resolved per frame (:func:`~.contours.resolve_contour_mode`)
+CONTOUR_MODES = ("auto", "silhouette", "fixed")
 
 _EPS32 = float(np.finfo(np.float32).eps)
 
@@ -80,11 +86,17 @@ class FrameTermsOptions:
         3.0, "reject a depth pair whose point-to-plane distance exceeds this, mm (paper II-B: 3 mm)", gt=0)
     lambda_exp: float = opt(1.0, "weight of the expression prior (1: the model's Gaussian prior, against residuals "
                                  "whitened by their sigmas)", min=0)
+    contour_mode: Literal["auto", "silhouette", "fixed"] = opt(
+        "auto", "jaw landmarks: silhouette (on the visible outline, 2-D detectors: point-to-line on the silhouette "
+                "vertex) or fixed (a fixed vertex projected, 3-D annotations: point-to-point); auto: as the landmark "
+                "file says, else silhouette")
 
     def __post_init__(self):
         check_fields(self)  # every numeric field's declared range, this class's and a subclass's
         if self.depth_loss not in LOSSES:
             raise OptionsError(f"depth_loss must be one of {', '.join(LOSSES)}, got {self.depth_loss!r}")
+        if self.contour_mode not in CONTOUR_MODES:
+            raise OptionsError(f"contour_mode must be one of {', '.join(CONTOUR_MODES)}, got {self.contour_mode!r}")
 
     def landmark_sigma_for(self, camera: Camera) -> float:
         """``landmark_sigma_px`` in the pixels of ``camera`` (scaled by its width / 640)."""
@@ -178,6 +190,8 @@ class FrameProblem:
         self.model, self.camera, self.options = model, camera, options
         self.sl_a, self.sl_b, self.n_params = param_slices(model)
         self.uv = L[ok]
+        # fixed jaw vertices: point-to-point (two rows per point), else point-to-line (one)
+        self.c_fixed = getattr(options, "contour_mode", "silhouette") == "fixed"
         cv = np.zeros(0, np.int64)
         self.uv_c, self.n_c = np.zeros((0, 2)), np.zeros((0, 2))
         if options.use_contours and contour_vertices is not None and contour_landmarks is not None:
@@ -188,6 +202,8 @@ class FrameProblem:
             if cv.size and (cv.min() < -1 or cv.max() >= model.n_vertices):
                 raise InputError("contour_vertices", f"indices outside [-1, {model.n_vertices})")
             N = image_contour_normals(U)
+            if self.c_fixed:  # no image normal needed: both coordinates count
+                N = np.where(np.isfinite(U).all(axis=1)[:, None], 0.0, np.nan) + np.zeros_like(U)
             use = (cv >= 0) & np.isfinite(N).all(axis=1)
             cv, self.uv_c, self.n_c = cv[use], U[use], N[use]
         self.pairs = pairs if pairs is not None and len(pairs) else None
@@ -224,10 +240,11 @@ class FrameProblem:
             # landmarks: px per mm of a face at 500 mm or farther
             e_px2 = (camera.fx * e / 500.0) ** 2
             self.cost_atol = 0.5 * (n_d * self.w_d * e ** 2 + self.uv.size * self.w_lm * e_px2
-                                    + len(self.uv_c) * self.w_c * e_px2)
+                                    + (self.uv_c.size if self.c_fixed else len(self.uv_c)) * self.w_c * e_px2)
         self._i_img = np.concatenate([self.i_lm, self.i_c])
-        # the problem row of each residual row: two per landmark (u, v), one per contour point
-        self._row_index = self._i_img[np.concatenate([np.repeat(np.arange(n_l), 2), n_l + np.arange(n_c)])]
+        # the problem row of each residual row: two per landmark (u, v), one per contour point (two fixed)
+        c_rows = np.repeat(np.arange(n_c), 2) if self.c_fixed else np.arange(n_c)
+        self._row_index = self._i_img[np.concatenate([np.repeat(np.arange(n_l), 2), n_l + c_rows])]
         # the priors' residual weights, as prior_block floors them
         self._priors = tuple(
             (mu, np.sqrt(lam) / np.maximum(np.asarray(sg, np.float64), 1e-12 * max(float(np.max(sg)), 1e-300))
@@ -327,10 +344,14 @@ class FrameProblem:
                                      np.full(r.size, self.w_lm)))
         if len(self.uv_c):
             r, J = self._reprojection(X, RS, R, A3, B3, self.i_c, jacobian)
-            # point-to-line: only the offset across the image contour counts
-            r = np.einsum("mi,mi->m", self.n_c, r - self.uv_c)
-            if J is not None:
-                J = np.einsum("mi,mip->mp", self.n_c, J)
+            if self.c_fixed:
+                r = (r - self.uv_c).ravel()
+                J = None if J is None else J.reshape(-1, self.n_params)
+            else:
+                # point-to-line: only the offset across the image contour counts
+                r = np.einsum("mi,mi->m", self.n_c, r - self.uv_c)
+                if J is not None:
+                    J = np.einsum("mi,mip->mp", self.n_c, J)
             out.append(ResidualBlock("contours", r, J, None, np.full(r.size, self.w_c)))
         if self.pairs is not None:
             p, idx = self.pairs, self.i_d
@@ -398,7 +419,8 @@ class FrameProblem:
             uv, Jp = self.camera.projection(Xi, True)
             n_l = len(self.uv)
             r_l = (uv[:n_l] - self.uv).ravel()
-            r_c = np.einsum("mi,mi->m", self.n_c, uv[n_l:] - self.uv_c)
+            r_c = (uv[n_l:] - self.uv_c).ravel() if self.c_fixed else \
+                np.einsum("mi,mi->m", self.n_c, uv[n_l:] - self.uv_c)
             costs, r_p = {}, []
             if n_l:
                 costs["landmarks"] = 0.5 * self.w_lm * float(r_l @ r_l)
@@ -419,8 +441,11 @@ class FrameProblem:
         sl, sc = np.sqrt(self.w_lm), np.sqrt(self.w_c)
         Q = np.empty((2 * n_l + len(r_c), 3))
         np.multiply(Jp[:n_l].reshape(-1, 3), sl, out=Q[:2 * n_l])   # Jp (m, 2, 3) px/mm
-        nc = sc * self.n_c
-        Q[2 * n_l:] = nc[:, :1] * Jp[n_l:, 0] + nc[:, 1:] * Jp[n_l:, 1]
+        if self.c_fixed:
+            np.multiply(Jp[n_l:].reshape(-1, 3), sc, out=Q[2 * n_l:])
+        else:
+            nc = sc * self.n_c
+            Q[2 * n_l:] = nc[:, :1] * Jp[n_l:, 0] + nc[:, 1:] * Jp[n_l:, 1]
         rows = self._row_index
         v = RS[rows]
         Jw = np.empty((len(Q), self.n_params))

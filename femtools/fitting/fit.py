@@ -285,6 +285,12 @@ def fit_frame(build: FitBuild, frame, options: FitOptions | None = None, *, prog
     if not isinstance(o, FitOptions):
         raise OptionsError(f"options must be FitOptions, got {type(o).__name__}")
     check_frame(frame)
+    from dataclasses import replace as _replace
+
+    from .contours import with_contour_mode
+
+    # contour_mode auto resolved once, from the frame's landmark file: every stage's problem sees it
+    o = _replace(o, terms=with_contour_mode(o.terms, frame))
     if not o.use_depth and np.isfinite(frame.depth).any():
         # every stage (the photometric one too) then sees a frame without depth
         from dataclasses import replace

@@ -124,7 +124,7 @@ def _detect(f, o: FitOptions, given) -> tuple:
            "box": [round(float(v), 2) for v in found.box], "score": round(found.score, 4),
            "image_size": [int(f.rgb.shape[1]), int(f.rgb.shape[0])],
            "seconds": round(time.perf_counter() - t0, 4)}
-    return f.with_landmarks(found.points, "ibug68"), rec
+    return f.with_landmarks(found.points, "ibug68", "silhouette"), rec
 
 
 def _write_landmarks(tmp: Path, f, rec: dict) -> None:
@@ -157,7 +157,7 @@ def _open_inputs(build, frame, frame_index, landmarks, camera=None):
         L = track.for_frame(f.index)
         if L is None:
             raise InputError(landmarks, f"has no landmarks for frame {f.index}")
-        f = f.with_landmarks(L, track.scheme)
+        f = f.with_landmarks(L, track.scheme, track.contour)
     return b, f
 
 

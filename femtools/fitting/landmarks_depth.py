@@ -38,7 +38,7 @@ mesh. The result says which terms were active.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Literal
 
 import numpy as np
@@ -48,8 +48,8 @@ from ..geometry.camera import Pose
 from ..geometry.silhouette import GRAZING_COS
 from ..options import opt
 from .association import DepthMap, DepthPairs, associate_depth, subsample_pairs
-from .contours import contour_landmarks, image_contour_normals
-from .core_rows import contour_selector, landmark_rows, model_rows
+from .contours import contour_landmarks, image_contour_normals, with_contour_mode
+from .core_rows import CoreRows, contour_selector, fixed_contours, landmark_rows, model_rows
 from .energies import FitTermsOptions, FrameProblem
 from .init import MIN_LANDMARKS, RigidInit, inner_landmarks, rigid_init
 from .params import pack, unpack
@@ -266,13 +266,17 @@ class _Rounds:
         self.lv = np.asarray(semantics.landmarks, np.int64)
         self.L = L
         self.active = set()
-        # the contour term: only with detected contour points that have an image normal
+        # the contour term: only with detected contour points that have an image normal (fixed jaw
+        # vertices, point-to-point: any detected point)
         U = contour_landmarks(frame) if self.terms.use_contours else None
+        self.fixed = None
+        if U is not None and self.terms.contour_mode == "fixed":
+            self.fixed = fixed_contours(model, semantics, o.contour_grazing_cos)
         self.use_c = U is not None and len(semantics.contours) == len(U) and \
-            bool(np.isfinite(image_contour_normals(U)).any())
+            bool(np.isfinite(U if self.fixed is not None else image_contour_normals(U)).any())
         self.U = U if self.use_c else None
         self.warm = False
-        if self.use_c:
+        if self.use_c and self.fixed is None:
             t0 = time.perf_counter()
             self.selector = contour_selector(model, semantics, o.contour_grazing_cos)
             vis = o.contour_visibility
@@ -291,10 +295,16 @@ class _Rounds:
             self.renderer = Renderer(self.dmap.camera, model.faces)
             timings["associate"] += time.perf_counter() - t0
         # where the problems gather their core rows (the depth pairs' are the model's)
-        self.rows_from = model_rows(model) if has_depth else \
-            (self.selector.core_rows if self.use_c else landmark_rows(model, semantics))
+        if has_depth:
+            self.rows_from = model_rows(model)
+        elif self.use_c and self.fixed is not None:
+            self.rows_from = CoreRows(model, np.concatenate([self.lv, self.fixed[self.fixed >= 0]]))
+        else:
+            self.rows_from = self.selector.core_rows if self.use_c else landmark_rows(model, semantics)
 
     def pick(self, alpha, beta, R, t, V=None) -> np.ndarray:
+        if self.fixed is not None:  # fixed jaw vertices: the same whatever the pose
+            return self.fixed.copy()
         t0 = time.perf_counter()
         visible = None
         if self.visibility == "raycast":
@@ -391,6 +401,7 @@ def fit_landmarks_depth(model, frame, semantics, options: LandmarksDepthOptions 
 
     t_start = time.perf_counter()
     o = options or LandmarksDepthOptions()
+    o = replace(o, terms=with_contour_mode(o.terms, frame))
     if not isinstance(o, LandmarksDepthOptions):
         raise OptionsError(f"options must be LandmarksDepthOptions, got {type(o).__name__}")
     if semantics.n_vertices != model.n_vertices:

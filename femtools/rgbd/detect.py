@@ -288,8 +288,9 @@ def image_source(frame) -> str:
 
 
 def landmark_comments(info: dict) -> dict:
-    """The comment lines of a detected ``landmarks.csv`` (:func:`~.landmarks2d.write_landmarks_csv`)."""
-    return {"detector": f"{info['detector']}, dlib {info['dlib']}, {info['predictor']} (face-recognition-models "
+    """The comment lines of a detected ``landmarks.csv`` (:func:`~.landmarks2d.write_landmarks_csv`): a
+    2-D detector's jaw points lie on the visible outline (``contour: silhouette``)."""
+    return {"contour": "silhouette", "detector": f"{info['detector']}, dlib {info['dlib']}, {info['predictor']} (face-recognition-models "
                         f"{info['face_recognition_models']})", "licence": info["licence"]}
 
 
@@ -449,5 +450,5 @@ def detect_folder(frames_dir: str | os.PathLike, out_path: str | os.PathLike, *,
     if not points:
         raise InputError(frames_dir, f"no face found in any of the {len(images)} frames")
     write_landmarks2d(out_path, LandmarkTrack(frames=np.array(numbers), points=np.stack(points), scheme="ibug68",
-                                              source=str(out_path)))
+                                              source=str(out_path), contour="silhouette"))
     return DetectResult(path=str(out_path), n_frames=len(images), n_detected=len(numbers), missing=tuple(missing))

@@ -176,7 +176,8 @@ def read_folder(root: str | os.PathLike, *, landmarks: str | os.PathLike | None 
         try:
             return Frame(rgb=rgb, depth=depth, color_camera=color_camera, depth_camera=depth_camera,
                          depth_to_color=depth_to_color, landmarks=L,
-                         landmark_scheme=track.scheme if L is not None else None, index=n,
+                         landmark_scheme=track.scheme if L is not None else None,
+                         landmark_contour=track.contour if L is not None else None, index=n,
                          timestamp=timestamps.get(n), source=str(dpath), max_missing_landmarks=max_missing)
         except InputError as exc:
             # Frame names one source; point at the file the problem is in
@@ -220,7 +221,7 @@ def write_folder(root: str | os.PathLike, frames: Iterable[Frame], *, color_form
     first = None
     seen: set[int] = set()
     lm_frames, lm_points, stamps = [], [], []
-    scheme = None
+    scheme = contour = None
     with atomic_directory(root, kind="frame-folder", what="frame folder", record=FOLDER_MARKER) as tmp:
         (tmp / "color").mkdir()
         (tmp / "depth").mkdir()
@@ -246,6 +247,7 @@ def write_folder(root: str | os.PathLike, frames: Iterable[Frame], *, color_form
                     raise InputError(fr.source, f"frame {fr.index}: landmark scheme {fr.landmark_scheme} "
                                                 f"differs from {scheme}")
                 scheme = fr.landmark_scheme
+                contour = contour or fr.landmark_contour
                 lm_frames.append(fr.index)
                 lm_points.append(fr.landmarks)
             if fr.timestamp is not None:
@@ -254,7 +256,7 @@ def write_folder(root: str | os.PathLike, frames: Iterable[Frame], *, color_form
             raise InputError(root, "no frames to write")
         if lm_frames:
             track = LandmarkTrack(frames=np.array(lm_frames), points=np.stack(lm_points), scheme=scheme,
-                                  source=str(root))
+                                  source=str(root), contour=contour)
             write_landmarks2d(tmp / f"landmarks.{landmarks_format}", track)
         if stamps:
             write_text(tmp / "timestamps.csv",

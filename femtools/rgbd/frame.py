@@ -34,7 +34,7 @@ import numpy as np
 from ..arrays import readonly_copy
 from ..errors import InputError
 from ..geometry.camera import Camera, Pose
-from .landmarks2d import MAX_MISSING_FRACTION, SCHEMES, validate_landmarks
+from .landmarks2d import MAX_MISSING_FRACTION, SCHEMES, check_contour_kind, validate_landmarks
 
 __all__ = ["Frame", "FrameSequence", "register_depth_to_color", "reproject_depth", "check_depth_units",
            "DEPTH_METRES_BELOW", "DEPTH_TENTH_MM_ABOVE", "LANDMARK_SCHEMES"]
@@ -89,6 +89,9 @@ class Frame:
         2-D landmarks in the colour image, NaN rows missing.
     landmark_scheme : str or None
         One of :data:`LANDMARK_SCHEMES` when ``landmarks`` is given.
+    landmark_contour : {"silhouette", "fixed"} or None
+        The kind of the jaw-contour landmarks as their file declares it
+        (:attr:`~femtools.rgbd.landmarks2d.LandmarkTrack.contour`); None: not declared.
     index : int
         Frame number as in the source (sequences may have gaps).
     timestamp : float or None
@@ -104,6 +107,7 @@ class Frame:
     depth_to_color: Pose = field(default_factory=Pose.identity)
     landmarks: np.ndarray | None = None
     landmark_scheme: str | None = None
+    landmark_contour: str | None = None
     index: int = 0
     timestamp: float | None = None
     source: str = "frame"
@@ -158,6 +162,7 @@ class Frame:
                                            max_missing=self.max_missing_landmarks)
             object.__setattr__(self, "landmarks", L)
             object.__setattr__(self, "landmark_scheme", scheme)
+        check_contour_kind(self.landmark_contour, source=src)
         if int(self.index) != self.index:
             raise InputError(src, f"frame index must be an integer, got {self.index!r}")
         object.__setattr__(self, "index", int(self.index))
@@ -175,9 +180,9 @@ class Frame:
         """(h_d, w_d) bool: where depth was measured."""
         return ~np.isnan(self.depth)
 
-    def with_landmarks(self, landmarks, scheme: str | None = None) -> "Frame":
-        """A copy carrying ``landmarks`` (validated)."""
-        return replace(self, landmarks=landmarks, landmark_scheme=scheme)
+    def with_landmarks(self, landmarks, scheme: str | None = None, contour: str | None = None) -> "Frame":
+        """A copy carrying ``landmarks`` (validated) and their contour kind (None: not declared)."""
+        return replace(self, landmarks=landmarks, landmark_scheme=scheme, landmark_contour=contour)
 
 
 # ----------------------------------------------------------------------------- registration

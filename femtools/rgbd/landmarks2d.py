@@ -36,6 +36,7 @@ iBUG ``.pts`` (one image)::
 CSV (a sequence)::
 
     # scheme: ibug68                 optional comment line naming the scheme
+    # contour: silhouette          optional: which kind of jaw points (below)
     # detector: dlib 20.0.1 ...      other comment lines (key: value), e.g. who made the points
     frame,x0,y0,x1,y1,...            header, k points
     12,301.5,220.25,...              one row per frame number; empty cell or nan = missing
@@ -47,9 +48,23 @@ femtools JSON (a sequence)::
 
     {"schema": "femtools.landmarks2d", "version": 1, "scheme": "ibug68", "units": "px",
      "pixel_origin": "centre of pixel (0,0) at (0,0)",
-     "frames": [{"frame": 12, "points": [[x, y], null, ...]}, ...]}
+     "contour": "silhouette", "frames": [{"frame": 12, "points": [[x, y], null, ...]}, ...]}
 
-    0-based pixels; ``null`` = missing point.
+    0-based pixels; ``null`` = missing point; ``"contour"`` optional.
+
+The kind of the 17 jaw-contour points (:data:`CONTOUR_KINDS`, the CSV's ``# contour:`` line, the
+JSON's ``"contour"`` key, :attr:`LandmarkTrack.contour`):
+
+``silhouette``
+    Each point lies on the face's visible outline, which moves over the surface as the head turns:
+    what 2-D detectors give (dlib, FAN, the 300-W markup). ``femtools landmarks detect`` and the
+    fit's detected ``landmarks.csv`` say so.
+``fixed``
+    Each point is one fixed vertex projected, whatever the pose: 3-D-annotated landmarks
+    (ICT-FaceKit's and BFM's landmark vertex lists, 300W-LP / AFLW2000-3D style data).
+
+A file without the field (and every ``.pts``, which has no header) says nothing: ``contour`` is
+None, and the fit's ``contour_mode=auto`` takes it as silhouette (docs/landmarks.md).
 """
 
 from __future__ import annotations
@@ -71,18 +86,27 @@ __all__ = [
     "SCHEMES", "MAX_MISSING_FRACTION", "JSON_SCHEMA", "JSON_VERSION", "LandmarkTrack", "scheme_for_count",
     "validate_landmarks", "ibug68_to_inner49_contour17", "read_pts", "write_pts", "read_landmarks_csv",
     "write_landmarks_csv", "read_landmarks_json", "write_landmarks_json", "read_landmarks2d", "write_landmarks2d",
-    "PTS_FRAME_NAME", "pts_frame_number", "single_image_problem",
+    "PTS_FRAME_NAME", "pts_frame_number", "single_image_problem", "CONTOUR_KINDS", "check_contour_kind",
 ]
 
 SCHEMES: dict[str, int] = {"ibug68": 68, "inner49_contour17": 66, "facewarehouse74": 74}
 #: Largest fraction of a frame's landmarks that may be missing (NaN).
 MAX_MISSING_FRACTION = 0.25
+#: The kinds of jaw-contour points a landmark file may declare (module docstring).
+CONTOUR_KINDS = ("silhouette", "fixed")
 JSON_SCHEMA = "femtools.landmarks2d"
 JSON_VERSION = 1
 #: The names a per-frame ``.pts`` file is matched to its frame by (docs/tracking.md): the colour
 #: image's stem, ``000012.pts`` (frame folder) or ``frame_00012_rgb.pts`` / ``frame_00012.pts``
 #: (Biwi). Any other name carries no frame number: ``subject02.pts`` is not frame 2.
 PTS_FRAME_NAME = re.compile(r"^(?:(\d+)|frame_(\d+)(?:_rgb)?)\.pts$", re.IGNORECASE)
+
+
+def check_contour_kind(kind, *, source: str | os.PathLike = "landmarks") -> str | None:
+    """``kind`` if it is one of :data:`CONTOUR_KINDS` or None; InputError naming ``source`` otherwise."""
+    if kind is None or kind in CONTOUR_KINDS:
+        return kind
+    raise InputError(source, f"contour must be {' or '.join(CONTOUR_KINDS)}, got {kind!r}")
 
 
 def scheme_for_count(n: int, *, source: str | os.PathLike = "landmarks") -> str:
@@ -169,6 +193,9 @@ class LandmarkTrack:
     single : bool
         One image's landmarks, not tied to a frame number (a ``.pts`` file): :meth:`for_frame`
         gives them for any frame, and a sequence reader refuses them for more than one frame.
+    contour : {"silhouette", "fixed"} or None
+        The kind of the jaw-contour points, as the file declares it (module docstring); None
+        when it does not.
     """
 
     frames: np.ndarray
@@ -176,6 +203,7 @@ class LandmarkTrack:
     scheme: str
     source: str = "landmarks"
     single: bool = False
+    contour: str | None = None
 
     def __post_init__(self):
         f = readonly_copy(np.asarray(self.frames).reshape(-1), dtype=np.int64)
@@ -187,6 +215,7 @@ class LandmarkTrack:
             raise InputError(self.source, f"frame {dup} has landmarks twice")
         if self.single and f.shape[0] != 1:
             raise InputError(self.source, f"a single image's landmarks hold one frame, got {f.shape[0]}")
+        check_contour_kind(self.contour, source=self.source)
         object.__setattr__(self, "frames", f)
         object.__setattr__(self, "points", readonly_copy(P))
 
@@ -209,7 +238,7 @@ def single_image_problem(sequence: str | os.PathLike, n_frames: int) -> str:
             "(000012.pts, frame_00012.pts)")
 
 
-def _track(frames, points, scheme, source, max_missing) -> LandmarkTrack:
+def _track(frames, points, scheme, source, max_missing, contour=None) -> LandmarkTrack:
     checked = []
     for f, P in zip(frames, points):
         Pv, scheme = validate_landmarks(P, scheme, source=f"{source} (frame {f})" if len(frames) > 1 else source,
@@ -218,7 +247,7 @@ def _track(frames, points, scheme, source, max_missing) -> LandmarkTrack:
     if not checked:
         raise InputError(source, "no landmarks in the file")
     return LandmarkTrack(frames=np.asarray(frames, dtype=np.int64), points=np.stack(checked), scheme=scheme,
-                         source=str(source))
+                         source=str(source), contour=check_contour_kind(contour, source=source))
 
 
 def _read_text(path: Path) -> str:
@@ -302,11 +331,13 @@ def read_landmarks_csv(path: str | os.PathLike, *, scheme: str | None = None,
     path = Path(path)
     text = _read_text(path)
     lines = text.splitlines()
-    file_scheme = None
+    file_scheme = contour = None
     while lines and lines[0].lstrip().startswith("#"):
-        m = re.match(r"#\s*scheme\s*:\s*(\S+)", lines[0].strip())
-        if m:
-            file_scheme = m.group(1)
+        m = re.match(r"#\s*(scheme|contour)\s*:\s*(\S+)", lines[0].strip())
+        if m and m.group(1) == "scheme":
+            file_scheme = m.group(2)
+        elif m:
+            contour = check_contour_kind(m.group(2), source=path)
         lines = lines[1:]
     if scheme is not None and file_scheme is not None and scheme != file_scheme:
         raise InputError(path, f"file says scheme {file_scheme} but {scheme} was asked for")
@@ -332,17 +363,22 @@ def read_landmarks_csv(path: str | os.PathLike, *, scheme: str | None = None,
         except ValueError:
             raise InputError(path, f"row {line_no}: not numbers ({','.join(row)[:60]})") from None
         points.append(np.array(vals).reshape(k, 2))
-    return _track(frames, points, scheme, path, max_missing)
+    return _track(frames, points, scheme, path, max_missing, contour)
 
 
 def write_landmarks_csv(path: str | os.PathLike, track: LandmarkTrack, *, comments: dict | None = None) -> Path:
-    """Write ``track`` in the CSV format above (with the scheme comment), atomically; ``comments``
-    (key -> text, one line each) become ``# key: text`` lines after it, which readers skip."""
+    """Write ``track`` in the CSV format above (with the scheme comment, and the contour comment
+    when ``track.contour`` or ``comments["contour"]`` names the kind), atomically; the other
+    ``comments`` (key -> text, one line each) become ``# key: text`` lines after them, which
+    readers skip."""
     from ..atomic import write_text
 
     k = track.points.shape[1]
-    notes = [f"# {key}: {' '.join(str(v).split())}" for key, v in (comments or {}).items() if key != "scheme"]
-    out = [f"# scheme: {track.scheme}", *notes, ",".join(["frame"] + [f"{c}{i}" for i in range(k) for c in "xy"])]
+    contour = track.contour or check_contour_kind((comments or {}).get("contour"), source=path)
+    notes = [f"# {key}: {' '.join(str(v).split())}" for key, v in (comments or {}).items()
+             if key not in ("scheme", "contour")]
+    head = [f"# scheme: {track.scheme}"] + ([f"# contour: {contour}"] if contour else [])
+    out = [*head, *notes, ",".join(["frame"] + [f"{c}{i}" for i in range(k) for c in "xy"])]
     for f, P in zip(track.frames, track.points):
         out.append(",".join([str(int(f))] + ["" if math.isnan(v) else repr(float(v)) for v in P.reshape(-1)]))
     return write_text(path, "\n".join(out) + "\n")
@@ -385,7 +421,7 @@ def read_landmarks_json(path: str | os.PathLike, *, scheme: str | None = None,
                 raise InputError(path, f"frame {it['frame']} point {j}: expected [x, y] or null")
         frames.append(it["frame"])
         points.append(np.array(pts, dtype=np.float64).reshape(-1, 2))
-    return _track(frames, points, scheme or file_scheme, path, max_missing)
+    return _track(frames, points, scheme or file_scheme, path, max_missing, doc.get("contour"))
 
 
 def write_landmarks_json(path: str | os.PathLike, track: LandmarkTrack) -> Path:
@@ -394,8 +430,11 @@ def write_landmarks_json(path: str | os.PathLike, track: LandmarkTrack) -> Path:
 
     frames = [{"frame": int(f), "points": [None if np.isnan(p).any() else [float(p[0]), float(p[1])] for p in P]}
               for f, P in zip(track.frames, track.points)]
-    return write_json(path, {"schema": JSON_SCHEMA, "version": JSON_VERSION, "scheme": track.scheme,
-                             "units": "px", "pixel_origin": "centre of pixel (0,0) at (0,0)", "frames": frames})
+    doc = {"schema": JSON_SCHEMA, "version": JSON_VERSION, "scheme": track.scheme, "units": "px",
+           "pixel_origin": "centre of pixel (0,0) at (0,0)"}
+    if track.contour is not None:
+        doc["contour"] = track.contour
+    return write_json(path, {**doc, "frames": frames})
 
 
 # ----------------------------------------------------------------------------- by suffix

@@ -66,7 +66,8 @@ def with_landmarks(sequence, track):
         L = track.for_frame(n)
         if L is None:
             return fr
-        return replace(fr, landmarks=L, landmark_scheme=track.scheme, max_missing_landmarks=1.0)
+        return replace(fr, landmarks=L, landmark_scheme=track.scheme, landmark_contour=track.contour,
+                       max_missing_landmarks=1.0)
 
     return FrameSequence(sequence.numbers, load, source=sequence.source)
 

@@ -75,7 +75,7 @@ def write_mp4(path: str | os.PathLike, frames: Iterable[Frame], *, fps: float, c
     from .landmarks2d import LandmarkTrack, write_landmarks2d
 
     path = Path(path)
-    lm_frames, lm_points, scheme, first = [], [], None, None
+    lm_frames, lm_points, scheme, contour, first = [], [], None, None, None
     with atomic_path(path) as tmp:
         with av.open(str(tmp), mode="w", format="mp4") as box:
             stream = None
@@ -95,7 +95,7 @@ def write_mp4(path: str | os.PathLike, frames: Iterable[Frame], *, fps: float, c
                 for packet in stream.encode(vf):
                     box.mux(packet)
                 if fr.landmarks is not None:
-                    scheme = fr.landmark_scheme
+                    scheme, contour = fr.landmark_scheme, fr.landmark_contour
                     lm_frames.append(i)
                     lm_points.append(fr.landmarks)
             if first is None:
@@ -106,7 +106,7 @@ def write_mp4(path: str | os.PathLike, frames: Iterable[Frame], *, fps: float, c
     write_json(side["intrinsics"], first.color_camera.to_json())
     if lm_frames:
         write_landmarks2d(side["landmarks"], LandmarkTrack(frames=np.array(lm_frames), points=np.stack(lm_points),
-                                                           scheme=scheme, source=str(path)))
+                                                           scheme=scheme, source=str(path), contour=contour))
     return path
 
 

@@ -140,11 +140,16 @@ class LandmarkOptions:
 
     noise_px: float = opt(1.5, "pixel noise standard deviation at 640x480 (scaled with the image)", min=0, max=1000)
     grazing_cos: float = opt(0.25, "silhouette rule: |n . view| below which a contour vertex counts as grazing", gt=0, lt=1)
+    contour: Literal["silhouette", "fixed"] = opt(
+        "silhouette", "jaw points: silhouette (on the visible outline, as 2-D detectors) or fixed (one fixed vertex "
+                      "per line projected, hidden or not, as 3-D annotations); the landmark file says which")
 
     def __post_init__(self):
         check_fields(self)  # the declared ranges, as the CLI checks them
         if self.noise_px < 0 or not 0 < self.grazing_cos < 1:
             raise OptionsError("noise_px must be >= 0 and grazing_cos in (0, 1)")
+        if self.contour not in ("silhouette", "fixed"):
+            raise OptionsError(f"contour must be silhouette or fixed, got {self.contour!r}")
 
 
 @dataclass(frozen=True, kw_only=True)

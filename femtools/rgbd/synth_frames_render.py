@@ -212,10 +212,14 @@ class FrameSynthesizer:
         # depth: cast in the depth camera, holes, disparity noise and quantisation
         dep = self._depth.cast(V_all, self._to_depth.compose(pose))
         depth = sensed_depth(dep, rngs["depth"], o.depth, edge_px=self.edge_px)
-        # landmarks: 49 inner vertices + 17 silhouette vertices, projected, visible only
+        # landmarks: 49 inner vertices + 17 silhouette vertices, projected, visible only; or 17 fixed
+        # vertices projected hidden or not (a 3-D annotation gives every point of its vertex list)
         visible = self._vis.visible_vertices(V, pose)
-        contour = silhouette_vertices(Vc, col.vertex_normals[: self.n], visible, inp.semantics.contours,
-                                      grazing_cos=o.landmarks.grazing_cos)
+        if o.landmarks.contour == "fixed":
+            contour = np.asarray(inp.contour_fixed, dtype=np.int64)
+        else:
+            contour = silhouette_vertices(Vc, col.vertex_normals[: self.n], visible, inp.semantics.contours,
+                                          grazing_cos=o.landmarks.grazing_cos)
         inner = np.where(visible[self._landmark_idx], self._landmark_idx, -1)
         uv, idx = project_landmarks(self.color_camera, Vc, np.concatenate([inner, contour]))
         if o.occluder.enabled and o.occluder.hides_landmarks:
@@ -225,7 +229,8 @@ class FrameSynthesizer:
         noisy = uv + rngs["landmarks"].normal(0.0, o.landmarks.noise_px * o.scale, uv.shape)
         noisy[~self.color_camera.inside(noisy)] = np.nan
         frame = Frame(rgb=rgb, depth=depth, color_camera=self.color_camera, depth_camera=self.depth_camera,
-                      depth_to_color=self.depth_to_color, landmarks=noisy, landmark_scheme=SCHEME, index=index,
+                      depth_to_color=self.depth_to_color, landmarks=noisy, landmark_scheme=SCHEME,
+                      landmark_contour=o.landmarks.contour, index=index,
                       timestamp=timestamp, source=source, max_missing_landmarks=1.0)
         full_idx = idx if inp.level_to_full is None else np.where(idx >= 0, inp.level_to_full[np.maximum(idx, 0)], -1)
         truth = {"alpha": p["alpha"], "beta": p["beta"], "albedo_coeffs": p["albedo_coeffs"], "sh": p["sh"],
