@@ -73,9 +73,9 @@ class BuildInputs:
     folders : dict of str -> Path
         The stage folders read (fingerprinted into ``options.json``).
     contour_fixed : (17,) int64
-        The fixed jaw vertex of each contour line on the rendered mesh
-        (:func:`femtools.fitting.build.build_fixed_contours`' rule, so the fitter's fixed mode takes
-        the same vertices), for ``landmarks.contour = "fixed"``.
+        The fixed jaw vertex of each contour line on the rendered mesh, by the fitter's rule
+        (:func:`femtools.geometry.silhouette.pyramid_fixed_contours`, as
+        :func:`femtools.fitting.build.load_fit_build`), for ``landmarks.contour = "fixed"``.
     """
 
     directory: Path
@@ -117,10 +117,13 @@ def read_build(build_dir: str | os.PathLike, level: int = 0) -> BuildInputs:
         if not f.is_dir():
             raise InputError(f, f"missing: synth-frames renders from a finished build; run `femtools build {d}` "
                                 f"(it runs `femtools {name}`)")
+    from ..geometry.silhouette import pyramid_fixed_contours
+
     model = read_model(folders["build-model"])
     pyramid = read_pyramid(folders["decimate"])
     full_sem = read_semantics_output(folders["semantics"], n_vertices=model.n_vertices)
-    fixed = _fixed_contours(model, full_sem, pyramid)
+    fixed = pyramid_fixed_contours(model.synthesize(model.mu_alpha, model.mu_beta), model.faces, full_sem.contours,
+                                   {str(int(k)): lvl.level_map().level_to_full for k, lvl in pyramid.levels.items()})
     if level == 0:
         albedo = read_transfer(folders["transfer"], n_vertices=model.n_vertices, correspondence=False).albedo
         sem = full_sem
@@ -139,10 +142,196 @@ def read_build(build_dir: str | os.PathLike, level: int = 0) -> BuildInputs:
                        contour_fixed=fixed["full" if level == 0 else str(int(level))])
 
 
-def _fixed_contours(model, semantics, pyramid) -> dict:
-    """The fixed jaw vertices of every level, by the fitter's rule (:func:`~femtools.fitting.build.load_fit_build`)."""
-    from ..geometry.silhouette import pyramid_fixed_contours
+@dataclass(frozen=True)
+class SynthFramesResult(StageResult):
+    """What :func:`synth_frames_stage` wrote (``out_dir``, ``seconds``, ``warnings`` from the base).
 
-    maps = {str(int(k)): lvl.level_map().level_to_full for k, lvl in pyramid.levels.items()}
-    return pyramid_fixed_contours(model.synthesize(model.mu_alpha, model.mu_beta), model.faces, semantics.contours,
-                                  maps)
+    Attributes
+    ----------
+    paths : dict of str -> Path
+        ``record``, ``options``, ``report`` (when written), ``sequences`` (list of frame folders),
+        ``biwi`` (list, empty unless asked), ``truth`` (list of truth folders).
+    n_sequences, n_frames : int
+        ``n_frames`` in all.
+    image_size : tuple of int
+        ``(width, height)`` of the colour (and depth) images.
+    n_vertices : int
+        Vertices of the rendered mesh.
+    level : int
+        0 (full resolution) or the pyramid level.
+    depth_kept : float
+        Mean fraction of the depth camera's mesh pixels that kept a measurement.
+    landmarks_missing_max : int
+        Most landmarks missing in one frame.
+    frames_per_second : float
+        Frames rendered (and written) per second in the ``render`` step.
+    """
+
+    paths: dict
+    n_sequences: int
+    n_frames: int
+    image_size: tuple
+    n_vertices: int
+    level: int
+    depth_kept: float
+    landmarks_missing_max: int
+    frames_per_second: float
+
+    def summary(self) -> dict:
+        return {"sequences": self.n_sequences, "frames": self.n_frames,
+                "image": f"{self.image_size[0]}x{self.image_size[1]}", "model_vertices": self.n_vertices,
+                "level": self.level or "full", "depth_kept": round(self.depth_kept, 4),
+                "landmarks_missing_max": self.landmarks_missing_max,
+                "frames_per_second": round(self.frames_per_second, 2), "warnings": list(self.warnings)}
+
+
+def _write_truth(tdir: Path, rows: list[dict], constants: dict) -> None:
+    import io
+
+    arrays = {k: np.stack([r[k] for r in rows]) for k in rows[0]}
+    arrays.update(constants)
+    buf = io.BytesIO()
+    np.savez_compressed(buf, **arrays)
+    write_bytes(tdir / TRUTH_FILES["parameters"], buf.getvalue())
+    write_json(tdir / TRUTH_FILES["parameters_json"],
+               json_ready({**constants, "frames": [{k: r[k] for k in r} for r in rows]}))
+
+
+def _render_sequence(root: Path, k: int, plist: list[dict], synth: FrameSynthesizer, rngs: dict,
+                     options: SynthFramesOptions, constants: dict, snapshots: list) -> tuple[list, list, dict]:
+    """Render sequence ``k`` into ``root`` (the stage's temporary folder): frames, truth.
+
+    Frames are streamed: each is rendered, written and dropped, and the truth vertices go
+    straight into a memory-mapped ``.npy`` inside the (atomically swapped) output folder, so a
+    long sequence never sits in memory. Returns the truth rows, per-frame stats and the record.
+    """
+    from numpy.lib.format import open_memmap
+
+    from .synth_frames_formats import frames_path, write_sequence
+
+    name, rows, stats = sequence_dirname(k), [], []
+    V_all = synth.inputs.model.synthesize(np.stack([p["alpha"] for p in plist]), np.stack([p["beta"] for p in plist]))
+    tdir = root / truth_dirname(k)
+    tdir.mkdir(parents=True)
+    verts = open_memmap(tdir / TRUTH_FILES["vertices"], mode="w+", dtype=np.float32, shape=V_all.shape)
+    n = len(plist)
+    shown = set(np.linspace(0, n - 1, min(options.qa_frames, n)).round().astype(int).tolist()) if options.qa else ()
+
+    def frames():
+        for i, p in enumerate(plist):
+            out = synth.render(V_all[i], p, rngs, index=i, timestamp=i / options.fps, source=f"{name} frame {i}")
+            rows.append({"frame": i, "timestamp": i / options.fps, **out["truth"]})
+            verts[i] = out["vertices"]
+            stats.append(out["stats"])
+            if i in shown:
+                pitch, yaw, _ = p["angles_deg"]
+                snapshots.append({"name": f"{name}_frame_{i:05d}", "frame": out["frame"], "mask": out["mask"],
+                                  "caption": f"{name} frame {i}: yaw {yaw:+.0f}, pitch {pitch:+.0f} deg, "
+                                             f"{p['head_centre_cam'][2]:.0f} mm"})
+            yield out["frame"]
+
+    write_sequence(root, name, frames(), options.format, fps=options.fps)
+    verts.flush()
+    _write_truth(tdir, rows, constants)
+    yaw = [r["angles_deg"][1] for r in rows]
+    record = {"name": name, "frames": frames_path(name, options.format), "format": options.format,
+              "truth": truth_dirname(k), "n_frames": n,
+              "biwi": biwi_dirname(k) if options.biwi else None,
+              "light": plist[0]["light"] if options.motion == "smooth" else None,
+              "depth_kept": float(np.mean([s["depth_kept"] for s in stats])),
+              "missing_landmarks": [s["landmarks_missing"] for s in stats],
+              "yaw_range_deg": [float(min(yaw)), float(max(yaw))]}
+    return rows, stats, record
+
+
+def _write_biwi(root: Path, k: int, rows: list[dict], synth: FrameSynthesizer) -> None:
+    """Sequence ``k`` again as a Biwi folder; head poses (rotation, head centre) in the depth camera."""
+    from .biwi import MODEL_FROM_HEAD, write_biwi
+    from .folder import read_folder
+
+    to_depth = synth.depth_to_color.inverse()
+    # Biwi's rotation is of its head frame (identity facing the camera), not of the model frame
+    heads = {r["frame"]: (to_depth.R @ r["R"] @ MODEL_FROM_HEAD, to_depth.apply(r["head_centre_cam"][None])[0])
+             for r in rows}
+    write_biwi(root / biwi_dirname(k), read_folder(root / sequence_dirname(k), max_missing=1.0), head_poses=heads)
+
+
+def synth_frames_stage(build_dir: str | os.PathLike, out_dir: str | os.PathLike,
+                       options: SynthFramesOptions | None = None, *,
+                       progress: Callable[..., None] | None = None) -> SynthFramesResult:
+    """Run ``femtools synth-frames``: Kinect-like frames and sequences with truth (module docstring).
+
+    Parameters
+    ----------
+    build_dir : path-like
+        A finished ``femtools build`` (model, transfer, semantics, pyramid).
+    out_dir : path-like
+        Created or replaced as a whole (layout in :mod:`.synth_frames_artifacts`); a non-empty
+        folder that is not a synth-frames output is refused.
+    options : SynthFramesOptions, optional
+    progress : callable(done, total, label), optional
+
+    Raises
+    ------
+    InputError
+        A build folder without one of the stages (naming the folder and what to run), a bad
+        artifact (naming the file), a pyramid without the requested level. Nothing is written.
+    """
+    from .synth_frames_report import synth_frames_report
+    from .synth_frames_sample import streams
+
+    with run_stage("synth-frames", out_dir, options, SynthFramesOptions, marker=SYNTH_FRAMES_JSON,
+                   what="synth-frames output", steps=STEPS, progress=progress) as run:
+        o = run.options
+        with run.step("read"):
+            inp = read_build(build_dir, o.level)
+            synth = FrameSynthesizer(inp, o)
+            run.inputs.update(inp.folders)
+        with run.step("sample"):
+            rngs = streams(o.seed, o.n_sequences)
+            params = [sequence_parameters(inp.model, inp.albedo.n_components, o, rngs[k], synth.color_camera,
+                                          synth.centre_model) for k in range(o.n_sequences)]
+        constants = {"K_color": synth.color_camera.K, "K_depth": synth.depth_camera.K,
+                     "image_size": np.array(synth.color_camera.shape[::-1]),
+                     "depth_to_color": synth.depth_to_color.matrix, "head_centre_model": synth.centre_model}
+        truth_rows, stats, records, snapshots = [], [], [], []
+        with run.step("render"):
+            for k, plist in enumerate(params):
+                rows, st, rec = _render_sequence(run.tmp, k, plist, synth, rngs[k], o, constants, snapshots)
+                truth_rows.append(rows)
+                stats += st
+                records.append(rec)
+        with run.step("biwi"):
+            for k, rows in enumerate(truth_rows if o.biwi else []):
+                _write_biwi(run.tmp, k, rows, synth)
+        missing = max(s["landmarks_missing"] for s in stats)
+        if missing > 0.25 * 66:
+            run.warnings.append(f"up to {missing} of 66 landmarks missing in a frame (more than the readers' default "
+                                "25%): read such frames with read_folder(..., max_missing=1.0)")
+        fields = dict(n_sequences=o.n_sequences, n_frames=len(stats), image_size=synth.color_camera.shape[::-1],
+                      n_vertices=inp.n_render, level=inp.level, landmarks_missing_max=missing,
+                      depth_kept=float(np.mean([s["depth_kept"] for s in stats])),
+                      frames_per_second=len(stats) / max(run.seconds["render"], 1e-9))
+        summary = SynthFramesResult(out_dir=run.out_dir, seconds=run.seconds, warnings=tuple(run.warnings), paths={},
+                                    **fields).summary()
+        with run.step("report"):
+            if o.qa:
+                table = [{"sequence": r["name"], "frames": r["n_frames"], "depth kept": r["depth_kept"],
+                          "landmarks missing (max)": max(r["missing_landmarks"]),
+                          "yaw range (deg)": "{:+.0f} .. {:+.0f}".format(*r["yaw_range_deg"])} for r in records]
+                summary_shown = {k: v for k, v in summary.items() if k != "warnings"}
+                run.write_report(synth_frames_report(summary_shown, table, snapshots))
+        write_json(run.tmp / SYNTH_FRAMES_JSON, json_ready({
+            "build_dir": run.record(inp.directory), "level": inp.level, "n_render_vertices": inp.n_render,
+            "n_full_vertices": inp.model.n_vertices, "scheme": SCHEME, "motion": o.motion, "fps": o.fps,
+            "color_camera": synth.color_camera.to_json(), "depth_camera": synth.depth_camera.to_json(),
+            "depth_to_color": synth.depth_to_color.matrix, "head_centre_model": synth.centre_model,
+            "pyramid_levels": list(inp.pyramid_levels), "sequences": records, "summary": summary,
+            "warnings": run.warnings, "seconds": {**run.seconds, "total": run.elapsed()}}))
+    paths = {"record": run.final(SYNTH_FRAMES_JSON), "options": run.final("options.json"),
+             "sequences": [run.final(r["frames"]) for r in records], "truth": [run.final(r["truth"]) for r in records],
+             "biwi": [run.final(r["biwi"]) for r in records if r["biwi"]]}
+    if o.qa:
+        paths["report"] = run.final("qa/index.html")
+    return SynthFramesResult(out_dir=run.out_dir, seconds=run.seconds, warnings=tuple(run.warnings), paths=paths,
+                             **fields)
