@@ -244,7 +244,7 @@ def test_the_tracker_defaults_did_not_change():
     t = TrackTermsOptions()
     assert dataclasses.asdict(t) == {
         "landmark_sigma_px": 2.0, "depth_sigma_mm": 1.5, "depth_loss": "huber", "depth_loss_scale_mm": 2.0,
-        "depth_max_distance_mm": 3.0, "lambda_exp": 1.0, "reinit_distance_mm": (15.0, 6.0), "depth_region": "all",
+        "depth_max_distance_mm": 3.0, "lambda_exp": 1.0, "contour_mode": "auto", "reinit_distance_mm": (15.0, 6.0), "depth_region": "all",
         "visibility": "normals", "ray_gate_factor": 1.5, "color_weight": 0.0, "color_sigma": 0.02,
         "color_loss": "cauchy", "edge_jump_mm": 10.0}
     f = FitTermsOptions()

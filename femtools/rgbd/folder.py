@@ -175,9 +175,8 @@ def read_folder(root: str | os.PathLike, *, landmarks: str | os.PathLike | None 
         L = track.for_frame(n) if track is not None else None
         try:
             return Frame(rgb=rgb, depth=depth, color_camera=color_camera, depth_camera=depth_camera,
-                         depth_to_color=depth_to_color, landmarks=L,
-                         landmark_scheme=track.scheme if L is not None else None,
-                         landmark_contour=track.contour if L is not None else None, index=n,
+                         depth_to_color=depth_to_color, landmarks=L, landmark_scheme=track.scheme if L is not None
+                         else None, landmark_contour=track.contour if L is not None else None, index=n,
                          timestamp=timestamps.get(n), source=str(dpath), max_missing_landmarks=max_missing)
         except InputError as exc:
             # Frame names one source; point at the file the problem is in
