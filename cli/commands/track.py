@@ -17,6 +17,7 @@ from femtools_cli.summary import echo_result
 #: terms' noise and gate, the colour term, the lighting order, the outputs and the verdicts on
 #: bad frames and failed tracks. The rest: --set NAME=VALUE.
 FLAGS = ("level", "identity", "keyframes", "identity_source", "smooth_beta", "smooth_pose", "terms_landmark_sigma_px",
+         "terms_contour_mode",
          "terms_depth_sigma_mm", "terms_depth_max_distance_mm", "terms_color_weight", "appearance_order", "meshes",
          "video", "min_tracked_fraction", "bad_frames")
 

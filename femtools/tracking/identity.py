@@ -81,6 +81,14 @@ def frame_samples(level, frame, R, t, alpha, beta, options):
                         max_pixels=fit.appearance_max_pixels)
 
 
+def _contour_mode(options):
+    """``options.identity_fit`` with the track's ``terms.contour_mode`` when that is not ``auto``."""
+    from dataclasses import replace
+
+    mode, fit = options.terms.contour_mode, options.identity_fit
+    return fit if mode == "auto" else replace(fit, terms=replace(fit.terms, contour_mode=mode))
+
+
 def fit_frame_appearance(level, frame, R, t, alpha, beta, options, *, albedo_coeffs=None, lighting=None):
     """Lighting and albedo of one frame with the geometry fixed, on the pixels of :func:`frame_samples`.
 
@@ -126,7 +134,8 @@ def fit_identity_first(level, frame, options, *, build=None) -> Identity:
 
         # a colour-only source (photo, video) has no depth to lose: its fit is not unreliable for that
         fo = FitOptions(appearance=_replace(FitOptions().appearance, order=options.appearance.order),
-                        use_depth=not getattr(frame, "color_only", False))
+                        use_depth=not getattr(frame, "color_only", False),
+                        terms=_replace(FitOptions().terms, contour_mode=options.terms.contour_mode))
         r = fit_frame(build, frame, fo)
         info = {"landmark_rms_px": r.landmark_rms_px, "depth_rms_mm": r.depth_rms_mm, "status": r.status,
                 "reason": r.reason, "warnings": list(r.warnings), "levels": [lv.level for lv in r.levels]}
@@ -134,7 +143,7 @@ def fit_identity_first(level, frame, options, *, build=None) -> Identity:
                         method="first", frames=(frame.index,), R=(np.array(r.R),), t=(np.array(r.t),),
                         beta=(np.array(r.beta),), sh=(None if r.sh is None else np.array(r.sh),),
                         seconds=time.perf_counter() - t0, info=info)
-    fit = fit_landmarks_depth(level.model, frame, level.semantics, options.identity_fit)
+    fit = fit_landmarks_depth(level.model, frame, level.semantics, _contour_mode(options))
     coeffs, sh, app_info = None, None, {}
     if level.albedo is not None:
         app = fit_frame_appearance(level, frame, fit.R, fit.t, fit.alpha, fit.beta, options.appearance)

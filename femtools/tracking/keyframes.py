@@ -46,9 +46,11 @@ class _Keyframe:
 
     def __init__(self, level, frame, fit, terms):
         from ..fitting.association import DepthMap
+        from ..fitting.contours import with_contour_mode
         from ..fitting.init import inner_landmarks
         from ..geometry.raycast import Renderer
 
+        terms = with_contour_mode(terms, frame)  # the frame's kind of jaw points (contour_mode auto)
         self.level, self.frame, self.terms = level, frame, terms
         self.L = inner_landmarks(frame)
         self.has_depth = bool(np.isfinite(frame.depth).any())
@@ -58,12 +60,15 @@ class _Keyframe:
         self.problem = None
         # a keyframe without depth (a photo) has only its landmarks: its contour points keep the term
         # of its own fit, picked anew each round (back-face visibility, as that fit's); with depth, none
-        self.U = self.selector = None
+        self.U = self.selector = self.fixed = None
         if not self.has_depth and terms.use_contours and fit.contour_vertices is not None:
             from ..fitting.contours import contour_landmarks
             from ..fitting.core_rows import contour_selector
 
             self.U, self.selector = contour_landmarks(frame), contour_selector(level.model, level.semantics)
+            if terms.contour_mode == "fixed":
+                self.selector = None  # fixed jaw vertices: its own fit's, the same at every alpha
+                self.fixed = np.array(fit.contour_vertices)
 
     def associate(self, alpha, gate_mm: float):
         """The keyframe's depth pairs at ``alpha`` and its own pose and ``beta`` (:func:`~femtools.fitting.association.associate_depth`),
@@ -79,6 +84,8 @@ class _Keyframe:
     def pick(self, alpha):
         """The silhouette vertex of each contour line at ``alpha`` and the keyframe's own pose and
         ``beta`` (None without a contour term)."""
+        if self.fixed is not None:
+            return self.fixed
         if self.selector is None:
             return None
         return self.selector.select(alpha, self.beta, self.R, self.t, visibility="backface")
@@ -90,6 +97,10 @@ class _Keyframe:
         from ..fitting.energies import FrameProblem
 
         used, wd = (None, 1.0) if pairs is None else subsample_pairs(pairs, self.terms.depth_max_pairs)
+        if terms_no_id.contour_mode != self.terms.contour_mode:
+            from dataclasses import replace
+
+            terms_no_id = replace(terms_no_id, contour_mode=self.terms.contour_mode)
         self.problem = FrameProblem(self.level.model, self.frame.color_camera, self.level.semantics.landmarks, self.L,
                                     used, terms_no_id, depth_weight=wd, contour_vertices=picks,
                                     contour_landmarks=None if picks is None else self.U)
