@@ -208,3 +208,60 @@ def test_fixed_mode_fits_fixed_landmarks_silhouette_mode_does_not(face, yawed_fi
         assert sil.contour_rms_px > 2.0 * fx.contour_rms_px, (sil.contour_rms_px, fx.contour_rms_px)
         np.testing.assert_allclose(auto.vertices(face["model"]), fx.vertices(face["model"]), atol=1e-9)
         np.testing.assert_array_equal(fx.contour_vertices, fixed_contours(face["model"], face["sem"]))
+
+
+# ------------------------------------------------------------------------------------ synth-frames and the CLI
+@pytest.fixture(scope="module")
+def fixed_frames(small_build, tmp_path_factory):
+    """``synth-frames`` of the small build with ``landmarks.contour = fixed``, faces turned 30-45 degrees."""
+    from dataclasses import replace
+
+    from femtools.rgbd.synth_frames import preset_options, synth_frames_stage
+
+    o = preset_options("small", qa=False)
+    o = replace(o, n_frames=2, motion="independent", landmarks=replace(o.landmarks, contour="fixed", noise_px=0.5),
+                pose=replace(o.pose, yaw_deg=45.0, pitch_deg=5.0, roll_deg=2.0))
+    out = tmp_path_factory.mktemp("fixed_frames") / "frames"
+    synth_frames_stage(small_build, out, o)
+    return out
+
+
+def test_synth_frames_writes_fixed_vertex_landmarks_and_says_so(small_build, fixed_frames):
+    from femtools.fitting.build import load_fit_build
+    from femtools.rgbd.synth_frames_artifacts import read_synth_frames
+
+    seq = read_synth_frames(fixed_frames).sequences[0]
+    assert "# contour: fixed" in (seq.frames_dir / "landmarks.csv").read_text()
+    frame = next(iter(seq.frames()))
+    assert frame.landmark_contour == "fixed"
+    truth = np.load(seq.truth_dir / "parameters.npz")["landmark_vertices"][0]
+    fixed = load_fit_build(small_build, albedo=False).full
+    want = fixed_contours(fixed.model, fixed.semantics)
+    seen = truth[49:] >= 0
+    np.testing.assert_array_equal(truth[49:][seen], want[seen])  # the fitter's fixed vertices, every one in view
+
+
+def test_cli_contour_mode(small_build, fixed_frames, tmp_path):
+    """``--terms-contour-mode``: auto takes the file's ``contour: fixed``; silhouette on those points
+    leaves a larger contour RMS (measured at 160x120 with depth: 0.16 against 0.84 px; the margin
+    asked: 0.5x); fit.json records the mode fitted; a bad value exits 2 naming the flag."""
+    from click.testing import CliRunner
+
+    from femtools.rgbd.synth_frames_artifacts import read_synth_frames
+    from femtools_cli.main import main
+
+    seq = read_synth_frames(fixed_frames).sequences[0]
+    rms = {}
+    for mode in ("auto", "silhouette"):
+        out = tmp_path / mode
+        args = ["fit", str(small_build), str(seq.frames_dir), str(out), "--appearance-levels", "",
+                "--photometric-levels", "", "--terms-contour-mode", mode]
+        res = CliRunner().invoke(main, args)
+        assert res.exit_code in (0, 5), res.output
+        rec = json.loads((out / "fit.json").read_text())
+        assert json.loads((out / "options.json").read_text())["options"]["terms_contour_mode"] == mode
+        rms[mode] = rec["levels"][-1]["stage1"]["contour_rms_px"]
+        assert rec["levels"][-1]["stage1"]["contour_mode"] == ("fixed" if mode == "auto" else mode)
+    assert rms["auto"] < 0.5 * rms["silhouette"], rms
+    bad = CliRunner().invoke(main, args[:-1] + ["outline"])
+    assert bad.exit_code == 2 and "--terms-contour-mode" in bad.output

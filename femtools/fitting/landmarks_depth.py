@@ -155,6 +155,8 @@ class StageFit:
     focal : (float, float) or None
         With ``estimate_focal``: ``s = log(f / f0)`` at the end (``f0`` the frame camera's) and
         its standard deviation (:func:`.focal.focal_std`); None otherwise.
+    contour_mode : {"silhouette", "fixed"}
+        How the jaw landmarks were fitted (``terms.contour_mode``, ``auto`` resolved).
     """
 
     R: np.ndarray
@@ -179,6 +181,7 @@ class StageFit:
     contour_vertices: np.ndarray | None = None
     contour_changes: tuple = ()
     focal: tuple | None = None
+    contour_mode: str = "silhouette"
 
     @property
     def pose(self) -> Pose:
@@ -196,7 +199,8 @@ class StageFit:
                 "reason": self.reason, "seconds": round(self.seconds, 4), "active_terms": list(self.active_terms),
                 "n_depth_pairs": list(self.n_depth_pairs), "landmark_rms_px": self.landmark_rms_px,
                 "depth_rms_mm": self.depth_rms_mm, "contour_rms_px": self.contour_rms_px,
-                "contour_changes": list(self.contour_changes), "energy": {k: float(v) for k, v in last.items()},
+                "contour_changes": list(self.contour_changes), "contour_mode": self.contour_mode,
+                "energy": {k: float(v) for k, v in last.items()},
                 "init": None if self.init is None else self.init.method}
 
 
@@ -441,4 +445,4 @@ def fit_landmarks_depth(model, frame, semantics, options: LandmarksDepthOptions 
                     depth_rms_mm=rms.get("depth", float("nan")), init=rigid, depth_pairs=res.correspondences.depth,
                     timings=timings, contour_rms_px=rms.get("contours", float("nan")),
                     contour_vertices=None if picks is None else picks.copy(), contour_changes=res.contour_changes,
-                    focal=_focal_result(res) if estimate_focal else None)
+                    focal=_focal_result(res) if estimate_focal else None, contour_mode=o.terms.contour_mode)
