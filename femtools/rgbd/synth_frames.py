@@ -301,6 +301,10 @@ def synth_frames_stage(build_dir: str | os.PathLike, out_dir: str | os.PathLike,
                 truth_rows.append(rows)
                 stats += st
                 records.append(rec)
+        if o.landmarks.contour == "fixed" and (o.biwi or o.format == "tum"):
+            # Biwi's .pts have no header, and the TUM layout's writer keeps no contour field
+            run.warnings.append("the Biwi .pts and TUM landmark files do not say their jaw points are fixed "
+                                "vertices: fit those with --terms-contour-mode fixed")
         with run.step("biwi"):
             for k, rows in enumerate(truth_rows if o.biwi else []):
                 _write_biwi(run.tmp, k, rows, synth)
