@@ -242,9 +242,10 @@ def test_synth_frames_writes_fixed_vertex_landmarks_and_says_so(small_build, fix
 
 
 def test_cli_contour_mode(small_build, fixed_frames, tmp_path):
-    """``--terms-contour-mode``: auto takes the file's ``contour: fixed``; silhouette on those points
+    """``femtools fit --set terms_contour_mode=...`` (fit's help keeps 24 flags; track has the flag
+    ``--terms-contour-mode``): auto takes the file's ``contour: fixed``; silhouette on those points
     leaves a larger contour RMS (measured at 160x120 with depth: 0.16 against 0.84 px; the margin
-    asked: 0.5x); fit.json records the mode fitted; a bad value exits 2 naming the flag."""
+    asked: 0.5x); fit.json records the mode fitted; a bad value exits 2 naming the option."""
     from click.testing import CliRunner
 
     from femtools.rgbd.synth_frames_artifacts import read_synth_frames
@@ -255,7 +256,7 @@ def test_cli_contour_mode(small_build, fixed_frames, tmp_path):
     for mode in ("auto", "silhouette"):
         out = tmp_path / mode
         args = ["fit", str(small_build), str(seq.frames_dir), str(out), "--appearance-levels", "",
-                "--photometric-levels", "", "--terms-contour-mode", mode]
+                "--photometric-levels", "", "--set", f"terms_contour_mode={mode}"]
         res = CliRunner().invoke(main, args)
         assert res.exit_code in (0, 5), res.output
         rec = json.loads((out / "fit.json").read_text())
@@ -263,5 +264,7 @@ def test_cli_contour_mode(small_build, fixed_frames, tmp_path):
         rms[mode] = rec["levels"][-1]["stage1"]["contour_rms_px"]
         assert rec["levels"][-1]["stage1"]["contour_mode"] == ("fixed" if mode == "auto" else mode)
     assert rms["auto"] < 0.5 * rms["silhouette"], rms
-    bad = CliRunner().invoke(main, args[:-1] + ["outline"])
-    assert bad.exit_code == 2 and "--terms-contour-mode" in bad.output
+    bad = CliRunner().invoke(main, args[:-1] + ["terms_contour_mode=outline"])
+    assert bad.exit_code == 2 and "terms_contour_mode" in bad.output, bad.output
+    track = CliRunner().invoke(main, ["track", "--help"])
+    assert "--terms-contour-mode [auto|silhouette|fixed]" in " ".join(track.output.split())

@@ -87,9 +87,8 @@ class FrameTermsOptions:
     lambda_exp: float = opt(1.0, "weight of the expression prior (1: the model's Gaussian prior, against residuals "
                                  "whitened by their sigmas)", min=0)
     contour_mode: Literal["auto", "silhouette", "fixed"] = opt(
-        "auto", "jaw landmarks: silhouette (on the visible outline, 2-D detectors: point-to-line) or fixed (a "
-                "fixed vertex projected, 3-D annotations: point-to-point); auto: as the landmark file says, else "
-                "silhouette")
+        "auto", "jaw landmarks: silhouette (on the outline: 2-D detectors) or fixed (vertices: 3-D annotations); "
+                "auto: as the landmark file says, else silhouette")
 
     def __post_init__(self):
         check_fields(self)  # every numeric field's declared range, this class's and a subclass's

@@ -244,6 +244,15 @@ def _render_sequence(root: Path, k: int, plist: list[dict], synth: FrameSynthesi
     return rows, stats, record
 
 
+def _layout_warnings(o: SynthFramesOptions) -> list[str]:
+    """What the chosen layouts lose of the landmarks: Biwi's .pts have no header, and the TUM
+    layout's writer keeps no contour field, so fixed-vertex jaw points read as silhouette ones."""
+    if o.landmarks.contour == "fixed" and (o.biwi or o.format == "tum"):
+        return ["the Biwi .pts and TUM landmark files do not say their jaw points are fixed vertices: fit those "
+                "with --set terms_contour_mode=fixed"]
+    return []
+
+
 def _write_biwi(root: Path, k: int, rows: list[dict], synth: FrameSynthesizer) -> None:
     """Sequence ``k`` again as a Biwi folder; head poses (rotation, head centre) in the depth camera."""
     from .biwi import MODEL_FROM_HEAD, write_biwi
@@ -301,10 +310,7 @@ def synth_frames_stage(build_dir: str | os.PathLike, out_dir: str | os.PathLike,
                 truth_rows.append(rows)
                 stats += st
                 records.append(rec)
-        if o.landmarks.contour == "fixed" and (o.biwi or o.format == "tum"):
-            # Biwi's .pts have no header, and the TUM layout's writer keeps no contour field
-            run.warnings.append("the Biwi .pts and TUM landmark files do not say their jaw points are fixed "
-                                "vertices: fit those with --terms-contour-mode fixed")
+        run.warnings += _layout_warnings(o)
         with run.step("biwi"):
             for k, rows in enumerate(truth_rows if o.biwi else []):
                 _write_biwi(run.tmp, k, rows, synth)
