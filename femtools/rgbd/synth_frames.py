@@ -72,6 +72,10 @@ class BuildInputs:
     pyramid_levels : tuple of int
     folders : dict of str -> Path
         The stage folders read (fingerprinted into ``options.json``).
+    contour_fixed : (17,) int64
+        The fixed jaw vertex of each contour line on the rendered mesh, by the fitter's rule
+        (:func:`femtools.geometry.silhouette.pyramid_fixed_contours`, as
+        :func:`femtools.fitting.build.load_fit_build`), for ``landmarks.contour = "fixed"``.
     """
 
     directory: Path
@@ -83,6 +87,7 @@ class BuildInputs:
     level: int
     pyramid_levels: tuple
     folders: dict
+    contour_fixed: np.ndarray | None = None
 
     @property
     def n_render(self) -> int:
@@ -112,11 +117,16 @@ def read_build(build_dir: str | os.PathLike, level: int = 0) -> BuildInputs:
         if not f.is_dir():
             raise InputError(f, f"missing: synth-frames renders from a finished build; run `femtools build {d}` "
                                 f"(it runs `femtools {name}`)")
+    from ..geometry.silhouette import pyramid_fixed_contours
+
     model = read_model(folders["build-model"])
     pyramid = read_pyramid(folders["decimate"])
+    full_sem = read_semantics_output(folders["semantics"], n_vertices=model.n_vertices)
+    fixed = pyramid_fixed_contours(model.synthesize(model.mu_alpha, model.mu_beta), model.faces, full_sem.contours,
+                                   {str(int(k)): lvl.level_map().level_to_full for k, lvl in pyramid.levels.items()})
     if level == 0:
         albedo = read_transfer(folders["transfer"], n_vertices=model.n_vertices, correspondence=False).albedo
-        sem = read_semantics_output(folders["semantics"], n_vertices=model.n_vertices)
+        sem = full_sem
         F, to_full = np.asarray(model.faces, dtype=np.int64), None
     else:
         lvl = pyramid.level(level)
@@ -128,7 +138,8 @@ def read_build(build_dir: str | os.PathLike, level: int = 0) -> BuildInputs:
         to_full = np.asarray(lvl.level_map().level_to_full, dtype=np.int64)
     return BuildInputs(directory=d, model=model, F=F, albedo=albedo, semantics=sem, level_to_full=to_full,
                        level=int(level), pyramid_levels=tuple(pyramid.levels),
-                       folders={BUILD_DIRS[k]: f for k, f in folders.items()})
+                       folders={BUILD_DIRS[k]: f for k, f in folders.items()},
+                       contour_fixed=fixed["full" if level == 0 else str(int(level))])
 
 
 @dataclass(frozen=True)
@@ -233,6 +244,15 @@ def _render_sequence(root: Path, k: int, plist: list[dict], synth: FrameSynthesi
     return rows, stats, record
 
 
+def _layout_warnings(o: SynthFramesOptions) -> list[str]:
+    """What the chosen layouts lose of the landmarks: Biwi's .pts have no header, and the TUM
+    layout's writer keeps no contour field, so fixed-vertex jaw points read as silhouette ones."""
+    if o.landmarks.contour == "fixed" and (o.biwi or o.format == "tum"):
+        return ["the Biwi .pts and TUM landmark files do not say their jaw points are fixed vertices: fit those "
+                "with --set terms_contour_mode=fixed"]
+    return []
+
+
 def _write_biwi(root: Path, k: int, rows: list[dict], synth: FrameSynthesizer) -> None:
     """Sequence ``k`` again as a Biwi folder; head poses (rotation, head centre) in the depth camera."""
     from .biwi import MODEL_FROM_HEAD, write_biwi
@@ -290,6 +310,7 @@ def synth_frames_stage(build_dir: str | os.PathLike, out_dir: str | os.PathLike,
                 truth_rows.append(rows)
                 stats += st
                 records.append(rec)
+        run.warnings += _layout_warnings(o)
         with run.step("biwi"):
             for k, rows in enumerate(truth_rows if o.biwi else []):
                 _write_biwi(run.tmp, k, rows, synth)
