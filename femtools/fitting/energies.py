@@ -56,7 +56,7 @@ from .association import DepthPairs
 from .core_rows import CoreRows, core_subset
 from .params import pack, param_slices, unpack
 
-__all__ = ["CONTOUR_MODES", "FrameTermsOptions", "FitTermsOptions", "FrameProblem"]
+__all__ = ["CONTOUR_MODES", "FrameTermsOptions", "FitTermsOptions", "FrameProblem", "whitened_jacobian"]
 
 #: ``contour_mode`` values: ``auto`` is resolved per frame (:func:`~.contours.resolve_contour_mode`)
 CONTOUR_MODES = ("auto", "silhouette", "fixed")
@@ -142,6 +142,20 @@ class FitTermsOptions(FrameTermsOptions):
 
 
 # ---------------------------------------------------------------------------------------- problem
+def whitened_jacobian(blocks, n_params: int, phi: np.ndarray) -> np.ndarray:
+    """The whitened residuals' Jacobian ``(m, n_params)`` of ``blocks`` (ResidualBlocks stepped in
+    the tangent of the rotation) in the absolute parameters: the rotation columns mapped from the
+    tangent to the rotation vector ``phi`` by the left Jacobian of SO(3)."""
+    rows = []
+    for b in blocks:
+        J = np.zeros((b.r.size, n_params))
+        J[:, b.cols if b.cols is not None else slice(None)] = b.J
+        rows.append(np.sqrt(b.weights if b.weights is not None else 1.0)[..., None] * J)
+    J = np.vstack(rows)
+    J[:, :3] = J[:, :3] @ so3_left_jacobian(phi)
+    return J
+
+
 class FrameProblem:
     """Stage-1 objective at a fixed depth association: landmarks, contours, depth, priors.
 
@@ -476,14 +490,7 @@ class FrameProblem:
 
     def jacobian(self, x: np.ndarray) -> np.ndarray:
         """``d residuals / d x`` ``(m, p)`` in the absolute parameters (rotation vector ``phi``)."""
-        rows = []
-        for b in self.blocks(x, jacobian=True):
-            J = np.zeros((b.r.size, self.n_params))
-            J[:, b.cols if b.cols is not None else slice(None)] = b.J
-            rows.append(np.sqrt(b.weights if b.weights is not None else 1.0)[..., None] * J)
-        J = np.vstack(rows)
-        J[:, :3] = J[:, :3] @ so3_left_jacobian(x[:3])
-        return J
+        return whitened_jacobian(self.blocks(x, jacobian=True), self.n_params, x[:3])
 
     def block_rms(self, x: np.ndarray) -> dict:
         """RMS residual of each block with residuals at ``x`` (name -> float, the block's unit)."""

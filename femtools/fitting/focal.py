@@ -119,16 +119,9 @@ class FocalProblem:
 
     def jacobian(self, x: np.ndarray) -> np.ndarray:
         """``d residuals / d x`` ``(m, p + 1)`` in the absolute parameters (the rotation vector)."""
-        from ..geometry.rotations import so3_left_jacobian
+        from .energies import whitened_jacobian
 
-        rows = []
-        for b in self.blocks(x, jacobian=True):
-            J = np.zeros((b.r.size, self.n_params))
-            J[:, b.cols if b.cols is not None else slice(None)] = b.J
-            rows.append(np.sqrt(b.weights if b.weights is not None else 1.0)[..., None] * J)
-        J = np.vstack(rows)
-        J[:, :3] = J[:, :3] @ so3_left_jacobian(x[:3])
-        return J
+        return whitened_jacobian(self.blocks(x, jacobian=True), self.n_params, x[:3])
 
     def block_rms(self, x: np.ndarray) -> dict:
         return self.inner.block_rms(self._at(x))

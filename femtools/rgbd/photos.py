@@ -213,15 +213,11 @@ def _orientation(exif) -> int:
 
 def _read_rgb(path: Path):
     """``(rgb (h, w, 3) float64 [0, 1], PIL image with EXIF, the 8-bit rgb)``, upright; one full-size float array."""
-    from PIL import Image, ImageOps, UnidentifiedImageError
+    from PIL import ImageOps
 
-    try:
-        img = Image.open(path)
-        img.load()
-    except FileNotFoundError:
-        raise InputError(path, "image file not found") from None
-    except (UnidentifiedImageError, OSError, SyntaxError, ValueError) as exc:
-        raise InputError(path, f"not a readable image ({exc})") from None
+    from .images import _open
+
+    img = _open(path)
     exif = img.getexif()
     up = ImageOps.exif_transpose(img) if _orientation(exif) != 1 else img
     if up.mode not in ("RGB", "RGBA", "L", "LA", "P", "CMYK", "YCbCr"):
