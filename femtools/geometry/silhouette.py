@@ -214,8 +214,6 @@ def carry_line_vertices(V_full: np.ndarray, vertices_full: np.ndarray, level_to_
     (k,) int64
         Level vertex indices (-1 where ``vertices_full`` is -1).
     """
-    from scipy.spatial import cKDTree
-
     V = np.asarray(V_full, dtype=np.float64)
     l2f = np.asarray(level_to_full, dtype=np.int64)
     vf = np.asarray(vertices_full, dtype=np.int64).ravel()
@@ -224,8 +222,11 @@ def carry_line_vertices(V_full: np.ndarray, vertices_full: np.ndarray, level_to_
     out = np.full(vf.size, -1, dtype=np.int64)
     ok = vf >= 0
     if ok.any():
-        # scipy's KD-tree: 17 queries, where building open3d's for them costs more than the search
-        out[ok] = cKDTree(V[l2f]).query(V[vf[ok]])[1]
+        # 17 queries: every distance at once costs less than building a KD-tree (open3d's or
+        # scipy's, whose import alone would be most of a build load: tests/test_fitting_face_region.py)
+        L, Q = V[l2f], V[vf[ok]]
+        d2 = (Q * Q).sum(1)[:, None] - 2.0 * Q @ L.T + (L * L).sum(1)[None, :]
+        out[ok] = np.argmin(d2, axis=1)
     return out
 
 
