@@ -181,9 +181,16 @@ def marker(draw, P: np.ndarray, rgb, mark: str, r: float) -> None:
 
 
 def _decades(lo: float, hi: float, most: int = 6) -> np.ndarray:
+    """Log-axis ticks: decades, or 1-2-5 steps when fewer than two decades fall in ``[lo, hi]``, or
+    four ticks spread evenly on the log axis when even those do not."""
     a, b = int(np.floor(np.log10(lo))), int(np.ceil(np.log10(hi)))
     step = max(1, -(-(b - a) // most))
-    return 10.0 ** np.arange(a, b + 1, step)
+    t = 10.0 ** np.arange(a, b + 1, step)
+    if np.count_nonzero((t >= lo) & (t <= hi)) < 2:
+        t = np.array([m * 10.0 ** k for k in range(a, b + 1) for m in (1, 2, 5)])
+    if np.count_nonzero((t >= lo) & (t <= hi)) < 2:  # less than a factor 2.5: four ticks, 2 figures
+        t = np.array([float(f"{v:.2g}") for v in np.geomspace(lo, hi, 6)[1:-1]])
+    return t
 
 
 def log_plot(groups: Sequence[tuple[str, tuple, list]], *, size=(700, 300), ylabel: str = "", xlabel: str = "",
