@@ -26,10 +26,13 @@ import click
 from femtools.errors import OptionsError
 from femtools.options import build_options, flat_fields, options_summary, replace_flat, type_name
 
+#: Flags spelt shorter than their flat name: the name the field's users know the option by.
+SHORT_FLAGS = {"terms_contour_mode": "--contour-mode"}
+
 
 def flag_name(flat: str) -> str:
-    """``dense_max_distance_mm`` -> ``--dense-max-distance-mm``."""
-    return "--" + flat.replace("_", "-")
+    """``dense_max_distance_mm`` -> ``--dense-max-distance-mm`` (or its :data:`SHORT_FLAGS` spelling)."""
+    return SHORT_FLAGS.get(flat) or "--" + flat.replace("_", "-")
 
 
 def _shown(default: Any) -> Any:

@@ -242,8 +242,8 @@ def test_synth_frames_writes_fixed_vertex_landmarks_and_says_so(small_build, fix
 
 
 def test_cli_contour_mode(small_build, fixed_frames, tmp_path):
-    """``femtools fit --set terms_contour_mode=...`` (fit's help keeps 24 flags; track has the flag
-    ``--terms-contour-mode``): auto takes the file's ``contour: fixed``; silhouette on those points
+    """``femtools fit --contour-mode ...`` (and ``--set terms_contour_mode=...``; track has the same
+    flag): auto takes the file's ``contour: fixed``; silhouette on those points
     leaves a larger contour RMS (measured at 160x120 with depth: 0.16 against 0.84 px; the margin
     asked: 0.5x); fit.json records the mode fitted; a bad value exits 2 naming the option."""
     from click.testing import CliRunner
@@ -256,7 +256,7 @@ def test_cli_contour_mode(small_build, fixed_frames, tmp_path):
     for mode in ("auto", "silhouette"):
         out = tmp_path / mode
         args = ["fit", str(small_build), str(seq.frames_dir), str(out), "--appearance-levels", "",
-                "--photometric-levels", "", "--set", f"terms_contour_mode={mode}"]
+                "--photometric-levels", "", "--contour-mode", mode]
         res = CliRunner().invoke(main, args)
         assert res.exit_code in (0, 5), res.output
         rec = json.loads((out / "fit.json").read_text())
@@ -264,7 +264,10 @@ def test_cli_contour_mode(small_build, fixed_frames, tmp_path):
         rms[mode] = rec["levels"][-1]["stage1"]["contour_rms_px"]
         assert rec["levels"][-1]["stage1"]["contour_mode"] == ("fixed" if mode == "auto" else mode)
     assert rms["auto"] < 0.5 * rms["silhouette"], rms
-    bad = CliRunner().invoke(main, args[:-1] + ["terms_contour_mode=outline"])
+    bad = CliRunner().invoke(main, args[:-2] + ["--set", "terms_contour_mode=outline"])
     assert bad.exit_code == 2 and "terms_contour_mode" in bad.output, bad.output
-    track = CliRunner().invoke(main, ["track", "--help"])
-    assert "--terms-contour-mode [auto|silhouette|fixed]" in " ".join(track.output.split())
+    bad = CliRunner().invoke(main, args[:-1] + ["outline"])
+    assert bad.exit_code == 2 and "--contour-mode" in bad.output, bad.output
+    for command in ("fit", "track"):
+        shown = CliRunner().invoke(main, [command, "--help"])
+        assert "--contour-mode [auto|silhouette|fixed]" in " ".join(shown.output.split()), command

@@ -14,11 +14,11 @@ from femtools_cli.progress import progress_bar
 from femtools_cli.summary import echo_result
 
 #: The options shown as flags: the schedule and its budgets, the terms' noise and gate, which
-#: stages run, the occlusion test and the divergence verdict. The rest: --set NAME=VALUE.
+#: stages run, which contour rule and the divergence verdict. The rest: --set NAME=VALUE.
 FLAGS = ("level_schedule", "image_widths", "rounds", "iterations_per_round", "use_depth", "estimate_focal",
          "terms_landmark_sigma_px",
          "terms_depth_sigma_mm", "terms_depth_max_distance_mm", "terms_use_contours", "appearance_levels",
-         "appearance_order", "photometric_levels", "photometric_without_depth", "occlusion_mm", "max_landmark_rms_px",
+         "appearance_order", "photometric_levels", "photometric_without_depth", "terms_contour_mode", "max_landmark_rms_px",
          "max_depth_rms_mm")
 
 
