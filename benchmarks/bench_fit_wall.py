@@ -26,6 +26,12 @@ Figures are medians over the repeats; ``after / before`` is the ratio of the med
 process's CPU time (user + system, its children's included) is given beside the wall time: on a
 loaded machine the wall time waits for a core, the CPU time much less.
 
+The floor, for the tree after: ``interpreter alone`` (``python -c pass``) and ``imports alone``, a
+process that imports every module the fit's process had loaded when it exited (``sys.modules`` in
+load order) except femtools' own, and exits: numpy, scipy.sparse, open3d, Pillow, click and the
+standard library, what no change inside femtools can make cheaper short of not using those
+libraries.
+
 The last row: ``fit_frame`` alone in one process, after its first fit (the one-frame fit of
 BENCHMARKS.md's "fit" section, whose figure must not move), the median over processes and fits.
 
@@ -56,6 +62,23 @@ TIMING_KEYS = {"seconds", "seconds_stage", "timings", "timings_s"}
 MESH_FILES = ("fit.obj", "fit.mtl", "fit.png", "fit.ply", "shaded.png")
 RUN = "import sys; from femtools_cli.main import main; sys.exit(main())"
 WHICH = "import femtools, femtools_cli; print(femtools.__file__, femtools_cli.__file__)"
+#: the fit, recording the modules its process had loaded at exit (in load order) into argv[1]
+RUN_MODULES = """import atexit, json, sys
+path = sys.argv.pop(1)
+atexit.register(lambda: open(path, "w").write(json.dumps(list(sys.modules))))
+from femtools_cli.main import main
+sys.exit(main())
+"""
+#: import those modules but femtools' own, then exit
+IMPORTS = """import importlib, json, sys
+for name in json.load(open(sys.argv[1])):
+    if name.split(".")[0] in ("femtools", "femtools_cli", "__main__") or name in sys.modules:
+        continue
+    try:
+        importlib.import_module(name)
+    except Exception:  # a module that cannot be imported on its own (a shim, a platform stub)
+        pass
+"""
 #: the one-frame fit alone, in one process: the first fit, then warm ones (BENCHMARKS.md "fit" section)
 WARM = """import json, sys, time
 from femtools.fitting.build import load_fit_build
@@ -177,6 +200,30 @@ def _same_pixels(a: Path, b: Path) -> bool:
     return pa.shape == pb.shape and np.array_equal(pa, pb)
 
 
+def _floor(tree: Path, env: dict, args, work: Path) -> None:
+    """Print the rows ``interpreter alone`` and ``imports alone`` (the module docstring) for ``tree``."""
+    mods, out = work / "modules.json", work / "out_modules"
+    shutil.rmtree(out, ignore_errors=True)
+    subprocess.run([sys.executable, "-c", RUN_MODULES, str(mods), "fit", str(args.build.resolve()),
+                    str(args.frame.resolve()), str(out)], cwd=tree, env=env, capture_output=True, check=False)
+    names = json.loads(mods.read_text())
+    own = sum(n.split(".")[0] in ("femtools", "femtools_cli") for n in names)
+    rows = {}
+    for label, cmd in (("interpreter alone (python -c pass)", ["-c", "pass"]),
+                       (f"imports alone ({len(names) - own} modules a fit ends with, femtools' {own} left out)",
+                        ["-c", IMPORTS, str(mods)])):
+        ts, cpu = [], []
+        for _ in range(args.repeats):
+            r0, t = resource.getrusage(resource.RUSAGE_CHILDREN), time.perf_counter()
+            subprocess.run([sys.executable, *cmd], cwd=tree, env=env, check=True)
+            r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+            ts.append(time.perf_counter() - t)
+            cpu.append((r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime))
+        rows[label] = (_median(ts), _median(cpu))
+    for label, (t, c) in rows.items():
+        print(f"| {label}, after: wall / CPU | {t:.3f} / {c:.3f} |")
+
+
 def main():
     args = _args()
     _blas.limit(args)
@@ -226,6 +273,7 @@ def main():
         if len(names) > 1:
             cells.append(f"{_median(warm['after']) / _median(warm['before']):.2f}")
         print(f"| fit_frame in a warm process ({args.warm_fits - 1} per process) | " + " | ".join(cells) + " |")
+    _floor(trees["after"], envs["after"], args, work)
     print("\ntotals per run: " + "; ".join(f"{n}: " + ", ".join(f"{r['total']:.2f}" for r in rows[n]) for n in names))
     print(f"load average at end {os.getloadavg()[0]:.2f}")
     if len(names) > 1:
