@@ -69,7 +69,8 @@ def test_outputs_exist_and_round_trip(fb, small_build, tmp_path):
     folder, _ = _folder(tmp_path, small_build)
     r = fit_photos_stage(fb, folder, tmp_path / "out")
     out = read_photos(tmp_path / "out")
-    assert out.record["status"] == "ok" and len(out.record["photos"]) == 3
+    assert out.record["status"] in ("converged", "not_converged") and len(out.record["photos"]) == 3
+    assert out.record["status"] == ("converged" if r.result.convergence["converged"] else "not_converged")
     np.testing.assert_allclose(out.parameters["alpha"], r.result.alpha)
     np.testing.assert_allclose(out.parameters["beta"], np.stack([p.beta for p in r.result.photos]))
     assert out.parameters["R"].shape == (3, 3, 3) and out.parameters["sh"].shape[0] == 3
@@ -81,7 +82,27 @@ def test_outputs_exist_and_round_trip(fb, small_build, tmp_path):
         assert (tmp_path / "out" / PHOTOS_FILES[key]).is_file()
     # rerun into the same output: replaced, as a stage output is
     fit_photos_stage(fb, folder, tmp_path / "out")
-    assert read_photos(tmp_path / "out").record["status"] == "ok"
+    assert read_photos(tmp_path / "out").record["status"] == out.record["status"]
+
+
+def test_a_landmark_rms_above_the_limit_is_diverged_not_a_success(fb, small_build, tmp_path):
+    """The photos' fit is judged as ``femtools fit``'s: a photo whose final landmark RMS (640 wide)
+    exceeds ``max_landmark_rms_px`` makes the joint fit diverged, written but marked, exit status 4."""
+    from femtools.tracking.photos import PhotosOptions
+    from femtools.tracking.photos_stage import fit_photos_stage, photos_status, read_photos
+    from femtools_cli.main import main
+
+    folder, _ = _folder(tmp_path, small_build)
+    r = fit_photos_stage(fb, folder, tmp_path / "out", PhotosOptions(max_landmark_rms_px=1e-3))
+    assert r.status == "diverged" and read_photos(tmp_path / "out").record["status"] == "diverged"
+    assert any("landmark RMS" in w for w in r.warnings), r.warnings
+    status, why = photos_status(r.result, PhotosOptions())
+    assert status in ("converged", "not_converged"), why
+    images, camera = _photo_folder(tmp_path, small_build)
+    res = CliRunner().invoke(main, ["fit", str(small_build), str(images), str(tmp_path / "cli"), "--intrinsics",
+                                    str(camera), "--max-landmark-rms-px", "0.001"])
+    assert res.exit_code == 4 and "diverged" in res.output, res.output
+    assert read_photos(tmp_path / "cli").record["status"] == "diverged"
 
 
 def _photo_folder(tmp_path, small_build, n=3, seed=0, *, name="images"):

@@ -78,6 +78,6 @@ def _fit_photos(build_dir: Path, photos: Path, out_dir: Path, options: FitOption
         r = fit_photos_stage(build_dir, photos, out_dir, photos_options_from_fit(options), landmarks=landmarks,
                              camera=camera, progress=update)
     echo_result("fit", r, report=r.paths.get("report"))
-    if r.status != "ok":
+    if r.status == "diverged":
         click.echo(f"fit: error: the joint fit of the photos diverged; see {r.paths['record']}", err=True)
         raise SystemExit(PHOTOS_DIVERGED)

@@ -59,6 +59,13 @@ def _errors():
     return (av.error.FFmpegError, ValueError, OSError)
 
 
+def _why(exc: BaseException) -> str:
+    """FFmpeg's own words for ``exc``, without PyAV's ``[Errno N] ...: 'path'`` wrapping."""
+    if getattr(exc, "strerror", None):
+        return str(exc.strerror)
+    return str(exc)
+
+
 class _Decoder:
     """One open container and decoder of a video stream; ``frame(pts)`` decodes forward or seeks."""
 
@@ -69,7 +76,7 @@ class _Decoder:
         try:
             self.container = av.open(str(path))
         except _errors() as exc:
-            raise InputError(path, f"not a readable video ({exc})") from None
+            raise InputError(path, f"not a readable video ({_why(exc)})") from None
         self.stream = self.container.streams.video[0]
         self.stream.thread_type = "AUTO"
         self.errors = _errors()  # bound now: a generator closed at shutdown cannot import any more
@@ -136,7 +143,7 @@ def _index(path: Path):
     try:
         container = av.open(str(path))
     except _errors() as exc:
-        raise InputError(path, f"not a readable video ({exc})") from None
+        raise InputError(path, f"not a readable video ({_why(exc)})") from None
     with container:
         if not container.streams.video:
             raise InputError(path, "holds no video frames (no video stream)")

@@ -317,7 +317,8 @@ def fit_identity_keyframes(level, frames, options) -> Identity:
         coeffs, light = _joint_albedo(kfs, alpha, level, options)
     info = {"keyframes": len(kfs), "lm_steps": res.iterations, "cost_start": float(sum(res.energy_history[0].values())),
             "cost_end": float(sum(res.energy_history[-1].values())), "schur_solve_ms": round(joint.schur_seconds * 1e3, 2),
-            "rounds": res.rounds, "reason": res.reason, "start_landmark_rms_px": [s.landmark_rms_px for s in starts]}
+            "rounds": res.rounds, "reason": res.reason, "converged": bool(res.lm is not None and res.lm.converged),
+            "start_landmark_rms_px": [s.landmark_rms_px for s in starts]}
     return Identity(alpha=np.array(alpha), albedo_coeffs=coeffs, method="keyframes",
                     frames=tuple(int(fr.index) for fr in frames), R=tuple(k.R for k in kfs), t=tuple(k.t for k in kfs),
                     beta=tuple(k.beta for k in kfs), sh=tuple(light), seconds=time.perf_counter() - t0, info=info)

@@ -44,6 +44,8 @@ class PhotosOptions:
                                                                     "(order 2, as femtools fit's)")
     detect: DetectOptions = opt(DetectOptions(), "landmarks found on the way: dlib's detector for each photo that "
                                                  "has none when none are given")
+    max_landmark_rms_px: float = opt(12.0, "the joint fit is diverged when a photo's final landmark RMS exceeds "
+                                           "this, px of that photo scaled to 640 wide (as femtools fit's)", gt=0)
 
     def __post_init__(self):
         from ..fitting.build import level_key
@@ -67,7 +69,8 @@ def photos_options_from_fit(fit_options) -> PhotosOptions:
                     coarse_distance_mm=tuple(fit_options.coarse_distance_mm))
     last = fit_options.level_schedule[-1] if fit_options.level_schedule else "auto"
     kw = {} if last == "auto" else {"level": last}
-    return PhotosOptions(identity_fit=fit_o, appearance=fit_options.appearance, detect=fit_options.detect, **kw)
+    return PhotosOptions(identity_fit=fit_o, appearance=fit_options.appearance, detect=fit_options.detect,
+                         max_landmark_rms_px=fit_options.max_landmark_rms_px, **kw)
 
 
 @dataclass(frozen=True, eq=False)
@@ -229,7 +232,8 @@ def fit_photos(build, frames, options: PhotosOptions | None = None) -> PhotosRes
                                R=np.array(ident.R[i]), t=np.array(ident.t[i]), beta=np.array(ident.beta[i]),
                                sh=None if ident.sh[i] is None else np.array(ident.sh[i]), landmark_rms_px=rms,
                                n_landmarks=n, start_landmark_rms_px=float("nan") if start is None else start))
-    conv = {k: ident.info[k] for k in ("lm_steps", "cost_start", "cost_end", "rounds", "reason", "schur_solve_ms")
+    conv = {k: ident.info[k] for k in ("lm_steps", "cost_start", "cost_end", "rounds", "reason", "converged",
+                                        "schur_solve_ms")
             if k in ident.info}
     return PhotosResult(alpha=np.array(ident.alpha), albedo_coeffs=None if ident.albedo_coeffs is None else
                         np.array(ident.albedo_coeffs), photos=tuple(photos), level=level.name,

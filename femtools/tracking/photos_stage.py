@@ -45,6 +45,22 @@ STEPS = ("read", "fit", "mesh", "report")
 EXIT_DIVERGED = 4
 
 
+def photos_status(r, o) -> tuple[str, str]:
+    """The joint fit's status and why: ``diverged`` (a non-finite cost, or a photo's final landmark RMS
+    above ``o.max_landmark_rms_px`` at 640 wide), ``not_converged`` (the last round's LM ran out of
+    steps) or ``converged``; ``r`` a :class:`~femtools.tracking.photos.PhotosResult`."""
+    if r.convergence.get("reason") == "not_finite" or not np.isfinite(r.alpha).all():
+        return "diverged", "a non-finite cost"
+    worst = max(r.photos, key=lambda p: p.landmark_rms_px * 640.0 / p.camera.width)
+    rms640 = worst.landmark_rms_px * 640.0 / worst.camera.width
+    if not rms640 <= o.max_landmark_rms_px:
+        return "diverged", (f"photo {worst.index} ({Path(worst.source).name}): landmark RMS {rms640:.1f} px "
+                            f"(640-wide) > {o.max_landmark_rms_px}")
+    if not r.convergence.get("converged", False):
+        return "not_converged", f"the last of {r.convergence.get('rounds')} rounds ran out of steps"
+    return "converged", "the last round's steps converged"
+
+
 def photo_mesh_name(index: int) -> str:
     """``meshes/photo_<index>.obj``: the posed mesh of the photo with frame number ``index``."""
     return f"{PHOTOS_FILES['meshes']}/photo_{int(index):04d}.obj"
@@ -58,7 +74,7 @@ class PhotosStageResult(StageResult):
     ----------
     result : PhotosResult
     status : str
-        ``ok`` or ``diverged``.
+        ``converged``, ``not_converged`` or ``diverged`` (:func:`photos_status`).
     paths : dict of str -> Path
     landmarks : dict or None
         The detector's record when it found the landmarks (``photos.json`` ``"landmarks"``).
@@ -138,9 +154,9 @@ def fit_photos_stage(build, photos, out_dir: str | os.PathLike, options: PhotosO
             _write_landmarks(run.tmp, frames, detected)
         with run.step("fit"):
             r = fit_photos(fb, frames, o)
-        status = "diverged" if r.convergence.get("reason") == "not_finite" else "ok"
-        if status != "ok":
-            run.warnings.append("the joint fit diverged (a non-finite cost)")
+        status, why = photos_status(r, o)
+        if status != "converged":
+            run.warnings.append(f"the joint fit {status.replace('_', ' ')}: {why}")
         with run.step("mesh"):
             paths = _write_meshes(run.tmp, fb, r)
             _write_parameters(run.tmp, r)
