@@ -160,3 +160,43 @@ def test_a_video_takes_a_camera_and_landmarks(tmp_path):
     cam = Camera(fx=100, fy=100, cx=47.5, cy=31.5, width=W, height=H)
     f = open_frame(p, index=3, landmarks=tmp_path / "lm.csv", camera=cam)
     assert np.allclose(f.landmarks, L + 1) and f.color_camera == cam and f.camera_source == "given: a camera"
+
+
+def _set_display_matrix(path, matrix):
+    """Write a 3x3 display matrix (16.16 fixed point, 2.30 for the last column) into the MP4's
+    first track header (``tkhd`` version 0), as a phone does for a video held upright; PyAV's
+    muxer cannot write one."""
+    import struct
+
+    b = bytearray(path.read_bytes())
+    i = b.find(b"tkhd")
+    assert i > 0 and b[i + 4] == 0, "a version-0 tkhd box"
+    b[i + 44:i + 80] = struct.pack(">9i", *matrix)
+    path.write_bytes(bytes(b))
+
+
+@pytest.mark.parametrize("matrix,turns", [((0, 0x10000, 0, -0x10000, 0, 0, 0, 0, 0x40000000), 3),
+                                          ((0, -0x10000, 0, 0x10000, 0, 0, 0, 0, 0x40000000), 1),
+                                          ((-0x10000, 0, 0, 0, -0x10000, 0, 0, 0, 0x40000000), 2)])
+def test_a_phone_video_is_shown_upright(tmp_path, matrix, turns):
+    """A video coded on its side with a display matrix (a phone's portrait video: FFmpeg reports
+    rotation -90, and its players turn it 90 deg clockwise) is read upright: frames, size and camera."""
+    from femtools.geometry.camera import Camera
+
+    images = _images(6)
+    for img in images:
+        img[:12, :20] = 255  # a white corner: where it goes tells the turn
+    path = encode(tmp_path / "phone.mp4", images=images)
+    _set_display_matrix(path, matrix)
+    seq = read_video(path)
+    f = seq[2]
+    want = np.rot90(images[2], turns)
+    assert f.rgb8.shape == want.shape and f.rgb.shape == want.shape
+    assert np.abs(f.rgb8.astype(int) - want).mean() < 12, "turned the way FFmpeg's players turn it"
+    if turns % 2:
+        assert f.color_camera.shape == (W, H)
+        upright = Camera(fx=80.0, fy=80.0, cx=H / 2, cy=W / 2, width=H, height=W)
+        assert read_video(path, camera=upright)[0].color_camera.shape == (W, H)
+        coded = Camera(fx=80.0, fy=80.0, cx=W / 2, cy=H / 2, width=W, height=H)
+        with pytest.raises(InputError, match="as displayed"):
+            read_video(path, camera=coded)

@@ -19,8 +19,10 @@ A frame whose packet does not decode (a corrupt frame) is, when accessed, a
 skips it as a gap (``--bad-frames skip``, listed in ``track.json``), the other frames decode.
 
 Videos carry no focal length: the camera is the default field of view of photos
-(:func:`femtools.rgbd.photos.default_camera`) unless one is given. The rotation some phones
-store in a video's metadata is not applied.
+(:func:`femtools.rgbd.photos.default_camera`) unless one is given. The rotation a phone stores
+in a video's display matrix (a portrait video is coded on its side) is applied to every frame
+(:func:`display_turns`), as players show it: the frames, their size and a camera given are the
+upright video's.
 """
 
 from __future__ import annotations
@@ -37,7 +39,7 @@ from ..geometry.camera import Camera
 from .frame import FrameSequence
 from .photos import DEFAULT_FOCAL_35MM, ColorFrame, default_camera
 
-__all__ = ["read_video", "is_video_file", "VIDEO_SUFFIXES", "VideoWarning"]
+__all__ = ["read_video", "is_video_file", "display_turns", "VIDEO_SUFFIXES", "VideoWarning"]
 
 #: Suffixes read as videos.
 VIDEO_SUFFIXES = (".mp4", ".mov", ".avi", ".mkv", ".m4v", ".webm")
@@ -57,6 +59,13 @@ def _errors():
     import av
 
     return (av.error.FFmpegError, ValueError, OSError)
+
+
+def display_turns(frame) -> int:
+    """Quarter turns counter-clockwise (0-3, for ``np.rot90``) that show a decoded ``av.VideoFrame``
+    upright: its display matrix's rotation (a phone's portrait video is stored on its side with one),
+    as FFmpeg's own players apply it; a rotation that is not a multiple of 90 deg is rounded to one."""
+    return int(round(float(getattr(frame, "rotation", 0) or 0) / 90.0)) % 4
 
 
 def _why(exc: BaseException) -> str:
@@ -212,8 +221,16 @@ def read_video(path: str | os.PathLike, *, camera: Camera | None = None, camera_
     numbers = _numbers(pts, tb, rate)
     by_number = dict(zip(numbers.tolist(), pts.tolist()))
     decoder = _Decoder(path, keys)
+    # decode forward to the first frame that decodes: a file none of whose frames decode is refused now
+    first = next((f for n in numbers.tolist() if (f := decoder.frame(by_number[n])) is not None), None)
+    if first is None:
+        raise InputError(path, f"none of its {len(numbers)} video frames decodes")
+    turns = display_turns(first)
+    if turns % 2:
+        width, height = height, width
     if camera is not None and camera.shape != (height, width):
-        raise InputError(path, f"video is {width}x{height} but the camera given is {camera.width}x{camera.height}")
+        raise InputError(path, f"video is {width}x{height} (as displayed) but the camera given is "
+                               f"{camera.width}x{camera.height}")
     how = camera_source if camera is not None else \
         f"default field of view ({DEFAULT_FOCAL_35MM:g} mm equivalent; a video records no focal length)"
 
@@ -225,16 +242,14 @@ def read_video(path: str | os.PathLike, *, camera: Camera | None = None, camera_
                                        "skipped as a gap"), stacklevel=2)
             raise InputError(path, f"frame {n} (at {float(t * tb):.3f} s) does not decode (a corrupt frame)")
         u8 = f.to_ndarray(format="rgb24")
+        if turns:
+            u8 = np.ascontiguousarray(np.rot90(u8, turns))
         h, w = u8.shape[:2]
         cam = camera if camera is not None else default_camera(w, h)
         return ColorFrame(rgb=np.divide(u8, 255.0, dtype=np.float64), depth=np.broadcast_to(np.float64(np.nan), (h, w)),
                           color_camera=cam, depth_camera=cam, index=n, timestamp=float(t * tb),
                           source=str(path), camera_source=how, rgb8=u8)
 
-    # decode forward to the first frame that decodes: a file none of whose frames decode is refused now
-    first = next((n for n in numbers.tolist() if decoder.frame(by_number[n]) is not None), None)
-    if first is None:
-        raise InputError(path, f"none of its {len(numbers)} video frames decodes")
     decoder._seek(int(pts[0]))
     lost = [n for n in range(int(numbers[0]), int(numbers[-1]) + 1) if n not in by_number]
     if lost:
