@@ -31,6 +31,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "qa": ("femtools_cli.commands.qa", "Mesh / dataset QA: topology, holes, edge lengths, figure."),
     "datasets": ("femtools_cli.commands.datasets", "Check a local copy of a licensed dataset."),
     "export-mesh": ("femtools_cli.commands.export_mesh", "Write the donor mean / FaceWarehouse template / mean face to mark landmarks on."),
+    "export-rig": ("femtools_cli.commands.export_rig", "The model as a glTF 2.0 rig: mean face, expression morph targets, texture (.glb)."),
     "landmarks": ("femtools_cli.commands.landmarks", "Landmark files: import MeshLab PickPoints (.pp); detect 2-D landmarks in frames."),
 }
 
