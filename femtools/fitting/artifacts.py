@@ -8,6 +8,8 @@ Layout of an output (written by :func:`~femtools.fitting.fit_stage.fit_stage`)::
     OUT/fit.obj|.mtl|.png the fitted full-resolution mesh in the colour camera (mm), with the
                           model UVs and the albedo texture baked from the uv stage's PC maps
                           (fit.ply with per-vertex albedo when the build has no uv stage)
+    OUT/fit.glb           the same as a glTF 2.0 rig (metres): expression morph targets, the fitted
+                          beta as default weights, the pose, the texture (:mod:`femtools.mesh.gltf`)
     OUT/shaded.png        the fit rendered (albedo x SH lighting) in the colour camera
     OUT/qa/index.html     the report; OUT/options.json the resolved options
 
@@ -26,7 +28,7 @@ from ..errors import InputError
 
 __all__ = ["FIT_FILES", "FIT_JSON", "PARAMETER_KEYS", "REQUIRED_PARAMETERS", "FitOutput", "read_fit"]
 
-FIT_FILES = {"record": "fit.json", "parameters": "parameters.npz", "mesh": "fit.obj", "mesh_ply": "fit.ply",
+FIT_FILES = {"record": "fit.json", "parameters": "parameters.npz", "mesh": "fit.obj", "mesh_ply": "fit.ply", "glb": "fit.glb",
              "shaded": "shaded.png", "options": "options.json", "report": "qa/index.html"}
 #: the stage's marker
 FIT_JSON = FIT_FILES["record"]

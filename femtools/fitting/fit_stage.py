@@ -222,6 +222,7 @@ def fit_stage(build, frame, out_dir: str | os.PathLike, options: FitOptions | No
         view = _finest_image(f, r)
         with run.step("mesh"):
             paths = _write_mesh(run.tmp, b, r, view)
+            paths.update(_write_glb(run.tmp, b, r, run.tmp / paths["texture"] if "texture" in paths else None))
         with run.step("report"):
             from .fit_report import fit_report
 
@@ -308,6 +309,22 @@ def _write_mesh(tmp: Path, b, r: FitResult, frame) -> dict:
         write_png(tmp / FIT_FILES["shaded"], np.clip(out.color, 0, 1), compress_level=1)  # a preview: written fast
         paths["shaded"] = FIT_FILES["shaded"]
     return {k: Path(v) for k, v in paths.items()}
+
+
+def _write_glb(tmp: Path, b, r: FitResult, texture_png_path) -> dict:
+    """``fit.glb``: the fitted identity's rig in the model's topology (:mod:`femtools.mesh.gltf`,
+    metres): exact expression morph targets, the fitted ``beta`` as the default weights (offsets
+    from the mean expression), the pose as the node's transform, the colour camera at the origin;
+    ``texture_png_path`` as the base colour, else the albedo as vertex colours."""
+    from ..mesh.gltf import Pose, model_rig, write_glb
+
+    full = b.full
+    tex = texture_png_path if full.uv is not None else None
+    colors = r.albedo(full.albedo) if tex is None and full.albedo is not None else None
+    write_glb(tmp / FIT_FILES["glb"], model_rig(full.model, r.alpha, r.beta), uv=full.uv if tex else None,
+              texture=tex, colors=colors, pose=Pose(r.R, r.t), camera=r.camera,
+              extras={"kind": "fit", "alpha": _vec(r.alpha), "beta": _vec(r.beta), "status": r.status})
+    return {"glb": Path(FIT_FILES["glb"])}
 
 
 def fit_job(build, job: dict, out_dir: Path) -> dict:

@@ -8,6 +8,8 @@ Layout of an output::
                             energies, timings
     OUT/options.json        provenance
     OUT/meshes/NNNNNN.ply   optional: the posed mesh of each fitted frame (colour camera, mm)
+    OUT/track.glb           the rig at the track's identity with the track as a glTF animation
+                            (morph weights and head pose per frame: femtools.tracking.track_glb)
     OUT/overlay.mp4 | .gif  the fit drawn over the RGB (MP4 with imageio-ffmpeg, else GIF)
     OUT/qa/index.html       the report: trajectories, residuals, timings, overlay frames
 
@@ -28,7 +30,7 @@ from ..errors import InputError
 __all__ = ["TRACK_FILES", "TRACK_JSON", "TRACK_KEYS", "mesh_name", "TrackOutput", "read_track"]
 
 TRACK_FILES = {"record": "track.json", "arrays": "tracks.npz", "frames": "frames.jsonl", "options": "options.json",
-               "meshes": "meshes", "report": "qa/index.html", "video_mp4": "overlay.mp4", "video_gif": "overlay.gif"}
+               "meshes": "meshes", "glb": "track.glb", "report": "qa/index.html", "video_mp4": "overlay.mp4", "video_gif": "overlay.gif"}
 #: the stage's marker
 TRACK_JSON = TRACK_FILES["record"]
 #: keys every ``tracks.npz`` holds (``albedo_coeffs`` too when the build has albedo)

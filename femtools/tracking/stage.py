@@ -132,6 +132,10 @@ def track_stage(build, sequence: str | os.PathLike, out_dir: str | os.PathLike, 
             video_path = outputs.video.close() if outputs.video is not None else None
         with run.step("write"):
             summary, arrays = _write(run, result, fb.directory, sequence, video_path.name if video_path else None)
+            from .track_glb import write_track_glb
+
+            glb = write_track_glb(run.tmp / TRACK_FILES["glb"], fb.directory, result, outputs.stamps, outputs.camera,
+                                  _fps(seq))
         with run.step("report"):
             run.write_report(track_report(summary, arrays, result.identity.summary(), outputs.snapshots,
                                           video=video_path.name if video_path else None, gaps=result.gaps,
@@ -139,6 +143,7 @@ def track_stage(build, sequence: str | os.PathLike, out_dir: str | os.PathLike, 
     paths = {k: run.final(TRACK_FILES[k]) for k in ("record", "arrays", "frames", "options", "report")}
     paths["video"] = run.final(video_path.name) if video_path else None
     paths["meshes"] = run.final(TRACK_FILES["meshes"]) if o.meshes != "none" else None
+    paths["glb"] = run.final(TRACK_FILES["glb"]) if glb is not None else None
     if "landmarks" in result.extra and result.extra["landmarks"].found:
         paths["landmarks"] = run.final(LANDMARKS_FILE)
     return TrackStageResult(out_dir=run.out_dir, seconds=run.seconds, warnings=tuple(run.warnings), paths=paths,
@@ -194,6 +199,7 @@ class _FrameOutputs:
         self.shown = set(np.linspace(0, n - 1, min(self.o.video_max_frames, n)).round().astype(int).tolist())
         self.snap_at = set(np.linspace(0, n - 1, min(3, n)).round().astype(int).tolist())
         self.snapshots, self._renderer = [], None
+        self.stamps, self.camera = {}, None  # for track.glb's animation
         if self.o.meshes != "none":
             (run.tmp / TRACK_FILES["meshes"]).mkdir()
 
@@ -202,6 +208,7 @@ class _FrameOutputs:
         from .report import overlay_image, png_of
 
         o, video = self.o, self.video
+        self.stamps[ft.frame], self.camera = frame.timestamp, frame.color_camera
         if o.meshes != "none" and ft.fitted:
             lvl = self.fb.full if o.meshes == "full" else tracker.level
             write_ply(self.run.tmp / mesh_name(ft.frame), ft.vertices(lvl.model, tracker.identity.alpha),
