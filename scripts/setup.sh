@@ -39,5 +39,15 @@ fi
 rm -f "$log"
 "$VENV/bin/python" -c 'import femtools, open3d, igl, pyvista' || {
   echo "setup: the environment in $VENV does not import; see the messages above" >&2; exit 1; }
+# The Khronos glTF validator (npm gltf-validator, pinned in tools/gltf-validator/package.json), which
+# tests/test_gltf.py runs on every .glb it writes: only where npm exists, only once (the test skips
+# without it); a failed install is reported, not fatal.
+if command -v npm >/dev/null && [ ! -f tools/gltf-validator/node_modules/gltf-validator/package.json ]; then
+  if npm install --prefix tools/gltf-validator --no-audit --no-fund --loglevel=error >/dev/null 2>&1; then
+    echo "setup: installed the glTF validator (tools/gltf-validator)"
+  else
+    echo "setup: warning: npm could not install gltf-validator; tests/test_gltf.py skips its validation" >&2
+  fi
+fi
 touch "$VENV/.femtools-installed"
 echo "setup: ready ($VENV)"

@@ -483,7 +483,8 @@ def write_glb(path: str | os.PathLike, rig: MorphRig, *, uv=None, faces_uv=None,
         g.nodes.append(Node(name="colour camera", camera=0))
         roots.append(1)
     info = {"units": "m", "source_units": "mm", "beta_reference": rig.beta_reference.tolist(),
-            "weights": "beta - beta_reference", "target_names": list(rig.names),
+            "weights": "beta - beta_reference", "default_weights": rig.weights.tolist(),
+            "target_names": list(rig.names),
             "model_vertex_attribute": MODEL_VERTEX_ATTRIBUTE, **(extras or {})}
     if animation is not None:
         info["time_offset_s"] = _animate(b, animation, 0, rig.n_targets)
