@@ -314,3 +314,32 @@ def test_track_glb_animates_the_track(small_build, small_frames, tmp_path):
     assert np.allclose(Rotation.from_quat(q).as_matrix(), D @ a["R"][ok], atol=1e-5)
     assert np.allclose(g.acc(by_path["translation"].output) * 1000, a["t"][ok] @ D.T, atol=1e-2)
     validate(res.paths["glb"])
+
+
+def test_write_glb_refuses_what_it_cannot_store(tmp_path):
+    from femtools.errors import InputError
+
+    m = _model()
+    rig = model_rig(m, m.mu_alpha)
+    with pytest.raises(InputError, match="texture coordinates"):
+        write_glb(tmp_path / "a.glb", rig, texture=np.zeros((4, 4, 3)))
+    with pytest.raises(InputError, match="strictly increasing"):
+        write_glb(tmp_path / "b.glb", rig, animation=Animation(np.array([0.0, 0.0]), np.zeros((2, 3))))
+    bad = tmp_path / "bad.png"
+    bad.write_bytes(b"not an image")
+    with pytest.raises(InputError, match="bad.png"):
+        write_glb(tmp_path / "c.glb", rig, uv=np.zeros((m.n_vertices, 2)), texture=bad)
+    assert not any(tmp_path.glob("*.glb"))
+
+
+def test_an_unused_vertex_gets_a_unit_normal(tmp_path):
+    m = _model()
+    F = m.faces[m.faces.max(axis=1) < m.n_vertices - 1]  # the last vertex in no triangle
+    rig = model_rig(m, m.mu_alpha)
+    from femtools.mesh.gltf import MorphRig
+
+    rig = MorphRig(base=rig.base, targets=rig.targets, faces=F, weights=rig.weights)
+    p = write_glb(tmp_path / "u.glb", rig).path
+    N = Glb(p).attr("NORMAL")
+    assert np.allclose(np.linalg.norm(N, axis=1), 1, atol=1e-6)
+    validate(p)

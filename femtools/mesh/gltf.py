@@ -267,14 +267,15 @@ class GlbInfo:
 
 
 def vertex_normals(V: np.ndarray, F: np.ndarray) -> np.ndarray:
-    """Area-weighted unit vertex normals ``(n, 3)`` (zero where no face is), summed over the
-    split vertices' model vertices by the caller; numpy here, as the mesh layer loads no igl."""
+    """Area-weighted unit vertex normals ``(n, 3)``; numpy here, as the mesh layer loads no igl.
+    A vertex no face touches gets +z: glTF requires every normal to be of unit length."""
     N = np.zeros_like(V)
     fn = face_normals(V, F)
     for k in range(3):
         np.add.at(N, F[:, k], fn)
     norm = np.linalg.norm(N, axis=1, keepdims=True)
-    return np.divide(N, norm, out=np.zeros_like(N), where=norm > 0)
+    out = np.tile([0.0, 0.0, 1.0], (len(V), 1))
+    return np.divide(N, norm, out=out, where=norm > 0)
 
 
 def _png_bytes(texture) -> bytes:
