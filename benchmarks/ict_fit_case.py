@@ -352,9 +352,14 @@ class IctFrameRenderer:
         self._depth = Renderer(self.depth_camera, self.F, nthreads=1)
         self.landmarks68 = np.asarray(ict.landmarks68, dtype=np.int64)
 
-    def render(self, spec: FrameSpec, *, seed: int = 0) -> dict:
+    def render(self, spec: FrameSpec, *, seed: int = 0, vertices: np.ndarray | None = None,
+               albedo: np.ndarray | None = None, exact_depth: bool = False) -> dict:
         """One frame: ``frame`` (Frame, ibug68 landmarks), ``vertices`` (the true posed mesh, colour
-        camera, ``(n, 3)`` mm), ``faces``, ``landmark_vertices`` (68, -1 missing), ``sh``, ``albedo``."""
+        camera, ``(n, 3)`` mm), ``faces``, ``landmark_vertices`` (68, -1 missing), ``sh``, ``albedo``.
+
+        ``vertices`` (``(n, 3)`` mm, model axes) replaces the spec's face and ``albedo`` (``(n, 3)`` in
+        [0, 1]) :func:`frame_albedo`; ``exact_depth`` keeps the sensor's holes but not its noise,
+        quantisation and rounding (the ablation of ``benchmarks/bench_fit_ict_ablation.py``)."""
         from femtools.geometry.silhouette import silhouette_vertices
         from femtools.rgbd.frame import Frame
         from femtools.rgbd.synth_frames_render import project_landmarks
@@ -364,16 +369,24 @@ class IctFrameRenderer:
         o = self.options
         rng = np.random.SeedSequence([seed, spec.index, 3]).spawn(4)
         r_light, r_depth, r_color, r_lm = (np.random.default_rng(s) for s in rng)
-        V = held_out_face(self.ict, spec)
+        V = held_out_face(self.ict, spec) if vertices is None else np.asarray(vertices, dtype=np.float64)
         # the pivot of the pose: the centroid of the face area (the whole region reaches down the neck)
         centre = V[:ICT_FACE_AREA].mean(axis=0)
         pose = head_pose(spec.pitch_deg, spec.yaw_deg, spec.roll_deg, np.array([0.0, 0.0, spec.distance_mm]), centre)
-        A = frame_albedo(V, self.landmarks68, spec.person_seed)
+        A = frame_albedo(V, self.landmarks68, spec.person_seed) if albedo is None else np.asarray(albedo, np.float64)
         sh = sample_light(r_light, o.light)["coeffs"]
         col = self._color.render(V, pose, albedo=A, coeffs=sh, background=o.color.background)
         rgb = color_sensor(col.color, r_color, noise=o.color.noise)
         dep = self._depth.cast(V, self.depth_to_color.inverse().compose(pose))
-        depth = sensed_depth(dep, r_depth, o.depth, edge_px=o.depth.edge_px)
+        if exact_depth:
+            from femtools.rgbd.synth_frames_sensor import depth_holes, view_cosines
+
+            d = o.depth
+            holes = depth_holes(dep.depth, view_cosines(dep), r_depth, grazing_deg=d.grazing_deg, edge_px=d.edge_px,
+                                edge_jump_mm=d.edge_jump_mm, dropout=d.dropout)
+            depth = np.where(holes | ~(dep.depth > 0), np.nan, dep.depth)
+        else:
+            depth = sensed_depth(dep, r_depth, o.depth, edge_px=o.depth.edge_px)
         Vc = pose.apply(V)
         visible = self._color.visible_vertices(V, pose)
         jaw = silhouette_vertices(Vc, col.vertex_normals, visible, self.semantics.contours,
@@ -390,6 +403,20 @@ class IctFrameRenderer:
                       max_missing_landmarks=1.0)
         return {"frame": frame, "vertices": Vc, "faces": self.F, "landmark_vertices": idx, "sh": sh, "albedo": A,
                 "pose": pose, "depth_kept": float(np.isfinite(depth).sum() / max(np.isfinite(dep.depth).sum(), 1))}
+
+
+def textured_albedo(V: np.ndarray, landmarks68: np.ndarray, seed: int, *, amplitude: float = 0.12) -> np.ndarray:
+    """``(n, 3)`` :func:`frame_albedo` with fine detail on top: fields of a few mm (~10 mm periods) and
+    dark freckles 2-3 mm across, ``amplitude`` in albedo units: texture that gives a colour term
+    information along the surface (where the smooth albedo gives it only at the lips)."""
+    rng = np.random.default_rng([seed, 6])
+    A = frame_albedo(V, landmarks68, seed)
+    fine = _fields(V, 8, 200 + seed, wavelength_mm=1.6).mean(axis=1) * np.sqrt(8.0)
+    spots = np.zeros(len(V))
+    for c in V[rng.choice(min(len(V), ICT_FACE_AREA), 120, replace=False)]:
+        spots += np.exp(-np.sum((V - c) ** 2, axis=1) / (2 * 1.2 ** 2))
+    A = A * (1 + 0.5 * amplitude * fine[:, None]) * (1 - 2.5 * amplitude * np.clip(spots, 0, 1)[:, None])
+    return np.clip(A, 0.02, 1.0)
 
 
 def surface_distance(P: np.ndarray, V_true: np.ndarray, F_true: np.ndarray) -> np.ndarray:

@@ -56,7 +56,7 @@ from .association import DepthPairs
 from .core_rows import CoreRows, core_subset
 from .params import pack, param_slices, unpack
 
-__all__ = ["CONTOUR_MODES", "FrameTermsOptions", "FitTermsOptions", "FrameProblem", "whitened_jacobian"]
+__all__ = ["CONTOUR_MODES", "FrameTermsOptions", "FitTermsOptions", "FrameProblem", "landmark_core", "whitened_jacobian"]
 
 #: ``contour_mode`` values: ``auto`` is resolved per frame (:func:`~.contours.resolve_contour_mode`)
 CONTOUR_MODES = ("auto", "silhouette", "fixed")
@@ -156,6 +156,31 @@ def whitened_jacobian(blocks, n_params: int, phi: np.ndarray) -> np.ndarray:
     return J
 
 
+def landmark_core(full_model, landmark_vertices: np.ndarray) -> np.ndarray:
+    """``(3k, K_id, K_exp) float64``: the full model's core rows of its ``landmark_vertices`` (``k``
+    of them, x, y, z each), as :class:`FrameProblem`'s ``landmark_core`` takes them on any level of
+    the same build (a level's vertices are rows of the full model: ``alpha, beta`` mean the same)."""
+    v = np.asarray(landmark_vertices, np.int64).ravel()
+    return np.ascontiguousarray(np.asarray(full_model.core_rows(v), np.float64).transpose(2, 0, 1))
+
+
+def _rows_with_landmarks(model, rows: np.ndarray, core_rows, landmark_core: np.ndarray, widen_below: int):
+    """``(3k, K_id, K_exp)`` slabs of a problem's ``rows``: the model's for rows below ``n_vertices``,
+    ``landmark_core``'s for the landmark rows after them (float64 up to ``widen_below`` rows, else the
+    model rows' stored dtype)."""
+    n = model.n_vertices
+    real, virt = rows[rows < n], rows[rows >= n] - n
+    pos = core_rows.positions(real) if core_rows is not None else None
+    wide = rows.size <= widen_below
+    if pos is not None:
+        G = core_rows.gather(pos, np.float64 if wide else core_rows.slabs.dtype)
+    else:
+        G = core_subset(model, real, widen_below=widen_below if wide else 0).transpose(2, 0, 1)
+    K1, K2 = model.id_dims, model.exp_dims
+    lm = landmark_core.reshape(-1, 3, K1, K2)[virt].reshape(-1, K1, K2)
+    return np.ascontiguousarray(np.concatenate([G, lm.astype(G.dtype, copy=False)]))
+
+
 class FrameProblem:
     """Stage-1 objective at a fixed depth association: landmarks, contours, depth, priors.
 
@@ -187,18 +212,31 @@ class FrameProblem:
     core_rows : femtools.fitting.core_rows.CoreRows or None
         Where to gather the rows from when they are all in its set (the same values as from the
         model, without striding through its core).
+    landmark_core : (3 * 49, K_id, K_exp) float or None
+        The landmarks' own core rows, in ``landmark_vertices`` order (x, y, z per landmark), used
+        instead of the model's rows of ``landmark_vertices``: a pyramid level's landmark vertex is
+        the surviving vertex nearest the full model's, millimetres away on a coarse level, and the
+        full model's rows put the landmark where it is (:func:`landmark_core`). Kept as extra
+        problem rows after the model's vertices.
     """
 
     def __init__(self, model, camera: Camera, landmark_vertices: np.ndarray, landmarks: np.ndarray,
                  pairs: DepthPairs | None, options: FitTermsOptions, *, widen_below: int = 200,
                  depth_weight: float = 1.0, contour_vertices: np.ndarray | None = None,
-                 contour_landmarks: np.ndarray | None = None, core_rows: CoreRows | None = None):
+                 contour_landmarks: np.ndarray | None = None, core_rows: CoreRows | None = None,
+                 landmark_core: np.ndarray | None = None):
         from .contours import image_contour_normals
 
         L = np.asarray(landmarks, dtype=np.float64)
         lv = np.asarray(landmark_vertices, dtype=np.int64).ravel()
         if L.shape != (lv.size, 2):
             raise InputError("landmarks", f"expected ({lv.size}, 2) landmarks, got {L.shape}")
+        if landmark_core is not None:
+            if landmark_core.shape != (3 * lv.size, model.id_dims, model.exp_dims):
+                raise InputError("landmark_core", f"expected ({3 * lv.size}, {model.id_dims}, {model.exp_dims}) rows, "
+                                                  f"got {landmark_core.shape}")
+            # the landmarks become rows n.. of the problem, after every model vertex (np.unique sorts them last)
+            lv = model.n_vertices + np.arange(lv.size)
         ok = np.isfinite(L).all(axis=1)
         self.model, self.camera, self.options = model, camera, options
         self.sl_a, self.sl_b, self.n_params = param_slices(model)
@@ -232,7 +270,11 @@ class FrameProblem:
             self._d_ptr = np.arange(0, 3 * nc * len(self.i_d) + 1, 3 * nc)
         self._G = self._last_A = self._last_eval = None
         pos = core_rows.positions(self.rows) if core_rows is not None else None
-        if pos is not None:
+        if landmark_core is not None:
+            self._G = _rows_with_landmarks(model, self.rows, core_rows, landmark_core, widen_below)
+            self.core = self._G.transpose(1, 2, 0)
+            pos = None
+        elif pos is not None:
             # (3k, K_id, K_exp): float64 up to widen_below rows, else the stored dtype, as core_subset
             self._G = core_rows.gather(pos, np.float64 if self.rows.size <= widen_below else core_rows.slabs.dtype)
             self.core = self._G.transpose(1, 2, 0)

@@ -45,6 +45,7 @@ before the fit.
 from __future__ import annotations
 
 import time
+import weakref
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -450,7 +451,8 @@ def _fit_level(i, name, level, fr, o: FitOptions, state: dict, *, appearance: bo
     prev = state["prev"]
     s1 = _stage1_options(o, i, warm=prev is not None)
     t0 = time.perf_counter()
-    st1 = _stage1(level, fr, s1, prev)
+    lmc = _landmark_core(state.get("bound"), level) if o.landmarks_from_full else None
+    st1 = _stage1(level, fr, s1, prev, lmc)
     timings["stage1"] = time.perf_counter() - t0
     active.update(st1.active_terms)
     app = photo = None
@@ -469,7 +471,7 @@ def _fit_level(i, name, level, fr, o: FitOptions, state: dict, *, appearance: bo
 
         t0 = time.perf_counter()
         photo = refine_photometric(level, fr, st1, albedo_vertices(level.albedo, state["c"]), state["sh"],
-                                   o.photometric, terms=s1.terms)
+                                   o.photometric, terms=s1.terms, landmark_core=lmc)
         active.update(photo.active_terms)
         timings["photometric"] = time.perf_counter() - t0
     elif photometric:
@@ -519,9 +521,27 @@ def _focal(plan: _Plan, frame, o: FitOptions) -> tuple:
     return replace(frame, color_camera=focal_camera(cam, np.log(est.estimate_px / est.start_px))), est, []
 
 
-def _stage1(level, frame, options: LandmarksDepthOptions, prev: StageFit | None) -> StageFit:
+def _stage1(level, frame, options: LandmarksDepthOptions, prev: StageFit | None, landmark_core=None) -> StageFit:
     from .landmarks_depth import fit_landmarks_depth
 
-    return fit_landmarks_depth(level.model, frame, level.semantics, options, init=prev)
+    return fit_landmarks_depth(level.model, frame, level.semantics, options, init=prev, landmark_core=landmark_core)
+
+
+#: per level model: the full model's core rows of the landmarks (:func:`_landmark_core`)
+_LANDMARK_CORES: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+
+
+def _landmark_core(full, level):
+    """The full model's landmark rows for a pyramid ``level`` (``energies.landmark_core``), cached per
+    level model; None on the full level, or when the build was opened without it. A coarse level's
+    landmark vertex is the surviving vertex nearest the full model's, 1.5-2 mm away on the 4000 and
+    2000 levels of an ICT build (issue 20): the landmarks then pull the face along its surface."""
+    from .energies import landmark_core
+
+    if full is None or level.model is full.model:
+        return None
+    if level.model not in _LANDMARK_CORES:
+        _LANDMARK_CORES[level.model] = landmark_core(full.model, full.semantics.landmarks)
+    return _LANDMARK_CORES[level.model]
 
 

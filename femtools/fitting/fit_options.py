@@ -43,6 +43,9 @@ class FitOptions:
     photometric_levels: tuple[str, ...] = opt(
         ("last",), "levels that end with the photometric refinement (stage 5; needs appearance at or before the "
                    "level): level names, or first / last; empty: none")
+    landmarks_from_full: bool = opt(
+        True, "on a pyramid level, place the inner landmarks where the full model's landmark vertices are (its core "
+              "rows), not at the level's nearest surviving vertex; false: the level's own vertices")
     use_depth: bool = opt(True, "fit the depth term when the frame has depth (false: landmarks, contours, priors "
                                 "and colour only, as eos and face3d)")
     estimate_focal: bool = opt(

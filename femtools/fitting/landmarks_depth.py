@@ -261,10 +261,11 @@ class _Rounds:
     :class:`~.energies.FrameProblem` at them. ``timings`` gathers ``associate`` and ``contours``."""
 
     def __init__(self, model, frame, L, semantics, o: LandmarksDepthOptions, init, has_depth: bool, timings: dict,
-                 focal: bool = False):
+                 focal: bool = False, landmark_core: np.ndarray | None = None):
         from ..geometry.raycast import Renderer
 
         self.model, self.o, self.terms, self.has_depth, self.timings = model, o, o.terms, has_depth, timings
+        self.landmark_core = landmark_core
         self.focal = focal
         self.cam = frame.color_camera
         self.lv = np.asarray(semantics.landmarks, np.int64)
@@ -334,6 +335,7 @@ class _Rounds:
         used, wd = (None, 1.0) if corr.depth is None else subsample_pairs(corr.depth, self.terms.depth_max_pairs)
         problem = FrameProblem(self.model, self.cam, self.lv, self.L, used, self.terms, depth_weight=wd,
                                contour_vertices=corr.contours, contour_landmarks=self.U, core_rows=self.rows_from,
+                               landmark_core=self.landmark_core,
                                # without depth, the rows of the stored float32 core: LM's evaluations are
                                # GEMVs over ~66 rows, 3x faster in float32 (fits 0.02 mm from float64's)
                                widen_below=200 if self.has_depth else 0)
@@ -369,7 +371,8 @@ def _focal_result(res) -> tuple[float, float]:
 
 
 def fit_landmarks_depth(model, frame, semantics, options: LandmarksDepthOptions | None = None, *,
-                        init: RigidInit | StageFit | None = None, estimate_focal: bool = False) -> StageFit:
+                        init: RigidInit | StageFit | None = None, estimate_focal: bool = False,
+                        landmark_core: np.ndarray | None = None) -> StageFit:
     """Fit pose, ``alpha`` and ``beta`` to a frame's landmarks and depth (module docstring).
 
     Parameters
@@ -389,6 +392,10 @@ def fit_landmarks_depth(model, frame, semantics, options: LandmarksDepthOptions 
     estimate_focal : bool
         Fit the focal length too, as ``log(f / f0)`` from the frame camera's (:mod:`.focal`; a
         frame without depth only): the result's ``focal``.
+    landmark_core : (3 * 49, K_id, K_exp) float or None
+        The landmarks' core rows of the full model (:func:`~.energies.landmark_core`) when ``model``
+        is a pyramid level: the landmarks then sit where the full model's landmark vertices are,
+        not at the level's nearest vertices. None: the level's own vertices.
 
     Returns
     -------
@@ -422,7 +429,8 @@ def fit_landmarks_depth(model, frame, semantics, options: LandmarksDepthOptions 
     if init is None:
         rigid = init = rigid_init(model, frame, semantics, use_depth=has_depth)
         timings["init"] = rigid.seconds
-    rounds = _Rounds(model, frame, L, semantics, o, init, has_depth, timings, focal=estimate_focal)
+    rounds = _Rounds(model, frame, L, semantics, o, init, has_depth, timings, focal=estimate_focal,
+                     landmark_core=landmark_core)
     max_iter, ftol = (o.iterations_per_round, o.tol) if has_depth else (o.iterations_no_depth, o.tol_no_depth)
     x0 = pack(*_start(model, init))
     res = solve_rounds(rounds.associate, rounds.problem, np.append(x0, 0.0) if estimate_focal else x0,

@@ -339,7 +339,7 @@ class _Rounds:
     :class:`PhotometricProblem` at them. ``timings`` gathers ``prepare``, ``visibility`` and ``associate``."""
 
     def __init__(self, level, frame, start, albedo, sh, region, o: PhotometricOptions, terms: FitTermsOptions,
-                 pairs: DepthPairs | None, widen_below: int):
+                 pairs: DepthPairs | None, widen_below: int, landmark_core: np.ndarray | None = None):
         from ..geometry.raycast import Renderer
         from .init import inner_landmarks
 
@@ -347,6 +347,7 @@ class _Rounds:
         self.model, self.albedo, self.sh, self.region, self.o = model, albedo, sh, region, o
         self.first_pairs, self.widen_below, self.active = pairs, widen_below, set()
         self.lv = np.asarray(level.semantics.landmarks, np.int64)
+        self.landmark_core = landmark_core
         L = inner_landmarks(frame) if frame.landmarks is not None else np.full((self.lv.size, 2), np.nan)
         if o.landmark_weight == 0:
             L = np.full_like(L, np.nan)
@@ -390,7 +391,8 @@ class _Rounds:
         # the depth pairs' core rows gathered from the model's vertex-major slabs (core_rows.model_rows)
         base = FrameProblem(self.model, self.cam, self.lv, self.L, used, self.terms, widen_below=self.widen_below,
                             depth_weight=wd * self.o.depth_weight, contour_vertices=self.picks,
-                            contour_landmarks=self.U, core_rows=model_rows(self.model) if self.has_depth else None)
+                            contour_landmarks=self.U, core_rows=model_rows(self.model) if self.has_depth else None,
+                            landmark_core=self.landmark_core)
         problem = PhotometricProblem(base, self.image, corr.color, self.albedo, self.sh, self.o,
                                      widen_below=self.widen_below)
         self.active.update(problem.terms)
@@ -400,7 +402,8 @@ class _Rounds:
 # ---------------------------------------------------------------------------------------- the stage
 def refine_photometric(level, frame, start, albedo: np.ndarray, sh: np.ndarray,
                        options: PhotometricOptions | None = None, *, terms: FitTermsOptions | None = None,
-                       pairs: DepthPairs | None = None, widen_below: int = 200) -> StageFit:
+                       pairs: DepthPairs | None = None, widen_below: int = 200,
+                       landmark_core: np.ndarray | None = None) -> StageFit:
     """Refine pose, ``alpha`` and ``beta`` against the colour image, albedo and lighting fixed.
 
     Parameters
@@ -426,6 +429,9 @@ def refine_photometric(level, frame, start, albedo: np.ndarray, sh: np.ndarray,
         geometry); None: associated anew. Later rounds always re-associate.
     widen_below : int
         Core rows contracted in float64 up to this count (:func:`~.core_rows.core_subset`).
+    landmark_core : (3 * 49, K_id, K_exp) float or None
+        The full model's landmark rows (:func:`~.energies.landmark_core`) for a pyramid level, as in
+        :func:`~.landmarks_depth.fit_landmarks_depth`; None: the level's own landmark vertices.
 
     Returns
     -------
@@ -454,7 +460,7 @@ def refine_photometric(level, frame, start, albedo: np.ndarray, sh: np.ndarray,
     region = np.asarray(level.face_region, bool)
     if region.shape != (n,):
         raise InputError("face_region", f"expected ({n},) bool, got {region.shape}")
-    rounds = _Rounds(level, frame, start, A, L_sh, region, o, terms, pairs, widen_below)
+    rounds = _Rounds(level, frame, start, A, L_sh, region, o, terms, pairs, widen_below, landmark_core)
     res = solve_rounds(rounds.associate, rounds.problem, pack(start.R, start.t, start.alpha, start.beta),
                        lm=LMOptions(max_iter=o.iterations_per_round, ftol=o.tol, xtol=o.tol, gtol=o.tol),
                        criteria=RoundsCriteria(max_rounds=o.rounds, final_gate_mm=rounds.terms.depth_max_distance_mm,
