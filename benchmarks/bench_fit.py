@@ -66,6 +66,8 @@ def schedules():
         # the default: auto = 2K at 160x120, then 4K at 640x480
         "hierarchical": FitOptions(),
         "hierarchical-no-photometric": FitOptions(photometric_levels=()),
+        # issue 20: each level's own nearest landmark vertices instead of the full model's rows
+        "hierarchical-level-landmarks": FitOptions(landmarks_from_full=False),
         "hierarchical-order-1": FitOptions(appearance=AppearanceOptions(order=1)),
         "hierarchical-alternation-only": FitOptions(appearance=AppearanceOptions(order=2, joint_iterations=0)),
         # 2K, 4K and full at 160 / 320 / 640 (the previous default)

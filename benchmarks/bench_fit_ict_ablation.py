@@ -6,7 +6,7 @@ Usage::
 
     OPENBLAS_NUM_THREADS=1 .venv/bin/python benchmarks/bench_fit_ict_ablation.py [--work /tmp/femtools_bench_ict_fit]
         [--frames 6] [--seed 0] [--conditions base,lm_exact,depth_exact,exact,expr_in_span,...]
-        [--try 'NAME:FLAT=VALUE;FLAT=VALUE'] [--no-default] [--tag _x] [--blas-threads 1]
+        [--try 'NAME:FLAT=VALUE;FLAT=VALUE'] [--oracle] [--no-default] [--tag _x] [--blas-threads 1]
 
 The build is ``bench_fit_ict.py``'s (``ict_fit_case.ict_build`` in ``--work/build``, resumed); the frames
 are rendered in memory (not written), from the same specs and seeds, per condition:
@@ -25,7 +25,9 @@ are rendered in memory (not written), from the same specs and seeds, per conditi
   periods and freckles), base noise.
 
 Fits: ``fit_frame(build, frame, FitOptions())`` (``default``) and each ``--try`` variant (flat
-``FitOptions`` names, as ``bench_fit_ict.py``). Errors over the full level's face region, pooled over
+``FitOptions`` names, as ``bench_fit_ict.py``); ``--oracle``: the default fit's photometric stage run
+again from its result with the frame's true albedo and light (:func:`oracle_refine`: what the colour
+could give the geometry if the appearance were right). Errors over the full level's face region, pooled over
 the frames, median (and p95) mm; the floor per condition is the truth projected onto the model
 (known correspondence, rigid, ``bench_fit_ict.floor``).
 """
@@ -58,6 +60,8 @@ def _args():
     p.add_argument("--identities", type=int, default=60)
     p.add_argument("--expressions", type=int, default=29)
     p.add_argument("--tag", default="", help="suffix of the results file (--work/ablation_s<seed>_n<frames><tag>.json)")
+    p.add_argument("--oracle", action="store_true",
+                   help="also refine the default fit's last level photometrically with the frame's true albedo and light")
     p.add_argument("--no-default", action="store_true", help="fit only the --try variants")
     p.add_argument("--try", dest="tries", action="append", default=[],
                    help="an extra variant NAME:FLAT=VALUE;FLAT=VALUE of flat FitOptions names (as fit --set)")
@@ -111,6 +115,22 @@ def render_condition(renderer, ict, spec, condition: str, seed: int, n_identitie
         renderer.options = o0
 
 
+def oracle_refine(build, frame, start, truth: dict):
+    """The default fit's stage 5 run again on its last level, from ``start`` (a FitResult), with the
+    frame's true per-vertex albedo and SH light instead of the fitted ones: what the colour term
+    gives the geometry when the appearance is right (the model's albedo span cannot hold the frame's)."""
+    from femtools.fitting.fit import FitOptions, _landmark_core
+    from femtools.fitting.photometric import refine_photometric
+
+    o = FitOptions()
+    level = build.level(o.schedule(build, frame.color_camera.width)[-1][0])
+    A = np.asarray(truth["albedo"], np.float64)[level.level_to_full]
+    lmc = _landmark_core(build.full, level) if o.landmarks_from_full else None
+    st = refine_photometric(level, frame, start, A, np.asarray(truth["sh"], np.float64), o.photometric, terms=o.terms,
+                            landmark_core=lmc)
+    return st
+
+
 def main(a) -> int:
     from bench_fit_ict import floor, variant_options
     from ict_fit_case import ICT_NPZ, IctFrameRenderer, VertexErrorSplit, frame_specs, ict_build, surface_distance, vertex_error_split
@@ -144,18 +164,24 @@ def main(a) -> int:
     ict = load_ict(ICT_NPZ)
     renderer = IctFrameRenderer(ict, full.semantics)
     specs = frame_specs(ict, a.frames, seed=a.seed)
-    names = list(options) + ["model floor"]
+    names = list(options) + (["oracle albedo"] if a.oracle else []) + ["model floor"]
     out = {}
     for c in conditions:
         acc = {v: {"split": [], "p2s": [], "sec": [], "ok": 0} for v in names}
         for spec in specs:
             r = render_condition(renderer, ict, spec, c, a.seed, a.identities)
             V_true, F = r["vertices"], r["faces"]
-            fits = {}
+            fits, results = {}, {}
             for v, o in options.items():
                 t = time.perf_counter()
-                res = fit_frame(build, r["frame"], o)
+                res = results[v] = fit_frame(build, r["frame"], o)
                 fits[v] = (res.vertices(full.model)[region], time.perf_counter() - t, res.status == "converged")
+            if a.oracle:
+                t = time.perf_counter()
+                start = results["default"] if "default" in options else fit_frame(build, r["frame"], FitOptions())
+                st = oracle_refine(build, r["frame"], start, r)
+                P = full.model.synthesize(st.alpha, st.beta)[region] @ st.R.T + st.t
+                fits["oracle albedo"] = (P, time.perf_counter() - t, bool(st.converged))
             fits["model floor"] = (floor(full.model, V_true, region), 0.0, True)
             for v, (P, sec, ok) in fits.items():
                 acc[v]["split"].append(vertex_error_split(P, V_true, F, region))

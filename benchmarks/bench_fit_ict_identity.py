@@ -18,6 +18,9 @@ Per person (``person_seed`` 3000 + p; frames rendered in memory, ``ict_fit_case.
   ``alpha``, a pose and ``beta`` each; ``TrackOptions()`` otherwise);
 * ``model floor``: the true neutral projected onto the model (known correspondence, rigid).
 
+Also printed: each frame's posed vertex error (its fitted pose and expression with that identity)
+against the frame's true posed mesh, for the one-frame fits and the keyframe fit's keyframes.
+
 Identity error: the neutral-expression mesh ``S(alpha, U_exp[0])`` against the person's true neutral
 (``ict_fit_case.held_out_face`` without expression) over the full level's face region, after the
 best rigid motion (Kabsch, known correspondence: the model's axes are not ICT's), per vertex, split
@@ -99,32 +102,42 @@ def main(a) -> int:
     acc = {k: [] for k in names}
     secs = {k: [] for k in names}
 
+    posed = {k: [] for k in names}
+
+    def keyframe_posed(ident, k, V_true):
+        """The keyframe fit's posed mesh of keyframe ``k`` against the frame's true posed mesh."""
+        P = m.synthesize(ident.alpha, ident.beta[k])[rows] @ np.asarray(ident.R[k]).T + ident.t[k]
+        return vertex_error_split(P, V_true, F, rows)
+
     def split(alpha, V0):
         P = kabsch(m.synthesize(alpha, n0)[rows], V0[rows])
         return vertex_error_split(P, V0, F, rows)
 
     for p in range(a.persons):
         specs = [replace(s, person_seed=3000 + p) for s in case.frame_specs(ict, a.frames, seed=100 + p)]
-        frames = [renderer.render(s, seed=p)["frame"] for s in specs]
+        outs = [renderer.render(s, seed=p) for s in specs]
+        frames = [o["frame"] for o in outs]
         V0 = case.held_out_face(ict, case.FrameSpec(0, 3000 + p, 0.0, 0.0, 0.0, 1000.0, {}))
-        one, alphas = [], []
-        for fr in frames:
+        alphas = []
+        for fr, o in zip(frames, outs):
             t = time.perf_counter()
             res = fit_frame(build, fr, FitOptions())
             secs[names[0]].append(time.perf_counter() - t)
             alphas.append(res.alpha)
-            one.append(split(res.alpha, V0))
-        acc[names[0]] += one
-        for fr in frames:
+            acc[names[0]].append(split(res.alpha, V0))
+            posed[names[0]].append(vertex_error_split(res.vertices(m)[rows], o["vertices"], F, rows))
+        for fr, o in zip(frames, outs):
             t = time.perf_counter()
             ident = fit_identity_keyframes(level, [fr], track)
             secs[names[1]].append(time.perf_counter() - t)
             acc[names[1]].append(split(ident.alpha, V0))
+            posed[names[1]].append(keyframe_posed(ident, 0, o["vertices"]))
         acc[names[2]].append(split(np.mean(alphas, axis=0), V0))
         t = time.perf_counter()
         ident = fit_identity_keyframes(level, frames, track)
         secs[names[3]].append(time.perf_counter() - t)
         acc[names[3]].append(split(ident.alpha, V0))
+        posed[names[3]] += [keyframe_posed(ident, k, o["vertices"]) for k, o in enumerate(outs)]
         Pf = floor(m, V0, region)
         acc[names[4]].append(vertex_error_split(kabsch(Pf, V0[rows]), V0, F, rows))
         print(f"  person {p}: " + ", ".join(f"{k} {np.median(acc[k][-1].total):.3f}" for k in names), flush=True)
@@ -137,6 +150,14 @@ def main(a) -> int:
         print(f"{k:>30} " + " ".join(f"{np.median(x):6.2f} /{np.percentile(x, 95):5.2f}"
                                      for x in (sp.total, sp.normal, sp.tangential))
               + (f" {np.median(secs[k]):9.2f}" if secs[k] else ""))
+    print("\nPosed vertex error of each frame's fit (its pose and expression with that identity) against the "
+          "frame's true mesh, pooled over frames: median / p95 mm")
+    print(f"{'fit':>30} {'v2v':>13} {'normal':>13} {'tangential':>13}")
+    for k in names:
+        if posed[k]:
+            sp = VertexErrorSplit.pooled(posed[k])
+            print(f"{k:>30} " + " ".join(f"{np.median(x):6.2f} /{np.percentile(x, 95):5.2f}"
+                                         for x in (sp.total, sp.normal, sp.tangential)))
     return 0
 
 

@@ -164,6 +164,41 @@ def landmark_core(full_model, landmark_vertices: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(np.asarray(full_model.core_rows(v), np.float64).transpose(2, 0, 1))
 
 
+def _landmark_ids(model, landmark_vertices, L: np.ndarray, landmark_core) -> np.ndarray:
+    """The landmarks' problem row ids: their model vertices, or with ``landmark_core`` rows ``n..``
+    after every model vertex (``np.unique`` sorts them last), checked against ``L (49, 2)``."""
+    lv = np.asarray(landmark_vertices, dtype=np.int64).ravel()
+    if L.shape != (lv.size, 2):
+        raise InputError("landmarks", f"expected ({lv.size}, 2) landmarks, got {L.shape}")
+    if landmark_core is None:
+        return lv
+    if landmark_core.shape != (3 * lv.size, model.id_dims, model.exp_dims):
+        raise InputError("landmark_core", f"expected ({3 * lv.size}, {model.id_dims}, {model.exp_dims}) rows, "
+                                          f"got {landmark_core.shape}")
+    return model.n_vertices + np.arange(lv.size)
+
+
+def _contour_points(model, options, contour_vertices, contour_landmarks, fixed: bool) -> tuple:
+    """``(vertices (m,), points (m, 2) px, image normals (m, 2))`` of the contour term's usable points
+    (none without both inputs or with ``use_contours`` off); ``fixed``: no image normal needed."""
+    from .contours import image_contour_normals
+
+    empty = (np.zeros(0, np.int64), np.zeros((0, 2)), np.zeros((0, 2)))
+    if not (options.use_contours and contour_vertices is not None and contour_landmarks is not None):
+        return empty
+    U = np.asarray(contour_landmarks, dtype=np.float64)
+    cv = np.asarray(contour_vertices, dtype=np.int64).ravel()
+    if U.shape != (cv.size, 2):
+        raise InputError("contour_landmarks", f"expected ({cv.size}, 2) points, got {U.shape}")
+    if cv.size and (cv.min() < -1 or cv.max() >= model.n_vertices):
+        raise InputError("contour_vertices", f"indices outside [-1, {model.n_vertices})")
+    N = image_contour_normals(U)
+    if fixed:  # both coordinates count
+        N = np.where(np.isfinite(U).all(axis=1)[:, None], 0.0, np.nan) + np.zeros_like(U)
+    use = (cv >= 0) & np.isfinite(N).all(axis=1)
+    return cv[use], U[use], N[use]
+
+
 def _rows_with_landmarks(model, rows: np.ndarray, core_rows, landmark_core: np.ndarray, widen_below: int):
     """``(3k, K_id, K_exp)`` slabs of a problem's ``rows``: the model's for rows below ``n_vertices``,
     ``landmark_core``'s for the landmark rows after them (float64 up to ``widen_below`` rows, else the
@@ -225,38 +260,15 @@ class FrameProblem:
                  depth_weight: float = 1.0, contour_vertices: np.ndarray | None = None,
                  contour_landmarks: np.ndarray | None = None, core_rows: CoreRows | None = None,
                  landmark_core: np.ndarray | None = None):
-        from .contours import image_contour_normals
-
         L = np.asarray(landmarks, dtype=np.float64)
-        lv = np.asarray(landmark_vertices, dtype=np.int64).ravel()
-        if L.shape != (lv.size, 2):
-            raise InputError("landmarks", f"expected ({lv.size}, 2) landmarks, got {L.shape}")
-        if landmark_core is not None:
-            if landmark_core.shape != (3 * lv.size, model.id_dims, model.exp_dims):
-                raise InputError("landmark_core", f"expected ({3 * lv.size}, {model.id_dims}, {model.exp_dims}) rows, "
-                                                  f"got {landmark_core.shape}")
-            # the landmarks become rows n.. of the problem, after every model vertex (np.unique sorts them last)
-            lv = model.n_vertices + np.arange(lv.size)
+        lv = _landmark_ids(model, landmark_vertices, L, landmark_core)
         ok = np.isfinite(L).all(axis=1)
         self.model, self.camera, self.options = model, camera, options
         self.sl_a, self.sl_b, self.n_params = param_slices(model)
         self.uv = L[ok]
         # fixed jaw vertices: point-to-point (two rows per point), else point-to-line (one)
         self.c_fixed = getattr(options, "contour_mode", "silhouette") == "fixed"
-        cv = np.zeros(0, np.int64)
-        self.uv_c, self.n_c = np.zeros((0, 2)), np.zeros((0, 2))
-        if options.use_contours and contour_vertices is not None and contour_landmarks is not None:
-            U = np.asarray(contour_landmarks, dtype=np.float64)
-            cv = np.asarray(contour_vertices, dtype=np.int64).ravel()
-            if U.shape != (cv.size, 2):
-                raise InputError("contour_landmarks", f"expected ({cv.size}, 2) points, got {U.shape}")
-            if cv.size and (cv.min() < -1 or cv.max() >= model.n_vertices):
-                raise InputError("contour_vertices", f"indices outside [-1, {model.n_vertices})")
-            N = image_contour_normals(U)
-            if self.c_fixed:  # no image normal needed: both coordinates count
-                N = np.where(np.isfinite(U).all(axis=1)[:, None], 0.0, np.nan) + np.zeros_like(U)
-            use = (cv >= 0) & np.isfinite(N).all(axis=1)
-            cv, self.uv_c, self.n_c = cv[use], U[use], N[use]
+        cv, self.uv_c, self.n_c = _contour_points(model, options, contour_vertices, contour_landmarks, self.c_fixed)
         self.pairs = pairs if pairs is not None and len(pairs) else None
         dv = self.pairs.vertex.ravel() if self.pairs is not None else np.zeros(0, np.int64)
         n_l, n_c = int(ok.sum()), cv.size

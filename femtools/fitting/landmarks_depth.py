@@ -371,8 +371,7 @@ def _focal_result(res) -> tuple[float, float]:
 
 
 def fit_landmarks_depth(model, frame, semantics, options: LandmarksDepthOptions | None = None, *,
-                        init: RigidInit | StageFit | None = None, estimate_focal: bool = False,
-                        landmark_core: np.ndarray | None = None) -> StageFit:
+                        init: RigidInit | StageFit | None = None, estimate_focal: bool = False, landmark_core=None) -> StageFit:
     """Fit pose, ``alpha`` and ``beta`` to a frame's landmarks and depth (module docstring).
 
     Parameters
@@ -393,9 +392,7 @@ def fit_landmarks_depth(model, frame, semantics, options: LandmarksDepthOptions 
         Fit the focal length too, as ``log(f / f0)`` from the frame camera's (:mod:`.focal`; a
         frame without depth only): the result's ``focal``.
     landmark_core : (3 * 49, K_id, K_exp) float or None
-        The landmarks' core rows of the full model (:func:`~.energies.landmark_core`) when ``model``
-        is a pyramid level: the landmarks then sit where the full model's landmark vertices are,
-        not at the level's nearest vertices. None: the level's own vertices.
+        On a pyramid level, the full model's landmark rows (:func:`~.energies.landmark_core`).
 
     Returns
     -------
@@ -429,8 +426,7 @@ def fit_landmarks_depth(model, frame, semantics, options: LandmarksDepthOptions 
     if init is None:
         rigid = init = rigid_init(model, frame, semantics, use_depth=has_depth)
         timings["init"] = rigid.seconds
-    rounds = _Rounds(model, frame, L, semantics, o, init, has_depth, timings, focal=estimate_focal,
-                     landmark_core=landmark_core)
+    rounds = _Rounds(model, frame, L, semantics, o, init, has_depth, timings, estimate_focal, landmark_core)
     max_iter, ftol = (o.iterations_per_round, o.tol) if has_depth else (o.iterations_no_depth, o.tol_no_depth)
     x0 = pack(*_start(model, init))
     res = solve_rounds(rounds.associate, rounds.problem, np.append(x0, 0.0) if estimate_focal else x0,

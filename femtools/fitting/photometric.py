@@ -402,8 +402,7 @@ class _Rounds:
 # ---------------------------------------------------------------------------------------- the stage
 def refine_photometric(level, frame, start, albedo: np.ndarray, sh: np.ndarray,
                        options: PhotometricOptions | None = None, *, terms: FitTermsOptions | None = None,
-                       pairs: DepthPairs | None = None, widen_below: int = 200,
-                       landmark_core: np.ndarray | None = None) -> StageFit:
+                       pairs: DepthPairs | None = None, widen_below: int = 200, landmark_core=None) -> StageFit:
     """Refine pose, ``alpha`` and ``beta`` against the colour image, albedo and lighting fixed.
 
     Parameters
@@ -414,8 +413,7 @@ def refine_photometric(level, frame, start, albedo: np.ndarray, sh: np.ndarray,
     frame : Frame
         Colour image (its camera is the fit's), depth (may be all NaN: no depth term), inner
         landmarks (may be missing: no landmark term).
-    start : object with ``R (3, 3)``, ``t (3,) mm``, ``alpha``, ``beta``
-        E.g. the :class:`StageFit` of :func:`~.landmarks_depth.fit_landmarks_depth`.
+    start : object with ``R (3, 3)``, ``t (3,) mm``, ``alpha``, ``beta`` (e.g. a :class:`StageFit`)
     albedo : (n, 3) float64
         Per-vertex albedo of the level (``appearance_linear.albedo_vertices(level.albedo, c)``).
     sh : (nb, 3) float64
@@ -430,8 +428,7 @@ def refine_photometric(level, frame, start, albedo: np.ndarray, sh: np.ndarray,
     widen_below : int
         Core rows contracted in float64 up to this count (:func:`~.core_rows.core_subset`).
     landmark_core : (3 * 49, K_id, K_exp) float or None
-        The full model's landmark rows (:func:`~.energies.landmark_core`) for a pyramid level, as in
-        :func:`~.landmarks_depth.fit_landmarks_depth`; None: the level's own landmark vertices.
+        On a pyramid level, the full model's landmark rows (:func:`~.energies.landmark_core`).
 
     Returns
     -------
