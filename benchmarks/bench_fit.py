@@ -58,6 +58,7 @@ def frames(build: Path, work: Path, n: int, seed: int, occluder: bool = False):
 def schedules():
     from femtools.fitting.appearance import AppearanceOptions
     from femtools.fitting.fit import FitOptions
+    from femtools.fitting.photometric import PhotometricOptions
 
     deep = dict(level_schedule=("2000", "4000", "full"), image_widths=(160, 320, 640), rounds=(5, 2, 2),
                 iterations_per_round=(6, 4, 3))
@@ -68,6 +69,7 @@ def schedules():
         "hierarchical-no-photometric": FitOptions(photometric_levels=()),
         # issue 20: each level's own nearest landmark vertices instead of the full model's rows
         "hierarchical-level-landmarks": FitOptions(landmarks_from_full=False),
+        "hierarchical-albedo-smooth-8": FitOptions(photometric=PhotometricOptions(albedo_smooth_mm=8.0)),
         "hierarchical-order-1": FitOptions(appearance=AppearanceOptions(order=1)),
         "hierarchical-alternation-only": FitOptions(appearance=AppearanceOptions(order=2, joint_iterations=0)),
         # 2K, 4K and full at 160 / 320 / 640 (the previous default)

@@ -71,3 +71,35 @@ def test_landmark_core_of_the_wrong_shape_is_refused(case):
     with pytest.raises(InputError, match="landmark_core"):
         FrameProblem(m, CAM, case["lv"], case["L"], None, FitTermsOptions(),
                      landmark_core=landmark_core(m, case["lv"][:10]))
+
+
+def test_smooth_albedo_correction_recovers_a_smooth_albedo_factor(small_registration_case):
+    """Photometric ``albedo_smooth_mm`` (issue 20): rendered with the albedo times a smooth field, the
+    correction of the plain albedo at the true geometry moves it towards the rendered one."""
+    from types import SimpleNamespace
+
+    from scipy.spatial.transform import Rotation
+
+    from femtools.fitting.photometric import smooth_albedo_correction
+    from femtools.geometry import sh
+    from femtools.geometry.camera import Pose
+    from femtools.geometry.raycast import Renderer
+
+    m = small_registration_case.model
+    cam = Camera.kinect_v1()
+    V = m.synthesize(m.mu_alpha, m.mu_beta)
+    R = Rotation.from_euler("y", 10.0, degrees=True).as_matrix() @ np.diag([1.0, -1.0, -1.0])
+    t = np.array([0.0, 0.0, 600.0]) - R @ V.mean(axis=0)
+    A0 = np.tile([0.6, 0.45, 0.4], (m.n_vertices, 1))
+    span = np.ptp(V[:, 0])
+    factor = 1.0 + 0.25 * np.sin(2 * np.pi * V[:, 0] / span)[:, None]  # one period across the face
+    light = sh.ambient_directional(0.6, (0, 0, -1), 0.5, 2)
+    img = Renderer(cam, m.faces).render(V, Pose(R, t), albedo=A0 * factor, coeffs=light, background=0.0).color
+    frame = SimpleNamespace(rgb=np.clip(img, 0, 1), color_camera=cam)  # what the correction reads of a Frame
+    level = SimpleNamespace(model=m, face_region=np.ones(m.n_vertices, bool))
+    start = SimpleNamespace(R=R, t=t, alpha=m.mu_alpha, beta=m.mu_beta)
+    A1 = smooth_albedo_correction(level, frame, start, A0, light, 0.05 * span)
+    seen = Renderer(cam, m.faces).visible_vertices(V, Pose(R, t))
+    before = np.abs(A0 - A0 * factor)[seen].mean()
+    after = np.abs(A1 - A0 * factor)[seen].mean()
+    assert after < 0.5 * before

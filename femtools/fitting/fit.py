@@ -470,8 +470,12 @@ def _fit_level(i, name, level, fr, o: FitOptions, state: dict, *, appearance: bo
         from .photometric import refine_photometric
 
         t0 = time.perf_counter()
-        photo = refine_photometric(level, fr, st1, albedo_vertices(level.albedo, state["c"]), state["sh"],
-                                   o.photometric, terms=s1.terms, landmark_core=lmc)
+        alb = albedo_vertices(level.albedo, state["c"])
+        if o.photometric.albedo_smooth_mm > 0:
+            from .photometric import smooth_albedo_correction
+
+            alb = smooth_albedo_correction(level, fr, st1, alb, state["sh"], o.photometric.albedo_smooth_mm)
+        photo = refine_photometric(level, fr, st1, alb, state["sh"], o.photometric, terms=s1.terms, landmark_core=lmc)
         active.update(photo.active_terms)
         timings["photometric"] = time.perf_counter() - t0
     elif photometric:

@@ -121,6 +121,9 @@ class PhotometricOptions:
     occlusion_mm: float = opt(
         10.0, "drop a colour sample where the measured depth lies more than this in front of the model (an "
               "occluder, whose colour would pull the shape), mm; 0: keep them", min=0)
+    albedo_smooth_mm: float = opt(
+        0.0, "before the refinement, correct the fixed albedo by the image's smooth de-lit ratio (log colour over "
+             "model colour, Gaussian-averaged over the surface with this standard deviation, mm); 0: off", min=0)
 
     def __post_init__(self):
         if not (self.color_sigma > 0 and self.loss_scale > 0):
@@ -480,3 +483,40 @@ def refine_photometric(level, frame, start, albedo: np.ndarray, sh: np.ndarray,
                     active_terms=tuple(n for n in order if n in rounds.active), n_depth_pairs=res.n_depth_pairs,
                     landmark_rms_px=rms.get("landmarks", float("nan")), depth_rms_mm=rms.get("depth", float("nan")),
                     init=None, depth_pairs=res.correspondences.depth, timings=rounds.timings)
+
+
+def smooth_albedo_correction(level, frame, start, albedo: np.ndarray, sh: np.ndarray, sigma_mm: float, *,
+                             min_view_cos: float = 0.3, prior: float = 1.0) -> np.ndarray:
+    """``(n, 3)`` albedo in [0, 1]: ``albedo`` times the image's smooth de-lit ratio at the start's geometry.
+
+    At each visible face-region vertex (seen at ``cos >= min_view_cos``) the log ratio of the image's
+    colour at its projection to the model's (``albedo * E(n)``) is averaged over the surface with
+    Gaussian weights of ``sigma_mm`` (model-frame distances; ``prior`` the weight of a zero ratio, so
+    that a vertex far from data keeps its albedo). A smooth albedo field outside the albedo model's
+    span would otherwise be paid for by the shape in the refinement; a smooth correction leaves it
+    the detail finer than ``sigma_mm``, where the colour holds the surface's tangential position.
+    """
+    from ..geometry import sh as shm
+    from ..geometry.camera import Pose
+    from ..geometry.raycast import Renderer
+    from ..geometry.surface import vertex_normals
+    from .photometric_samples import ColorImage
+
+    model, cam = level.model, frame.color_camera
+    R, t = np.asarray(start.R, np.float64), np.asarray(start.t, np.float64)
+    V = model.synthesize(start.alpha, start.beta)
+    X, N = V @ R.T + t, vertex_normals(V, model.faces) @ R.T
+    cos = -np.einsum("ij,ij->i", N, X) / np.linalg.norm(X, axis=1)
+    seen = Renderer(cam, model.faces).visible_vertices(V, Pose(R, t)) & np.asarray(level.face_region, bool)
+    seen &= cos >= min_view_cos
+    model_rgb = np.asarray(albedo, np.float64)[seen] * shm.irradiance(N[seen], sh)
+    image_rgb = ColorImage(frame.rgb).sample(cam.project(X[seen]), gradient=False)[0]
+    ok = (model_rgb > 0.02).all(axis=1) & (image_rgb > 0.01).all(axis=1) & (image_rgb < 0.99).all(axis=1)
+    logr = np.log(np.clip(image_rgb[ok] / model_rgb[ok], 0.25, 4.0))
+    src = V[seen][ok]
+    region = np.flatnonzero(level.face_region)
+    d2 = np.sum((V[region, None, :] - src[None, :, :]) ** 2, axis=2)
+    w = np.exp(-0.5 * d2 / sigma_mm ** 2)
+    out = np.array(albedo, dtype=np.float64)
+    out[region] *= np.exp((w @ logr) / (w.sum(axis=1) + prior)[:, None])
+    return np.clip(out, 0.0, 1.0)
