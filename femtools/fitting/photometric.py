@@ -121,6 +121,9 @@ class PhotometricOptions:
     occlusion_mm: float = opt(
         10.0, "drop a colour sample where the measured depth lies more than this in front of the model (an "
               "occluder, whose colour would pull the shape), mm; 0: keep them", min=0)
+    albedo_smooth_mm: float = opt(
+        0.0, "before the refinement, correct the fixed albedo by the image's smooth de-lit ratio (log colour over "
+             "model colour, Gaussian-averaged over the surface with this standard deviation, mm); 0: off", min=0)
 
     def __post_init__(self):
         if not (self.color_sigma > 0 and self.loss_scale > 0):
@@ -339,7 +342,7 @@ class _Rounds:
     :class:`PhotometricProblem` at them. ``timings`` gathers ``prepare``, ``visibility`` and ``associate``."""
 
     def __init__(self, level, frame, start, albedo, sh, region, o: PhotometricOptions, terms: FitTermsOptions,
-                 pairs: DepthPairs | None, widen_below: int):
+                 pairs: DepthPairs | None, widen_below: int, landmark_core: np.ndarray | None = None):
         from ..geometry.raycast import Renderer
         from .init import inner_landmarks
 
@@ -347,6 +350,7 @@ class _Rounds:
         self.model, self.albedo, self.sh, self.region, self.o = model, albedo, sh, region, o
         self.first_pairs, self.widen_below, self.active = pairs, widen_below, set()
         self.lv = np.asarray(level.semantics.landmarks, np.int64)
+        self.landmark_core = landmark_core
         L = inner_landmarks(frame) if frame.landmarks is not None else np.full((self.lv.size, 2), np.nan)
         if o.landmark_weight == 0:
             L = np.full_like(L, np.nan)
@@ -390,7 +394,8 @@ class _Rounds:
         # the depth pairs' core rows gathered from the model's vertex-major slabs (core_rows.model_rows)
         base = FrameProblem(self.model, self.cam, self.lv, self.L, used, self.terms, widen_below=self.widen_below,
                             depth_weight=wd * self.o.depth_weight, contour_vertices=self.picks,
-                            contour_landmarks=self.U, core_rows=model_rows(self.model) if self.has_depth else None)
+                            contour_landmarks=self.U, core_rows=model_rows(self.model) if self.has_depth else None,
+                            landmark_core=self.landmark_core)
         problem = PhotometricProblem(base, self.image, corr.color, self.albedo, self.sh, self.o,
                                      widen_below=self.widen_below)
         self.active.update(problem.terms)
@@ -400,7 +405,7 @@ class _Rounds:
 # ---------------------------------------------------------------------------------------- the stage
 def refine_photometric(level, frame, start, albedo: np.ndarray, sh: np.ndarray,
                        options: PhotometricOptions | None = None, *, terms: FitTermsOptions | None = None,
-                       pairs: DepthPairs | None = None, widen_below: int = 200) -> StageFit:
+                       pairs: DepthPairs | None = None, widen_below: int = 200, landmark_core=None) -> StageFit:
     """Refine pose, ``alpha`` and ``beta`` against the colour image, albedo and lighting fixed.
 
     Parameters
@@ -411,8 +416,7 @@ def refine_photometric(level, frame, start, albedo: np.ndarray, sh: np.ndarray,
     frame : Frame
         Colour image (its camera is the fit's), depth (may be all NaN: no depth term), inner
         landmarks (may be missing: no landmark term).
-    start : object with ``R (3, 3)``, ``t (3,) mm``, ``alpha``, ``beta``
-        E.g. the :class:`StageFit` of :func:`~.landmarks_depth.fit_landmarks_depth`.
+    start : object with ``R (3, 3)``, ``t (3,) mm``, ``alpha``, ``beta`` (e.g. a :class:`StageFit`)
     albedo : (n, 3) float64
         Per-vertex albedo of the level (``appearance_linear.albedo_vertices(level.albedo, c)``).
     sh : (nb, 3) float64
@@ -426,6 +430,8 @@ def refine_photometric(level, frame, start, albedo: np.ndarray, sh: np.ndarray,
         geometry); None: associated anew. Later rounds always re-associate.
     widen_below : int
         Core rows contracted in float64 up to this count (:func:`~.core_rows.core_subset`).
+    landmark_core : (3 * 49, K_id, K_exp) float or None
+        On a pyramid level, the full model's landmark rows (:func:`~.energies.landmark_core`).
 
     Returns
     -------
@@ -454,7 +460,7 @@ def refine_photometric(level, frame, start, albedo: np.ndarray, sh: np.ndarray,
     region = np.asarray(level.face_region, bool)
     if region.shape != (n,):
         raise InputError("face_region", f"expected ({n},) bool, got {region.shape}")
-    rounds = _Rounds(level, frame, start, A, L_sh, region, o, terms, pairs, widen_below)
+    rounds = _Rounds(level, frame, start, A, L_sh, region, o, terms, pairs, widen_below, landmark_core)
     res = solve_rounds(rounds.associate, rounds.problem, pack(start.R, start.t, start.alpha, start.beta),
                        lm=LMOptions(max_iter=o.iterations_per_round, ftol=o.tol, xtol=o.tol, gtol=o.tol),
                        criteria=RoundsCriteria(max_rounds=o.rounds, final_gate_mm=rounds.terms.depth_max_distance_mm,
@@ -477,3 +483,40 @@ def refine_photometric(level, frame, start, albedo: np.ndarray, sh: np.ndarray,
                     active_terms=tuple(n for n in order if n in rounds.active), n_depth_pairs=res.n_depth_pairs,
                     landmark_rms_px=rms.get("landmarks", float("nan")), depth_rms_mm=rms.get("depth", float("nan")),
                     init=None, depth_pairs=res.correspondences.depth, timings=rounds.timings)
+
+
+def smooth_albedo_correction(level, frame, start, albedo: np.ndarray, sh: np.ndarray, sigma_mm: float, *,
+                             min_view_cos: float = 0.3, prior: float = 1.0) -> np.ndarray:
+    """``(n, 3)`` albedo in [0, 1]: ``albedo`` times the image's smooth de-lit ratio at the start's geometry.
+
+    At each visible face-region vertex (seen at ``cos >= min_view_cos``) the log ratio of the image's
+    colour at its projection to the model's (``albedo * E(n)``) is averaged over the surface with
+    Gaussian weights of ``sigma_mm`` (model-frame distances; ``prior`` the weight of a zero ratio, so
+    that a vertex far from data keeps its albedo). A smooth albedo field outside the albedo model's
+    span would otherwise be paid for by the shape in the refinement; a smooth correction leaves it
+    the detail finer than ``sigma_mm``, where the colour holds the surface's tangential position.
+    """
+    from ..geometry import sh as shm
+    from ..geometry.camera import Pose
+    from ..geometry.raycast import Renderer
+    from ..geometry.surface import vertex_normals
+    from .photometric_samples import ColorImage
+
+    model, cam = level.model, frame.color_camera
+    R, t = np.asarray(start.R, np.float64), np.asarray(start.t, np.float64)
+    V = model.synthesize(start.alpha, start.beta)
+    X, N = V @ R.T + t, vertex_normals(V, model.faces) @ R.T
+    cos = -np.einsum("ij,ij->i", N, X) / np.linalg.norm(X, axis=1)
+    seen = Renderer(cam, model.faces).visible_vertices(V, Pose(R, t)) & np.asarray(level.face_region, bool)
+    seen &= cos >= min_view_cos
+    model_rgb = np.asarray(albedo, np.float64)[seen] * shm.irradiance(N[seen], sh)
+    image_rgb = ColorImage(frame.rgb).sample(cam.project(X[seen]), gradient=False)[0]
+    ok = (model_rgb > 0.02).all(axis=1) & (image_rgb > 0.01).all(axis=1) & (image_rgb < 0.99).all(axis=1)
+    logr = np.log(np.clip(image_rgb[ok] / model_rgb[ok], 0.25, 4.0))
+    src = V[seen][ok]
+    region = np.flatnonzero(level.face_region)
+    d2 = np.sum((V[region, None, :] - src[None, :, :]) ** 2, axis=2)
+    w = np.exp(-0.5 * d2 / sigma_mm ** 2)
+    out = np.array(albedo, dtype=np.float64)
+    out[region] *= np.exp((w @ logr) / (w.sum(axis=1) + prior)[:, None])
+    return np.clip(out, 0.0, 1.0)
