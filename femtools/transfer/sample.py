@@ -344,12 +344,14 @@ def sample_stage(bundle_dir: str | os.PathLike, transfer_dir: str | os.PathLike,
             if png is not None:
                 write_bytes(run.tmp / SAMPLE_GRID, png)
         with run.step("bake"):
+            # the model atlas: per-corner UV rows (seam vertices split); an output before the atlas is per-vertex
+            atlas = uv.model_atlas if uv is not None else None
+            tex_uv, faces_uv = (uv.model_uv, model.faces) if atlas is None else (atlas.uv, atlas.faces_uv)
             for start in range(0, len(faces) if uv is not None else 0, _BAKE_CHUNK):
                 textures = albedo_textures(uv, params["albedo_coeffs"][start:start + _BAKE_CHUNK])
                 for k, tex in enumerate(textures, start=start):
-                    # per-vertex model UVs: each triangle's corners index the UVs as they index V
                     write_textured_obj(run.tmp / face_files(k)["textured_obj"], faces[k][0], model.faces,
-                                       uv.model_uv, model.faces, tex)
+                                       tex_uv, faces_uv, tex)
     files = [face_files(k) for k in range(len(faces))]
     return SampleResult(out_dir=run.out_dir, seconds=run.seconds, warnings=tuple(run.warnings),
                         objs=tuple(run.final(f["obj"]) for f in files),
@@ -365,6 +367,10 @@ def _read_uv_for(uv_dir, n_vertices: int, albedo: AlbedoModel):
     from ..uv.artifacts import read_uv
 
     uv = read_uv(uv_dir)
+    atlas = uv.model_atlas
+    if atlas is not None and len(atlas.faces_uv) and atlas.n_vertices != n_vertices:
+        raise InputError(uv.path("model_atlas_vertex_map"), f"the model atlas refers to {atlas.n_vertices} vertices "
+                                                            f"but the model has {n_vertices}")
     if len(uv.model_uv) != n_vertices:
         raise InputError(uv.path("model_uv"), f"{len(uv.model_uv)} model UVs but the model has {n_vertices} "
                                               "vertices: was the uv stage run for another model?")

@@ -105,7 +105,54 @@ def maps_figure(mean_map, pc_maps, std, mask) -> bytes:
     return _png(fig)
 
 
-def uv_report(summary: dict, layout, muv, model, art_dir: str | Path, n_pc: int, *, size=(400, 400)) -> Report:
+def atlas_figure(atlas) -> bytes:
+    """The model atlas in the unit square: the donor chart in blue, the own charts in green, seams in red."""
+    from matplotlib.patches import Rectangle
+
+    from ..reporting.plots import _figure, _png
+
+    fig = _figure((5.5, 5.7))
+    ax = fig.subplots(1, 1)
+    uv = atlas.uv
+    for mask, colour in ((atlas.donor_faces, "#1f3b73"), (~atlas.donor_faces, "#2a8a3a")):
+        seg = uv[_edges(atlas.faces_uv[mask])] if mask.any() else np.zeros((0, 2, 2))
+        nan = np.full(len(seg), np.nan)
+        ax.plot(np.column_stack([seg[:, 0, 0], seg[:, 1, 0], nan]).ravel(),
+                np.column_stack([seg[:, 0, 1], seg[:, 1, 1], nan]).ravel(), linewidth=0.15, color=colour,
+                in_layout=False)
+    ax.add_patch(Rectangle((0, 0), 1, 1, fill=False, edgecolor="grey", linewidth=0.8))
+    ax.set_xlim(-0.02, 1.02)
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_aspect("equal")
+    ax.set_title(f"model atlas: {atlas.n_charts} charts (donor chart blue, own charts green), "
+                 f"{len(atlas.seams)} seam edges", fontsize=9)
+    return _png(fig)
+
+
+def _atlas_section(rep: Report, summary: dict, atlas) -> None:
+    a = summary.get("atlas")
+    if not a or atlas is None:
+        return
+    rep.add_heading("Model atlas")
+    rep.add_paragraph("The model's own atlas: the donor-mapped UVs where the donor covers the model (one similarity "
+                      f"places the donor layout, scale {a['donor_scale']:.4g}), the faces beyond the donor (folded, "
+                      "collapsed or off the donor surface) laid out as charts of their own by xatlas and packed "
+                      "beside it. The texture maps are baked in this atlas; the counts that must be 0 are flipped, "
+                      "degenerate, boundary crossings and overlapping raster samples.")
+    keys = ("n_charts", "n_donor_faces", "n_own_faces", "n_uv_rows", "n_split_vertices", "n_seam_edges", "n_flipped",
+            "n_degenerate", "n_boundary_intersections", "max_covering", "n_overlap_pixels", "overlap_raster_px",
+            "coverage", "conformal_median", "conformal_p95")
+    rep.add_key_values({k: a[k] for k in keys if k in a},
+                       caption="Model atlas: charts, seams, the one-to-one counts (0 expected; max covering 1), "
+                               "coverage (UV area of the model's triangles in the unit square) and angle distortion")
+    charts = sorted(a["charts"], key=lambda c: -c["area_share_3d"])[:12]
+    rep.add_table(charts, caption="Charts, largest 3D area first (at most 12): area share in 3D and in UV, stretch "
+                                  "(texels per mm relative to the donor chart) and conformal ratio s1/s2")
+    rep.add_image("model_atlas", atlas_figure(atlas), caption="The model atlas the texture maps are baked in.")
+
+
+def uv_report(summary: dict, layout, muv, model, art_dir: str | Path, n_pc: int, *, size=(400, 400),
+              atlas=None) -> Report:
     """Build the uv-stage :class:`~femtools.reporting.Report` from the written artifacts in ``art_dir``.
 
     Parameters
@@ -120,6 +167,8 @@ def uv_report(summary: dict, layout, muv, model, art_dir: str | Path, n_pc: int,
     n_pc : int
         Number of component maps written.
     size : (width, height) pixels per rendered panel
+    atlas : ModelAtlas, optional
+        The model atlas the maps are baked in (default: the donor-mapped UVs of ``muv``).
     """
     from ..reporting.figures import compose
     from ..reporting.render import png_bytes, render_frames, rendering_backend
@@ -170,6 +219,9 @@ def uv_report(summary: dict, layout, muv, model, art_dir: str | Path, n_pc: int,
                   caption="Left: the donor's layout in the unit square (donor holes outlined in orange). Right: the "
                           "model's triangles at their UVs; the model's own holes (eyes, mouth) appear as gaps.")
 
+    _atlas_section(rep, summary, atlas)
+    model_uv = muv.uv if atlas is None else atlas.uv[:len(muv.uv)]
+
     rep.add_heading("Texture maps (Fig. 4)")
     mean_map = np.load(art_dir / "texture_mean.npy")
     std = np.load(art_dir / "texture_std.npy")
@@ -182,7 +234,7 @@ def uv_report(summary: dict, layout, muv, model, art_dir: str | Path, n_pc: int,
                           "deviation, mean over RGB; red positive, blue negative), like the paper's Fig. 4.")
 
     rep.add_heading("Textured model")
-    colors = np.clip(sample_texture(mean_map, muv.uv), 0, 1)
+    colors = np.clip(sample_texture(mean_map, model_uv), 0, 1)
     mean_face = model.synthesize(model.mu_alpha, model.mu_beta)
     frames = render_frames(mean_face, F, ["front", "three_quarter"], size=size, colors=colors)
     rep.add_image("textured_model", png_bytes(compose(frames, labels=["front", "3/4"])),
@@ -193,8 +245,8 @@ def uv_report(summary: dict, layout, muv, model, art_dir: str | Path, n_pc: int,
         c = rng.standard_normal((3, k)) * 2.0
         # Sampling is linear, so sample each map at the model's UVs once and combine per vertex:
         # the same colours as summing whole 1024^2 maps first, at a fraction of the cost.
-        base = sample_texture(mean_map, muv.uv)
-        pcs_at_uv = [sample_texture(np.load(art_dir / f"texture_pc_{j:03d}.npy", mmap_mode="r"), muv.uv)
+        base = sample_texture(mean_map, model_uv)
+        pcs_at_uv = [sample_texture(np.load(art_dir / f"texture_pc_{j:03d}.npy", mmap_mode="r"), model_uv)
                      for j in range(k)]
         faces = []
         for row in c:

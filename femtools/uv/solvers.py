@@ -215,12 +215,25 @@ def repair_locally(V: np.ndarray, F: np.ndarray, uv: np.ndarray, bad_faces: np.n
     return None
 
 
-def xatlas_charts(V: np.ndarray, F: np.ndarray):
-    """xatlas charts: ``(uv (k, 2), faces (m, 3), vertex_map (k,), chart (m,))``; faces in input order."""
+def xatlas_charts(V: np.ndarray, F: np.ndarray, *, padding_px: int = 0, resolution: int = 0):
+    """xatlas charts: ``(uv (k, 2), faces (m, 3), vertex_map (k,), chart (m,))``; faces in input order.
+
+    ``padding_px``, ``resolution``: xatlas's packing padding (texels between charts) and atlas
+    resolution (0: its default, from the texel density)."""
     import igl
     import xatlas
 
-    vmap, faces, uv = xatlas.parametrize(V.astype(np.float32), F.astype(np.uint32))
+    if padding_px or resolution:
+        atlas = xatlas.Atlas()
+        atlas.add_mesh(np.ascontiguousarray(V, dtype=np.float32), np.ascontiguousarray(F, dtype=np.uint32))
+        pack = xatlas.PackOptions()
+        pack.padding, pack.resolution = int(padding_px), int(resolution)
+        atlas.generate(pack_options=pack)
+        vmap, faces, uv = atlas.get_mesh(0)
+        # uvs come normalised by the atlas's width and height: back to one scale for u and v
+        uv = uv * (np.array([atlas.width, atlas.height], dtype=np.float64) / max(atlas.width, atlas.height, 1))
+    else:
+        vmap, faces, uv = xatlas.parametrize(V.astype(np.float32), F.astype(np.uint32))
     faces = faces.astype(np.int64)
     vmap = vmap.astype(np.int64)
     if len(faces) != len(F) or not (vmap[faces] == F).all():

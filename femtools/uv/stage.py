@@ -8,7 +8,14 @@ atomically (file names in :data:`UV_FILES`, reader :func:`~femtools.uv.artifacts
     out_dir/donor_uv.npy          (n_donor, 2) float64 UVs in [0, 1]^2 (LSCM: donor vertex order;
                                   xatlas: split vertices, with donor_uv_faces.npy and
                                   donor_uv_vertex_map.npy)
-    out_dir/model_uv.npy          (n, 2) float64 UVs of the model's vertices (model order)
+    out_dir/model_uv.npy          (n, 2) float64 UVs of the model's vertices (model order) in the model
+                                  atlas (:mod:`femtools.uv.atlas`): exact on every face off a seam
+    out_dir/model_atlas_uv.npy    (k, 2) float64 atlas UVs: the n rows of model_uv.npy, then the
+                                  copies of seam vertices
+    out_dir/model_atlas_faces.npy (m, 3) int64 rows of model_atlas_uv.npy per model face corner
+    out_dir/model_atlas_vertex_map.npy  (k,) int64 model vertex of each row
+    out_dir/model_atlas_chart.npy (m,) int64 chart of each model face (0: the donor chart)
+    out_dir/model_atlas_seams.npy (s, 2) int64 model edges whose faces give them different UV rows
     out_dir/texture_mean.png      8-bit sRGB mean albedo map, (h, w) pixels, row 0 = v = 1
     out_dir/texture_mean.npy      (h, w, 3) float32 mean albedo, RGB in [0, 1]
     out_dir/texture_pc_000.npy..  (h, w, 3) float32 per component: the donor basis column's
@@ -38,11 +45,12 @@ from ..errors import InputError, OptionsError
 from ..options import opt
 from ..stage import StageResult, run_stage
 from .artifacts import UV_FILES, UV_JSON, pc_file
+from .atlas import atlas_quality
 from .unwrap import METHODS, UVResult
 
 __all__ = ["UVOptions", "UVStageResult", "uv_stage"]
 
-STEPS = ("read", "unwrap", "model_uv", "rasterize", "bake", "qa")
+STEPS = ("read", "unwrap", "model_uv", "atlas", "rasterize", "bake", "qa")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -58,6 +66,12 @@ class UVOptions:
         1.0, "a model vertex whose closest donor point is on a hole's rim and farther than this (mm) counts as over "
              "the hole (it takes the rim's UV; counted in uv.json)", min=0)
     texture_size: int = opt(1024, "texture width = height in pixels", min=16, max=16384)
+    atlas: bool = opt(True, "give the model parts beyond the donor (scalp, ears, neck: faces folded or collapsed in the "
+                            "donor-mapped UVs) charts of their own, packed beside the donor chart; off: donor-mapped UVs only")
+    beyond_mm: float = opt(2.0, "a model vertex farther than this (mm) from the donor surface is beyond the donor: its "
+                                "faces leave the donor chart for charts of their own", gt=0)
+    atlas_density: float = opt(0.5, "texels per mm of the charts beyond the donor, relative to the donor chart's "
+                                    "(1: the same)", gt=0, max=4)
     dilation_px: int = opt(8, "margin in pixels filled around the charts from the nearest covered pixel", min=0, max=256)
     components: str = opt("all", "principal components to bake: 'all' or a count (the first N)")
     render: bool = opt(True, "write the QA report with figures (needs off-screen OpenGL)")
@@ -80,6 +94,10 @@ class UVOptions:
             raise OptionsError(f"image_size must be width,height >= 16 pixels, got {self.image_size}")
         if not self.hole_tolerance_mm >= 0:
             raise OptionsError(f"hole_tolerance_mm must be >= 0, got {self.hole_tolerance_mm}")
+        if not self.beyond_mm > 0:
+            raise OptionsError(f"beyond_mm must be > 0, got {self.beyond_mm}")
+        if not 0 < self.atlas_density <= 4:
+            raise OptionsError(f"atlas_density must be in (0, 4], got {self.atlas_density}")
         if not self.roundtrip_tolerance > 0:
             raise OptionsError(f"roundtrip_tolerance must be > 0, got {self.roundtrip_tolerance}")
 
@@ -189,26 +207,28 @@ def _read_inputs(donor_path: Path, transfer_dir, bundle_dir):
     return tr, donor, model, bundle
 
 
-def _model_warnings(muv, m: dict, n_faces: int) -> list[str]:
+def _model_warnings(muv, m: dict, n_faces: int, atlas: bool = False) -> list[str]:
     out = []
     if muv.n_flipped:
         over = f"; {m['n_flipped_over_hole']} of them over donor holes" if m["n_flipped_over_hole"] else ""
         out.append(f"{muv.n_flipped} model triangles ({muv.n_flipped / max(n_faces, 1):.2%}) are flipped in UV "
-                   f"(model surface folding over the donor, e.g. beyond its border{over})")
+                   f"(model surface folding over the donor, e.g. beyond its border{over}) in the donor-mapped UVs"
+                   + ("; the model atlas lays them out as charts of their own" if atlas else ""))
     if muv.n_seam_faces:
         out.append(f"{muv.n_seam_faces} model triangles straddle a UV chart seam")
     return out
 
 
-def _write_maps(tmp: Path, layout, muv, raster, tex_mean, basis, tex_std, n_pc: int) -> np.ndarray:
-    """The layout, the model UVs and every texture map into ``tmp``; returns the mean map."""
+def _write_maps(tmp: Path, layout, atlas, raster, tex_mean, basis, tex_std, n_pc: int) -> np.ndarray:
+    """The layout (placed in the atlas), the model atlas and every texture map into ``tmp``; returns the mean map."""
+    from .artifacts import write_model_atlas
     from .bake import bake_vertex_maps, write_png
 
     save_npy(tmp / UV_FILES["donor_uv"], layout.uv)
     if layout.splits_vertices:
         save_npy(tmp / UV_FILES["donor_uv_faces"], layout.faces)
         save_npy(tmp / UV_FILES["donor_uv_vertex_map"], layout.vertex_map)
-    save_npy(tmp / UV_FILES["model_uv"], muv.uv)
+    write_model_atlas(tmp, atlas)
     mean_map = None
     for name, image in bake_vertex_maps(raster, tex_mean, basis, components=n_pc):
         if name == "mean":
@@ -220,6 +240,61 @@ def _write_maps(tmp: Path, layout, muv, raster, tex_mean, basis, tex_std, n_pc: 
     save_npy(tmp / UV_FILES["texture_std"], np.asarray(tex_std, dtype=np.float64)[:n_pc])
     write_png(tmp / UV_FILES["texture_mask"], _mask_image(raster))
     return mean_map
+
+
+def _model_atlas(model, F_model, muv, cmap, layout, options):
+    """The model atlas (:func:`~.atlas.build_atlas`), or the donor-mapped UVs as one chart when ``atlas`` is off."""
+    from .atlas import ModelAtlas, build_atlas
+
+    n = len(muv.uv)
+    if not options.atlas:
+        return ModelAtlas(uv=muv.uv, faces_uv=F_model, vertex_map=np.arange(n), chart=np.zeros(len(F_model), np.int64))
+    V = model.synthesize(model.mu_alpha, model.mu_beta)
+    return build_atlas(V, F_model, muv.uv, cmap.surface_distance, layout.uv, beyond_mm=options.beyond_mm,
+                       density=options.atlas_density, gap_px=max(4, 2 * options.dilation_px + 4),
+                       texture_size=options.texture_size)
+
+
+def place_layout(layout, atlas):
+    """The donor layout moved to where the atlas puts the donor chart (itself when the atlas keeps it)."""
+    import dataclasses
+
+    if atlas.donor_scale == 1.0 and not atlas.donor_offset.any():
+        return layout
+    return dataclasses.replace(layout, uv=atlas.place(layout.uv), fill_uv=atlas.place(layout.fill_uv))
+
+
+def atlas_raster(layout, atlas, donor, cmap, options, n_pc: int):
+    """One raster of the atlas: the donor layout's triangles (baked from the donor's per-vertex albedo, as
+    before) and the own charts' triangles (from the albedo the transfer gives the model's vertices).
+
+    Returns ``(raster, tex_mean (k, 3), basis (3k, n_pc))`` over the raster's vertices: the donor
+    layout's, then the atlas rows the own charts use.
+    """
+    from .bake import rasterize
+
+    # xatlas splits vertices: per-vertex donor data is gathered onto the split vertices
+    vmap = layout.vertex_map
+    tex_mean = donor.tex_mean[vmap]
+    basis = np.asarray(donor.tex_basis)[:, :n_pc]
+    if layout.splits_vertices:
+        basis = basis.reshape(donor.n_vertices, 3, -1)[vmap].reshape(3 * len(vmap), -1)
+    own = ~atlas.donor_faces
+    if not own.any():
+        raster = rasterize(layout.uv, layout.faces, options.texture_size, dilation_px=options.dilation_px)
+        return raster, tex_mean, basis
+    rows, local = np.unique(atlas.faces_uv[own], return_inverse=True)
+    L = len(layout.uv)
+    uv = np.concatenate([layout.uv, atlas.uv[rows]])
+    faces = np.concatenate([layout.faces, L + local.reshape(-1, 3)])
+    bary = cmap.with_mode("barycentric")
+    model_vertex = atlas.vertex_map[rows]
+    # the PCA albedo is per vertex on the model too (the transfer's map), so the own charts bake like the donor's
+    own_mean = bary.apply(donor.tex_mean)[model_vertex]
+    own_basis = bary.apply(np.asarray(donor.tex_basis)[:, :n_pc].reshape(donor.n_vertices, 3, -1))[model_vertex]
+    raster = rasterize(uv, faces, options.texture_size, dilation_px=options.dilation_px)
+    return (raster, np.concatenate([tex_mean, own_mean]),
+            np.concatenate([basis, own_basis.reshape(3 * len(rows), -1)]))
 
 
 def uv_stage(donor_path: str | os.PathLike, transfer_dir: str | os.PathLike, out_dir: str | os.PathLike,
@@ -248,7 +323,7 @@ def uv_stage(donor_path: str | os.PathLike, transfer_dir: str | os.PathLike, out
         mismatched correspondence map, a missing bundle, a bad destination. Nothing is written
         on failure.
     """
-    from .bake import rasterize, sample_texture
+    from .bake import sample_texture
     from .model_uv import HOLE_POLICY, model_uv
     from .unwrap import unwrap_disc
 
@@ -265,18 +340,17 @@ def uv_stage(donor_path: str | os.PathLike, transfer_dir: str | os.PathLike, out
                                  repair=options.repair)
         with run.step("model_uv"):
             muv = model_uv(cmap, layout, F_model, hole_tolerance_mm=options.hole_tolerance_mm)
+        with run.step("atlas"):
+            atlas = _model_atlas(model, F_model, muv, cmap, layout, options)
+            # the donor layout moves with its chart; the texture maps are baked where it lands
+            layout = place_layout(layout, atlas)
         with run.step("rasterize"):
-            raster = rasterize(layout.uv, layout.faces, options.texture_size, dilation_px=options.dilation_px)
+            n_pc = options.n_components(np.shape(donor.tex_basis)[1])
+            raster, tex_mean, basis = atlas_raster(layout, atlas, donor, cmap, options, n_pc)
             holes = hole_pixels(layout, raster)
-            # xatlas splits vertices: per-vertex donor data is gathered onto the split vertices
-            vmap = layout.vertex_map
-            tex_mean = donor.tex_mean[vmap]
-            basis = np.asarray(donor.tex_basis)
-            n_pc = options.n_components(basis.shape[1])
-            if layout.splits_vertices:
-                basis = basis.reshape(donor.n_vertices, 3, -1)[vmap].reshape(3 * len(vmap), -1)
         summary = {"donor": run.record(donor_path), "transfer_dir": run.record(tr.directory),
                    "bundle_dir": run.record(bundle), "layout": layout.summary(), "model": muv.summary(len(F_model)),
+                   "atlas": atlas_quality(atlas, model.synthesize(model.mu_alpha, model.mu_beta), F_model),
                    "texture": {"width": raster.width, "height": raster.height, "dilation_px": options.dilation_px,
                                "coverage": float(raster.covered.mean()),
                                "dilated_fraction": float(raster.dilated.sum() / raster.covered.size),
@@ -286,14 +360,15 @@ def uv_stage(donor_path: str | os.PathLike, transfer_dir: str | os.PathLike, out
                                                    "v = 1 - (i + 0.5) / h"},
                    "holes": [{**h, **c} for h, c in zip(layout.hole_summaries(), muv.hole_counts(layout.n_holes))],
                    "hole_policy": HOLE_POLICY}
-        run.warnings.extend(layout_warnings(layout) + _model_warnings(muv, summary["model"], len(F_model)))
+        run.warnings.extend(layout_warnings(layout) + _model_warnings(muv, summary["model"], len(F_model),
+                                                                        options.atlas))
         tmp = run.tmp
         with run.step("bake"):
-            mean_map = _write_maps(tmp, layout, muv, raster, tex_mean, basis, donor.tex_std, n_pc)
+            mean_map = _write_maps(tmp, layout, atlas, raster, tex_mean, basis, donor.tex_std, n_pc)
         with run.step("qa"):
             # the round trip the paper relies on: the map sampled at the model's UVs is its albedo
             per_vertex = cmap.with_mode("barycentric").apply(donor.tex_mean)
-            diff = np.abs(sample_texture(mean_map, muv.uv) - per_vertex).max(1)
+            diff = np.abs(sample_texture(mean_map, atlas.uv[:len(per_vertex)]) - per_vertex).max(1)
             roundtrip = {"mean": float(diff.mean()), "p99": float(np.quantile(diff, 0.99)), "max": float(diff.max())}
             summary["roundtrip"] = roundtrip
             if roundtrip["p99"] > options.roundtrip_tolerance:
@@ -303,7 +378,8 @@ def uv_stage(donor_path: str | os.PathLike, transfer_dir: str | os.PathLike, out
             if options.render:
                 from .qa_report import uv_report
 
-                run.write_report(uv_report(summary, layout, muv, model, tmp, n_pc, size=options.image_size))
+                run.write_report(uv_report(summary, layout, muv, model, tmp, n_pc, size=options.image_size,
+                                           atlas=atlas))
         write_json(tmp / UV_JSON, {**summary, "seconds": {**run.seconds, "total": run.elapsed()}})
         paths = {key: run.final(f) for key, f in UV_FILES.items() if (tmp / f).is_file() or key == "options"}
         paths.update({f"pc_{k:03d}": run.final(pc_file(k)) for k in range(n_pc)})
