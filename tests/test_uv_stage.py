@@ -211,9 +211,17 @@ def test_model_vertices_over_the_hole_take_the_rim_uv_and_are_counted(holey):
     # triangles, so the cut ellipse is ragged by up to one of them)
     assert over[depth > 3.0].all() and not over[depth < -2.5].any()
     assert meta["model"]["n_on_hole_rim"] >= len(over_idx)
-    # their UVs lie on the hole's rim in UV (the closest donor point's UV)
-    muv = np.load(d / "uv" / "model_uv.npy")
-    rim = r.layout.uv[layout_holes[0]]
+    # their donor-mapped UVs lie on the hole's rim in UV (the closest donor point's UV); in the model
+    # atlas those on the donor chart keep them, the surface over the hole has charts of its own
+    from femtools.uv.artifacts import read_model_uv
+
+    atlas = read_model_uv(d / "uv", atlas=True)
+    on_chart = np.zeros(len(V), dtype=bool)
+    on_chart[F[atlas.donor_faces].ravel()] = True
+    assert (~on_chart[over_idx]).any() and not on_chart[depth > 3.0].any()
+    over_idx = over_idx[on_chart[over_idx]]
+    muv = atlas.uv[:len(V)]
+    rim = r.layout.uv[layout_holes[0]]  # the layout as placed in the atlas
     seg_a, seg_b = rim, np.roll(rim, -1, axis=0)
     p = muv[over_idx][:, None]
     t = np.clip(((p - seg_a) * (seg_b - seg_a)).sum(-1) / ((seg_b - seg_a) ** 2).sum(-1), 0, 1)

@@ -86,11 +86,13 @@ class PyramidLevel:
 
         return read_transfer(self.directory, n_vertices=self.n_vertices, carried=True)
 
-    def model_uv(self):
-        """The carried ``(k, 2)`` model UVs."""
+    def model_uv(self, *, atlas: bool = False):
+        """The carried ``(k, 2)`` per-vertex model UVs; ``atlas``: the level's whole
+        :class:`~femtools.uv.atlas.ModelAtlas` (per-corner rows, exact on every face)."""
         from ..uv.artifacts import read_model_uv
 
-        return read_model_uv(self.directory, self.n_vertices)
+        faces = self.model().faces if atlas else None
+        return read_model_uv(self.directory, self.n_vertices, atlas=atlas, faces=faces)
 
     def semantics(self):
         """The carried semantics (indices into the level's vertices)."""

@@ -106,9 +106,17 @@ def carry_transfer(transfer, level_to_full: np.ndarray, out_dir: str | os.PathLi
                                segments_meta=transfer.segments_meta)
 
 
-def carry_uv(model_uv: np.ndarray, level_to_full: np.ndarray, out_dir: str | os.PathLike, *,
-             n_full: int) -> list[str]:
-    """Write the UV stage's per-vertex ``(n, 2)`` model UVs at a level as ``(k, 2)``."""
-    from ..uv.artifacts import write_model_uv
+def carry_uv(model_uv, level_to_full: np.ndarray, out_dir: str | os.PathLike, *,
+             n_full: int, full_faces=None, level_faces=None, full_V=None) -> list[str]:
+    """Write the UV stage's model UVs at a level: per-vertex ``(n, 2)`` rows as ``(k, 2)``, or a
+    :class:`~femtools.uv.atlas.ModelAtlas` (with ``full_faces``, ``level_faces`` and the mean shape ``full_V``) as the level's
+    atlas (:func:`~femtools.uv.atlas.level_atlas`)."""
+    from ..uv.artifacts import write_model_atlas, write_model_uv
 
-    return [write_model_uv(Path(out_dir), carry_rows(model_uv, level_to_full, n_full=n_full, name="model UVs"))]
+    if isinstance(model_uv, np.ndarray):
+        return [write_model_uv(Path(out_dir), carry_rows(model_uv, level_to_full, n_full=n_full, name="model UVs"))]
+    from ..uv.atlas import level_atlas
+
+    carry_rows(model_uv.uv[:n_full], level_to_full, n_full=n_full, name="model UVs")  # checks the map
+    return write_model_atlas(Path(out_dir), level_atlas(model_uv, full_faces, level_to_full, level_faces,
+                                                                  full_V)[0])

@@ -196,7 +196,8 @@ def _write_level(ldir: Path, d, lmap, model, options, *, bundle_dir: Path, sourc
     if transfer is not None:
         files += carry_transfer(transfer, d.source_index, ldir, n_full=n)
     if model_uv is not None:
-        files += carry_uv(model_uv, d.source_index, ldir, n_full=n)
+        files += carry_uv(model_uv, d.source_index, ldir, n_full=n, full_faces=model.faces, level_faces=d.F,
+                          full_V=model.synthesize(model.mu_alpha, model.mu_beta))
     if semantics is not None:
         # the level's own positions let contours be re-snapped as smooth paths on the level mesh
         write_semantics(ldir / SEMANTICS_FILE, carry_semantics(semantics, lmap, lmap.level_to_full, d.F, level_V=d.V))
@@ -221,7 +222,7 @@ def decimate_stage(bundle_dir: str | os.PathLike, out_dir: str | os.PathLike, op
     transfer_dir : path-like, optional
         A ``femtools transfer`` output: its albedo and segment arrays are carried per level.
     uv_dir : path-like, optional
-        A ``femtools uv`` output: its per-vertex model UVs are carried.
+        A ``femtools uv`` output: its model atlas is carried (``femtools.uv.atlas.level_atlas``).
     semantics_dir : path-like, optional
         A ``femtools semantics`` output (or its ``semantics.json``), handed to
         ``femtools.semantics.carry_semantics`` per level.
@@ -252,7 +253,7 @@ def decimate_stage(bundle_dir: str | os.PathLike, out_dir: str | os.PathLike, op
             model = load_bundle(bundle_dir, mmap=True)
             n = model.n_vertices
             transfer = read_transfer(transfer_dir, n_vertices=n, correspondence=False) if transfer_dir is not None else None
-            model_uv = read_model_uv(uv_dir, n) if uv_dir is not None else None
+            model_uv = read_model_uv(uv_dir, n, atlas=True, faces=model.faces) if uv_dir is not None else None
             sem = read_semantics_output(semantics_dir, n_vertices=n) if semantics_dir is not None else None
             run.inputs.update({k: v for k, v in (("bundle", bundle_dir), ("transfer_dir", transfer_dir),
                                                  ("uv_dir", uv_dir), ("semantics", semantics_dir)) if v is not None})

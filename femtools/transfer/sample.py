@@ -344,9 +344,7 @@ def sample_stage(bundle_dir: str | os.PathLike, transfer_dir: str | os.PathLike,
             if png is not None:
                 write_bytes(run.tmp / SAMPLE_GRID, png)
         with run.step("bake"):
-            # the model atlas: per-corner UV rows (seam vertices split); an output before the atlas is per-vertex
-            atlas = uv.model_atlas if uv is not None else None
-            tex_uv, faces_uv = (uv.model_uv, model.faces) if atlas is None else (atlas.uv, atlas.faces_uv)
+            tex_uv, faces_uv = _texture_uvs(uv, model.faces)
             for start in range(0, len(faces) if uv is not None else 0, _BAKE_CHUNK):
                 textures = albedo_textures(uv, params["albedo_coeffs"][start:start + _BAKE_CHUNK])
                 for k, tex in enumerate(textures, start=start):
@@ -360,6 +358,15 @@ def sample_stage(bundle_dir: str | os.PathLike, transfer_dir: str | os.PathLike,
                         parameters=run.final(SAMPLE_PARAMETERS),
                         plys=tuple(run.final(f["ply"]) for f in files),
                         textured=tuple(run.final(f["textured_obj"]) for f in files) if uv is not None else ())
+
+
+def _texture_uvs(uv, faces):
+    """``(uv, faces_uv)`` of the textured OBJs: the model atlas's per-corner rows (seam vertices split), or
+    an output's per-vertex UVs from before the atlas."""
+    atlas = uv.model_atlas if uv is not None else None
+    if atlas is not None:
+        return atlas.uv, atlas.faces_uv
+    return (uv.model_uv if uv is not None else None), faces
 
 
 def _read_uv_for(uv_dir, n_vertices: int, albedo: AlbedoModel):

@@ -160,9 +160,8 @@ def overlap_faces(uv, F, size: int = 2048) -> tuple[np.ndarray, int]:
     if not pix:
         return np.zeros(0, dtype=np.int64), 0
     pix, tri = np.concatenate(pix), np.concatenate(tri_all)
-    u, inv, cnt = np.unique(pix, return_inverse=True, return_counts=True)
-    twice = cnt[inv] > 1
-    return np.unique(tri[twice]), int((cnt > 1).sum())
+    cnt = np.bincount(pix, minlength=size * size)
+    return np.unique(tri[cnt[pix] > 1]), int((cnt > 1).sum())
 
 
 def _ring(F, faces) -> np.ndarray:
@@ -205,7 +204,7 @@ def donor_chart_faces(V, F, uv, surface_distance, *, beyond_mm: float = 2.0, min
         # crossing rims, then overlaps the crossing test cannot see (two fans touching at a vertex)
         bad = idx[face[crossing_counts(uv, E) > 0]]
         if not len(bad):
-            bad = idx[overlap_faces(uv, F[idx])[0]]
+            bad = idx[overlap_faces(uv, F[idx], 1024)[0]]
         if not len(bad) and max_covering(uv, F[idx], edges=(E, face)) > 1:
             bad = idx[_overcovered_loop_faces(uv, F[idx], E, face)]
         if not len(bad):
@@ -288,6 +287,20 @@ def _pack(boxes: list, gap: float):
     return [((stack[0] - wa) / 2, hb + gap), ((stack[0] - wb) / 2, 0.0)], stack
 
 
+def _place_beside(donor_layout_uv, xuv, gap_uv: float):
+    """Scale and offset of the donor chart, and the own charts' UVs, packed beside its box in the unit
+    square with ``gap_uv`` (final UV units) between them."""
+    lo_d, hi_d = np.min(donor_layout_uv, 0), np.max(donor_layout_uv, 0)
+    lo_x, hi_x = xuv.min(0), xuv.max(0)
+    boxes = [tuple(hi_d - lo_d), tuple(hi_x - lo_x)]
+    _, ext = _pack(boxes, 0.0)
+    origins, ext = _pack(boxes, gap_uv * max(ext) / (1 - 2 * UV_PAD))
+    scale = (1 - 2 * UV_PAD) / max(ext)
+    centre = 0.5 - scale * np.asarray(ext) / 2
+    offset = centre + scale * (np.asarray(origins[0]) - lo_d)
+    return scale, offset, centre + scale * (xuv - lo_x + np.asarray(origins[1]))
+
+
 def build_atlas(V, F, donor_mapped_uv, surface_distance, donor_layout_uv, *, beyond_mm: float = 2.0,
                 density: float = 0.5, min_chart_faces: int = 20, gap_px: int = 20, texture_size: int = 1024
                 ) -> ModelAtlas:
@@ -337,17 +350,7 @@ def build_atlas(V, F, donor_mapped_uv, surface_distance, donor_layout_uv, *, bey
     xuv = xuv * (density * dens_d / dens_x)
     # gap between own charts: a quarter of gap_px at the donor chart's density before the final scale
     xuv = shelf_pack(xuv, xF, xchart, 0.25 * gap_px / texture_size * (1 - 2 * UV_PAD))
-    lo_d, hi_d = np.min(donor_layout_uv, 0), np.max(donor_layout_uv, 0)
-    lo_x, hi_x = xuv.min(0), xuv.max(0)
-    boxes = [tuple(hi_d - lo_d), tuple(hi_x - lo_x)]
-    _, ext = _pack(boxes, 0.0)
-    scale = (1 - 2 * UV_PAD) / max(ext)
-    gap = gap_px / texture_size / scale
-    origins, ext = _pack(boxes, gap)
-    scale = (1 - 2 * UV_PAD) / max(ext)
-    centre = 0.5 - scale * np.asarray(ext) / 2
-    offset = centre + scale * (np.asarray(origins[0]) - lo_d)
-    x_atlas = centre + scale * (xuv - lo_x + np.asarray(origins[1]))
+    scale, offset, x_atlas = _place_beside(donor_layout_uv, xuv, gap_px / texture_size)
 
     uv = scale * muv + offset
     on_donor = np.zeros(n, dtype=bool)
@@ -430,3 +433,102 @@ def atlas_quality(atlas: ModelAtlas, V, F, *, raster_size: int = 2048) -> dict:
             "coverage": total_uv, "in_unit_square": bool(((uv >= 0) & (uv <= 1)).all()),
             "conformal_median": float(np.median(conformal[ok])), "conformal_p95": float(np.quantile(conformal[ok], 0.95)),
             "charts": charts}
+
+
+def level_atlas(atlas: ModelAtlas, F_full, level_to_full, level_F, V_full) -> tuple[ModelAtlas, int]:
+    """The atlas carried onto a decimated level (a vertex subset with faces of its own).
+
+    Each level face takes the chart most of its vertices have a row in (the lowest-numbered on a
+    tie: the donor chart first) and those rows. A level face whose vertices share no chart (it spans
+    a seam the decimation did not keep) gives each vertex missing from that chart a row of its own:
+    the chart's UV extended to it through the nearest full face of the chart around its other
+    corners (barycentric coordinates of its 3D position in that face's plane), which lands in the
+    chart's dilation margin, so the level shares the full atlas's texture maps. Such faces are
+    counted.
+
+    Returns
+    -------
+    ModelAtlas
+        Rows ``0..k-1`` for the level's vertices, ``vertex_map`` in level vertex indices.
+    n_straddling : int
+        Level faces spanning charts.
+    """
+    F_full = np.asarray(F_full, dtype=np.int64)
+    l2f = np.asarray(level_to_full, dtype=np.int64)
+    LF = np.asarray(level_F, dtype=np.int64)
+    n_full, k = atlas.n_vertices, len(l2f)
+    n_charts = int(atlas.chart.max()) + 1 if atlas.chart.size else 1
+    # (vertex, chart) -> row of the full atlas
+    key = (F_full * n_charts + atlas.chart[:, None]).ravel()
+    key, first = np.unique(key, return_index=True)
+    rows = atlas.faces_uv.ravel()[first]
+    fv = l2f[LF]
+
+    def lookup(c):
+        q = fv * n_charts + c
+        pos = np.minimum(np.searchsorted(key, q), len(key) - 1)
+        return np.where(key[pos] == q, rows[pos], -1)
+
+    best = np.full(len(LF), -1, dtype=np.int64)
+    best_rows = fv.copy()
+    best_hits = np.zeros(len(LF), dtype=np.int64)
+    for c in range(n_charts):
+        r = lookup(c)
+        hits = (r >= 0).sum(1)
+        better = hits > best_hits
+        best[better], best_hits[better] = c, hits[better]
+        best_rows[better] = np.where(r[better] >= 0, r[better], fv[better])
+    straddling = np.flatnonzero(best_hits < 3)
+    best[best < 0] = 0
+    def has_row(v, c):
+        q = v * n_charts + c
+        pos = min(int(np.searchsorted(key, q)), len(key) - 1)
+        return bool(key[pos] == q)
+
+    ext_uv, ext_vertex = _extend_into_charts(atlas, F_full, np.asarray(V_full, dtype=np.float64), fv, best,
+                                             best_rows, straddling, has_row)
+    # full rows -> level rows: a vertex's primary row is its level index, extra copies follow
+    level_of = np.full(n_full, -1, dtype=np.int64)
+    level_of[l2f] = np.arange(k)
+    extra_rows = np.unique(best_rows[best_rows >= n_full])
+    new = np.full(len(atlas.uv), -1, dtype=np.int64)
+    new[:n_full] = level_of
+    new[extra_rows] = k + np.arange(len(extra_rows))
+    R = np.where(best_rows >= 0, new[np.maximum(best_rows, 0)], 0)
+    base = k + len(extra_rows)
+    R[best_rows < 0] = base + (-best_rows[best_rows < 0] - 1)
+    uv = np.concatenate([atlas.uv[l2f], atlas.uv[extra_rows], np.clip(ext_uv, 0.0, 1.0)])
+    vm = np.concatenate([np.arange(k), level_of[atlas.vertex_map[extra_rows]], level_of[ext_vertex]])
+    out = ModelAtlas(uv=uv, faces_uv=R, vertex_map=vm, chart=best, donor_scale=atlas.donor_scale,
+                     donor_offset=atlas.donor_offset, seams=seam_edges(LF, R))
+    return out, int(len(straddling))
+
+
+def _extend_into_charts(atlas, F_full, V, fv, chart, rows, faces, has_row):
+    """UVs for the corners of level ``faces`` missing from their face's chart, written into ``rows``
+    in place as ``-(j + 1)`` for the j-th returned UV; returns ``(uv (j, 2), full vertex (j,))``.
+
+    ``has_row(v, c)``: whether full vertex ``v`` has a row in chart ``c``.
+    """
+    out_uv, out_v = [], []
+    for f in faces:
+        c = chart[f]
+        have = [j for j in range(3) if has_row(fv[f, j], c)]
+        cand = np.flatnonzero((atlas.chart == c) & np.isin(F_full, fv[f, have]).any(1)) if have else []
+        for j in range(3):
+            if j in have or not len(cand):
+                continue
+            p = V[fv[f, j]]
+            centres = V[F_full[cand]].mean(1)
+            best = cand[int(np.argmin(np.linalg.norm(centres - p, axis=1)))]
+            a, b, cc = V[F_full[best]]
+            e1, e2, w = b - a, cc - a, p - a
+            G = np.array([[e1 @ e1, e1 @ e2], [e1 @ e2, e2 @ e2]])
+            lb, lc = np.linalg.solve(G, [w @ e1, w @ e2])
+            t = atlas.uv[atlas.faces_uv[best]]
+            out_uv.append((1 - lb - lc) * t[0] + lb * t[1] + lc * t[2])
+            out_v.append(fv[f, j])
+            rows[f, j] = -len(out_uv)
+    if not out_uv:
+        return np.zeros((0, 2)), np.zeros(0, dtype=np.int64)
+    return np.array(out_uv), np.array(out_v, dtype=np.int64)

@@ -151,6 +151,19 @@ def _atlas_section(rep: Report, summary: dict, atlas) -> None:
     rep.add_image("model_atlas", atlas_figure(atlas), caption="The model atlas the texture maps are baked in.")
 
 
+def _holes_section(rep: Report, summary: dict) -> None:
+    if not summary.get("holes"):
+        return
+    rows = [{k: v for k, v in h.items() if k != "uv_centre"} for h in summary["holes"]]
+    rep.add_table(rows, caption="Donor holes: rim vertices, 3D perimeter (mm), UV area (fraction of the square), "
+                                "and model vertices whose closest donor point is on the rim / over the hole. "
+                                f"Policy: {summary.get('hole_policy', '')}")
+    hp = summary["texture"].get("hole_pixels", {})
+    if hp:
+        rep.add_key_values(hp, caption="Texture pixels inside the donor holes: margin (dilated from the rim, "
+                                       "128 in the mask) and empty (0 in the mask)")
+
+
 def uv_report(summary: dict, layout, muv, model, art_dir: str | Path, n_pc: int, *, size=(400, 400),
               atlas=None) -> Report:
     """Build the uv-stage :class:`~femtools.reporting.Report` from the written artifacts in ``art_dir``.
@@ -204,18 +217,10 @@ def uv_report(summary: dict, layout, muv, model, art_dir: str | Path, n_pc: int,
                        caption="Model UVs: flipped / collapsed / seam triangles, and the mean texture sampled at the "
                                "model's UVs vs the per-vertex transferred albedo (RGB in [0, 1])")
 
-    if summary.get("holes"):
-        rows = [{k: v for k, v in h.items() if k != "uv_centre"} for h in summary["holes"]]
-        rep.add_table(rows, caption="Donor holes: rim vertices, 3D perimeter (mm), UV area (fraction of the square), "
-                                    "and model vertices whose closest donor point is on the rim / over the hole. "
-                                    f"Policy: {summary.get('hole_policy', '')}")
-        hp = summary["texture"].get("hole_pixels", {})
-        if hp:
-            rep.add_key_values(hp, caption="Texture pixels inside the donor holes: margin (dilated from the rim, "
-                                           "128 in the mask) and empty (0 in the mask)")
-
+    _holes_section(rep, summary)
     rep.add_heading("UV layout")
-    rep.add_image("uv_layout", layout_figure(layout.uv, layout.faces, muv.uv, F, muv.flipped, holes=layout.holes),
+    mapped = muv.uv if atlas is None else atlas.place(muv.uv)  # the donor-mapped UVs where the layout is
+    rep.add_image("uv_layout", layout_figure(layout.uv, layout.faces, mapped, F, muv.flipped, holes=layout.holes),
                   caption="Left: the donor's layout in the unit square (donor holes outlined in orange). Right: the "
                           "model's triangles at their UVs; the model's own holes (eyes, mouth) appear as gaps.")
 

@@ -256,7 +256,8 @@ def _model_atlas(model, F_model, muv, cmap, layout, options):
 
 
 def place_layout(layout, atlas):
-    """The donor layout moved to where the atlas puts the donor chart (itself when the atlas keeps it)."""
+    """The donor layout moved to where the atlas puts the donor chart (itself when the atlas keeps it): the
+    texture maps are baked where it lands."""
     import dataclasses
 
     if atlas.donor_scale == 1.0 and not atlas.donor_offset.any():
@@ -342,7 +343,6 @@ def uv_stage(donor_path: str | os.PathLike, transfer_dir: str | os.PathLike, out
             muv = model_uv(cmap, layout, F_model, hole_tolerance_mm=options.hole_tolerance_mm)
         with run.step("atlas"):
             atlas = _model_atlas(model, F_model, muv, cmap, layout, options)
-            # the donor layout moves with its chart; the texture maps are baked where it lands
             layout = place_layout(layout, atlas)
         with run.step("rasterize"):
             n_pc = options.n_components(np.shape(donor.tex_basis)[1])
