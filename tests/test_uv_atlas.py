@@ -226,6 +226,44 @@ def test_pyramid_levels_carry_the_atlas(head, tmp_path):
         assert straddle.mean() < 0.05
 
 
+def _check_build(build: Path):
+    """A build's atlas: one-to-one, the donor-mapped UVs where the donor covers the model, valid levels."""
+    from femtools.model import load_bundle
+    from femtools.pyramid.artifacts import read_pyramid
+
+    F = np.asarray(load_bundle(build / "model", mmap=True).faces)
+    atlas = read_model_uv(build / "uv", atlas=True)
+    _check_atlas(atlas, F)
+    meta = json.loads((build / "uv" / "uv.json").read_text())
+    a = meta["atlas"]
+    assert a["n_flipped"] == a["n_degenerate"] == a["n_overlap_pixels"] == a["n_boundary_intersections"] == 0
+    for level in read_pyramid(build / "pyramid").levels.values():
+        la = level.model_uv(atlas=True)
+        LF = np.asarray(level.model().faces)
+        assert np.array_equal(la.vertex_map[la.faces_uv], LF) and len(level.model_uv()) == level.n_vertices
+        assert ((la.uv >= 0) & (la.uv <= 1)).all()
+        # decimated triangles that span seams are the only ones that may come out flipped
+        assert (signed_uv_areas(la.uv, la.faces_uv) <= MIN_ATLAS_AREA).mean() < 0.01
+    return meta, atlas
+
+
+def test_synthetic_build_has_no_folds_and_keeps_its_layout(small_build):
+    # the synthetic model lies on its donor: the atlas is the donor-mapped layout, one chart, scale 1
+    meta, atlas = _check_build(small_build)
+    assert meta["model"]["n_flipped"] == meta["model"]["n_degenerate"] == 0
+    assert atlas.n_charts == 1 and atlas.donor_scale == 1.0 and len(atlas.seams) == 0
+    assert len(atlas.uv) == atlas.n_vertices
+
+
+@pytest.mark.slow
+def test_synthetic_default_build(tmp_path):
+    from femtools.pipeline import PipelineOptions, run_pipeline
+
+    run_pipeline(tmp_path / "b", PipelineOptions(preset="default"))
+    meta, atlas = _check_build(tmp_path / "b")
+    assert atlas.n_charts == 1 and atlas.donor_scale == 1.0
+
+
 needs_ict = pytest.mark.skipif(not ICT_NPZ.is_file(), reason=f"ICT-FaceKit light model absent: {ICT_NPZ}")
 
 
@@ -235,21 +273,7 @@ def test_ict_head_on_a_face_donor(tmp_path):
     """The case the issue measured: ICT heads onto an ICT face donor (benchmarks/ict_fit_case.py)."""
     from ict_fit_case import ict_build
 
-    from femtools.model import load_bundle
-
     build = ict_build(tmp_path, n_identities=6, n_expressions=4, texture_size=256)
-    meta = json.loads((build / "uv" / "uv.json").read_text())
+    meta, atlas = _check_build(build)
     assert meta["model"]["n_flipped"] > 100  # without the atlas
-    F = np.asarray(load_bundle(build / "model", mmap=True).faces)
-    atlas = read_model_uv(build / "uv", atlas=True)
-    _check_atlas(atlas, F)
-    a = meta["atlas"]
-    assert a["n_flipped"] == a["n_degenerate"] == a["n_overlap_pixels"] == a["n_boundary_intersections"] == 0
-    for level in read_pyramid_levels(build):
-        assert len(level.model_uv()) == level.n_vertices
-
-
-def read_pyramid_levels(build):
-    from femtools.pyramid.artifacts import read_pyramid
-
-    return list(read_pyramid(build / "pyramid").levels.values())
+    assert atlas.n_charts > 1 and (~atlas.donor_faces).sum() > 1000

@@ -7,13 +7,15 @@ on the virtually filled disc when it folds; xatlas for non-discs), :mod:`.topolo
 virtual fill), :mod:`.solvers` (LSCM, Tutte, SLIM, xatlas), :mod:`.quality` (bijectivity
 certificate, distortion), :mod:`.bake`
 (rasterise once, bake many maps, dilate, sample), :mod:`.model_uv` (model UVs, flips, seams),
-:mod:`.stage` (``femtools uv``). Heavy imports (igl, xatlas, scipy, matplotlib) stay inside
+:mod:`.atlas` (the model atlas: the donor chart kept where the donor covers the model, the rest as
+charts of their own; the maps are baked in it), :mod:`.stage` (``femtools uv``). Heavy imports (igl, xatlas, scipy, matplotlib) stay inside
 functions so importing this package is cheap.
 """
 
+from .atlas import ModelAtlas, build_atlas
 from .bake import Raster, bake, bake_vertex_maps, dilation_fill, rasterize, sample_texture
 from .model_uv import ModelUV, model_uv
 from .unwrap import UVResult, check_disc, unwrap_disc
 
-__all__ = ["UVResult", "unwrap_disc", "check_disc", "Raster", "rasterize", "bake", "bake_vertex_maps",
+__all__ = ["ModelAtlas", "build_atlas", "UVResult", "unwrap_disc", "check_disc", "Raster", "rasterize", "bake", "bake_vertex_maps",
            "dilation_fill", "sample_texture", "ModelUV", "model_uv"]
