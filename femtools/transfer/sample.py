@@ -344,12 +344,12 @@ def sample_stage(bundle_dir: str | os.PathLike, transfer_dir: str | os.PathLike,
             if png is not None:
                 write_bytes(run.tmp / SAMPLE_GRID, png)
         with run.step("bake"):
+            tex_uv, faces_uv = _texture_uvs(uv, model.faces)
             for start in range(0, len(faces) if uv is not None else 0, _BAKE_CHUNK):
                 textures = albedo_textures(uv, params["albedo_coeffs"][start:start + _BAKE_CHUNK])
                 for k, tex in enumerate(textures, start=start):
-                    # per-vertex model UVs: each triangle's corners index the UVs as they index V
                     write_textured_obj(run.tmp / face_files(k)["textured_obj"], faces[k][0], model.faces,
-                                       uv.model_uv, model.faces, tex)
+                                       tex_uv, faces_uv, tex)
     files = [face_files(k) for k in range(len(faces))]
     return SampleResult(out_dir=run.out_dir, seconds=run.seconds, warnings=tuple(run.warnings),
                         objs=tuple(run.final(f["obj"]) for f in files),
@@ -360,11 +360,24 @@ def sample_stage(bundle_dir: str | os.PathLike, transfer_dir: str | os.PathLike,
                         textured=tuple(run.final(f["textured_obj"]) for f in files) if uv is not None else ())
 
 
+def _texture_uvs(uv, faces):
+    """``(uv, faces_uv)`` of the textured OBJs: the model atlas's per-corner rows (seam vertices split), or
+    an output's per-vertex UVs from before the atlas."""
+    atlas = uv.model_atlas if uv is not None else None
+    if atlas is not None:
+        return atlas.uv, atlas.faces_uv
+    return (uv.model_uv if uv is not None else None), faces
+
+
 def _read_uv_for(uv_dir, n_vertices: int, albedo: AlbedoModel):
     """The uv output, checked to belong to this model (UV count) and this albedo (its stds)."""
     from ..uv.artifacts import read_uv
 
     uv = read_uv(uv_dir)
+    atlas = uv.model_atlas
+    if atlas is not None and len(atlas.faces_uv) and atlas.n_vertices != n_vertices:
+        raise InputError(uv.path("model_atlas_vertex_map"), f"the model atlas refers to {atlas.n_vertices} vertices "
+                                                            f"but the model has {n_vertices}")
     if len(uv.model_uv) != n_vertices:
         raise InputError(uv.path("model_uv"), f"{len(uv.model_uv)} model UVs but the model has {n_vertices} "
                                               "vertices: was the uv stage run for another model?")
