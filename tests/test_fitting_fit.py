@@ -189,7 +189,7 @@ def test_stage_writes_outputs_and_cli_exit_status(small_build, seq, tmp_path):
     res = CliRunner().invoke(main, args)
     assert res.exit_code == 0, res.output
     assert "fit: status:" in res.output and "active_terms: landmarks" in res.output
-    for name in ("fit.json", "parameters.npz", "fit.obj", "fit.mtl", "fit.png", "shaded.png", "options.json",
+    for name in ("fit.json", "parameters.npz", "fit.obj", "fit.mtl", "texture.png", "shaded.png", "options.json",
                  "qa/index.html", "qa/figures/overlay.png", "qa/figures/landmarks.png", "qa/figures/depth_residual.png",
                  "qa/figures/albedo_lighting.png", "qa/figures/energy.png"):
         assert (out / name).is_file(), name

@@ -16,6 +16,7 @@ from .build import FULL, FitBuild, level_key
 from .checks import FitChecksOptions
 from .energies import FitTermsOptions
 from .photometric import PhotometricOptions
+from .texture import TextureOptions
 
 __all__ = ["FitOptions", "image_scale", "image_scales"]
 
@@ -74,6 +75,8 @@ class FitOptions:
     checks: FitChecksOptions = opt(FitChecksOptions(), "when the data disagree (the depth with the landmarks, "
                                                        "the colour without face texture): the fit is unreliable")
     detect: DetectOptions = opt(DetectOptions(), "landmarks found on the way: dlib's detector when the frame has none and none are given")
+    texture: TextureOptions = opt(TextureOptions(), "the face's own texture in the model's UV atlas: seen texels "
+                                                    "de-lit, the rest from the PCA albedo")
 
     def __post_init__(self):
         if not self.level_schedule:

@@ -203,6 +203,7 @@ def fit_stage(build, frame, out_dir: str | os.PathLike, options: FitOptions | No
         with run.step("read"):
             b, f = _open_inputs(b, frame, frame_index, landmarks, camera)
             run.inputs.update(build=b.directory)
+            _check_texture(b, o)
             if isinstance(frame, (str, os.PathLike)):
                 run.inputs.update(frame=frame)
             f, detected = _detect(f, o, landmarks)
@@ -221,7 +222,7 @@ def fit_stage(build, frame, out_dir: str | os.PathLike, options: FitOptions | No
             f = replace(f, color_camera=r.camera, depth_camera=r.camera if same else f.depth_camera)
         view = _finest_image(f, r)
         with run.step("mesh"):
-            paths = _write_mesh(run.tmp, b, r, view)
+            paths = _write_mesh(run.tmp, b, r, view, o)
         with run.step("report"):
             from .fit_report import fit_report
 
@@ -245,11 +246,34 @@ def _write_record(run, b, r: FitResult, f, notes: dict, detected: dict | None) -
     np.savez(buf, **{k: np.asarray(v) for k, v in arrays.items() if v is not None})
     write_bytes(run.tmp / FIT_FILES["parameters"], buf.getvalue())
     rec = fit_record(r, f, run.record(b.directory))
+    rec.update(_texture_record(run))
     rec["warnings"] = list(run.warnings)
     rec["frame"].update({k: v for k, v in notes.items() if k == "camera"})
     rec["seconds_stage"] = dict(run.seconds)
     rec["landmarks"] = detected if detected is not None else {"detected": False}
     write_json(run.tmp / FIT_JSON, rec)
+
+
+def _check_texture(b, o: FitOptions) -> None:
+    """Refuse, before any work, a fit asked for a texture on a build without a uv stage (naming what to run)."""
+    if o.texture.enabled and o.appearance_levels:
+        from .texture import level_atlas_check
+
+        level_atlas_check(b, b.full)
+
+
+def _texture_record(run) -> dict:
+    """``{"texture": texture.json}`` when the mesh step wrote the texture (its warning joins the fit's)."""
+    import json
+
+    from .texture import TEXTURE_FILES
+
+    p = run.tmp / TEXTURE_FILES["record"]
+    if not p.is_file():
+        return {}
+    tex = json.loads(p.read_text())
+    run.warnings.extend(w for w in tex.get("warnings", ()) if w not in run.warnings)
+    return {"texture": tex}
 
 
 def _finest_image(f, r: FitResult):
@@ -278,8 +302,12 @@ def _input_notes(frame, camera) -> dict:
     return out
 
 
-def _write_mesh(tmp: Path, b, r: FitResult, frame) -> dict:
-    """The full-resolution fitted mesh (textured OBJ, or a coloured PLY) and the shaded render."""
+def _write_mesh(tmp: Path, b, r: FitResult, frame, options: FitOptions | None = None) -> dict:
+    """The full-resolution fitted mesh and the shaded render. With the build's uv stage: a textured
+    OBJ whose material is the face's own texture (``texture.png``, de-lit and completed:
+    :mod:`.texture`, with ``texture_lit.png``, ``texture_confidence.png``, ``albedo_pca.png`` and
+    ``texture.json``) when the fit has lighting, else the PCA albedo (``fit.png``); without a uv
+    stage a coloured PLY when ``texture_enabled`` is off (an InputError naming `femtools uv` when on)."""
     from ..geometry.raycast import Renderer
     from ..mesh.export import write_colored_ply, write_textured_obj
     from ..uv.bake import write_png
@@ -288,7 +316,10 @@ def _write_mesh(tmp: Path, b, r: FitResult, frame) -> dict:
     V = r.vertices(full.model)
     paths = {}
     albedo = r.albedo(full.albedo) if full.albedo is not None else None
-    if b.texture_dir is not None and full.uv is not None and r.albedo_coeffs is not None:
+    o = options or FitOptions()
+    if o.texture.enabled and r.albedo_coeffs is not None and r.sh is not None:
+        paths.update(_write_texture(tmp, b, r, frame, V, o))
+    elif b.texture_dir is not None and full.uv is not None and r.albedo_coeffs is not None:
         from ..transfer.sample import albedo_textures
         from ..uv.artifacts import read_uv
 
@@ -308,6 +339,32 @@ def _write_mesh(tmp: Path, b, r: FitResult, frame) -> dict:
         write_png(tmp / FIT_FILES["shaded"], np.clip(out.color, 0, 1), compress_level=1)  # a preview: written fast
         paths["shaded"] = FIT_FILES["shaded"]
     return {k: Path(v) for k, v in paths.items()}
+
+
+def _write_texture(tmp: Path, b, r: FitResult, frame, V, o) -> dict:
+    """The face's own textures (:func:`.texture.fit_textures`) and ``fit.obj`` / ``fit.mtl`` referring to
+    ``texture.png``; the coverage and its warning in ``texture.json`` (``_write_record`` takes them into
+    ``fit.json``)."""
+    from ..atomic import write_text
+    from ..mesh.export import write_textured_obj
+    from .texture import TEXTURE_FILES, fit_textures, write_fit_textures
+
+    full = b.full
+    depth = None
+    if np.isfinite(frame.depth).any():
+        from .association import DepthMap
+
+        depth = DepthMap.from_frame(frame)
+    tex = fit_textures(b, full, full.model.synthesize(r.alpha, r.beta), r.R, r.t, r.sh, r.albedo_coeffs,
+                       frame.color_camera, frame.rgb, o.texture, shading=o.appearance.shading, depth_map=depth)
+    names = write_fit_textures(tmp, tex)
+    files = write_textured_obj(tmp / FIT_FILES["mesh"], V, full.faces, full.uv, full.faces,
+                               tmp / TEXTURE_FILES["texture"])
+    # the writer names the image after the OBJ (fit.png, a copy): the material refers to texture.png instead
+    Path(files["png"]).unlink()
+    mtl = Path(files["mtl"])
+    write_text(mtl, mtl.read_text().replace(f"map_Kd {Path(files['png']).name}", f"map_Kd {TEXTURE_FILES['texture']}"))
+    return {"mesh": Path(files["obj"]).name, "mtl": mtl.name, **names}
 
 
 def fit_job(build, job: dict, out_dir: Path) -> dict:

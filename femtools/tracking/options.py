@@ -14,6 +14,7 @@ from ..errors import OptionsError
 from ..fitting.appearance import AppearanceOptions
 from ..fitting.energies import FrameTermsOptions
 from ..fitting.landmarks_depth import LandmarksDepthOptions
+from ..fitting.texture import TextureOptions
 from ..options import check_fields, opt
 from ..rgbd.detect import DetectOptions
 from ..solvers.losses import LOSSES, Loss
@@ -121,6 +122,8 @@ class TrackOptions:
     appearance: AppearanceOptions = opt(AppearanceOptions(), "albedo and lighting fit of the identity frames "
                                                              "(its order is the per-frame lighting's)")
     detect: DetectOptions = opt(DetectOptions(), "landmarks found on the way: dlib's detector on frames when the sequence has none")
+    texture: TextureOptions = opt(TextureOptions(), "the face's own texture fused over the frames (each de-lit by "
+                                                    "its own lighting) in the model's UV atlas")
 
     def __post_init__(self):
         from ..fitting.build import level_key

@@ -32,6 +32,7 @@ import numpy as np
 from ..errors import InputError
 from ..stage import StageResult, run_stage
 from .photos import PhotosOptions, PhotosResult, fit_photos
+from .texture_fuse import photos_texture
 
 __all__ = ["PHOTOS_FILES", "PHOTOS_JSON", "PhotosStageResult", "PhotosOutput", "fit_photos_stage", "read_photos",
            "photo_mesh_name", "EXIT_DIVERGED"]
@@ -143,6 +144,7 @@ def fit_photos_stage(build, photos, out_dir: str | os.PathLike, options: PhotosO
             run.warnings.append("the joint fit diverged (a non-finite cost)")
         with run.step("mesh"):
             paths = _write_meshes(run.tmp, fb, r)
+            paths.update(photos_texture(run, fb, frames, r))  # the fused texture (texture_fuse)
             _write_parameters(run.tmp, r)
         with run.step("report"):
             run.write_report(_report(fb, frames, r, status))

@@ -116,6 +116,7 @@ def track_stage(build, sequence: str | os.PathLike, out_dir: str | os.PathLike, 
     """
     from .detect_on_the_way import track_landmarks
     from .report import track_report
+    from .texture_fuse import TrackTexture
     from .track import _identity, track
 
     with run_stage("track", out_dir, options, TrackOptions, marker=TRACK_JSON, what="track output", steps=STEPS,
@@ -127,17 +128,20 @@ def track_stage(build, sequence: str | os.PathLike, out_dir: str | os.PathLike, 
         with run.step("identity"):
             identity = _identity(fb, marks.searching(seq) if marks is not None else seq, o)
         outputs = _FrameOutputs(run, fb, seq)
+        texture = TrackTexture(run, fb, len(seq))  # the fused texture (texture_fuse); refuses a build without uv
         with run.step("track"):
-            result = track(fb, seq, o, identity=identity, on_frame=outputs, progress=progress, detector=marks)
+            result = track(fb, seq, o, identity=identity, on_frame=texture.chain(outputs), progress=progress, detector=marks)
             video_path = outputs.video.close() if outputs.video is not None else None
         with run.step("write"):
             summary, arrays = _write(run, result, fb.directory, sequence, video_path.name if video_path else None)
+            texture_paths = texture.write(run)
         with run.step("report"):
             run.write_report(track_report(summary, arrays, result.identity.summary(), outputs.snapshots,
                                           video=video_path.name if video_path else None, gaps=result.gaps,
                                           bad_frames=result.bad_frames))
     paths = {k: run.final(TRACK_FILES[k]) for k in ("record", "arrays", "frames", "options", "report")}
     paths["video"] = run.final(video_path.name) if video_path else None
+    paths.update(texture_paths)
     paths["meshes"] = run.final(TRACK_FILES["meshes"]) if o.meshes != "none" else None
     if "landmarks" in result.extra and result.extra["landmarks"].found:
         paths["landmarks"] = run.final(LANDMARKS_FILE)
