@@ -29,7 +29,9 @@ texels within 0.025 (RMS over the channels) of the true albedo interpolated ther
 colour step between neighbouring face-region texels across the boundary of the seen region
 (:func:`femtools.fitting.texture.seam_step`) against the step elsewhere, for the completed texture and
 for a hard switch between the de-lit texture and the PCA albedo. The figure (lit | de-lit | completed |
-fused | PCA | truth, one frame's atlas crop) goes to ``benchmarks/results/texture_ict.png``.
+fused | PCA | truth, one frame's atlas crop) goes to ``benchmarks/results/texture_ict.png``. For the
+ICT single frames the de-lit RMS is also taken with the true mesh and light, each alone and both (the
+fit's share of the error).
 """
 
 from __future__ import annotations
@@ -200,6 +202,7 @@ def ict_case(a, figure: Path) -> dict:
         r, V, tex = fit_and_texture(b, atlas, f, o)
         s = frame_scores(full, atlas, tex, out["albedo"], V, r.R, r.t, f.color_camera)
         hs = hard_seam(atlas, tex)
+        s.update(_oracles(b, atlas, f, r, V, out))
         s.update(frame=spec.index, yaw=spec.yaw_deg, coverage=tex.record["coverage"], gain=tex.record["gain"],
                  seam=tex.record["seam"]["boundary_step"], seam_interior=tex.record["seam"]["interior_step"],
                  seam_hard=hs["boundary_step"], seconds=r.seconds)
@@ -244,26 +247,48 @@ def ict_case(a, figure: Path) -> dict:
     return {"singles": singles, "sequence": seq}
 
 
+def _oracles(b, atlas, f, r, V, out) -> dict:
+    """The de-lit RMS with the true geometry and light, each alone and both: where the fit's error comes from."""
+    from femtools.fitting.association import DepthMap
+    from femtools.fitting.fit import FitOptions
+    from femtools.fitting.texture import fit_textures
+
+    full = b.full
+    Vf = V @ r.R.T + r.t
+    res = {}
+    for name, Vc, sh in (("delit_true_both", out["vertices"], out["sh"]), ("delit_true_light", Vf, out["sh"]),
+                         ("delit_true_geometry", out["vertices"], r.sh)):
+        tex = fit_textures(b, full, Vc, np.eye(3), np.zeros(3), sh, r.albedo_coeffs, f.color_camera, f.rgb,
+                           FitOptions().texture, depth_map=DepthMap.from_frame(f), atlas=atlas)
+        res[name] = frame_scores(full, atlas, tex, out["albedo"], Vf, np.eye(3), np.zeros(3), f.color_camera)["delit"]
+    return res
+
+
 def _g(p, t):
     return (p * t).sum(0) / np.maximum((p * p).sum(0), 1e-12)
 
 
 def _figure(path: Path, atlas, tex, fused, truth_A):
-    """lit | de-lit | completed | fused | PCA | truth, cropped to the face region's texels."""
+    """lit | de-lit | completed | fused | PCA | truth (in the de-lit colour scale: one gain per channel),
+    cropped to the face region's texels."""
     from femtools.uv.bake import write_png
 
     reg = atlas.image(atlas.region, False).astype(bool)
     rows, cols = np.nonzero(reg)
     crop = (slice(rows.min(), rows.max() + 1), slice(cols.min(), cols.max() + 1))
     delit = atlas.image(np.nan_to_num(tex.frame.delit * tex.gain))
-    truth = atlas.image(atlas.points(truth_A))
+    seen = tex.frame.seen & atlas.region
+    T = atlas.points(truth_A)
+    g = _g(T[seen], (tex.frame.delit * tex.gain)[seen])  # the truth in the de-lit texture's colour scale
+    truth = atlas.image(T * g)
     panels = [tex.lit, delit, tex.texture, fused.texture, tex.albedo_pca, truth]
     gap = np.ones((rows.max() - rows.min() + 1, 6, 3))
     out = []
     for p in panels:
         out += [np.clip(np.asarray(p, np.float64)[crop], 0, 1), gap]
     path.parent.mkdir(parents=True, exist_ok=True)
-    write_png(path, np.concatenate(out[:-1], axis=1))
+    img = np.concatenate(out[:-1], axis=1)
+    write_png(path, np.repeat(np.repeat(img, 3, axis=0), 3, axis=1))  # 3x: the face spans ~150 texels
     print(f"figure: {path}")
 
 
@@ -286,6 +311,8 @@ def main(a) -> int:
     for name, rows in (("synth-frames (in span)", synth), ("ICT (out of span)", ict["singles"])):
         print(f"| {name} | " + " | ".join(f"{_median(rows, k):.4f}" for k in keys) + " |")
     print(f"ICT hard-switch seam step (median): {_median(ict['singles'], 'seam_hard'):.4f}")
+    print("ICT de-lit with the truth (median): " + ", ".join(
+        f"{k} {_median(ict['singles'], k):.4f}" for k in ("delit_true_both", "delit_true_light", "delit_true_geometry")))
     print(f"sequence: {json.dumps(ict['sequence'])}")
     (work / "results.json").write_text(json.dumps({"synth": synth, "ict": ict}, indent=1, default=float))
     print(f"total {time.perf_counter() - t0:.0f} s; results {work / 'results.json'}")

@@ -36,7 +36,7 @@ and albedo agree gives gains near 1.
 **Completed** (``texture.png``): ``T = P + C`` with ``P`` the fitted PCA albedo baked in the atlas
 (the uv stage's maps) and ``C`` the correction towards the de-lit texture ``D`` (after the gain):
 ``C = c (D - P) + (1 - c) G`` on seen texels of blend weight ``c`` (view x silhouette, fading in
-over ``blend_texels / 2`` texels from the nearest texel not seen, where an occluder or the depth test
+over ``blend_texels / 4`` texels from the nearest texel not seen, where an occluder or the depth test
 cuts the seen region with no fall of the confidence), where ``G`` is the confidence-
 weighted local mean of ``D - P`` (a normalised Gaussian convolution of width ``blend_texels / 2``),
 and outside the seen region ``G`` fading linearly to 0 over ``blend_texels`` texels. So a texel
@@ -457,11 +457,11 @@ def complete_texture(atlas: TextureAtlas, delit: np.ndarray, confidence: np.ndar
     seen_img = atlas.image(c > 0, False).astype(bool)
     covered = atlas.image(np.ones(atlas.n_texels), 0.0).astype(bool)
     far = atlas.texels(ndimage.distance_transform_edt(~seen_img))
-    # the seen texels' own share also fades in over blend_texels / 2 from the nearest covered texel not seen:
+    # the seen texels' own share also fades in over blend_texels / 4 from the nearest covered texel not seen:
     # the confidence falls to 0 at a silhouette or a grazing angle, but not where the depth test, an occluder,
     # the image border or saturation cuts the seen region
     inside = atlas.texels(ndimage.distance_transform_edt(seen_img | ~covered))
-    c = c * np.clip(inside / max(blend_texels / 2.0, 1.0), 0.0, 1.0)
+    c = c * np.clip(inside / max(blend_texels / 4.0, 1.0), 0.0, 1.0)
     ramp = np.where(seen_img.reshape(-1)[atlas.pixel], 1.0, np.clip(1.0 - far / blend_texels, 0.0, 1.0))
     C = c[:, None] * D + (1.0 - c[:, None]) * G * ramp[:, None]
     return np.clip(atlas.image(P + C, base=pca), 0.0, 1.0)
