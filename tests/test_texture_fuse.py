@@ -83,3 +83,21 @@ def test_track_without_uv_is_refused_before_tracking(small_build, small_frames, 
     with pytest.raises(InputError, match="no uv stage.*femtools uv"):
         track_stage(d, small_frames / "seq_000", tmp_path / "out", TrackOptions(video=False))
     assert not (tmp_path / "out").exists()
+
+
+def test_photos_write_the_fused_texture(small_build, tmp_path):
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    from bench_photos_identity import synthetic_photos
+
+    from femtools.rgbd.folder import write_folder
+    from femtools.tracking.photos_stage import fit_photos_stage
+
+    frames, _ = synthetic_photos(small_build, 2, 0, scales=(1.0,))
+    r = fit_photos_stage(small_build, write_folder(tmp_path / "photos", frames), tmp_path / "out")
+    rec = json.loads((tmp_path / "out" / "texture.json").read_text())
+    assert rec["n_frames"] == 2 and rec["coverage"] > max(f["coverage"] for f in rec["frames"]) - 1e-9
+    assert r.paths["texture"] == tmp_path / "out" / "texture.png" and r.paths["texture"].is_file()
+    assert r.paths["record"].name == "photos.json"

@@ -128,7 +128,8 @@ class TextureFusion:
 
 
 def write_fused(directory, fused: FusedTexture, atlas: TextureAtlas) -> dict:
-    """:data:`FUSED_FILES` into ``directory`` (atomically each); returns ``{key: file name}``."""
+    """:data:`FUSED_FILES` into ``directory`` (atomically each); returns ``{key: file name}`` with the keys
+    ``texture``, ``texture_coverage``, ``texture_figure``, ``texture_albedo_pca``, ``texture_record``."""
     from pathlib import Path
 
     from ..atomic import json_ready, write_json
@@ -143,7 +144,7 @@ def write_fused(directory, fused: FusedTexture, atlas: TextureAtlas) -> dict:
     gap = np.ones((fused.texture.shape[0], 8, 3))
     write_png(d / FUSED_FILES["figure"], np.concatenate([fused.albedo_pca, gap, fused.texture, gap, cov], axis=1))
     write_json(d / FUSED_FILES["record"], json_ready(fused.record))
-    return dict(FUSED_FILES)
+    return {k if k == "texture" else f"texture_{k}": v for k, v in FUSED_FILES.items()}
 
 
 class TrackTexture:
@@ -201,8 +202,7 @@ class TrackTexture:
             return {}
         fused = self.fusion.result()
         run.warnings.extend(fused.warnings)
-        names = write_fused(run.tmp, fused, self.fusion.atlas)
-        return {f"texture_{k}" if k != "texture" else k: run.final(v) for k, v in names.items()}
+        return {k: run.final(v) for k, v in write_fused(run.tmp, fused, self.fusion.atlas).items()}
 
 
 def _depth_map(frame):
