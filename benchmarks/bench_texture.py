@@ -17,7 +17,7 @@ Two cases with known per-vertex albedo:
    frames of one person, neutral, yaw evenly over -35..35 deg, pitch and roll 0, 0.9 m.
 
 Every frame is fitted (``fit_frame``, default options) and its textures made as ``femtools fit`` makes
-them (:func:`femtools.fitting.texture.fit_textures`). Each texture is sampled at the model's UVs
+them (:func:`femtools.fitting.texture_fit.fit_textures`). Each texture is sampled at the model's UVs
 (:func:`femtools.uv.bake.sample_texture`) over the **visible face vertices** (face region, visible and
 front-facing in the fitted mesh, ``Renderer.visible_vertices``) and compared with the true albedo after
 one least-squares gain per channel (the albedo / light scale ambiguity): RMS over vertices and channels.
@@ -113,7 +113,7 @@ def hard_seam(atlas, tex):
 
 def fit_and_texture(build, atlas, frame, options):
     from femtools.fitting.association import DepthMap
-    from femtools.fitting.texture import fit_textures
+    from femtools.fitting.texture_fit import fit_textures
 
     full = build.full
     r = fit_frame_cached(build, frame, options)
@@ -251,7 +251,7 @@ def _oracles(b, atlas, f, r, V, out) -> dict:
     """The de-lit RMS with the true geometry and light, each alone and both: where the fit's error comes from."""
     from femtools.fitting.association import DepthMap
     from femtools.fitting.fit import FitOptions
-    from femtools.fitting.texture import fit_textures
+    from femtools.fitting.texture_fit import fit_textures
 
     full = b.full
     Vf = V @ r.R.T + r.t

@@ -15,12 +15,12 @@ from femtools.fitting.texture import (
     TextureOptions,
     channel_gain,
     complete_texture,
-    fit_textures,
     frame_texture,
     level_atlas,
     pca_texture,
     seam_step,
 )
+from femtools.fitting.texture_fit import fit_textures
 
 
 @pytest.fixture(scope="module")

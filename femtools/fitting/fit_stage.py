@@ -342,12 +342,13 @@ def _write_mesh(tmp: Path, b, r: FitResult, frame, options: FitOptions | None = 
 
 
 def _write_texture(tmp: Path, b, r: FitResult, frame, V, o) -> dict:
-    """The face's own textures (:func:`.texture.fit_textures`) and ``fit.obj`` / ``fit.mtl`` referring to
+    """The face's own textures (:func:`.texture_fit.fit_textures`) and ``fit.obj`` / ``fit.mtl`` referring to
     ``texture.png``; the coverage and its warning in ``texture.json`` (``_write_record`` takes them into
     ``fit.json``)."""
     from ..atomic import write_text
     from ..mesh.export import write_textured_obj
-    from .texture import TEXTURE_FILES, fit_textures, write_fit_textures
+    from .texture import TEXTURE_FILES
+    from .texture_fit import fit_textures, write_fit_textures
 
     full = b.full
     depth = None

@@ -51,7 +51,7 @@ the PCA maps' size.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -61,8 +61,7 @@ from ..options import opt
 
 __all__ = ["TextureOptions", "TextureAtlas", "FrameTexture", "TEXTURE_FILES", "texture_atlas", "frame_texture",
            "channel_gain", "complete_texture", "seam_step", "pca_texture", "level_atlas", "level_atlas_check",
-           "fit_textures", "coverage_warning",
-           "FitTextures", "write_fit_textures", "MIN_IRRADIANCE"]
+           "MIN_IRRADIANCE"]
 
 #: the fit's texture files (``femtools fit`` writes them beside ``fit.obj``)
 TEXTURE_FILES = {"texture": "texture.png", "lit": "texture_lit.png", "confidence": "texture_confidence.png",
@@ -190,7 +189,7 @@ def texture_atlas(uv: np.ndarray, faces: np.ndarray, size: tuple[int, int], regi
     r = rasterize(uv, F, size, dilation_px=0)
     pixel, corners, bary = r.pixel, r.corners, r.bary
     face_tris = reg[F].all(axis=1)
-    if face_tris.any() and not face_tris.all():
+    if face_tris.any() and not face_tris.all() and _lost_texels(uv, F, face_tris, r):
         # where triangles overlap in UV (a layout folded beyond the donor), the face region's own
         # triangles own the texel: the face is what the texture is for; a one-to-one atlas has no overlap
         # and this changes nothing
@@ -203,6 +202,16 @@ def texture_atlas(uv: np.ndarray, faces: np.ndarray, size: tuple[int, int], regi
     in_region = np.einsum("kj,kj->k", bary, reg[corners].astype(np.float64)) >= 0.5
     return TextureAtlas(width=r.width, height=r.height, faces=F, pixel=pixel, corners=corners, bary=bary,
                         region=in_region)
+
+
+def _lost_texels(uv, F, face_tris, raster) -> bool:
+    """Whether the face region's triangles own fewer texels than their UV area holds (by more than their
+    edges' share): other triangles overlap them in UV. Saves the second rasterisation of a one-to-one atlas."""
+    P = uv * [raster.width, raster.height]
+    a, b, c = (P[F[face_tris, j]] for j in range(3))
+    area = 0.5 * np.abs((b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0]))
+    owned = np.isin(raster.face, np.flatnonzero(face_tris)).sum()
+    return owned < 0.99 * area.sum()
 
 
 def level_atlas_check(build, level) -> None:
@@ -499,97 +508,3 @@ def seam_step(atlas: TextureAtlas, texture: np.ndarray, seen: np.ndarray) -> dic
     inner = float(steps[~across].mean()) if (~across).any() else float("nan")
     return {"boundary_step": bnd, "interior_step": inner,
             "ratio": bnd / inner if inner > 0 else float("nan"), "boundary_pairs": int(across.sum())}
-
-
-# ------------------------------------------------------------------------------- the fit's files
-@dataclass(frozen=True, eq=False)
-class FitTextures:
-    """The textures of one fitted frame (:func:`fit_textures`), atlas images ``(h, w, 3)`` in [0, 1].
-
-    Attributes
-    ----------
-    texture : completed (de-lit where seen, PCA elsewhere, blended)
-    lit : image colours where seen, black elsewhere
-    confidence : (h, w) float64 in [0, 1]
-    albedo_pca : the fitted PCA albedo
-    frame : FrameTexture
-    gain : (3,) float64
-        The channel gains applied to the de-lit colours.
-    record : dict
-        ``texture.json`` (coverage, gains, seam step, warnings).
-    warnings : tuple of str
-    """
-
-    texture: np.ndarray
-    lit: np.ndarray
-    confidence: np.ndarray
-    albedo_pca: np.ndarray
-    frame: FrameTexture
-    gain: np.ndarray
-    record: dict = field(default_factory=dict)
-    warnings: tuple = ()
-
-
-def coverage_warning(coverage: float, options: TextureOptions, what: str = "the frame") -> list[str]:
-    """The warning of a texture seeing less than ``min_coverage`` of the face region (none otherwise)."""
-    if coverage >= options.min_coverage:
-        return []
-    return [f"{what} shows {100 * coverage:.1f} % of the face region's texels (less than "
-            f"{100 * options.min_coverage:.0f} %): the texture is mostly the PCA albedo"]
-
-
-def fit_textures(build, level, V: np.ndarray, R, t, sh, albedo_coeffs, camera, rgb, options: TextureOptions, *,
-                 shading: str = "vertex", depth_map=None, atlas: TextureAtlas | None = None) -> FitTextures:
-    """Every texture of one fitted frame (module docstring), on ``level``'s mesh.
-
-    Parameters
-    ----------
-    build : FitBuild
-    level : FitLevel
-        The mesh's level (its UVs, faces, face region).
-    V : (n, 3) float64, mm
-        The fitted mesh of that level, model frame.
-    R, t, sh, albedo_coeffs : the fitted pose, lighting and albedo coefficients
-    camera, rgb : the colour camera and its image
-    options : TextureOptions
-    shading, depth_map : as :func:`frame_texture`
-    atlas : TextureAtlas, optional
-        The level's (:func:`level_atlas`; made here when None).
-
-    Raises
-    ------
-    InputError
-        The build has no uv stage (:func:`level_atlas`).
-    """
-    atlas = atlas or level_atlas(build, level)
-    pca = np.asarray(pca_texture(build, albedo_coeffs), np.float64)
-    ft = frame_texture(atlas, V, R, t, camera, rgb, sh, options, shading=shading, depth_map=depth_map)
-    P = atlas.texels(pca)
-    gain = channel_gain(ft.delit, ft.confidence, P, atlas.region)
-    texture = complete_texture(atlas, ft.delit * gain, ft.blend, pca, options.blend_texels)
-    warnings = coverage_warning(ft.coverage, options)
-    seam = seam_step(atlas, texture, ft.seen)
-    record = {"coverage": ft.coverage, "min_coverage": options.min_coverage, "gain": gain.tolist(),
-              "seen_texels": int(ft.seen.sum()), "face_region_texels": int(atlas.region.sum()),
-              "size": [atlas.width, atlas.height], "seam": seam, "sharpness": ft.sharpness,
-              "warnings": list(warnings)}
-    return FitTextures(texture=texture, lit=atlas.image(np.nan_to_num(ft.lit)), confidence=atlas.image(ft.confidence),
-                       albedo_pca=np.clip(pca, 0.0, 1.0), frame=ft, gain=gain, record=record,
-                       warnings=tuple(warnings))
-
-
-def write_fit_textures(directory: Path, tex: FitTextures) -> dict:
-    """``texture.png``, ``texture_lit.png``, ``texture_confidence.png``, ``albedo_pca.png`` and
-    ``texture.json`` into ``directory`` (atomically each); returns ``{key: file name}``."""
-    from ..atomic import json_ready, write_json
-    from ..uv.bake import write_png
-
-    d = Path(directory)
-    write_png(d / TEXTURE_FILES["texture"], tex.texture)
-    write_png(d / TEXTURE_FILES["lit"], np.clip(tex.lit, 0.0, 1.0))
-    write_png(d / TEXTURE_FILES["confidence"], np.repeat(np.clip(tex.confidence, 0, 1)[..., None], 3, axis=2))
-    write_png(d / TEXTURE_FILES["albedo_pca"], tex.albedo_pca)
-    write_json(d / TEXTURE_FILES["record"], json_ready(tex.record))
-    return {"texture": TEXTURE_FILES["texture"], "texture_lit": TEXTURE_FILES["lit"],
-            "texture_confidence": TEXTURE_FILES["confidence"], "albedo_pca": TEXTURE_FILES["albedo_pca"],
-            "texture_record": TEXTURE_FILES["record"]}

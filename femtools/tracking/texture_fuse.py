@@ -30,13 +30,13 @@ from ..fitting.texture import (
     TextureOptions,
     channel_gain,
     complete_texture,
-    coverage_warning,
     frame_texture,
     level_atlas,
     level_atlas_check,
     pca_texture,
     seam_step,
 )
+from ..fitting.texture_fit import coverage_warning
 
 __all__ = ["FUSED_FILES", "TextureFusion", "FusedTexture", "TrackTexture", "photos_texture", "write_fused"]
 
