@@ -71,6 +71,10 @@ def schedules():
         "hierarchical-level-landmarks": FitOptions(landmarks_from_full=False),
         "hierarchical-albedo-smooth-8": FitOptions(photometric=PhotometricOptions(albedo_smooth_mm=8.0)),
         "hierarchical-order-1": FitOptions(appearance=AppearanceOptions(order=1)),
+        # issue 20's physical appearance off: the light and the albedo unbounded, as before it; the light bound only
+        "hierarchical-unbounded": FitOptions(appearance=AppearanceOptions(order=2, light_normals=0,
+                                                                          albedo_in_range=False)),
+        "hierarchical-light-bound-only": FitOptions(appearance=AppearanceOptions(order=2, albedo_in_range=False)),
         "hierarchical-alternation-only": FitOptions(appearance=AppearanceOptions(order=2, joint_iterations=0)),
         # 2K, 4K and full at 160 / 320 / 640 (the previous default)
         "to-full": FitOptions(**deep),
