@@ -5,14 +5,20 @@ The photo is scikit-image's astronaut padded to 4:3 (edge pixels repeated) and r
 640x480 and to 4000x3000 (Pillow, bicubic), written as PNG. For each size it times, apart:
 
 - ``decode``: reading the PNG into a colour-only Frame (float64 RGB, all-NaN depth);
-- ``detect``: :func:`femtools.rgbd.detect.detect_face` (box searched on a copy at most
-  ``search_width`` wide, 68 points placed at full resolution; the predictor loaded beforehand,
-  its load time printed once);
+- ``detect``: :func:`femtools.rgbd.detect.detect_missing`, the detection on the way of the fit
+  stage (box searched on a copy at most ``search_width`` wide, 68 points placed at full
+  resolution, the frame with its landmarks made; the predictor loaded beforehand, its load time
+  printed once);
 - ``downsample``: :func:`femtools.fitting.frame_pyramid.downsample_frame` to every image scale of
   the fit's schedule as fit_frame does it (the finest from the frame, the coarser ones from the
   finest), and each scale from the frame with the reshape it replaces (the baseline);
 - ``fit``: :func:`femtools.fitting.fit.fit_frame` without its own image-pyramid time (which is
   ``downsample`` again), colour only (``use_depth`` off);
+
+Each repeat decodes the photo anew and runs detect, downsample and fit on that frame in turn, as
+the stage does: a frame makes each block reduction of its 8-bit pixels once
+(:meth:`femtools.rgbd.photos.ColorFrame.block_sums`), so a repeat on the same frame would time
+none.
 - ``stage``: the whole ``femtools fit`` on the photo file (reading, detection on the way, mesh,
   shaded render and report included), when ``--stage``.
 
@@ -96,28 +102,34 @@ def median_time(fn, repeat: int) -> tuple[float, object]:
 def measure(b, path: Path, repeat: int, stage: bool, work: Path) -> dict:
     from femtools.fitting.fit import FitOptions, fit_frame
     from femtools.fitting.frame_pyramid import block_factor, downsample_frame
-    from femtools.rgbd.detect import detect_face, frame_pixels
+    from femtools.rgbd.detect import DetectOptions, detect_missing
 
-    t_decode, frame = median_time(lambda: frame_of(path), repeat)
-    t_detect, found = median_time(lambda: detect_face(frame_pixels(frame), source=path), repeat)
-    f = frame.with_landmarks(found.points, "ibug68")
     o = FitOptions(use_depth=False)
-    scales = sorted({s for _, s in o.schedule(b, f.color_camera.width)})
-    finest = max(scales)  # as fit_frame: the finest image from the frame, every coarser one from it
+    ts = {k: [] for k in ("decode", "detect", "downsample", "fit")}
 
-    def pyramid():
-        top = downsample_frame(f, finest)
-        return [top] + [downsample_frame(top, s / finest) for s in scales if s < finest]
+    def timed(key, fn):
+        t = time.perf_counter()
+        out = fn()
+        ts[key].append(time.perf_counter() - t)
+        return out
 
-    t_down, _ = median_time(pyramid, repeat)
-    t_base, _ = median_time(lambda: [reshape_downsample(f, block_factor(s)) for s in scales if s < 1], repeat)
-    fits = []
     for _ in range(repeat):
+        frame = timed("decode", lambda: frame_of(path))
+        d = timed("detect", lambda: detect_missing([frame], DetectOptions()))
+        f = d.frames[0]
+        scales = sorted({s for _, s in o.schedule(b, f.color_camera.width)})
+        finest = max(scales)  # as fit_frame: the finest image from the frame, every coarser one from it
+        top = timed("downsample", lambda: downsample_frame(f, finest))
+        timed("downsample", lambda: [downsample_frame(top, s / finest) for s in scales if s < finest])
         r = fit_frame(b, f, o)
-        fits.append(r.seconds - sum(lv.timings.get("pyramid", 0.0) for lv in r.levels))
-    out = {"decode": t_decode, "detect": t_detect, "downsample": t_down, "downsample_reshape": t_base,
-           "fit": float(np.median(fits)), "levels": [f"{lv.image_size[0]}x{lv.image_size[1]}" for lv in r.levels],
-           "landmark_rms_px": r.landmark_rms_px, "face_px": found.width}
+        ts["fit"].append(r.seconds - sum(lv.timings.get("pyramid", 0.0) for lv in r.levels))
+    down = np.array(ts.pop("downsample")).reshape(repeat, 2).sum(axis=1)
+    t_base, _ = median_time(lambda: [reshape_downsample(f, block_factor(s)) for s in scales if s < 1], repeat)
+    found = d.found[f.index]
+    out = {k: float(np.median(v)) for k, v in ts.items()}
+    out.update(downsample=float(np.median(down)), downsample_reshape=t_base,
+               levels=[f"{lv.image_size[0]}x{lv.image_size[1]}" for lv in r.levels],
+               landmark_rms_px=r.landmark_rms_px, face_px=found.width)
     if stage:
         from femtools.fitting.fit_stage import fit_stage
 

@@ -152,6 +152,77 @@ def test_a_large_photo_is_searched_reduced_and_landmarked_at_full_resolution():
     assert err < 1.5, err
 
 
+def test_detect_missing_detects_only_the_frames_without_landmarks_and_writes_them(tmp_path, monkeypatch):
+    """The one helper of ``fit`` and of the multi-photo fit: only frames without landmarks are
+    detected (kept in order, contour silhouette), the record names their boxes by frame index,
+    the file holds those frames alone with the detector's comments; nothing when a file is given,
+    detection is off, every frame has landmarks, or the extra is missing."""
+    from dataclasses import replace
+
+    from femtools.rgbd import detect
+    from femtools.rgbd.landmarks2d import read_landmarks2d
+    from femtools.rgbd.photos import read_image
+
+    path = tmp_path / "astronaut.png"
+    from PIL import Image
+
+    Image.fromarray(skimage_data.astronaut()).save(path)
+    bare = replace(read_image(path), index=3)
+    marked = replace(bare, index=7).with_landmarks(np.full((68, 2), 250.0), "ibug68")
+    d = detect.detect_missing([bare, marked], detect.DetectOptions())
+    assert [f.index for f in d.frames] == [3, 7] and d.frames[1] is marked and set(d.found) == {3}
+    got = d.frames[0]
+    assert got.landmark_scheme == "ibug68" and got.landmark_contour == "silhouette"
+    np.testing.assert_array_equal(got.landmarks, d.found[3].points)
+    assert got.rgb8 is bare.rgb8 and got.rgb is bare.rgb  # the images shared, not checked and copied again
+    x0, y0, x1, y1 = ASTRONAUT_FACE
+    assert ((got.landmarks >= [x0, y0]) & (got.landmarks <= [x1, y1])).all()
+    rec = d.record("landmarks.csv")
+    assert rec["detected"] and rec["file"] == "landmarks.csv" and set(rec["boxes"]) == {3}
+    assert rec["dlib"] and rec["licence"] == detect.LICENCE_NOTE
+    detect.write_detected_landmarks(tmp_path / "landmarks.csv", d.frames, rec)
+    track = read_landmarks2d(tmp_path / "landmarks.csv")
+    assert list(track.frames) == [3] and track.contour == "silhouette"
+    np.testing.assert_allclose(track.for_frame(3), got.landmarks)
+    assert "dlib" in (tmp_path / "landmarks.csv").read_text().split("\nframe,")[0]
+    assert detect.detect_missing([bare], detect.DetectOptions(), given="given.csv") is None
+    assert detect.detect_missing([bare], detect.DetectOptions(enabled=False)) is None
+    assert detect.detect_missing([marked]) is None
+
+    def missing():
+        raise detect.DetectorNotInstalledError("no dlib")
+
+    monkeypatch.setattr(detect, "detector_info", missing)
+    assert detect.detect_missing([bare]) is None
+
+
+def test_a_photos_block_sums_are_made_once_and_shared_by_the_detector_and_the_pyramid(tmp_path):
+    """A 1920-wide photo: the detector's search copy (at most 640 wide) and the fit's finest level
+    (at least 640 wide) both reduce by 3; the frame sums its pixels once, exactly (the reshape's
+    integer sums), and the level and the search copy are made from them."""
+    from PIL import Image
+
+    from femtools.fitting.frame_pyramid import downsample_frame
+    from femtools.rgbd.detect import _reduced
+    from femtools.rgbd.photos import block_sums_u8, read_image
+
+    big = np.asarray(Image.fromarray(skimage_data.astronaut()).resize((1920, 1921), Image.BICUBIC))
+    path = tmp_path / "big.png"
+    Image.fromarray(big).save(path)
+    f = read_image(path)
+    assert f.depth.strides == (0, 0) and np.isnan(f.depth).all()
+    for k in (3, 17):
+        ref = big[:1921 // k * k, :1920 // k * k].reshape(1921 // k, k, 1920 // k, k, 3).sum(axis=(1, 3))
+        np.testing.assert_array_equal(block_sums_u8(big, k), ref)
+    small, k = _reduced(f, 640, path)
+    assert k == 3 and list(f._sums) == [3]
+    g = f.with_landmarks(np.full((68, 2), 900.0), "ibug68")
+    level = downsample_frame(g, 1 / 3)
+    assert list(f._sums) == [3] and g._sums is f._sums  # the pyramid found the detector's sums
+    np.testing.assert_array_equal(np.rint(level.rgb * 255.0).astype(np.uint8), small)
+    np.testing.assert_array_equal(level.rgb, f._sums[3] / (9 * 255.0))
+
+
 def test_the_pyramid_keeps_the_arithmetic_of_the_reshape_for_small_blocks():
     """Levels at 1/2 and 1/4 are bit-identical to the block reshape they replace; larger blocks
     (a large photo) agree to rounding."""

@@ -106,34 +106,22 @@ def _landmarks_line(rec: dict) -> str:
 
 def _detect(f, o: FitOptions, given) -> tuple:
     """``(frame, record)``: the frame with detected landmarks when it has none, none were given,
-    detection is on and the extra installed (module docstring); else ``(f, None)``, and a frame
-    without landmarks is refused by the fit as before."""
-    if f.landmarks is not None or given is not None or not o.detect.enabled:
+    detection is on and the extra installed (:func:`femtools.rgbd.detect.detect_missing`); else
+    ``(f, None)``, and a frame without landmarks is refused by the fit as before."""
+    from ..rgbd.detect import detect_missing
+
+    d = detect_missing([f], o.detect, given=given)
+    if d is None:
         return f, None
-    import time
-
-    from ..rgbd.detect import DetectorNotInstalledError, detect_face, detector_info, frame_pixels, image_source
-
-    t0 = time.perf_counter()
-    try:
-        info = detector_info()
-    except DetectorNotInstalledError:
-        return f, None  # fit_frame's refusal names the landmark options and the extra
-    found = detect_face(frame_pixels(f), o.detect, source=image_source(f))
-    rec = {"detected": True, **info, "file": LANDMARKS_FILE, "scheme": "ibug68",
-           "box": [round(float(v), 2) for v in found.box], "score": round(found.score, 4),
-           "image_size": [int(f.rgb.shape[1]), int(f.rgb.shape[0])],
-           "seconds": round(time.perf_counter() - t0, 4)}
-    return f.with_landmarks(found.points, "ibug68", "silhouette"), rec
+    found = d.found[f.index]
+    return d.frames[0], {**d.record(LANDMARKS_FILE), "box": [round(float(v), 2) for v in found.box],
+                         "score": round(found.score, 4), "image_size": [int(f.rgb.shape[1]), int(f.rgb.shape[0])]}
 
 
 def _write_landmarks(tmp: Path, f, rec: dict) -> None:
-    from ..rgbd.detect import landmark_comments
-    from ..rgbd.landmarks2d import LandmarkTrack, write_landmarks_csv
+    from ..rgbd.detect import write_detected_landmarks
 
-    track = LandmarkTrack(frames=np.array([f.index]), points=np.asarray(f.landmarks)[None], scheme="ibug68",
-                          source=LANDMARKS_FILE)
-    write_landmarks_csv(tmp / LANDMARKS_FILE, track, comments=landmark_comments(rec))
+    write_detected_landmarks(tmp / LANDMARKS_FILE, [f], rec)
 
 
 def _open_inputs(build, frame, frame_index, landmarks, camera=None):

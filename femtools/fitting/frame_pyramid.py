@@ -88,25 +88,21 @@ def _block_mean(a: np.ndarray, k: int) -> np.ndarray:
     return out
 
 
-def _block_mean_u8(a: np.ndarray, k: int) -> np.ndarray:
-    """Mean of each ``k x k`` block of an 8-bit image, in [0, 1]: the block sums are exact integers
-    (``uint32``: ``k * k * 255`` fits for any block below 4096 px), divided once. It reads the
-    1-byte pixels a photo was decoded to, an eighth of the float image's bytes."""
-    h, w = a.shape[0] // k, a.shape[1] // k
-    rows = np.zeros((h, w * k) + a.shape[2:], dtype=np.uint32)
-    for i in range(k):
-        rows += a[i:h * k:k, :w * k]
-    blocks = rows.reshape(h, w, k, *a.shape[2:])
-    out = blocks[:, :, 0].copy()
-    for j in range(1, k):  # k adds of whole arrays: a reduction over the strided axis is slower
-        out += blocks[:, :, j]
-    return out / (k * k * 255.0)
+def _block_mean_u8(frame, k: int) -> np.ndarray:
+    """Mean of each ``k x k`` block of a frame's 8-bit image, in [0, 1]: the block sums are exact
+    integers (:meth:`~femtools.rgbd.photos.ColorFrame.block_sums`, made once per frame and ``k``),
+    divided once. It reads the 1-byte pixels a photo was decoded to, an eighth of the float
+    image's bytes."""
+    return frame.block_sums(k) / (k * k * 255.0)
 
 
 def _depth(depth: np.ndarray, k: int, edge_mm: float) -> np.ndarray:
     h, w = depth.shape[0] // k, depth.shape[1] // k
+    if depth.strides == (0, 0) and np.isnan(depth.flat[0]):
+        # a colour-only frame's one NaN broadcast (rgbd.photos.ColorFrame): no block has a measurement
+        return np.broadcast_to(np.float64(np.nan), (h, w))
     if not np.isfinite(depth).any():
-        return np.full((h, w), np.nan)  # a colour-only frame: every block has no measurement
+        return np.full((h, w), np.nan)
     total, n = np.zeros((h, w)), np.zeros((h, w), dtype=np.int64)
     hi, lo = np.full((h, w), -np.inf), np.full((h, w), np.inf)
     for v in _offsets(depth, k):
@@ -144,8 +140,9 @@ def downsample_frame(frame, scale: float, *, edge_mm: float = 20.0):
     cc, dc = frame.color_camera, frame.depth_camera
     if cc.width // k < 8 or cc.height // k < 8:
         raise InputError(frame.source, f"a {cc.width}x{cc.height} image is too small for image scale {scale}")
-    u8 = getattr(frame, "rgb8", None)  # a photo's or video's decoded pixels (rgbd.photos.ColorFrame)
-    rgb = _block_mean_u8(u8, k) if u8 is not None else np.clip(_block_mean(frame.rgb, k), 0.0, 1.0)
+    # a photo's or video's decoded pixels (rgbd.photos.ColorFrame)
+    u8 = getattr(frame, "rgb8", None) is not None
+    rgb = _block_mean_u8(frame, k) if u8 else np.clip(_block_mean(frame.rgb, k), 0.0, 1.0)
     depth = _depth(frame.depth, k, edge_mm)
     L = None if frame.landmarks is None else (np.asarray(frame.landmarks) + 0.5) / k - 0.5
     same = cc == dc

@@ -34,7 +34,8 @@ from ..options import opt
 
 __all__ = ["DetectorNotInstalledError", "LandmarkDetector", "detect_landmarks", "detect_folder", "DetectResult",
            "INSTALL_HINT", "predictor_path", "DetectOptions", "FaceLandmarks", "detect_face", "detector_info",
-           "LICENCE_NOTE", "image_source", "landmark_comments", "NoFaceError", "frame_pixels"]
+           "LICENCE_NOTE", "image_source", "landmark_comments", "NoFaceError", "frame_pixels", "DetectedLandmarks",
+           "detect_missing", "write_detected_landmarks"]
 
 #: what the 68-point model's licence allows (written into every landmark file the fit detects)
 LICENCE_NOTE = "the 68-point model is trained on iBUG 300-W, whose licence excludes commercial use"
@@ -176,7 +177,9 @@ class LandmarkDetector:
 
         Parameters
         ----------
-        rgb : (h, w, 3) float in [0, 1] or uint8
+        rgb : (h, w, 3) float in [0, 1] or uint8, or Frame
+            A frame is read through :func:`frame_pixels` (a photo's 8-bit pixels and their block
+            sums, made once and shared with the fit's image pyramid).
         width : int
             The search copy's largest width, px: the image is reduced by the smallest integer
             factor that brings it there (:func:`_reduced`), and the box scaled back.
@@ -200,13 +203,14 @@ class LandmarkDetector:
         return box, float(scores[j])
 
     def shape(self, rgb, box, *, source: str | os.PathLike = "image") -> np.ndarray:
-        """(68, 2) float64 px: the shape predictor in ``box`` (left, top, right, bottom px) of ``rgb``.
+        """(68, 2) float64 px: the shape predictor in ``box`` (left, top, right, bottom px) of ``rgb``
+        (an array or a Frame, as :meth:`search`).
 
-        Only a crop around the box (padded by its size) is converted for dlib: the predictor reads
-        pixels near the box alone, and converting a 12 MP float image whole would cost more than
-        the prediction.
+        8-bit pixels are read where they are (dlib reads a view); float ones are converted for
+        dlib only in a crop around the box (padded by its size): the predictor reads pixels near
+        the box alone, and converting a 12 MP float image whole would cost more than the prediction.
         """
-        a = np.asarray(rgb)
+        a = np.asarray(_pixels(rgb)[0])
         h, w = a.shape[:2]
         b = np.asarray(box, dtype=np.float64)
         pad = max(b[2] - b[0], b[3] - b[1])
@@ -214,40 +218,55 @@ class LandmarkDetector:
         x1, y1 = int(min(w, np.ceil(b[2] + pad) + 1)), int(min(h, np.ceil(b[3] + pad) + 1))
         if x1 <= x0 or y1 <= y0:
             raise InputError(source, f"face box {b.round(1).tolist()} lies outside the {w}x{h} image")
-        crop = _to_uint8(a[y0:y1, x0:x1], source)
+        if a.dtype == np.uint8 and a.ndim == 3 and a.shape[2] == 3:
+            x0 = y0 = 0  # the whole image: no copy, and no pixel the predictor reads is cut off
+        else:
+            a = _to_uint8(a[y0:y1, x0:x1], source)
         r = self._rect(*(int(round(v)) for v in (b[0] - x0, b[1] - y0, b[2] - x0, b[3] - y0)))
-        s = self._predictor(crop, r)
+        s = self._predictor(a, r)
         P = np.array([[s.part(i).x, s.part(i).y] for i in range(s.num_parts)], dtype=np.float64)
         return P + [x0, y0]
 
 
-def _reduced(rgb, width: int, source) -> tuple[np.ndarray, int]:
-    """``rgb`` as uint8, reduced by the smallest integer factor ``k`` that makes it at most
-    ``width`` px wide (``k x k`` block means, the remainder cropped), and ``k``.
+def _pixels(image):
+    """``(pixels, sums)``: an array and None, or a frame's :func:`frame_pixels` and its block sums
+    (:meth:`~femtools.rgbd.photos.ColorFrame.block_sums`, None without them)."""
+    if hasattr(image, "rgb") and hasattr(image, "color_camera"):
+        return frame_pixels(image), getattr(image, "block_sums", None)
+    return image, None
 
-    A strided area average (the ``k`` rows of each block row added, then each block's columns:
-    no copy of the whole image, read in order) rather than Pillow: the frame is float64 and Pillow
-    reduces only 8-bit or single-channel float images.
+
+def _reduced(rgb, width: int, source) -> tuple[np.ndarray, int]:
+    """``rgb`` (an array or a Frame) as uint8, reduced by the smallest integer factor ``k`` that
+    makes it at most ``width`` px wide (``k x k`` block means, the remainder cropped), and ``k``.
+
+    8-bit pixels: their exact integer block sums (:func:`~femtools.rgbd.photos.block_sums_u8`, a
+    frame's own shared ones), rounded to 8 bits once. Float pixels: a strided area average (the
+    ``k`` rows of each block row added, then each block's columns). Not Pillow's ``reduce``: it
+    takes no float RGB, and repacking an RGB array for it costs more than the sums.
     """
-    a = np.asarray(rgb)
+    from .photos import block_sums_u8
+
+    a, sums = _pixels(rgb)
+    a = np.asarray(a)
     w = a.shape[1] if a.ndim == 3 else 0
     k = max(1, -(-w // int(width)))
     if k == 1:
         return _to_uint8(a, source), 1
     if a.ndim != 3 or a.shape[2] != 3:
         raise InputError(source, f"expected an (h, w, 3) RGB image, got shape {a.shape}")
+    if a.dtype == np.uint8:
+        total = sums(k) if sums is not None else block_sums_u8(a, k)
+        return np.rint(total / (k * k)).astype(np.uint8), k
     h2, w2 = a.shape[0] // k, w // k
-    # 8-bit pixels summed exactly in integers (a quarter of the float sums' bytes)
-    rows = np.zeros((h2, w2 * k, 3), dtype=np.uint32 if a.dtype == np.uint8 else np.float64)
+    rows = np.zeros((h2, w2 * k, 3), dtype=np.float64)
     for i in range(k):
         rows += a[i:h2 * k:k, :w2 * k]
     blocks = rows.reshape(h2, w2, k, 3)
     acc = blocks[:, :, 0].copy()
     for j in range(1, k):  # k adds of whole arrays: a reduction over the strided axis is slower
         acc += blocks[:, :, j]
-    acc = acc / (k * k)
-    if a.dtype == np.uint8:
-        return np.rint(acc).astype(np.uint8), k
+    acc /= k * k
     return _to_uint8(np.clip(acc, 0.0, 1.0), source), k
 
 
@@ -308,7 +327,8 @@ def detect_face(rgb, options: DetectOptions | None = None, *, source: str | os.P
 
     Parameters
     ----------
-    rgb : (h, w, 3) float in [0, 1] or uint8
+    rgb : (h, w, 3) float in [0, 1] or uint8, or Frame
+        A frame is read through :func:`frame_pixels` (:meth:`LandmarkDetector.search`).
     options : DetectOptions, optional
     source : str or PathLike
         The image file, named in error messages.
@@ -327,7 +347,7 @@ def detect_face(rgb, options: DetectOptions | None = None, *, source: str | os.P
     o = options if options is not None else DetectOptions()
     d = detector if detector is not None else _shared()
     t0 = time.perf_counter()
-    h, w = np.asarray(rgb).shape[:2]
+    h, w = np.asarray(_pixels(rgb)[0]).shape[:2]
     found = d.search(rgb, source=source, width=o.search_width, upsample=o.upsample)
     if found is None:
         found = d.search(rgb, source=source, width=2 * o.search_width, upsample=o.upsample + 1)
@@ -352,6 +372,92 @@ def _shared() -> LandmarkDetector:
 
 
 _DEFAULT: LandmarkDetector | None = None
+
+
+@dataclass(frozen=True, eq=False)
+class DetectedLandmarks:
+    """What :func:`detect_missing` did to a stage's frames.
+
+    Attributes
+    ----------
+    frames : tuple of Frame
+        Every frame given, in order; those that had no landmarks carry the detected ones
+        (``ibug68``, contour ``silhouette``: a 2-D detector's jaw points lie on the outline).
+    found : dict of int -> FaceLandmarks
+        By frame index, what the detector found in each frame it ran on.
+    info : dict
+        :func:`detector_info`: the detector's name, versions and licence.
+    seconds : float
+        Wall time of the detection, the predictor's load included when it was not loaded yet.
+    """
+
+    frames: tuple
+    found: dict
+    info: dict
+    seconds: float
+
+    def record(self, file: str) -> dict:
+        """The stage record's ``"landmarks"``: ``detected``, the detector's :attr:`info`, the
+        landmark ``file`` written, the ``scheme``, the face ``boxes`` by frame index (px:
+        left, top, right, bottom) and the ``seconds``."""
+        return {"detected": True, **self.info, "file": file, "scheme": "ibug68",
+                "boxes": {i: [round(float(v), 2) for v in f.box] for i, f in self.found.items()},
+                "seconds": round(self.seconds, 4)}
+
+
+def detect_missing(frames, options: DetectOptions | None = None, *, given=None) -> DetectedLandmarks | None:
+    """Landmarks on the way: every frame without landmarks gets the detector's (:func:`detect_face`,
+    the box searched on a reduced copy and the points placed at full resolution).
+
+    The one place ``femtools fit`` on a frame and on a folder of photos decide to detect: nothing
+    is detected (None) when a landmark file is ``given``, ``options.enabled`` is off, every frame
+    has landmarks, or the ``detect`` extra is not installed; a frame without landmarks is then
+    refused by the fit as before, naming the landmark options and the extra.
+
+    Parameters
+    ----------
+    frames : sequence of Frame
+    options : DetectOptions, optional
+    given : path-like, optional
+        The landmark file the caller was given (its landmarks replace the frames' own).
+
+    Returns
+    -------
+    DetectedLandmarks or None
+
+    Raises
+    ------
+    NoFaceError
+        A frame with no face, or one smaller than ``options.min_face_px`` (naming its image file).
+    """
+    o = options if options is not None else DetectOptions()
+    frames = tuple(frames)
+    if given is not None or not o.enabled or all(f.landmarks is not None for f in frames):
+        return None
+    t0 = time.perf_counter()
+    try:
+        info = detector_info()
+    except DetectorNotInstalledError:
+        return None
+    out, found = [], {}
+    for f in frames:
+        if f.landmarks is None:
+            found[f.index] = detect_face(f, o, source=image_source(f))
+            f = f.with_landmarks(found[f.index].points, "ibug68", "silhouette")
+        out.append(f)
+    return DetectedLandmarks(frames=tuple(out), found=found, info=info, seconds=time.perf_counter() - t0)
+
+
+def write_detected_landmarks(path: str | os.PathLike, frames, record: dict) -> None:
+    """``landmarks.csv`` (:func:`~.landmarks2d.write_landmarks_csv`, atomic) of the frames whose
+    index is in ``record["boxes"]`` (:meth:`DetectedLandmarks.record`), by frame number, with the
+    detector's name, versions and licence in its comment lines (:func:`landmark_comments`)."""
+    from .landmarks2d import LandmarkTrack, write_landmarks_csv
+
+    detected = [f for f in frames if f.index in record["boxes"]]
+    track = LandmarkTrack(frames=np.array([f.index for f in detected]), scheme="ibug68", source=Path(path).name,
+                          points=np.stack([np.asarray(f.landmarks) for f in detected]))
+    write_landmarks_csv(path, track, comments=landmark_comments(record))
 
 
 def detect_landmarks(rgb, *, source: str | os.PathLike = "image") -> np.ndarray:

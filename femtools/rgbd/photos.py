@@ -29,6 +29,7 @@ How the camera was obtained is kept on each frame (:attr:`ColorFrame.camera_sour
 
 from __future__ import annotations
 
+import copy
 import math
 import os
 import re
@@ -42,9 +43,10 @@ import numpy as np
 from ..errors import InputError
 from ..geometry.camera import Camera
 from .frame import Frame, FrameSequence
+from .landmarks2d import check_contour_kind, validate_landmarks
 
 __all__ = ["ColorFrame", "CameraWarning", "read_image", "read_image_folder", "is_image_folder", "is_image_file",
-           "photo_camera", "default_camera", "IMAGE_SUFFIXES", "DEFAULT_FOCAL_35MM", "FOV_RANGE_DEG"]
+           "photo_camera", "default_camera", "block_sums_u8", "IMAGE_SUFFIXES", "DEFAULT_FOCAL_35MM", "FOV_RANGE_DEG"]
 
 #: Suffixes read as photos (Pillow reads them all).
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
@@ -73,6 +75,54 @@ class CameraWarning(UserWarning):
     """A photo's EXIF focal length is nonsense: the next rule (in the end the default) is used."""
 
 
+#: block-row strips summed at a time by :func:`block_sums_u8`: 32 block rows of a 4000-wide photo
+#: keep the strip's 16-bit row sums (under 1 MB) in cache while its columns are added
+_STRIP_BLOCK_ROWS = 32
+
+
+def block_sums_u8(a: np.ndarray, k: int) -> np.ndarray:
+    """The sum of each ``k x k`` block of an 8-bit image (the remainder cropped), exact.
+
+    Parameters
+    ----------
+    a : (h, w, ...) uint8
+    k : int
+        Block size, px.
+
+    Returns
+    -------
+    (h // k, w // k, ...) uint16 (``k <= 16``: ``k * k * 255`` fits) or uint32
+        The integer sums; their mean is ``sums / (k * k)`` whatever the order of the additions.
+
+    Notes
+    -----
+    Numpy rather than Pillow's ``Image.reduce`` (in C): that rounds each mean to 8 bits, and
+    ``Image.fromarray`` of an RGB array repacks it to 4 bytes a pixel, which costs more than these
+    sums. The image is summed in strips of :data:`_STRIP_BLOCK_ROWS` block rows: the ``k`` rows of
+    each block row added into 16-bit sums, then each block's ``k`` columns, while the strip is in
+    cache; a 12 MP photo is read once, in order, with no full-size temporary.
+    """
+    a = np.asarray(a)
+    if a.dtype != np.uint8:
+        raise TypeError(f"block_sums_u8 needs uint8 pixels, got {a.dtype}")
+    k = int(k)
+    h, w = a.shape[0] // k, a.shape[1] // k
+    dt = np.uint16 if k * k * 255 <= np.iinfo(np.uint16).max else np.uint32
+    out = np.empty((h, w) + a.shape[2:], dtype=dt)
+    for r0 in range(0, h, _STRIP_BLOCK_ROWS):
+        r1 = min(h, r0 + _STRIP_BLOCK_ROWS)
+        strip = a[r0 * k:r1 * k, :w * k]
+        rows = strip[0::k].astype(dt)
+        for i in range(1, k):
+            rows += strip[i::k]
+        cols = rows.reshape(r1 - r0, w, k, *a.shape[2:])
+        o = out[r0:r1]
+        o[...] = cols[:, :, 0]
+        for j in range(1, k):  # k adds of whole arrays: a reduction over the strided axis is slower
+            o += cols[:, :, j]
+    return out
+
+
 @dataclass(frozen=True, eq=False, kw_only=True)
 class ColorFrame(Frame):
     """A :class:`~femtools.rgbd.frame.Frame` of a colour-only source (photo, video): depth all NaN.
@@ -86,17 +136,30 @@ class ColorFrame(Frame):
         The decoded 8-bit image ``rgb`` was made from (read-only), when it is ``rgb`` exactly
         (``rgb == rgb8 / 255``). What reads a large photo whole (the detector's reduced copy,
         the fit's image pyramid) reads these 1-byte pixels instead of the 8-byte ones: for a
-        12 MP photo, 36 MB instead of 288. A copy with another ``rgb`` must drop it
-        (:func:`femtools.fitting.frame_pyramid.downsample_frame` does).
+        12 MP photo, 36 MB instead of 288, through :meth:`block_sums`. A copy with another
+        ``rgb`` must drop it (:func:`femtools.fitting.frame_pyramid.downsample_frame` does).
+
+    Notes
+    -----
+    ``depth`` is one NaN broadcast to the image's size (read-only, zero strides): no 8-byte
+    array of a 12 MP photo's size, and every "has it depth" test reads one value. A depth with a
+    measurement is refused: such a frame is not colour-only.
     """
 
     #: no depth sensor: the fit does not ask for a depth term (``Frame`` has none of this)
     color_only: ClassVar[bool] = True
     camera_source: str = ""
     rgb8: np.ndarray | None = field(default=None, repr=False)
+    #: k -> the read-only block sums of ``rgb8`` (:meth:`block_sums`), shared by the frame's
+    #: copies that keep ``rgb8`` (:meth:`with_landmarks`)
+    _sums: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
+        d = np.asarray(self.depth)
+        if not (d.ndim == 2 and d.strides == (0, 0) and np.isnan(d.flat[0])) and np.isfinite(d).any():
+            raise InputError(self.source, "a colour-only frame's depth must be all NaN (no measurement)")
         super().__post_init__()
+        object.__setattr__(self, "depth", np.broadcast_to(np.float64(np.nan), self.depth.shape))
         if self.rgb8 is not None:
             u8 = np.asarray(self.rgb8)
             if u8.dtype != np.uint8 or u8.shape != self.rgb.shape:
@@ -105,6 +168,32 @@ class ColorFrame(Frame):
             u8 = u8.view()
             u8.flags.writeable = False
             object.__setattr__(self, "rgb8", u8)
+
+    def block_sums(self, k: int) -> np.ndarray | None:
+        """:func:`block_sums_u8` of ``rgb8`` (None without it), made once per ``k`` and shared: the
+        detector's search copy and the fit's finest image level, when both reduce by the same
+        ``k`` (a 1280, 1920 or 3840 px wide image at the default widths), read the pixels once."""
+        if self.rgb8 is None:
+            return None
+        k = int(k)
+        if k not in self._sums:
+            s = block_sums_u8(self.rgb8, k)
+            s.flags.writeable = False
+            self._sums[k] = s
+        return self._sums[k]
+
+    def with_landmarks(self, landmarks, scheme: str | None = None, contour: str | None = None) -> "ColorFrame":
+        """A copy carrying ``landmarks``, sharing this frame's images (already checked and
+        read-only) instead of checking and copying them again as :meth:`Frame.with_landmarks`
+        does: on a 12 MP photo that costs more than the fit."""
+        if landmarks is None:
+            return super().with_landmarks(landmarks, scheme, contour)
+        L, scheme = validate_landmarks(landmarks, scheme, source=self.source, max_missing=self.max_missing_landmarks)
+        out = copy.copy(self)
+        for name, value in (("landmarks", L), ("landmark_scheme", scheme),
+                            ("landmark_contour", check_contour_kind(contour, source=self.source))):
+            object.__setattr__(out, name, value)
+        return out
 
 
 def _fov_ok(f_px: float, width: int, height: int) -> bool:

@@ -177,39 +177,18 @@ def fit_photos_stage(build, photos, out_dir: str | os.PathLike, options: PhotosO
 
 def _detect(frames: list, options, given) -> tuple[list, dict | None]:
     """``(frames, record)``: every photo without landmarks given them by the detector, when none
-    were given, detection is on and the extra is installed (one detector for all the photos);
+    were given, detection is on and the extra is installed (:func:`femtools.rgbd.detect.detect_missing`);
     else ``(frames, None)`` and a photo without landmarks is refused by the fit as before."""
-    if given is not None or not options.enabled or all(f.landmarks is not None for f in frames):
-        return frames, None
-    import time
+    from ..rgbd.detect import detect_missing
 
-    from ..rgbd.detect import DetectorNotInstalledError, LandmarkDetector, detect_face, detector_info, frame_pixels, image_source
-
-    t0 = time.perf_counter()
-    try:
-        info = detector_info()
-        detector = LandmarkDetector(upsample=options.upsample)
-    except DetectorNotInstalledError:
-        return frames, None
-    out, boxes = [], {}
-    for f in frames:
-        if f.landmarks is None:
-            found = detect_face(frame_pixels(f), options, source=image_source(f), detector=detector)
-            f = f.with_landmarks(found.points, "ibug68")
-            boxes[f.index] = [round(float(v), 2) for v in found.box]
-        out.append(f)
-    return out, {"detected": True, **info, "file": PHOTOS_FILES["landmarks"], "scheme": "ibug68", "boxes": boxes,
-                 "seconds": round(time.perf_counter() - t0, 4)}
+    d = detect_missing(frames, options, given=given)
+    return (frames, None) if d is None else (list(d.frames), d.record(PHOTOS_FILES["landmarks"]))
 
 
 def _write_landmarks(tmp: Path, frames: list, rec: dict) -> None:
-    from ..rgbd.detect import landmark_comments
-    from ..rgbd.landmarks2d import LandmarkTrack, write_landmarks_csv
+    from ..rgbd.detect import write_detected_landmarks
 
-    detected = [f for f in frames if f.index in rec["boxes"]]
-    track = LandmarkTrack(frames=np.array([f.index for f in detected]), scheme="ibug68", source=PHOTOS_FILES["landmarks"],
-                          points=np.stack([np.asarray(f.landmarks) for f in detected]))
-    write_landmarks_csv(tmp / PHOTOS_FILES["landmarks"], track, comments=landmark_comments(rec))
+    write_detected_landmarks(tmp / PHOTOS_FILES["landmarks"], frames, rec)
 
 
 def _write_parameters(tmp: Path, r: PhotosResult) -> None:
