@@ -14,15 +14,17 @@ The photo is scikit-image's astronaut padded to 4:3 (edge pixels repeated) and r
   finest), and each scale from the frame with the reshape it replaces (the baseline);
 - ``fit``: :func:`femtools.fitting.fit.fit_frame` without its own image-pyramid time (which is
   ``downsample`` again), colour only (``use_depth`` off);
+- ``stage``: the whole ``femtools fit`` on the photo file (reading, detection on the way, mesh,
+  shaded render and report included), when ``--stage``.
+
+and prints each as a ratio 12 MP / 640. Medians of ``--repeat`` runs; the repeats alternate the
+sizes, and the median of each repeat's own ratio beyond decoding is printed too (robust to a load
+that changes during the run).
 
 Each repeat decodes the photo anew and runs detect, downsample and fit on that frame in turn, as
 the stage does: a frame makes each block reduction of its 8-bit pixels once
 (:meth:`femtools.rgbd.photos.ColorFrame.block_sums`), so a repeat on the same frame would time
 none.
-- ``stage``: the whole ``femtools fit`` on the photo file (reading, detection on the way, mesh,
-  shaded render and report included), when ``--stage``.
-
-and prints each as a ratio 12 MP / 640. Medians of ``--repeat`` runs.
 
     OPENBLAS_NUM_THREADS=1 python benchmarks/bench_large_photo.py --build out --repeat 3 --stage
 """
@@ -99,48 +101,68 @@ def median_time(fn, repeat: int) -> tuple[float, object]:
     return float(np.median(ts)), out
 
 
-def measure(b, path: Path, repeat: int, stage: bool, work: Path) -> dict:
+def run_once(b, path: Path) -> dict:
+    """One repeat on ``path``: decode, detect, downsample and fit in turn (module docstring)."""
     from femtools.fitting.fit import FitOptions, fit_frame
-    from femtools.fitting.frame_pyramid import block_factor, downsample_frame
+    from femtools.fitting.frame_pyramid import downsample_frame
     from femtools.rgbd.detect import DetectOptions, detect_missing
 
     o = FitOptions(use_depth=False)
-    ts = {k: [] for k in ("decode", "detect", "downsample", "fit")}
+    t = {}
 
     def timed(key, fn):
-        t = time.perf_counter()
+        t0 = time.perf_counter()
         out = fn()
-        ts[key].append(time.perf_counter() - t)
+        t[key] = t.get(key, 0.0) + time.perf_counter() - t0
         return out
 
+    frame = timed("decode", lambda: frame_of(path))
+    d = timed("detect", lambda: detect_missing([frame], DetectOptions()))
+    f = d.frames[0]
+    scales = sorted({s for _, s in o.schedule(b, f.color_camera.width)})
+    finest = max(scales)  # as fit_frame: the finest image from the frame, every coarser one from it
+    top = timed("downsample", lambda: downsample_frame(f, finest))
+    timed("downsample", lambda: [downsample_frame(top, s / finest) for s in scales if s < finest])
+    r = fit_frame(b, f, o)
+    t["fit"] = r.seconds - sum(lv.timings.get("pyramid", 0.0) for lv in r.levels)
+    t["beyond"] = t["detect"] + t["downsample"] + t["fit"]
+    return {"times": t, "frame": f, "scales": scales, "levels": [f"{lv.image_size[0]}x{lv.image_size[1]}" for lv in r.levels],
+            "landmark_rms_px": r.landmark_rms_px, "face_px": d.found[f.index].width}
+
+
+def measure(b, paths: dict, repeat: int, stage: bool, work: Path) -> dict:
+    """Medians per size; the repeats alternate the sizes, so that a change of the machine's load
+    falls on both."""
+    from femtools.fitting.fit import FitOptions
+    from femtools.fitting.frame_pyramid import block_factor
+
+    runs = {size: [] for size in paths}
     for _ in range(repeat):
-        frame = timed("decode", lambda: frame_of(path))
-        d = timed("detect", lambda: detect_missing([frame], DetectOptions()))
-        f = d.frames[0]
-        scales = sorted({s for _, s in o.schedule(b, f.color_camera.width)})
-        finest = max(scales)  # as fit_frame: the finest image from the frame, every coarser one from it
-        top = timed("downsample", lambda: downsample_frame(f, finest))
-        timed("downsample", lambda: [downsample_frame(top, s / finest) for s in scales if s < finest])
-        r = fit_frame(b, f, o)
-        ts["fit"].append(r.seconds - sum(lv.timings.get("pyramid", 0.0) for lv in r.levels))
-    down = np.array(ts.pop("downsample")).reshape(repeat, 2).sum(axis=1)
-    t_base, _ = median_time(lambda: [reshape_downsample(f, block_factor(s)) for s in scales if s < 1], repeat)
-    found = d.found[f.index]
-    out = {k: float(np.median(v)) for k, v in ts.items()}
-    out.update(downsample=float(np.median(down)), downsample_reshape=t_base,
-               levels=[f"{lv.image_size[0]}x{lv.image_size[1]}" for lv in r.levels],
-               landmark_rms_px=r.landmark_rms_px, face_px=found.width)
+        for size, p in paths.items():
+            runs[size].append(run_once(b, p))
+    res = {}
+    for size, rs in runs.items():
+        last = rs[-1]
+        out = {k: float(np.median([r["times"][k] for r in rs])) for k in last["times"]}
+        out["downsample_reshape"], _ = median_time(
+            lambda: [reshape_downsample(last["frame"], block_factor(s)) for s in last["scales"] if s < 1], repeat)
+        out.update({k: last[k] for k in ("levels", "landmark_rms_px", "face_px")})
+        res[size] = out
+    small, large = (runs[s] for s in SIZES)
+    res["paired"] = float(np.median([q["times"]["beyond"] / p["times"]["beyond"] for p, q in zip(small, large)]))
     if stage:
         from femtools.fitting.fit_stage import fit_stage
 
-        ts = []
+        ts = {size: [] for size in paths}
         for i in range(repeat):
-            t = time.perf_counter()
-            s = fit_stage(b, path, work / f"fit_{path.stem}_{i}", FitOptions())  # the photo, detected on the way
-            ts.append(time.perf_counter() - t)
-        out["stage"] = float(np.median(ts))
-        out["stage_steps"] = {k: v for k, v in s.seconds.items() if k != "total"}
-    return out
+            for size, p in paths.items():
+                t = time.perf_counter()
+                s = fit_stage(b, p, work / f"fit_{p.stem}_{i}", FitOptions())  # the photo, detected on the way
+                ts[size].append(time.perf_counter() - t)
+                res[size]["stage_steps"] = {k: v for k, v in s.seconds.items() if k != "total"}
+        for size in paths:
+            res[size]["stage"] = float(np.median(ts[size]))
+    return res
 
 
 def main():
@@ -154,16 +176,15 @@ def main():
     print(f"detector load (once per process): {time.perf_counter() - t:.2f} s")
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
-        paths = photos(work)
-        res = {size: measure(b, p, a.repeat, a.stage, work) for size, p in paths.items()}
+        res = measure(b, photos(work), a.repeat, a.stage, work)
     small, large = (res[s] for s in SIZES)
     keys = ["decode", "detect", "downsample", "downsample_reshape", "fit"] + (["stage"] if a.stage else [])
     print(f"{'s':<20}{'640x480':>10}{'4000x3000':>11}{'ratio':>8}")
     for k in keys:
         print(f"{k:<20}{small[k]:>10.3f}{large[k]:>11.3f}{large[k] / small[k]:>8.2f}")
-    beyond = [k for k in ("detect", "downsample", "fit")]
-    s0, s1 = sum(small[k] for k in beyond), sum(large[k] for k in beyond)
-    print(f"{'beyond decoding':<20}{s0:>10.3f}{s1:>11.3f}{s1 / s0:>8.2f}   (detect + downsample + fit)")
+    s0, s1 = small["beyond"], large["beyond"]
+    print(f"{'beyond decoding':<20}{s0:>10.3f}{s1:>11.3f}{s1 / s0:>8.2f}   (detect + downsample + fit; "
+          f"median of the repeats' own ratios {res['paired']:.2f})")
     for size in SIZES:
         r = res[size]
         print(f"{size[0]}x{size[1]}: levels {', '.join(r['levels'])}, landmark RMS {r['landmark_rms_px']:.2f} px "

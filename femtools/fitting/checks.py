@@ -25,6 +25,7 @@ import numpy as np
 
 from ..errors import InputError, OptionsError
 from ..options import check_fields, opt
+from ..rgbd.photos import has_depth
 
 __all__ = ["FitChecksOptions", "depth_scale", "fit_warnings", "UNIT_FACTORS"]
 
@@ -84,7 +85,7 @@ def depth_scale(model, semantics, frame, options: FitChecksOptions) -> tuple[dic
     """
     from .init import MIN_LANDMARKS, inner_landmarks, landmark_points_3d, pnp
 
-    if not np.isfinite(frame.depth).any():
+    if not has_depth(frame):
         return {}, []
     cam = frame.color_camera
     L = inner_landmarks(frame)

@@ -51,6 +51,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import InputError, NoDataError, OptionsError
+from ..rgbd.photos import has_depth
 from .build import FULL, FitBuild
 from .fit_options import FitOptions, _resolve, image_scale  # noqa: F401 (re-exported: fit.FitOptions, fit.image_scale)
 from .landmarks_depth import LandmarksDepthOptions, StageFit
@@ -292,7 +293,7 @@ def fit_frame(build: FitBuild, frame, options: FitOptions | None = None, *, prog
 
     # contour_mode auto resolved once, from the frame's landmark file: every stage's problem sees it
     o = _replace(o, terms=with_contour_mode(o.terms, frame))
-    if not o.use_depth and np.isfinite(frame.depth).any():
+    if not o.use_depth and has_depth(frame):
         # every stage (the photometric one too) then sees a frame without depth
         from dataclasses import replace
 
@@ -405,7 +406,7 @@ def _fit_levels(plan: _Plan, frame, o: FitOptions, state: dict, progress) -> tup
     """
     from .frame_pyramid import downsample_frame
 
-    no_depth = not np.isfinite(frame.depth).any()
+    no_depth = not has_depth(frame)
     images, out, active, dropped = {}, [], set(), []
     finest = max(plan.scales)  # every other scale is a whole reduction of it (fit_options.image_scales)
     for i, (name, level, scale) in enumerate(zip(plan.names, plan.levels, plan.scales)):
@@ -434,7 +435,7 @@ def _checks(plan: _Plan, frame, o: FitOptions, out: list, images: dict, dropped:
     last = out[-1].last
     if not np.isfinite(np.concatenate([last.R.ravel(), last.t, last.alpha, last.beta])).all():
         return {}, []
-    no_depth = not np.isfinite(frame.depth).any()
+    no_depth = not has_depth(frame)
     asked = {"depth": o.use_depth, "appearance": bool(plan.appearance),
              "photometric": bool(plan.photometric) and not no_depth}
     n = len(out)

@@ -46,7 +46,7 @@ from .frame import Frame, FrameSequence
 from .landmarks2d import check_contour_kind, validate_landmarks
 
 __all__ = ["ColorFrame", "CameraWarning", "read_image", "read_image_folder", "is_image_folder", "is_image_file",
-           "photo_camera", "default_camera", "block_sums_u8", "IMAGE_SUFFIXES", "DEFAULT_FOCAL_35MM", "FOV_RANGE_DEG"]
+           "photo_camera", "default_camera", "block_sums_u8", "has_depth", "IMAGE_SUFFIXES", "DEFAULT_FOCAL_35MM", "FOV_RANGE_DEG"]
 
 #: Suffixes read as photos (Pillow reads them all).
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
@@ -121,6 +121,16 @@ def block_sums_u8(a: np.ndarray, k: int) -> np.ndarray:
         for j in range(1, k):  # k adds of whole arrays: a reduction over the strided axis is slower
             o += cols[:, :, j]
     return out
+
+
+def has_depth(frame) -> bool:
+    """Whether ``frame`` has any depth measurement. A colour-only frame's depth (:class:`ColorFrame`:
+    one NaN broadcast, zero strides) is answered from its one value: testing a 12 MP photo's
+    pixels, as each stage of the fit asks, cost more than its image pyramid."""
+    d = np.asarray(frame.depth)
+    if d.size and not any(d.strides):
+        return bool(np.isfinite(d.flat[0]))
+    return bool(np.isfinite(d).any())
 
 
 @dataclass(frozen=True, eq=False, kw_only=True)
