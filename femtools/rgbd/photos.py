@@ -99,28 +99,30 @@ def block_sums_u8(a: np.ndarray, k: int) -> np.ndarray:
     Numpy rather than Pillow's ``Image.reduce`` (in C): that rounds each mean to 8 bits, and
     ``Image.fromarray`` of an RGB array repacks it to 4 bytes a pixel, which costs more than these
     sums. The image is summed in strips of :data:`_STRIP_BLOCK_ROWS` block rows: the ``k`` rows of
-    each block row added into 16-bit sums, then each block's ``k`` columns, while the strip is in
-    cache; a 12 MP photo is read once, in order, with no full-size temporary.
+    each block row added into 16-bit sums, then each block's ``k`` columns channel by channel,
+    while the strip is in cache; a 12 MP photo is read once, in order, with no full-size temporary.
     """
     a = np.asarray(a)
     if a.dtype != np.uint8:
         raise TypeError(f"block_sums_u8 needs uint8 pixels, got {a.dtype}")
     k = int(k)
-    h, w = a.shape[0] // k, a.shape[1] // k
+    img = a.reshape(a.shape[:2] + (-1,))  # (h, w, channels), a grey image one channel
+    h, w, c = img.shape[0] // k, img.shape[1] // k, img.shape[2]
     dt = np.uint16 if k * k * 255 <= np.iinfo(np.uint16).max else np.uint32
-    out = np.empty((h, w) + a.shape[2:], dtype=dt)
+    out = np.empty((c, h, w), dtype=dt)  # planar while summing: each add then runs along a row
     for r0 in range(0, h, _STRIP_BLOCK_ROWS):
         r1 = min(h, r0 + _STRIP_BLOCK_ROWS)
-        strip = a[r0 * k:r1 * k, :w * k]
+        strip = img[r0 * k:r1 * k, :w * k]
         rows = strip[0::k].astype(dt)
         for i in range(1, k):
             rows += strip[i::k]
-        cols = rows.reshape(r1 - r0, w, k, *a.shape[2:])
-        o = out[r0:r1]
-        o[...] = cols[:, :, 0]
-        for j in range(1, k):  # k adds of whole arrays: a reduction over the strided axis is slower
-            o += cols[:, :, j]
-    return out
+        cols = rows.reshape(r1 - r0, w, k, c)
+        for ch in range(c):  # one channel at a time: adds over the 3 interleaved channels loop 3 long
+            o = out[ch, r0:r1]
+            np.copyto(o, cols[:, :, 0, ch])
+            for j in range(1, k):
+                o += cols[:, :, j, ch]
+    return np.ascontiguousarray(out.transpose(1, 2, 0)).reshape((h, w) + a.shape[2:])
 
 
 def has_depth(frame) -> bool:
