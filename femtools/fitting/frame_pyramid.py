@@ -73,6 +73,8 @@ def _block_mean(a: np.ndarray, k: int) -> np.ndarray:
     each block's ``k`` columns.
     """
     if k <= EXACT_BLOCKS_UP_TO:
+        if a.ndim == 3:  # channel by channel: the same additions, each along a row, not 3 long
+            return np.stack([_block_mean(a[:, :, c], k) for c in range(a.shape[2])], axis=2)
         views = _offsets(a, k)
         acc = np.array(next(views), dtype=np.float64)
         for v in views:
@@ -146,7 +148,10 @@ def downsample_frame(frame, scale: float, *, edge_mm: float = 20.0):
     depth = _depth(frame.depth, k, edge_mm)
     L = None if frame.landmarks is None else (np.asarray(frame.landmarks) + 0.5) / k - 0.5
     same = cc == dc
-    # the level's rgb is no longer the 8-bit image's: a ColorFrame's rgb8 is dropped
-    extra = {"rgb8": None} if hasattr(frame, "rgb8") else {}
-    return replace(frame, rgb=rgb, depth=depth, color_camera=scale_camera(cc, k),
-                   depth_camera=scale_camera(cc, k) if same else scale_camera(dc, k), landmarks=L, **extra)
+    changes = dict(rgb=rgb, depth=depth, color_camera=scale_camera(cc, k),
+                   depth_camera=scale_camera(cc, k) if same else scale_camera(dc, k), landmarks=L)
+    if hasattr(frame, "derived"):
+        # a colour-only frame (rgbd.photos.ColorFrame): the level's images are made here from its
+        # checked ones, not checked again; its rgb is no longer the 8-bit image's (rgb8 dropped)
+        return frame.derived(rgb8=None, **changes)
+    return replace(frame, **changes)

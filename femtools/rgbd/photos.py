@@ -194,6 +194,21 @@ class ColorFrame(Frame):
             self._sums[k] = s
         return self._sums[k]
 
+    def derived(self, **changes) -> "ColorFrame":
+        """A copy with ``changes`` (field values) not checked again: for arrays femtools made from
+        this frame's checked ones (the image pyramid's levels, block means of its pixels in [0, 1]
+        by construction), where construction's checks and copies of a level cost more than the
+        level's block sums. Arrays given are made read-only; new images drop the block sums."""
+        out = copy.copy(self)
+        for name, value in changes.items():
+            if isinstance(value, np.ndarray) and value.flags.writeable:
+                value = value.view()
+                value.flags.writeable = False
+            object.__setattr__(out, name, value)
+        if {"rgb", "rgb8"} & set(changes):
+            object.__setattr__(out, "_sums", {})
+        return out
+
     def with_landmarks(self, landmarks, scheme: str | None = None, contour: str | None = None) -> "ColorFrame":
         """A copy carrying ``landmarks``, sharing this frame's images (already checked and
         read-only) instead of checking and copying them again as :meth:`Frame.with_landmarks`
