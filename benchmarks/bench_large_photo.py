@@ -131,14 +131,14 @@ def run_once(b, path: Path) -> dict:
 
 
 def measure(b, paths: dict, repeat: int, stage: bool, work: Path) -> dict:
-    """Medians per size; the repeats alternate the sizes, so that a change of the machine's load
-    falls on both."""
+    """Medians per size; the repeats alternate the sizes (and which goes first), so that a change
+    of the machine's load falls on both."""
     from femtools.fitting.fit import FitOptions
     from femtools.fitting.frame_pyramid import block_factor
 
     runs = {size: [] for size in paths}
-    for _ in range(repeat):
-        for size, p in paths.items():
+    for i in range(repeat):
+        for size, p in sorted(paths.items(), reverse=bool(i % 2)):  # each size first in every other repeat
             runs[size].append(run_once(b, p))
     res = {}
     for size, rs in runs.items():
