@@ -129,17 +129,21 @@ def test_options_are_checked():
 
 
 def test_image_levels_are_whole_reductions_of_the_finest():
-    """A 640-wide frame keeps its halvings; a 12 MP photo is fitted at 666 and 166 px (not 1000
-    and 250), every coarser level a whole reduction of the finest (read from the photo once)."""
+    """A 640-wide frame keeps its halvings; a 12 MP photo is fitted at 571 and 142 px (at most the
+    targets, so it costs no more than a 640-wide frame), every coarser level a whole reduction of the
+    finest (read from the photo once); a width a reduction would cut below 3/4 of the target stays."""
     from femtools.fitting.fit_options import image_scales
 
     assert image_scales(640, [160, 640]) == [0.25, 1.0]
     assert image_scales(1280, [160, 640]) == [0.125, 0.5]
     k = [round(1 / s) for s in image_scales(4000, [160, 640])]
-    assert k == [24, 6] and 4000 // k[1] >= 640 and 4000 // k[0] >= 160
+    assert k == [28, 7] and 480 <= 4000 // k[1] <= 640 and 120 <= 4000 // k[0] <= 160
+    assert image_scales(900, [640]) == [1.0] and image_scales(1000, [640]) == [0.5]
     for w in (512, 1000, 3024, 4032, 6000):
         ks = [round(1 / s) for s in image_scales(w, [160, 320, 640])]
-        assert all(x % ks[-1] == 0 for x in ks) and all(w // x >= min(t, w) for x, t in zip(ks, (160, 320, 640))), (w, ks)
+        assert all(x % ks[-1] == 0 for x in ks), (w, ks)
+        for x, t in zip(ks, (160, 320, 640)):
+            assert 0.75 * min(t, w) <= w // x <= max(t, w // ks[-1] if x == ks[-1] else t), (w, ks)
 
 
 def test_auto_schedule_is_every_level_coarse_to_fine(fb):

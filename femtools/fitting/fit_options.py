@@ -29,9 +29,9 @@ class FitOptions:
         ("auto",), "pyramid levels fitted in turn, coarse to fine: vertex counts (2000) or full; auto: the "
                    "coarsest level of each image size (default build: 2000 at 160x120, then 4000 at 640x480)")
     image_widths: tuple[int, ...] = opt(
-        (160, 640), "image width of each level, px: the frame reduced by the largest whole factor that keeps "
-                    "it at least this wide; a longer schedule repeats the last value, a shorter one takes the last "
-                    "values", min=16)
+        (160, 640), "image width of each level, px: the frame reduced by the smallest whole factor that makes "
+                    "it at most this wide (if that leaves 3/4 of it; else the largest that keeps it this wide); a "
+                    "longer schedule repeats the last value, a shorter one takes the last values", min=16)
     rounds: tuple[int, ...] = opt(
         (5, 2), "most stage-1 association rounds per level (the last value repeats): the first level rejects "
                 "coarsely from the rigid start; 2 are needed to test that the association is stable", min=1)
@@ -147,9 +147,25 @@ def _resolve(names, schedule) -> list[str]:
     return [alias.get(str(n).strip().lower(), None) or level_key(n) for n in names]
 
 
+#: a reduction to at most the target width is taken when it leaves at least this share of it
+AT_MOST_SHARE = 0.75
+
+
+def _factor(width: int, target: int) -> int:
+    """The whole factor for ``width`` at ``target`` (:func:`image_scale`)."""
+    width, target = int(width), int(target)
+    k = max(1, -(-width // target))  # the smallest factor that makes it at most the target
+    if width / k < AT_MOST_SHARE * target:
+        k = max(1, width // target)  # too small: the largest factor that keeps it at least the target
+    return k
+
+
 def image_scale(frame_width: int, target_width: int) -> float:
-    """``1 / k`` with ``k`` the largest whole factor that keeps ``frame_width`` at least ``target_width``."""
-    return 1.0 / max(1, int(frame_width) // int(target_width))
+    """``1 / k``: ``k`` the smallest whole factor that makes ``frame_width`` at most ``target_width``
+    when that leaves at least :data:`AT_MOST_SHARE` of it, else the largest that keeps it at least
+    ``target_width``. So a 4000-wide photo is fitted at 571 px (cost no more than a 640-wide frame's,
+    issue 19), a 1280-wide one at 640, a 900-wide one at 900 (450 would lose too much)."""
+    return 1.0 / _factor(frame_width, target_width)
 
 
 def image_scales(frame_width: int, target_widths) -> list[float]:
@@ -158,6 +174,6 @@ def image_scales(frame_width: int, target_widths) -> list[float]:
     block reduction of the finest one and a large photo is read at full size once
     (:func:`femtools.fitting.fit.fit_frame`). For a frame whose width is a power-of-two multiple
     of the targets (640x480 at 160 and 640) these are the halvings of the frame."""
-    k_min = max(1, int(frame_width) // max(int(t) for t in target_widths))
+    k_min = _factor(frame_width, max(int(t) for t in target_widths))
     base = int(frame_width) // k_min
-    return [1.0 / (k_min * max(1, base // int(t))) for t in target_widths]
+    return [1.0 / (k_min * _factor(base, t)) for t in target_widths]

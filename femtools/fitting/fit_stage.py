@@ -267,7 +267,7 @@ def _texture_record(run) -> dict:
 
 def _finest_image(f, r: FitResult):
     """The frame at the image scale of the fit's finest level: what ``shaded.png`` and the report
-    draw. A photo larger than the schedule's widths (a 12 MP one is fitted at 666 px) would
+    draw. A photo larger than the schedule's widths (a 12 MP one is fitted at 571 px) would
     otherwise be ray-cast and plotted at full resolution, costing many times the fit; a frame the
     finest level saw whole (640x480 by default) is drawn as it is."""
     from .frame_pyramid import downsample_frame
