@@ -117,6 +117,20 @@ def test_the_exif_orientation_is_applied(tmp_path):
     assert f.rgb.shape == (400, 512, 3) and f.color_camera.shape == (400, 512)
 
 
+def test_a_16_bit_grey_photo_is_read_as_its_top_8_bits(tmp_path):
+    """A 16-bit grey PNG (a scientific or IR camera's) is read, grey in all three channels; a 32-bit
+    grey image whose values do not fit 16 bits is refused naming the file."""
+    grey = _astronaut()[..., 1].astype(np.uint16) * 256 + 7  # the 8-bit values in the top byte
+    Image.fromarray(grey).save(tmp_path / "g16.png")
+    f = read_image(tmp_path / "g16.png")
+    assert f.rgb8.shape == grey.shape + (3,) and f.rgb8.dtype == np.uint8
+    np.testing.assert_array_equal(f.rgb8[..., 0], _astronaut()[..., 1])
+    np.testing.assert_array_equal(f.rgb8[..., 0], f.rgb8[..., 2])
+    Image.fromarray(np.full((8, 8), 70000, np.int32)).save(tmp_path / "g32.tif")
+    with pytest.raises(InputError, match="g32.tif: image is 32-bit grey"):
+        read_image(tmp_path / "g32.tif")
+
+
 def test_an_unreadable_image_names_the_file(tmp_path):
     p = tmp_path / "broken.png"
     p.write_bytes(b"\x89PNG\r\n\x1a\nnot really")

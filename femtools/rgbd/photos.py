@@ -327,6 +327,20 @@ def _orientation(exif) -> int:
         return 1
 
 
+#: Pillow's modes of a 16-bit grey image (a 16-bit PNG or TIFF opens as one of them)
+_GREY16 = ("I;16", "I;16B", "I;16L", "I;16N", "I")
+
+
+def _grey16_to_rgb8(path: Path, a: np.ndarray) -> np.ndarray:
+    """A 16-bit grey image as 8-bit RGB (its top 8 bits, as Pillow reduces 16-bit colour);
+    mode ``I`` is 32-bit, taken as 16-bit when its values fit."""
+    a = np.asarray(a)
+    if a.size and (a.min() < 0 or a.max() > 65535):
+        raise InputError(path, f"image is 32-bit grey with values {a.min()}..{a.max()}; expected 8-bit RGB or 16-bit grey")
+    u8 = (a.astype(np.uint32) >> 8).astype(np.uint8)
+    return np.repeat(u8[..., None], 3, axis=2)
+
+
 def _read_rgb(path: Path):
     """``(rgb (h, w, 3) float64 [0, 1], PIL image with EXIF, the 8-bit rgb)``, upright; one full-size float array."""
     from PIL import ImageOps
@@ -336,11 +350,14 @@ def _read_rgb(path: Path):
     img = _open(path)
     exif = img.getexif()
     up = ImageOps.exif_transpose(img) if _orientation(exif) != 1 else img
-    if up.mode not in ("RGB", "RGBA", "L", "LA", "P", "CMYK", "YCbCr"):
-        raise InputError(path, f"image has mode {up.mode}; expected 8-bit RGB (or grey/RGBA)")
-    if up.mode != "RGB":
-        up = up.convert("RGB")
-    u8 = np.asarray(up)
+    if up.mode in _GREY16:
+        u8 = _grey16_to_rgb8(path, np.asarray(up))
+    else:
+        if up.mode not in ("RGB", "RGBA", "L", "LA", "P", "CMYK", "YCbCr"):
+            raise InputError(path, f"image has mode {up.mode}; expected 8-bit RGB (or grey/RGBA, or 16-bit grey)")
+        if up.mode != "RGB":
+            up = up.convert("RGB")
+        u8 = np.asarray(up)
     # one float64 array straight from the 8-bit one (arr / 255 after astype would make two)
     rgb = np.divide(u8, 255.0, dtype=np.float64)
     return rgb, img, u8
