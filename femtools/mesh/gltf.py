@@ -118,7 +118,7 @@ def model_rig(model, alpha, beta=None, *, beta_reference=None) -> MorphRig:
     Parameters
     ----------
     model : BilinearModel
-        Any level (its ``core_rows``, contracted in float64).
+        Any level (its ``core``, contracted in float64).
     alpha : (K_id,) float
     beta : (K_exp,) float or None
         The default expression (a fit's ``beta``); None: the reference (zero weights).
@@ -133,13 +133,11 @@ def model_rig(model, alpha, beta=None, *, beta_reference=None) -> MorphRig:
     ref = np.asarray(model.mu_beta if beta_reference is None else beta_reference, dtype=np.float64)
     a = np.asarray(alpha, dtype=np.float64).reshape(model.id_dims)
     n, K = model.n_vertices, model.exp_dims
-    targets = np.empty((K, n, 3))
-    # C_r x2 alpha in float64, a block of vertices at a time (core_rows widens only those rows):
-    # synthesize's float32 contraction rounds to ~1e-4 mm on a head, which the file would then carry
-    step = max(1, (64 << 20) // (8 * 3 * model.id_dims * K))
-    for v0 in range(0, n, step):
-        rows = model.core_rows(np.arange(v0, min(n, v0 + step)))  # (K_id, K_exp, 3k) float64
-        targets[:, v0:v0 + step] = np.tensordot(a, rows, axes=1).reshape(K, -1, 3)
+    # C_r x2 alpha, one contraction of the whole core in float64 (einsum casts the float32 core in its
+    # small iteration buffers: no float64 copy of the core, no per-target pass): synthesize's float32
+    # contraction rounds to ~1e-4 mm on a head, which the file would then carry
+    core = np.asarray(model.core).reshape(model.id_dims, K, 3 * n)
+    targets = np.einsum("i,ijk->jk", a, core, dtype=np.float64, casting="same_kind").reshape(K, n, 3)
     base = np.tensordot(ref, targets, axes=1)
     w = np.zeros_like(ref) if beta is None else np.asarray(beta, dtype=np.float64) - ref
     return MorphRig(base=base, targets=targets, faces=model.faces, weights=w, beta_reference=ref)
