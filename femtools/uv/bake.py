@@ -106,8 +106,9 @@ class Raster:
 def rasterize(uv, F, size=1024, *, dilation_px: int = 8) -> Raster:
     """Rasterise a UV layout: per pixel centre, the triangle and barycentric weights.
 
-    Vectorised over the triangles' pixel bounding boxes (chunked to bound memory): every
-    candidate pixel centre in a triangle's box is tested with its barycentric coordinates.
+    Vectorised over the triangles' pixel bounding boxes (:func:`_box_candidates`): every candidate
+    pixel centre in a triangle's box is tested with its barycentric coordinates; a pixel two
+    triangles hold (a shared edge, an overlap) goes to the one holding it more deeply.
 
     Parameters
     ----------
@@ -124,8 +125,6 @@ def rasterize(uv, F, size=1024, *, dilation_px: int = 8) -> Raster:
     -------
     Raster
     """
-    from scipy import ndimage
-
     w, h = _size(size)
     if dilation_px < 0:
         raise InputError("dilation_px", f"must be >= 0, got {dilation_px}")
@@ -145,45 +144,8 @@ def rasterize(uv, F, size=1024, *, dilation_px: int = 8) -> Raster:
     hi = np.clip(hi, -1, [w - 1, h - 1]).astype(np.int64)
     bw = np.maximum(hi[:, 0] - lo[:, 0] + 1, 0)
     bh = np.maximum(hi[:, 1] - lo[:, 1] + 1, 0)
-    counts = np.where(np.abs(d) > 1e-18, bw * bh, 0)
-    ends = np.cumsum(counts)
-
-    pix_parts, face_parts, bary_parts, score_parts = [], [], [], []
-    start_face = 0
-    while start_face < len(F):
-        # faces [start_face, stop) hold about _CHUNK candidates (at least one face)
-        base = ends[start_face - 1] if start_face else 0
-        stop = max(int(np.searchsorted(ends, base + _CHUNK, side="right")), start_face + 1)
-        cnt = counts[start_face:stop]
-        tri = np.repeat(np.arange(start_face, stop), cnt)
-        if tri.size:
-            local = np.arange(tri.size) - np.repeat(np.cumsum(cnt) - cnt, cnt)
-            px = lo[tri, 0] + local % bw[tri]
-            py = lo[tri, 1] + local // bw[tri]
-            qx, qy = px - A[tri, 0], py - A[tri, 1]
-            lb = (qx * (C[tri, 1] - A[tri, 1]) - qy * (C[tri, 0] - A[tri, 0])) / d[tri]
-            lc = ((B[tri, 0] - A[tri, 0]) * qy - (B[tri, 1] - A[tri, 1]) * qx) / d[tri]
-            la = 1.0 - lb - lc
-            score = np.minimum(np.minimum(la, lb), lc)
-            keep = score >= -_EDGE_EPS
-            pix_parts.append(py[keep] * w + px[keep])
-            face_parts.append(tri[keep])
-            bary_parts.append(np.stack([la[keep], lb[keep], lc[keep]], 1))
-            score_parts.append(score[keep])
-        start_face = stop
-
-    if pix_parts:
-        pix = np.concatenate(pix_parts)
-        face = np.concatenate(face_parts)
-        bary = np.concatenate(bary_parts)
-        score = np.concatenate(score_parts)
-    else:
-        pix, face, bary, score = (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros(0))
-    # one owner per pixel: the triangle holding the centre most deeply (shared edges, overlaps)
-    order = np.lexsort((-score, pix))
-    pix, face, bary = pix[order], face[order], bary[order]
-    pix, first = np.unique(pix, return_index=True)
-    face, bary = face[first], bary[first]
+    bw = np.where(np.abs(d) > 1e-18, bw, 0)
+    pix, face, bary = _box_candidates(A, B, C, d, lo, bw, bh, w, h)
     bary = np.clip(bary, 0.0, None)
     bary /= bary.sum(1, keepdims=True)
 
@@ -192,6 +154,8 @@ def rasterize(uv, F, size=1024, *, dilation_px: int = 8) -> Raster:
     covered = covered.reshape(h, w)
     dilated = np.zeros(len(pix), dtype=bool)
     if dilation_px > 0 and pix.size and not covered.all():
+        from scipy import ndimage
+
         dist, (si, sj) = ndimage.distance_transform_edt(~covered, return_indices=True)
         ring = (~covered) & (dist <= dilation_px)
         src = si[ring] * w + sj[ring]
@@ -205,6 +169,61 @@ def rasterize(uv, F, size=1024, *, dilation_px: int = 8) -> Raster:
         pix, face, bary, dilated = pix[order], face[order], bary[order], dilated[order]
     return Raster(width=w, height=h, pixel=pix, face=face, corners=F[face], bary=bary, covered=covered,
                   dilated=dilated, n_vertices=len(uv))
+
+
+def _box_candidates(A, B, C, d, lo, bw, bh, w: int, h: int):
+    """``(pixel, face, bary)``, one row per covered pixel (ascending): the owner of each pixel centre.
+
+    The triangles are grouped by the shape of their pixel box, so each group's candidates are one
+    broadcast ``(g, bh, bw)`` block: no per-candidate gather of the triangle's corners, which is what
+    made a flat candidate list slow. A pixel more than one triangle holds goes to the triangle whose
+    smallest barycentric is largest (the deepest), the lowest triangle index on a tie; found by two
+    scatter reductions over the image instead of a sort of every candidate. The arithmetic per
+    candidate is the flat list's, so the owners and weights are the same.
+    """
+    hw = h * w
+    key = bw * (h + 1) + bh
+    live = np.flatnonzero((bw > 0) & (bh > 0))
+    live = live[np.argsort(key[live], kind="stable")]
+    _, starts = np.unique(key[live], return_index=True)
+    parts = []
+    for g in np.split(live, starts[1:]) if live.size else ():
+        gw, gh = int(bw[g[0]]), int(bh[g[0]])
+        step = max(1, _CHUNK // (gw * gh))
+        for s in range(0, len(g), step):
+            parts.append(_box_block(g[s:s + step], gw, gh, A, B, C, d, lo, w))
+    if not parts:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 3))
+    pix, tri, bary, score = (np.concatenate(x) for x in zip(*parts))
+    best = np.full(hw, -np.inf)
+    np.maximum.at(best, pix, score)
+    deep = np.flatnonzero(score == best[pix])
+    owner = np.full(hw, np.iinfo(np.int64).max)
+    np.minimum.at(owner, pix[deep], tri[deep])
+    win = deep[owner[pix[deep]] == tri[deep]]  # one per pixel: a triangle holds a pixel at most once
+    slot = np.full(hw, -1, dtype=np.int64)
+    slot[pix[win]] = win
+    pixel = np.flatnonzero(slot >= 0)
+    row = slot[pixel]
+    return pixel, tri[row], bary[row]
+
+
+def _box_block(g, gw: int, gh: int, A, B, C, d, lo, w: int):
+    """The candidates of triangles ``g`` whose pixel boxes are all ``gw x gh``: ``(pix, tri, bary, score)``
+    of the centres inside (within :data:`_EDGE_EPS`)."""
+    px = lo[g, 0][:, None, None] + np.arange(gw)[None, None, :]  # (g, 1, gw)
+    py = lo[g, 1][:, None, None] + np.arange(gh)[None, :, None]  # (g, gh, 1)
+    Ax, Ay = A[g, 0][:, None, None], A[g, 1][:, None, None]
+    dd = d[g][:, None, None]
+    qx, qy = px - Ax, py - Ay
+    lb = (qx * (C[g, 1][:, None, None] - Ay) - qy * (C[g, 0][:, None, None] - Ax)) / dd
+    lc = ((B[g, 0][:, None, None] - Ax) * qy - (B[g, 1][:, None, None] - Ay) * qx) / dd
+    la = 1.0 - lb - lc
+    score = np.minimum(np.minimum(la, lb), lc)
+    keep = score >= -_EDGE_EPS
+    tri = np.broadcast_to(g[:, None, None], keep.shape)[keep]
+    pix = (np.broadcast_to(py, keep.shape) * w + np.broadcast_to(px, keep.shape))[keep]
+    return pix, tri, np.stack([la[keep], lb[keep], lc[keep]], 1), score[keep]
 
 
 def bake(raster: Raster, values, *, fill: float = 0.0, dtype=np.float32, matrix=None) -> np.ndarray:
