@@ -38,7 +38,8 @@ and albedo agree gives gains near 1.
 ``C = c (D - P) + (1 - c) G`` on seen texels of blend weight ``c`` (view x silhouette, fading in
 over ``blend_texels / 4`` texels from the nearest texel not seen, where an occluder or the depth test
 cuts the seen region with no fall of the confidence), where ``G`` is the confidence-
-weighted local mean of ``D - P`` (a normalised Gaussian convolution of width ``blend_texels / 2``),
+weighted local mean of ``D - P`` (a normalised Gaussian convolution of width ``blend_texels / 2``, on
+the atlas averaged over blocks of texels: the weights are smooth at that scale),
 and outside the seen region ``G`` fading linearly to 0 over ``blend_texels`` texels. So a texel
 seen head-on holds its de-lit colour, a texel no one saw and far from the seen ones holds the PCA
 albedo exactly, and between them the difference changes smoothly: no edge where the seen region
@@ -52,6 +53,7 @@ the PCA maps' size.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -143,9 +145,20 @@ class TextureAtlas:
     def n_texels(self) -> int:
         return len(self.pixel)
 
+    @cached_property
+    def _weights(self):
+        """The texels' weights as a sparse ``(k, n)`` CSR matrix, three per row: one product per
+        :meth:`points` instead of a gather of every texel's three corners."""
+        import scipy.sparse as sp
+
+        k = self.n_texels
+        n = int(self.faces.max()) + 1 if self.faces.size else 0
+        return sp.csr_matrix((self.bary.ravel(), self.corners.ravel(), np.arange(0, 3 * k + 1, 3)), shape=(k, n))
+
     def points(self, V: np.ndarray) -> np.ndarray:
         """``(k, c)``: per-vertex values ``V (n, c)`` (positions, normals, colours) at the texels."""
-        return np.einsum("kj,kjc->kc", self.bary, np.asarray(V, np.float64)[self.corners])
+        W = self._weights  # its columns end at the last vertex a face uses: later rows weigh nothing
+        return W @ np.asarray(V, np.float64)[:W.shape[1]]
 
     def image(self, values: np.ndarray, fill=0.0, base: np.ndarray | None = None) -> np.ndarray:
         """``(h, w[, c]) float64``: texel values ``(k[, c])`` placed in the atlas over ``base`` (or ``fill``)."""
@@ -452,28 +465,83 @@ def complete_texture(atlas: TextureAtlas, delit: np.ndarray, confidence: np.ndar
         The fitted PCA albedo baked in the atlas; texels the mesh does not cover keep it.
     blend_texels : float
     """
-    from scipy import ndimage
-
     P = atlas.texels(pca)
     c = np.where(np.isfinite(delit).all(axis=1), np.clip(confidence, 0.0, 1.0), 0.0)
     D = np.where(c[:, None] > 0, np.nan_to_num(delit) - P, 0.0)
     if not (c > 0).any():
         return np.clip(np.asarray(pca, np.float64), 0.0, 1.0)
-    sigma = max(blend_texels / 2.0, 0.5)
-    num = ndimage.gaussian_filter(atlas.image(c[:, None] * D), (sigma, sigma, 0), mode="constant")
-    den = ndimage.gaussian_filter(atlas.image(c), sigma, mode="constant")
-    G = atlas.texels(np.divide(num, den[..., None], out=np.zeros_like(num), where=den[..., None] > 1e-8))
-    seen_img = atlas.image(c > 0, False).astype(bool)
-    covered = atlas.image(np.ones(atlas.n_texels), 0.0).astype(bool)
-    far = atlas.texels(ndimage.distance_transform_edt(~seen_img))
+    seen = c > 0
+    weighted = np.concatenate([c[:, None] * D, c[:, None]], axis=1)  # G's weights: the confidence before the fade
+    far, inside = _seen_distances(atlas, seen, blend_texels)
     # the seen texels' own share also fades in over blend_texels / 4 from the nearest covered texel not seen:
     # the confidence falls to 0 at a silhouette or a grazing angle, but not where the depth test, an occluder,
     # the image border or saturation cuts the seen region
-    inside = atlas.texels(ndimage.distance_transform_edt(seen_img | ~covered))
     c = c * np.clip(inside / max(blend_texels / 4.0, 1.0), 0.0, 1.0)
-    ramp = np.where(seen_img.reshape(-1)[atlas.pixel], 1.0, np.clip(1.0 - far / blend_texels, 0.0, 1.0))
-    C = c[:, None] * D + (1.0 - c[:, None]) * G * ramp[:, None]
+    ramp = np.where(seen, 1.0, np.clip(1.0 - far / blend_texels, 0.0, 1.0))
+    near = np.flatnonzero(ramp > 0)  # G counts nowhere else
+    num = _smooth_texels(atlas, weighted, max(blend_texels / 2.0, 0.5), near)
+    den = num[:, 3:]
+    G = np.divide(num[:, :3], den, out=np.zeros_like(num[:, :3]), where=den > 1e-8)
+    C = c[:, None] * D
+    C[near] += (1.0 - c[near, None]) * G * ramp[near, None]
     return np.clip(atlas.image(P + C, base=pca), 0.0, 1.0)
+
+
+def _seen_distances(atlas: TextureAtlas, seen: np.ndarray, blend_texels: float):
+    """``(far, inside)``, ``(k,)`` texels: the distance of each texel to the nearest seen one, and of each seen
+    texel to the nearest covered one not seen (exact Euclidean, texels; inf beyond the blend's reach).
+
+    Both only count within ``blend_texels`` of the seen region, so they are computed on the seen texels'
+    bounding box grown by that much: the same values, on a part of the atlas.
+    """
+    from scipy import ndimage
+
+    rows, cols = np.divmod(atlas.pixel, atlas.width)
+    pad = int(np.ceil(blend_texels)) + 2
+    r0, c0 = max(int(rows[seen].min()) - pad, 0), max(int(cols[seen].min()) - pad, 0)
+    r1, c1 = min(int(rows[seen].max()) + pad + 1, atlas.height), min(int(cols[seen].max()) + pad + 1, atlas.width)
+    box = (rows >= r0) & (rows < r1) & (cols >= c0) & (cols < c1)
+    at = (rows[box] - r0, cols[box] - c0)
+    seen_img = np.zeros((r1 - r0, c1 - c0), bool)
+    seen_img[rows[seen] - r0, cols[seen] - c0] = True
+    covered = np.zeros_like(seen_img)
+    covered[at] = True
+    far = np.full(len(seen), np.inf)
+    far[box] = ndimage.distance_transform_edt(~seen_img)[at]
+    inside = np.full(len(seen), np.inf)
+    cut = seen_img | ~covered
+    if not cut.all():  # a texel outside the box is farther than blend_texels / 4 from every seen one
+        inside[box] = ndimage.distance_transform_edt(cut)[at]
+    return far, inside
+
+
+def _smooth_texels(atlas: TextureAtlas, values: np.ndarray, sigma: float, at: np.ndarray) -> np.ndarray:
+    """``(len(at), c)``: the texel values ``(k, c)`` placed in the atlas, blurred by a Gaussian of ``sigma``
+    texels (zero outside the covered texels), read back at the texels ``at`` (indices).
+
+    The blur is smooth at the scale of ``sigma``, so it is computed on the atlas averaged over blocks of
+    ``f x f`` texels (``f ~ sigma / 3``, the Gaussian narrowed by the block's own variance) and read back
+    bilinearly: ``f^2`` times fewer pixels to filter, within a few thousandths of the full-resolution
+    blur of the feathering weights (a normalised convolution: the ratio of two such blurs).
+    """
+    from scipy import ndimage
+
+    v = np.asarray(values, np.float64)
+    f = max(1, int(sigma // 3))
+    lh, lw = -(-atlas.height // f), -(-atlas.width // f)
+    rows, cols = np.divmod(atlas.pixel, atlas.width)
+    cell = (rows // f) * lw + cols // f
+    low = np.stack([np.bincount(cell, v[:, j], minlength=lh * lw) for j in range(v.shape[1])], 1) / (f * f)
+    s = np.sqrt(max(sigma ** 2 - (f * f - 1) / 12.0, 0.25)) / f
+    low = ndimage.gaussian_filter(low.reshape(lh, lw, -1), (s, s, 0), mode="constant").reshape(lh * lw, -1)
+    # bilinear read-back at the texel centres (clamped at the border, as map_coordinates' "nearest")
+    y, x = (rows[at] + 0.5) / f - 0.5, (cols[at] + 0.5) / f - 0.5
+    y0, x0 = np.floor(y), np.floor(x)
+    fy, fx = (y - y0)[:, None], (x - x0)[:, None]
+    y0, x0 = y0.astype(np.int64), x0.astype(np.int64)
+    r0, r1 = np.clip(y0, 0, lh - 1) * lw, np.clip(y0 + 1, 0, lh - 1) * lw
+    c0, c1 = np.clip(x0, 0, lw - 1), np.clip(x0 + 1, 0, lw - 1)
+    return (1 - fy) * ((1 - fx) * low[r0 + c0] + fx * low[r0 + c1]) + fy * ((1 - fx) * low[r1 + c0] + fx * low[r1 + c1])
 
 
 def seam_step(atlas: TextureAtlas, texture: np.ndarray, seen: np.ndarray) -> dict:
