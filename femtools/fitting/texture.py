@@ -60,6 +60,7 @@ import numpy as np
 
 from ..errors import InputError, OptionsError
 from ..options import opt
+from .texture_images import bilinear, bounded_distance, laplacian, smooth_texels
 
 __all__ = ["TextureOptions", "TextureAtlas", "FrameTexture", "TEXTURE_FILES", "texture_atlas", "frame_texture",
            "channel_gain", "complete_texture", "seam_step", "pca_texture", "level_atlas", "level_atlas_check",
@@ -301,19 +302,9 @@ class FrameTexture:
         return self.confidence > 0
 
 
-def _bilinear(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
-    """``(k, c)`` bilinear samples of an ``(h, w, c)`` image at pixel positions ``uv (k, 2)`` (x, y)."""
-    from scipy import ndimage
-
-    coords = np.stack([uv[:, 1], uv[:, 0]])
-    return np.stack([ndimage.map_coordinates(image[..., c], coords, order=1, mode="nearest")
-                     for c in range(image.shape[2])], 1)
-
-
-def _edge_distance(render, edge_mm: float) -> np.ndarray:
-    """``(h, w)`` distance in pixels from each pixel to the nearest non-face pixel or depth edge."""
-    from scipy import ndimage
-
+def _edge_distance(render, edge_mm: float, radius: float) -> np.ndarray:
+    """``(h, w)`` distance in pixels from each pixel to the nearest non-face pixel or depth edge (exact up to
+    ``radius``, above it beyond)."""
     z = np.where(render.mask, render.depth, np.inf)
     edge = ~render.mask
     with np.errstate(invalid="ignore"):
@@ -327,17 +318,15 @@ def _edge_distance(render, edge_mm: float) -> np.ndarray:
     edge[:-1] |= jump_y
     if not edge.any():
         return np.full(edge.shape, np.inf)
-    return ndimage.distance_transform_edt(~edge)
+    return bounded_distance(edge, radius)
 
 
 def _sharpness(rgb: np.ndarray, mask: np.ndarray) -> float:
-    from scipy import ndimage
-
     rows, cols = np.nonzero(mask)
     if rows.size < 9:
         return 0.0
     grey = np.asarray(rgb[rows.min():rows.max() + 1, cols.min():cols.max() + 1], np.float64).mean(axis=2)
-    return float(np.var(ndimage.laplace(grey)))
+    return float(np.var(laplacian(grey)))
 
 
 def frame_texture(atlas: TextureAtlas, V: np.ndarray, R: np.ndarray, t: np.ndarray, camera, rgb: np.ndarray,
@@ -394,11 +383,13 @@ def frame_texture(atlas: TextureAtlas, V: np.ndarray, R: np.ndarray, t: np.ndarr
     # the depth test on the ray-cast depth interpolated at the texel's position: exact on a plane, where the
     # nearest pixel's depth is off by the slope times half a pixel (mm on a coarse image); a pixel without a
     # hit (NaN) fails it
-    z_cast = np.full(k, np.nan)
-    z_cast[ok] = _bilinear(np.asarray(render.depth)[..., None], uv[ok])[:, 0]
+    # (the image's colours are looked up with the depth, at the same positions: one lookup)
+    looked = np.full((k, 4), np.nan)
+    looked[ok] = bilinear(np.dstack([np.asarray(render.depth, np.float64), rgb]), uv[ok])
+    z_cast = looked[:, 0]
     with np.errstate(invalid="ignore"):
         ok &= np.abs(z_cast - P[:, 2]) <= o.depth_tolerance_mm
-    d_edge = _edge_distance(render, o.edge_mm)[r, c]
+    d_edge = _edge_distance(render, o.edge_mm, o.silhouette_px + o.feather_px)[r, c]
     ok &= d_edge >= o.silhouette_px
     if depth_map is not None and o.occlusion_mm > 0 and ok.any():
         idx = np.flatnonzero(ok)
@@ -406,8 +397,7 @@ def frame_texture(atlas: TextureAtlas, V: np.ndarray, R: np.ndarray, t: np.ndarr
     E = np.full((k, 3), np.nan)
     E[front] = atlas.points(shm.irradiance(render.vertex_normals, sh))[front] if shading == "vertex" else \
         shm.irradiance(N[front], sh)
-    lit = np.full((k, 3), np.nan)
-    lit[ok] = _bilinear(rgb, uv[ok])
+    lit = np.where(ok[:, None], looked[:, 1:], np.nan)
     with np.errstate(invalid="ignore"):
         ok &= (E.min(axis=1) > MIN_IRRADIANCE) & (lit.max(axis=1) < _SATURATED)
     lit[~ok] = np.nan
@@ -479,7 +469,7 @@ def complete_texture(atlas: TextureAtlas, delit: np.ndarray, confidence: np.ndar
     c = c * np.clip(inside / max(blend_texels / 4.0, 1.0), 0.0, 1.0)
     ramp = np.where(seen, 1.0, np.clip(1.0 - far / blend_texels, 0.0, 1.0))
     near = np.flatnonzero(ramp > 0)  # G counts nowhere else
-    num = _smooth_texels(atlas, weighted, max(blend_texels / 2.0, 0.5), near)
+    num = smooth_texels(atlas.pixel, atlas.width, atlas.height, weighted, max(blend_texels / 2.0, 0.5), near)
     den = num[:, 3:]
     G = np.divide(num[:, :3], den, out=np.zeros_like(num[:, :3]), where=den > 1e-8)
     C = c[:, None] * D
@@ -489,13 +479,12 @@ def complete_texture(atlas: TextureAtlas, delit: np.ndarray, confidence: np.ndar
 
 def _seen_distances(atlas: TextureAtlas, seen: np.ndarray, blend_texels: float):
     """``(far, inside)``, ``(k,)`` texels: the distance of each texel to the nearest seen one, and of each seen
-    texel to the nearest covered one not seen (exact Euclidean, texels; inf beyond the blend's reach).
+    texel to the nearest covered one not seen (exact Euclidean, texels, up to the blend's and the fade's
+    reach; beyond, larger: :func:`.texture_images.bounded_distance`).
 
     Both only count within ``blend_texels`` of the seen region, so they are computed on the seen texels'
     bounding box grown by that much: the same values, on a part of the atlas.
     """
-    from scipy import ndimage
-
     rows, cols = np.divmod(atlas.pixel, atlas.width)
     pad = int(np.ceil(blend_texels)) + 2
     r0, c0 = max(int(rows[seen].min()) - pad, 0), max(int(cols[seen].min()) - pad, 0)
@@ -507,41 +496,11 @@ def _seen_distances(atlas: TextureAtlas, seen: np.ndarray, blend_texels: float):
     covered = np.zeros_like(seen_img)
     covered[at] = True
     far = np.full(len(seen), np.inf)
-    far[box] = ndimage.distance_transform_edt(~seen_img)[at]
+    far[box] = bounded_distance(seen_img, blend_texels)[at]
+    # a covered texel outside the box is farther than the fade's reach from every seen one
     inside = np.full(len(seen), np.inf)
-    cut = seen_img | ~covered
-    if not cut.all():  # a texel outside the box is farther than blend_texels / 4 from every seen one
-        inside[box] = ndimage.distance_transform_edt(cut)[at]
+    inside[box] = bounded_distance(covered & ~seen_img, max(blend_texels / 4.0, 1.0))[at]
     return far, inside
-
-
-def _smooth_texels(atlas: TextureAtlas, values: np.ndarray, sigma: float, at: np.ndarray) -> np.ndarray:
-    """``(len(at), c)``: the texel values ``(k, c)`` placed in the atlas, blurred by a Gaussian of ``sigma``
-    texels (zero outside the covered texels), read back at the texels ``at`` (indices).
-
-    The blur is smooth at the scale of ``sigma``, so it is computed on the atlas averaged over blocks of
-    ``f x f`` texels (``f ~ sigma / 3``, the Gaussian narrowed by the block's own variance) and read back
-    bilinearly: ``f^2`` times fewer pixels to filter, within a few thousandths of the full-resolution
-    blur of the feathering weights (a normalised convolution: the ratio of two such blurs).
-    """
-    from scipy import ndimage
-
-    v = np.asarray(values, np.float64)
-    f = max(1, int(sigma // 3))
-    lh, lw = -(-atlas.height // f), -(-atlas.width // f)
-    rows, cols = np.divmod(atlas.pixel, atlas.width)
-    cell = (rows // f) * lw + cols // f
-    low = np.stack([np.bincount(cell, v[:, j], minlength=lh * lw) for j in range(v.shape[1])], 1) / (f * f)
-    s = np.sqrt(max(sigma ** 2 - (f * f - 1) / 12.0, 0.25)) / f
-    low = ndimage.gaussian_filter(low.reshape(lh, lw, -1), (s, s, 0), mode="constant").reshape(lh * lw, -1)
-    # bilinear read-back at the texel centres (clamped at the border, as map_coordinates' "nearest")
-    y, x = (rows[at] + 0.5) / f - 0.5, (cols[at] + 0.5) / f - 0.5
-    y0, x0 = np.floor(y), np.floor(x)
-    fy, fx = (y - y0)[:, None], (x - x0)[:, None]
-    y0, x0 = y0.astype(np.int64), x0.astype(np.int64)
-    r0, r1 = np.clip(y0, 0, lh - 1) * lw, np.clip(y0 + 1, 0, lh - 1) * lw
-    c0, c1 = np.clip(x0, 0, lw - 1), np.clip(x0 + 1, 0, lw - 1)
-    return (1 - fy) * ((1 - fx) * low[r0 + c0] + fx * low[r0 + c1]) + fy * ((1 - fx) * low[r1 + c0] + fx * low[r1 + c1])
 
 
 def seam_step(atlas: TextureAtlas, texture: np.ndarray, seen: np.ndarray) -> dict:

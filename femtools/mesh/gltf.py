@@ -339,10 +339,15 @@ class _Builder:
 
 def _node_pose(pose: Pose) -> tuple[list, list]:
     """glTF node ``(rotation xyzw, translation m)`` of a model-to-OpenCV-camera pose (module docstring)."""
-    from scipy.spatial.transform import Rotation
+    from ..geometry.rotations import matrix_rotvec
 
     D = OPENCV_TO_MODEL
-    q = Rotation.from_matrix(D @ np.asarray(pose.R, dtype=np.float64)).as_quat()  # x, y, z, w
+    # through the rotation vector (femtools' Shepperd, as scipy's): importing scipy.spatial for one
+    # rotation would cost a fit's mesh step more than everything else in this file
+    phi = matrix_rotvec(D @ np.asarray(pose.R, dtype=np.float64))
+    th = float(np.linalg.norm(phi))
+    s = 0.5 - th * th / 48.0 if th < 1e-6 else np.sin(0.5 * th) / th  # sin(th / 2) / th
+    q = [*(s * phi), np.cos(0.5 * th)]  # x, y, z, w (w >= 0: the angle is in [0, pi])
     return [float(v) for v in q], [float(v) for v in D @ np.asarray(pose.t, dtype=np.float64) * MM_TO_M]
 
 
