@@ -59,6 +59,11 @@ class FitLevel:
         Full-model vertex of each level vertex (``arange`` for the full level).
     face_region : (n,) bool
         The face proper (:func:`~femtools.fitting.landmarks_depth.face_region`).
+    atlas : ModelAtlas or None
+        The level's UV atlas, per face corner (:func:`~femtools.uv.artifacts.read_model_uv` with
+        ``atlas=True``: its charts split at their seams; a build made before the atlas gives its
+        per-vertex UVs as one chart); None without UVs. What the texture, ``fit.obj`` and ``fit.glb``
+        are laid out with: ``uv`` alone samples across charts in the triangles beside a seam.
     """
 
     name: str
@@ -68,6 +73,7 @@ class FitLevel:
     uv: np.ndarray | None
     level_to_full: np.ndarray
     face_region: np.ndarray
+    atlas: object = None
 
     @property
     def faces(self) -> np.ndarray:
@@ -161,12 +167,14 @@ def load_fit_build(directory: str | os.PathLike, *, levels=None, albedo: bool = 
     model = read_model(model_dir)
     sem = read_semantics_output(sem_dir, n_vertices=model.n_vertices)
     uv_dir = d / "uv"
-    uv = read_model_uv(uv_dir, model.n_vertices) if (uv_dir / "model_uv.npy").is_file() else None
+    atlas = read_model_uv(uv_dir, model.n_vertices, atlas=True, faces=model.faces) \
+        if (uv_dir / "model_uv.npy").is_file() else None
+    uv = None if atlas is None else np.asarray(atlas.uv[:model.n_vertices])
     alb = read_transfer(transfer_dir, n_vertices=model.n_vertices, correspondence=False).albedo if albedo else None
     full_region = face_region(model, sem)
     out = {}
     if want is None or FULL in want:
-        out[FULL] = FitLevel(FULL, model, sem, alb, uv, np.arange(model.n_vertices), full_region)
+        out[FULL] = FitLevel(FULL, model, sem, alb, uv, np.arange(model.n_vertices), full_region, atlas)
     pyramid = read_pyramid(pyr_dir)
     for target, lvl in pyramid.levels.items():
         key = str(int(target))
@@ -181,8 +189,9 @@ def load_fit_build(directory: str | os.PathLike, *, levels=None, albedo: bool = 
         if rows is not None:
             use_model_rows(lm, rows)
         l2f = np.asarray(lvl.level_map().level_to_full, dtype=np.int64)
+        la = lvl.model_uv(atlas=True) if lvl.has("uv") else None
         out[key] = FitLevel(key, lm, lvl.semantics(), lvl.transfer().albedo if albedo else None,
-                            lvl.model_uv() if lvl.has("uv") else None, l2f, full_region[l2f])
+                            None if la is None else np.asarray(la.uv[:lm.n_vertices]), l2f, full_region[l2f], la)
     if want is not None and want - set(out):
         raise InputError(d, f"has no pyramid level {', '.join(sorted(want - set(out)))}; levels: "
                             f"{', '.join([FULL, *[str(k) for k in pyramid.levels]])}")

@@ -325,7 +325,7 @@ def _write_mesh(tmp: Path, b, r: FitResult, frame, options: FitOptions | None = 
         from ..uv.artifacts import read_uv
 
         tex = albedo_textures(read_uv(b.texture_dir), r.albedo_coeffs[None])[0]
-        files = write_textured_obj(tmp / FIT_FILES["mesh"], V, full.faces, full.uv, full.faces, tex)
+        files = write_textured_obj(tmp / FIT_FILES["mesh"], V, full.faces, *_corner_uv(full), tex)
         paths.update(mesh=Path(files["obj"]).name, mtl=Path(files["mtl"]).name, texture=Path(files["png"]).name)
     elif albedo is not None:
         write_colored_ply(tmp / FIT_FILES["mesh_ply"], V, full.faces, np.clip(albedo, 0, 1))
@@ -342,6 +342,14 @@ def _write_mesh(tmp: Path, b, r: FitResult, frame, options: FitOptions | None = 
     return {k: Path(v) for k, v in paths.items()}
 
 
+def _corner_uv(level) -> tuple:
+    """``(uv (t, 2), faces_uv (m, 3))``: the level's atlas per face corner (charts split at their seams), or
+    its per-vertex UVs on the model faces for a level without one."""
+    if level.atlas is not None:
+        return level.atlas.uv, level.atlas.faces_uv
+    return level.uv, level.faces
+
+
 def _write_glb(tmp: Path, b, r: FitResult, texture_png_path) -> dict:
     """``fit.glb``: the fitted identity's rig in the model's topology (:mod:`femtools.mesh.gltf`,
     metres): exact expression morph targets, the fitted ``beta`` as the default weights (offsets
@@ -352,7 +360,8 @@ def _write_glb(tmp: Path, b, r: FitResult, texture_png_path) -> dict:
     full = b.full
     tex = texture_png_path if full.uv is not None else None
     colors = r.albedo(full.albedo) if tex is None and full.albedo is not None else None
-    write_glb(tmp / FIT_FILES["glb"], model_rig(full.model, r.alpha, r.beta), uv=full.uv if tex else None,
+    uv, faces_uv = _corner_uv(full) if tex else (None, None)
+    write_glb(tmp / FIT_FILES["glb"], model_rig(full.model, r.alpha, r.beta), uv=uv, faces_uv=faces_uv,
               texture=tex, colors=colors, pose=Pose(r.R, r.t), camera=r.camera,
               extras={"kind": "fit", "alpha": _vec(r.alpha), "beta": _vec(r.beta), "status": r.status})
     return {"glb": Path(FIT_FILES["glb"])}
@@ -376,7 +385,7 @@ def _write_texture(tmp: Path, b, r: FitResult, frame, V, o) -> dict:
     tex = fit_textures(b, full, full.model.synthesize(r.alpha, r.beta), r.R, r.t, r.sh, r.albedo_coeffs,
                        frame.color_camera, frame.rgb, o.texture, shading=o.appearance.shading, depth_map=depth)
     names = write_fit_textures(tmp, tex)
-    files = write_textured_obj(tmp / FIT_FILES["mesh"], V, full.faces, full.uv, full.faces,
+    files = write_textured_obj(tmp / FIT_FILES["mesh"], V, full.faces, *_corner_uv(full),
                                tmp / TEXTURE_FILES["texture"])
     # the writer names the image after the OBJ (fit.png, a copy): the material refers to texture.png instead
     Path(files["png"]).unlink()

@@ -123,7 +123,7 @@ class TextureAtlas:
     width, height : int
         Texture size in pixels (the uv stage's maps').
     faces : (m, 3) int64
-        The mesh's triangles (the atlas's, with per-vertex UVs).
+        The mesh's triangles (model vertices).
     pixel : (k,) int64
         Flat (row-major) index of each covered texel.
     corners : (k, 3) int64
@@ -175,44 +175,54 @@ class TextureAtlas:
         return np.asarray(img.reshape((self.height * self.width,) + img.shape[2:])[self.pixel], np.float64)
 
 
-def texture_atlas(uv: np.ndarray, faces: np.ndarray, size: tuple[int, int], region: np.ndarray | None = None
-                  ) -> TextureAtlas:
+def texture_atlas(uv: np.ndarray, faces: np.ndarray, size: tuple[int, int], region: np.ndarray | None = None,
+                  faces_uv: np.ndarray | None = None) -> TextureAtlas:
     """Rasterise the atlas of a mesh once (:func:`femtools.uv.bake.rasterize`, no dilation).
 
     Parameters
     ----------
-    uv : (n, 2) float64
-        Per-vertex texture coordinates in [0, 1]^2 (``read_model_uv`` or a level's ``model_uv()``).
+    uv : (n, 2) or (t, 2) float64
+        Texture coordinates in [0, 1]^2: per vertex (``faces_uv`` None), or the rows ``faces_uv`` index
+        (a :class:`~femtools.uv.atlas.ModelAtlas`'s ``uv``: per corner, split at the charts' seams).
     faces : (m, 3) int64
+        The mesh's triangles (model vertices).
     size : (width, height)
         Texture size in pixels (the uv stage's maps).
     region : (n,) bool, optional
         The face region's vertices (all when None).
+    faces_uv : (m, 3) int64, optional
+        Rows of ``uv`` at each face's corners (the atlas's); None: ``faces``.
 
     Returns
     -------
     TextureAtlas
+        Its ``corners`` are model vertices, whatever row of ``uv`` each texel's triangle was laid out with.
     """
     from ..uv.bake import rasterize
 
     uv = np.asarray(uv, np.float64)
     F = np.asarray(faces, np.int64)
-    reg = np.ones(len(uv), bool) if region is None else np.asarray(region, bool)
-    if reg.shape != (len(uv),):
-        raise InputError("region", f"expected ({len(uv)},) bool, got shape {reg.shape}")
-    r = rasterize(uv, F, size, dilation_px=0)
-    pixel, corners, bary = r.pixel, r.corners, r.bary
+    Fuv = F if faces_uv is None else np.asarray(faces_uv, np.int64)
+    if Fuv.shape != F.shape:
+        raise InputError("faces_uv", f"expected {F.shape} rows of the UVs, one per face corner, got {Fuv.shape}")
+    n = len(uv) if faces_uv is None else len(region) if region is not None else int(F.max(initial=-1)) + 1
+    reg = np.ones(n, bool) if region is None else np.asarray(region, bool)
+    if reg.shape != (n,) or F.size and F.max() >= n:
+        raise InputError("region", f"expected ({n},) bool, one per vertex of the faces, got shape {reg.shape}")
+    r = rasterize(uv, Fuv, size, dilation_px=0)
+    pixel, face, bary = r.pixel, r.face, r.bary
     face_tris = reg[F].all(axis=1)
-    if face_tris.any() and not face_tris.all() and _lost_texels(uv, F, face_tris, r):
+    if face_tris.any() and not face_tris.all() and _lost_texels(uv, Fuv, face_tris, r):
         # where triangles overlap in UV (a layout folded beyond the donor), the face region's own
         # triangles own the texel: the face is what the texture is for; a one-to-one atlas has no overlap
         # and this changes nothing
-        rf = rasterize(uv, F[face_tris], size, dilation_px=0)
+        rf = rasterize(uv, Fuv[face_tris], size, dilation_px=0)
         keep = ~np.isin(pixel, rf.pixel)
         order = np.argsort(np.concatenate([pixel[keep], rf.pixel]), kind="stable")
         pixel = np.concatenate([pixel[keep], rf.pixel])[order]
-        corners = np.concatenate([corners[keep], rf.corners])[order]
+        face = np.concatenate([face[keep], np.flatnonzero(face_tris)[rf.face]])[order]
         bary = np.concatenate([bary[keep], rf.bary])[order]
+    corners = F[face]
     in_region = np.einsum("kj,kj->k", bary, reg[corners].astype(np.float64)) >= 0.5
     return TextureAtlas(width=r.width, height=r.height, faces=F, pixel=pixel, corners=corners, bary=bary,
                         region=in_region)
@@ -237,7 +247,9 @@ def level_atlas_check(build, level) -> None:
 
 
 def level_atlas(build, level) -> TextureAtlas:
-    """The atlas of a build's level (its faces, its UVs, its face region), at the uv maps' size.
+    """The atlas of a build's level (its faces, its UVs, its face region), at the uv maps' size: the
+    level's :class:`~femtools.uv.atlas.ModelAtlas` (per corner, so no triangle beside a seam samples
+    across charts) where the build has one, its per-vertex UVs otherwise.
 
     Raises
     ------
@@ -246,7 +258,10 @@ def level_atlas(build, level) -> TextureAtlas:
     """
     level_atlas_check(build, level)
     h, w = _map_shape(build.texture_dir)
-    return texture_atlas(level.uv, level.faces, (w, h), level.face_region)
+    a = getattr(level, "atlas", None)
+    if a is None:
+        return texture_atlas(level.uv, level.faces, (w, h), level.face_region)
+    return texture_atlas(a.uv, level.faces, (w, h), level.face_region, faces_uv=a.faces_uv)
 
 
 def _map_shape(texture_dir) -> tuple[int, int]:
