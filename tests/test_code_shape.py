@@ -42,7 +42,6 @@ KNOWN_LONG = {
     "femtools/semantics/schema.py::from_document": 125,
     "femtools/transfer/sample.py::sample_stage": 85,
     "femtools/transfer/stage.py::transfer_stage": 83,
-    "femtools/uv/bake.py::rasterize": 102,
     "femtools/uv/qa_report.py::uv_report": 99,
     "femtools/uv/stage.py::uv_stage": 88,
 }

@@ -397,8 +397,7 @@ def frame_texture(atlas: TextureAtlas, V: np.ndarray, R: np.ndarray, t: np.ndarr
     c = np.clip(np.floor(uv[:, 0] + 0.5), 0, w - 1).astype(np.int64)
     # the depth test on the ray-cast depth interpolated at the texel's position: exact on a plane, where the
     # nearest pixel's depth is off by the slope times half a pixel (mm on a coarse image); a pixel without a
-    # hit (NaN) fails it
-    # (the image's colours are looked up with the depth, at the same positions: one lookup)
+    # hit (NaN) fails it (the image's colours are looked up with the depth: one lookup)
     looked = np.full((k, 4), np.nan)
     looked[ok] = bilinear(np.dstack([np.asarray(render.depth, np.float64), rgb]), uv[ok])
     z_cast = looked[:, 0]
