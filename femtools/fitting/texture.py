@@ -172,7 +172,8 @@ class TextureAtlas:
     def texels(self, image: np.ndarray) -> np.ndarray:
         """``(k[, c]) float64``: an atlas image's values at the covered texels."""
         img = np.asarray(image)
-        return np.asarray(img.reshape((self.height * self.width,) + img.shape[2:])[self.pixel], np.float64)
+        flat = img.reshape((self.height * self.width,) + img.shape[2:])
+        return np.asarray(np.take(flat, self.pixel, axis=0), np.float64)  # take: faster than indexing rows
 
 
 def texture_atlas(uv: np.ndarray, faces: np.ndarray, size: tuple[int, int], region: np.ndarray | None = None,

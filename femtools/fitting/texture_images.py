@@ -26,8 +26,13 @@ def bilinear(image: np.ndarray, xy: np.ndarray) -> np.ndarray:
     c0, c1 = np.clip(x0, 0, w - 1), np.clip(x0 + 1, 0, w - 1)
     r0, r1 = np.clip(y0, 0, h - 1) * w, np.clip(y0 + 1, 0, h - 1) * w
     flat = img.reshape(h * w, c)
-    top = flat[r0 + c0] + fx * (flat[r0 + c1] - flat[r0 + c0])
-    bottom = flat[r1 + c0] + fx * (flat[r1 + c1] - flat[r1 + c0])
+
+    def at(i):  # np.take of whole rows: several times faster than fancy indexing them
+        return np.take(flat, i, axis=0)
+
+    a, b = at(r0 + c0), at(r1 + c0)
+    top = a + fx * (at(r0 + c1) - a)
+    bottom = b + fx * (at(r1 + c1) - b)
     return top + fy * (bottom - top)
 
 
