@@ -374,7 +374,6 @@ def frame_texture(atlas: TextureAtlas, V: np.ndarray, R: np.ndarray, t: np.ndarr
     -------
     FrameTexture
     """
-    from ..geometry import sh as shm
     from ..geometry.camera import Pose
     from ..geometry.raycast import Renderer
 
@@ -409,15 +408,7 @@ def frame_texture(atlas: TextureAtlas, V: np.ndarray, R: np.ndarray, t: np.ndarr
     if depth_map is not None and o.occlusion_mm > 0 and ok.any():
         idx = np.flatnonzero(ok)
         ok[idx[depth_map.in_front(P[idx], o.occlusion_mm)]] = False
-    E = np.full((k, 3), np.nan)
-    E[front] = atlas.points(shm.irradiance(render.vertex_normals, sh))[front] if shading == "vertex" else \
-        shm.irradiance(N[front], sh)
-    lit = np.where(ok[:, None], looked[:, 1:], np.nan)
-    with np.errstate(invalid="ignore"):
-        ok &= (E.min(axis=1) > MIN_IRRADIANCE) & (lit.max(axis=1) < _SATURATED)
-    lit[~ok] = np.nan
-    delit = np.full((k, 3), np.nan)
-    delit[ok] = lit[ok] / E[ok]
+    E, lit, delit, ok = _delit(atlas, render, N, front, ok, looked[:, 1:], sh, shading)
     view = np.clip((cos - o.min_view_cos) / (1.0 - o.min_view_cos), 0.0, 1.0)
     sil = np.clip((d_edge - o.silhouette_px) / o.feather_px, 0.0, 1.0)
     res = np.clip(camera.fx / np.maximum(P[:, 2], 1e-9) / o.full_px_per_mm, 0.0, 1.0)
@@ -425,6 +416,25 @@ def frame_texture(atlas: TextureAtlas, V: np.ndarray, R: np.ndarray, t: np.ndarr
     n_region = max(int(atlas.region.sum()), 1)
     return FrameTexture(lit=lit, irradiance=E, delit=delit, confidence=conf, blend=np.where(ok, view * sil, 0.0),
                         sharpness=_sharpness(rgb, render.mask), coverage=float((conf[atlas.region] > 0).sum() / n_region))
+
+
+def _delit(atlas, render, N, front, ok, looked, sh, shading):
+    """``(E, lit, delit, ok)`` of :func:`frame_texture`: the fitted irradiance at the texels (NaN behind the
+    camera), the image colours ``looked`` kept where seen, lit and not saturated, and their quotient."""
+    from ..geometry import sh as shm
+
+    if shading == "vertex":
+        E = np.where(front[:, None], atlas.points(shm.irradiance(render.vertex_normals, sh)), np.nan)
+    else:
+        E = np.full((len(front), 3), np.nan)
+        E[front] = shm.irradiance(N[front], sh)
+    # whole-array passes (np.where, per-channel minima): scattering rows by a mask is the slow path
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ok = ok & (np.minimum(np.minimum(E[:, 0], E[:, 1]), E[:, 2]) > MIN_IRRADIANCE) & \
+            (np.maximum(np.maximum(looked[:, 0], looked[:, 1]), looked[:, 2]) < _SATURATED)
+        lit = np.where(ok[:, None], looked, np.nan)
+        delit = np.where(ok[:, None], lit / E, np.nan)
+    return E, lit, delit, ok
 
 
 def channel_gain(delit: np.ndarray, weight: np.ndarray, reference: np.ndarray, mask: np.ndarray | None = None
