@@ -38,7 +38,8 @@ and albedo agree gives gains near 1.
 ``C = c (D - P) + (1 - c) G`` on seen texels of blend weight ``c`` (view x silhouette, fading in
 over ``blend_texels / 4`` texels from the nearest texel not seen, where an occluder or the depth test
 cuts the seen region with no fall of the confidence), where ``G`` is the confidence-
-weighted local mean of ``D - P`` (a normalised Gaussian convolution of width ``blend_texels / 2``),
+weighted local mean of ``D - P`` (a normalised Gaussian convolution of width ``blend_texels / 2``, on
+the atlas averaged over blocks of texels: the weights are smooth at that scale),
 and outside the seen region ``G`` fading linearly to 0 over ``blend_texels`` texels. So a texel
 seen head-on holds its de-lit colour, a texel no one saw and far from the seen ones holds the PCA
 albedo exactly, and between them the difference changes smoothly: no edge where the seen region
@@ -52,12 +53,14 @@ the PCA maps' size.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
 
 from ..errors import InputError, OptionsError
 from ..options import opt
+from .texture_images import bilinear, bounded_distance, laplacian, smooth_texels
 
 __all__ = ["TextureOptions", "TextureAtlas", "FrameTexture", "TEXTURE_FILES", "texture_atlas", "frame_texture",
            "channel_gain", "complete_texture", "seam_step", "pca_texture", "level_atlas", "level_atlas_check",
@@ -120,7 +123,7 @@ class TextureAtlas:
     width, height : int
         Texture size in pixels (the uv stage's maps').
     faces : (m, 3) int64
-        The mesh's triangles (the atlas's, with per-vertex UVs).
+        The mesh's triangles (model vertices).
     pixel : (k,) int64
         Flat (row-major) index of each covered texel.
     corners : (k, 3) int64
@@ -143,9 +146,20 @@ class TextureAtlas:
     def n_texels(self) -> int:
         return len(self.pixel)
 
+    @cached_property
+    def _weights(self):
+        """The texels' weights as a sparse ``(k, n)`` CSR matrix, three per row: one product per
+        :meth:`points` instead of a gather of every texel's three corners."""
+        import scipy.sparse as sp
+
+        k = self.n_texels
+        n = int(self.faces.max()) + 1 if self.faces.size else 0
+        return sp.csr_matrix((self.bary.ravel(), self.corners.ravel(), np.arange(0, 3 * k + 1, 3)), shape=(k, n))
+
     def points(self, V: np.ndarray) -> np.ndarray:
         """``(k, c)``: per-vertex values ``V (n, c)`` (positions, normals, colours) at the texels."""
-        return np.einsum("kj,kjc->kc", self.bary, np.asarray(V, np.float64)[self.corners])
+        W = self._weights  # its columns end at the last vertex a face uses: later rows weigh nothing
+        return W @ np.asarray(V, np.float64)[:W.shape[1]]
 
     def image(self, values: np.ndarray, fill=0.0, base: np.ndarray | None = None) -> np.ndarray:
         """``(h, w[, c]) float64``: texel values ``(k[, c])`` placed in the atlas over ``base`` (or ``fill``)."""
@@ -158,47 +172,58 @@ class TextureAtlas:
     def texels(self, image: np.ndarray) -> np.ndarray:
         """``(k[, c]) float64``: an atlas image's values at the covered texels."""
         img = np.asarray(image)
-        return np.asarray(img.reshape((self.height * self.width,) + img.shape[2:])[self.pixel], np.float64)
+        flat = img.reshape((self.height * self.width,) + img.shape[2:])
+        return np.asarray(np.take(flat, self.pixel, axis=0), np.float64)  # take: faster than indexing rows
 
 
-def texture_atlas(uv: np.ndarray, faces: np.ndarray, size: tuple[int, int], region: np.ndarray | None = None
-                  ) -> TextureAtlas:
+def texture_atlas(uv: np.ndarray, faces: np.ndarray, size: tuple[int, int], region: np.ndarray | None = None,
+                  faces_uv: np.ndarray | None = None) -> TextureAtlas:
     """Rasterise the atlas of a mesh once (:func:`femtools.uv.bake.rasterize`, no dilation).
 
     Parameters
     ----------
-    uv : (n, 2) float64
-        Per-vertex texture coordinates in [0, 1]^2 (``read_model_uv`` or a level's ``model_uv()``).
+    uv : (n, 2) or (t, 2) float64
+        Texture coordinates in [0, 1]^2: per vertex (``faces_uv`` None), or the rows ``faces_uv`` index
+        (a :class:`~femtools.uv.atlas.ModelAtlas`'s ``uv``: per corner, split at the charts' seams).
     faces : (m, 3) int64
+        The mesh's triangles (model vertices).
     size : (width, height)
         Texture size in pixels (the uv stage's maps).
     region : (n,) bool, optional
         The face region's vertices (all when None).
+    faces_uv : (m, 3) int64, optional
+        Rows of ``uv`` at each face's corners (the atlas's); None: ``faces``.
 
     Returns
     -------
     TextureAtlas
+        Its ``corners`` are model vertices, whatever row of ``uv`` each texel's triangle was laid out with.
     """
     from ..uv.bake import rasterize
 
     uv = np.asarray(uv, np.float64)
     F = np.asarray(faces, np.int64)
-    reg = np.ones(len(uv), bool) if region is None else np.asarray(region, bool)
-    if reg.shape != (len(uv),):
-        raise InputError("region", f"expected ({len(uv)},) bool, got shape {reg.shape}")
-    r = rasterize(uv, F, size, dilation_px=0)
-    pixel, corners, bary = r.pixel, r.corners, r.bary
+    Fuv = F if faces_uv is None else np.asarray(faces_uv, np.int64)
+    if Fuv.shape != F.shape:
+        raise InputError("faces_uv", f"expected {F.shape} rows of the UVs, one per face corner, got {Fuv.shape}")
+    n = len(uv) if faces_uv is None else len(region) if region is not None else int(F.max(initial=-1)) + 1
+    reg = np.ones(n, bool) if region is None else np.asarray(region, bool)
+    if reg.shape != (n,) or F.size and F.max() >= n:
+        raise InputError("region", f"expected ({n},) bool, one per vertex of the faces, got shape {reg.shape}")
+    r = rasterize(uv, Fuv, size, dilation_px=0)
+    pixel, face, bary = r.pixel, r.face, r.bary
     face_tris = reg[F].all(axis=1)
-    if face_tris.any() and not face_tris.all() and _lost_texels(uv, F, face_tris, r):
+    if face_tris.any() and not face_tris.all() and _lost_texels(uv, Fuv, face_tris, r):
         # where triangles overlap in UV (a layout folded beyond the donor), the face region's own
         # triangles own the texel: the face is what the texture is for; a one-to-one atlas has no overlap
         # and this changes nothing
-        rf = rasterize(uv, F[face_tris], size, dilation_px=0)
+        rf = rasterize(uv, Fuv[face_tris], size, dilation_px=0)
         keep = ~np.isin(pixel, rf.pixel)
         order = np.argsort(np.concatenate([pixel[keep], rf.pixel]), kind="stable")
         pixel = np.concatenate([pixel[keep], rf.pixel])[order]
-        corners = np.concatenate([corners[keep], rf.corners])[order]
+        face = np.concatenate([face[keep], np.flatnonzero(face_tris)[rf.face]])[order]
         bary = np.concatenate([bary[keep], rf.bary])[order]
+    corners = F[face]
     in_region = np.einsum("kj,kj->k", bary, reg[corners].astype(np.float64)) >= 0.5
     return TextureAtlas(width=r.width, height=r.height, faces=F, pixel=pixel, corners=corners, bary=bary,
                         region=in_region)
@@ -223,7 +248,9 @@ def level_atlas_check(build, level) -> None:
 
 
 def level_atlas(build, level) -> TextureAtlas:
-    """The atlas of a build's level (its faces, its UVs, its face region), at the uv maps' size.
+    """The atlas of a build's level (its faces, its UVs, its face region), at the uv maps' size: the
+    level's :class:`~femtools.uv.atlas.ModelAtlas` (per corner, so no triangle beside a seam samples
+    across charts) where the build has one, its per-vertex UVs otherwise.
 
     Raises
     ------
@@ -232,7 +259,10 @@ def level_atlas(build, level) -> TextureAtlas:
     """
     level_atlas_check(build, level)
     h, w = _map_shape(build.texture_dir)
-    return texture_atlas(level.uv, level.faces, (w, h), level.face_region)
+    a = getattr(level, "atlas", None)
+    if a is None:
+        return texture_atlas(level.uv, level.faces, (w, h), level.face_region)
+    return texture_atlas(a.uv, level.faces, (w, h), level.face_region, faces_uv=a.faces_uv)
 
 
 def _map_shape(texture_dir) -> tuple[int, int]:
@@ -288,19 +318,9 @@ class FrameTexture:
         return self.confidence > 0
 
 
-def _bilinear(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
-    """``(k, c)`` bilinear samples of an ``(h, w, c)`` image at pixel positions ``uv (k, 2)`` (x, y)."""
-    from scipy import ndimage
-
-    coords = np.stack([uv[:, 1], uv[:, 0]])
-    return np.stack([ndimage.map_coordinates(image[..., c], coords, order=1, mode="nearest")
-                     for c in range(image.shape[2])], 1)
-
-
-def _edge_distance(render, edge_mm: float) -> np.ndarray:
-    """``(h, w)`` distance in pixels from each pixel to the nearest non-face pixel or depth edge."""
-    from scipy import ndimage
-
+def _edge_distance(render, edge_mm: float, radius: float) -> np.ndarray:
+    """``(h, w)`` distance in pixels from each pixel to the nearest non-face pixel or depth edge (exact up to
+    ``radius``, above it beyond)."""
     z = np.where(render.mask, render.depth, np.inf)
     edge = ~render.mask
     with np.errstate(invalid="ignore"):
@@ -314,17 +334,15 @@ def _edge_distance(render, edge_mm: float) -> np.ndarray:
     edge[:-1] |= jump_y
     if not edge.any():
         return np.full(edge.shape, np.inf)
-    return ndimage.distance_transform_edt(~edge)
+    return bounded_distance(edge, radius)
 
 
 def _sharpness(rgb: np.ndarray, mask: np.ndarray) -> float:
-    from scipy import ndimage
-
     rows, cols = np.nonzero(mask)
     if rows.size < 9:
         return 0.0
     grey = np.asarray(rgb[rows.min():rows.max() + 1, cols.min():cols.max() + 1], np.float64).mean(axis=2)
-    return float(np.var(ndimage.laplace(grey)))
+    return float(np.var(laplacian(grey)))
 
 
 def frame_texture(atlas: TextureAtlas, V: np.ndarray, R: np.ndarray, t: np.ndarray, camera, rgb: np.ndarray,
@@ -356,7 +374,6 @@ def frame_texture(atlas: TextureAtlas, V: np.ndarray, R: np.ndarray, t: np.ndarr
     -------
     FrameTexture
     """
-    from ..geometry import sh as shm
     from ..geometry.camera import Pose
     from ..geometry.raycast import Renderer
 
@@ -380,26 +397,18 @@ def frame_texture(atlas: TextureAtlas, V: np.ndarray, R: np.ndarray, t: np.ndarr
     c = np.clip(np.floor(uv[:, 0] + 0.5), 0, w - 1).astype(np.int64)
     # the depth test on the ray-cast depth interpolated at the texel's position: exact on a plane, where the
     # nearest pixel's depth is off by the slope times half a pixel (mm on a coarse image); a pixel without a
-    # hit (NaN) fails it
-    z_cast = np.full(k, np.nan)
-    z_cast[ok] = _bilinear(np.asarray(render.depth)[..., None], uv[ok])[:, 0]
+    # hit (NaN) fails it (the image's colours are looked up with the depth: one lookup)
+    looked = np.full((k, 4), np.nan)
+    looked[ok] = bilinear(np.dstack([np.asarray(render.depth, np.float64), rgb]), uv[ok])
+    z_cast = looked[:, 0]
     with np.errstate(invalid="ignore"):
         ok &= np.abs(z_cast - P[:, 2]) <= o.depth_tolerance_mm
-    d_edge = _edge_distance(render, o.edge_mm)[r, c]
+    d_edge = _edge_distance(render, o.edge_mm, o.silhouette_px + o.feather_px)[r, c]
     ok &= d_edge >= o.silhouette_px
     if depth_map is not None and o.occlusion_mm > 0 and ok.any():
         idx = np.flatnonzero(ok)
         ok[idx[depth_map.in_front(P[idx], o.occlusion_mm)]] = False
-    E = np.full((k, 3), np.nan)
-    E[front] = atlas.points(shm.irradiance(render.vertex_normals, sh))[front] if shading == "vertex" else \
-        shm.irradiance(N[front], sh)
-    lit = np.full((k, 3), np.nan)
-    lit[ok] = _bilinear(rgb, uv[ok])
-    with np.errstate(invalid="ignore"):
-        ok &= (E.min(axis=1) > MIN_IRRADIANCE) & (lit.max(axis=1) < _SATURATED)
-    lit[~ok] = np.nan
-    delit = np.full((k, 3), np.nan)
-    delit[ok] = lit[ok] / E[ok]
+    E, lit, delit, ok = _delit(atlas, render, N, front, ok, looked[:, 1:], sh, shading)
     view = np.clip((cos - o.min_view_cos) / (1.0 - o.min_view_cos), 0.0, 1.0)
     sil = np.clip((d_edge - o.silhouette_px) / o.feather_px, 0.0, 1.0)
     res = np.clip(camera.fx / np.maximum(P[:, 2], 1e-9) / o.full_px_per_mm, 0.0, 1.0)
@@ -407,6 +416,25 @@ def frame_texture(atlas: TextureAtlas, V: np.ndarray, R: np.ndarray, t: np.ndarr
     n_region = max(int(atlas.region.sum()), 1)
     return FrameTexture(lit=lit, irradiance=E, delit=delit, confidence=conf, blend=np.where(ok, view * sil, 0.0),
                         sharpness=_sharpness(rgb, render.mask), coverage=float((conf[atlas.region] > 0).sum() / n_region))
+
+
+def _delit(atlas, render, N, front, ok, looked, sh, shading):
+    """``(E, lit, delit, ok)`` of :func:`frame_texture`: the fitted irradiance at the texels (NaN behind the
+    camera), the image colours ``looked`` kept where seen, lit and not saturated, and their quotient."""
+    from ..geometry import sh as shm
+
+    if shading == "vertex":
+        E = np.where(front[:, None], atlas.points(shm.irradiance(render.vertex_normals, sh)), np.nan)
+    else:
+        E = np.full((len(front), 3), np.nan)
+        E[front] = shm.irradiance(N[front], sh)
+    # whole-array passes (np.where, per-channel minima): scattering rows by a mask is the slow path
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ok = ok & (np.minimum(np.minimum(E[:, 0], E[:, 1]), E[:, 2]) > MIN_IRRADIANCE) & \
+            (np.maximum(np.maximum(looked[:, 0], looked[:, 1]), looked[:, 2]) < _SATURATED)
+        lit = np.where(ok[:, None], looked, np.nan)
+        delit = np.where(ok[:, None], lit / E, np.nan)
+    return E, lit, delit, ok
 
 
 def channel_gain(delit: np.ndarray, weight: np.ndarray, reference: np.ndarray, mask: np.ndarray | None = None
@@ -452,28 +480,52 @@ def complete_texture(atlas: TextureAtlas, delit: np.ndarray, confidence: np.ndar
         The fitted PCA albedo baked in the atlas; texels the mesh does not cover keep it.
     blend_texels : float
     """
-    from scipy import ndimage
-
     P = atlas.texels(pca)
     c = np.where(np.isfinite(delit).all(axis=1), np.clip(confidence, 0.0, 1.0), 0.0)
     D = np.where(c[:, None] > 0, np.nan_to_num(delit) - P, 0.0)
     if not (c > 0).any():
         return np.clip(np.asarray(pca, np.float64), 0.0, 1.0)
-    sigma = max(blend_texels / 2.0, 0.5)
-    num = ndimage.gaussian_filter(atlas.image(c[:, None] * D), (sigma, sigma, 0), mode="constant")
-    den = ndimage.gaussian_filter(atlas.image(c), sigma, mode="constant")
-    G = atlas.texels(np.divide(num, den[..., None], out=np.zeros_like(num), where=den[..., None] > 1e-8))
-    seen_img = atlas.image(c > 0, False).astype(bool)
-    covered = atlas.image(np.ones(atlas.n_texels), 0.0).astype(bool)
-    far = atlas.texels(ndimage.distance_transform_edt(~seen_img))
+    seen = c > 0
+    weighted = np.concatenate([c[:, None] * D, c[:, None]], axis=1)  # G's weights: the confidence before the fade
+    far, inside = _seen_distances(atlas, seen, blend_texels)
     # the seen texels' own share also fades in over blend_texels / 4 from the nearest covered texel not seen:
     # the confidence falls to 0 at a silhouette or a grazing angle, but not where the depth test, an occluder,
     # the image border or saturation cuts the seen region
-    inside = atlas.texels(ndimage.distance_transform_edt(seen_img | ~covered))
     c = c * np.clip(inside / max(blend_texels / 4.0, 1.0), 0.0, 1.0)
-    ramp = np.where(seen_img.reshape(-1)[atlas.pixel], 1.0, np.clip(1.0 - far / blend_texels, 0.0, 1.0))
-    C = c[:, None] * D + (1.0 - c[:, None]) * G * ramp[:, None]
+    ramp = np.where(seen, 1.0, np.clip(1.0 - far / blend_texels, 0.0, 1.0))
+    near = np.flatnonzero(ramp > 0)  # G counts nowhere else
+    num = smooth_texels(atlas.pixel, atlas.width, atlas.height, weighted, max(blend_texels / 2.0, 0.5), near)
+    den = num[:, 3:]
+    G = np.divide(num[:, :3], den, out=np.zeros_like(num[:, :3]), where=den > 1e-8)
+    C = c[:, None] * D
+    C[near] += (1.0 - c[near, None]) * G * ramp[near, None]
     return np.clip(atlas.image(P + C, base=pca), 0.0, 1.0)
+
+
+def _seen_distances(atlas: TextureAtlas, seen: np.ndarray, blend_texels: float):
+    """``(far, inside)``, ``(k,)`` texels: the distance of each texel to the nearest seen one, and of each seen
+    texel to the nearest covered one not seen (exact Euclidean, texels, up to the blend's and the fade's
+    reach; beyond, larger: :func:`.texture_images.bounded_distance`).
+
+    Both only count within ``blend_texels`` of the seen region, so they are computed on the seen texels'
+    bounding box grown by that much: the same values, on a part of the atlas.
+    """
+    rows, cols = np.divmod(atlas.pixel, atlas.width)
+    pad = int(np.ceil(blend_texels)) + 2
+    r0, c0 = max(int(rows[seen].min()) - pad, 0), max(int(cols[seen].min()) - pad, 0)
+    r1, c1 = min(int(rows[seen].max()) + pad + 1, atlas.height), min(int(cols[seen].max()) + pad + 1, atlas.width)
+    box = (rows >= r0) & (rows < r1) & (cols >= c0) & (cols < c1)
+    at = (rows[box] - r0, cols[box] - c0)
+    seen_img = np.zeros((r1 - r0, c1 - c0), bool)
+    seen_img[rows[seen] - r0, cols[seen] - c0] = True
+    covered = np.zeros_like(seen_img)
+    covered[at] = True
+    far = np.full(len(seen), np.inf)
+    far[box] = bounded_distance(seen_img, blend_texels)[at]
+    # a covered texel outside the box is farther than the fade's reach from every seen one
+    inside = np.full(len(seen), np.inf)
+    inside[box] = bounded_distance(covered & ~seen_img, max(blend_texels / 4.0, 1.0))[at]
+    return far, inside
 
 
 def seam_step(atlas: TextureAtlas, texture: np.ndarray, seen: np.ndarray) -> dict:
