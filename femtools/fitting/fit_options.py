@@ -29,9 +29,9 @@ class FitOptions:
         ("auto",), "pyramid levels fitted in turn, coarse to fine: vertex counts (2000) or full; auto: the "
                    "coarsest level of each image size (default build: 2000 at 160x120, then 4000 at 640x480)")
     image_widths: tuple[int, ...] = opt(
-        (160, 640), "image width of each level, px: the frame reduced by the smallest whole factor that makes "
-                    "it at most this wide (if that leaves 3/4 of it; else the largest that keeps it this wide); a "
-                    "longer schedule repeats the last value, a shorter one takes the last values", min=16)
+        (160, 640), "image width of each level, px: the frame cut by the least whole factor to at most this, "
+                    "if that keeps 3/4 of it (else the most that keeps it this wide); a longer schedule repeats "
+                    "the last value, a shorter takes the last", min=16)
     rounds: tuple[int, ...] = opt(
         (5, 2), "most stage-1 association rounds per level (the last value repeats): the first level rejects "
                 "coarsely from the rigid start; 2 are needed to test that the association is stable", min=1)
