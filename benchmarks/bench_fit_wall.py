@@ -101,6 +101,9 @@ def _args():
     p.add_argument("--after", type=Path, default=HERE.parents[1], help="source tree after (default: this one)")
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--no-compile", action="store_true", help="do not byte-compile the trees first")
+    p.add_argument("--fit-arg", dest="fit_args", action="append", default=[],
+                   help="an extra femtools fit argument for every run, repeatable "
+                        "(--fit-arg=--set --fit-arg=texture_enabled=false)")
     p.add_argument("--warm-fits", type=int, default=4, help="fits per process of the in-process fit timing (0: none)")
     _blas.add_option(p)
     return p.parse_args()
@@ -119,7 +122,8 @@ def _env(tree: Path, work: Path, name: str) -> dict:
 
 def _run_once(tree: Path, env: dict, args, out: Path) -> dict:
     shutil.rmtree(out, ignore_errors=True)
-    cmd = [sys.executable, "-c", RUN, "fit", str(args.build.resolve()), str(args.frame.resolve()), str(out)]
+    cmd = [sys.executable, "-c", RUN, "fit", str(args.build.resolve()), str(args.frame.resolve()), str(out),
+           *args.fit_args]
     r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     t = time.perf_counter()
     p = subprocess.run(cmd, cwd=tree, env=env, capture_output=True, text=True)
@@ -205,7 +209,7 @@ def _floor(tree: Path, env: dict, args, work: Path) -> None:
     mods, out = work / "modules.json", work / "out_modules"
     shutil.rmtree(out, ignore_errors=True)
     subprocess.run([sys.executable, "-c", RUN_MODULES, str(mods), "fit", str(args.build.resolve()),
-                    str(args.frame.resolve()), str(out)], cwd=tree, env=env, capture_output=True, check=False)
+                    str(args.frame.resolve()), str(out), *args.fit_args], cwd=tree, env=env, capture_output=True, check=False)
     names = json.loads(mods.read_text())
     own = sum(n.split(".")[0] in ("femtools", "femtools_cli") for n in names)
     rows = {}
