@@ -42,6 +42,7 @@ import os
 import platform
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -124,6 +125,14 @@ def fit_and_texture(build, atlas, frame, options):
     return r, V, tex
 
 
+def _texture(b, atlas, f, r, V, texture_options):
+    from femtools.fitting.association import DepthMap
+    from femtools.fitting.texture_fit import fit_textures
+
+    return fit_textures(b, b.full, V, r.R, r.t, r.sh, r.albedo_coeffs, f.color_camera, f.rgb, texture_options,
+                        depth_map=DepthMap.from_frame(f), atlas=atlas)
+
+
 def fit_frame_cached(build, frame, options):
     from femtools.fitting.fit import fit_frame
 
@@ -203,6 +212,8 @@ def ict_case(a, figure: Path) -> dict:
         s = frame_scores(full, atlas, tex, out["albedo"], V, r.R, r.t, f.color_camera)
         hs = hard_seam(atlas, tex)
         s.update(_oracles(b, atlas, f, r, V, out))
+        s["delit_fit_light"] = frame_scores(full, atlas, _texture(b, atlas, f, r, V, replace(o.texture, relight=False)),
+                                            out["albedo"], V, r.R, r.t, f.color_camera)["delit"]
         s.update(frame=spec.index, yaw=spec.yaw_deg, coverage=tex.record["coverage"], gain=tex.record["gain"],
                  seam=tex.record["seam"]["boundary_step"], seam_interior=tex.record["seam"]["interior_step"],
                  seam_hard=hs["boundary_step"], seconds=r.seconds)
@@ -215,28 +226,38 @@ def ict_case(a, figure: Path) -> dict:
     for spec in sequence_specs(a.sequence):
         out = rend.render(spec, seed=1)
         r, V, tex = fit_and_texture(b, atlas, out["frame"], o)
-        fits.append((r, tex, out))
+        fits.append((r, tex, out, V))
     truth_A = fits[0][2]["albedo"]
-    coeffs = np.mean([r.albedo_coeffs for r, _, _ in fits], axis=0)
+    coeffs = np.mean([r.albedo_coeffs for r, _, _, _ in fits], axis=0)
     from femtools.fitting.texture import pca_texture
+    from femtools.fitting.texture_light import texel_sh_basis
 
-    fusion = TextureFusion(atlas, pca_texture(b, coeffs), o.texture)
-    for r, tex, out in fits:
-        fusion.add(tex.frame, out["frame"].index)
-    fused = fusion.result()
     T = atlas.points(truth_A)
     reg = atlas.region
+    # the old fusion (each frame de-lit by the fit's own light, a weighted mean): the baseline of the ratio
+    off = replace(o.texture, relight=False)
+    fusion = TextureFusion(atlas, pca_texture(b, coeffs), off)
+    for r, _, out, V in fits:
+        fusion.add(_texture(b, atlas, out["frame"], r, V, off).frame, out["frame"].index)
+    old = atlas.texels(fusion.result().texture)
+    g_old = _g(old[reg], T[reg])
+    old_share = float((np.sqrt(np.mean((g_old * old - T) ** 2, axis=1))[reg] <= TARGET).mean())
+    fusion = TextureFusion(atlas, pca_texture(b, coeffs), o.texture)
+    for r, tex, out, V in fits:
+        fusion.add(tex.frame, out["frame"].index, basis=texel_sh_basis(atlas, V, r.R, r.t, 2))
+    fused = fusion.result()
     D = atlas.texels(fused.texture)
     g = (D[reg] * T[reg]).sum(0) / (D[reg] ** 2).sum(0)
     err = np.sqrt(np.mean((g * D - T) ** 2, axis=1))
-    seq_single = [gain_rms(atlas.texels(tex.texture)[reg], T[reg]) for _, tex, _ in fits]
+    seq_single = [gain_rms(atlas.texels(tex.texture)[reg], T[reg]) for _, tex, _, _ in fits]
     seq = {"frames": len(fits), "fused_share_within": float((err[reg] <= TARGET).mean()),
+           "fused_share_within_fit_light": old_share,
            "fused_rms_region": float(np.sqrt(np.mean(err[reg] ** 2))),
            "fused_coverage": fused.record["coverage"],
            "single_completed_rms_region_median": float(np.median(seq_single)),
            "single_share_within_median": float(np.median([
                (np.sqrt(np.mean((_g(atlas.texels(tex.texture)[reg], T[reg]) * atlas.texels(tex.texture)[reg]
-                                 - T[reg]) ** 2, axis=1)) <= TARGET).mean() for _, tex, _ in fits])),
+                                 - T[reg]) ** 2, axis=1)) <= TARGET).mean() for _, tex, _, _ in fits])),
            "pca_share_within": float((np.sqrt(np.mean((_g(atlas.texels(fused.albedo_pca)[reg], T[reg])
                                                         * atlas.texels(fused.albedo_pca)[reg] - T[reg]) ** 2,
                                                        axis=1)) <= TARGET).mean()),
@@ -259,7 +280,7 @@ def _oracles(b, atlas, f, r, V, out) -> dict:
     for name, Vc, sh in (("delit_true_both", out["vertices"], out["sh"]), ("delit_true_light", Vf, out["sh"]),
                          ("delit_true_geometry", out["vertices"], r.sh)):
         tex = fit_textures(b, full, Vc, np.eye(3), np.zeros(3), sh, r.albedo_coeffs, f.color_camera, f.rgb,
-                           FitOptions().texture, depth_map=DepthMap.from_frame(f), atlas=atlas)
+                           replace(FitOptions().texture, relight=False), depth_map=DepthMap.from_frame(f), atlas=atlas)
         res[name] = frame_scores(full, atlas, tex, out["albedo"], Vf, np.eye(3), np.zeros(3), f.color_camera)["delit"]
     return res
 
@@ -313,6 +334,7 @@ def main(a) -> int:
     print(f"ICT hard-switch seam step (median): {_median(ict['singles'], 'seam_hard'):.4f}")
     print("ICT de-lit with the truth (median): " + ", ".join(
         f"{k} {_median(ict['singles'], k):.4f}" for k in ("delit_true_both", "delit_true_light", "delit_true_geometry")))
+    print(f"ICT de-lit with the fit's own light (relight off, median): {_median(ict['singles'], 'delit_fit_light'):.4f}")
     print(f"sequence: {json.dumps(ict['sequence'])}")
     (work / "results.json").write_text(json.dumps({"synth": synth, "ict": ict}, indent=1, default=float))
     print(f"total {time.perf_counter() - t0:.0f} s; results {work / 'results.json'}")

@@ -20,6 +20,7 @@ from .texture import (
     pca_texture,
     seam_step,
 )
+from .texture_light import relit_frame_texture
 
 __all__ = ["FitTextures", "fit_textures", "write_fit_textures", "coverage_warning"]
 
@@ -85,7 +86,11 @@ def fit_textures(build, level, V: np.ndarray, R, t, sh, albedo_coeffs, camera, r
     """
     atlas = atlas or level_atlas(build, level)
     pca = np.asarray(pca_texture(build, albedo_coeffs), np.float64)
-    ft = frame_texture(atlas, V, R, t, camera, rgb, sh, options, shading=shading, depth_map=depth_map)
+    if options.relight:
+        ft, _ = relit_frame_texture(atlas, V, R, t, camera, rgb, sh, pca, options, shading=shading,
+                                    depth_map=depth_map)
+    else:
+        ft = frame_texture(atlas, V, R, t, camera, rgb, sh, options, shading=shading, depth_map=depth_map)
     P = atlas.texels(pca)
     gain = channel_gain(ft.delit, ft.confidence, P, atlas.region)
     texture = complete_texture(atlas, ft.delit * gain, ft.blend, pca, options.blend_texels)

@@ -1,0 +1,106 @@
+"""The lighting re-estimated for de-lighting (issue 21, femtools.fitting.texture_light) on a frame whose
+albedo lies outside the model's span, and the fusion's alternation of the fused albedo and the lights."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from femtools.fitting.texture import TextureOptions, channel_gain, frame_texture, level_atlas, pca_texture
+from femtools.fitting.texture_light import relit_frame_texture, solve_light, texel_sh_basis
+
+OFF = TextureOptions(relight=False)
+
+
+def _off_span(V: np.ndarray, A: np.ndarray) -> np.ndarray:
+    """The PCA albedo plus smooth colour fields over the face (no PCA component holds them)."""
+    X = V - V.mean(axis=0)
+    r = np.random.default_rng(3)
+    fields = np.sin(X @ r.uniform(-1, 1, (3, 3)).T / 30.0 + r.uniform(0, 6, 3))
+    return np.clip(A + 0.08 * fields @ r.uniform(0.3, 1.0, (3, 3)), 0.02, 1.0)
+
+
+@pytest.fixture(scope="module")
+def off_span_frames(small_build, small_frames):
+    """Two frames of the small synth sequence re-rendered with an out-of-span albedo, their true
+    geometry and light, and the light the PCA albedo alone explains them by (a fit's light)."""
+    from femtools.fitting.build import load_fit_build
+    from femtools.geometry.camera import Pose
+    from femtools.geometry.raycast import Renderer
+    from femtools.rgbd.open import open_sequence
+    from femtools.rgbd.synth_frames_artifacts import read_synth_frames
+
+    b = load_fit_build(small_build)
+    seq = read_synth_frames(small_frames).sequences[0]
+    tr, frames, Vs = seq.truth(), open_sequence(seq.frames_dir), seq.vertices(mmap=False)
+    atlas = level_atlas(b, b.full)
+    coeffs = tr["albedo_coeffs"][0]
+    pca = pca_texture(b, coeffs)
+    V0 = np.asarray(Vs[0], np.float64)
+    A = _off_span(V0, b.full.albedo.synthesize(coeffs))
+    out = []
+    for i in (0, len(frames) - 1):
+        f, V = frames[i], np.asarray(Vs[i], np.float64)
+        cam = f.color_camera.scaled(4.0)  # 640 x 480: the small frames' 160 x 120 blur more than the light errs
+        I3, z3 = np.eye(3), np.zeros(3)
+        img = Renderer(cam, b.full.faces, nthreads=1).render(V, Pose(I3, z3), albedo=A,
+                                                                         coeffs=tr["sh"][i], background=0.0)
+        rgb = np.clip(np.nan_to_num(img.color), 0, 1)
+        ft = frame_texture(atlas, V, I3, z3, cam, rgb, tr["sh"][i], OFF)
+        B = texel_sh_basis(atlas, V, I3, z3, 2)
+        P = atlas.texels(pca)
+        w = ft.confidence * atlas.region
+        use = w > 0
+        sh_pca = solve_light(ft.lit[use], P[use], B[use], w[use])
+        out.append(dict(cam=cam, V=V, rgb=rgb, sh=tr["sh"][i], sh_pca=sh_pca, B=B))
+    return b, atlas, pca, atlas.points(A), out
+
+
+def _delit_rms(ft, atlas, truth, pca) -> float:
+    use = ft.seen & atlas.region
+    g = channel_gain(ft.delit, ft.confidence, truth, use)
+    return float(np.sqrt(np.mean((ft.delit[use] * g - truth[use]) ** 2)))
+
+
+def test_relit_light_de_lights_an_off_span_albedo_better(off_span_frames):
+    b, atlas, pca, truth, frames = off_span_frames
+    I3, z3 = np.eye(3), np.zeros(3)
+    for fr in frames[:1]:
+        cam, rgb, V = fr["cam"], fr["rgb"], fr["V"]
+        true = _delit_rms(frame_texture(atlas, V, I3, z3, cam, rgb, fr["sh"], OFF), atlas, truth, pca)
+        old = _delit_rms(frame_texture(atlas, V, I3, z3, cam, rgb, fr["sh_pca"], OFF), atlas, truth, pca)
+        ft, rl = relit_frame_texture(atlas, V, I3, z3, cam, rgb, fr["sh_pca"], pca, OFF)
+        new = _delit_rms(ft, atlas, truth, pca)
+        assert rl is not None and rl.rms < rl.rms_fit  # the residual explains what the PCA albedo could not
+        assert old > 2.0 * true  # the case: the PCA's light is off
+        assert new < 0.7 * old, (true, old, new)
+
+
+def test_relit_frame_texture_keeps_the_fit_light_when_too_little_is_seen(off_span_frames):
+    b, atlas, pca, truth, frames = off_span_frames
+    fr = frames[0]
+    cam = fr["cam"]
+    rgb = np.zeros_like(fr["rgb"])  # black: every texel below the saturation test passes, none lit
+    I3, z3 = np.eye(3), np.zeros(3)
+    far = fr["V"] + np.array([0.0, 0.0, 1e6])  # behind the far plane of nothing: no texel projects
+    ft, rl = relit_frame_texture(atlas, far, I3, z3, cam, rgb, fr["sh_pca"], pca, OFF)
+    assert rl is None and not ft.seen.any()
+
+
+def test_fusion_alternation_moves_the_fused_albedo_towards_the_truth(off_span_frames):
+    from femtools.tracking.texture_fuse import TextureFusion
+
+    b, atlas, pca, truth, frames = off_span_frames
+    I3, z3 = np.eye(3), np.zeros(3)
+    errs = {}
+    for relight in (False, True):
+        fusion = TextureFusion(atlas, pca, TextureOptions(relight=relight))
+        for j, fr in enumerate(frames):
+            ft = frame_texture(atlas, fr["V"], I3, z3, fr["cam"], fr["rgb"], fr["sh_pca"], OFF)
+            fusion.add(ft, j, basis=fr["B"])
+        fused = fusion.result()
+        use = np.isfinite(fused.delit).all(axis=1) & atlas.region
+        g = channel_gain(fused.delit, use.astype(float), truth, use)
+        errs[relight] = float(np.sqrt(np.mean((fused.delit[use] * g - truth[use]) ** 2)))
+        assert fused.record["relit_frames"] == (2 if relight else 0)
+    assert errs[True] < 0.9 * errs[False], errs
