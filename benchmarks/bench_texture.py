@@ -242,6 +242,13 @@ def ict_case(a, figure: Path) -> dict:
     old = atlas.texels(fusion.result().texture)
     g_old = _g(old[reg], T[reg])
     old_share = float((np.sqrt(np.mean((g_old * old - T) ** 2, axis=1))[reg] <= TARGET).mean())
+    # each frame de-lit by its own re-estimated light, a weighted mean (no alternation over the frames)
+    fusion = TextureFusion(atlas, pca_texture(b, coeffs), o.texture)
+    for r, tex, out, V in fits:
+        fusion.add(tex.frame, out["frame"].index)
+    mean = atlas.texels(fusion.result().texture)
+    g_mean = _g(mean[reg], T[reg])
+    mean_share = float((np.sqrt(np.mean((g_mean * mean - T) ** 2, axis=1))[reg] <= TARGET).mean())
     fusion = TextureFusion(atlas, pca_texture(b, coeffs), o.texture)
     for r, tex, out, V in fits:
         fusion.add(tex.frame, out["frame"].index, basis=texel_sh_basis(atlas, V, r.R, r.t, 2))
@@ -251,7 +258,7 @@ def ict_case(a, figure: Path) -> dict:
     err = np.sqrt(np.mean((g * D - T) ** 2, axis=1))
     seq_single = [gain_rms(atlas.texels(tex.texture)[reg], T[reg]) for _, tex, _, _ in fits]
     seq = {"frames": len(fits), "fused_share_within": float((err[reg] <= TARGET).mean()),
-           "fused_share_within_fit_light": old_share,
+           "fused_share_within_fit_light": old_share, "fused_share_within_no_alternation": mean_share,
            "fused_rms_region": float(np.sqrt(np.mean(err[reg] ** 2))),
            "fused_coverage": fused.record["coverage"],
            "single_completed_rms_region_median": float(np.median(seq_single)),

@@ -86,8 +86,9 @@ def fit_textures(build, level, V: np.ndarray, R, t, sh, albedo_coeffs, camera, r
     """
     atlas = atlas or level_atlas(build, level)
     pca = np.asarray(pca_texture(build, albedo_coeffs), np.float64)
+    rl = None
     if options.relight:
-        ft, _ = relit_frame_texture(atlas, V, R, t, camera, rgb, sh, pca, options, shading=shading,
+        ft, rl = relit_frame_texture(atlas, V, R, t, camera, rgb, sh, pca, options, shading=shading,
                                     depth_map=depth_map)
     else:
         ft = frame_texture(atlas, V, R, t, camera, rgb, sh, options, shading=shading, depth_map=depth_map)
@@ -99,7 +100,7 @@ def fit_textures(build, level, V: np.ndarray, R, t, sh, albedo_coeffs, camera, r
     record = {"coverage": ft.coverage, "min_coverage": options.min_coverage, "gain": gain.tolist(),
               "seen_texels": int(ft.seen.sum()), "face_region_texels": int(atlas.region.sum()),
               "size": [atlas.width, atlas.height], "seam": seam, "sharpness": ft.sharpness,
-              "warnings": list(warnings)}
+              "warnings": list(warnings), "relight": None if rl is None else rl.record()}
     return FitTextures(texture=texture, lit=atlas.image(np.nan_to_num(ft.lit)), confidence=atlas.image(ft.confidence),
                        albedo_pca=np.clip(pca, 0.0, 1.0), frame=ft, gain=gain, record=record,
                        warnings=tuple(warnings))

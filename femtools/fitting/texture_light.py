@@ -14,11 +14,13 @@ PCA cannot hold) and ``B`` the SH basis at the texel's normal (as the fit's ``ve
 the vertices' basis interpolated). It is bilinear: alternated (:func:`relight`), each half a
 linear least-squares solve (confidence-weighted):
 
-- ``s_c`` with the albedo fixed, with a prior towards a *white* light: the channels' SH vectors
-  equal up to one gain each (``WHITE_WEIGHT``; real light is near white, a tinted light differs
-  in its overall level, which the gain holds), and towards the fitted light (``FIT_WEIGHT``);
-- ``r_c`` with the light fixed, with a ridge prior (``RESIDUAL_WEIGHT``): the residual explains what
-  the light cannot (a smooth albedo) but pays for what the light could.
+- ``s_c`` with the albedo fixed; optional priors (both off by default: on the benchmark's frames,
+  BENCHMARKS.md "texture", they made the de-lit texture worse) towards a *white* light (the
+  channels' SH vectors equal up to one gain each, ``WHITE_WEIGHT``) and towards the fitted light
+  (``FIT_WEIGHT``);
+- ``r_c`` with the light fixed, with a ridge prior (``RESIDUAL_WEIGHT``, small: the residual is free
+  to take what the light cannot explain; the scale ambiguity is left to the channel gains, which put
+  the de-lit colours in the PCA albedo's scale afterwards).
 
 The lighting is a function of the normal only, the albedo of the position: where the face's
 normals vary faster than its albedo (nose, eyes, mouth) the two separate.
@@ -35,7 +37,7 @@ __all__ = ["RelitLight", "relight", "solve_light", "relit_frame_texture", "texel
 #: width of the residual albedo's Gaussian bumps over the surface, mm
 RESIDUAL_MM = 25.0
 #: ridge weight of the residual's coefficients, relative to the data's power
-RESIDUAL_WEIGHT = 1e-6
+RESIDUAL_WEIGHT = 1e-4
 #: weight of the white-light prior, relative to the data's power
 WHITE_WEIGHT = 0.0
 #: weight of the pull towards the fitted light, relative to the data's power
@@ -66,6 +68,10 @@ class RelitLight:
     rms: float
     rms_fit: float
     iterations: int
+
+    def record(self) -> dict:
+        """JSON-ready: the light, the two RMS figures, the alternations (``texture.json``'s ``relight``)."""
+        return {"sh": self.sh.tolist(), "rms": self.rms, "rms_fit": self.rms_fit, "iterations": self.iterations}
 
 
 def texel_sh_basis(atlas, V: np.ndarray, R: np.ndarray, t: np.ndarray, order: int, *, per_texel: bool = False
@@ -134,7 +140,6 @@ def relight(lit: np.ndarray, weight: np.ndarray, B: np.ndarray, P: np.ndarray, X
     L, w, Bu, Pu = lit[use], weight[use], B[use], P[use]
     F = smooth_basis(X[use], width_mm)
     s = np.array(sh0, np.float64)
-    nb = s.shape[0]
     r = np.zeros((F.shape[1], 3))
     power = float((w[:, None] * L * L).sum()) / 3.0
     rms_fit = _rms(L, Pu * (Bu @ s), w)
@@ -153,7 +158,6 @@ def relight(lit: np.ndarray, weight: np.ndarray, B: np.ndarray, P: np.ndarray, X
                              np.zeros(F.shape[1]))
     res = np.zeros(lit.shape)
     res[use] = F @ r
-    assert s.shape[0] == nb
     return RelitLight(sh=s, residual=res, rms=_rms(L, (Pu + F @ r) * (Bu @ s), w), rms_fit=rms_fit,
                       iterations=iterations)
 
