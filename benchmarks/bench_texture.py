@@ -230,7 +230,6 @@ def ict_case(a, figure: Path) -> dict:
     truth_A = fits[0][2]["albedo"]
     coeffs = np.mean([r.albedo_coeffs for r, _, _, _ in fits], axis=0)
     from femtools.fitting.texture import pca_texture
-    from femtools.fitting.texture_light import texel_sh_basis
 
     T = atlas.points(truth_A)
     reg = atlas.region
@@ -242,23 +241,17 @@ def ict_case(a, figure: Path) -> dict:
     old = atlas.texels(fusion.result().texture)
     g_old = _g(old[reg], T[reg])
     old_share = float((np.sqrt(np.mean((g_old * old - T) ** 2, axis=1))[reg] <= TARGET).mean())
-    # each frame de-lit by its own re-estimated light, a weighted mean (no alternation over the frames)
+    # each frame de-lit by its own re-estimated light (fit_textures), as TrackTexture fuses them
     fusion = TextureFusion(atlas, pca_texture(b, coeffs), o.texture)
     for r, tex, out, V in fits:
         fusion.add(tex.frame, out["frame"].index)
-    mean = atlas.texels(fusion.result().texture)
-    g_mean = _g(mean[reg], T[reg])
-    mean_share = float((np.sqrt(np.mean((g_mean * mean - T) ** 2, axis=1))[reg] <= TARGET).mean())
-    fusion = TextureFusion(atlas, pca_texture(b, coeffs), o.texture)
-    for r, tex, out, V in fits:
-        fusion.add(tex.frame, out["frame"].index, basis=texel_sh_basis(atlas, V, r.R, r.t, 2))
     fused = fusion.result()
     D = atlas.texels(fused.texture)
     g = (D[reg] * T[reg]).sum(0) / (D[reg] ** 2).sum(0)
     err = np.sqrt(np.mean((g * D - T) ** 2, axis=1))
     seq_single = [gain_rms(atlas.texels(tex.texture)[reg], T[reg]) for _, tex, _, _ in fits]
     seq = {"frames": len(fits), "fused_share_within": float((err[reg] <= TARGET).mean()),
-           "fused_share_within_fit_light": old_share, "fused_share_within_no_alternation": mean_share,
+           "fused_share_within_fit_light": old_share,
            "fused_rms_region": float(np.sqrt(np.mean(err[reg] ** 2))),
            "fused_coverage": fused.record["coverage"],
            "single_completed_rms_region_median": float(np.median(seq_single)),

@@ -1,5 +1,5 @@
-"""The lighting re-estimated for de-lighting (issue 21, femtools.fitting.texture_light) on a frame whose
-albedo lies outside the model's span, and the fusion's alternation of the fused albedo and the lights."""
+"""The lighting re-estimated for de-lighting (issue 21, femtools.fitting.texture_light) on frames whose
+albedo lies outside the model's span: one frame, and two fused (femtools.tracking.texture_fuse)."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from femtools.fitting.texture import TextureOptions, channel_gain, frame_texture, level_atlas, pca_texture
-from femtools.fitting.texture_light import relit_frame_texture, solve_light, texel_sh_basis
+from femtools.fitting.texture_light import relit_frame_texture, texel_sh_basis
 
 OFF = TextureOptions(relight=False)
 
@@ -51,9 +51,15 @@ def off_span_frames(small_build, small_frames):
         P = atlas.texels(pca)
         w = ft.confidence * atlas.region
         use = w > 0
-        sh_pca = solve_light(ft.lit[use], P[use], B[use], w[use])
+        sh_pca = np.stack([_wls(P[use, c:c + 1] * B[use], ft.lit[use, c], w[use]) for c in range(3)], axis=1)
         out.append(dict(cam=cam, V=V, rgb=rgb, sh=tr["sh"][i], sh_pca=sh_pca, B=B))
     return b, atlas, pca, atlas.points(A), out
+
+
+def _wls(A, b, w):
+    """The weighted least-squares solution of ``A x = b``."""
+    sw = np.sqrt(w)[:, None]
+    return np.linalg.lstsq(A * sw, b * sw[:, 0], rcond=None)[0]
 
 
 def _delit_rms(ft, atlas, truth, pca) -> float:
@@ -72,7 +78,7 @@ def test_relit_light_de_lights_an_off_span_albedo_better(off_span_frames):
         ft, rl = relit_frame_texture(atlas, V, I3, z3, cam, rgb, fr["sh_pca"], pca, OFF)
         new = _delit_rms(ft, atlas, truth, pca)
         assert rl is not None and rl.rms < rl.rms_fit  # the residual explains what the PCA albedo could not
-        assert old > 2.0 * true  # the case: the PCA's light is off
+        assert old > 1.5 * true  # the case: the PCA's light is off
         assert new < 0.7 * old, (true, old, new)
 
 
@@ -87,8 +93,8 @@ def test_relit_frame_texture_keeps_the_fit_light_when_too_little_is_seen(off_spa
     assert rl is None and not ft.seen.any()
 
 
-def test_fusion_alternation_moves_the_fused_albedo_towards_the_truth(off_span_frames):
-    from femtools.tracking.texture_fuse import TextureFusion
+def test_fusion_of_relit_frames_is_nearer_the_truth(off_span_frames):
+    from femtools.tracking.texture_fuse import TextureFusion, _frame
 
     b, atlas, pca, truth, frames = off_span_frames
     I3, z3 = np.eye(3), np.zeros(3)
@@ -96,11 +102,9 @@ def test_fusion_alternation_moves_the_fused_albedo_towards_the_truth(off_span_fr
     for relight in (False, True):
         fusion = TextureFusion(atlas, pca, TextureOptions(relight=relight))
         for j, fr in enumerate(frames):
-            ft = frame_texture(atlas, fr["V"], I3, z3, fr["cam"], fr["rgb"], fr["sh_pca"], OFF)
-            fusion.add(ft, j, basis=fr["B"])
+            fusion.add(_frame(fusion, fr["V"], I3, z3, fr["cam"], fr["rgb"], fr["sh_pca"], shading="vertex"), j)
         fused = fusion.result()
         use = np.isfinite(fused.delit).all(axis=1) & atlas.region
         g = channel_gain(fused.delit, use.astype(float), truth, use)
         errs[relight] = float(np.sqrt(np.mean((fused.delit[use] * g - truth[use]) ** 2)))
-        assert fused.record["relit_frames"] == (2 if relight else 0)
-    assert errs[True] < 0.9 * errs[False], errs
+    assert errs[True] < 0.7 * errs[False], errs

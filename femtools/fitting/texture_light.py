@@ -32,7 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["RelitLight", "relight", "solve_light", "relit_frame_texture", "texel_sh_basis", "smooth_basis"]
+__all__ = ["RelitLight", "relight", "relit_frame_texture", "texel_sh_basis", "smooth_basis"]
 
 #: width of the residual albedo's Gaussian bumps over the surface, mm
 RESIDUAL_MM = 25.0
@@ -206,11 +206,3 @@ def relit_frame_texture(atlas, V: np.ndarray, R: np.ndarray, t: np.ndarray, came
                    blend=np.where(ok, ft.blend, 0.0),
                    coverage=float((ok & atlas.region).sum() / n_region)), rl
 
-
-def solve_light(lit: np.ndarray, albedo: np.ndarray, B: np.ndarray, weight: np.ndarray) -> np.ndarray:
-    """``(nb, 3)``: the SH lighting of ``lit = albedo * (B s)`` per channel, weighted least squares, the
-    albedo ``(k, 3)`` fixed (a fused albedo shared by the frames: :mod:`femtools.tracking.texture_fuse`)."""
-    L, A, Bf, w = (np.asarray(x, np.float64) for x in (lit, albedo, B, weight))
-    power = float((w[:, None] * L * L).sum()) / 3.0
-    return np.stack([_solve(A[:, c:c + 1] * Bf, L[:, c], w, 1e-9 * power, np.zeros(Bf.shape[1]))
-                     for c in range(3)], axis=1)

@@ -8,15 +8,11 @@ frames of those de-lit colours, with weights
     confidence (view angle, distance to the silhouette, resolution) x frame sharpness
 
 (the frame's Laplacian variance over the face, relative to the first fused frame's: a blurred
-frame weighs less). With ``relight`` (:class:`~femtools.fitting.texture.TextureOptions`), the frames
-added with their SH basis at the texels (:meth:`TextureFusion.add`) then alternate with the fused
-albedo ``D``, which is the same for every frame: each frame's light is solved again against ``D``
-(:func:`femtools.fitting.texture_light.solve_light`, weighted least squares over the texels it saw),
-and ``D`` is the weighted mean of the frames' colours divided by their new irradiance, held at the
-PCA albedo's scale by one gain per channel (``FUSE_ITERATIONS`` times). A light that took up part of
-the albedo in one frame disagrees with the others there (the head turns under a light fixed to the
-camera), so the shared albedo pulls it back. The fused texture is then completed by the shared PCA
-albedo as one frame's is (:func:`~femtools.fitting.texture.complete_texture`, with each texel's best blend weight, view x
+frame weighs less). With ``relight`` (:class:`~femtools.fitting.texture.TextureOptions`) each frame is
+de-lit by its light re-estimated on its own seen texels
+(:func:`femtools.fitting.texture_light.relit_frame_texture`) instead of its fitted one. The fused
+texture is then completed by the shared PCA albedo as one frame's is
+(:func:`~femtools.fitting.texture.complete_texture`, with each texel's best blend weight, view x
 silhouette, over the frames).
 
 Files written beside the stage's own (:data:`FUSED_FILES`): ``texture.png`` (fused, de-lit and
@@ -33,7 +29,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..fitting.texture import (
-    MIN_IRRADIANCE,
     TextureAtlas,
     TextureOptions,
     channel_gain,
@@ -45,10 +40,7 @@ from ..fitting.texture import (
     seam_step,
 )
 from ..fitting.texture_fit import coverage_warning
-from ..fitting.texture_light import relit_frame_texture, texel_sh_basis
-
-#: alternations of the fused albedo and the frames' lights (:meth:`TextureFusion.result`)
-FUSE_ITERATIONS = 10
+from ..fitting.texture_light import relit_frame_texture
 
 __all__ = ["FUSED_FILES", "TextureFusion", "FusedTexture", "TrackTexture", "photos_texture", "write_fused"]
 
@@ -105,23 +97,15 @@ class TextureFusion:
         self._C, self._N = np.zeros(k), np.zeros(k, np.int64)
         self._sharp0 = None
         self.frames: list[dict] = []
-        self._frames: list[tuple] = []  # per frame with a basis: texels, lit, weights, SH basis, blend
 
-    def add(self, ft, frame: int, basis: np.ndarray | None = None) -> dict:
-        """Fuse one :class:`~femtools.fitting.texture.FrameTexture`; returns its record.
-
-        ``basis`` (``(k, nb)``, :func:`~femtools.fitting.texture_light.texel_sh_basis` of the frame's
-        posed mesh): the frame takes part in the lights' alternation of :meth:`result` (module docstring)."""
+    def add(self, ft, frame: int) -> dict:
+        """Fuse one :class:`~femtools.fitting.texture.FrameTexture`; returns its record."""
         gain = channel_gain(ft.delit, ft.confidence, self._P, self.atlas.region)
         if self._sharp0 is None and ft.sharpness > 0:
             self._sharp0 = ft.sharpness
         rel = float(np.clip(ft.sharpness / self._sharp0, 0.1, 10.0)) if self._sharp0 else 1.0
         seen = ft.seen
         w = ft.confidence[seen] * rel
-        if basis is not None:
-            idx = np.flatnonzero(seen)
-            self._frames.append((idx, ft.lit[idx].astype(np.float32), w, np.asarray(basis)[idx].astype(np.float32),
-                                 ft.blend[idx]))
         self._S[seen] += w[:, None] * ft.delit[seen] * gain
         self._W[seen] += w
         self._C = np.maximum(self._C, ft.blend)
@@ -135,9 +119,6 @@ class TextureFusion:
         seen = self._W > 0
         D = np.full(self._S.shape, np.nan)
         D[seen] = self._S[seen] / self._W[seen, None]
-        lights = None
-        if self.options.relight and len(self._frames) >= 2:
-            D, lights = self._alternate(D)
         texture = complete_texture(self.atlas, D, self._C, self.pca, self.options.blend_texels)
         n_region = max(int(self.atlas.region.sum()), 1)
         coverage = float(seen[self.atlas.region].sum() / n_region)
@@ -145,35 +126,9 @@ class TextureFusion:
         record = {"frames": self.frames, "n_frames": len(self.frames), "coverage": coverage,
                   "min_coverage": self.options.min_coverage, "face_region_texels": n_region,
                   "size": [self.atlas.width, self.atlas.height], "seam": seam_step(self.atlas, texture, seen),
-                  "warnings": warnings, "relit_frames": 0 if lights is None else len(self._frames)}
+                  "warnings": warnings}
         return FusedTexture(texture=texture, delit=D, confidence=self._C.copy(), count=self._N.copy(),
                             albedo_pca=np.clip(self.pca, 0.0, 1.0), record=record, warnings=tuple(warnings))
-
-
-    def _alternate(self, D: np.ndarray, iterations: int = FUSE_ITERATIONS):
-        """The fused albedo and the frames' lights alternated (module docstring): ``(D, lights)``."""
-        from ..fitting.texture_light import solve_light
-
-        lights = [None] * len(self._frames)
-        for _ in range(iterations):
-            S, W = np.zeros(D.shape), np.zeros(len(D))
-            for j, (idx, L, w, B, _) in enumerate(self._frames):
-                A = D[idx]
-                ok = np.isfinite(A).all(axis=1) & self.atlas.region[idx]
-                if ok.sum() < 10 * B.shape[1]:
-                    continue
-                lights[j] = solve_light(L[ok], A[ok], B[ok], w[ok])
-                E = B @ lights[j]
-                good = E.min(axis=1) > MIN_IRRADIANCE
-                S[idx[good]] += w[good, None] * L[good] / E[good]
-                W[idx[good]] += w[good]
-            if not W.any():
-                return D, None
-            new = np.full(D.shape, np.nan)
-            new[W > 0] = S[W > 0] / W[W > 0, None]
-            # the albedo / light scale ambiguity, per channel: held at the PCA albedo's scale
-            D = new * channel_gain(new, W, self._P, self.atlas.region)
-        return D, lights
 
 
 def write_fused(directory, fused: FusedTexture, atlas: TextureAtlas) -> dict:
@@ -239,9 +194,9 @@ class TrackTexture:
             self.fusion = TextureFusion(level_atlas(self.build, self.level), pca_texture(self.build, coeffs),
                                         self.options)
         depth = _depth_map(frame)
-        tex, basis = _frame(self.fusion, tracker.rig.shape(ft.beta), ft.R, ft.t, frame.color_camera, frame.rgb,
-                            ft.sh, shading=self.shading, depth_map=depth)
-        self.fusion.add(tex, ft.frame, basis=basis)
+        tex = _frame(self.fusion, tracker.rig.shape(ft.beta), ft.R, ft.t, frame.color_camera, frame.rgb, ft.sh,
+                     shading=self.shading, depth_map=depth)
+        self.fusion.add(tex, ft.frame)
 
     def write(self, run) -> dict:
         """The fused files into ``run.tmp``, their warnings into ``run.warnings``; ``{key: final path}``."""
@@ -255,15 +210,13 @@ class TrackTexture:
 
 
 def _frame(fusion: TextureFusion, V, R, t, camera, rgb, sh, *, shading: str, depth_map=None):
-    """One frame's texture for ``fusion`` and its SH basis at the texels: with ``relight``, de-lit by its
-    re-estimated light (:func:`~femtools.fitting.texture_light.relit_frame_texture`), basis None without."""
+    """One frame's texture for ``fusion``: with ``relight``, de-lit by its re-estimated light
+    (:func:`~femtools.fitting.texture_light.relit_frame_texture`), else by its fitted one."""
     o = fusion.options
     if not o.relight:
-        return frame_texture(fusion.atlas, V, R, t, camera, rgb, sh, o, shading=shading, depth_map=depth_map), None
-    tex, _ = relit_frame_texture(fusion.atlas, V, R, t, camera, rgb, sh, fusion.pca, o, shading=shading,
-                                 depth_map=depth_map)
-    order = 1 if np.asarray(sh).shape[0] == 4 else 2
-    return tex, texel_sh_basis(fusion.atlas, V, R, t, order, per_texel=shading == "pixel")
+        return frame_texture(fusion.atlas, V, R, t, camera, rgb, sh, o, shading=shading, depth_map=depth_map)
+    return relit_frame_texture(fusion.atlas, V, R, t, camera, rgb, sh, fusion.pca, o, shading=shading,
+                               depth_map=depth_map)[0]
 
 
 def _depth_map(frame):
@@ -298,9 +251,8 @@ def photos_texture(run, build, frames, result) -> dict:
         if p.sh is None or not np.isfinite(p.sh).all():
             continue
         cam, rgb = _reduced(frame, p.camera)
-        tex, basis = _frame(fusion, full.model.synthesize(result.alpha, p.beta), p.R, p.t, cam, rgb, p.sh,
-                            shading=shading)
-        fusion.add(tex, p.index, basis=basis)
+        tex = _frame(fusion, full.model.synthesize(result.alpha, p.beta), p.R, p.t, cam, rgb, p.sh, shading=shading)
+        fusion.add(tex, p.index)
     if not fusion.frames:
         return {}
     fused = fusion.result()
