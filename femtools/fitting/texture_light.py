@@ -22,6 +22,10 @@ linear least-squares solve (confidence-weighted):
   to take what the light cannot explain; the scale ambiguity is left to the channel gains, which put
   the de-lit colours in the PCA albedo's scale afterwards).
 
+The alternation runs ``ITERATIONS`` times, not to convergence: along the valley of the light /
+residual ambiguity it moves slowly, so the count also bounds how far the light leaves the fit's
+(``benchmarks/bench_texture_light.py`` measures the settings).
+
 The lighting is a function of the normal only, the albedo of the position: where the face's
 normals vary faster than its albedo (nose, eyes, mouth) the two separate.
 """
@@ -42,7 +46,7 @@ RESIDUAL_WEIGHT = 1e-4
 WHITE_WEIGHT = 0.0
 #: weight of the pull towards the fitted light, relative to the data's power
 FIT_WEIGHT = 0.0
-#: alternations
+#: alternations (not run to convergence: see the module docstring)
 ITERATIONS = 30
 
 
