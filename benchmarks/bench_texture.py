@@ -31,7 +31,10 @@ colour step between neighbouring face-region texels across the boundary of the s
 for a hard switch between the de-lit texture and the PCA albedo. The figure (lit | de-lit | completed |
 fused | PCA | truth, one frame's atlas crop) goes to ``benchmarks/results/texture_ict.png``. For the
 ICT single frames the de-lit RMS is also taken with the true mesh and light, each alone and both (the
-fit's share of the error).
+fit's share of the error). The textures are de-lit by the light re-estimated for the texture
+(``TextureOptions.relight``, :mod:`femtools.fitting.texture_light`); the ICT frames and the sequence are
+also scored de-lit by the fit's own light (``relight=False``: ``delit_fit_light``,
+``fused_share_within_fit_light``), the baseline in the same run.
 """
 
 from __future__ import annotations
