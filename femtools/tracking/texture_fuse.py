@@ -8,8 +8,11 @@ frames of those de-lit colours, with weights
     confidence (view angle, distance to the silhouette, resolution) x frame sharpness
 
 (the frame's Laplacian variance over the face, relative to the first fused frame's: a blurred
-frame weighs less). The fused texture is then completed by the shared PCA albedo as one frame's
-is (:func:`~femtools.fitting.texture.complete_texture`, with each texel's best blend weight, view x
+frame weighs less). With ``relight`` (:class:`~femtools.fitting.texture.TextureOptions`) each frame is
+de-lit by its light re-estimated on its own seen texels
+(:func:`femtools.fitting.texture_light.relit_frame_texture`) instead of its fitted one. The fused
+texture is then completed by the shared PCA albedo as one frame's is
+(:func:`~femtools.fitting.texture.complete_texture`, with each texel's best blend weight, view x
 silhouette, over the frames).
 
 Files written beside the stage's own (:data:`FUSED_FILES`): ``texture.png`` (fused, de-lit and
@@ -37,6 +40,7 @@ from ..fitting.texture import (
     seam_step,
 )
 from ..fitting.texture_fit import coverage_warning
+from ..fitting.texture_light import relit_frame_texture
 
 __all__ = ["FUSED_FILES", "TextureFusion", "FusedTexture", "TrackTexture", "photos_texture", "write_fused"]
 
@@ -190,8 +194,8 @@ class TrackTexture:
             self.fusion = TextureFusion(level_atlas(self.build, self.level), pca_texture(self.build, coeffs),
                                         self.options)
         depth = _depth_map(frame)
-        tex = frame_texture(self.fusion.atlas, tracker.rig.shape(ft.beta), ft.R, ft.t, frame.color_camera, frame.rgb,
-                            ft.sh, self.options, shading=self.shading, depth_map=depth)
+        tex = _frame(self.fusion, tracker.rig.shape(ft.beta), ft.R, ft.t, frame.color_camera, frame.rgb, ft.sh,
+                     shading=self.shading, depth_map=depth)
         self.fusion.add(tex, ft.frame)
 
     def write(self, run) -> dict:
@@ -203,6 +207,16 @@ class TrackTexture:
         fused = self.fusion.result()
         run.warnings.extend(fused.warnings)
         return {k: run.final(v) for k, v in write_fused(run.tmp, fused, self.fusion.atlas).items()}
+
+
+def _frame(fusion: TextureFusion, V, R, t, camera, rgb, sh, *, shading: str, depth_map=None):
+    """One frame's texture for ``fusion``: with ``relight``, de-lit by its re-estimated light
+    (:func:`~femtools.fitting.texture_light.relit_frame_texture`), else by its fitted one."""
+    o = fusion.options
+    if not o.relight:
+        return frame_texture(fusion.atlas, V, R, t, camera, rgb, sh, o, shading=shading, depth_map=depth_map)
+    return relit_frame_texture(fusion.atlas, V, R, t, camera, rgb, sh, fusion.pca, o, shading=shading,
+                               depth_map=depth_map)[0]
 
 
 def _depth_map(frame):
@@ -237,8 +251,7 @@ def photos_texture(run, build, frames, result) -> dict:
         if p.sh is None or not np.isfinite(p.sh).all():
             continue
         cam, rgb = _reduced(frame, p.camera)
-        tex = frame_texture(fusion.atlas, full.model.synthesize(result.alpha, p.beta), p.R, p.t, cam, rgb, p.sh, o,
-                            shading=shading)
+        tex = _frame(fusion, full.model.synthesize(result.alpha, p.beta), p.R, p.t, cam, rgb, p.sh, shading=shading)
         fusion.add(tex, p.index)
     if not fusion.frames:
         return {}
