@@ -101,8 +101,9 @@ class TextureOptions:
                                     "the seen region, texels of the atlas", gt=0)
     min_coverage: float = opt(0.3, "a frame seeing less than this share of the face region's texels still "
                                    "writes its texture, with a warning", min=0, max=1)
-    relight: bool = opt(True, "de-light with the SH lighting solved again on the seen texels against the PCA "
-                              "albedo plus a smooth residual (femtools.fitting.texture_light); false: the fit's")
+    relight: bool = opt(False, "de-light with the SH lighting solved again on the seen texels against the PCA "
+                               "albedo plus a smooth residual (femtools.fitting.texture_light; seconds per frame); "
+                               "false: the fit's own light")
     max_frames: int = opt(24, "most frames of a sequence fused into its texture (spread evenly over the "
                               "sequence); 0: every fitted frame", min=0)
 
