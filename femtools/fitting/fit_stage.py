@@ -302,12 +302,13 @@ def _write_mesh(tmp: Path, b, r: FitResult, frame, options: FitOptions | None = 
     from ..uv.bake import write_png
 
     full = b.full
-    V = r.vertices(full.model)
+    Vm = full.model.synthesize(r.alpha, r.beta)  # once: the texture needs the model frame, the mesh the camera's
+    V = Vm @ r.R.T + r.t  # as FitResult.vertices
     paths = {}
     albedo = r.albedo(full.albedo) if full.albedo is not None else None
     o = options or FitOptions()
     if o.texture.enabled and r.albedo_coeffs is not None and r.sh is not None:
-        paths.update(_write_texture(tmp, b, r, frame, V, o))
+        paths.update(_write_texture(tmp, b, r, frame, V, Vm, o))
     elif b.texture_dir is not None and full.uv is not None and r.albedo_coeffs is not None:
         from ..transfer.sample import albedo_textures
         from ..uv.artifacts import read_uv
@@ -355,7 +356,7 @@ def _write_glb(tmp: Path, b, r: FitResult, texture_png_path) -> dict:
     return {"glb": Path(FIT_FILES["glb"])}
 
 
-def _write_texture(tmp: Path, b, r: FitResult, frame, V, o) -> dict:
+def _write_texture(tmp: Path, b, r: FitResult, frame, V, Vm, o) -> dict:
     """The face's own textures (:func:`.texture_fit.fit_textures`) and ``fit.obj`` / ``fit.mtl`` referring to
     ``texture.png``; the coverage and its warning in ``texture.json`` (``_write_record`` takes them into
     ``fit.json``)."""
@@ -370,7 +371,7 @@ def _write_texture(tmp: Path, b, r: FitResult, frame, V, o) -> dict:
         from .association import DepthMap
 
         depth = DepthMap.from_frame(frame)
-    tex = fit_textures(b, full, full.model.synthesize(r.alpha, r.beta), r.R, r.t, r.sh, r.albedo_coeffs,
+    tex = fit_textures(b, full, Vm, r.R, r.t, r.sh, r.albedo_coeffs,
                        frame.color_camera, frame.rgb, o.texture, shading=o.appearance.shading, depth_map=depth)
     names = write_fit_textures(tmp, tex)
     files = write_textured_obj(tmp / FIT_FILES["mesh"], V, full.faces, *_corner_uv(full),
