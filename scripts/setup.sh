@@ -4,6 +4,9 @@
 #   libusb-1.0.so.0  open3d 0.20 links it even in the CPU wheel (import fails without it)
 #   libEGL.so.1 + Mesa DRI   pyvista/VTK off-screen rendering of the QA figures
 #   libgomp.so.1     OpenMP runtime of open3d / libigl wheels
+#   chromium         the browser of the reports' 3-D viewer tests (Playwright drives /usr/bin/chromium;
+#                    its own browser download is not used). Optional: without root it is only mentioned,
+#                    and those tests skip with the reason.
 # As root the missing Debian packages are installed; otherwise we stop and say what to install.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -16,6 +19,10 @@ have_lib 'libusb-1.0.so.0' || need+=(libusb-1.0-0)
 have_lib 'libEGL.so.1' || need+=(libegl1)
 have_lib 'libgomp.so.1' || need+=(libgomp1)
 [ -d /usr/lib/x86_64-linux-gnu/dri ] || [ -d /usr/lib/aarch64-linux-gnu/dri ] || need+=(libgl1-mesa-dri)
+if [ ! -x /usr/bin/chromium ]; then
+  if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then need+=(chromium)
+  else echo "setup: note: no /usr/bin/chromium (apt-get install chromium); the browser tests will skip" >&2; fi
+fi
 if [ ${#need[@]} -gt 0 ]; then
   if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
     echo "setup: installing system packages: ${need[*]}"

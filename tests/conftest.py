@@ -130,3 +130,20 @@ def small_frames(small_build, tmp_path_factory):
     out = tmp_path_factory.mktemp("small_frames") / "frames"
     synth_frames_stage(small_build, out, preset_options("small", qa=False))
     return out
+
+
+@pytest.fixture(scope="session")
+def browser():
+    """Debian's Chromium through Playwright (headless, WebGL on SwiftShader): tests/browser_util.py.
+    Skips with the reason when Chromium or Playwright is missing."""
+    from tests import browser_util
+
+    reason = browser_util.browser_missing()
+    if reason:
+        pytest.skip(reason)
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        b = browser_util.launch(p)
+        yield b
+        b.close()

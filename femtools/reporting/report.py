@@ -6,6 +6,7 @@ Every stage builds one :class:`Report` and writes it as a directory::
     directory/report.json       the same content, structured (tables as raw values)
     directory/figures/*.png     the images
     directory/<name>.json       the JSON attachments
+    directory/viewer/*.js       the interactive 3-D views (:meth:`Report.add_viewer`, :mod:`.viewer3d`)
 
 The whole directory is written with :func:`femtools.atomic.atomic_directory`, so a failure while
 writing leaves an earlier report intact and never a half-written one.
@@ -29,6 +30,7 @@ import numpy as np
 from .. import __version__
 from ..atomic import atomic_directory, check_replaceable, json_default, write_bytes, write_json, write_text
 from ..errors import InputError
+from . import viewer3d
 
 _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 _NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,99}$")
@@ -155,6 +157,8 @@ class Report:
         self._blocks: list[dict] = []
         self._images: dict[str, bytes] = {}
         self._attachments: dict[str, Any] = {}
+        self._viewers: dict[str, viewer3d.Scene] = {}
+        self._viewer_scripts: dict[str, Path] = {}
 
     # ------------------------------------------------------------------ building
     def add_heading(self, text: str, level: int = 2) -> None:
@@ -245,6 +249,32 @@ class Report:
             raise InputError(repr(stem), f"attachment is not JSON-serialisable: {exc}") from None
         self._blocks.append({"type": "json", "name": stem, "file": f"{stem}.json"})
 
+    def add_viewer(self, name: str, scene: viewer3d.Scene, caption: str | None = None,
+                   scripts: Sequence[str | os.PathLike] = ()) -> None:
+        """Add an interactive 3-D view of ``scene`` (three.js, works from ``file://``).
+
+        Parameters
+        ----------
+        name : str
+            Unique viewer name: ``viewer/scene_<name>.js``, ``window.femtoolsViewers[name]``.
+        scene : femtools.reporting.viewer3d.Scene
+        caption : str, optional
+        scripts : sequence of path
+            Report-specific classic scripts (e.g. a model explorer) copied into ``viewer/`` and
+            loaded after the viewer and the scenes; one file name is loaded once per page.
+        """
+        name = _check_name(name, "viewer")
+        if not isinstance(scene, viewer3d.Scene):
+            raise InputError(repr(name), f"a viewer needs a femtools.reporting.viewer3d.Scene, got {type(scene).__name__}")
+        if name in self._viewers:
+            raise InputError(repr(name), "a viewer of this name is already in the report")
+        for p in viewer3d.check_scripts(scripts):
+            if self._viewer_scripts.setdefault(p.name, p).resolve() != p.resolve():
+                raise InputError(str(p), "another viewer script of this file name is already in the report")
+        self._viewers[name] = scene
+        self._blocks.append({"type": "viewer", "name": name, "file": f"viewer/scene_{name}.js", "caption": caption,
+                             "scripts": [Path(p).name for p in scripts], "scene": scene.summary()})
+
     # ------------------------------------------------------------------ output
     def to_dict(self) -> dict:
         """The structured content written as ``report.json``."""
@@ -262,7 +292,8 @@ class Report:
             "<!DOCTYPE html>",
             '<html lang="en"><head><meta charset="utf-8">',
             '<meta name="viewport" content="width=device-width, initial-scale=1">',
-            f"<title>{e(self.title)}</title><style>{_CSS}</style></head><body><main>",
+            f"<title>{e(self.title)}</title><style>{_CSS}{viewer3d.VIEWER_CSS if self._viewers else ''}</style>"
+            "</head><body><main>",
             f"<h1>{e(self.title)}</h1>",
         ]
         toc = [b for b in self._blocks if b["type"] == "heading" and b["level"] == 2]
@@ -293,6 +324,8 @@ class Report:
                 parts.append(f'<p><a href="{e(b["href"], quote=True)}">{e(b["text"])}</a></p>')
             elif kind == "json":
                 attachments.append(b)
+            elif kind == "viewer":
+                parts.append(viewer3d.viewer_html(b["name"], b["caption"]))
         if attachments:
             parts.append("<h2>Attachments</h2><ul class=\"attach\">")
             for b in attachments:
@@ -303,7 +336,10 @@ class Report:
             f"<footer>Generated {e(stamp)} by femtools {e(__version__)}. "
             "Structured content: <a href=\"report.json\"><code>report.json</code></a>.</footer>"
         )
-        parts.append("</main></body></html>")
+        parts.append("</main>")
+        if self._viewers:
+            parts.append(viewer3d.scripts_html(list(self._viewers), list(self._viewer_scripts.values())))
+        parts.append("</body></html>")
         return "\n".join(parts) + "\n"
 
     @staticmethod
@@ -326,6 +362,8 @@ class Report:
             write_bytes(directory / "figures" / f"{stem}.png", data)
         for stem, obj in self._attachments.items():
             write_json(directory / f"{stem}.json", obj)
+        if self._viewers:
+            viewer3d.write_viewer_files(directory, self._viewers, list(self._viewer_scripts.values()))
         write_json(directory / "report.json", self.to_dict())
         write_text(directory / "index.html", self.to_html())
         return directory / "index.html"
