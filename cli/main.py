@@ -33,6 +33,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "export-mesh": ("femtools_cli.commands.export_mesh", "Write the donor mean / FaceWarehouse template / mean face to mark landmarks on."),
     "export-rig": ("femtools_cli.commands.export_rig", "The model as a glTF 2.0 rig: mean face, expression morph targets, texture (.glb)."),
     "landmarks": ("femtools_cli.commands.landmarks", "Landmark files: import MeshLab PickPoints (.pp); detect 2-D landmarks in frames."),
+    "view": ("femtools_cli.commands.view", "Serve a report (its 3-D views) on 127.0.0.1 and open it in the browser."),
 }
 
 

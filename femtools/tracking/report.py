@@ -9,6 +9,10 @@
   frame's lighting, over the RGB), with a status border (green tracked, orange re-initialised,
   red lost); MP4 through imageio-ffmpeg when installed, else an animated GIF (Pillow, 128-colour
   palette frames kept until the end);
+- :func:`track_scene`: the 3-D view (:class:`femtools.reporting.viewer3d.Scene`): the tracked
+  level's mesh at the track's identity, coloured by its albedo, animated by the per-frame
+  expression and pose at the frames' timestamps, in the colour camera's axes with its frustum;
+  ``viewer/track.js`` keeps it in step with the overlay video;
 - :func:`track_report`: the page.
 """
 
@@ -21,9 +25,16 @@ import numpy as np
 
 from ..geometry.rotations import matrix_rotvec
 
-__all__ = ["trajectory_figure", "residual_figure", "OverlayVideo", "overlay_image", "track_report", "video_backend"]
+__all__ = ["trajectory_figure", "residual_figure", "OverlayVideo", "overlay_image", "track_report", "track_scene",
+           "video_backend", "VIEW_MAX_VERTICES", "TRACK_JS"]
 
 _STATUS_RGB = {"tracked": (40, 200, 60), "reinit": (255, 150, 0), "lost": (230, 30, 30)}
+#: the 3-D view's finest level: its float32 expression targets (n x K_exp x 3 x 4 bytes, base64 4/3)
+#: stay a few MB up to here (4000 vertices, 47 targets: 3 MB); a finer tracked level is shown on
+#: the finest pyramid level at or below it
+VIEW_MAX_VERTICES = 4500
+#: the report script keeping the 3-D view and the overlay video in step
+TRACK_JS = Path(__file__).resolve().parents[1] / "reporting" / "viewer" / "track.js"
 
 
 def _fig(w, h):
@@ -167,6 +178,12 @@ class OverlayVideo:
     fps : float
     backend : {"mp4", "gif"} or None
         None: :func:`video_backend`.
+
+    Attributes
+    ----------
+    frames : list of int
+        The frame number of each video frame, in order (when :meth:`add` is given it): the 3-D
+        view maps the video's time ``i / fps`` to frame ``frames[i]``.
     """
 
     def __init__(self, directory: Path, fps: float, backend: str | None = None):
@@ -176,8 +193,12 @@ class OverlayVideo:
         self.n = 0
         self._writer = None
         self._gif: list = []
+        self.frames: list[int] = []
 
-    def add(self, image: np.ndarray) -> None:
+    def add(self, image: np.ndarray, frame: int | None = None) -> None:
+        """Append ``image`` ``(h, w, 3) uint8`` (of frame number ``frame``) to the video."""
+        if frame is not None:
+            self.frames.append(int(frame))
         if self.backend == "mp4":
             if self._writer is None:
                 import imageio.v2 as iio
@@ -203,9 +224,102 @@ class OverlayVideo:
         return self.path
 
 
+def view_level(fb, name: str):
+    """The level the 3-D view shows: the tracked level ``name`` up to :data:`VIEW_MAX_VERTICES`
+    vertices, else the finest pyramid level at or below it (read from the build then)."""
+    lvl = fb.level(name)
+    if lvl.n_vertices <= VIEW_MAX_VERTICES:
+        return lvl
+    from ..fitting.build import load_fit_build
+    from ..pyramid.artifacts import read_pyramid
+    from ..stage import BUILD_DIRS
+
+    fits = sorted((int(k) for k in read_pyramid(fb.directory / BUILD_DIRS["decimate"]).levels
+                   if int(k) <= VIEW_MAX_VERTICES), reverse=True)
+    if not fits:
+        return lvl
+    key = str(fits[0])
+    return fb.levels[key] if key in fb.levels else load_fit_build(fb.directory, levels=[key]).level(key)
+
+
+def _seconds(frames: np.ndarray, stamps: dict | None, fps: float) -> np.ndarray:
+    """Seconds of each frame from the first: the timestamps when every frame has one and they
+    increase, else frame number / ``fps`` (track.glb's rule, :mod:`.track_glb`)."""
+    ts = [None if stamps is None else stamps.get(int(f)) for f in frames]
+    if all(t is not None for t in ts) and np.all(np.diff(np.asarray(ts, dtype=np.float64)) > 0):
+        s = np.asarray(ts, dtype=np.float64)
+    else:
+        s = np.asarray(frames, dtype=np.float64) / float(fps)
+    return s - s[0]
+
+
+def track_scene(level, arrays: dict, stamps: dict | None = None, camera=None, *, video: OverlayVideo | None = None,
+                fps: float = 10.0):
+    """The track's 3-D view: the sequence played on ``level`` (module docstring).
+
+    Frame ``f`` shows ``base + sum_j (beta_f - mu_beta)_j T_j`` posed ``R_f x + t_f`` (colour
+    camera axes, mm), with ``base``, ``T`` the exact float64 rig of the identity ``alpha``
+    (:func:`femtools.mesh.gltf.model_rig`): what ``BilinearModel.synthesize(alpha, beta_f)`` is.
+    Lost frames (and frames without a finite fit) are left out: the view holds the last tracked
+    frame through them, as the viewer holds every frame until the next one's time.
+
+    Parameters
+    ----------
+    level : FitLevel
+        The level shown (:func:`view_level`).
+    arrays : dict
+        ``tracks.npz``'s arrays (``frame``, ``status``, ``R``, ``t``, ``beta``, ``alpha``, optional
+        ``albedo_coeffs``).
+    stamps : dict of int -> float or None, optional
+        Timestamp (s) of each frame number.
+    camera : Camera, optional
+        The colour camera (drawn as a frustum; "view from camera" looks through it).
+    video : OverlayVideo, optional
+        The overlay video, when an MP4 whose frames were recorded: its frame -> view frame map.
+    fps : float
+        Frame rate for frames without timestamps.
+
+    Returns
+    -------
+    Scene or None
+        None when no frame was tracked.
+    """
+    from ..fitting.appearance_linear import albedo_vertices
+    from ..mesh.gltf import model_rig
+    from ..reporting.viewer3d import Scene
+    from .tracker import STATUSES
+
+    R, t, beta = (np.asarray(arrays[k], dtype=np.float64) for k in ("R", "t", "beta"))
+    keep = (np.asarray(arrays["status"]) != STATUSES.index("lost")) & np.isfinite(R).all(axis=(1, 2)) \
+        & np.isfinite(t).all(axis=1) & np.isfinite(beta).all(axis=1)
+    if not keep.any():
+        return None
+    frames = np.asarray(arrays["frame"], dtype=np.int64)[keep]
+    rig = model_rig(level.model, arrays["alpha"])
+    colors = None
+    if level.albedo is not None:
+        colors = np.clip(albedo_vertices(level.albedo, arrays.get("albedo_coeffs")), 0.0, 1.0)
+    scene = Scene(up=(0.0, -1.0, 0.0), front=(0.0, 0.0, -1.0))
+    scene.add_mesh("face", rig.base, rig.faces, colors=colors, color=None if colors is not None else "#c8b4a0")
+    # float32 targets: each T_j is a whole face (hundreds of mm), so float16's relative 5e-4 would
+    # miss the 1e-3 mm check by far; float32 rounds to ~1e-5 mm, and VIEW_MAX_VERTICES keeps it small
+    scene.set_animation("face", _seconds(frames, stamps, fps), rig.targets, beta[keep] - rig.beta_reference,
+                        R=R[keep], t=t[keep], precision="float32")
+    if camera is not None:
+        scene.set_camera(camera.K, camera.width, camera.height, frustum_mm=float(np.median(t[keep, 2])))
+    scene.add_array("frames", frames, dtype="uint32")
+    if video is not None and video.backend == "mp4" and video.n and len(video.frames) == video.n:
+        # video frame i (shown from i / fps) -> the view frame held at its frame number
+        index = np.clip(np.searchsorted(frames, np.asarray(video.frames), side="right") - 1, 0, None)
+        scene.add_array("video_index", index, dtype="uint32")
+        scene.add_array("video_fps", np.array([video.fps]), dtype="float32")
+    return scene
+
+
 def track_report(summary: dict, arrays: dict, identity: dict, snapshots: list, *, video: str | None = None,
-                 gaps=(), bad_frames=()):
-    """The ``femtools track`` report (:class:`femtools.reporting.Report`)."""
+                 gaps=(), bad_frames=(), scene=None, view_level_name: str | None = None):
+    """The ``femtools track`` report (:class:`femtools.reporting.Report`), with the 3-D view
+    ``scene`` (:func:`track_scene`, on level ``view_level_name``) when given."""
     from ..reporting.report import Report
 
     rep = Report("Expression tracking (paper III-B)")
@@ -229,11 +343,31 @@ def track_report(summary: dict, arrays: dict, identity: dict, snapshots: list, *
              "p95 ms": float(np.nanpercentile(tm[:, i], 95)) if np.isfinite(tm[:, i]).any() else None}
             for i, k in enumerate(TIMING_KEYS)]
     rep.add_table(rows, caption="per-frame timings (read: decoding the frame, not part of tracking)")
+    if scene is not None:
+        _add_view(rep, scene, view_level_name, video)
     if video:
         rep.add_link(f"overlay video ({video})", f"../{video}")
     for name, png, caption in snapshots:
         rep.add_image(name, png, caption)
     return rep
+
+
+def _add_view(rep, scene, level_name, video) -> None:
+    """The 3-D view's heading, note and viewer (track.js plays it with an MP4 overlay video)."""
+    info = scene.summary()
+    anim = info["animation"]
+    size_mb = len(scene.to_js("track").encode()) / 1e6
+    rep.add_heading("3-D view")
+    synced = video is not None and str(video).endswith(".mp4") and "video_index" in info.get("arrays", {})
+    rep.add_paragraph(
+        f"The tracked sequence on level {level_name or '?'} ({info['meshes']['face']['vertices']} vertices): "
+        f"{anim['frames']} frames, {anim['targets']} expression targets at the track's identity, the pose per "
+        "frame, in the colour camera's axes (mm). Lost frames are left out: the view holds the last tracked "
+        "frame through them. "
+        + ("The overlay video above it drives the view (play, pause, seek); the view's time slider seeks the "
+           "video." if synced else "Play it with its own button and time slider.")
+        + f" Scene data: {size_mb:.2f} MB.")
+    rep.add_viewer("track", scene, caption="drag to orbit, scroll to zoom", scripts=[TRACK_JS])
 
 
 def png_of(image: np.ndarray) -> bytes:

@@ -115,7 +115,7 @@ def track_stage(build, sequence: str | os.PathLike, out_dir: str | os.PathLike, 
         trackable frame. Nothing is written then.
     """
     from .detect_on_the_way import track_landmarks
-    from .report import track_report
+    from .report import track_report, track_scene, view_level
     from .texture_fuse import TrackTexture
     from .track import _identity, track
 
@@ -140,9 +140,11 @@ def track_stage(build, sequence: str | os.PathLike, out_dir: str | os.PathLike, 
             glb = write_track_glb(run.tmp / TRACK_FILES["glb"], fb.directory, result, outputs.stamps, outputs.camera,
                                   _fps(seq))
         with run.step("report"):
+            shown = view_level(fb, result.level)
+            scene = track_scene(shown, arrays, outputs.stamps, outputs.camera, video=outputs.video, fps=_fps(seq))
             run.write_report(track_report(summary, arrays, result.identity.summary(), outputs.snapshots,
                                           video=video_path.name if video_path else None, gaps=result.gaps,
-                                          bad_frames=result.bad_frames))
+                                          bad_frames=result.bad_frames, scene=scene, view_level_name=shown.name))
     paths = {k: run.final(TRACK_FILES[k]) for k in ("record", "arrays", "frames", "options", "report")}
     paths["video"] = run.final(video_path.name) if video_path else None
     paths.update(texture_paths)
@@ -220,7 +222,7 @@ class _FrameOutputs:
         if (video is not None and i in self.shown) or i in self.snap_at:
             r = self._renderer_for(frame, tracker)
             if video is not None and i in self.shown:
-                video.add(overlay_image(frame, ft, tracker.rig, renderer=r))
+                video.add(overlay_image(frame, ft, tracker.rig, renderer=r), frame=ft.frame)
             if i in self.snap_at:
                 img = overlay_image(frame, ft, tracker.rig, renderer=r, crop=True)
                 self.snapshots.append((f"overlay_{ft.frame:06d}", png_of(img), f"frame {ft.frame}: {ft.status}"
