@@ -30,7 +30,7 @@ __all__ = ["trajectory_figure", "residual_figure", "OverlayVideo", "overlay_imag
 
 _STATUS_RGB = {"tracked": (40, 200, 60), "reinit": (255, 150, 0), "lost": (230, 30, 30)}
 #: the 3-D view's finest level: its float32 expression targets (n x K_exp x 3 x 4 bytes, base64 4/3)
-#: stay a few MB up to here (4000 vertices, 47 targets: 3 MB); a finer tracked level is shown on
+#: stay a few MB up to here (4000 vertices, the paper's 25 targets: 1.6 MB); a finer tracked level is shown on
 #: the finest pyramid level at or below it
 VIEW_MAX_VERTICES = 4500
 #: the report script keeping the 3-D view and the overlay video in step
