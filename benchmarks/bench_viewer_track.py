@@ -19,10 +19,10 @@ Figures, each the median over ``--repeat`` fresh pages (the machine is shared):
 - redraw fps: ``setTime`` to a new frame (the basis sum in JavaScript, the pose, the normals) and
   a finished WebGL draw (``gl.finish``), back to back over 120 frames; the baseline redraws its
   static mesh (``render`` and ``gl.finish``);
-- played fps: animation frames drawn per second by the view's own Play (requestAnimationFrame,
-  headless Chromium's clock) over 2 s, the view scrolled on screen: what the page shows, the
-  compositor's raster of the canvas included (on SwiftShader that, not the view's own work, is
-  the limit).
+- played fps: draws per second while the view's own Play runs (one ``setTime`` and draw per
+  requestAnimationFrame, headless Chromium's clock) over 2 s, the view scrolled on screen: what
+  the page shows, the compositor's raster of the canvas included (on SwiftShader that, not the
+  view's own work, is the limit); the baseline redraws its static mesh on every frame the same way.
 
 WebGL runs on the CPU here (SwiftShader): a GPU draws far faster; the ratios are what compare.
 """
@@ -59,13 +59,14 @@ REDRAW_JS = """([name, n, animated]) => {
   return n * 1000 / (performance.now() - t0);
 }"""
 
-PLAYED_JS = """([name, ms]) => new Promise(ok => {
+PLAYED_JS = """([name, ms, animated]) => new Promise(ok => {
   const v = window.femtoolsViewers[name];
-  let frames = 0, last = v._frame;
+  let draws = 0, run = true;
   const orig = v.render.bind(v);
-  v.render = function () { if (v._frame !== last) { frames++; last = v._frame; } orig(); };
-  v.play();
-  setTimeout(() => { v.pause(); v.render = orig; ok(frames * 1000 / ms); }, ms);
+  v.render = function () { draws++; orig(); };
+  if (animated) v.play();
+  else (function step() { if (run) { v.render(); requestAnimationFrame(step); } })();
+  setTimeout(() => { run = false; if (animated) v.pause(); v.render = orig; ok(draws * 1000 / ms); }, ms);
 })"""
 
 
@@ -119,19 +120,15 @@ def measure(browser, index: Path, name: str, animated: bool, repeat: int) -> dic
         ready.append(page.evaluate("window.__readyAt"))
         # on screen: Chromium does not composite a canvas below the fold, which would flatter played fps
         page.eval_on_selector(bu.container(name), "c => c.scrollIntoView()")
+        # played first: the back-to-back redraws leave the compositor behind for a few seconds
+        played.append(page.evaluate(PLAYED_JS, [name, 2000, animated]))
         redraw.append(page.evaluate(REDRAW_JS, [name, 120, animated]))
-        if animated:
-            played.append(page.evaluate(PLAYED_JS, [name, 2000]))
         page.close()
     size = lambda ps: sum(p.stat().st_size for p in ps) / 1e6  # noqa: E731
     folder = index.parent
     return {"scene_mb": size(folder.glob("viewer/scene_*.js")), "report_mb": size(p for p in folder.rglob("*") if p.is_file()),
             "ready_ms": statistics.median(ready), "redraw_fps": statistics.median(redraw),
-            "played_fps": statistics.median(played) if played else None}
-
-
-def _played(r: dict) -> str:
-    return "-" if r["played_fps"] is None else f"{r['played_fps']:.1f}"
+            "played_fps": statistics.median(played)}
 
 
 def main(argv=None) -> int:
@@ -153,7 +150,7 @@ def main(argv=None) -> int:
     print(f"machine: {platform.processor() or platform.machine()}, {platform.system()} {platform.release()}, "
           f"Chromium {bu.CHROMIUM} (WebGL on SwiftShader)")
     print(f"{'scene':<34}{'scene MB':>9}{'report MB':>10}{'ready ms':>10}{'redraw fps':>11}{'played fps':>11}"
-          f"{'ready x':>9}{'redraw x':>9}")
+          f"{'ready x':>9}{'redraw x':>9}{'played x':>9}")
     with tempfile.TemporaryDirectory() as tmp, sync_playwright() as p:
         browser = bu.launch(p)
         for n in (int(x) for x in a.levels.split(",")):
@@ -163,13 +160,13 @@ def main(argv=None) -> int:
             for label, r, ratio in ((f"static mesh {n} v (baseline)", base, False),
                                     (f"track {n} v, {a.targets} targets, {a.frames} fr", m, True)):
                 print(f"{label:<34}{r['scene_mb']:>9.2f}{r['report_mb']:>10.2f}{r['ready_ms']:>10.0f}"
-                      f"{r['redraw_fps']:>11.1f}{_played(r):>11}"
+                      f"{r['redraw_fps']:>11.1f}{r['played_fps']:>11.1f}"
                       + (f"{r['ready_ms'] / base['ready_ms']:>9.2f}{r['redraw_fps'] / base['redraw_fps']:>9.2f}"
-                         if ratio else ""))
+                         f"{r['played_fps'] / base['played_fps']:>9.2f}" if ratio else ""))
         for out in a.track:
             r = measure(browser, Path(out) / "qa" / "index.html", "track", True, a.repeat)
             print(f"{'report of ' + Path(out).name:<34}{r['scene_mb']:>9.2f}{r['report_mb']:>10.2f}"
-                  f"{r['ready_ms']:>10.0f}{r['redraw_fps']:>11.1f}{_played(r):>11}")
+                  f"{r['ready_ms']:>10.0f}{r['redraw_fps']:>11.1f}{r['played_fps']:>11.1f}")
         browser.close()
     return 0
 

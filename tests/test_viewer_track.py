@@ -4,6 +4,7 @@ the view in step with the overlay video."""
 
 from __future__ import annotations
 
+import base64
 import json
 
 import numpy as np
@@ -68,6 +69,24 @@ def test_lost_frames_are_left_out_and_a_track_without_frames_has_no_view(small_b
     assert scene.summary()["animation"]["frames"] == len(a["frame"]) - 1
     a["status"][:] = 2
     assert track_scene(level, a) is None
+
+
+def test_video_frames_map_to_the_frame_the_view_holds(small_build, tracked, tmp_path):
+    from femtools.tracking.report import OverlayVideo
+
+    t = read_track(tracked)
+    level = load_fit_build(small_build, levels=[t.meta["level"]]).level(t.meta["level"])
+    a = dict(t.arrays)
+    a["status"] = a["status"].copy()
+    a["status"][1] = 2  # lost: the view holds frame 0 through it
+    mp4 = OverlayVideo(tmp_path, 30.0, backend="mp4")
+    mp4.frames, mp4.n = [int(f) for f in a["frame"]], len(a["frame"])
+    spec = json.loads(track_scene(level, a, video=mp4).to_js("track").split("] = ", 1)[1].rstrip().rstrip(";"))
+    index = np.frombuffer(base64.b64decode(spec["arrays"]["video_index"]["b64"]), "<u4")
+    assert index.tolist() == [0, 0] + list(range(1, len(a["frame"]) - 1))
+    gif = OverlayVideo(tmp_path, 30.0, backend="gif")
+    gif.frames, gif.n = mp4.frames, mp4.n
+    assert "video_index" not in track_scene(level, a, video=gif).summary()["arrays"]  # a GIF cannot be seeked
 
 
 def test_a_level_above_the_budget_is_shown_on_a_coarser_one(small_build, monkeypatch):

@@ -306,7 +306,8 @@ def track_scene(level, arrays: dict, stamps: dict | None = None, camera=None, *,
     scene.set_animation("face", _seconds(frames, stamps, fps), rig.targets, beta[keep] - rig.beta_reference,
                         R=R[keep], t=t[keep], precision="float32")
     if camera is not None:
-        scene.set_camera(camera.K, camera.width, camera.height, frustum_mm=float(np.median(t[keep, 2])))
+        # the frustum reaches the face (its median depth)
+        scene.set_camera(camera.K, camera.width, camera.height, frustum_mm=max(abs(float(np.median(t[keep, 2]))), 50.0))
     scene.add_array("frames", frames, dtype="uint32")
     if video is not None and video.backend == "mp4" and video.n and len(video.frames) == video.n:
         # video frame i (shown from i / fps) -> the view frame held at its frame number
