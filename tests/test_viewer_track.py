@@ -160,3 +160,36 @@ def test_track_view_follows_the_overlay_video(browser, tracked):
         assert log.errors == [], log.errors
     finally:
         page.close()
+
+
+@pytest.mark.browser
+@pytest.mark.skipif(video_backend() != "mp4", reason="imageio-ffmpeg is not installed: no MP4 overlay to seek")
+def test_track_view_served_by_femtools_view(browser, tracked):
+    import signal
+    import subprocess
+    import sys
+
+    proc = subprocess.Popen([sys.executable, "-m", "femtools_cli.main", "view", str(tracked), "--no-browser"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        url = proc.stdout.readline().split(" at ", 1)[1].split(" ", 1)[0]
+        page = browser.new_page()
+        log = bu.PageLog()
+        page.on("console", lambda m: m.type == "error" and log.errors.append(m.text))
+        page.goto(url)
+        assert bu.wait_ready(page, "track") > 0
+        video = 'video[data-femtools-video="track"]'
+        page.wait_for_function(f"document.querySelector('{video}').readyState >= 2", timeout=bu.READY_TIMEOUT_MS)
+        # over http the video seeks by byte ranges (femtools view answers them)
+        fps = page.evaluate("window.femtoolsViewers.track.arrays.video_fps.data[0]")
+        page.evaluate(f"""() => new Promise(ok => {{ const v = document.querySelector('{video}');
+            v.addEventListener('seeked', () => setTimeout(ok, 50), {{once: true}}); v.currentTime = {2.5 / fps}; }})""")
+        index = page.evaluate("Array.from(window.femtoolsViewers.track.arrays.video_index.data)")
+        times = page.evaluate("window.femtoolsViewers.track.spec.animation.times")
+        assert page.evaluate("window.femtoolsViewers.track.time()") == pytest.approx(times[index[2]])
+        assert log.errors == [], log.errors
+        page.close()
+    finally:
+        proc.send_signal(signal.SIGINT)
+        proc.communicate(timeout=30)
+    assert proc.returncode == 0

@@ -52,6 +52,11 @@ class _Handler(SimpleHTTPRequestHandler):
         pass
 
     def send_head(self):
+        if self.path == "/favicon.ico" and not os.path.isfile(self.translate_path(self.path)):
+            # browsers ask for it; a 404 would be a console error on every report page
+            self.send_response(HTTPStatus.NO_CONTENT)
+            self.end_headers()
+            return None
         m = re.fullmatch(r"bytes=(\d*)-(\d*)", self.headers.get("Range", "").strip())
         path = self.translate_path(self.path)
         if m is None or not os.path.isfile(path) or m.group(1) == m.group(2) == "":
