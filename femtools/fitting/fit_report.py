@@ -153,8 +153,9 @@ def _shaded(level, frame, fit, renderer):
     return np.clip(out.color, 0, 1), mask.reshape(h, w), out
 
 
-def fit_report(build, frame, fit):
-    """The :class:`~femtools.reporting.report.Report` of one fit."""
+def fit_report(build, frame, fit, *, texture=None):
+    """The :class:`~femtools.reporting.report.Report` of one fit; ``texture``: the PNG of ``fit.obj``'s
+    material (``texture.png`` or ``fit.png``), shown on the 3-D view's mesh (:mod:`.fit_view`)."""
     from ..geometry.raycast import Renderer
     from ..reporting.report import Report
     from . import fit_figures as ff
@@ -195,6 +196,10 @@ def fit_report(build, frame, fit):
         rep.add_image("albedo_lighting", ff.appearance_figure(np.clip(a_img, 0, 1), fit.sh, mask),
                       "fitted albedo (unlit) and lighting")
     rep.add_image("energy", ff.energy_figure(energy_segments(energy_record(fit))), ENERGY_CAPTION)
+    from .fit_view import VIEW_CAPTION, fit_scene
+
+    rep.add_heading("3-D view")
+    rep.add_viewer("fit", fit_scene(build, frame, fit, texture=texture), VIEW_CAPTION)
     return rep
 
 

@@ -215,7 +215,7 @@ def fit_stage(build, frame, out_dir: str | os.PathLike, options: FitOptions | No
         with run.step("report"):
             from .fit_report import fit_report
 
-            run.write_report(fit_report(b, view, r))
+            run.write_report(fit_report(b, view, r, texture=run.tmp / paths["texture"] if "texture" in paths else None))
         _write_record(run, b, r, f, notes, detected)
     out = {k: run.final(v) for k, v in paths.items()}
     out.update(record=run.final(FIT_JSON), parameters=run.final(FIT_FILES["parameters"]),
