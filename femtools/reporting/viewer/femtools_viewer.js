@@ -151,6 +151,21 @@
     light.target.position.set(0, 0, -1);
     cam.add(light);
     cam.add(light.target);
+    return light;
+  }
+
+  // Multisampling multiplies a software rasteriser's work (SwiftShader, the CPU WebGL of machines
+  // without a GPU, the test machines among them) several times over for little gain at this size.
+  var _software = null;
+  function softwareGL() {
+    if (_software === null) {
+      var gl = document.createElement("canvas").getContext("webgl2") || document.createElement("canvas").getContext("webgl");
+      var info = gl && gl.getExtension("WEBGL_debug_renderer_info");
+      _software = !!info && /swiftshader|llvmpipe|software/i.test(gl.getParameter(info.UNMASKED_RENDERER_WEBGL));
+      var lose = gl && gl.getExtension("WEBGL_lose_context");
+      if (lose) lose.loseContext();
+    }
+    return _software;
   }
 
   function el(tag, attrs, parent) {
@@ -189,14 +204,14 @@
     var size = box.getSize(new THREE.Vector3()).length() || 1, centre = box.getCenter(new THREE.Vector3());
     this.toolbar = el("div", {"class": "femtools-viewer-toolbar"}, container);
     var canvasBox = el("div", {"class": "femtools-viewer-canvas"}, container);
-    var renderer = new THREE.WebGLRenderer({antialias: true, preserveDrawingBuffer: true});
+    var renderer = new THREE.WebGLRenderer({antialias: !softwareGL(), preserveDrawingBuffer: true});
     renderer.setPixelRatio(window.devicePixelRatio || 1);
     canvasBox.appendChild(renderer.domElement);
     var camera = new THREE.PerspectiveCamera(30, 4 / 3, size / 100, size * 20);
     camera.up.fromArray(spec.up);
     camera.position.copy(centre).addScaledVector(new THREE.Vector3().fromArray(spec.front).normalize(),
       0.55 * size / Math.sin(15 * Math.PI / 180));  // the bounding sphere fills the 30 degree view
-    headlight(camera);
+    this._lights = [headlight(camera)];
     scene.add(camera);
     var controls = new THREE.OrbitControls(camera, renderer.domElement);
     controls.target.copy(centre);
@@ -204,7 +219,7 @@
     controls.addEventListener("change", function () { self.render(); });
     this.three = {scene: scene, renderer: renderer, camera: camera, controls: controls, objects: objects};
     this._pin = spec.camera ? pinholeCamera(spec.camera, size / 100, size * 20) : null;
-    if (this._pin) { headlight(this._pin); scene.add(this._pin); }
+    if (this._pin) { this._lights.push(headlight(this._pin)); scene.add(this._pin); }
     this._fromCamera = false;
     this._time = 0;
     this._playing = false;
@@ -274,6 +289,7 @@
 
   Viewer.prototype.render = function () {
     var cam = this._fromCamera ? this._pin : this.three.camera;
+    this._lights.forEach(function (l, i) { l.visible = (i === 1) === this._fromCamera; }, this);
     this.three.scene.background = this._fromCamera && this.photo ? this.photo : new THREE.Color(this.spec.background);
     this.three.renderer.render(this.three.scene, cam);
   };
