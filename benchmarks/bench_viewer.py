@@ -15,7 +15,8 @@ scene on a canvas of the same size, no femtools code, no data), as a ratio repor
   page when a MutationObserver sees the attribute): parsing the scripts, decoding the arrays and
   the images, building the scene, the first draw;
 - ``orbit``: a ``requestAnimationFrame`` loop of N frames, each turning the orbit camera by 1 degree
-  and drawing: frames per second (rAF is paced by the display's 60 Hz, so this caps at about 60);
+  and drawing it to the end (a one-pixel ``readPixels``): frames per second (rAF is paced by the
+  display's 60 Hz, so this caps at about 60);
 - ``draw``: N synchronous draws, each followed by a one-pixel ``readPixels`` that waits for the
   frame to finish: ms per frame and the frames per second that allows (no display pacing);
 - ``deform``: N synchronous ``setPositions`` (every vertex moved, normals recomputed) + draw, as a
@@ -70,14 +71,18 @@ BASELINE_HTML = """<!DOCTYPE html><html><head><meta charset="utf-8"><title>basel
 </script></body></html>
 """
 
+#: a requestAnimationFrame loop whose every frame is drawn to the end (the one-pixel readPixels waits
+#: for it: without it, rAF runs ahead of a software rasteriser and counts frames never drawn)
 ORBIT_JS = """([name, n]) => new Promise(function (done) {
   var v = window.femtoolsViewers[name], cam = v.three.camera, target = v.three.controls.target, i = 0, t0;
-  var axis = cam.up.clone().normalize();
+  var gl = v.three.renderer.getContext(), px = new Uint8Array(4), axis = cam.up.clone().normalize();
+  gl.readPixels(0, 0, 1, 1, gl.RGBA, gl.UNSIGNED_BYTE, px);  // nothing queued before the clock starts
   function step(now) {
     if (i === 0) t0 = now;
     cam.position.sub(target).applyAxisAngle(axis, Math.PI / 180).add(target);
     cam.lookAt(target);
     v.render();
+    gl.readPixels(0, 0, 1, 1, gl.RGBA, gl.UNSIGNED_BYTE, px);
     if (++i <= n) requestAnimationFrame(step); else done(n / ((now - t0) / 1000));
   }
   requestAnimationFrame(step);
@@ -86,6 +91,7 @@ ORBIT_JS = """([name, n]) => new Promise(function (done) {
 DRAW_JS = """([name, n, mesh]) => {
   var v = window.femtoolsViewers[name], gl = v.three.renderer.getContext(), px = new Uint8Array(4);
   var base = mesh ? Float32Array.from(v.positions(mesh)) : null, moved = base ? new Float32Array(base.length) : null;
+  gl.readPixels(0, 0, 1, 1, gl.RGBA, gl.UNSIGNED_BYTE, px);  // nothing queued before the clock starts
   var t0 = performance.now();
   for (var i = 0; i < n; i++) {
     if (base) {

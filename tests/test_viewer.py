@@ -38,6 +38,15 @@ def test_vendored_files_match_the_pins(tmp_path):
     assert [p for p in vt.check(tmp_path) if "three.min.js" in p]
 
 
+def test_package_data_ships_the_viewer():
+    import fnmatch
+    import tomllib
+
+    globs = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["package-data"]["femtools.reporting"]
+    for a in ASSETS:
+        assert any(fnmatch.fnmatch(f"viewer/{a}", g) for g in globs), a
+
+
 def test_vendor_script_refuses_a_tarball_that_is_not_the_pinned_one():
     vt = _vendor_script()
     with pytest.raises(SystemExit, match="sha512"):
@@ -141,7 +150,13 @@ def test_tiny_scene_in_chromium(browser, tmp_path):
     r = Report("viewer")
     r.add_viewer("tiny", scene)
     anim, V0, targets, weights, R, t = animated_scene()
-    r.add_viewer("anim", anim)
+    # a report script (as the model explorer is): loaded after the scenes, told when its viewer is ready
+    probe = tmp_path / "probe.js"
+    probe.write_text('document.querySelector(\'[data-femtools-scene="anim"]\').addEventListener("femtools-viewer-ready",'
+                     ' function (e) { document.body.setAttribute("data-probe", e.detail.positions("face").length); });')
+    r.add_viewer("anim", anim, scripts=[probe])
+    with pytest.raises(InputError, match="clashes"):
+        r.add_viewer("x", anim, scripts=[ROOT / "femtools/reporting/viewer/femtools_viewer.js"])
     index = r.write(tmp_path / "rep")
     page, log = bu.open_page(browser, index)
     try:
@@ -161,6 +176,7 @@ def test_tiny_scene_in_chromium(browser, tmp_path):
         assert bright[h // 10, w // 10] and not bright[9 * h // 10, w // 10] and not bright[h // 10, 9 * w // 10]
         # the animation: frame 1 held from 0.5 s to 1 s, its basis in float16 (about 5e-4 relative)
         assert bu.wait_ready(page, "anim") == 2
+        assert page.get_attribute("body", "data-probe") == "12"
         page.evaluate("window.femtoolsViewers.anim.setTime(0.7)")
         want = V0 + np.einsum("k,knd->nd", weights[1], targets)
         assert np.abs(bu.viewer_positions(page, "anim", "face") - want).max() < 0.05
