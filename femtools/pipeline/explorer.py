@@ -30,7 +30,7 @@ import numpy as np
 from ..reporting.viewer3d import VIEWER_DIR, Scene
 
 __all__ = ["EXPLORER_SCRIPT", "VIEWER_NAME", "ExplorerData", "contraction_fields", "recombine", "half_fields",
-           "explorer_data", "explorer_scene", "choose_level"]
+           "explorer_data", "explorer_layers", "explorer_scene", "choose_level"]
 
 #: the explorer's UI, copied into the report's viewer/ folder
 EXPLORER_SCRIPT = VIEWER_DIR / "explorer.js"
@@ -252,15 +252,21 @@ def _polylines(contours: tuple) -> tuple[np.ndarray, np.ndarray]:
     return verts, segs
 
 
+def explorer_layers(data: ExplorerData) -> dict:
+    """The mesh's colour layers: ``segments`` and ``registration-<step>`` heat maps, ``(n, 3) uint8``."""
+    layers = {}
+    if data.segment_labels is not None:
+        layers["segments"] = _segment_colors(data.segment_labels, len(data.segment_names))
+    layers.update(_heat_colors(data.distances, data.within_mm))
+    return layers
+
+
 def explorer_scene(data: ExplorerData) -> Scene:
     """The viewer scene of the explorer: the mesh at the prior mean with its layers, the landmarks
     and contours, and the arrays explorer.js synthesises from (``explorer_*``)."""
     V = data.fields[0, 0]
     K, L, M = data.dims
-    layers = {}
-    if data.segment_labels is not None:
-        layers["segments"] = _segment_colors(data.segment_labels, len(data.segment_names))
-    layers.update(_heat_colors(data.distances, data.within_mm))
+    layers = explorer_layers(data)
     scene = Scene(height_px=560)
     scene.add_mesh("face", V, data.faces, colors=None if data.albedo_mean is None else data.albedo_mean,
                    layers=layers)

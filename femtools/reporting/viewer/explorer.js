@@ -13,8 +13,9 @@
  * and contour lines (explorer_landmarks, explorer_contours: vertex indices) follow the surface.
  * Slider input is coalesced: one synthesis and one redraw per animation frame.
  *
- * Contract for checks: once the first synthesis is drawn the container gets
- * data-femtools-explorer="ready"; window.femtoolsExplorers[NAME] offers
+ * Contract for checks: once the sliders are live (the viewer has drawn the scene's mesh, the prior
+ * mean: every slider at 0) the container gets data-femtools-explorer="ready", and
+ * window.femtoolsExplorers[NAME] offers
  *   set({identity: [...], expression: [...], albedo: [...]})   slider values (missing ones: 0), drawn now
  *   values()        the current slider values, same keys
  *   synthesize(a, b) / albedo(c)   Float32Array (3n) without drawing
@@ -50,8 +51,10 @@
     this._col = new Float32Array(n3);
     this.sliders = {identity: [], expression: [], albedo: []};
     this._pending = false;
-    this._shapeDirty = true;
-    this._colorDirty = true;
+    // the scene's mesh, landmarks and contours start at the prior mean with the mean albedo (what
+    // all sliders at 0 give), already drawn by the viewer: nothing to redo until a slider moves
+    this._shapeDirty = false;
+    this._colorDirty = false;
     this._buildPanel();
   }
 
@@ -206,7 +209,6 @@
     try {
       var e = new Explorer(viewer);
       window.femtoolsExplorers[viewer.name] = e;
-      e.redraw(false);
       viewer.container.setAttribute("data-femtools-explorer", "ready");
     } catch (err) {
       viewer.container.setAttribute("data-femtools-explorer", "error");
