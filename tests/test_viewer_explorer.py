@@ -173,3 +173,29 @@ def test_explorer_in_chromium(browser, small_build, level):
         assert log.errors == [], log.errors
     finally:
         page.close()
+
+
+@pytest.mark.browser
+def test_explorer_without_albedo_or_semantics(browser, level, tmp_path):
+    """A level carrying neither albedo nor semantics (an older build): shape sliders only."""
+    import dataclasses
+
+    from femtools.reporting.report import Report
+
+    _, data, model = level
+    bare = dataclasses.replace(data, albedo_mean=None, albedo_fields=None, landmarks=None, contours=(),
+                               segment_labels=None, segment_names=(), distances={})
+    assert len(data.contours) == 17 and len(data.landmarks) == 49 and bare.dims[2] == 0
+    r = Report("bare explorer")
+    r.add_viewer(NAME, ex.explorer_scene(bare), scripts=[ex.EXPLORER_SCRIPT])
+    page, log = bu.open_page(browser, r.write(tmp_path / "rep"))
+    try:
+        page.wait_for_selector(f'{bu.container(NAME)}[data-femtools-explorer="ready"]', state="attached",
+                               timeout=bu.READY_TIMEOUT_MS)
+        assert page.locator('[data-explorer^="albedo-"]').count() == 0
+        got = _set_sliders(page, {"identity": [1.0], "expression": [0.0, -2.0]})
+        want = model.synthesize(*_params(model, got["identity"], got["expression"]))
+        assert np.abs(bu.viewer_positions(page, NAME, "face") - want).max() < 1e-3
+        assert log.errors == [], log.errors
+    finally:
+        page.close()
