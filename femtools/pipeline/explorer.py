@@ -151,11 +151,18 @@ class ExplorerData:
         return self.fields.shape[0] - 1, self.fields.shape[1] - 1, M
 
 
-def _registration(register_dir: Path | None, level_to_full: np.ndarray) -> tuple[dict, float]:
-    """Each step's distances at the level's vertices, and the rejection distance (none: ``{}``)."""
+def _registration(register_dir: Path | None, level_to_full: np.ndarray, n_full: int) -> tuple[dict, float]:
+    """Each step's distances at the level's vertices, and the rejection distance (none: ``{}``).
+
+    Raises
+    ------
+    InputError
+        Naming a distance file that is not one value per full-resolution vertex.
+    """
     if register_dir is None or not (Path(register_dir) / "registration.json").is_file():
         return {}, 3.0
     from ..atomic import load_npy, read_json
+    from ..errors import InputError
     from ..registration.artifacts import STEP_NAMES, read_register
 
     reg = read_register(register_dir)
@@ -163,9 +170,11 @@ def _registration(register_dir: Path | None, level_to_full: np.ndarray) -> tuple
     for step in STEP_NAMES:
         p = reg.step_path(step, "distance")
         if p.is_file():
-            d = np.asarray(load_npy(p), dtype=np.float64).ravel()
-            if d.size > level_to_full.max():
-                out[step] = d[level_to_full]
+            d = load_npy(p)
+            if d.shape != (n_full,) or not np.issubdtype(d.dtype, np.number):
+                raise InputError(p, f"holds {d.dtype} {d.shape}, expected one distance per model vertex ({n_full},): "
+                                    "rerun `femtools build --force`")
+            out[step] = np.asarray(d, dtype=np.float64)[level_to_full]
     opts = read_json(reg.directory / "options.json") if (reg.directory / "options.json").is_file() else {}
     within = (opts.get("options") or {}).get("laplacian_max_distance_mm", 3.0) if isinstance(opts, dict) else 3.0
     return out, float(within)
@@ -204,7 +213,7 @@ def explorer_data(pyramid, target: int, register_dir: Path | None = None, *, n_i
         sem = lvl.semantics()
         landmarks, contours = np.asarray(sem.landmarks, dtype=np.int64), tuple(np.asarray(c) for c in sem.contours)
     l2f = np.asarray(lvl.level_map().level_to_full, dtype=np.int64)
-    distances, within = _registration(register_dir, l2f)
+    distances, within = _registration(register_dir, l2f, pyramid.n_full_vertices or int(l2f.max()) + 1)
     return ExplorerData(level=int(target), faces=np.asarray(model.faces), fields=fields, half=half, half_bound_mm=bound,
                         albedo_mean=mean, albedo_fields=comps, landmarks=landmarks, contours=contours,
                         segment_labels=labels, segment_names=names, distances=distances, within_mm=within)
