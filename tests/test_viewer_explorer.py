@@ -86,6 +86,18 @@ def test_level_rule(small_build):
     assert data.level == 500 and size > 0 and data.distances == {}
 
 
+def test_a_registration_of_another_model_is_refused(small_build, tmp_path):
+    import shutil
+
+    from femtools.errors import InputError
+
+    reg = tmp_path / "register"
+    shutil.copytree(small_build / "register", reg)
+    np.save(reg / "step2_distance_mm.npy", np.zeros(7))
+    with pytest.raises(InputError, match=r"step2_distance_mm.npy.*one distance per model vertex"):
+        ex.explorer_data(read_pyramid(small_build / "pyramid"), 1000, reg)
+
+
 def test_build_report_holds_the_explorer(small_build):
     report = small_build / "report"
     page = (report / "index.html").read_text()
