@@ -128,6 +128,9 @@ class ExplorerData:
         Each registration step's per-vertex distance to the donor, at the level's vertices.
     within_mm : float
         The registration's rejection distance: beyond it a vertex has no counterpart (grey).
+    heat_cap_mm : float or None
+        The heat maps' one colour cap: the register stage's own (``shared_clim`` of the steps'
+        full-resolution distances), so the colours match its figures; None without heat maps.
     """
 
     level: int
@@ -143,6 +146,7 @@ class ExplorerData:
     segment_names: tuple
     distances: dict
     within_mm: float
+    heat_cap_mm: float | None = None
 
     @property
     def dims(self) -> tuple[int, int, int]:
@@ -151,8 +155,9 @@ class ExplorerData:
         return self.fields.shape[0] - 1, self.fields.shape[1] - 1, M
 
 
-def _registration(register_dir: Path | None, level_to_full: np.ndarray, n_full: int) -> tuple[dict, float]:
-    """Each step's distances at the level's vertices, and the rejection distance (none: ``{}``).
+def _registration(register_dir: Path | None, level_to_full: np.ndarray, n_full: int) -> tuple[dict, float, float | None]:
+    """Each step's distances at the level's vertices, the rejection distance and the heat maps'
+    cap (no registration: ``{}, 3.0, None``).
 
     Raises
     ------
@@ -160,13 +165,14 @@ def _registration(register_dir: Path | None, level_to_full: np.ndarray, n_full: 
         Naming a distance file that is not one value per full-resolution vertex.
     """
     if register_dir is None or not (Path(register_dir) / "registration.json").is_file():
-        return {}, 3.0
+        return {}, 3.0, None
     from ..atomic import load_npy, read_json
     from ..errors import InputError
     from ..registration.artifacts import STEP_NAMES, read_register
+    from ..registration.figures import shared_clim
 
     reg = read_register(register_dir)
-    out = {}
+    out, full = {}, []
     for step in STEP_NAMES:
         p = reg.step_path(step, "distance")
         if p.is_file():
@@ -174,10 +180,11 @@ def _registration(register_dir: Path | None, level_to_full: np.ndarray, n_full: 
             if d.shape != (n_full,) or not np.issubdtype(d.dtype, np.number):
                 raise InputError(p, f"holds {d.dtype} {d.shape}, expected one distance per model vertex ({n_full},): "
                                     "rerun `femtools build --force`")
-            out[step] = np.asarray(d, dtype=np.float64)[level_to_full]
+            full.append(np.asarray(d, dtype=np.float64))
+            out[step] = full[-1][level_to_full]
     opts = read_json(reg.directory / "options.json") if (reg.directory / "options.json").is_file() else {}
-    within = (opts.get("options") or {}).get("laplacian_max_distance_mm", 3.0) if isinstance(opts, dict) else 3.0
-    return out, float(within)
+    within = float((opts.get("options") or {}).get("laplacian_max_distance_mm", 3.0) if isinstance(opts, dict) else 3.0)
+    return out, within, (shared_clim(full, within_mm=within)[1] if full else None)
 
 
 def explorer_data(pyramid, target: int, register_dir: Path | None = None, *, n_identity: int = N_IDENTITY,
@@ -213,10 +220,11 @@ def explorer_data(pyramid, target: int, register_dir: Path | None = None, *, n_i
         sem = lvl.semantics()
         landmarks, contours = np.asarray(sem.landmarks, dtype=np.int64), tuple(np.asarray(c) for c in sem.contours)
     l2f = np.asarray(lvl.level_map().level_to_full, dtype=np.int64)
-    distances, within = _registration(register_dir, l2f, pyramid.n_full_vertices or int(l2f.max()) + 1)
+    distances, within, cap = _registration(register_dir, l2f, pyramid.n_full_vertices or int(l2f.max()) + 1)
     return ExplorerData(level=int(target), faces=np.asarray(model.faces), fields=fields, half=half, half_bound_mm=bound,
                         albedo_mean=mean, albedo_fields=comps, landmarks=landmarks, contours=contours,
-                        segment_labels=labels, segment_names=names, distances=distances, within_mm=within)
+                        segment_labels=labels, segment_names=names, distances=distances, within_mm=within,
+                        heat_cap_mm=cap)
 
 
 def _segment_colors(labels: np.ndarray, n_names: int) -> np.ndarray:
@@ -229,17 +237,17 @@ def _segment_colors(labels: np.ndarray, n_names: int) -> np.ndarray:
     return out
 
 
-def _heat_colors(distances: dict, within_mm: float) -> dict:
+def _heat_colors(data: ExplorerData) -> dict:
     """The registration's heat maps as vertex colours: the stage's colours (hot, one shared cap,
     grey without a counterpart, the above-cap colour)."""
     from matplotlib import colormaps
 
-    from ..registration.figures import counterpart_mask, shared_clim
+    from ..registration.figures import counterpart_mask
     from ..reporting.figures import ABOVE_CAP_COLOR, NO_COUNTERPART_COLOR
 
-    if not distances:
+    if not data.distances:
         return {}
-    _, hi = shared_clim(list(distances.values()), within_mm=within_mm)
+    distances, within_mm, hi = data.distances, data.within_mm, data.heat_cap_mm
     above = np.array([int(ABOVE_CAP_COLOR[i:i + 2], 16) for i in (1, 3, 5)], dtype=np.uint8)
     out = {}
     for step, d in distances.items():
@@ -266,7 +274,7 @@ def explorer_layers(data: ExplorerData) -> dict:
     layers = {}
     if data.segment_labels is not None:
         layers["segments"] = _segment_colors(data.segment_labels, len(data.segment_names))
-    layers.update(_heat_colors(data.distances, data.within_mm))
+    layers.update(_heat_colors(data))
     return layers
 
 

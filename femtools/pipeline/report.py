@@ -111,9 +111,11 @@ def _add_explorer(r: Report, ctx, figure_bytes: int) -> None:
         "shape from the level's core (the bilinear contraction, as BilinearModel.synthesize). The level is the "
         f"finest of at most {MAX_TARGET} vertices that keeps this report under "
         f"{REPORT_BUDGET_BYTES / 1e6:.0f} MB. The toolbar shows or hides the landmarks and contour lines and "
-        "switches the colours to the segments or the registration's distance heat maps (grey: no counterpart).")
+        "switches the colours to the segments or the registration's distance heat maps (the register stage's "
+        "colours: hot from 0 to the cap, one cap for all steps, blue above it, grey without a counterpart).")
     r.add_key_values({"level": data.level, "identity sliders": K, "expression sliders": L, "albedo sliders": M,
                       "fields float32 / float16": f"{int((~data.half).sum())} / {int(data.half.sum())}",
-                      "float16 error bound (mm)": data.half_bound_mm, "explorer data (MB)": size / 1e6,
+                      "float16 error bound (mm)": data.half_bound_mm, "heat map cap (mm)": data.heat_cap_mm or "-",
+                      "explorer data (MB)": size / 1e6,
                       "report without it (MB)": rest / 1e6}, caption="explorer")
     r.add_viewer(VIEWER_NAME, scene, caption=f"Model explorer on pyramid level {data.level}", scripts=[EXPLORER_SCRIPT])
