@@ -14,7 +14,8 @@ It prints, on the level the report chose:
 - ``redraw``: ``requestAnimationFrame`` frames per second over S seconds while a slider moves
   every frame through its input event (the explorer then synthesises the shape, moves the
   landmarks and contours and redraws: one synthesis per frame); baseline: the same loop on the
-  same page with the synthesis skipped (only the redraw); the ratio;
+  same page with the synthesis skipped (only the redraw); the ratio; and the redraw loop of a
+  2-triangle scene on a canvas of the same size (what drawing alone costs on this machine);
 - ``synthesis``: one JavaScript synthesis alone (ms, median of 50), and the report's size.
 """
 
@@ -73,6 +74,40 @@ _READY_CLOCK = ("document.addEventListener('femtools-viewer-ready', function () 
                 " window.__femtoolsReadyMs = performance.now(); }, true);")
 
 
+_RENDER = """([name, seconds]) => new Promise(ok => {
+  const v = window.femtoolsViewers[name];
+  let frames = 0, t0 = null;
+  function step(t) {
+    if (t0 === null) t0 = t;
+    if (t - t0 >= seconds * 1000) { ok(frames / ((t - t0) / 1000)); return; }
+    frames++;
+    v.render();
+    requestAnimationFrame(step);
+  }
+  requestAnimationFrame(step);
+})"""
+
+
+def _floor_fps(browser, out: Path, seconds: float) -> float:
+    """The redraw loop on a 2-triangle scene of the same canvas size: what drawing alone costs here."""
+    import numpy as np
+
+    from femtools.reporting.report import Report
+    from femtools.reporting.viewer3d import Scene
+    from tests import browser_util as bu
+
+    scene = Scene(height_px=560)
+    scene.add_mesh("quad", np.array([[-80.0, -100, 0], [80, -100, 0], [80, 100, 0], [-80, 100, 0]]), [[0, 1, 2], [0, 2, 3]])
+    r = Report("floor: two triangles")
+    r.add_viewer("floor", scene)
+    page, _ = bu.open_page(browser, r.write(out / "floor"))
+    try:
+        bu.wait_ready(page, "floor")
+        return page.evaluate(_RENDER, ["floor", seconds])
+    finally:
+        page.close()
+
+
 def _load(browser, index: Path, selector: str) -> tuple[float, float]:
     """(Python seconds from goto to ``selector``, the page's clock at the viewer's ready event, s)."""
     from tests import browser_util as bu
@@ -124,6 +159,7 @@ def main() -> None:
             fps.setdefault(label, []).append(page.evaluate(_MOVE, [name, args.seconds, synth]))
         errors = list(log.errors)
         page.close()
+        fps["two triangles (floor)"] = [_floor_fps(browser, Path(tmp), args.seconds)]
         base = _baseline_report(args.build, level, Path(tmp))
         loads = {"explorer": [_load(browser, index, f'{bu.container(name)}[data-femtools-explorer="ready"]')
                               for _ in range(args.runs)],
@@ -142,7 +178,7 @@ def main() -> None:
         print(f"load to ready, {k:8s}: {w:.2f} s (page clock {s:.2f} s), median of {args.runs}; "
               f"all {', '.join(f'{x[0]:.2f}' for x in loads[k])}")
     print(f"load ratio explorer / baseline: {med([x[0] for x in loads['explorer']]) / med([x[0] for x in loads['baseline']]):.2f}")
-    for k in ("explorer", "baseline"):
+    for k in fps:
         print(f"redraw while a slider moves, {k:8s}: {', '.join(f'{x:.1f}' for x in fps[k])} fps")
     print(f"redraw ratio explorer / baseline: {sum(fps['explorer']) / sum(fps['baseline']):.2f}")
     print(f"one JavaScript synthesis: {synth_ms:.2f} ms (median of 50)")
