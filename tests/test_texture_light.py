@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from femtools.fitting.texture import TextureOptions, channel_gain, frame_texture, level_atlas, pca_texture
-from femtools.fitting.texture_light import relit_frame_texture, texel_sh_basis
+from femtools.fitting.texture_light import relight, relit_frame_texture, texel_sh_basis
 
 OFF = TextureOptions(relight=False)
 
@@ -52,7 +52,7 @@ def off_span_frames(small_build, small_frames):
         w = ft.confidence * atlas.region
         use = w > 0
         sh_pca = np.stack([_wls(P[use, c:c + 1] * B[use], ft.lit[use, c], w[use]) for c in range(3)], axis=1)
-        out.append(dict(cam=cam, V=V, rgb=rgb, sh=tr["sh"][i], sh_pca=sh_pca, B=B))
+        out.append(dict(cam=cam, V=V, rgb=rgb, sh=tr["sh"][i], sh_pca=sh_pca, B=B, coeffs=coeffs))
     return b, atlas, pca, atlas.points(A), out
 
 
@@ -99,12 +99,47 @@ def test_fusion_of_relit_frames_is_nearer_the_truth(off_span_frames):
     b, atlas, pca, truth, frames = off_span_frames
     I3, z3 = np.eye(3), np.zeros(3)
     errs = {}
-    for relight in (False, True):
-        fusion = TextureFusion(atlas, pca, TextureOptions(relight=relight))
+    for relit in (False, True):
+        fusion = TextureFusion(atlas, pca, TextureOptions(relight=relit))
         for j, fr in enumerate(frames):
             fusion.add(_frame(fusion, fr["V"], I3, z3, fr["cam"], fr["rgb"], fr["sh_pca"], shading="vertex"), j)
         fused = fusion.result()
         use = np.isfinite(fused.delit).all(axis=1) & atlas.region
         g = channel_gain(fused.delit, use.astype(float), truth, use)
-        errs[relight] = float(np.sqrt(np.mean((fused.delit[use] * g - truth[use]) ** 2)))
+        errs[relit] = float(np.sqrt(np.mean((fused.delit[use] * g - truth[use]) ** 2)))
     assert errs[True] < 0.7 * errs[False], errs
+
+
+def test_fit_textures_de_light_by_the_relit_light_by_default(off_span_frames):
+    """``femtools fit``'s texture path (``fit_textures``, default options) on a frame whose albedo is outside
+    the span, given the light the PCA albedo explains it by: nearer the truth than with ``relight=false``."""
+    from femtools.fitting.texture_fit import fit_textures
+
+    b, atlas, pca, truth, frames = off_span_frames
+    fr = frames[0]
+    I3, z3 = np.eye(3), np.zeros(3)
+    assert TextureOptions().relight
+    tex = {o.relight: fit_textures(b, b.full, fr["V"], I3, z3, fr["sh_pca"], fr["coeffs"], fr["cam"], fr["rgb"], o,
+                                   atlas=atlas) for o in (TextureOptions(), OFF)}
+    assert tex[True].record["relight"] is not None and tex[False].record["relight"] is None
+    err = {k: _delit_rms(t.frame, atlas, truth, pca) for k, t in tex.items()}
+    assert err[True] < 0.7 * err[False], err
+
+
+def test_pooled_solve_gives_the_per_texel_light(off_span_frames):
+    """The alternation on the cells' moments (default ``cell_mm``) and on every texel (``cell_mm=0``) give
+    the same irradiance within a fraction of a percent; the per-texel solve explains the colours as well."""
+    b, atlas, pca, truth, frames = off_span_frames
+    fr = frames[0]
+    I3, z3 = np.eye(3), np.zeros(3)
+    ft = frame_texture(atlas, fr["V"], I3, z3, fr["cam"], fr["rgb"], fr["sh_pca"], OFF)
+    rows = np.flatnonzero(ft.confidence * atlas.region > 0)
+    args = (ft.lit[rows], ft.confidence[rows], fr["B"][rows], atlas.texels(pca, rows), atlas.points(fr["V"], rows),
+            fr["sh_pca"])
+    pooled, exact = relight(*args), relight(*args, cell_mm=0.0)
+    E0, E1 = args[2] @ exact.sh, args[2] @ pooled.sh
+    assert np.abs(E1 / E0 - 1).max() < 0.01, np.abs(E1 / E0 - 1).max()
+    assert np.abs(pooled.rms - exact.rms) < 0.05 * exact.rms
+    assert exact.rms_fit == pytest.approx(pooled.rms_fit, rel=1e-9)  # no residual: no pooling in it
+    far = relight(*args, cell_mm=1e4)  # one cell: the residual a constant, the light takes the rest
+    assert np.abs(args[2] @ far.sh / E0 - 1).max() > 3 * np.abs(E1 / E0 - 1).max()

@@ -101,9 +101,9 @@ class TextureOptions:
                                     "the seen region, texels of the atlas", gt=0)
     min_coverage: float = opt(0.3, "a frame seeing less than this share of the face region's texels still "
                                    "writes its texture, with a warning", min=0, max=1)
-    relight: bool = opt(False, "de-light with the SH lighting solved again on the seen texels against the PCA "
-                               "albedo plus a smooth residual (femtools.fitting.texture_light; seconds per frame); "
-                               "false: the fit's own light")
+    relight: bool = opt(True, "de-light with the SH lighting solved again on the seen face texels against the "
+                              "PCA albedo plus a smooth residual (femtools.fitting.texture_light); false: the "
+                              "fit's own light")
     max_frames: int = opt(24, "most frames of a sequence fused into its texture (spread evenly over the "
                               "sequence); 0: every fitted frame", min=0)
 
@@ -159,9 +159,11 @@ class TextureAtlas:
         n = int(self.faces.max()) + 1 if self.faces.size else 0
         return sp.csr_matrix((self.bary.ravel(), self.corners.ravel(), np.arange(0, 3 * k + 1, 3)), shape=(k, n))
 
-    def points(self, V: np.ndarray) -> np.ndarray:
-        """``(k, c)``: per-vertex values ``V (n, c)`` (positions, normals, colours) at the texels."""
-        W = self._weights  # its columns end at the last vertex a face uses: later rows weigh nothing
+    def points(self, V: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
+        """``(k, c)``: per-vertex values ``V (n, c)`` (positions, normals, colours) at the texels; ``rows``
+        (texel indices): at those texels only, ``(len(rows), c)``."""
+        W = self._weights if rows is None else self._weights[rows]
+        # its columns end at the last vertex a face uses: later rows of V weigh nothing
         return W @ np.asarray(V, np.float64)[:W.shape[1]]
 
     def image(self, values: np.ndarray, fill=0.0, base: np.ndarray | None = None) -> np.ndarray:
@@ -172,11 +174,12 @@ class TextureAtlas:
         img[self.pixel] = v
         return img.reshape((self.height, self.width) + v.shape[1:])
 
-    def texels(self, image: np.ndarray) -> np.ndarray:
-        """``(k[, c]) float64``: an atlas image's values at the covered texels."""
+    def texels(self, image: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
+        """``(k[, c]) float64``: an atlas image's values at the covered texels (``rows``: at those only)."""
         img = np.asarray(image)
         flat = img.reshape((self.height * self.width,) + img.shape[2:])
-        return np.asarray(np.take(flat, self.pixel, axis=0), np.float64)  # take: faster than indexing rows
+        pixel = self.pixel if rows is None else self.pixel[rows]
+        return np.asarray(np.take(flat, pixel, axis=0), np.float64)  # take: faster than indexing rows
 
 
 def texture_atlas(uv: np.ndarray, faces: np.ndarray, size: tuple[int, int], region: np.ndarray | None = None,
