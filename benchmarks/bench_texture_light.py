@@ -9,16 +9,19 @@ The frames of ``bench_texture.py`` (its ICT single frames, albedo outside the mo
 synth-frames, inside; ``--work`` holds the latter's cached small build and frames, made there by
 ``bench_texture.py`` when absent), each fitted once (``fit_frame``, default options). For every
 setting of :func:`~femtools.fitting.texture_light.relight` (residual ridge weight, bump width,
-white-light prior, pull towards the fit's light), the frame is de-lit by the re-estimated light
+white-light prior, pull towards the fit's light, the cells the solve pools the texels in: 0 = every
+texel its own, the unpooled solve), the frame is de-lit by the re-estimated light
 (``relight=False`` texture path with that light) and scored as ``bench_texture.py`` scores its de-lit
 texture: RMS against the true albedo over the seen visible face vertices after one gain per
-channel; median over the frames. The baselines: the fit's own light, and the true light.
+channel; median over the frames, with the median seconds of the ``relight`` call (the same seen face
+texels each setting). The baselines: the fit's own light, and the true light.
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
+import time
 from dataclasses import replace
 from pathlib import Path
 
@@ -26,10 +29,13 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-#: (residual_weight, width_mm, white_weight, fit_weight); the first is the default
-SETTINGS = ((1e-4, 25.0, 0.0, 0.0), (1e-6, 25.0, 0.0, 0.0), (1e-5, 25.0, 0.0, 0.0), (1e-3, 25.0, 0.0, 0.0),
-            (1e-4, 15.0, 0.0, 0.0), (1e-4, 60.0, 0.0, 0.0), (1e-4, 25.0, 0.01, 0.0), (1e-4, 25.0, 1.0, 0.0),
-            (1e-4, 25.0, 0.0, 1e-3), (1e9, 25.0, 1.0, 0.0))
+#: (residual_weight, width_mm, white_weight, fit_weight, cell_mm); the first is the default, the next four
+#: the same solve on every texel (cell 0: unpooled) and in other cells
+SETTINGS = ((1e-4, 25.0, 0.0, 0.0, 5.0), (1e-4, 25.0, 0.0, 0.0, 0.0), (1e-4, 25.0, 0.0, 0.0, 2.5),
+            (1e-4, 25.0, 0.0, 0.0, 8.0), (1e-4, 25.0, 0.0, 0.0, 12.0),
+            (1e-6, 25.0, 0.0, 0.0, 5.0), (1e-5, 25.0, 0.0, 0.0, 5.0), (1e-3, 25.0, 0.0, 0.0, 5.0),
+            (1e-4, 15.0, 0.0, 0.0, 5.0), (1e-4, 60.0, 0.0, 0.0, 5.0), (1e-4, 25.0, 0.01, 0.0, 5.0),
+            (1e-4, 25.0, 1.0, 0.0, 5.0), (1e-4, 25.0, 0.0, 1e-3, 5.0), (1e9, 25.0, 1.0, 0.0, 5.0))
 
 
 def _cases(a):
@@ -86,13 +92,20 @@ def _sweep(name, b, rows):
 
     print(f"\n{name}: fit's light {np.median([score(p, p[1].sh) for p in prep]):.4f}, true light "
           f"{np.median([score(p, p[3]) for p in prep]):.4f} (median de-lit RMS)")
-    print("| residual_weight | width mm | white_weight | fit_weight | de-lit RMS (median) | per frame |")
-    print("|---|---|---|---|---|---|")
-    for rw, width, ww, fw in SETTINGS:
-        s = [score(p, relight(p[6].lit, p[6].confidence * atlas.region, p[8], p[7], p[9], p[1].sh, width_mm=width,
-                              residual_weight=rw, white_weight=ww, fit_weight=fw).sh) for p in prep]
-        print(f"| {rw:g} | {width:g} | {ww:g} | {fw:g} | {np.median(s):.4f} | {' '.join(f'{x:.4f}' for x in s)} |",
-              flush=True)
+    print("| residual_weight | width mm | white_weight | fit_weight | cell mm | de-lit RMS (median) | relight s "
+          "(median) | per frame |")
+    print("|---|---|---|---|---|---|---|---|")
+    for rw, width, ww, fw, cell in SETTINGS:
+        s, dt = [], []
+        for p in prep:
+            use = p[6].confidence * atlas.region > 0  # the seen face texels, as relit_frame_texture passes them
+            t0 = time.perf_counter()
+            rl = relight(p[6].lit[use], p[6].confidence[use], p[8][use], p[7][use], p[9][use], p[1].sh,
+                         width_mm=width, residual_weight=rw, white_weight=ww, fit_weight=fw, cell_mm=cell)
+            dt.append(time.perf_counter() - t0)
+            s.append(score(p, rl.sh))
+        print(f"| {rw:g} | {width:g} | {ww:g} | {fw:g} | {cell:g} | {np.median(s):.4f} | {np.median(dt):.3f} | "
+              f"{' '.join(f'{x:.4f}' for x in s)} |", flush=True)
 
 
 def main() -> int:

@@ -86,6 +86,31 @@ def test_wrong_lighting_fails_the_same_bound(case):
     assert _rms(ft.delit[seen] * g, truth[seen]) > 0.03
 
 
+@pytest.mark.parametrize("shading", ["vertex", "pixel"])
+def test_texels_facing_away_left_out_early_change_nothing(case, shading):
+    """``frame_texture`` works per texel on those that may face the camera only (the atlas's ``face``): the
+    same result as over every texel (an atlas without ``face``), the head turned 70 deg so that more of it
+    faces away."""
+    from femtools.fitting.texture import _facing_texels
+
+    atlas, tr, f = case["atlas"], case["truth"], case["frames"][0]
+    V = np.asarray(case["vertices"][0], np.float64)
+    a = np.radians(70.0)
+    Ry = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
+    c = V.mean(axis=0)
+    Vr = (V - c) @ Ry.T + c
+    I3, z3 = np.eye(3), np.zeros(3)
+    from femtools.geometry.surface import vertex_normals
+
+    assert len(_facing_texels(atlas, Vr, vertex_normals(Vr, atlas.faces))) < 0.8 * atlas.n_texels
+    got = frame_texture(atlas, Vr, I3, z3, f.color_camera, f.rgb, tr["sh"][0], shading=shading)
+    want = frame_texture(replace(atlas, face=None), Vr, I3, z3, f.color_camera, f.rgb, tr["sh"][0], shading=shading)
+    assert got.seen.sum() > 1000
+    for name in ("lit", "irradiance", "delit", "confidence", "blend"):
+        np.testing.assert_allclose(getattr(got, name), getattr(want, name), rtol=1e-12, atol=1e-12, err_msg=name)
+    assert got.coverage == pytest.approx(want.coverage) and got.sharpness == pytest.approx(want.sharpness)
+
+
 def test_unseen_texels_are_the_pca_albedo(case):
     from scipy import ndimage
 

@@ -135,6 +135,9 @@ class TextureAtlas:
         Their weights at the texel centre.
     region : (k,) bool
         Texels of the face region (the weights' majority of region vertices).
+    face : (k,) int64, optional
+        Each texel's triangle (a row of ``faces``); None: not known (every texel taken as facing the
+        camera by :func:`frame_texture`'s restriction).
     """
 
     width: int
@@ -144,6 +147,7 @@ class TextureAtlas:
     corners: np.ndarray
     bary: np.ndarray
     region: np.ndarray
+    face: np.ndarray | None = None
 
     @property
     def n_texels(self) -> int:
@@ -232,7 +236,7 @@ def texture_atlas(uv: np.ndarray, faces: np.ndarray, size: tuple[int, int], regi
     corners = F[face]
     in_region = np.einsum("kj,kj->k", bary, reg[corners].astype(np.float64)) >= 0.5
     return TextureAtlas(width=r.width, height=r.height, faces=F, pixel=pixel, corners=corners, bary=bary,
-                        region=in_region)
+                        region=in_region, face=face)
 
 
 def _lost_texels(uv, F, face_tris, raster) -> bool:
@@ -388,59 +392,100 @@ def frame_texture(atlas: TextureAtlas, V: np.ndarray, R: np.ndarray, t: np.ndarr
     if rgb.shape[:2] != camera.shape:
         raise InputError("rgb", f"image {rgb.shape[:2]} does not match the camera {camera.shape}")
     render = Renderer(camera, atlas.faces, nthreads=1).cast(np.asarray(V, np.float64), Pose(R, t))
-    P = atlas.points(np.asarray(V, np.float64) @ np.asarray(R).T + np.asarray(t))
-    N = atlas.points(render.vertex_normals)
+    Vc = np.asarray(V, np.float64) @ np.asarray(R).T + np.asarray(t)
+    k = atlas.n_texels
+    front = atlas.points(Vc[:, 2:])[:, 0] > 1e-6  # every texel's: the irradiance is given wherever in front
+    rows = _facing_texels(atlas, Vc, render.vertex_normals)
+    rows = rows[front[rows]]  # the texels that can be seen: the per-texel work is on those only
+    P = atlas.points(Vc, rows)
+    N = atlas.points(render.vertex_normals, rows)
     N /= np.maximum(np.linalg.norm(N, axis=1, keepdims=True), 1e-12)
     dist = np.linalg.norm(P, axis=1)
     cos = -np.einsum("kj,kj->k", N, P) / np.maximum(dist, 1e-9)
-    k = atlas.n_texels
-    front = P[:, 2] > 1e-6
-    uv = np.full((k, 2), -1e9)
-    uv[front] = camera.project(P[front])
-    ok = front & camera.inside(uv) & (cos >= o.min_view_cos)
+    uv = camera.project(P)
+    ok = camera.inside(uv) & (cos >= o.min_view_cos)
     h, w = camera.shape
     r = np.clip(np.floor(uv[:, 1] + 0.5), 0, h - 1).astype(np.int64)
     c = np.clip(np.floor(uv[:, 0] + 0.5), 0, w - 1).astype(np.int64)
     # the depth test on the ray-cast depth interpolated at the texel's position: exact on a plane, where the
     # nearest pixel's depth is off by the slope times half a pixel (mm on a coarse image); a pixel without a
     # hit (NaN) fails it (the image's colours are looked up with the depth: one lookup)
-    looked = np.full((k, 4), np.nan)
+    looked = np.full((len(rows), 4), np.nan)
     looked[ok] = bilinear(np.dstack([np.asarray(render.depth, np.float64), rgb]), uv[ok])
-    z_cast = looked[:, 0]
     with np.errstate(invalid="ignore"):
-        ok &= np.abs(z_cast - P[:, 2]) <= o.depth_tolerance_mm
+        ok &= np.abs(looked[:, 0] - P[:, 2]) <= o.depth_tolerance_mm
     d_edge = _edge_distance(render, o.edge_mm, o.silhouette_px + o.feather_px)[r, c]
     ok &= d_edge >= o.silhouette_px
     if depth_map is not None and o.occlusion_mm > 0 and ok.any():
         idx = np.flatnonzero(ok)
         ok[idx[depth_map.in_front(P[idx], o.occlusion_mm)]] = False
-    E, lit, delit, ok = _delit(atlas, render, N, front, ok, looked[:, 1:], sh, shading)
+    E = _irradiance(atlas, render, front, rows, N, sh, shading)
+    lit, delit, ok = _delit(E[rows], ok, looked[:, 1:])
     view = np.clip((cos - o.min_view_cos) / (1.0 - o.min_view_cos), 0.0, 1.0)
     sil = np.clip((d_edge - o.silhouette_px) / o.feather_px, 0.0, 1.0)
     res = np.clip(camera.fx / np.maximum(P[:, 2], 1e-9) / o.full_px_per_mm, 0.0, 1.0)
-    conf = np.where(ok, view * sil * res, 0.0)
+    conf, blend = np.zeros(k), np.zeros(k)
+    conf[rows] = np.where(ok, view * sil * res, 0.0)
+    blend[rows] = np.where(ok, view * sil, 0.0)
     n_region = max(int(atlas.region.sum()), 1)
-    return FrameTexture(lit=lit, irradiance=E, delit=delit, confidence=conf, blend=np.where(ok, view * sil, 0.0),
-                        sharpness=_sharpness(rgb, render.mask), coverage=float((conf[atlas.region] > 0).sum() / n_region))
+    return FrameTexture(lit=_scatter(k, rows, lit), irradiance=E, delit=_scatter(k, rows, delit), confidence=conf,
+                        blend=blend, sharpness=_sharpness(rgb, render.mask),
+                        coverage=float((conf[atlas.region] > 0).sum() / n_region))
 
 
-def _delit(atlas, render, N, front, ok, looked, sh, shading):
-    """``(E, lit, delit, ok)`` of :func:`frame_texture`: the fitted irradiance at the texels (NaN behind the
-    camera), the image colours ``looked`` kept where seen, lit and not saturated, and their quotient."""
+def _facing_texels(atlas: TextureAtlas, Vc: np.ndarray, N: np.ndarray) -> np.ndarray:
+    """``(j,) int64``, ascending: the texels that may face the camera at ``Vc (n, 3)`` (camera frame, mm) with
+    the vertex normals ``N (n, 3)``: all but those of triangles whose every corner normal faces away from
+    every corner (``-N_a . V_b / |V_b| < -1e-6`` for all nine pairs).
+
+    A texel's ``-n . p`` (its interpolated normal and point, barycentric weights ``>= 0`` summing to 1:
+    :func:`femtools.uv.bake.rasterize`) is the weighted mean of those nine products, so it is negative
+    there too and its view cosine below 0 <= ``min_view_cos``: left out by the view test anyway, and
+    nothing else of :func:`frame_texture` but the irradiance (computed for every texel) reaches it.
+    """
+    if atlas.face is None:
+        return np.arange(atlas.n_texels)
+    F = atlas.faces
+    Vn = Vc / np.maximum(np.linalg.norm(Vc, axis=1, keepdims=True), 1e-9)
+    toward = np.full(len(F), -np.inf)
+    for a in range(3):
+        for b in range(3):
+            toward = np.maximum(toward, -np.einsum("fj,fj->f", N[F[:, a]], Vn[F[:, b]]))
+    return np.flatnonzero(toward[atlas.face] >= -1e-6)
+
+
+def _irradiance(atlas, render, front, rows, N, sh, shading) -> np.ndarray:
+    """``(k, 3)``: the fitted irradiance at every texel of the atlas, NaN behind the camera (``N``: the unit
+    normals at the texels ``rows``, the rest interpolated here for ``pixel`` shading)."""
     from ..geometry import sh as shm
 
     if shading == "vertex":
-        E = np.where(front[:, None], atlas.points(shm.irradiance(render.vertex_normals, sh)), np.nan)
-    else:
-        E = np.full((len(front), 3), np.nan)
-        E[front] = shm.irradiance(N[front], sh)
+        return np.where(front[:, None], atlas.points(shm.irradiance(render.vertex_normals, sh)), np.nan)
+    E = np.full((len(front), 3), np.nan)
+    E[rows] = shm.irradiance(N, sh)
+    rest = np.setdiff1d(np.flatnonzero(front), rows, assume_unique=True)
+    n = atlas.points(render.vertex_normals, rest)
+    E[rest] = shm.irradiance(n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12), sh)
+    return E
+
+
+def _delit(E, ok, looked):
+    """``(lit, delit, ok)`` of :func:`frame_texture` at its texels ``rows``: the image colours ``looked`` kept
+    where seen, lit (``E``, the irradiance there) and not saturated, and their quotient."""
     # whole-array passes (np.where, per-channel minima): scattering rows by a mask is the slow path
     with np.errstate(invalid="ignore", divide="ignore"):
         ok = ok & (np.minimum(np.minimum(E[:, 0], E[:, 1]), E[:, 2]) > MIN_IRRADIANCE) & \
             (np.maximum(np.maximum(looked[:, 0], looked[:, 1]), looked[:, 2]) < _SATURATED)
         lit = np.where(ok[:, None], looked, np.nan)
         delit = np.where(ok[:, None], lit / E, np.nan)
-    return E, lit, delit, ok
+    return lit, delit, ok
+
+
+def _scatter(k: int, rows: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """``(k, c)``: ``values (len(rows), c)`` at ``rows``, NaN elsewhere."""
+    out = np.full((k,) + values.shape[1:], np.nan)
+    out[rows] = values
+    return out
 
 
 def channel_gain(delit: np.ndarray, weight: np.ndarray, reference: np.ndarray, mask: np.ndarray | None = None
