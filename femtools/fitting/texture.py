@@ -60,7 +60,7 @@ import numpy as np
 
 from ..errors import InputError, OptionsError
 from ..options import opt
-from .texture_images import bilinear, bounded_distance, laplacian, smooth_texels
+from .texture_images import bilinear, bounded_distance, edge_distance, sharpness, smooth_texels
 
 __all__ = ["TextureOptions", "TextureAtlas", "FrameTexture", "TEXTURE_FILES", "texture_atlas", "frame_texture",
            "channel_gain", "complete_texture", "seam_step", "pca_texture", "level_atlas", "level_atlas_check",
@@ -328,33 +328,6 @@ class FrameTexture:
         return self.confidence > 0
 
 
-def _edge_distance(render, edge_mm: float, radius: float) -> np.ndarray:
-    """``(h, w)`` distance in pixels from each pixel to the nearest non-face pixel or depth edge (exact up to
-    ``radius``, above it beyond)."""
-    z = np.where(render.mask, render.depth, np.inf)
-    edge = ~render.mask
-    with np.errstate(invalid="ignore"):
-        jump_x = np.abs(np.diff(z, axis=1)) > edge_mm
-        jump_y = np.abs(np.diff(z, axis=0)) > edge_mm
-    # the pixel on the far side of a jump is the one that mixes colours; marking both sides is simpler
-    # and costs one pixel of the near side, which silhouette_px covers anyway
-    edge[:, 1:] |= jump_x
-    edge[:, :-1] |= jump_x
-    edge[1:] |= jump_y
-    edge[:-1] |= jump_y
-    if not edge.any():
-        return np.full(edge.shape, np.inf)
-    return bounded_distance(edge, radius)
-
-
-def _sharpness(rgb: np.ndarray, mask: np.ndarray) -> float:
-    rows, cols = np.nonzero(mask)
-    if rows.size < 9:
-        return 0.0
-    grey = np.asarray(rgb[rows.min():rows.max() + 1, cols.min():cols.max() + 1], np.float64).mean(axis=2)
-    return float(np.var(laplacian(grey)))
-
-
 def frame_texture(atlas: TextureAtlas, V: np.ndarray, R: np.ndarray, t: np.ndarray, camera, rgb: np.ndarray,
                   sh: np.ndarray, options: TextureOptions | None = None, *, shading: str = "vertex",
                   depth_map=None) -> FrameTexture:
@@ -414,7 +387,7 @@ def frame_texture(atlas: TextureAtlas, V: np.ndarray, R: np.ndarray, t: np.ndarr
     looked[ok] = bilinear(np.dstack([np.asarray(render.depth, np.float64), rgb]), uv[ok])
     with np.errstate(invalid="ignore"):
         ok &= np.abs(looked[:, 0] - P[:, 2]) <= o.depth_tolerance_mm
-    d_edge = _edge_distance(render, o.edge_mm, o.silhouette_px + o.feather_px)[r, c]
+    d_edge = edge_distance(render.mask, render.depth, o.edge_mm, o.silhouette_px + o.feather_px)[r, c]
     ok &= d_edge >= o.silhouette_px
     if depth_map is not None and o.occlusion_mm > 0 and ok.any():
         idx = np.flatnonzero(ok)
@@ -429,7 +402,7 @@ def frame_texture(atlas: TextureAtlas, V: np.ndarray, R: np.ndarray, t: np.ndarr
     blend[rows] = np.where(ok, view * sil, 0.0)
     n_region = max(int(atlas.region.sum()), 1)
     return FrameTexture(lit=_scatter(k, rows, lit), irradiance=E, delit=_scatter(k, rows, delit), confidence=conf,
-                        blend=blend, sharpness=_sharpness(rgb, render.mask),
+                        blend=blend, sharpness=sharpness(rgb, render.mask),
                         coverage=float((conf[atlas.region] > 0).sum() / n_region))
 
 

@@ -1,5 +1,6 @@
 """Image operations of the fit's texture (:mod:`.texture`), in numpy: bilinear lookup, a bounded exact
-distance transform, a zero-padded Gaussian blur on blocks of texels, the Laplacian.
+distance transform (and the distance to a render's silhouette and depth edges), a zero-padded Gaussian
+blur on blocks of texels, the Laplacian (and an image's sharpness by it).
 
 Why not ``scipy.ndimage`` (which has them all): a one-frame ``femtools fit`` imports nothing else of it,
 and its import costs the command more than these operations do at the sizes the texture uses (a
@@ -11,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["bilinear", "bounded_distance", "gaussian_blur", "smooth_texels", "laplacian"]
+__all__ = ["bilinear", "bounded_distance", "edge_distance", "gaussian_blur", "smooth_texels", "laplacian", "sharpness"]
 
 
 def bilinear(image: np.ndarray, xy: np.ndarray) -> np.ndarray:
@@ -104,3 +105,33 @@ def laplacian(image: np.ndarray) -> np.ndarray:
     """``(h, w)``: the 5-point Laplacian of a 2-D image, mirrored at the border (``ndimage.laplace``)."""
     p = np.pad(np.asarray(image, np.float64), 1, mode="symmetric")
     return p[:-2, 1:-1] + p[2:, 1:-1] + p[1:-1, :-2] + p[1:-1, 2:] - 4.0 * p[1:-1, 1:-1]
+
+
+def edge_distance(mask: np.ndarray, depth: np.ndarray, edge_mm: float, radius: float) -> np.ndarray:
+    """``(h, w)`` distance in pixels from each pixel to the nearest pixel outside ``mask`` (a render's
+    silhouette) or at a jump of ``depth`` over ``edge_mm`` between neighbours (exact up to ``radius``,
+    above it beyond)."""
+    z = np.where(mask, depth, np.inf)
+    edge = ~mask
+    with np.errstate(invalid="ignore"):
+        jump_x = np.abs(np.diff(z, axis=1)) > edge_mm
+        jump_y = np.abs(np.diff(z, axis=0)) > edge_mm
+    # the pixel on the far side of a jump is the one that mixes colours; marking both sides is simpler
+    # and costs one pixel of the near side, which silhouette_px covers anyway
+    edge[:, 1:] |= jump_x
+    edge[:, :-1] |= jump_x
+    edge[1:] |= jump_y
+    edge[:-1] |= jump_y
+    if not edge.any():
+        return np.full(edge.shape, np.inf)
+    return bounded_distance(edge, radius)
+
+
+def sharpness(rgb: np.ndarray, mask: np.ndarray) -> float:
+    """The variance of the grey image's :func:`laplacian` over the bounding box of ``mask`` (0 for fewer
+    than 9 pixels)."""
+    rows, cols = np.nonzero(mask)
+    if rows.size < 9:
+        return 0.0
+    grey = np.asarray(rgb[rows.min():rows.max() + 1, cols.min():cols.max() + 1], np.float64).mean(axis=2)
+    return float(np.var(laplacian(grey)))
