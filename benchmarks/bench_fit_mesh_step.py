@@ -166,6 +166,10 @@ def main(argv=None) -> int:
         label = {"mesh": "**mesh step (all of it)**", "_write_mesh": "_write_mesh (textures, OBJ, shaded.png)",
                  "_write_glb": "_write_glb (rig + file)"}.get(part, part)
         print(f"| {label} | {vals['before']:.3f} | {vals['after']:.3f} | {ratio} |")
+    if a.relight_baseline:
+        own = [r.get("relit_frame_texture", 0.0) - r.get("frame_texture", 0.0) for r in runs["after"]]
+        print(f"\nthe re-estimate's own seconds (relit_frame_texture less its frame_texture, per run): "
+              f"median {statistics.median(own):.3f} ({' '.join(f'{x:.3f}' for x in own)})")
     print("\noutputs:", json.dumps(agree))
     return 0
 

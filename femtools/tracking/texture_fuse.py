@@ -1,17 +1,16 @@
 """The face's own texture fused over frames: ``femtools track`` and the multi-photo fit (issue 21).
 
-Each frame is de-lit by its own fitted lighting (:func:`femtools.fitting.texture.frame_texture`),
-put in the albedo model's colour scale by its own channel gains
-(:func:`~femtools.fitting.texture.channel_gain`), and each texel is the weighted mean over the
-frames of those de-lit colours, with weights
+Each frame is de-lit by its own lighting, re-estimated on its own seen texels
+(:func:`femtools.fitting.texture_light.relit_frame_texture`; with ``relight`` false,
+:class:`~femtools.fitting.texture.TextureOptions`, by its fitted lighting,
+:func:`femtools.fitting.texture.frame_texture`), put in the albedo model's colour scale by its own
+channel gains (:func:`~femtools.fitting.texture.channel_gain`), and each texel is the weighted mean
+over the frames of those de-lit colours, with weights
 
     confidence (view angle, distance to the silhouette, resolution) x frame sharpness
 
 (the frame's Laplacian variance over the face, relative to the first fused frame's: a blurred
-frame weighs less). With ``relight`` (:class:`~femtools.fitting.texture.TextureOptions`) each frame is
-de-lit by its light re-estimated on its own seen texels
-(:func:`femtools.fitting.texture_light.relit_frame_texture`) instead of its fitted one. The fused
-texture is then completed by the shared PCA albedo as one frame's is
+frame weighs less). The fused texture is then completed by the shared PCA albedo as one frame's is
 (:func:`~femtools.fitting.texture.complete_texture`, with each texel's best blend weight, view x
 silhouette, over the frames).
 
