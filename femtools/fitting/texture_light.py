@@ -29,20 +29,20 @@ residual ambiguity it moves slowly, so the count also bounds how far the light l
 The lighting is a function of the normal only, the albedo of the position: where the face's
 normals vary faster than its albedo (nose, eyes, mouth) the two separate.
 
-**Pooled in cells** (:func:`relight`'s ``cell_mm``, :data:`CELL_MM`): the unknowns are few (``nb x 3``
-light coefficients and ``m x 3`` bump weights, ``m`` about 150), the seen face texels tens of
-thousands, and each half-solve's normal equations are sums over the texels of products of ``w``,
-``B``, ``P`` and ``lit``, with the residual ``Phi r`` entering as a factor. The residual's bumps are
-``RESIDUAL_MM`` wide, so over a cubic cell of ``CELL_MM`` (a fifth of it) ``Phi`` is constant to
-second order about the cell's weighted centroid (a relative change of about ``(CELL_MM / 2 /
-RESIDUAL_MM)^2 / 2``, half a percent). Holding it constant there, every sum factors into per-cell
-moments of the texels' own values (``sum w B B^T``, ``sum w P B B^T``, ``sum w lit B``, ...), taken
-once in one pass over the texels (:class:`_Pooled`) and reused by all the alternations, which then
-cost a few hundred cells instead of every texel. Every texel's normal, albedo and colour still enter
-the light's equations exactly: only the smooth residual is sampled at the cells, whose few hundred
-(several per bump) carry what ``m`` smooth bumps can hold. The light solved is then applied to
-every texel once. ``cell_mm=0`` gives each texel its own cell (the same solve, unpooled:
-``benchmarks/bench_texture_light.py`` compares them).
+**Pooled in cells** (:func:`relight`'s ``cell_mm``, :data:`CELL_MM`): why a subsample of the texels
+is enough. The unknowns are few (``nb x 3`` light coefficients, ``m x 3`` bump weights with ``m`` about
+one bump per ``RESIDUAL_MM`` of the face's extent and axis), the seen face texels many; each
+half-solve's normal equations are sums over the texels of products of ``w``, ``B``, ``P`` and ``lit``,
+with the residual ``Phi r`` entering as a factor. ``Phi`` is smooth at ``RESIDUAL_MM``; a cubic cell of
+``CELL_MM`` (a fifth of it) sees a small fraction of a bump's range, so ``Phi`` is held at its value
+at the cell's confidence-weighted centroid (where its deviations average out to first order).
+Then every sum factors into per-cell moments of the texels' own values (``sum w B B^T``,
+``sum w P B B^T``, ``sum w lit B``, ...), taken in one pass over the texels (:class:`_Pooled`) and
+reused by all the alternations, which then cost a few hundred cells instead of every texel. Every
+texel's normal, albedo and colour still enter the light's equations exactly: only the smooth
+residual is sampled, at several cells per bump, more than its ``m`` weights need. The light solved
+is then applied to every texel once. ``cell_mm=0`` gives each texel its own cell (the same solve,
+unpooled: ``benchmarks/bench_texture_light.py`` and the tests compare the two).
 """
 
 from __future__ import annotations
@@ -76,7 +76,7 @@ class RelitLight:
     sh : (nb, 3) float64
         The re-estimated lighting, camera axes (as the fit's).
     residual : (k, 3) float64
-        The smooth albedo residual at the texels (0 where not used).
+        The smooth albedo residual at the texels, its value at their cell (0 where not used).
     rms : float
         Weighted RMS of the lit colour's residual at the end.
     rms_fit : float
@@ -251,7 +251,8 @@ def relight(lit: np.ndarray, weight: np.ndarray, B: np.ndarray, P: np.ndarray, X
     """
     use = (weight > 0) & np.isfinite(lit).all(axis=1) & np.isfinite(P).all(axis=1)
     pool = _pool(lit[use], weight[use], B[use], P[use], X[use], width_mm, cell_mm)
-    s = np.array(sh0, np.float64)
+    sh0 = np.asarray(sh0, np.float64)
+    s = sh0.copy()
     zero = np.zeros(len(pool.F))
     r = np.zeros((pool.F.shape[1], 3))
     power = float(pool.l2.sum()) / 3.0
