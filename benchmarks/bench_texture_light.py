@@ -4,6 +4,7 @@ Usage::
 
     OPENBLAS_NUM_THREADS=1 .venv/bin/python benchmarks/bench_texture_light.py [--work /tmp/femtools_bench_texture]
         [--ict-build /tmp/i20_ict/build] [--frames 6] [--synth-frames 4]
+        [--full-build /tmp/speed/build_new --full-frame /tmp/speed/frames/seq_000 [--only-full]]
 
 The frames of ``bench_texture.py`` (its ICT single frames, albedo outside the model's span, and its
 synth-frames, inside; ``--work`` holds the latter's cached small build and frames, made there by
@@ -15,6 +16,10 @@ texel its own, the unpooled solve), the frame is de-lit by the re-estimated ligh
 texture: RMS against the true albedo over the seen visible face vertices after one gain per
 channel; median over the frames, with the median seconds of the ``relight`` call (the same seen face
 texels each setting). The baselines: the fit's own light, and the true light.
+
+``--full-build``: the full-size build's frame fitted, and the default (pooled) solve timed against the
+same on every texel (``cell_mm=0``) on its seen face texels, with their irradiance's largest relative
+difference.
 """
 
 from __future__ import annotations
@@ -108,13 +113,51 @@ def _sweep(name, b, rows):
               f"{' '.join(f'{x:.4f}' for x in s)} |", flush=True)
 
 
+def _full_build(build: str, frame: str) -> None:
+    """The full-size build's frame: the default (pooled) solve against the same on every texel
+    (``cell_mm=0``), timed in turn, and the largest relative difference of their irradiance at the texels."""
+    from femtools.fitting import fit_stage as fs
+    from femtools.fitting.association import DepthMap
+    from femtools.fitting.fit import FitOptions, fit_frame
+    from femtools.fitting.texture import frame_texture, level_atlas, pca_texture
+    from femtools.fitting.texture_light import _pool, relight, texel_sh_basis
+
+    b, f = fs._open_inputs(build, frame, None, None)
+    o = FitOptions()
+    r = fit_frame(b, f, o)
+    atlas = level_atlas(b, b.full)
+    V = b.full.model.synthesize(r.alpha, r.beta)
+    ft = frame_texture(atlas, V, r.R, r.t, f.color_camera, f.rgb, r.sh, o.texture, depth_map=DepthMap.from_frame(f))
+    rows = np.flatnonzero(ft.confidence * atlas.region > 0)
+    args = (ft.lit[rows], ft.confidence[rows], texel_sh_basis(atlas, V, r.R, r.t, 2, rows=rows),
+            atlas.texels(pca_texture(b, r.albedo_coeffs), rows), atlas.points(V, rows), r.sh)
+    pool = _pool(*args[:5], 25.0, 5.0)
+    print(f"\nfull build: {atlas.n_texels} covered texels, {len(rows)} seen face texels, {len(pool.F)} cells, "
+          f"{pool.F.shape[1]} bumps")
+    out = {}
+    for cell in (5.0, 0.0, 5.0):
+        t0 = time.perf_counter()
+        out[cell] = relight(*args, cell_mm=cell)
+        print(f"relight cell_mm={cell:g}: {time.perf_counter() - t0:.3f} s", flush=True)
+    E0, E1 = args[2] @ out[0.0].sh, args[2] @ out[5.0].sh
+    print(f"irradiance pooled / unpooled - 1: max {np.abs(E1 / E0 - 1).max():.2e}, "
+          f"median {np.median(np.abs(E1 / E0 - 1)):.2e}; lit RMS {out[5.0].rms:.6f} against {out[0.0].rms:.6f}")
+
+
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--work", default="/tmp/femtools_bench_texture")
     p.add_argument("--ict-build", default="/tmp/i20_ict/build")
     p.add_argument("--frames", type=int, default=6)
     p.add_argument("--synth-frames", type=int, default=4)
+    p.add_argument("--full-build", help="also: the pooled solve against the unpooled on this build's frame")
+    p.add_argument("--full-frame", help="the frame (sequence folder) of --full-build")
+    p.add_argument("--only-full", action="store_true", help="only the --full-build comparison")
     a = p.parse_args()
+    if a.full_build:
+        _full_build(a.full_build, a.full_frame)
+    if a.only_full:
+        return 0
     for name, b, rows in _cases(a):
         _sweep(name, b, rows)
     return 0
