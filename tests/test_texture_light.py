@@ -136,10 +136,11 @@ def test_pooled_solve_gives_the_per_texel_light(off_span_frames):
     rows = np.flatnonzero(ft.confidence * atlas.region > 0)
     args = (ft.lit[rows], ft.confidence[rows], fr["B"][rows], atlas.texels(pca, rows), atlas.points(fr["V"], rows),
             fr["sh_pca"])
-    pooled, exact = relight(*args), relight(*args, cell_mm=0.0)
+    n = 4  # alternations: the same few for both (the unpooled solve costs seconds per alternation)
+    pooled, exact = relight(*args, iterations=n), relight(*args, cell_mm=0.0, iterations=n)
     E0, E1 = args[2] @ exact.sh, args[2] @ pooled.sh
     assert np.abs(E1 / E0 - 1).max() < 0.01, np.abs(E1 / E0 - 1).max()
     assert np.abs(pooled.rms - exact.rms) < 0.05 * exact.rms
     assert exact.rms_fit == pytest.approx(pooled.rms_fit, rel=1e-9)  # no residual: no pooling in it
-    far = relight(*args, cell_mm=1e4)  # one cell: the residual a constant, the light takes the rest
+    far = relight(*args, cell_mm=1e4, iterations=n)  # one cell: the residual a constant, the light takes the rest
     assert np.abs(args[2] @ far.sh / E0 - 1).max() > 3 * np.abs(E1 / E0 - 1).max()
