@@ -51,6 +51,7 @@ def test_each_job_links_to_its_own_view(batch):
     out, _ = batch
     href, text = job_report_link(out, "t1")
     assert href == "../jobs/t1/qa/index.html#viewer-track" and "3-D view" in text
+    assert job_report_link(out, "f1")[0] == "../jobs/f1/qa/index.html#viewer-fit"  # the fit report's view
     assert job_report_link(out, "gone") is None
     page = (out / "report" / "index.html").read_text()
     assert 'href="../jobs/t1/qa/index.html#viewer-track"' in page
