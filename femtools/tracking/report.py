@@ -308,7 +308,6 @@ def track_scene(level, arrays: dict, stamps: dict | None = None, camera=None, *,
     if camera is not None:
         # the frustum reaches the face (its median depth)
         scene.set_camera(camera.K, camera.width, camera.height, frustum_mm=max(abs(float(np.median(t[keep, 2]))), 50.0))
-    scene.add_array("frames", frames, dtype="uint32")
     if video is not None and video.backend == "mp4" and video.n and len(video.frames) == video.n:
         # video frame i (shown from i / fps) -> the view frame held at its frame number
         index = np.clip(np.searchsorted(frames, np.asarray(video.frames), side="right") - 1, 0, None)
