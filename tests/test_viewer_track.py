@@ -86,7 +86,7 @@ def test_video_frames_map_to_the_frame_the_view_holds(small_build, tracked, tmp_
     assert index.tolist() == [0, 0] + list(range(1, len(a["frame"]) - 1))
     gif = OverlayVideo(tmp_path, 30.0, backend="gif")
     gif.frames, gif.n = mp4.frames, mp4.n
-    assert "video_index" not in track_scene(level, a, video=gif).summary()["arrays"]  # a GIF cannot be seeked
+    assert "video_index" not in track_scene(level, a, video=gif).summary().get("arrays", {})  # a GIF cannot be seeked
 
 
 def test_a_level_above_the_budget_is_shown_on_a_coarser_one(small_build, monkeypatch):
