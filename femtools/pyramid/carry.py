@@ -110,13 +110,16 @@ def carry_uv(model_uv, level_to_full: np.ndarray, out_dir: str | os.PathLike, *,
              n_full: int, full_faces=None, level_faces=None, full_V=None) -> list[str]:
     """Write the UV stage's model UVs at a level: per-vertex ``(n, 2)`` rows as ``(k, 2)``, or a
     :class:`~femtools.uv.atlas.ModelAtlas` (with ``full_faces``, ``level_faces`` and the mean shape ``full_V``) as the level's
-    atlas (:func:`~femtools.uv.atlas.level_atlas`)."""
+    atlas (:func:`~femtools.uv.level_uv.level_atlas`) with its quality (``model_atlas_quality.json``)."""
     from ..uv.artifacts import write_model_atlas, write_model_uv
 
     if isinstance(model_uv, np.ndarray):
         return [write_model_uv(Path(out_dir), carry_rows(model_uv, level_to_full, n_full=n_full, name="model UVs"))]
-    from ..uv.atlas import level_atlas
+    from ..atomic import write_json
+    from ..uv.level_uv import LEVEL_ATLAS_JSON, level_atlas, level_atlas_quality
 
     carry_rows(model_uv.uv[:n_full], level_to_full, n_full=n_full, name="model UVs")  # checks the map
-    return write_model_atlas(Path(out_dir), level_atlas(model_uv, full_faces, level_to_full, level_faces,
-                                                                  full_V)[0])
+    atlas, info = level_atlas(model_uv, full_faces, level_to_full, level_faces, full_V)
+    write_json(Path(out_dir) / LEVEL_ATLAS_JSON, level_atlas_quality(model_uv, full_faces, full_V, atlas, info,
+                                                                     level_to_full, level_faces))
+    return write_model_atlas(Path(out_dir), atlas) + [LEVEL_ATLAS_JSON]

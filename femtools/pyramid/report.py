@@ -24,7 +24,7 @@ def quality_rows(quality: dict, n_full: int) -> list[dict]:
     return rows
 
 
-def pyramid_report(model, pyramid, quality: dict, warnings, *, size=(360, 420)):
+def pyramid_report(model, pyramid, quality: dict, warnings, *, size=(360, 420), atlas=None):
     """Build the ``decimate`` QA :class:`~femtools.reporting.Report` (not written).
 
     Parameters
@@ -35,6 +35,9 @@ def pyramid_report(model, pyramid, quality: dict, warnings, *, size=(360, 420)):
     quality : dict of int -> LevelQuality
     warnings : sequence of str
     size : (width, height) of one panel, pixels
+    atlas : dict of int -> dict, optional
+        Each level's UV atlas quality (``model_atlas_quality.json``), shown as the uv report's atlas
+        section shows full resolution's.
     """
     from ..reporting.figures import render_grid
     from ..reporting.render import rendering_available
@@ -62,6 +65,10 @@ def pyramid_report(model, pyramid, quality: dict, warnings, *, size=(360, 420)):
                         "whose normal opposes the full surface under them.")
     for k, q in quality.items():
         r.add_table(q.per_shape, caption=f"Level {k}: per shape")
+    if atlas:
+        from ..uv.qa_report import level_atlas_section
+
+        level_atlas_section(r, atlas)
     if warnings:
         r.add_heading("Warnings")
         for w in warnings:

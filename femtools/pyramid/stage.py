@@ -21,6 +21,7 @@ swapped in atomically (names and the reader :func:`~femtools.pyramid.artifacts.r
 
 from __future__ import annotations
 
+import json
 import os
 import time
 from dataclasses import dataclass
@@ -174,6 +175,20 @@ def _level_warnings(quality: dict, full_loops: int) -> list[str]:
     return warnings
 
 
+def _level_atlas_record(run, out: dict, target: int) -> None:
+    """The level atlas's quality (written by ``carry_uv``) into the level's record, a warning when it is
+    not one-to-one."""
+    from ..uv.level_uv import LEVEL_ATLAS_JSON
+
+    p = run.tmp / level_dirname(target) / LEVEL_ATLAS_JSON
+    if p.is_file():
+        out["atlas"] = json.loads(p.read_text())
+        if not out["atlas"]["one_to_one"]:
+            a = out["atlas"]
+            run.warnings.append(f"level {target}: its UV atlas is not one-to-one ({a['n_flipped']} flipped, "
+                                f"{a['n_degenerate']} degenerate, {a['n_overlap_pixels']} overlapping raster samples)")
+
+
 def _write_level(ldir: Path, d, lmap, model, options, *, bundle_dir: Path, source: str, transfer, model_uv,
                  semantics) -> list[str]:
     """One level folder: its model bundle, maps and the carried data (each by its owner's writer)."""
@@ -222,7 +237,7 @@ def decimate_stage(bundle_dir: str | os.PathLike, out_dir: str | os.PathLike, op
     transfer_dir : path-like, optional
         A ``femtools transfer`` output: its albedo and segment arrays are carried per level.
     uv_dir : path-like, optional
-        A ``femtools uv`` output: its model atlas is carried (``femtools.uv.atlas.level_atlas``).
+        A ``femtools uv`` output: its model atlas is carried (``femtools.uv.level_uv.level_atlas``).
     semantics_dir : path-like, optional
         A ``femtools semantics`` output (or its ``semantics.json``), handed to
         ``femtools.semantics.carry_semantics`` per level.
@@ -274,12 +289,14 @@ def decimate_stage(bundle_dir: str | os.PathLike, out_dir: str | os.PathLike, op
                 levels_out[d.target] = {"n_vertices": d.n_vertices, "n_faces": int(len(d.F)),
                                         "dir": run.final(level_dirname(d.target)), "files": files,
                                         "quality": quality[d.target].to_dict(), "seconds": round(d.seconds, 4)}
+                _level_atlas_record(run, levels_out[d.target], d.target)
             save_between(run.tmp / MAPS_BETWEEN, pyr.maps)
         with run.step("report"):
             if options.render:
                 from .report import pyramid_report
 
-                run.write_report(pyramid_report(model, pyr, quality, run.warnings, size=options.image_size))
+                run.write_report(pyramid_report(model, pyr, quality, run.warnings, size=options.image_size,
+                                                atlas={k: v["atlas"] for k, v in levels_out.items() if "atlas" in v}))
         seconds = {**run.seconds, **pyr.seconds, "total": run.elapsed()}
         write_json(run.tmp / PYRAMID_JSON, {
             "n_full_vertices": n, "n_full_faces": int(len(model.faces)), "full_boundary_loops": full_loops,

@@ -8,7 +8,7 @@ import numpy as np
 
 from ..reporting.report import Report
 
-__all__ = ["uv_report", "layout_figure", "maps_figure"]
+__all__ = ["uv_report", "layout_figure", "maps_figure", "level_atlas_rows", "level_atlas_section"]
 
 
 def _edges(F: np.ndarray) -> np.ndarray:
@@ -149,6 +149,39 @@ def _atlas_section(rep: Report, summary: dict, atlas) -> None:
     rep.add_table(charts, caption="Charts, largest 3D area first (at most 12): area share in 3D and in UV, stretch "
                                   "(texels per mm relative to the donor chart) and conformal ratio s1/s2")
     rep.add_image("model_atlas", atlas_figure(atlas), caption="The model atlas the texture maps are baked in.")
+
+
+def level_atlas_rows(levels: dict) -> list[dict]:
+    """One table row per pyramid level from its atlas quality (``model_atlas_quality.json``)."""
+    rows = []
+    for k, a in sorted(levels.items(), key=lambda kv: -int(kv[0])):
+        m, e = a.get("make", {}), a.get("lookup_error", {})
+        rows.append({"level": int(k), "one-to-one": a["one_to_one"], "flipped": a["n_flipped"],
+                     "degenerate": a["n_degenerate"], "crossings": a["n_boundary_intersections"],
+                     "overlap px": a["n_overlap_pixels"], "max covering": a["max_covering"],
+                     "coverage": round(a["coverage"], 4), "conformal median": round(a["conformal_median"], 3),
+                     "conformal p95": round(a["conformal_p95"], 3), "seam edges": a["n_seam_edges"],
+                     "spanning seams": m.get("n_straddling"), "projected rows": m.get("n_projected_rows"),
+                     "repaired rows": m.get("n_repaired_rows"),
+                     "lookup median mm": round(e["median_mm"], 3) if e else None,
+                     "lookup p95 mm": round(e["p95_mm"], 3) if e else None})
+    return rows
+
+
+def level_atlas_section(rep: Report, levels: dict) -> None:
+    """The model atlas section of a report for the pyramid's levels (the decimate stage's report)."""
+    rep.add_heading("Model atlas per level")
+    rep.add_paragraph("Each level's UVs are the full atlas's where the level's face lies in one chart; a face whose "
+                      "vertices share no chart (it spans a seam the decimation did not keep) takes its chart's UV "
+                      "of the closest point of that chart's surface for the corner the chart lacks, and faces "
+                      "left flipped, degenerate or overlapping are re-laid locally (LSCM, the seam held) or moved "
+                      "to another chart of their vertices. The counts that must be 0 are flipped, degenerate, "
+                      "boundary crossings and overlapping raster samples; the lookup error is the distance from "
+                      "each level face's centroid to the full-resolution point whose texel its UV centroid reads.")
+    rep.add_table(level_atlas_rows(levels), caption="Model atlas per pyramid level: the one-to-one counts (0 "
+                                                    "expected; max covering 1), coverage (UV area), angle "
+                                                    "distortion s1/s2, seams, how the UVs were made, and the "
+                                                    "texel lookup error against full resolution (mm)")
 
 
 def _holes_section(rep: Report, summary: dict) -> None:
