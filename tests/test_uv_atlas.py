@@ -218,12 +218,25 @@ def test_pyramid_levels_carry_the_atlas(head, tmp_path):
         atlas = level.model_uv(atlas=True)
         LF = np.asarray(level.model().faces)
         l2f = level.level_map().level_to_full
-        assert np.array_equal(level.model_uv(), full.uv[l2f])  # the per-vertex rows, as before
         assert np.array_equal(atlas.vertex_map[atlas.faces_uv], LF)
-        area = signed_uv_areas(atlas.uv, atlas.faces_uv)
-        # decimated faces span seams the decimation did not keep: those are the only bad ones allowed
-        straddle = ~np.isin(np.arange(len(LF)), np.flatnonzero(area > MIN_ATLAS_AREA))
-        assert straddle.mean() < 0.05
+        _check_level(level, atlas, full, l2f, LF)
+
+
+def _check_level(level, atlas, full, l2f, LF):
+    """A level's atlas: one-to-one by its own tests and by the random-point test here, its seams listed,
+    the full atlas's UVs kept on the rows that have one and were not repaired, its quality recorded."""
+    area = signed_uv_areas(atlas.uv, atlas.faces_uv)
+    assert (area > MIN_ATLAS_AREA).all(), "every level triangle has positive area"
+    assert ((atlas.uv >= 0) & (atlas.uv <= 1)).all()
+    assert _points_in_two_triangles(atlas.uv, atlas.faces_uv) == 0
+    assert np.array_equal(atlas.seams, seam_edges(LF, atlas.faces_uv))
+    q = json.loads((level.directory / "model_atlas_quality.json").read_text())
+    assert q["one_to_one"] and q["n_flipped"] == q["n_degenerate"] == q["n_overlap_pixels"] == 0
+    assert q["make"]["n_bad_after"] == 0 and q["max_covering"] == 1
+    # most rows are the full atlas's own UVs (the same texels): the per-vertex rows where nothing moved
+    same = (np.abs(level.model_uv() - full.uv[l2f]) < 1e-12).all(1)
+    assert same.mean() > 0.9
+    return q
 
 
 def _check_build(build: Path):
@@ -241,9 +254,7 @@ def _check_build(build: Path):
         la = level.model_uv(atlas=True)
         LF = np.asarray(level.model().faces)
         assert np.array_equal(la.vertex_map[la.faces_uv], LF) and len(level.model_uv()) == level.n_vertices
-        assert ((la.uv >= 0) & (la.uv <= 1)).all()
-        # decimated triangles that span seams are the only ones that may come out flipped
-        assert (signed_uv_areas(la.uv, la.faces_uv) <= MIN_ATLAS_AREA).mean() < 0.01
+        _check_level(level, la, atlas, level.level_map().level_to_full, LF)
     return meta, atlas
 
 
