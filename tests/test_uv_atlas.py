@@ -288,3 +288,43 @@ def test_ict_head_on_a_face_donor(tmp_path):
     meta, atlas = _check_build(build)
     assert meta["model"]["n_flipped"] > 100  # without the atlas
     assert atlas.n_charts > 1 and (~atlas.donor_faces).sum() > 1000
+
+
+def test_export_rig_level_glb_is_valid_and_reads_the_full_texture(head, tmp_path):
+    """``export-rig --level`` on a model past its donor (seams at the level): a valid glb whose corner UVs
+    are the level atlas's, and whose texture lookups at the level's vertices agree with full resolution's."""
+    from femtools.fitting.rig_export import export_rig
+    from femtools.pyramid.artifacts import read_pyramid
+    from femtools.pyramid.stage import DecimateOptions, decimate_stage
+    from femtools.transfer import load_albedo
+    from tests.test_gltf import Glb, validate
+
+    root, out, r, F = head
+    build = tmp_path / "build"
+    build.mkdir()
+    (build / "model").symlink_to(root / "bundle", target_is_directory=True)
+    (build / "uv").symlink_to(out, target_is_directory=True)
+    decimate_stage(root / "bundle", build / "pyramid", DecimateOptions(levels=(300,), render=False), uv_dir=out)
+    level = read_pyramid(build / "pyramid").level(300)
+    la = level.model_uv(atlas=True)
+    assert len(la.seams) > 0 and la.n_charts >= 2  # the level spans the charts
+    res = export_rig(build, tmp_path / "rig.glb", level=300)
+    full_res = export_rig(build, tmp_path / "full.glb")
+    validate(res.path, full_res.path)
+    g = Glb(res.path)
+    gf, mv = g.faces(), g.model_vertex()
+    np.testing.assert_array_equal(mv[gf], np.asarray(level.model().faces))
+    st = g.attr("TEXCOORD_0").astype(np.float64)
+    uv = np.column_stack([st[:, 0], 1.0 - st[:, 1]])
+    np.testing.assert_allclose(uv[gf], la.uv[la.faces_uv], atol=1e-6)
+    # the texture at each glb vertex's UV against its model vertex's transferred albedo, as at full resolution
+    mean = read_uv(out).texture_mean()
+    albedo = load_albedo(root / "transfer").mean
+    l2f = level.level_map().level_to_full
+    err_level = np.abs(sample_texture(mean, uv) - albedo[l2f[mv]]).max(1)
+    g_full = Glb(full_res.path)
+    st_f = g_full.attr("TEXCOORD_0").astype(np.float64)
+    err_full = np.abs(sample_texture(mean, np.column_stack([st_f[:, 0], 1.0 - st_f[:, 1]]))
+                      - albedo[g_full.model_vertex()]).max(1)
+    assert np.quantile(err_level, 0.9) < max(2 * np.quantile(err_full, 0.9), 0.03)
+    assert np.quantile(err_level, 0.99) < 0.1

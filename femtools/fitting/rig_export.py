@@ -108,7 +108,8 @@ def export_rig(build: str | os.PathLike, out: str | os.PathLike, *, level=None) 
         and `femtools uv`), without a pyramid or the level asked for.
     """
     from ..mesh.gltf import model_rig, write_glb
-    from ..uv.artifacts import read_uv
+    from ..pyramid.artifacts import read_pyramid
+    from ..uv.artifacts import read_model_uv, read_uv
     from .build import FULL, level_key
 
     d, out = Path(build), Path(out)
@@ -124,8 +125,12 @@ def export_rig(build: str | os.PathLike, out: str | os.PathLike, *, level=None) 
         raise InputError(texture, "missing: rerun `femtools uv`")
     if key != FULL:
         model, uv = _level_inputs(d, key)
+        atlas = read_pyramid(d / BUILD_DIRS["decimate"]).level(int(key)).model_uv(atlas=True)
+    else:
+        atlas = read_model_uv(d / BUILD_DIRS["uv"], model.n_vertices, atlas=True, faces=model.faces)
     rig = model_rig(model, model.mu_alpha)
-    info = write_glb(out, rig, uv=uv, texture=texture, name="model",
+    # per corner, split at the atlas's seams (the texture is baked in the atlas, not per vertex)
+    info = write_glb(out, rig, uv=atlas.uv, faces_uv=atlas.faces_uv, texture=texture, name="model",
                      extras={"kind": "model", "level": key, "alpha": np.asarray(model.mu_alpha).tolist(),
                              "identity": "mu_alpha (the mean identity)"})
     return RigExport(path=info.path, level=key, n_vertices=info.n_vertices, n_model_vertices=model.n_vertices,
