@@ -160,6 +160,9 @@ def overlap_faces(uv, F, size: int = 2048) -> tuple[np.ndarray, int]:
     if not pix:
         return np.zeros(0, dtype=np.int64), 0
     pix, tri = np.concatenate(pix), np.concatenate(tri_all)
+    if len(pix) < size * size // 16:  # a few faces (a local test): sorting their samples beats a full grid
+        _, inv, cnt = np.unique(pix, return_inverse=True, return_counts=True)
+        return np.unique(tri[cnt[inv] > 1]), int((cnt > 1).sum())
     cnt = np.bincount(pix, minlength=size * size)
     return np.unique(tri[cnt[pix] > 1]), int((cnt > 1).sum())
 

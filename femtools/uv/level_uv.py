@@ -37,7 +37,10 @@ import numpy as np
 from .atlas import MIN_ATLAS_AREA, ModelAtlas, overlap_faces, seam_edges
 from .quality import boundary_half_edges, crossing_counts, max_covering, signed_uv_areas
 
-__all__ = ["LevelAtlasInfo", "level_atlas", "bad_faces", "lookup_error_mm"]
+__all__ = ["LevelAtlasInfo", "level_atlas", "bad_faces", "lookup_error_mm", "level_atlas_quality", "LEVEL_ATLAS_JSON"]
+
+#: Bad faces left by LSCM up to which their rows are moved one at a time (each move is one overlap test).
+_RELOCATE_AT_MOST = 24
 
 
 @dataclass(frozen=True)
@@ -110,17 +113,20 @@ def _face_charts(atlas: ModelAtlas, F_full, fv):
     return best, lookup, best_hits < 3
 
 
-def _project(V_full, F_full, atlas: ModelAtlas, chart: int, points) -> np.ndarray:
-    """UVs of the closest points of ``points`` (mm) on chart ``chart``'s full-resolution faces."""
+def _project(V_full, F_full, atlas: ModelAtlas, chart: int, points, queries: dict) -> np.ndarray:
+    """UVs of the closest points of ``points`` (mm) on chart ``chart``'s full-resolution faces
+    (``queries``: the charts' surfaces, built once)."""
     from ..geometry.surface import SurfaceQuery
 
     faces = np.flatnonzero(atlas.chart == chart)
-    cp = SurfaceQuery(V_full, F_full[faces], name=f"atlas chart {chart}").closest_points(points)
+    if chart not in queries:
+        queries[chart] = SurfaceQuery(V_full, F_full[faces], name=f"atlas chart {chart}")
+    cp = queries[chart].closest_points(points)
     corner_uv = atlas.uv[atlas.faces_uv[faces[cp.face]]]
     return np.einsum("kj,kjd->kd", cp.bary, corner_uv)
 
 
-def _corner_rows(atlas: ModelAtlas, F_full, V_full, l2f, LF, chart, lookup):
+def _corner_rows(atlas: ModelAtlas, F_full, V_full, l2f, LF, chart, lookup, queries):
     """UV rows of the level's face corners: ``(uv, faces_uv, vertex_map, exact)``."""
     k = len(l2f)
     pair = LF * (int(chart.max()) + 1) + chart[:, None]  # (level vertex, chart) per corner
@@ -131,7 +137,7 @@ def _corner_rows(atlas: ModelAtlas, F_full, V_full, l2f, LF, chart, lookup):
     uv[full_row >= 0] = atlas.uv[full_row[full_row >= 0]]
     for c in np.unique(pc[full_row < 0]):
         m = (full_row < 0) & (pc == c)
-        uv[m] = _project(V_full, F_full, atlas, int(c), V_full[l2f[pv[m]]])
+        uv[m] = _project(V_full, F_full, atlas, int(c), V_full[l2f[pv[m]]], queries)
     # the primary row of a level vertex: the chart of its full primary row if the level uses it
     n_full = atlas.n_vertices
     first_face = np.full(n_full, -1, dtype=np.int64)
@@ -206,10 +212,10 @@ def _relax(uv, R, V_rows, region, pinned) -> None:
             uv[rows[~pin]] = new[~pin]
 
 
-def _lay_out(atlas, F_full, V_full, l2f, LF, chart, lookup, rounds: int, raster_size: int):
+def _lay_out(atlas, F_full, V_full, l2f, LF, chart, lookup, rounds: int, raster_size: int, queries: dict):
     """Corner rows for a chart assignment, then the LSCM repair rounds:
     ``(uv, R, vm, exact, bad, n_bad_before, n_moved)``."""
-    uv, R, vm, exact = _corner_rows(atlas, F_full, V_full, l2f, LF, chart, lookup)
+    uv, R, vm, exact = _corner_rows(atlas, F_full, V_full, l2f, LF, chart, lookup, queries)
     uv = np.clip(uv, 0.0, 1.0)
     V_rows = V_full[l2f[vm]]
     # rows on a seam that hold a full-resolution UV stay: they are the chart's rim, which keeps the
@@ -225,7 +231,61 @@ def _lay_out(atlas, F_full, V_full, l2f, LF, chart, lookup, rounds: int, raster_
         _relax(uv, R, V_rows, _grow(R, bad, 1 + r), pinned)
         uv = np.clip(uv, 0.0, 1.0)
         bad = bad_faces(uv, R, raster_size=raster_size)
+    if 0 < len(bad) <= _RELOCATE_AT_MOST:  # what LSCM left: one row at a time into the kernel of its star
+        uv, bad, _ = _relocate(uv, R, bad, raster_size)
     return uv, R, vm, exact, bad, n_before, int((uv != uv0).any(1).sum())
+
+
+def _kernel_point(uv, R, row: int):
+    """A new UV for ``row`` inside the kernel of its star (every face around it positive), the point
+    farthest from the star's opposite edges within a box of its mean edge length around where it is
+    (a linear programme); None when the kernel misses that box."""
+    from scipy.optimize import linprog
+
+    faces = R[(R == row).any(1)]
+    # rotate each face so that ``row`` comes first: (row, a, b) counter-clockwise
+    k = np.argmax(faces == row, axis=1)
+    a = uv[faces[np.arange(len(faces)), (k + 1) % 3]]
+    b = uv[faces[np.arange(len(faces)), (k + 2) % 3]]
+    p0 = uv[row]
+    h = float(np.mean(np.linalg.norm(np.concatenate([a, b]) - p0, axis=1)))
+    # cross(a - p, b - p) = a x b + p_x (a_y - b_y) + p_y (b_x - a_x) >= t |b - a|
+    length = np.linalg.norm(b - a, axis=1)
+    A = np.column_stack([-(a[:, 1] - b[:, 1]), -(b[:, 0] - a[:, 0]), length])
+    rhs = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+    bounds = [(p0[0] - h, p0[0] + h), (p0[1] - h, p0[1] + h), (None, h)]
+    res = linprog([0.0, 0.0, -1.0], A_ub=A, b_ub=rhs, bounds=bounds, method="highs")
+    if res.status != 0 or res.x[2] <= 0:
+        return None
+    return res.x[:2]
+
+
+def _relocate(uv, R, bad, raster_size: int, passes: int = 3):
+    """Rows of the ``bad`` faces moved one at a time into the kernel of their star, each move kept only
+    when it leaves fewer bad faces; returns ``(uv, bad, n_moved)``."""
+    moved = set()
+    uv = uv.copy()
+    for _ in range(passes):
+        if not len(bad):
+            break
+        before = len(bad)
+        for row in np.unique(R[bad]):
+            p = _kernel_point(uv, R, int(row))
+            if p is None or not (0.0 <= p).all() or not (p <= 1.0).all():
+                continue
+            # judged on the faces around it (a move within one edge length reaches no farther)
+            near = _grow(R, np.flatnonzero((R == row).any(1)), 2)
+            was = len(bad_faces(uv, R[near], raster_size=raster_size))
+            old = uv[row].copy()
+            uv[row] = p
+            if len(bad_faces(uv, R[near], raster_size=raster_size)) < was:
+                moved.add(int(row))
+            else:
+                uv[row] = old
+        bad = bad_faces(uv, R, raster_size=raster_size)
+        if len(bad) >= before:
+            break
+    return uv, bad, len(moved)
 
 
 def level_atlas(atlas: ModelAtlas, F_full, level_to_full, level_F, V_full, *, relax_rounds: int = 3,
@@ -266,11 +326,11 @@ def level_atlas(atlas: ModelAtlas, F_full, level_to_full, level_F, V_full, *, re
     n_charts = int(atlas.chart.max()) + 1 if atlas.chart.size else 1
     hits = np.stack([(lookup(l2f[LF], c) >= 0).sum(1) for c in range(n_charts)], 1)
     tried = np.zeros_like(hits, dtype=bool)
-    best = None
+    best, queries = None, {}
     for attempt in range(max_reassign + 1):
         tried[np.arange(len(LF)), chart] = True
         uv, R, vm, exact, bad, n0, n_moved = _lay_out(atlas, F_full, V_full, l2f, LF, chart, lookup, relax_rounds,
-                                                      raster_size)
+                                                      raster_size, queries)
         if attempt == 0:
             n_before = n0
         if best is None or len(bad) < len(best[4]):
