@@ -7,8 +7,9 @@ Steps: ``read`` (the build's level, every photo and its landmarks), ``fit``, ``m
 - ``photos.json``: the status, the joint solve's convergence, the per-photo figures (camera,
   landmark RMS alone and jointly, pose, ``beta``, lighting);
 - ``parameters.npz``: ``alpha``, ``albedo_coeffs``, and per photo ``index``, ``R``, ``t``, ``beta``, ``sh``;
-- ``identity.obj``: the identity at the neutral expression, model frame, full resolution (textured
-  with the albedo, ``identity.mtl`` + ``identity.png``, when the build has texture maps);
+- ``identity.obj``: the identity at the neutral expression, model frame, full resolution (textured,
+  ``identity.mtl`` + ``identity.png``, when the build has texture maps: the fused ``texture.png`` when
+  one was made, else the PCA albedo; UVs per face corner in the model atlas);
 - ``albedo.npy``: the shared albedo per full-resolution vertex, ``(n, 3) float32`` RGB in [0, 1];
 - ``meshes/photo_<index>.obj``: each photo's fitted mesh, posed in that photo's camera, mm;
 - ``landmarks.csv``: when the photos had no landmarks and none were given, the ones the detector
@@ -159,8 +160,9 @@ def fit_photos_stage(build, photos, out_dir: str | os.PathLike, options: PhotosO
         if status != "converged":
             run.warnings.append(f"the joint fit {status.replace('_', ' ')}: {why}")
         with run.step("mesh"):
-            paths = _write_meshes(run.tmp, fb, r)
-            paths.update(photos_texture(run, fb, frames, r))  # the fused texture (texture_fuse)
+            fused = photos_texture(run, fb, frames, r)  # the fused texture (texture_fuse)
+            paths = _write_meshes(run.tmp, fb, r, run.tmp / fused["texture"] if "texture" in fused else None)
+            paths.update(fused)
             _write_parameters(run.tmp, r)
         with run.step("report"):
             run.write_report(_report(fb, frames, r, status))
@@ -208,8 +210,10 @@ def _write_parameters(tmp: Path, r: PhotosResult) -> None:
     write_bytes(tmp / PHOTOS_FILES["parameters"], buf.getvalue())
 
 
-def _write_meshes(tmp: Path, fb, r: PhotosResult) -> dict:
-    """The neutral identity (textured when the build has maps), the albedo, one posed mesh per photo."""
+def _write_meshes(tmp: Path, fb, r: PhotosResult, fused_png: Path | None = None) -> dict:
+    """The neutral identity (textured when the build has maps: the fused texture ``fused_png`` when one
+    was made, else the PCA albedo; per face corner in the model atlas), the albedo, one posed mesh per
+    photo."""
     from ..atomic import save_npy
     from ..mesh import write_obj
     from ..mesh.export import write_textured_obj
@@ -221,8 +225,10 @@ def _write_meshes(tmp: Path, fb, r: PhotosResult) -> dict:
         from ..transfer.sample import albedo_textures
         from ..uv.artifacts import read_uv
 
-        tex = albedo_textures(read_uv(fb.texture_dir), r.albedo_coeffs[None])[0]
-        files = write_textured_obj(tmp / PHOTOS_FILES["identity"], V, full.faces, full.uv, full.faces, tex)
+        tex = fused_png if fused_png is not None else albedo_textures(read_uv(fb.texture_dir), r.albedo_coeffs[None])[0]
+        # the atlas's corner UVs (split at its seams), as fit.obj: per-vertex UVs cross the charts
+        uv, faces_uv = (full.atlas.uv, full.atlas.faces_uv) if full.atlas is not None else (full.uv, full.faces)
+        files = write_textured_obj(tmp / PHOTOS_FILES["identity"], V, full.faces, uv, faces_uv, tex)
         paths.update(mtl=Path(Path(files["mtl"]).name), texture=Path(Path(files["png"]).name))
     else:
         write_obj(tmp / PHOTOS_FILES["identity"], V, full.faces)

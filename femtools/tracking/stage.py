@@ -138,7 +138,7 @@ def track_stage(build, sequence: str | os.PathLike, out_dir: str | os.PathLike, 
             from .track_glb import write_track_glb
 
             glb = write_track_glb(run.tmp / TRACK_FILES["glb"], fb.directory, result, outputs.stamps, outputs.camera,
-                                  _fps(seq))
+                                  _fps(seq), texture=run.tmp / "texture.png" if "texture" in texture_paths else None)
         with run.step("report"):
             run.write_report(track_report(summary, arrays, result.identity.summary(), outputs.snapshots,
                                           video=video_path.name if video_path else None, gaps=result.gaps,

@@ -1,8 +1,10 @@
 """``track.glb``: the tracked person's rig with the track as a glTF animation.
 
 The rig is ``fit.glb``'s (:func:`femtools.mesh.gltf.model_rig` at the track's identity ``alpha``,
-full resolution, exact expression morph targets, metres), textured with the PCA albedo of the
-track's albedo coefficients baked in the uv stage's atlas. The animation holds, for every frame
+full resolution, exact expression morph targets, metres) with the model atlas's UVs per face corner
+(split at its seams, as ``fit.glb``), textured with the track's fused texture when one was made
+(``texture.png``, :mod:`~femtools.tracking.texture_fuse`: its level's atlas shares the full atlas's
+texture image), else with the PCA albedo of the track's albedo coefficients baked in that atlas. The animation holds, for every frame
 tracked (status ``tracked`` or ``reinit``; lost frames are left out and interpolated across),
 the morph weights ``beta - mu_beta`` and the head pose as the mesh node's rotation and
 translation (glTF camera axes, the colour camera at the origin), at the frames' timestamps in
@@ -45,7 +47,19 @@ def _texture(build, coeffs):
     return albedo_textures(read_uv(uv_dir), np.asarray(coeffs)[None])[0]
 
 
-def write_track_glb(path, build_dir, result, stamps: dict, camera=None, fps: float = 10.0):
+def _atlas(build_dir, model):
+    """``(uv, faces_uv)`` of the build's model atlas per face corner, or ``(None, None)`` without a uv stage."""
+    from ..stage import BUILD_DIRS
+    from ..uv.artifacts import read_model_uv
+
+    uv_dir = Path(build_dir) / BUILD_DIRS["uv"]
+    if not (uv_dir / "uv.json").is_file():
+        return None, None
+    atlas = read_model_uv(uv_dir, model.n_vertices, atlas=True, faces=model.faces)
+    return atlas.uv, atlas.faces_uv
+
+
+def write_track_glb(path, build_dir, result, stamps: dict, camera=None, fps: float = 10.0, texture=None):
     """Write ``track.glb`` (module docstring), atomically.
 
     Parameters
@@ -60,6 +74,9 @@ def write_track_glb(path, build_dir, result, stamps: dict, camera=None, fps: flo
         The colour camera (a glTF camera at the origin).
     fps : float
         Frame rate for a source without timestamps.
+    texture : path-like, optional
+        The track's fused texture (a PNG in the model atlas); default: the PCA albedo of the track's
+        coefficients.
 
     Returns
     -------
@@ -72,12 +89,15 @@ def write_track_glb(path, build_dir, result, stamps: dict, camera=None, fps: flo
     frames = animated_frames(result)
     if not frames:
         return None
-    model, uv = full_rig_inputs(build_dir, "`femtools track`")
+    model, _ = full_rig_inputs(build_dir, "`femtools track`")
+    uv, faces_uv = _atlas(build_dir, model)
     rig = model_rig(model, result.identity.alpha, frames[0].beta)
-    tex = _texture(build_dir, result.identity.albedo_coeffs) if uv is not None else None
+    tex = None if uv is None else texture if texture is not None else _texture(build_dir,
+                                                                              result.identity.albedo_coeffs)
     anim = Animation(times=_times(frames, stamps, fps), weights=np.stack([f.beta for f in frames]) - rig.beta_reference,
                      R=np.stack([f.R for f in frames]), t=np.stack([f.t for f in frames]), name="track")
-    return write_glb(path, rig, uv=uv if tex is not None else None, texture=tex, pose=Pose(frames[0].R, frames[0].t),
+    return write_glb(path, rig, uv=uv if tex is not None else None, faces_uv=faces_uv if tex is not None else None,
+                     texture=tex, pose=Pose(frames[0].R, frames[0].t),
                      camera=camera, animation=anim,
                      extras={"kind": "track", "alpha": np.asarray(result.identity.alpha).tolist(),
                              "frames": [int(f.frame) for f in frames], "level": result.level})
