@@ -175,18 +175,20 @@ def _level_warnings(quality: dict, full_loops: int) -> list[str]:
     return warnings
 
 
-def _level_atlas_record(run, out: dict, target: int) -> None:
-    """The level atlas's quality (written by ``carry_uv``) into the level's record, a warning when it is
-    not one-to-one."""
+def _level_record(run, d, files: list, quality) -> dict:
+    """A level's entry of ``pyramid.json``, with its UV atlas's quality (written by ``carry_uv``) and a
+    warning when that atlas is not one-to-one."""
     from ..uv.level_uv import LEVEL_ATLAS_JSON
 
-    p = run.tmp / level_dirname(target) / LEVEL_ATLAS_JSON
+    out = {"n_vertices": d.n_vertices, "n_faces": int(len(d.F)), "dir": run.final(level_dirname(d.target)),
+           "files": files, "quality": quality.to_dict(), "seconds": round(d.seconds, 4)}
+    p = run.tmp / level_dirname(d.target) / LEVEL_ATLAS_JSON
     if p.is_file():
-        out["atlas"] = json.loads(p.read_text())
-        if not out["atlas"]["one_to_one"]:
-            a = out["atlas"]
-            run.warnings.append(f"level {target}: its UV atlas is not one-to-one ({a['n_flipped']} flipped, "
+        a = out["atlas"] = json.loads(p.read_text())
+        if not a["one_to_one"]:
+            run.warnings.append(f"level {d.target}: its UV atlas is not one-to-one ({a['n_flipped']} flipped, "
                                 f"{a['n_degenerate']} degenerate, {a['n_overlap_pixels']} overlapping raster samples)")
+    return out
 
 
 def _write_level(ldir: Path, d, lmap, model, options, *, bundle_dir: Path, source: str, transfer, model_uv,
@@ -286,10 +288,7 @@ def decimate_stage(bundle_dir: str | os.PathLike, out_dir: str | os.PathLike, op
                 files = _write_level(run.tmp / level_dirname(d.target), d, pyr.maps[d.target], model, options,
                                      bundle_dir=bundle_dir, source=run.record(bundle_dir), transfer=transfer,
                                      model_uv=model_uv, semantics=sem)
-                levels_out[d.target] = {"n_vertices": d.n_vertices, "n_faces": int(len(d.F)),
-                                        "dir": run.final(level_dirname(d.target)), "files": files,
-                                        "quality": quality[d.target].to_dict(), "seconds": round(d.seconds, 4)}
-                _level_atlas_record(run, levels_out[d.target], d.target)
+                levels_out[d.target] = _level_record(run, d, files, quality[d.target])
             save_between(run.tmp / MAPS_BETWEEN, pyr.maps)
         with run.step("report"):
             if options.render:

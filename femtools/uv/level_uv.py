@@ -15,13 +15,20 @@ certifies the result:
    seam, inside the chart's footprint, so the face samples the chart's own texels and no other
    chart's. One row per (vertex, chart), so the level's vertices split on its seams as the full
    atlas's do.
-3. **Repair**: faces flipped or degenerate in UV, or at crossing boundary edges, or sharing a
-   raster sample with another face (the tests of :func:`~femtools.uv.atlas.atlas_quality`) are
-   re-laid with their neighbourhood in their chart: least-squares conformal (libigl's LSCM) on
-   the level's mean shape with the neighbourhood's outer rows pinned where they are. Rows on
-   the chart's rim are pinned too at first (they hold the seam); each round that leaves bad
-   faces grows the neighbourhood by a ring and, from the third round, frees the rim rows it
-   holds. Repaired rows leave the full atlas's texels by a fraction of a triangle.
+3. **Repair**: faces flipped or degenerate in UV, at crossing boundary edges, or sharing a raster
+   sample with another face (:func:`bad_faces`, the tests of :func:`~femtools.uv.atlas.atlas_quality`)
+   are re-laid with their neighbourhood: least-squares conformal (libigl's LSCM) on the level's mean
+   shape, the rows of the faces around held where they are, and the seam rows that have a
+   full-resolution UV held too (they keep the level inside the chart's footprint); the projected rows
+   and the holes' rims move. Three rounds, the neighbourhood a ring wider each. A few faces left bad
+   (at most ``_RELOCATE_AT_MOST``) then have their rows moved one at a time into the kernel of their
+   star (a linear programme: the point farthest from the opposite edges), each move kept where it
+   leaves fewer bad faces around it. Measured alternatives (LSCM with the seam rows free, or clamped to
+   the chart's footprint) left more bad faces: BENCHMARKS.md, "uv: the model atlas on the pyramid levels".
+4. **Charts again**: faces still bad move to the next chart their vertices have rows in (not tried yet),
+   or pass the move to their neighbours when they have none, and steps 2-3 run again, up to
+   ``max_reassign`` times. The assignment with the fewest bad faces is kept; :class:`LevelAtlasInfo`
+   says how many are left (0: certified one-to-one).
 
 Rows ``0..k-1`` are one per level vertex (its row in the chart it has at full resolution's
 primary row when the level uses that chart, else its first chart used), extra rows follow, as
