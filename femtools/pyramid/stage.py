@@ -177,7 +177,7 @@ def _level_warnings(quality: dict, full_loops: int) -> list[str]:
 
 def _level_record(run, d, files: list, quality) -> dict:
     """A level's entry of ``pyramid.json``, with its UV atlas's quality (written by ``carry_uv``) and a
-    warning when that atlas is not one-to-one."""
+    warning when that atlas is not one-to-one though full resolution's is."""
     from ..uv.level_uv import LEVEL_ATLAS_JSON
 
     out = {"n_vertices": d.n_vertices, "n_faces": int(len(d.F)), "dir": run.final(level_dirname(d.target)),
@@ -185,7 +185,9 @@ def _level_record(run, d, files: list, quality) -> dict:
     p = run.tmp / level_dirname(d.target) / LEVEL_ATLAS_JSON
     if p.is_file():
         a = out["atlas"] = json.loads(p.read_text())
-        if not a["one_to_one"]:
+        # (UVs that fold at full resolution already, per-vertex ones from before the atlas, are the uv
+        # stage's to report; the level cannot be better)
+        if a["full_atlas_one_to_one"] and not a["one_to_one"]:
             run.warnings.append(f"level {d.target}: its UV atlas is not one-to-one ({a['n_flipped']} flipped, "
                                 f"{a['n_degenerate']} degenerate, {a['n_overlap_pixels']} overlapping raster samples)")
     return out

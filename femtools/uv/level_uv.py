@@ -44,7 +44,7 @@ import numpy as np
 from .atlas import MIN_ATLAS_AREA, ModelAtlas, overlap_faces, seam_edges
 from .quality import boundary_half_edges, crossing_counts, max_covering, signed_uv_areas
 
-__all__ = ["LevelAtlasInfo", "level_atlas", "bad_faces", "lookup_error_mm", "level_atlas_quality", "LEVEL_ATLAS_JSON"]
+__all__ = ["LevelAtlasInfo", "level_atlas", "full_atlas_valid", "bad_faces", "lookup_error_mm", "level_atlas_quality", "LEVEL_ATLAS_JSON"]
 
 #: Bad faces left by LSCM up to which their rows are moved one at a time (each move is one overlap test).
 _RELOCATE_AT_MOST = 24
@@ -295,6 +295,11 @@ def _relocate(uv, R, bad, raster_size: int, passes: int = 3):
     return uv, bad, len(moved)
 
 
+def full_atlas_valid(atlas: ModelAtlas) -> bool:
+    """Whether every face of the full atlas has positive UV area (the level is certified only then)."""
+    return bool((signed_uv_areas(atlas.uv, atlas.faces_uv) > MIN_ATLAS_AREA).all())
+
+
 def level_atlas(atlas: ModelAtlas, F_full, level_to_full, level_F, V_full, *, relax_rounds: int = 3,
                 max_reassign: int = 6, raster_size: int = 2048) -> tuple[ModelAtlas, LevelAtlasInfo]:
     """The full atlas carried onto a level, one-to-one (see the module docstring).
@@ -330,6 +335,17 @@ def level_atlas(atlas: ModelAtlas, F_full, level_to_full, level_F, V_full, *, re
     LF = np.asarray(level_F, dtype=np.int64)
     V_full = np.asarray(V_full, dtype=np.float64)
     chart, lookup, straddling = _face_charts(atlas, F_full, l2f[LF])
+    if not full_atlas_valid(atlas):
+        # nothing to certify against (an output from before the atlas, per-vertex UVs that fold): the rows
+        # are carried as they are, and the flipped and degenerate faces counted (no overlap raster: a
+        # layout that folds can cover the square many times over)
+        uv, R, vm, exact = _corner_rows(atlas, F_full, V_full, l2f, LF, chart, lookup, {})
+        uv = np.clip(uv, 0.0, 1.0)
+        out = ModelAtlas(uv=uv, faces_uv=R, vertex_map=vm, chart=chart, donor_scale=atlas.donor_scale,
+                         donor_offset=atlas.donor_offset, seams=seam_edges(LF, R))
+        n_bad = int((signed_uv_areas(uv, R) <= MIN_ATLAS_AREA).sum())
+        return out, LevelAtlasInfo(n_straddling=int(straddling.sum()), n_projected_rows=int((~exact).sum()),
+                                   n_bad_before=n_bad, n_repaired_rows=0, n_reassigned=0, n_bad_after=n_bad)
     n_charts = int(atlas.chart.max()) + 1 if atlas.chart.size else 1
     hits = np.stack([(lookup(l2f[LF], c) >= 0).sum(1) for c in range(n_charts)], 1)
     tried = np.zeros_like(hits, dtype=bool)
@@ -397,13 +413,19 @@ def level_atlas_quality(full_atlas: ModelAtlas, F_full, V_full, atlas: ModelAtla
                         level_to_full, level_F, *, raster_size: int = 2048) -> dict:
     """JSON-ready quality of a level's atlas: :func:`~femtools.uv.atlas.atlas_quality` (flipped,
     degenerate, crossings, overlap, coverage, distortion), how it was made (:class:`LevelAtlasInfo`)
-    and the full-resolution texel lookup error at its face centroids (:func:`lookup_error_mm`)."""
+    and the full-resolution texel lookup error at its face centroids (:func:`lookup_error_mm`). A full
+    atlas with folded faces gives the flipped and degenerate counts only."""
     from .atlas import atlas_quality
 
+    if not full_atlas_valid(full_atlas):
+        area = signed_uv_areas(atlas.uv, atlas.faces_uv)
+        return {"one_to_one": False, "full_atlas_one_to_one": False, "n_flipped": int((area < -MIN_ATLAS_AREA).sum()),
+                "n_degenerate": int((np.abs(area) <= MIN_ATLAS_AREA).sum()), "make": info.to_dict()}
     V_level = np.asarray(V_full, dtype=np.float64)[np.asarray(level_to_full, dtype=np.int64)]
     q = atlas_quality(atlas, V_level, level_F, raster_size=raster_size)
     q["make"] = info.to_dict()
     q["lookup_error"] = lookup_error_mm(full_atlas, F_full, V_full, atlas, V_level, level_F)
+    q["full_atlas_one_to_one"] = True
     q["one_to_one"] = bool(q["n_flipped"] == q["n_degenerate"] == q["n_boundary_intersections"]
                            == q["n_overlap_pixels"] == 0 and q["max_covering"] == 1)
     return q

@@ -156,11 +156,12 @@ def level_atlas_rows(levels: dict) -> list[dict]:
     rows = []
     for k, a in sorted(levels.items(), key=lambda kv: -int(kv[0])):
         m, e = a.get("make", {}), a.get("lookup_error", {})
+        r3 = (lambda key: round(a[key], 3) if key in a else None)  # noqa: E731
         rows.append({"level": int(k), "one-to-one": a["one_to_one"], "flipped": a["n_flipped"],
-                     "degenerate": a["n_degenerate"], "crossings": a["n_boundary_intersections"],
-                     "overlap px": a["n_overlap_pixels"], "max covering": a["max_covering"],
-                     "coverage": round(a["coverage"], 4), "conformal median": round(a["conformal_median"], 3),
-                     "conformal p95": round(a["conformal_p95"], 3), "seam edges": a["n_seam_edges"],
+                     "degenerate": a["n_degenerate"], "crossings": a.get("n_boundary_intersections"),
+                     "overlap px": a.get("n_overlap_pixels"), "max covering": a.get("max_covering"),
+                     "coverage": r3("coverage"), "conformal median": r3("conformal_median"),
+                     "conformal p95": r3("conformal_p95"), "seam edges": a.get("n_seam_edges"),
                      "spanning seams": m.get("n_straddling"), "projected rows": m.get("n_projected_rows"),
                      "repaired rows": m.get("n_repaired_rows"),
                      "lookup median mm": round(e["median_mm"], 3) if e else None,
