@@ -218,15 +218,35 @@ def test_pyramid_levels_carry_the_atlas(head, tmp_path):
         atlas = level.model_uv(atlas=True)
         LF = np.asarray(level.model().faces)
         l2f = level.level_map().level_to_full
-        assert np.array_equal(level.model_uv(), full.uv[l2f])  # the per-vertex rows, as before
         assert np.array_equal(atlas.vertex_map[atlas.faces_uv], LF)
-        area = signed_uv_areas(atlas.uv, atlas.faces_uv)
-        # decimated faces span seams the decimation did not keep: those are the only bad ones allowed
-        straddle = ~np.isin(np.arange(len(LF)), np.flatnonzero(area > MIN_ATLAS_AREA))
-        assert straddle.mean() < 0.05
+        _check_level(level, atlas, full, l2f, LF)
 
 
-def _check_build(build: Path):
+def _check_level(level, atlas, full, l2f, LF, *, overlap_faces_allowed: int = 0):
+    """A level's atlas: every triangle with area, one-to-one by its own tests and by the random-point
+    test here (up to ``overlap_faces_allowed`` faces left overlapping, then warned about), its seams
+    listed, the full atlas's UVs kept on most rows, its quality recorded."""
+    area = signed_uv_areas(atlas.uv, atlas.faces_uv)
+    assert (area > MIN_ATLAS_AREA).all(), "every level triangle has positive area"
+    assert ((atlas.uv >= 0) & (atlas.uv <= 1)).all()
+    assert np.array_equal(atlas.seams, seam_edges(LF, atlas.faces_uv))
+    q = json.loads((level.directory / "model_atlas_quality.json").read_text())
+    assert q["n_flipped"] == q["n_degenerate"] == 0
+    assert q["make"]["n_bad_after"] <= overlap_faces_allowed
+    if q["make"]["n_bad_after"] == 0:
+        assert q["one_to_one"] and q["n_overlap_pixels"] == q["n_boundary_intersections"] == 0
+        assert q["max_covering"] == 1 and _points_in_two_triangles(atlas.uv, atlas.faces_uv) == 0
+    else:  # said, not hidden: the decimate stage warns
+        assert not q["one_to_one"] and q["n_overlap_pixels"] < 50
+        warnings = json.loads((level.directory.parent / "pyramid.json").read_text())["warnings"]
+        assert any(w.startswith(f"level {level.target}: its UV atlas is not one-to-one") for w in warnings)
+    # most rows are the full atlas's own UVs (the same texels): the per-vertex rows where nothing moved
+    same = (np.abs(level.model_uv() - full.uv[l2f]) < 1e-12).all(1)
+    assert same.mean() > 0.9
+    return q
+
+
+def _check_build(build: Path, *, overlap_faces_allowed: int = 0):
     """A build's atlas: one-to-one, the donor-mapped UVs where the donor covers the model, valid levels."""
     from femtools.model import load_bundle
     from femtools.pyramid.artifacts import read_pyramid
@@ -241,9 +261,7 @@ def _check_build(build: Path):
         la = level.model_uv(atlas=True)
         LF = np.asarray(level.model().faces)
         assert np.array_equal(la.vertex_map[la.faces_uv], LF) and len(level.model_uv()) == level.n_vertices
-        assert ((la.uv >= 0) & (la.uv <= 1)).all()
-        # decimated triangles that span seams are the only ones that may come out flipped
-        assert (signed_uv_areas(la.uv, la.faces_uv) <= MIN_ATLAS_AREA).mean() < 0.01
+        _check_level(level, la, atlas, level.level_map().level_to_full, LF, overlap_faces_allowed=overlap_faces_allowed)
     return meta, atlas
 
 
@@ -274,6 +292,48 @@ def test_ict_head_on_a_face_donor(tmp_path):
     from ict_fit_case import ict_build
 
     build = ict_build(tmp_path, n_identities=6, n_expressions=4, texture_size=256)
-    meta, atlas = _check_build(build)
+    # this build's level 2000 keeps 3 faces of one fan on the donor chart's rim overlapping (flipped and
+    # degenerate: none); the 60-identity build of BENCHMARKS.md certifies on every level
+    meta, atlas = _check_build(build, overlap_faces_allowed=5)
     assert meta["model"]["n_flipped"] > 100  # without the atlas
     assert atlas.n_charts > 1 and (~atlas.donor_faces).sum() > 1000
+
+
+def test_export_rig_level_glb_is_valid_and_reads_the_full_texture(head, tmp_path):
+    """``export-rig --level`` on a model past its donor (seams at the level): a valid glb whose corner UVs
+    are the level atlas's, and whose texture lookups at the level's vertices agree with full resolution's."""
+    from femtools.fitting.rig_export import export_rig
+    from femtools.pyramid.artifacts import read_pyramid
+    from femtools.pyramid.stage import DecimateOptions, decimate_stage
+    from femtools.transfer import load_albedo
+    from tests.test_gltf import Glb, validate
+
+    root, out, r, F = head
+    build = tmp_path / "build"
+    build.mkdir()
+    (build / "model").symlink_to(root / "bundle", target_is_directory=True)
+    (build / "uv").symlink_to(out, target_is_directory=True)
+    decimate_stage(root / "bundle", build / "pyramid", DecimateOptions(levels=(300,), render=False), uv_dir=out)
+    level = read_pyramid(build / "pyramid").level(300)
+    la = level.model_uv(atlas=True)
+    assert len(la.seams) > 0 and la.n_charts >= 2  # the level spans the charts
+    res = export_rig(build, tmp_path / "rig.glb", level=300)
+    full_res = export_rig(build, tmp_path / "full.glb")
+    validate(res.path, full_res.path)
+    g = Glb(res.path)
+    gf, mv = g.faces(), g.model_vertex()
+    np.testing.assert_array_equal(mv[gf], np.asarray(level.model().faces))
+    st = g.attr("TEXCOORD_0").astype(np.float64)
+    uv = np.column_stack([st[:, 0], 1.0 - st[:, 1]])
+    np.testing.assert_allclose(uv[gf], la.uv[la.faces_uv], atol=1e-6)
+    # the texture at each glb vertex's UV against its model vertex's transferred albedo, as at full resolution
+    mean = read_uv(out).texture_mean()
+    albedo = load_albedo(root / "transfer").mean
+    l2f = level.level_map().level_to_full
+    err_level = np.abs(sample_texture(mean, uv) - albedo[l2f[mv]]).max(1)
+    g_full = Glb(full_res.path)
+    st_f = g_full.attr("TEXCOORD_0").astype(np.float64)
+    err_full = np.abs(sample_texture(mean, np.column_stack([st_f[:, 0], 1.0 - st_f[:, 1]]))
+                      - albedo[g_full.model_vertex()]).max(1)
+    assert np.quantile(err_level, 0.9) < max(2 * np.quantile(err_full, 0.9), 0.03)
+    assert np.quantile(err_level, 0.99) < 0.1

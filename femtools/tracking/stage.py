@@ -138,7 +138,7 @@ def track_stage(build, sequence: str | os.PathLike, out_dir: str | os.PathLike, 
             from .track_glb import write_track_glb
 
             glb = write_track_glb(run.tmp / TRACK_FILES["glb"], fb.directory, result, outputs.stamps, outputs.camera,
-                                  _fps(seq))
+                                  _fps(seq), texture=run.tmp / "texture.png" if "texture" in texture_paths else None)
         with run.step("report"):
             shown = view_level(fb, result.level)
             scene = track_scene(shown, arrays, outputs.stamps, outputs.camera, video=outputs.video, fps=_fps(seq))

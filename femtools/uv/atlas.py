@@ -1,5 +1,5 @@
 """The model's own atlas (issue 21): the donor-mapped layout where the donor covers the model, the rest as
-charts of their own, packed beside it.
+charts of their own, packed beside it (its pyramid levels: :mod:`femtools.uv.level_uv`).
 
 The model's UVs through the correspondence (:func:`~femtools.uv.model_uv.model_uv`) are only as good
 as the donor's cover: where the model reaches beyond the donor (a FaceWarehouse or ICT head's scalp,
@@ -160,6 +160,9 @@ def overlap_faces(uv, F, size: int = 2048) -> tuple[np.ndarray, int]:
     if not pix:
         return np.zeros(0, dtype=np.int64), 0
     pix, tri = np.concatenate(pix), np.concatenate(tri_all)
+    if len(pix) < size * size // 16:  # a few faces (a local test): sorting their samples beats a full grid
+        _, inv, cnt = np.unique(pix, return_inverse=True, return_counts=True)
+        return np.unique(tri[cnt[inv] > 1]), int((cnt > 1).sum())
     cnt = np.bincount(pix, minlength=size * size)
     return np.unique(tri[cnt[pix] > 1]), int((cnt > 1).sum())
 
@@ -433,102 +436,3 @@ def atlas_quality(atlas: ModelAtlas, V, F, *, raster_size: int = 2048) -> dict:
             "coverage": total_uv, "in_unit_square": bool(((uv >= 0) & (uv <= 1)).all()),
             "conformal_median": float(np.median(conformal[ok])), "conformal_p95": float(np.quantile(conformal[ok], 0.95)),
             "charts": charts}
-
-
-def level_atlas(atlas: ModelAtlas, F_full, level_to_full, level_F, V_full) -> tuple[ModelAtlas, int]:
-    """The atlas carried onto a decimated level (a vertex subset with faces of its own).
-
-    Each level face takes the chart most of its vertices have a row in (the lowest-numbered on a
-    tie: the donor chart first) and those rows. A level face whose vertices share no chart (it spans
-    a seam the decimation did not keep) gives each vertex missing from that chart a row of its own:
-    the chart's UV extended to it through the nearest full face of the chart around its other
-    corners (barycentric coordinates of its 3D position in that face's plane), which lands in the
-    chart's dilation margin, so the level shares the full atlas's texture maps. Such faces are
-    counted.
-
-    Returns
-    -------
-    ModelAtlas
-        Rows ``0..k-1`` for the level's vertices, ``vertex_map`` in level vertex indices.
-    n_straddling : int
-        Level faces spanning charts.
-    """
-    F_full = np.asarray(F_full, dtype=np.int64)
-    l2f = np.asarray(level_to_full, dtype=np.int64)
-    LF = np.asarray(level_F, dtype=np.int64)
-    n_full, k = atlas.n_vertices, len(l2f)
-    n_charts = int(atlas.chart.max()) + 1 if atlas.chart.size else 1
-    # (vertex, chart) -> row of the full atlas
-    key = (F_full * n_charts + atlas.chart[:, None]).ravel()
-    key, first = np.unique(key, return_index=True)
-    rows = atlas.faces_uv.ravel()[first]
-    fv = l2f[LF]
-
-    def lookup(c):
-        q = fv * n_charts + c
-        pos = np.minimum(np.searchsorted(key, q), len(key) - 1)
-        return np.where(key[pos] == q, rows[pos], -1)
-
-    best = np.full(len(LF), -1, dtype=np.int64)
-    best_rows = fv.copy()
-    best_hits = np.zeros(len(LF), dtype=np.int64)
-    for c in range(n_charts):
-        r = lookup(c)
-        hits = (r >= 0).sum(1)
-        better = hits > best_hits
-        best[better], best_hits[better] = c, hits[better]
-        best_rows[better] = np.where(r[better] >= 0, r[better], fv[better])
-    straddling = np.flatnonzero(best_hits < 3)
-    best[best < 0] = 0
-    def has_row(v, c):
-        q = v * n_charts + c
-        pos = min(int(np.searchsorted(key, q)), len(key) - 1)
-        return bool(key[pos] == q)
-
-    ext_uv, ext_vertex = _extend_into_charts(atlas, F_full, np.asarray(V_full, dtype=np.float64), fv, best,
-                                             best_rows, straddling, has_row)
-    # full rows -> level rows: a vertex's primary row is its level index, extra copies follow
-    level_of = np.full(n_full, -1, dtype=np.int64)
-    level_of[l2f] = np.arange(k)
-    extra_rows = np.unique(best_rows[best_rows >= n_full])
-    new = np.full(len(atlas.uv), -1, dtype=np.int64)
-    new[:n_full] = level_of
-    new[extra_rows] = k + np.arange(len(extra_rows))
-    R = np.where(best_rows >= 0, new[np.maximum(best_rows, 0)], 0)
-    base = k + len(extra_rows)
-    R[best_rows < 0] = base + (-best_rows[best_rows < 0] - 1)
-    uv = np.concatenate([atlas.uv[l2f], atlas.uv[extra_rows], np.clip(ext_uv, 0.0, 1.0)])
-    vm = np.concatenate([np.arange(k), level_of[atlas.vertex_map[extra_rows]], level_of[ext_vertex]])
-    out = ModelAtlas(uv=uv, faces_uv=R, vertex_map=vm, chart=best, donor_scale=atlas.donor_scale,
-                     donor_offset=atlas.donor_offset, seams=seam_edges(LF, R))
-    return out, int(len(straddling))
-
-
-def _extend_into_charts(atlas, F_full, V, fv, chart, rows, faces, has_row):
-    """UVs for the corners of level ``faces`` missing from their face's chart, written into ``rows``
-    in place as ``-(j + 1)`` for the j-th returned UV; returns ``(uv (j, 2), full vertex (j,))``.
-
-    ``has_row(v, c)``: whether full vertex ``v`` has a row in chart ``c``.
-    """
-    out_uv, out_v = [], []
-    for f in faces:
-        c = chart[f]
-        have = [j for j in range(3) if has_row(fv[f, j], c)]
-        cand = np.flatnonzero((atlas.chart == c) & np.isin(F_full, fv[f, have]).any(1)) if have else []
-        for j in range(3):
-            if j in have or not len(cand):
-                continue
-            p = V[fv[f, j]]
-            centres = V[F_full[cand]].mean(1)
-            best = cand[int(np.argmin(np.linalg.norm(centres - p, axis=1)))]
-            a, b, cc = V[F_full[best]]
-            e1, e2, w = b - a, cc - a, p - a
-            G = np.array([[e1 @ e1, e1 @ e2], [e1 @ e2, e2 @ e2]])
-            lb, lc = np.linalg.solve(G, [w @ e1, w @ e2])
-            t = atlas.uv[atlas.faces_uv[best]]
-            out_uv.append((1 - lb - lc) * t[0] + lb * t[1] + lc * t[2])
-            out_v.append(fv[f, j])
-            rows[f, j] = -len(out_uv)
-    if not out_uv:
-        return np.zeros((0, 2)), np.zeros(0, dtype=np.int64)
-    return np.array(out_uv), np.array(out_v, dtype=np.int64)
