@@ -11,7 +11,7 @@ Layout of an output::
     OUT/track.glb           the rig at the track's identity with the track as a glTF animation
                             (morph weights and head pose per frame: femtools.tracking.track_glb)
     OUT/overlay.mp4 | .gif  the fit drawn over the RGB (MP4 with imageio-ffmpeg, else GIF)
-    OUT/qa/index.html       the report: trajectories, residuals, timings, overlay frames
+    OUT/qa/index.html       the report: trajectories, residuals, timings, overlay frames, the 3-D view
 
 Other code reads an output only through :func:`read_track`.
 """
