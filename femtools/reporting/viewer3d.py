@@ -145,6 +145,9 @@ def image_data_uri(image: Any, what: str, fmt: str = "png") -> str:
 def split_uv_seams(V: np.ndarray, F: np.ndarray, UV: np.ndarray, F_uv: np.ndarray):
     """One vertex per distinct (position, uv) pair, as WebGL needs per-vertex UVs.
 
+    The split of the glTF writer (:func:`femtools.mesh.gltf.split_uv_seams`): vertex ``i < n``
+    stays vertex ``i``, each further UV of a vertex's corners gets a copy after them.
+
     Parameters
     ----------
     V : (n, 3) float64, mm
@@ -159,14 +162,10 @@ def split_uv_seams(V: np.ndarray, F: np.ndarray, UV: np.ndarray, F_uv: np.ndarra
     uv2 : (n2, 2) float64
     source : (n2,) int64, the row of ``V`` each new vertex copies (``V2 == V[source]``).
     """
-    F = np.asarray(F, dtype=np.int64)
-    F_uv = np.asarray(F_uv, dtype=np.int64)
-    if F.shape != F_uv.shape:
-        raise InputError("F_uv", f"shape {F_uv.shape} differs from the faces' {F.shape}")
-    pairs = np.stack([F.ravel(), F_uv.ravel()], axis=1)
-    unique, inverse = np.unique(pairs, axis=0, return_inverse=True)
-    return (np.asarray(V, dtype=np.float64)[unique[:, 0]], inverse.reshape(F.shape).astype(np.int64),
-            np.asarray(UV, dtype=np.float64)[unique[:, 1]], unique[:, 0].astype(np.int64))
+    from ..mesh.gltf import split_uv_seams as split  # the glTF writer's split: one rule for both
+
+    s = split(F, UV, F_uv, len(V))
+    return np.asarray(V, dtype=np.float64)[s.model_vertex], s.faces, s.uv, s.model_vertex
 
 
 class Scene:
